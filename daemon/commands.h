@@ -1,0 +1,17 @@
+/* The slfm subcommands. Each returns the process exit code: 0 success, 1 failure (one line on stderr
+ * naming the file and field), 2 usage error. One file per command: daemon/cmd_<name>.c. */
+#ifndef SLFM_DAEMON_COMMANDS_H
+#define SLFM_DAEMON_COMMANDS_H
+
+typedef struct {
+    const char *name;
+    int (*run)(int argc, char **argv);
+    const char *summary;
+} slfm_command;
+
+int cmd_optics(int argc, char **argv);
+
+/* The table, NULL-terminated (daemon/slfm.c). */
+extern const slfm_command slfm_commands[];
+
+#endif

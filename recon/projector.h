@@ -1,0 +1,53 @@
+/* Planned forward and back projection through the angular PSFs (FFTW-style: plan once, execute many).
+ *
+ * Forward, for each requested view a:
+ *     full_a = sum_d vol_d (*) H_{a,d}                   (volume grid, [H][W], zero outside the volume)
+ *     out_a  = resize(full_a, mh, mw)                    (bilinear, PyTorch align_corners=False)
+ * so the output is on the measurement grid ([mh][mw]; mh = H * scan / nnum for a scanned light field).
+ * Backward is the exact adjoint of that whole operator (transposed resize, then correlation with
+ * H_{a,d}), summed over the requested views: <A x, y> = <x, A^T y>.
+ *
+ * Volumes are [depth_count][H][W] float32, row-major, depths [depth_first, depth_first + depth_count)
+ * of the PSF. Views are indices into psf->views. Measurements are [nviews][mh][mw], in the order the
+ * view indices are given.
+ *
+ * The projector keeps a pointer to the psf (which must outlive it) and owns its FFT plans, buffers and a
+ * bounded OTF cache. Execute calls are not reentrant on one projector (one caller at a time); they
+ * parallelise internally with OpenMP.
+ */
+#ifndef SLFM_RECON_PROJECTOR_H
+#define SLFM_RECON_PROJECTOR_H
+
+#include "recon/psf.h"
+
+#include <stddef.h>
+
+typedef struct {
+    int depth_first, depth_count;   /* depth_count 0: all depths from depth_first */
+    int height, width;              /* volume grid */
+    int mheight, mwidth;            /* measurement grid; 0: the same as the volume grid (no resize) */
+    size_t otf_cache_bytes;         /* bound on cached OTFs; 0: a default (1 GiB) */
+    int threads;                    /* 0: OpenMP default */
+} slfm_projector_options;
+
+typedef struct slfm_projector slfm_projector;
+
+int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt, slfm_projector **out);
+void slfm_projector_free(slfm_projector *p);
+
+/* out: [nviews][mh][mw] */
+int slfm_projector_forward(slfm_projector *p, const float *volume, const int *views, int nviews, float *out);
+
+/* volume_out: [depth_count][H][W], overwritten with sum over the views of A_a^T meas_a. */
+int slfm_projector_backward(slfm_projector *p, const float *meas, const int *views, int nviews,
+                            float *volume_out);
+
+typedef struct {
+    size_t otf_bytes_cached, otf_cache_limit;
+    long long otf_hits, otf_misses;
+    int fft_h, fft_w;               /* padded FFT size */
+} slfm_projector_stats;
+
+void slfm_projector_get_stats(const slfm_projector *p, slfm_projector_stats *stats);
+
+#endif

@@ -1,0 +1,91 @@
+/* Wave-optics angular (phase-space) PSFs of a scanning light-field microscope.
+ *
+ * Coordinates and conventions
+ * - z (µm): axial offset of a point source from the native object plane; positive z is farther from
+ *   the objective (deeper into the sample). Depth index d runs over optics.z_min_um + d * z_step_um.
+ * - Lateral positions are on the volume grid (pixel = slfm_optics_volume_pixel_um(): sensor pixel / M),
+ *   y the row (downwards, the direction of the view coordinate u), x the column (direction of v).
+ * - Views are the selected angles in spiral order (recon/views.h); psf->views[a] is view a.
+ * - The kernel of view a at depth d is a (2r+1) x (2r+1) row-major float array, r = radius[d]
+ *   (the same support for every view at that depth), centred: element [ky][kx] is the light that a
+ *   unit point source at volume position (y0, x0), depth d, puts into the full-resolution view a at
+ *   (y0 + ky - r, x0 + kx - r). The forward model of one view on the volume grid is therefore the
+ *   convolution  view_a = sum_d vol_d (*) H_{a,d}.
+ * - Flux: each source position's light-field image is normalised to unit sum before thresholding
+ *   (values below 0.5 % of the per-depth maximum are zeroed), so sampling the full-resolution view at
+ *   the lenslet pitch (every nnum pixels) gives the fraction of the source's photons that reach
+ *   sensor pixel (u, v): summed over all nnum^2 views and the nnum^2 sub-lenslet source positions,
+ *   sum_a sum H_{a,d} <= nnum^2.
+ * - centroid[(a * ndepths + d) * 2 + {0, 1}] = (dy, dx): the kernel's centre of mass relative to its
+ *   centre, in volume pixels (the per-depth shifts SeReNet's depth decomposition uses).
+ *
+ * Ownership: slfm_psf_generate and slfm_psf_load return a psf the caller releases with slfm_psf_free.
+ */
+#ifndef SLFM_RECON_PSF_H
+#define SLFM_RECON_PSF_H
+
+#include "recon/optics.h"
+#include "recon/progress.h"
+#include "recon/views.h"
+
+#include <stddef.h>
+
+enum { SLFM_ZERNIKE_MAX = 37 };
+
+typedef struct {
+    /* View selection: views with u^2 + v^2 <= view_radius^2; < 0 means optics.view_radius.
+     * The simulator asks for every view (radius = nnum) to synthesise complete raw frames. */
+    double view_radius;
+    /* Pupil aberration: Zernike coefficients in waves RMS, Noll indices 1..SLFM_ZERNIKE_MAX
+     * (zernike_waves[j] multiplies Z_j; index 0 unused). All zero: an aberration-free objective. */
+    double zernike_waves[SLFM_ZERNIKE_MAX + 1];
+    /* Relative threshold on each depth's maximum below which kernel values are zeroed (default 0.005
+     * when 0); negative disables it. */
+    double threshold;
+    int threads; /* 0: OpenMP default */
+} slfm_psf_options;
+
+typedef struct {
+    slfm_optics optics;
+    int nviews;
+    slfm_view *views;    /* [nviews], spiral order */
+    int ndepths;
+    double *z_um;        /* [ndepths] */
+    int *radius;         /* [ndepths] kernel half-size */
+    size_t *offset;      /* [nviews * ndepths] start of kernel (a, d) in data, in floats */
+    float *data;         /* all kernels */
+    size_t data_len;     /* floats in data */
+    float *centroid;     /* [nviews * ndepths * 2] (dy, dx), volume pixels */
+    double zernike_waves[SLFM_ZERNIKE_MAX + 1]; /* the pupil it was computed with */
+} slfm_psf;
+
+void slfm_psf_options_default(slfm_psf_options *opt);
+
+/* Computes the angular PSFs of every selected view at every depth of the optics' z range. */
+int slfm_psf_generate(const slfm_optics *optics, const slfm_psf_options *opt, const slfm_progress *progress,
+                      slfm_psf **out);
+
+static inline const float *slfm_psf_kernel(const slfm_psf *psf, int view, int depth)
+{
+    return psf->data + psf->offset[(size_t)view * psf->ndepths + depth];
+}
+
+static inline int slfm_psf_side(const slfm_psf *psf, int depth) { return 2 * psf->radius[depth] + 1; }
+
+/* Allocates an empty psf with the given geometry (kernels zeroed, centroids zero). For tests and loaders.
+ * views may be NULL (then nviews views are taken from the optics' selection, which must match). */
+int slfm_psf_alloc(const slfm_optics *optics, int nviews, const slfm_view *views, int ndepths,
+                   const double *z_um, const int *radius, slfm_psf **out);
+
+/* Recomputes centroid[] from the kernels. */
+void slfm_psf_update_centroids(slfm_psf *psf);
+
+/* File: float32 BigTIFF, one page per kernel padded to the largest side (pages ordered view-major:
+ * page a * ndepths + d), JSON metadata in page 0's ImageDescription: optics, views, z list, radii,
+ * pixel sizes, centroid table, pupil. tifffile reads it. Loading checks page count, sizes and metadata. */
+int slfm_psf_save(const slfm_psf *psf, const char *path);
+int slfm_psf_load(const char *path, slfm_psf **out);
+
+void slfm_psf_free(slfm_psf *psf);
+
+#endif

@@ -1,0 +1,36 @@
+# Unit and integration tests. C tests exit 0 (pass), 77 (skip) or nonzero (fail); Python tests run
+# under Debian's /usr/bin/python3 with pytest.
+c_tests = {
+  'views' : 'test_views.c',
+  'optics' : 'test_optics.c',
+  'tiff' : 'test_tiff.c',
+}
+
+test_exes = {}
+test_exe_list = []
+foreach name, src : c_tests
+  exe = executable('test_' + name, src,
+    include_directories : inc_root,
+    dependencies : [recon_dep, sim_dep])
+  test_exes += {name : exe}
+  test_exe_list += exe
+  test(name, exe, suite : 'unit', timeout : 120)
+endforeach
+
+pytest_env = environment()
+pytest_env.set('SLFM_BIN', slfm_exe.full_path())
+pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
+pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
+pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+
+py_tests = {
+  'tiff_tifffile' : 'py/test_tiff_tifffile.py',
+}
+foreach name, script : py_tests
+  test('py_' + name, python3,
+    args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', files(script)],
+    env : pytest_env,
+    depends : [slfm_exe] + test_exe_list,
+    suite : 'python',
+    timeout : 300)
+endforeach
