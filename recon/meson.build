@@ -5,6 +5,8 @@ recon_sources = files(
   'fileio.c',
   'json_util.c',
   'optics.c',
+  'psf_core.c',
+  'resample.c',
   'rng.c',
   'array_util.c',
   'tiff_io.c',
