@@ -11,6 +11,13 @@ recon_sources = files(
   'array_util.c',
   'tiff_io.c',
   'views.c',
+  'motion_tw.c',
+  'safetensors.c',
+  'conv2d.c',
+  'nn2d.c',
+  'twnet.c',
+  'adam.c',
+  'twnet_train.c',
 )
 
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]

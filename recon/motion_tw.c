@@ -1,0 +1,368 @@
+#include "recon/motion_tw.h"
+
+#include "recon/error.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+const int slfm_tw_default_order[SLFM_TW_PHASES] = {6, 7, 8, 5, 2, 1, 0, 3, 4};
+
+int slfm_tw_order_validate(const int *order)
+{
+    int seen[SLFM_TW_PHASES] = {0};
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        if (order[t] < 0 || order[t] >= SLFM_TW_PHASES)
+            return slfm_fail("scan order: entry %d is %d, not a phase 0..8", t, order[t]);
+        if (seen[order[t]]++)
+            return slfm_fail("scan order: phase %d appears twice (the order must be a permutation of 0..8)",
+                             order[t]);
+    }
+    return 0;
+}
+
+void slfm_tw_split_phases(const float *view, int h, int w, float *phases)
+{
+    const int W = 3 * w;
+    for (int k = 0; k < SLFM_TW_PHASES; k++) {
+        const int i = k / 3, j = k % 3;
+        float *dst = phases + (size_t)k * h * w;
+        for (int p = 0; p < h; p++) {
+            const float *src = view + (size_t)(3 * p + i) * W + j;
+            for (int q = 0; q < w; q++)
+                dst[(size_t)p * w + q] = src[3 * q];
+        }
+    }
+}
+
+void slfm_tw_interleave_phases(const float *phases, int h, int w, float *view)
+{
+    const int W = 3 * w;
+    for (int k = 0; k < SLFM_TW_PHASES; k++) {
+        const int i = k / 3, j = k % 3;
+        const float *src = phases + (size_t)k * h * w;
+        for (int p = 0; p < h; p++) {
+            float *dst = view + (size_t)(3 * p + i) * W + j;
+            for (int q = 0; q < w; q++)
+                dst[3 * q] = src[(size_t)p * w + q];
+        }
+    }
+}
+
+/* Keys' cubic convolution with a = -0.75 (PyTorch's bicubic). */
+static double cubic_near(double x, double a) { return ((a + 2) * x - (a + 3)) * x * x + 1; }       /* |x| <= 1 */
+static double cubic_far(double x, double a) { return ((a * x - 5 * a) * x + 8 * a) * x - 4 * a; }  /* 1 < |x| < 2 */
+
+void slfm_tw_cubic_coeffs(double t, float c[4])
+{
+    const double a = -0.75;
+    c[0] = (float)cubic_far(t + 1, a);
+    c[1] = (float)cubic_near(t, a);
+    c[2] = (float)cubic_near(1 - t, a);
+    c[3] = (float)cubic_far(2 - t, a);
+}
+
+/* Half-sample symmetric reflection of an integer index into 0..n-1. */
+static int reflect_index(int i, int n)
+{
+    const int period = 2 * n;
+    int m = i % period;
+    if (m < 0)
+        m += period;
+    return m < n ? m : period - 1 - m;
+}
+
+/* Taps and coefficients of the 1-D x3 ShiftCubic for a phase offset `off` (0..2): output sample X reads
+ * the n-sample input at s = (X - off) / 3. */
+typedef struct {
+    int n_out;
+    int (*tap)[4];
+    float (*coef)[4];
+} cubic_axis;
+
+static int cubic_axis_init(cubic_axis *a, int n_in, int off)
+{
+    a->n_out = 3 * n_in;
+    a->tap = malloc(sizeof *a->tap * (size_t)a->n_out);
+    a->coef = malloc(sizeof *a->coef * (size_t)a->n_out);
+    if (!a->tap || !a->coef) {
+        free(a->tap);
+        free(a->coef);
+        return slfm_fail("shift cubic: out of memory");
+    }
+    for (int X = 0; X < a->n_out; X++) {
+        const int num = X - off;                         /* s = num / 3 */
+        const int fl = num >= 0 ? num / 3 : -((-num + 2) / 3);
+        const double t = (double)(num - 3 * fl) / 3.0;   /* 0, 1/3 or 2/3 */
+        slfm_tw_cubic_coeffs(t, a->coef[X]);
+        for (int b = 0; b < 4; b++)
+            a->tap[X][b] = reflect_index(fl - 1 + b, n_in);
+    }
+    return 0;
+}
+
+static void cubic_axis_free(cubic_axis *a)
+{
+    free(a->tap);
+    free(a->coef);
+}
+
+/* Along x: rows [h][w] -> [h][3w]. */
+static void interp_rows(const float *sub, int h, int w, const cubic_axis *ax, float *out)
+{
+    const int W = 3 * w;
+    for (int p = 0; p < h; p++) {
+        const float *row = sub + (size_t)p * w;
+        float *o = out + (size_t)p * W;
+        for (int X = 0; X < W; X++) {
+            const int *tp = ax->tap[X];
+            const float *c = ax->coef[X];
+            o[X] = row[tp[0]] * c[0] + row[tp[1]] * c[1] + row[tp[2]] * c[2] + row[tp[3]] * c[3];
+        }
+    }
+}
+
+/* Along y for one output row Y: rows of xr [h][W] -> out[W]. */
+static void interp_column_row(const float *xr, int W, const cubic_axis *ay, int Y, float *out)
+{
+    const int *tp = ay->tap[Y];
+    const float *c = ay->coef[Y];
+    const float *r0 = xr + (size_t)tp[0] * W, *r1 = xr + (size_t)tp[1] * W;
+    const float *r2 = xr + (size_t)tp[2] * W, *r3 = xr + (size_t)tp[3] * W;
+    for (int X = 0; X < W; X++)
+        out[X] = r0[X] * c[0] + r1[X] * c[1] + r2[X] * c[2] + r3[X] * c[3];
+}
+
+/* The per-view plan: axes for the three row and three column offsets. */
+typedef struct {
+    cubic_axis ay[3], ax[3];
+} shift_plan;
+
+static void shift_plan_free(shift_plan *p)
+{
+    for (int o = 0; o < 3; o++) {
+        cubic_axis_free(&p->ay[o]);
+        cubic_axis_free(&p->ax[o]);
+    }
+}
+
+static int shift_plan_init(shift_plan *p, int h, int w)
+{
+    memset(p, 0, sizeof *p);
+    for (int o = 0; o < 3; o++)
+        if (cubic_axis_init(&p->ay[o], h, o) != 0 || cubic_axis_init(&p->ax[o], w, o) != 0) {
+            shift_plan_free(p);
+            return -1;
+        }
+    return 0;
+}
+
+int slfm_tw_shift_cubic(const float *sub, int h, int w, int phase, float *out)
+{
+    shift_plan p;
+    float *xr = malloc(sizeof(float) * (size_t)h * 3 * w);
+    if (!xr || shift_plan_init(&p, h, w) != 0) {
+        free(xr);
+        return slfm_fail("shift cubic: out of memory for a %dx%d sub-image", h, w);
+    }
+    const int i = phase / 3, j = phase % 3, W = 3 * w;
+    interp_rows(sub, h, w, &p.ax[j], xr);
+    for (int Y = 0; Y < 3 * h; Y++)
+        interp_column_row(xr, W, &p.ay[i], Y, out + (size_t)Y * W);
+    free(xr);
+    shift_plan_free(&p);
+    return 0;
+}
+
+int slfm_tw_shift_cubic_all(const float *view, int h, int w, const int *order, float *x)
+{
+    if (slfm_tw_order_validate(order) != 0)
+        return -1;
+    const size_t sub_n = (size_t)h * w, full_n = 9 * sub_n;
+    float *phases = malloc(sizeof(float) * 9 * sub_n);
+    float *xr = malloc(sizeof(float) * 3 * sub_n);
+    shift_plan p;
+    if (!phases || !xr || shift_plan_init(&p, h, w) != 0) {
+        free(phases);
+        free(xr);
+        return slfm_fail("shift cubic: out of memory for a %dx%d view", 3 * h, 3 * w);
+    }
+    slfm_tw_split_phases(view, h, w, phases);
+    const int W = 3 * w;
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        const int k = order[t], i = k / 3, j = k % 3;
+        interp_rows(phases + k * sub_n, h, w, &p.ax[j], xr);
+        for (int Y = 0; Y < 3 * h; Y++)
+            interp_column_row(xr, W, &p.ay[i], Y, x + t * full_n + (size_t)Y * W);
+    }
+    free(phases);
+    free(xr);
+    shift_plan_free(&p);
+    return 0;
+}
+
+static inline int time_distance(int t) { return abs(t - SLFM_TW_CENTRE_TIME); }
+
+void slfm_tw_weights(double r, double w[SLFM_TW_PHASES])
+{
+    double z = 0;
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        const int d = time_distance(t);
+        w[t] = d == 0 ? 1.0 : pow(r, d);
+        z += w[t];
+    }
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        w[t] /= z;
+}
+
+void slfm_tw_fuse(const float *x1, const float *x, size_t n, double r, float *out)
+{
+    double wd[SLFM_TW_PHASES];
+    slfm_tw_weights(r, wd);
+    float w[SLFM_TW_PHASES];
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        w[t] = (float)wd[t];
+    const float rf = (float)r, rc = (float)(1 - r);
+#pragma omp parallel for schedule(static) if (n > 65536)
+    for (size_t p = 0; p < n; p++) {
+        float s = 0;
+        for (int t = 0; t < SLFM_TW_PHASES; t++)
+            s += w[t] * x[t * n + p];
+        out[p] = rf * x1[p] + rc * s;
+    }
+}
+
+/* Pairs of time points at the same distance d = 1..4 from the centre: (4 - d, 4 + d). */
+static inline float pair_sum(const float *x, size_t n, size_t p, int d)
+{
+    return x[(size_t)(SLFM_TW_CENTRE_TIME - d) * n + p] + x[(size_t)(SLFM_TW_CENTRE_TIME + d) * n + p];
+}
+
+void slfm_tw_fuse_map(const float *x1, const float *x, size_t n, const float *r_map, float *out)
+{
+#pragma omp parallel for schedule(static) if (n > 65536)
+    for (size_t p = 0; p < n; p++) {
+        const float r = r_map[p], r2 = r * r, r3 = r2 * r, r4 = r2 * r2;
+        const float num = x[(size_t)SLFM_TW_CENTRE_TIME * n + p] + r * pair_sum(x, n, p, 1) +
+                          r2 * pair_sum(x, n, p, 2) + r3 * pair_sum(x, n, p, 3) + r4 * pair_sum(x, n, p, 4);
+        const float z = 1 + 2 * (r + r2 + r3 + r4);
+        out[p] = r * x1[p] + (1 - r) * (num / z);
+    }
+}
+
+void slfm_tw_fuse_map_backward(const float *x1, const float *x, size_t n, const float *r_map,
+                               const float *dout, float *dr)
+{
+    for (size_t p = 0; p < n; p++) {
+        const float r = r_map[p], r2 = r * r, r3 = r2 * r, r4 = r2 * r2;
+        const float a1 = pair_sum(x, n, p, 1), a2 = pair_sum(x, n, p, 2);
+        const float a3 = pair_sum(x, n, p, 3), a4 = pair_sum(x, n, p, 4);
+        const float num = x[(size_t)SLFM_TW_CENTRE_TIME * n + p] + r * a1 + r2 * a2 + r3 * a3 + r4 * a4;
+        const float z = 1 + 2 * (r + r2 + r3 + r4);
+        const float dnum = a1 + 2 * r * a2 + 3 * r2 * a3 + 4 * r3 * a4;
+        const float dz = 2 + 4 * r + 6 * r2 + 8 * r3;
+        const float s = num / z;
+        const float ds = (dnum - s * dz) / z;
+        dr[p] = dout[p] * (x1[p] - s + (1 - r) * ds);
+    }
+}
+
+size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int W, float threshold,
+                              float *target)
+{
+    size_t replaced = 0;
+    for (int y = 0; y < H; y++) {
+        const int ym = y > 0 ? y - 1 : 1, yp = y < H - 1 ? y + 1 : H - 2;
+        const float *rm = x1 + (size_t)ym * W, *r0 = x1 + (size_t)y * W, *rp = x1 + (size_t)yp * W;
+        for (int x = 0; x < W; x++) {
+            const int xm = x > 0 ? x - 1 : 1, xp = x < W - 1 ? x + 1 : W - 2;
+            const float sum = rm[xm] + rm[x] + rm[xp] + r0[xm] + r0[xp] + rp[xm] + rp[x] + rp[xp];
+            const float m = sum / 8;
+            const size_t idx = (size_t)y * W + x;
+            if (fabsf(r0[x] - m) > threshold * m) {
+                target[idx] = x_centre[idx];
+                replaced++;
+            } else {
+                target[idx] = r0[x];
+            }
+        }
+    }
+    return replaced;
+}
+
+/* Streams one view row by row: x-interpolated phase rows [9][h][3w] are precomputed, then every output
+ * row is y-interpolated for the nine phases and fused, so the nine full-size X_t never exist at once. */
+static int correct_view(const float *view, int h, int w, const int *order, double r_global,
+                        const float *r_map, float *out)
+{
+    if (slfm_tw_order_validate(order) != 0)
+        return -1;
+    if (h < 1 || w < 1)
+        return slfm_fail("motion correction: empty view %dx%d", 3 * h, 3 * w);
+    const int W = 3 * w, Hf = 3 * h;
+    const size_t sub_n = (size_t)h * w;
+    float *phases = malloc(sizeof(float) * 9 * sub_n);
+    float *xr = malloc(sizeof(float) * 9 * 3 * sub_n);
+    shift_plan p;
+    if (!phases || !xr || shift_plan_init(&p, h, w) != 0) {
+        free(phases);
+        free(xr);
+        return slfm_fail("motion correction: out of memory for a %dx%d view", Hf, W);
+    }
+    slfm_tw_split_phases(view, h, w, phases);
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        const int k = order[t];
+        interp_rows(phases + k * sub_n, h, w, &p.ax[k % 3], xr + (size_t)t * 3 * sub_n);
+    }
+    double wd[SLFM_TW_PHASES];
+    slfm_tw_weights(r_global, wd);
+    int failed = 0;
+#pragma omp parallel if (Hf >= 96)
+    {
+        float *rows = malloc(sizeof(float) * 9 * (size_t)W);
+        if (!rows) {
+#pragma omp atomic write
+            failed = 1;
+        }
+#pragma omp for schedule(static)
+        for (int Y = 0; Y < Hf; Y++) {
+            if (!rows)
+                continue;
+            for (int t = 0; t < SLFM_TW_PHASES; t++)
+                interp_column_row(xr + (size_t)t * 3 * sub_n, W, &p.ay[order[t] / 3], Y, rows + (size_t)t * W);
+            const float *x1 = view + (size_t)Y * W;
+            float *o = out + (size_t)Y * W;
+            /* view and out may alias: each output row depends on its own input row only (the phases were
+             * copied out above), and x1[X] is read before o[X] is written. */
+            if (r_map)
+                slfm_tw_fuse_map(x1, rows, (size_t)W, r_map + (size_t)Y * W, o);
+            else
+                for (int X = 0; X < W; X++) {
+                    float s = 0;
+                    for (int t = 0; t < SLFM_TW_PHASES; t++)
+                        s += (float)wd[t] * rows[(size_t)t * W + X];
+                    o[X] = (float)r_global * x1[X] + (float)(1 - r_global) * s;
+                }
+        }
+        free(rows);
+    }
+    free(phases);
+    free(xr);
+    shift_plan_free(&p);
+    if (failed)
+        return slfm_fail("motion correction: out of memory for row buffers");
+    return 0;
+}
+
+int slfm_tw_correct_view(const float *view, int h, int w, const int *order, double r, float *out)
+{
+    if (!(r >= 0 && r <= 1))
+        return slfm_fail("motion correction: r = %g outside [0, 1]", r);
+    return correct_view(view, h, w, order, r, NULL, out);
+}
+
+int slfm_tw_correct_view_map(const float *view, int h, int w, const int *order, const float *r_map,
+                             float *out)
+{
+    return correct_view(view, h, w, order, 1.0, r_map, out);
+}

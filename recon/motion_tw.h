@@ -1,0 +1,89 @@
+/* The time-weighted (TW) motion correction of 3x3-scanned light-field views.
+ *
+ * A view of a 3x3 sLFM light field is [3h][3w]: pixel (3p + i, 3q + j) is lenslet (p, q) seen in scan
+ * phase k = 3i + j (recon/realign.h). The nine phases are exposed one after the other; a sample that
+ * moves between exposures leaves checkerboard and stripe artifacts in the interleaved view.
+ *
+ * Phase sub-images. phases[k][p][q] = view[3p + i][3q + j], k = 3i + j, each [h][w].
+ *
+ * Acquisition order. order[t] is the phase exposed at time t = 0..8 (a permutation of 0..8). The default
+ * is the rig's path [6, 7, 8, 5, 2, 1, 0, 3, 4] (it ends on the centre phase 4); any permutation is
+ * accepted. Time t = 4 is the temporally central exposure.
+ *
+ * ShiftCubic. X_t = the phase sub-image order[t] = (i, j) resampled x3 onto the full [3h][3w] grid at
+ * its true position: its sample (p, q) sits at full-grid pixel (3p + i, 3q + j), so
+ *     X_t[Y][X] = bicubic(phase, sy = (Y - i) / 3, sx = (X - j) / 3)        (sub-image pixel units)
+ * with the cubic-convolution kernel a = -0.75, taps floor(s) - 1 .. floor(s) + 2 and weights
+ * k(s - tap), indices outside 0..n-1 reflected about the edges (-1 -> 0, -2 -> 1, n -> n-1: half-sample
+ * "symmetric" reflection). This is torch.nn.functional.grid_sample(mode='bicubic',
+ * padding_mode='reflection', align_corners=False) on the grid the reference builds (checked in
+ * tests/py/test_motion_torch.py). At its own pixels X_t reproduces the phase's samples exactly.
+ *
+ * Fusion. With X1 the interleaved view and d_t = |t - 4|:
+ *     TW(r) = r X1 + (1 - r) sum_t w_t(r) X_t,     w_t(r) = r^d_t / sum_s r^d_s   (0^0 = 1)
+ * r = 1 keeps the raw view; r -> 0 keeps X_4, the temporally central frame's interpolation. r is one
+ * global number (the classic algorithm) or one value per full-resolution pixel (TW-Net).
+ *
+ * All arrays are caller-owned, row-major float32; nothing here allocates unless it says so.
+ */
+#ifndef SLFM_RECON_MOTION_TW_H
+#define SLFM_RECON_MOTION_TW_H
+
+#include <stddef.h>
+
+enum {
+    SLFM_TW_SCAN = 3,         /* scan positions per axis */
+    SLFM_TW_PHASES = 9,       /* phases per scan cycle = time points */
+    SLFM_TW_CENTRE_TIME = 4,  /* the temporally central exposure */
+};
+
+/* The rig's acquisition order, order[t] = phase exposed at time t. */
+extern const int slfm_tw_default_order[SLFM_TW_PHASES];
+
+/* Fails (naming the value) unless order[0..9) is a permutation of 0..8. */
+int slfm_tw_order_validate(const int *order);
+
+/* view [3h][3w] -> phases [9][h][w] (phase order k = 3i + j), and the inverse. */
+void slfm_tw_split_phases(const float *view, int h, int w, float *phases);
+void slfm_tw_interleave_phases(const float *phases, int h, int w, float *view);
+
+/* Bicubic coefficients for a fractional offset t in [0, 1): taps at floor - 1, floor, floor + 1,
+ * floor + 2. Exposed for the tests. */
+void slfm_tw_cubic_coeffs(double t, float c[4]);
+
+/* X = ShiftCubic of one phase sub-image [h][w] of phase (i, j) = (k / 3, k % 3): out [3h][3w].
+ * h, w >= 1. Allocates 3 h w floats of scratch; fails only for lack of memory. */
+int slfm_tw_shift_cubic(const float *sub, int h, int w, int phase, float *out);
+
+/* All nine: x [9][3h][3w] with x[t] = ShiftCubic of phase order[t] of the view [3h][3w]. Needs
+ * 9 h w floats of scratch (allocated; fails only for lack of memory). */
+int slfm_tw_shift_cubic_all(const float *view, int h, int w, const int *order, float *x);
+
+/* Time weights w[0..9) for a global r in [0, 1]. */
+void slfm_tw_weights(double r, double w[SLFM_TW_PHASES]);
+
+/* out[n] = TW(r) from x1[n] and x[9][n] (n = 3h * 3w), with a global r in [0, 1] or a per-pixel map
+ * r_map[n] (values in [0, 1]). out may alias x1. */
+void slfm_tw_fuse(const float *x1, const float *x, size_t n, double r, float *out);
+void slfm_tw_fuse_map(const float *x1, const float *x, size_t n, const float *r_map, float *out);
+
+/* d TW / d r at every pixel, for training: dr[n] = dout[n] * dTW(r_map[n]) / dr. */
+void slfm_tw_fuse_map_backward(const float *x1, const float *x, size_t n, const float *r_map,
+                               const float *dout, float *dr);
+
+/* The self-supervised target: a copy of x1 [H][W] in which every pixel that differs from the mean m of
+ * its 8 neighbours by more than threshold * m (|x1 - m| > threshold * m; edges reflected without
+ * repeating the edge pixel, -1 -> 1) is replaced by x_centre's pixel (the central frame's ShiftCubic).
+ * Returns the number of pixels replaced. H, W >= 2. target must not alias x1. */
+size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int W, float threshold,
+                              float *target);
+
+/* Whole-view correction with a global r: out [3h][3w] = TW(r) of view. Allocates its scratch (about
+ * 2 * 9 * 3h * w floats); out may alias view. */
+int slfm_tw_correct_view(const float *view, int h, int w, const int *order, double r, float *out);
+
+/* Whole-view correction with a per-pixel map r_map [3h][3w]. out may alias view. */
+int slfm_tw_correct_view_map(const float *view, int h, int w, const int *order, const float *r_map,
+                             float *out);
+
+#endif

@@ -1,0 +1,491 @@
+#include "recon/twnet_train.h"
+
+#include "recon/array_util.h"
+#include "recon/error.h"
+#include "recon/json_util.h"
+#include "recon/rng.h"
+#include "recon/safetensors.h"
+
+#include <inttypes.h>
+#include <math.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- Samples ---- */
+
+int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w)
+{
+    memset(s, 0, sizeof *s);
+    if (h < 1 || w < 1)
+        return slfm_fail("twnet sample: empty crop %dx%d", 3 * h, 3 * w);
+    const size_t n = (size_t)9 * h * w;
+    s->h = h;
+    s->w = w;
+    s->phases = malloc(sizeof(float) * n);
+    s->x1 = malloc(sizeof(float) * n);
+    s->x = malloc(sizeof(float) * 9 * n);
+    s->target = malloc(sizeof(float) * n);
+    if (!s->phases || !s->x1 || !s->x || !s->target) {
+        slfm_twnet_sample_free(s);
+        return slfm_fail("twnet sample: out of memory");
+    }
+    return 0;
+}
+
+void slfm_twnet_sample_free(slfm_twnet_sample *s)
+{
+    free(s->phases);
+    free(s->x1);
+    free(s->x);
+    free(s->target);
+    memset(s, 0, sizeof *s);
+}
+
+int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, float hi, const int *order,
+                           float outlier_threshold)
+{
+    const int h = s->h, w = s->w;
+    const size_t n = (size_t)9 * h * w;
+    const double scale = slfm_twnet_range_scale(lo, hi);
+    for (size_t i = 0; i < n; i++)
+        s->x1[i] = (float)(((double)crop[i] - lo) * scale);
+    slfm_tw_split_phases(s->x1, h, w, s->phases);
+    for (size_t i = 0; i < n; i++)
+        s->phases[i] = s->phases[i] > 0 ? s->phases[i] : 0.0f;
+    if (slfm_tw_shift_cubic_all(s->x1, h, w, order, s->x) != 0)
+        return -1;
+    s->outliers = slfm_tw_outlier_target(s->x1, s->x + (size_t)SLFM_TW_CENTRE_TIME * n, 3 * h, 3 * w,
+                                         outlier_threshold, s->target);
+    return 0;
+}
+
+void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda, float *dz,
+                     slfm_twnet_loss_terms *terms)
+{
+    const size_t n = (size_t)9 * s->h * s->w;
+    /* dz first holds TW(r), then the MSE gradient with respect to TW, then dL/dz. */
+    slfm_tw_fuse_map(s->x1, s->x, n, r, dz);
+    double sse = 0, reg = 0, rsum = 0;
+    const float inv_n2 = (float)(2.0 / (double)n);
+    for (size_t i = 0; i < n; i++) {
+        const float d = dz[i] - s->target[i];
+        sse += (double)d * d;
+        dz[i] = inv_n2 * d;
+        /* -log sigmoid(z) = softplus(-z), without overflow for either sign. */
+        const double zi = z[i];
+        reg += zi > 0 ? log1p(exp(-zi)) : -zi + log1p(exp(zi));
+        rsum += r[i];
+    }
+    slfm_tw_fuse_map_backward(s->x1, s->x, n, r, dz, dz);
+    const float lam_n = (float)(lambda / (double)n);
+    for (size_t i = 0; i < n; i++) {
+        const float ri = r[i];
+        dz[i] = dz[i] * (1 - ri) * ri - lam_n * (1 - ri);
+    }
+    terms->mse = sse / (double)n;
+    terms->reg = reg / (double)n;
+    terms->loss = terms->mse + lambda * terms->reg;
+    terms->mean_r = rsum / (double)n;
+}
+
+/* ---- Dataset ---- */
+
+int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width)
+{
+    if (height % 3 || width % 3 || height < 3 || width < 3)
+        return slfm_fail("twnet dataset: view %dx%d is not made of whole 3x3 lenslets", height, width);
+    long long bad = slfm_find_nonfinite(view, (size_t)height * width);
+    if (bad >= 0)
+        return slfm_fail("twnet dataset: view pixel %lld is not finite", bad);
+    float lo, hi;
+    if (slfm_twnet_view_range(view, height / 3, width / 3, &lo, &hi) != 0)
+        return -1;
+    const int n = d->count + 1;
+    float **views = realloc(d->views, sizeof *views * (size_t)n);
+    if (views)
+        d->views = views;
+    int *hs = realloc(d->heights, sizeof *hs * (size_t)n);
+    if (hs)
+        d->heights = hs;
+    int *ws = realloc(d->widths, sizeof *ws * (size_t)n);
+    if (ws)
+        d->widths = ws;
+    float *los = realloc(d->lo, sizeof *los * (size_t)n);
+    if (los)
+        d->lo = los;
+    float *his = realloc(d->hi, sizeof *his * (size_t)n);
+    if (his)
+        d->hi = his;
+    if (!views || !hs || !ws || !los || !his)
+        return slfm_fail("twnet dataset: out of memory");
+    d->views[d->count] = view;
+    d->heights[d->count] = height;
+    d->widths[d->count] = width;
+    d->lo[d->count] = lo;
+    d->hi[d->count] = hi;
+    d->count = n;
+    return 0;
+}
+
+void slfm_twnet_dataset_free(slfm_twnet_dataset *d)
+{
+    for (int i = 0; i < d->count; i++)
+        free(d->views[i]);
+    free(d->views);
+    free(d->heights);
+    free(d->widths);
+    free(d->lo);
+    free(d->hi);
+    memset(d, 0, sizeof *d);
+}
+
+/* ---- Configuration ---- */
+
+void slfm_twnet_train_defaults(slfm_twnet_train_config *c)
+{
+    memset(c, 0, sizeof *c);
+    c->crop = 48;
+    c->batch = 8;
+    c->steps = 2000;
+    c->lr = 1e-3;
+    c->beta1 = 0.9;
+    c->beta2 = 0.999;
+    c->eps = 1e-8;
+    c->reg_weight = 1e-3;
+    c->outlier_threshold = 0.2f;
+    c->tail_bias = 2.0f;
+    c->seed = 1;
+    memcpy(c->order, slfm_tw_default_order, sizeof c->order);
+}
+
+int slfm_twnet_train_config_validate(const slfm_twnet_train_config *c)
+{
+    if (c->crop < SLFM_TWNET_ALIGN || c->crop % SLFM_TWNET_ALIGN || c->crop > 1024)
+        return slfm_fail("twnet training: crop %d must be a multiple of %d between %d and 1024", c->crop,
+                         SLFM_TWNET_ALIGN, SLFM_TWNET_ALIGN);
+    if (c->batch < 1 || c->batch > 1024)
+        return slfm_fail("twnet training: batch %d must be 1..1024", c->batch);
+    if (c->steps < 0)
+        return slfm_fail("twnet training: steps %lld must be >= 0", c->steps);
+    if (!(c->reg_weight >= 0) || !isfinite(c->reg_weight))
+        return slfm_fail("twnet training: regulariser weight %g must be >= 0", c->reg_weight);
+    if (!(c->outlier_threshold > 0) || !isfinite(c->outlier_threshold))
+        return slfm_fail("twnet training: outlier threshold %g must be > 0", (double)c->outlier_threshold);
+    if (!isfinite(c->tail_bias))
+        return slfm_fail("twnet training: tail bias must be finite");
+    if (slfm_tw_order_validate(c->order) != 0)
+        return -1;
+    slfm_adam a;
+    if (slfm_adam_init(&a, 0, c->lr, c->beta1, c->beta2, c->eps) != 0)
+        return slfm_error_prefix("twnet training");
+    slfm_adam_free(&a);
+    return 0;
+}
+
+char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c)
+{
+    json_t *o = json_object(), *order = json_array();
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        json_array_append_new(order, json_integer(c->order[t]));
+    char seed[32];
+    snprintf(seed, sizeof seed, "%" PRIu64, c->seed);
+    json_object_set_new(o, "crop", json_integer(c->crop));
+    json_object_set_new(o, "batch", json_integer(c->batch));
+    json_object_set_new(o, "steps", json_integer(c->steps));
+    json_object_set_new(o, "lr", json_real(c->lr));
+    json_object_set_new(o, "beta1", json_real(c->beta1));
+    json_object_set_new(o, "beta2", json_real(c->beta2));
+    json_object_set_new(o, "eps", json_real(c->eps));
+    json_object_set_new(o, "reg_weight", json_real(c->reg_weight));
+    json_object_set_new(o, "outlier_threshold", json_real(c->outlier_threshold));
+    json_object_set_new(o, "tail_bias", json_real(c->tail_bias));
+    json_object_set_new(o, "seed", json_string(seed));
+    json_object_set_new(o, "order", order);
+    char *s = slfm_json_dump(o);
+    json_decref(o);
+    return s;
+}
+
+static int config_from_json(const char *text, const char *source, slfm_twnet_train_config *c)
+{
+    json_t *o;
+    if (slfm_json_parse_object(text, strlen(text), source, &o) != 0)
+        return -1;
+    slfm_twnet_train_defaults(c);
+    long long crop = 0, batch = 0, steps = 0;
+    double thr = 0, tail = 0;
+    const char *seed = NULL;
+    int rc = 0;
+    if (slfm_json_int(o, "crop", true, source, &crop) < 0 || slfm_json_int(o, "batch", true, source, &batch) < 0 ||
+        slfm_json_int(o, "steps", true, source, &steps) < 0 || slfm_json_number(o, "lr", true, source, &c->lr) < 0 ||
+        slfm_json_number(o, "beta1", true, source, &c->beta1) < 0 ||
+        slfm_json_number(o, "beta2", true, source, &c->beta2) < 0 ||
+        slfm_json_number(o, "eps", true, source, &c->eps) < 0 ||
+        slfm_json_number(o, "reg_weight", true, source, &c->reg_weight) < 0 ||
+        slfm_json_number(o, "outlier_threshold", true, source, &thr) < 0 ||
+        slfm_json_number(o, "tail_bias", true, source, &tail) < 0 ||
+        slfm_json_string(o, "seed", true, source, &seed) < 0)
+        rc = -1;
+    json_t *order = json_object_get(o, "order");
+    if (rc == 0 && (!json_is_array(order) || json_array_size(order) != SLFM_TW_PHASES))
+        rc = slfm_fail("%s: field 'order': expected an array of 9 phases", source);
+    for (int t = 0; rc == 0 && t < SLFM_TW_PHASES; t++) {
+        json_t *v = json_array_get(order, (size_t)t);
+        if (!json_is_integer(v))
+            rc = slfm_fail("%s: field 'order': entry %d is not an integer", source, t);
+        else
+            c->order[t] = (int)json_integer_value(v);
+    }
+    if (rc == 0) {
+        char *end;
+        c->seed = strtoull(seed, &end, 10);
+        if (*end || !*seed)
+            rc = slfm_fail("%s: field 'seed': '%s' is not an unsigned integer", source, seed);
+        c->crop = (int)crop;
+        c->batch = (int)batch;
+        c->steps = steps;
+        c->outlier_threshold = (float)thr;
+        c->tail_bias = (float)tail;
+    }
+    json_decref(o);
+    if (rc == 0 && slfm_twnet_train_config_validate(c) != 0)
+        rc = slfm_error_prefix("%s", source);
+    return rc;
+}
+
+/* ---- Trainer ---- */
+
+static int trainer_alloc(slfm_twnet_trainer *t, const slfm_twnet_train_config *c)
+{
+    memset(t, 0, sizeof *t);
+    if (slfm_twnet_train_config_validate(c) != 0)
+        return -1;
+    t->config = *c;
+    if (slfm_twnet_init(&t->net) != 0)
+        return -1;
+    if (slfm_adam_init(&t->adam, SLFM_TWNET_PARAMS, c->lr, c->beta1, c->beta2, c->eps) != 0)
+        goto fail;
+    t->threads = omp_get_max_threads();
+    if (t->threads > c->batch)
+        t->threads = c->batch;
+    const size_t n = (size_t)9 * c->crop * c->crop;
+    t->work = calloc((size_t)t->threads, sizeof *t->work);
+    t->samples = calloc((size_t)t->threads, sizeof *t->samples);
+    t->item_grad = calloc((size_t)c->batch, sizeof *t->item_grad);
+    t->grad = malloc(sizeof(float) * SLFM_TWNET_PARAMS);
+    t->buffers = malloc(sizeof(float) * 4 * n * (size_t)t->threads);
+    if (!t->work || !t->samples || !t->item_grad || !t->grad || !t->buffers) {
+        slfm_fail("twnet training: out of memory");
+        goto fail;
+    }
+    for (int i = 0; i < t->threads; i++)
+        if (slfm_twnet_work_create(c->crop, c->crop, true, &t->work[i]) != 0 ||
+            slfm_twnet_sample_alloc(&t->samples[i], c->crop, c->crop) != 0)
+            goto fail;
+    for (int i = 0; i < c->batch; i++)
+        if (!(t->item_grad[i] = malloc(sizeof(float) * SLFM_TWNET_PARAMS))) {
+            slfm_fail("twnet training: out of memory for per-sample gradients");
+            goto fail;
+        }
+    return 0;
+fail:
+    slfm_twnet_trainer_free(t);
+    return -1;
+}
+
+int slfm_twnet_trainer_init(slfm_twnet_trainer *t, const slfm_twnet_train_config *c)
+{
+    if (trainer_alloc(t, c) != 0)
+        return -1;
+    slfm_twnet_init_random(&t->net, c->seed, c->tail_bias);
+    return 0;
+}
+
+void slfm_twnet_trainer_free(slfm_twnet_trainer *t)
+{
+    if (t->work)
+        for (int i = 0; i < t->threads; i++)
+            slfm_twnet_work_free(t->work[i]);
+    if (t->samples)
+        for (int i = 0; i < t->threads; i++)
+            slfm_twnet_sample_free(&t->samples[i]);
+    if (t->item_grad)
+        for (int i = 0; i < t->config.batch; i++)
+            free(t->item_grad[i]);
+    free(t->work);
+    free(t->samples);
+    free(t->item_grad);
+    free(t->grad);
+    free(t->buffers);
+    slfm_adam_free(&t->adam);
+    slfm_twnet_free(&t->net);
+    memset(t, 0, sizeof *t);
+}
+
+int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, slfm_twnet_loss_terms *terms)
+{
+    const slfm_twnet_train_config *c = &t->config;
+    const int crop = c->crop, full = 3 * crop, B = c->batch;
+    /* Views large enough for a crop. */
+    int *eligible = malloc(sizeof(int) * (size_t)(d->count ? d->count : 1));
+    slfm_twnet_loss_terms *item_terms = calloc((size_t)B, sizeof *item_terms);
+    int ne = 0;
+    if (!eligible || !item_terms) {
+        free(eligible);
+        free(item_terms);
+        return slfm_fail("twnet training: out of memory");
+    }
+    for (int i = 0; i < d->count; i++)
+        if (d->heights[i] >= full && d->widths[i] >= full)
+            eligible[ne++] = i;
+    if (ne == 0) {
+        free(eligible);
+        free(item_terms);
+        return slfm_fail("twnet training: no view is at least %dx%d pixels (the crop)", full, full);
+    }
+    slfm_rng root;
+    slfm_rng_seed(&root, c->seed ^ 0x7477u);
+    const size_t n = (size_t)full * full;
+    int failed = 0;
+#pragma omp parallel for schedule(static) num_threads(t->threads)
+    for (int i = 0; i < B; i++) {
+        const int tid = omp_get_thread_num();
+        slfm_rng r = slfm_rng_fork(&root, (uint64_t)t->step * (uint64_t)B + (uint64_t)i);
+        const int v = eligible[slfm_rng_below(&r, (uint32_t)ne)];
+        const int H = d->heights[v], W = d->widths[v];
+        const int y0 = 3 * (int)slfm_rng_below(&r, (uint32_t)(H / 3 - crop + 1));
+        const int x0 = 3 * (int)slfm_rng_below(&r, (uint32_t)(W / 3 - crop + 1));
+        slfm_twnet_sample *s = &t->samples[tid];
+        float *cropbuf = t->buffers + (size_t)tid * 4 * n, *rr = cropbuf + n, *z = rr + n, *dz = z + n;
+        for (int y = 0; y < full; y++)
+            memcpy(cropbuf + (size_t)y * full, d->views[v] + (size_t)(y0 + y) * W + x0, sizeof(float) * (size_t)full);
+        if (slfm_twnet_sample_make(s, cropbuf, d->lo[v], d->hi[v], c->order, c->outlier_threshold) != 0) {
+#pragma omp atomic write
+            failed = 1;
+            continue;
+        }
+        slfm_twnet_forward(&t->net, t->work[tid], s->phases, rr);
+        slfm_twnet_logits(t->work[tid], z);
+        slfm_twnet_loss(s, rr, z, c->reg_weight, dz, &item_terms[i]);
+        memset(t->item_grad[i], 0, sizeof(float) * SLFM_TWNET_PARAMS);
+        slfm_twnet_backward(&t->net, t->work[tid], dz, t->item_grad[i]);
+    }
+    free(eligible);
+    if (failed) {
+        free(item_terms);
+        return slfm_fail("twnet training: out of memory preparing a sample");
+    }
+    /* Sum in item order: the result does not depend on which thread computed which item. */
+    memcpy(t->grad, t->item_grad[0], sizeof(float) * SLFM_TWNET_PARAMS);
+    for (int i = 1; i < B; i++)
+        for (size_t j = 0; j < SLFM_TWNET_PARAMS; j++)
+            t->grad[j] += t->item_grad[i][j];
+    const float inv_b = 1.0f / (float)B;
+    for (size_t j = 0; j < SLFM_TWNET_PARAMS; j++)
+        t->grad[j] *= inv_b;
+    memset(terms, 0, sizeof *terms);
+    for (int i = 0; i < B; i++) {
+        terms->loss += item_terms[i].loss / B;
+        terms->mse += item_terms[i].mse / B;
+        terms->reg += item_terms[i].reg / B;
+        terms->mean_r += item_terms[i].mean_r / B;
+    }
+    free(item_terms);
+    if (slfm_adam_step(&t->adam, t->net.params, t->grad) != 0)
+        return slfm_error_prefix("twnet training step %lld", t->step + 1);
+    slfm_twnet_pack(&t->net);
+    t->step++;
+    return 0;
+}
+
+int slfm_twnet_trainer_save_checkpoint(const slfm_twnet_trainer *t, const char *path)
+{
+    slfm_st_writer *w = slfm_st_writer_new();
+    if (!w)
+        return -1;
+    char *cfg = slfm_twnet_train_config_json(&t->config);
+    char step[32], adam_t[32];
+    snprintf(step, sizeof step, "%lld", t->step);
+    snprintf(adam_t, sizeof adam_t, "%lld", t->adam.t);
+    int rc = cfg ? 0 : -1;
+    if (rc == 0)
+        rc = slfm_st_writer_set_metadata(w, "network", "twnet");
+    if (rc == 0)
+        rc = slfm_st_writer_set_metadata(w, "checkpoint", "1");
+    if (rc == 0)
+        rc = slfm_st_writer_set_metadata(w, "step", step);
+    if (rc == 0)
+        rc = slfm_st_writer_set_metadata(w, "adam_t", adam_t);
+    if (rc == 0)
+        rc = slfm_st_writer_set_metadata(w, "config", cfg);
+    for (int l = 0; l < SLFM_TWNET_LAYERS && rc == 0; l++) {
+        const slfm_twnet_layer *L = &slfm_twnet_layers[l];
+        char name[64];
+        const int64_t wshape[4] = {L->cout, L->cin, L->k, L->k}, bshape[1] = {L->cout};
+        snprintf(name, sizeof name, "%s.weight", L->name);
+        rc = slfm_st_writer_add_f32(w, name, wshape, 4, t->net.params + L->weight_offset);
+        snprintf(name, sizeof name, "%s.bias", L->name);
+        if (rc == 0)
+            rc = slfm_st_writer_add_f32(w, name, bshape, 1, t->net.params + L->bias_offset);
+    }
+    const int64_t nshape[1] = {SLFM_TWNET_PARAMS};
+    if (rc == 0)
+        rc = slfm_st_writer_add_f32(w, "adam.m", nshape, 1, t->adam.m);
+    if (rc == 0)
+        rc = slfm_st_writer_add_f32(w, "adam.v", nshape, 1, t->adam.v);
+    if (rc == 0)
+        rc = slfm_st_writer_write(w, path);
+    free(cfg);
+    slfm_st_writer_free(w);
+    return rc;
+}
+
+int slfm_twnet_trainer_resume(slfm_twnet_trainer *t, const char *checkpoint, slfm_twnet_train_config *out)
+{
+    slfm_st_file *f;
+    if (slfm_st_open(checkpoint, (size_t)64 << 20, &f) != 0)
+        return -1;
+    const char *cfg = slfm_st_metadata(f, "config"), *step = slfm_st_metadata(f, "step");
+    const char *adam_t = slfm_st_metadata(f, "adam_t");
+    slfm_twnet_train_config c;
+    if (!cfg || !step || !adam_t) {
+        slfm_st_close(f);
+        return slfm_fail("%s: not a TW-Net training checkpoint (no config/step/adam_t metadata)", checkpoint);
+    }
+    char source[512];
+    snprintf(source, sizeof source, "%s: metadata 'config'", checkpoint);
+    if (config_from_json(cfg, source, &c) != 0) {
+        slfm_st_close(f);
+        return -1;
+    }
+    char *end1, *end2;
+    long long s = strtoll(step, &end1, 10), at = strtoll(adam_t, &end2, 10);
+    if (*end1 || *end2 || s < 0 || at < 0) {
+        slfm_st_close(f);
+        return slfm_fail("%s: bad step '%s' or adam_t '%s'", checkpoint, step, adam_t);
+    }
+    slfm_st_close(f);
+    if (trainer_alloc(t, &c) != 0)
+        return -1;
+    if (slfm_twnet_load(&t->net, checkpoint) != 0)
+        goto fail;
+    if (slfm_st_open(checkpoint, (size_t)64 << 20, &f) != 0)
+        goto fail;
+    const int64_t nshape[1] = {SLFM_TWNET_PARAMS};
+    if (slfm_st_read_f32(f, "adam.m", nshape, 1, t->adam.m) != 0 ||
+        slfm_st_read_f32(f, "adam.v", nshape, 1, t->adam.v) != 0) {
+        slfm_st_close(f);
+        goto fail;
+    }
+    slfm_st_close(f);
+    t->adam.t = at;
+    t->step = s;
+    if (out)
+        *out = c;
+    return 0;
+fail:
+    slfm_twnet_trainer_free(t);
+    return -1;
+}

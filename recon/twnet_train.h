@@ -1,0 +1,110 @@
+/* Self-supervised training of TW-Net (recon/twnet.h).
+ *
+ * A training sample is a crop of 3h x 3w pixels (h, w multiples of 16; the crop starts on a lenslet
+ * boundary, a multiple of 3) of the centre view of a light field, normalised with the whole view's
+ * quantiles (slfm_twnet_normalise): x1 = (crop - lo) / (hi - lo). From it:
+ *   phases  [9][h][w]       the network input, max(phase sub-images of x1, 0)
+ *   x       [9][3h][3w]     ShiftCubic of every time point (recon/motion_tw.h)
+ *   target  [3h][3w]        x1 with its outliers replaced by x[4], the central frame's interpolation
+ *                           (|x1 - m8| > 0.2 m8, m8 the mean of the 8 neighbours)
+ * Loss, with r = sigmoid(z) the network output and n = 9 h w:
+ *   L = (1/n) sum (TW(r) - target)^2 + lambda (1/n) sum -log r
+ * The second term keeps r high (trust the raw view) where the data give no reason to lower it; -log r is
+ * evaluated as softplus(-z). Default lambda: slfm_twnet_train_defaults.
+ *
+ * Determinism: crop i of step s is drawn from slfm_rng_fork(seed, s * batch + i), every sample's gradient
+ * goes to its own buffer and the batch is summed in item order, so the same seed, data and
+ * configuration give the same weights bit for bit, whatever the thread count. A checkpoint (parameters,
+ * Adam moments, step) resumes the run exactly.
+ */
+#ifndef SLFM_RECON_TWNET_TRAIN_H
+#define SLFM_RECON_TWNET_TRAIN_H
+
+#include "recon/adam.h"
+#include "recon/motion_tw.h"
+#include "recon/twnet.h"
+
+#include <stdbool.h>
+#include <stdint.h>
+
+/* ---- One sample and its loss ---- */
+typedef struct {
+    int h, w;
+    float *phases, *x1, *x, *target;
+    size_t outliers;   /* pixels of x1 the target replaced */
+} slfm_twnet_sample;
+
+int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w);
+void slfm_twnet_sample_free(slfm_twnet_sample *s);
+
+/* Fills s from crop [3h][3w] (raw values) with the view's normalisation lo, hi. */
+int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, float hi, const int *order,
+                           float outlier_threshold);
+
+typedef struct {
+    double loss, mse, reg;  /* L, its MSE term and the mean of -log r */
+    double mean_r;
+} slfm_twnet_loss_terms;
+
+/* The loss of a sample from the network's r and logits z [3h][3w], and dz = dL/dz [3h][3w]. */
+void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda, float *dz,
+                     slfm_twnet_loss_terms *terms);
+
+/* ---- The training set: views held in memory ---- */
+typedef struct {
+    int count;
+    float **views;        /* [count] views, owned: view i is heights[i] x widths[i] (multiples of 3) */
+    int *heights, *widths;
+    float *lo, *hi;       /* per view, from slfm_twnet_normalise */
+} slfm_twnet_dataset;
+
+/* Takes ownership of view (malloc'd) and computes its normalisation. */
+int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width);
+void slfm_twnet_dataset_free(slfm_twnet_dataset *d);
+
+/* ---- The trainer ---- */
+typedef struct {
+    int crop;                 /* sub-image crop side (multiple of 16); crops are 3 crop x 3 crop pixels */
+    int batch;                /* crops per step */
+    long long steps;          /* train until this many steps in total */
+    double lr, beta1, beta2, eps;
+    double reg_weight;        /* lambda */
+    float outlier_threshold;  /* 0.2 */
+    float tail_bias;          /* initial logit of r (fresh runs) */
+    uint64_t seed;
+    int order[SLFM_TW_PHASES];
+} slfm_twnet_train_config;
+
+void slfm_twnet_train_defaults(slfm_twnet_train_config *c);
+int slfm_twnet_train_config_validate(const slfm_twnet_train_config *c);
+
+typedef struct {
+    slfm_twnet_train_config config;
+    slfm_twnet net;
+    slfm_adam adam;
+    long long step;           /* steps done */
+    int threads;              /* workers (OpenMP threads) */
+    slfm_twnet_work **work;   /* [threads] */
+    slfm_twnet_sample *samples; /* [threads] */
+    float **item_grad;        /* [batch] per-item gradients */
+    float *grad;              /* summed gradient */
+    float *buffers;           /* [threads][4][9 crop^2]: crop, r, logits, dL/dlogits */
+} slfm_twnet_trainer;
+
+/* A fresh run: random initialisation from the seed. */
+int slfm_twnet_trainer_init(slfm_twnet_trainer *t, const slfm_twnet_train_config *c);
+/* Resume from a checkpoint written by slfm_twnet_trainer_save_checkpoint: its configuration replaces *c
+ * (which, if not NULL, receives it). */
+int slfm_twnet_trainer_resume(slfm_twnet_trainer *t, const char *checkpoint, slfm_twnet_train_config *c);
+void slfm_twnet_trainer_free(slfm_twnet_trainer *t);
+
+/* One step on the dataset; the mean loss terms over the batch are returned. */
+int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, slfm_twnet_loss_terms *terms);
+
+/* Parameters + Adam state + step + configuration, written atomically (safetensors). */
+int slfm_twnet_trainer_save_checkpoint(const slfm_twnet_trainer *t, const char *path);
+
+/* The configuration as JSON (for metadata and logs); the caller frees. */
+char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c);
+
+#endif

@@ -1,0 +1,180 @@
+"""The PyTorch reference of slfm's motion correction: TW-Net (recon/twnet.h), ShiftCubic and the
+time-weighted fusion (recon/motion_tw.h), the self-supervised loss (recon/twnet_train.h), and a minimal
+safetensors reader/writer (Debian's torch has none). Used by the golden tests and the benchmark; run it
+with Debian's /usr/bin/python3."""
+import json
+import struct
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+ORDER = [6, 7, 8, 5, 2, 1, 0, 3, 4]
+CENTRE_TIME = 4
+LAYERS = [("head", 9, 16, 3), ("enc1", 16, 16, 3), ("enc2", 16, 32, 3), ("enc3", 32, 32, 3),
+          ("enc4", 32, 64, 3), ("bottleneck", 64, 64, 3), ("dec4", 128, 32, 3), ("dec3", 64, 32, 3),
+          ("dec2", 64, 16, 3), ("dec1", 32, 16, 3), ("expand", 16, 144, 1), ("tail", 16, 1, 3)]
+
+
+# ---- safetensors ----
+def st_save(path, tensors, metadata=None):
+    header, blobs, offset = {}, [], 0
+    if metadata:
+        header["__metadata__"] = {str(k): str(v) for k, v in metadata.items()}
+    for name, arr in tensors.items():
+        a = np.ascontiguousarray(np.asarray(arr, dtype=np.float32))
+        b = a.astype("<f4").tobytes()
+        header[name] = {"dtype": "F32", "shape": list(a.shape), "data_offsets": [offset, offset + len(b)]}
+        blobs.append(b)
+        offset += len(b)
+    h = json.dumps(header).encode()
+    h += b" " * ((8 - len(h) % 8) % 8)
+    with open(path, "wb") as f:
+        f.write(struct.pack("<Q", len(h)))
+        f.write(h)
+        for b in blobs:
+            f.write(b)
+
+
+def st_load(path):
+    with open(path, "rb") as f:
+        data = f.read()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8:8 + n])
+    meta = header.pop("__metadata__", {})
+    out = {}
+    for name, e in header.items():
+        assert e["dtype"] == "F32", e
+        b0, b1 = e["data_offsets"]
+        out[name] = np.frombuffer(data[8 + n + b0:8 + n + b1], dtype="<f4").reshape(e["shape"]).copy()
+    return out, meta
+
+
+# ---- the network ----
+class TWNet(nn.Module):
+    def __init__(self):
+        super().__init__()
+        for name, cin, cout, k in LAYERS:
+            setattr(self, name, nn.Conv2d(cin, cout, k, padding=k // 2))
+
+    def forward(self, x, acts=None):
+        """x: [B, 9, h, w] normalised phase sub-images (phase order). Returns r [B, 1, 3h, 3w]."""
+        h, w = x.shape[-2:]
+        hp, wp = -(-h // 16) * 16, -(-w // 16) * 16
+        keep = (lambda k, v: acts.__setitem__(k, v)) if acts is not None else (lambda k, v: None)
+        x = F.pad(x, (0, wp - w, 0, hp - h), mode="replicate")
+        keep("input", x)
+        x = self.head(x)
+        keep("head", x)
+        skips = []
+        for i, conv in enumerate([self.enc1, self.enc2, self.enc3, self.enc4], start=1):
+            s = F.relu(conv(x))
+            keep(f"enc{i}", s)
+            skips.append(s)
+            x = F.max_pool2d(s, 2)
+            keep(f"pool{i}", x)
+        x = F.relu(self.bottleneck(x))
+        keep("bottleneck", x)
+        for i, conv in zip([4, 3, 2, 1], [self.dec4, self.dec3, self.dec2, self.dec1]):
+            u = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+            keep(f"up{i}", u)
+            x = F.relu(conv(torch.cat([u, skips[i - 1]], dim=1)))
+            keep(f"dec{i}", x)
+        e = self.expand(x)
+        keep("expand", e)
+        p = F.relu(F.pixel_shuffle(e, 3))
+        keep("shuffle", p)
+        z = self.tail(p)
+        keep("tail", z)
+        return torch.sigmoid(z)[..., :3 * h, :3 * w]
+
+    def state_arrays(self):
+        return {k: v.detach().numpy() for k, v in self.state_dict().items()}
+
+    def load_arrays(self, arrays):
+        self.load_state_dict({k: torch.from_numpy(np.asarray(arrays[k])) for k in self.state_dict()})
+
+
+def count_params(model):
+    return sum(p.numel() for p in model.parameters())
+
+
+# ---- motion correction ----
+def split_phases(view):
+    """[..., 3h, 3w] -> [..., 9, h, w], phase k = 3i + j holds view[3p + i, 3q + j]."""
+    *lead, H, W = view.shape
+    h, w = H // 3, W // 3
+    v = view.reshape(*lead, h, 3, w, 3)
+    v = v.permute(*range(len(lead)), len(lead) + 1, len(lead) + 3, len(lead), len(lead) + 2)
+    return v.reshape(*lead, 9, h, w)
+
+
+def make_coord(h, w):
+    """Pixel-centre coordinates in [-1, 1], [h, w, 2] as (x, y) (the reference's make_coord().flip(-1))."""
+    ys = -1 + (2 * torch.arange(h).float() + 1) / h
+    xs = -1 + (2 * torch.arange(w).float() + 1) / w
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([gx, gy], dim=-1)
+
+
+def shift_cubic(view, order=ORDER):
+    """view [3h, 3w] -> X [9, 3h, 3w]: the phase sub-image of time t resampled onto the full grid with
+    grid_sample (bicubic, reflection, align_corners=False) on the reference's scan-position grid."""
+    H, W = view.shape
+    x0 = split_phases(view)[order]                       # [9, h, w] in time order
+    pos = torch.tensor([[k % 3, k // 3] for k in order], dtype=torch.float32) - 1.0   # (x, y)
+    flow = pos - pos[8:9]
+    grid = make_coord(H, W)[None].repeat(9, 1, 1, 1) - 2 * flow.reshape(9, 1, 1, 2) / torch.tensor([W, H]).float()
+    out = F.grid_sample(x0[:, None], grid, mode="bicubic", padding_mode="reflection", align_corners=False)
+    return out[:, 0]
+
+
+def outlier_target(x1, xc, threshold=0.2):
+    """x1, xc [H, W]: x1 with pixels differing from their 8-neighbour mean m by more than threshold * m
+    replaced by xc (reflect padding)."""
+    H, W = x1.shape
+    p = F.pad(x1[None, None], (1, 1, 1, 1), mode="reflect")
+    patches = F.unfold(p, kernel_size=3)[0]              # [9, H*W]
+    neigh = torch.cat([patches[:4], patches[5:]], dim=0).mean(dim=0).reshape(H, W)
+    mask = (x1 - neigh).abs() > threshold * neigh
+    return torch.where(mask, xc, x1), int(mask.sum())
+
+
+def tw_fuse(x1, x, r):
+    """TW(r) = r x1 + (1 - r) sum_t w_t x_t, w_t = r^|t-4| / sum; r scalar or [H, W]."""
+    d = torch.tensor([abs(t - CENTRE_TIME) for t in range(9)], dtype=torch.float32).reshape(9, 1, 1)
+    r = torch.as_tensor(r, dtype=torch.float32)
+    wts = r ** d if r.dim() == 0 else r[None] ** d
+    wts = wts / wts.sum(dim=0, keepdim=True)
+    return r * x1 + (1 - r) * (wts * x).sum(dim=0)
+
+
+def view_range(view):
+    """The 5 % and 99 % quantiles of the centre-phase sub-image (numpy 'linear', in float64)."""
+    c = np.asarray(view, dtype=np.float64)[1::3, 1::3]
+    return np.float32(np.quantile(c, 0.05)), np.float32(np.quantile(c, 0.99))
+
+
+def range_scale(lo, hi):
+    rng = float(hi) - float(lo)
+    return 1.0 / rng if rng > 1e-6 * max(abs(float(hi)), 1.0) else 0.0
+
+
+def make_sample(view, order=ORDER, threshold=0.2):
+    """The training sample of a view [3h, 3w] (numpy) as recon/twnet_train.c builds it."""
+    lo, hi = view_range(view)
+    scale = range_scale(lo, hi)
+    x1 = torch.from_numpy(((np.asarray(view, np.float64) - float(lo)) * scale).astype(np.float32))
+    phases = F.relu(split_phases(x1))
+    x = shift_cubic(x1, order)
+    target, n_out = outlier_target(x1, x[CENTRE_TIME], threshold)
+    return {"x1": x1, "phases": phases, "x": x, "target": target, "outliers": n_out}
+
+
+def loss_fn(model, sample, lam):
+    r = model(sample["phases"][None])[0, 0]
+    tw = tw_fuse(sample["x1"], sample["x"], r)
+    mse = ((tw - sample["target"]) ** 2).mean()
+    reg = (-torch.log(r)).mean()
+    return mse + lam * reg, mse, reg, r
