@@ -306,8 +306,8 @@ size_t slfm_conv2d_scratch_floats(const slfm_conv2d_plan *p, int h, int w)
     return (size_t)p->cin * (CONV_BAND_ROWS + 2 * (p->k / 2)) * conv_stage_width(w, p->vw);
 }
 
-void slfm_conv2d_run(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h, int w,
-                     float *out, int flags, float *scratch, int y0, int y1)
+void slfm_conv2d_run_to(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h, int w,
+                        float *out, size_t out_cstride, size_t out_rstride, int flags, float *scratch, int y0, int y1)
 {
     if (y0 < 0)
         y0 = 0;
@@ -316,11 +316,62 @@ void slfm_conv2d_run(const slfm_conv2d_plan *p, const float *in_a, int ca, const
     if (y0 >= y1)
         return;
     switch (p->isa) {
-    case SLFM_ISA_AVX512: conv_run__avx512(p, in_a, ca, in_b, h, w, out, flags, scratch, y0, y1); break;
-    case SLFM_ISA_AVX2: conv_run__avx2(p, in_a, ca, in_b, h, w, out, flags, scratch, y0, y1); break;
-    default: conv_run__generic(p, in_a, ca, in_b, h, w, out, flags, scratch, y0, y1); break;
+    case SLFM_ISA_AVX512:
+        conv_run__avx512(p, in_a, ca, in_b, h, w, out, out_cstride, out_rstride, flags, scratch, y0, y1);
+        break;
+    case SLFM_ISA_AVX2:
+        conv_run__avx2(p, in_a, ca, in_b, h, w, out, out_cstride, out_rstride, flags, scratch, y0, y1);
+        break;
+    default:
+        conv_run__generic(p, in_a, ca, in_b, h, w, out, out_cstride, out_rstride, flags, scratch, y0, y1);
+        break;
     }
 }
+
+void slfm_conv2d_run(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h, int w,
+                     float *out, int flags, float *scratch, int y0, int y1)
+{
+    if (y0 < 0)
+        y0 = 0;
+    slfm_conv2d_run_to(p, in_a, ca, in_b, h, w, out + (size_t)y0 * w, (size_t)h * w, (size_t)w, flags, scratch,
+                       y0, y1);
+}
+
+size_t slfm_conv2d_padded_stride(int w) { return (size_t)conv_stage_width(w, 16); }
+
+void slfm_conv2d_run_padded(const slfm_conv2d_plan *p, const float *in, int h, int w, size_t sw, float *out,
+                            size_t out_cstride, size_t out_rstride, int flags, int y0, int y1)
+{
+    if (y0 < 0)
+        y0 = 0;
+    if (y1 > h)
+        y1 = h;
+    if (y0 >= y1)
+        return;
+    switch (p->isa) {
+    case SLFM_ISA_AVX512:
+        conv_run_padded__avx512(p, in, h, w, (int)sw, out, out_cstride, out_rstride, flags, y0, y1);
+        break;
+    case SLFM_ISA_AVX2:
+        conv_run_padded__avx2(p, in, h, w, (int)sw, out, out_cstride, out_rstride, flags, y0, y1);
+        break;
+    default:
+        conv_run_padded__generic(p, in, h, w, (int)sw, out, out_cstride, out_rstride, flags, y0, y1);
+        break;
+    }
+}
+
+void slfm_conv2d_shuffle3_row(int c, const float *const e_rows[3], size_t cstride, int w, const float *weight,
+                              float *out)
+{
+    switch (slfm_conv2d_isa()) {
+    case SLFM_ISA_AVX512: shuffle3_row__avx512(c, e_rows, cstride, w, weight, out); break;
+    case SLFM_ISA_AVX2: shuffle3_row__avx2(c, e_rows, cstride, w, weight, out); break;
+    default: shuffle3_row__generic(c, e_rows, cstride, w, weight, out); break;
+    }
+}
+
+size_t slfm_conv2d_shuffle3_stride(int w) { return (size_t)conv_stage_width(w, 16) + 16; }
 
 size_t slfm_conv2d_scratch_bound(int cin, int k, int w)
 {

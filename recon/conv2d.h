@@ -68,6 +68,31 @@ size_t slfm_conv2d_scratch_bound(int cin, int k, int w);
 void slfm_conv2d_run(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h, int w,
                      float *out, int flags, float *scratch, int y0, int y1);
 
+/* The same with explicit output strides: output row y (y0 <= y < y1) of channel co is written at
+ * out + (y - y0) * out_rstride + co * out_cstride. */
+void slfm_conv2d_run_to(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h, int w,
+                        float *out, size_t out_cstride, size_t out_rstride, int flags, float *scratch, int y0,
+                        int y1);
+
+/* Padded layout: a tensor [c][h + 2][sw] holding sample (y, x) at row y + 1, column x + 1, with zeros
+ * in row 0, row h + 1, column 0 and columns w + 1 .. sw - 1, sw >= slfm_conv2d_padded_stride(w). A layer
+ * whose input is in this layout runs without staging copies; its output may be written into the interior
+ * of another padded tensor (out = base + sw + 1, out_rstride = sw, out_cstride = (h + 2) sw): stores
+ * never touch the zeros. */
+size_t slfm_conv2d_padded_stride(int w);
+void slfm_conv2d_run_padded(const slfm_conv2d_plan *p, const float *in, int h, int w, size_t sw, float *out,
+                            size_t out_cstride, size_t out_rstride, int flags, int y0, int y1);
+
+/* PixelShuffle(3) followed by a 3x3 convolution to one channel (TW-Net's tail), evaluated on the
+ * sub-resolution grid without forming the shuffled image. E has 9c channels at sub-resolution; e_rows[0..2]
+ * point at its rows Y-1, Y, Y+1, each [9c][cstride] with sample x at column x + 1 and zeros at column 0 and
+ * at columns w + 1 .. cstride - 1 (a row outside the image is all zeros); cstride >=
+ * slfm_conv2d_shuffle3_stride(w). weight [c][3][3]. Writes out[9][w]: out[3a + b][X] = the convolution
+ * (without bias) at full-resolution pixel (3Y + a, 3X + b) of the shuffled image. */
+void slfm_conv2d_shuffle3_row(int c, const float *const e_rows[3], size_t cstride, int w, const float *weight,
+                              float *out);
+size_t slfm_conv2d_shuffle3_stride(int w);
+
 /* Weight and bias gradients, accumulated (+=): dw [cout][cin][k][k], db [cout] (db may be NULL), from the
  * layer input cat(in_a, in_b) and the output gradient dy [cout][h][w]. Scratch:
  * slfm_conv2d_dw_scratch_floats. */

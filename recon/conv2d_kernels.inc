@@ -17,7 +17,7 @@
  * row starting at column x0, over every input channel and tap. */
 static inline __attribute__((always_inline)) void FN(conv_block_)(
     const float *stage, int stage_rows, int sw, int r, int x0, int w, int cin, int k, const float *wp,
-    const float *bias, float *out, size_t out_plane, int cout_left, int relu, const int co_b, const int nx)
+    const float *bias, float *out, size_t out_cstride, int cout_left, int relu, const int co_b, const int nx)
 {
     VF acc[CO_WIDE > 1 ? CO_WIDE : 1][NX_NARROW > NX_WIDE ? NX_NARROW : NX_WIDE];
     const int kk = k * k;
@@ -54,7 +54,7 @@ static inline __attribute__((always_inline)) void FN(conv_block_)(
     for (int co = 0; co < co_b; co++) {
         if (co >= co_n)
             break;
-        float *o = out + (size_t)co * out_plane + x0;
+        float *o = out + (size_t)co * out_cstride + x0;
 #pragma GCC unroll 16
         for (int xv = 0; xv < nx; xv++) {
             VF a = relu ? VRELU(acc[co][xv]) : acc[co][xv];
@@ -69,7 +69,7 @@ static inline __attribute__((always_inline)) void FN(conv_block_)(
 
 /* The vectors of one output row of one channel block, in chunks of the widest block that fits. */
 static void FN(conv_row_)(const float *stage, int stage_rows, int sw, int r, int w, int cin, int k,
-                          const float *wp, const float *bias, float *out, size_t out_plane, int cout_left,
+                          const float *wp, const float *bias, float *out, size_t out_cstride, int cout_left,
                           int relu, int co_b)
 {
     const int nvec = (w + VW - 1) / VW;
@@ -84,7 +84,7 @@ static void FN(conv_row_)(const float *stage, int stage_rows, int sw, int r, int
             switch (nx) {
 #define CASE(n)                                                                                         \
     case n:                                                                                             \
-        FN(conv_block_)(stage, stage_rows, sw, r, x0, w, cin, k, wp, bias, out, out_plane, cout_left,   \
+        FN(conv_block_)(stage, stage_rows, sw, r, x0, w, cin, k, wp, bias, out, out_cstride, cout_left, \
                         relu, CO_WIDE, n);                                                              \
         break;
                 CASE(1)
@@ -109,7 +109,7 @@ static void FN(conv_row_)(const float *stage, int stage_rows, int sw, int r, int
             switch (nx) {
 #define CASE(n)                                                                                         \
     case n:                                                                                             \
-        FN(conv_block_)(stage, stage_rows, sw, r, x0, w, cin, k, wp, bias, out, out_plane, cout_left,   \
+        FN(conv_block_)(stage, stage_rows, sw, r, x0, w, cin, k, wp, bias, out, out_cstride, cout_left, \
                         relu, 1, n);                                                                    \
         break;
                 CASE(1)
@@ -132,13 +132,14 @@ static void FN(conv_row_)(const float *stage, int stage_rows, int sw, int r, int
     }
 }
 
+/* Output row y (y0 <= y < y1) of channel co goes to out + (y - y0) * out_rstride + co * out_cstride. */
 static void FN(conv_run_)(const slfm_conv2d_plan *p, const float *in_a, int ca, const float *in_b, int h,
-                          int w, float *out, int flags, float *scratch, int y0, int y1)
+                          int w, float *out, size_t out_cstride, size_t out_rstride, int flags, float *scratch,
+                          int y0, int y1)
 {
     const int k = p->k, pad = k / 2, cin = p->cin, co_b = p->co_block;
     const int sw = conv_stage_width(w, VW);
     const int stage_rows = CONV_BAND_ROWS + 2 * pad;
-    const size_t plane = (size_t)h * w;
     const int nblocks = (p->cout + co_b - 1) / co_b;
     const int relu = (flags & SLFM_CONV_RELU) != 0;
     for (int yb = y0; yb < y1; yb += CONV_BAND_ROWS) {
@@ -149,11 +150,31 @@ static void FN(conv_run_)(const slfm_conv2d_plan *p, const float *in_a, int ca, 
             for (int b = 0; b < nblocks; b++) {
                 const float *wp = p->packed + (size_t)b * cin * k * k * co_b;
                 FN(conv_row_)(scratch, stage_rows, sw, r, w, cin, k, wp, p->bias + (size_t)b * co_b,
-                              out + (size_t)b * co_b * plane + (size_t)y * w, plane, p->cout - b * co_b, relu,
-                              co_b);
+                              out + (size_t)b * co_b * out_cstride + (size_t)(y - y0) * out_rstride, out_cstride,
+                              p->cout - b * co_b, relu, co_b);
             }
         }
     }
+}
+
+/* The same on an input that is already laid out as a stage: [cin][h + 2][sw], sample (y, x) at row y + 1,
+ * column x + 1, zeros around (no copy). */
+static void FN(conv_run_padded_)(const slfm_conv2d_plan *p, const float *in, int h, int w, int sw, float *out,
+                                 size_t out_cstride, size_t out_rstride, int flags, int y0, int y1)
+{
+    const int k = p->k, cin = p->cin, co_b = p->co_block;
+    const int nblocks = (p->cout + co_b - 1) / co_b;
+    const int relu = (flags & SLFM_CONV_RELU) != 0;
+    /* For k = 3 output row y reads rows y .. y + 2 of the padded planes; for k = 1 row y + 1, column
+     * offset 1: start one row and one column in. */
+    const float *base = k == 3 ? in : in + sw + 1;
+    for (int y = y0; y < y1; y++)
+        for (int b = 0; b < nblocks; b++) {
+            const float *wp = p->packed + (size_t)b * cin * k * k * co_b;
+            FN(conv_row_)(base, h + 2, sw, y, w, cin, k, wp, p->bias + (size_t)b * co_b,
+                          out + (size_t)b * co_b * out_cstride + (size_t)(y - y0) * out_rstride, out_cstride,
+                          p->cout - b * co_b, relu, co_b);
+        }
 }
 
 /* dw[co][ci][ky][kx] += sum_{y,x} dy[co][y][x] in[ci][y + ky - pad][x + kx - pad] for a block of
@@ -227,6 +248,82 @@ static void FN(conv_dw_)(int cin, int cout, int k, const float *in_a, int ca, co
                 sum += d[i];
             db[c] += (float)sum;
         }
+}
+
+
+/* TW-Net's tail on the sub-resolution grid: PixelShuffle(3) of E [9c][..] followed by a 3x3
+ * convolution to one channel, for one sub-row Y. e_rows[0..2] are rows Y-1, Y, Y+1 of E (channel stride
+ * cstride, sample x at column x + 1, zeros at column 0 and from column w + 1). For sub-pixel (a, b) of
+ * the output, tap (dy, dx) of channel ch reads shuffled row 3Y + a + dy - 1 and column 3X + b + dx - 1,
+ * i.e. E channel 9 ch + 3 a' + b' at sub-row Y + oy, column X + ox with a + dy - 1 = 3 oy + a' and
+ * b + dx - 1 = 3 ox + b'. Each of the 25 distinct (oy a', ox b') loads feeds every output it reaches
+ * with the nine weights of the channel kept in registers. out[9][w] (no bias). */
+static inline __attribute__((always_inline)) void FN(shuffle3_block_)(int c, const float *const *e_rows,
+                                                                       size_t cstride, int x0, int w,
+                                                                       const float *weight, float *out,
+                                                                       const int nx)
+{
+    VF acc[9][2];
+#pragma GCC unroll 9
+    for (int o = 0; o < 9; o++)
+#pragma GCC unroll 2
+        for (int xv = 0; xv < nx; xv++)
+            acc[o][xv] = VZERO();
+    for (int ch = 0; ch < c; ch++) {
+        VF wv[9];
+#pragma GCC unroll 9
+        for (int t = 0; t < 9; t++)
+            wv[t] = VSET1(weight[ch * 9 + t]);
+#pragma GCC unroll 5
+        for (int A = -1; A <= 3; A++) {
+            const int oy = A < 0 ? -1 : A / 3, ap = A - 3 * oy;
+#pragma GCC unroll 5
+            for (int B = -1; B <= 3; B++) {
+                const int ox = B < 0 ? -1 : B / 3, bp = B - 3 * ox;
+                const float *src = e_rows[oy + 1] + (size_t)(ch * 9 + ap * 3 + bp) * cstride + 1 + ox + x0;
+                VF v[2];
+#pragma GCC unroll 2
+                for (int xv = 0; xv < nx; xv++)
+                    v[xv] = VLOAD(src + xv * VW);
+#pragma GCC unroll 3
+                for (int a = 0; a < 3; a++) {
+                    const int dy = A - a + 1;
+                    if (dy < 0 || dy > 2)
+                        continue;
+#pragma GCC unroll 3
+                    for (int b = 0; b < 3; b++) {
+                        const int dx = B - b + 1;
+                        if (dx < 0 || dx > 2)
+                            continue;
+#pragma GCC unroll 2
+                        for (int xv = 0; xv < nx; xv++)
+                            acc[a * 3 + b][xv] = VFMA(wv[dy * 3 + dx], v[xv], acc[a * 3 + b][xv]);
+                    }
+                }
+            }
+        }
+    }
+#pragma GCC unroll 9
+    for (int o = 0; o < 9; o++)
+#pragma GCC unroll 2
+        for (int xv = 0; xv < nx; xv++) {
+            const int valid = w - (x0 + xv * VW);
+            if (valid >= VW)
+                VSTORE(out + (size_t)o * w + x0 + xv * VW, acc[o][xv]);
+            else
+                VSTORE_PART(out + (size_t)o * w + x0 + xv * VW, acc[o][xv], valid);
+        }
+}
+
+static void FN(shuffle3_row_)(int c, const float *const *e_rows, size_t cstride, int w, const float *weight,
+                              float *out)
+{
+    const int nvec = (w + VW - 1) / VW;
+    int v0 = 0;
+    for (; v0 + 2 <= nvec; v0 += 2)
+        FN(shuffle3_block_)(c, e_rows, cstride, v0 * VW, w, weight, out, 2);
+    if (v0 < nvec)
+        FN(shuffle3_block_)(c, e_rows, cstride, v0 * VW, w, weight, out, 1);
 }
 
 #undef FN

@@ -18,6 +18,7 @@ recon_sources = files(
   'twnet.c',
   'adam.c',
   'twnet_train.c',
+  'motion.c',
 )
 
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]

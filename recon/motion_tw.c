@@ -107,22 +107,45 @@ static void cubic_axis_free(cubic_axis *a)
     free(a->coef);
 }
 
-/* Along x: rows [h][w] -> [h][3w]. */
-static void interp_rows(const float *sub, int h, int w, const cubic_axis *ax, float *out)
+/* Along x: rows [h][w] -> [h][3w]. Output 3m + rho reads taps m + q_rho - 1 .. m + q_rho + 2 with
+ * q_rho = floor((rho - off) / 3) and fixed coefficients; away from the edges (2 <= m <= w - 3) no tap
+ * reflects, so the three residues are computed with contiguous loads (the compiler vectorises this loop);
+ * the edges use the tap table. The arithmetic is the same either way. */
+__attribute__((target_clones("avx512f", "avx2", "default")))
+static void interp_rows(const float *sub, int h, int w, const cubic_axis *ax, int off, float *out)
 {
     const int W = 3 * w;
+    int q[3];
+    float c[3][4];
+    for (int rho = 0; rho < 3; rho++) {
+        const int d = rho - off;
+        q[rho] = d < 0 ? -1 : 0;
+        memcpy(c[rho], ax->coef[rho], sizeof c[rho]); /* output X = rho has the same coefficients */
+    }
     for (int p = 0; p < h; p++) {
         const float *row = sub + (size_t)p * w;
         float *o = out + (size_t)p * W;
         for (int X = 0; X < W; X++) {
+            const int m = X / 3;
+            if (m >= 2 && m <= w - 3) {
+                X = 3 * (w - 2) - 1; /* skip the interior, done below */
+                continue;
+            }
             const int *tp = ax->tap[X];
-            const float *c = ax->coef[X];
-            o[X] = row[tp[0]] * c[0] + row[tp[1]] * c[1] + row[tp[2]] * c[2] + row[tp[3]] * c[3];
+            const float *cc = ax->coef[X];
+            o[X] = row[tp[0]] * cc[0] + row[tp[1]] * cc[1] + row[tp[2]] * cc[2] + row[tp[3]] * cc[3];
+        }
+        const float *r0 = row + q[0] - 1, *r1 = row + q[1] - 1, *r2 = row + q[2] - 1;
+        for (int m = 2; m <= w - 3; m++) {
+            o[3 * m] = r0[m] * c[0][0] + r0[m + 1] * c[0][1] + r0[m + 2] * c[0][2] + r0[m + 3] * c[0][3];
+            o[3 * m + 1] = r1[m] * c[1][0] + r1[m + 1] * c[1][1] + r1[m + 2] * c[1][2] + r1[m + 3] * c[1][3];
+            o[3 * m + 2] = r2[m] * c[2][0] + r2[m + 1] * c[2][1] + r2[m + 2] * c[2][2] + r2[m + 3] * c[2][3];
         }
     }
 }
 
 /* Along y for one output row Y: rows of xr [h][W] -> out[W]. */
+__attribute__((target_clones("avx512f", "avx2", "default")))
 static void interp_column_row(const float *xr, int W, const cubic_axis *ay, int Y, float *out)
 {
     const int *tp = ay->tap[Y];
@@ -166,7 +189,7 @@ int slfm_tw_shift_cubic(const float *sub, int h, int w, int phase, float *out)
         return slfm_fail("shift cubic: out of memory for a %dx%d sub-image", h, w);
     }
     const int i = phase / 3, j = phase % 3, W = 3 * w;
-    interp_rows(sub, h, w, &p.ax[j], xr);
+    interp_rows(sub, h, w, &p.ax[j], j, xr);
     for (int Y = 0; Y < 3 * h; Y++)
         interp_column_row(xr, W, &p.ay[i], Y, out + (size_t)Y * W);
     free(xr);
@@ -191,7 +214,7 @@ int slfm_tw_shift_cubic_all(const float *view, int h, int w, const int *order, f
     const int W = 3 * w;
     for (int t = 0; t < SLFM_TW_PHASES; t++) {
         const int k = order[t], i = k / 3, j = k % 3;
-        interp_rows(phases + k * sub_n, h, w, &p.ax[j], xr);
+        interp_rows(phases + k * sub_n, h, w, &p.ax[j], j, xr);
         for (int Y = 0; Y < 3 * h; Y++)
             interp_column_row(xr, W, &p.ay[i], Y, x + t * full_n + (size_t)Y * W);
     }
@@ -238,9 +261,9 @@ static inline float pair_sum(const float *x, size_t n, size_t p, int d)
     return x[(size_t)(SLFM_TW_CENTRE_TIME - d) * n + p] + x[(size_t)(SLFM_TW_CENTRE_TIME + d) * n + p];
 }
 
+__attribute__((target_clones("avx512f", "avx2", "default")))
 void slfm_tw_fuse_map(const float *x1, const float *x, size_t n, const float *r_map, float *out)
 {
-#pragma omp parallel for schedule(static) if (n > 65536)
     for (size_t p = 0; p < n; p++) {
         const float r = r_map[p], r2 = r * r, r3 = r2 * r, r4 = r2 * r2;
         const float num = x[(size_t)SLFM_TW_CENTRE_TIME * n + p] + r * pair_sum(x, n, p, 1) +
@@ -290,67 +313,107 @@ size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int
     return replaced;
 }
 
-/* Streams one view row by row: x-interpolated phase rows [9][h][3w] are precomputed, then every output
- * row is y-interpolated for the nine phases and fused, so the nine full-size X_t never exist at once. */
-static int correct_view(const float *view, int h, int w, const int *order, double r_global,
-                        const float *r_map, float *out)
+/* ---- Whole views through a plan ---- */
+
+struct slfm_tw_plan {
+    int h, w;
+    int order[SLFM_TW_PHASES];
+    shift_plan axes;
+};
+
+int slfm_tw_plan_create(int h, int w, const int *order, slfm_tw_plan **out)
 {
-    if (slfm_tw_order_validate(order) != 0)
-        return -1;
+    *out = NULL;
     if (h < 1 || w < 1)
         return slfm_fail("motion correction: empty view %dx%d", 3 * h, 3 * w);
-    const int W = 3 * w, Hf = 3 * h;
-    const size_t sub_n = (size_t)h * w;
-    float *phases = malloc(sizeof(float) * 9 * sub_n);
-    float *xr = malloc(sizeof(float) * 9 * 3 * sub_n);
-    shift_plan p;
-    if (!phases || !xr || shift_plan_init(&p, h, w) != 0) {
-        free(phases);
-        free(xr);
-        return slfm_fail("motion correction: out of memory for a %dx%d view", Hf, W);
+    if (slfm_tw_order_validate(order) != 0)
+        return -1;
+    slfm_tw_plan *p = calloc(1, sizeof *p);
+    if (!p)
+        return slfm_fail("motion correction: out of memory");
+    p->h = h;
+    p->w = w;
+    memcpy(p->order, order, sizeof p->order);
+    if (shift_plan_init(&p->axes, h, w) != 0) {
+        free(p);
+        return -1;
     }
+    *out = p;
+    return 0;
+}
+
+void slfm_tw_plan_free(slfm_tw_plan *p)
+{
+    if (!p)
+        return;
+    shift_plan_free(&p->axes);
+    free(p);
+}
+
+size_t slfm_tw_plan_scratch_floats(const slfm_tw_plan *p)
+{
+    const size_t sub = (size_t)p->h * p->w;
+    return 9 * sub + 27 * sub + 9 * (size_t)3 * p->w;
+}
+
+__attribute__((target_clones("avx512f", "avx2", "default")))
+static void fuse_row_global(const float *x1, const float *rows, int W, const float *w, float r, float *o)
+{
+    const float rc = 1 - r;
+    for (int X = 0; X < W; X++) {
+        float s = 0;
+        for (int t = 0; t < SLFM_TW_PHASES; t++)
+            s += w[t] * rows[(size_t)t * W + X];
+        o[X] = r * x1[X] + rc * s;
+    }
+}
+
+/* One view, single-threaded: x-interpolated phase rows [9][h][3w] first, then every output row is
+ * y-interpolated for the nine time points and fused, so the nine full-size X_t never exist at once. */
+void slfm_tw_plan_correct(const slfm_tw_plan *p, const float *view, double r, const float *r_map, float *out,
+                          float *scratch)
+{
+    const int h = p->h, w = p->w, W = 3 * w, Hf = 3 * h;
+    const size_t sub_n = (size_t)h * w;
+    float *phases = scratch, *xr = scratch + 9 * sub_n, *rows = xr + 27 * sub_n;
     slfm_tw_split_phases(view, h, w, phases);
     for (int t = 0; t < SLFM_TW_PHASES; t++) {
-        const int k = order[t];
-        interp_rows(phases + k * sub_n, h, w, &p.ax[k % 3], xr + (size_t)t * 3 * sub_n);
+        const int k = p->order[t];
+        interp_rows(phases + k * sub_n, h, w, &p->axes.ax[k % 3], k % 3, xr + (size_t)t * 3 * sub_n);
     }
     double wd[SLFM_TW_PHASES];
-    slfm_tw_weights(r_global, wd);
-    int failed = 0;
-#pragma omp parallel if (Hf >= 96)
-    {
-        float *rows = malloc(sizeof(float) * 9 * (size_t)W);
-        if (!rows) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp for schedule(static)
-        for (int Y = 0; Y < Hf; Y++) {
-            if (!rows)
-                continue;
-            for (int t = 0; t < SLFM_TW_PHASES; t++)
-                interp_column_row(xr + (size_t)t * 3 * sub_n, W, &p.ay[order[t] / 3], Y, rows + (size_t)t * W);
-            const float *x1 = view + (size_t)Y * W;
-            float *o = out + (size_t)Y * W;
-            /* view and out may alias: each output row depends on its own input row only (the phases were
-             * copied out above), and x1[X] is read before o[X] is written. */
-            if (r_map)
-                slfm_tw_fuse_map(x1, rows, (size_t)W, r_map + (size_t)Y * W, o);
-            else
-                for (int X = 0; X < W; X++) {
-                    float s = 0;
-                    for (int t = 0; t < SLFM_TW_PHASES; t++)
-                        s += (float)wd[t] * rows[(size_t)t * W + X];
-                    o[X] = (float)r_global * x1[X] + (float)(1 - r_global) * s;
-                }
-        }
-        free(rows);
+    float wf[SLFM_TW_PHASES];
+    slfm_tw_weights(r, wd);
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        wf[t] = (float)wd[t];
+    for (int Y = 0; Y < Hf; Y++) {
+        for (int t = 0; t < SLFM_TW_PHASES; t++)
+            interp_column_row(xr + (size_t)t * 3 * sub_n, W, &p->axes.ay[p->order[t] / 3], Y, rows + (size_t)t * W);
+        /* view and out may alias: output row Y depends on input row Y only (the phases were copied out),
+         * and each x1[X] is read before o[X] is written. */
+        const float *x1 = view + (size_t)Y * W;
+        float *o = out + (size_t)Y * W;
+        if (r_map)
+            slfm_tw_fuse_map(x1, rows, (size_t)W, r_map + (size_t)Y * W, o);
+        else
+            fuse_row_global(x1, rows, W, wf, (float)r, o);
     }
-    free(phases);
-    free(xr);
-    shift_plan_free(&p);
-    if (failed)
-        return slfm_fail("motion correction: out of memory for row buffers");
+}
+
+static int correct_view(const float *view, int h, int w, const int *order, double r, const float *r_map,
+                        float *out)
+{
+    slfm_tw_plan *p;
+    if (slfm_tw_plan_create(h, w, order, &p) != 0)
+        return -1;
+    float *scratch = malloc(sizeof(float) * slfm_tw_plan_scratch_floats(p));
+    if (!scratch) {
+        slfm_tw_plan_free(p);
+        return slfm_fail("motion correction: out of memory for a %dx%d view", 3 * h, 3 * w);
+    }
+    slfm_tw_plan_correct(p, view, r, r_map, out, scratch);
+    free(scratch);
+    slfm_tw_plan_free(p);
     return 0;
 }
 

@@ -78,8 +78,19 @@ void slfm_tw_fuse_map_backward(const float *x1, const float *x, size_t n, const 
 size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int W, float threshold,
                               float *target);
 
-/* Whole-view correction with a global r: out [3h][3w] = TW(r) of view. Allocates its scratch (about
- * 2 * 9 * 3h * w floats); out may alias view. */
+/* A plan for whole views of one size and order (the interpolation tables), reusable across views and
+ * threads; every call brings its own scratch (slfm_tw_plan_scratch_floats, about 36 h w floats). */
+typedef struct slfm_tw_plan slfm_tw_plan;
+int slfm_tw_plan_create(int h, int w, const int *order, slfm_tw_plan **out);
+void slfm_tw_plan_free(slfm_tw_plan *p);
+size_t slfm_tw_plan_scratch_floats(const slfm_tw_plan *p);
+/* out [3h][3w] = TW of view [3h][3w] with the per-pixel r_map [3h][3w], or the global r (in [0, 1])
+ * when r_map is NULL. Single-threaded; out may alias view. */
+void slfm_tw_plan_correct(const slfm_tw_plan *p, const float *view, double r, const float *r_map, float *out,
+                          float *scratch);
+
+/* Whole-view correction with a global r: out [3h][3w] = TW(r) of view. Allocates a plan and its scratch;
+ * out may alias view. */
 int slfm_tw_correct_view(const float *view, int h, int w, const int *order, double r, float *out);
 
 /* Whole-view correction with a per-pixel map r_map [3h][3w]. out may alias view. */

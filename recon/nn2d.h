@@ -10,11 +10,16 @@
 /* ReLU backward from the layer's output y: dx = dy where y > 0, else 0. dx may alias dy. */
 void slfm_nn_relu_backward(const float *y, const float *dy, size_t n, float *dx);
 
-/* y = 1 / (1 + exp(-z)), computed without overflow. y may alias z. */
+/* y = 1 / (1 + exp(-z)), computed without overflow (vectorised; relative error below 1e-6). y may alias z. */
 void slfm_nn_sigmoid(const float *z, size_t n, float *y);
+/* The vectorisable exp behind it (x clamped to [-87, 88]); exposed for the tests. */
+float slfm_nn_exp(float x);
 
 /* MaxPool2d(2): out [c][h/2][w/2] = max of each 2x2 block of in [c][h][w] (h, w even). */
 void slfm_nn_maxpool2_forward(const float *in, int c, int h, int w, float *out);
+/* The same between strided layouts (channel stride, row stride; recon/conv2d.h padded tensors). */
+void slfm_nn_maxpool2_forward_strided(const float *in, size_t in_cstride, size_t in_rstride, int c, int h, int w,
+                                      float *out, size_t out_cstride, size_t out_rstride);
 /* Accumulates (+=) dy [c][h/2][w/2] into dx [c][h][w] at each block's maximum: the first in row-major
  * order among equal values, as PyTorch. */
 void slfm_nn_maxpool2_backward_acc(const float *in, int c, int h, int w, const float *dy, float *dx);
@@ -37,5 +42,7 @@ void slfm_nn_uncrop(const float *in, int c, int h, int w, int H, int W, float *o
  * adjoint (backward; overwrites dx). */
 void slfm_nn_upsample2_forward(const float *in, int c, int h, int w, float *out);
 void slfm_nn_upsample2_backward(const float *dy, int c, int h, int w, float *dx);
+void slfm_nn_upsample2_forward_strided(const float *in, size_t in_cstride, size_t in_rstride, int c, int h, int w,
+                                       float *out, size_t out_cstride, size_t out_rstride);
 
 #endif

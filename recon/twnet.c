@@ -228,11 +228,20 @@ static const int act_level[A_COUNT] = {0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 3, 3, 2,
 
 struct slfm_twnet_work {
     int h, w, Hp, Wp;
-    bool training;
+    slfm_twnet_mode mode;
     int ah[A_COUNT], aw[A_COUNT];
-    float *act[A_COUNT];
-    float *grad[A_COUNT];   /* training only; decoder (up, skip) pairs are contiguous */
+    float *act[A_COUNT];    /* the expand, shuffle and tail activations exist only from FULL up */
+    float *grad[A_COUNT];   /* TRAIN only; decoder (up, skip) pairs are contiguous */
     float *scratch;
+    /* slfm_twnet_infer's activations, input to dec1, in the padded layout of recon/conv2d.h
+     * ([c][h + 2][pstride], zero halo; each decoder's (up, skip) pair contiguous), so that no layer
+     * copies its input. */
+    float *pad[A_COUNT];
+    size_t pstride[A_COUNT];
+    /* The fused tail of slfm_twnet_infer: three E rows [144][tail_stride] and a zero row, and the nine
+     * sub-pixel planes of one output sub-row. */
+    size_t tail_stride;
+    float *tail_rows[3], *tail_zero, *tail_out;
     float *block;           /* the one allocation everything above points into */
 };
 
@@ -240,19 +249,24 @@ int slfm_twnet_activation_count(void) { return A_COUNT; }
 
 static size_t act_size(const slfm_twnet_work *wk, int a) { return (size_t)act_channels[a] * wk->ah[a] * wk->aw[a]; }
 
-int slfm_twnet_work_create(int h, int w, bool training, slfm_twnet_work **out)
+static size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
+
+int slfm_twnet_work_create(int h, int w, slfm_twnet_mode mode, slfm_twnet_work **out)
 {
     *out = NULL;
-    if (h < 1 || w < 1)
-        return slfm_fail("twnet: empty input %dx%d", h, w);
+    if (h < 1 || w < 1 || h > 16384 || w > 16384)
+        return slfm_fail("twnet: input %dx%d out of range", h, w);
+    if (mode < SLFM_TWNET_INFER || mode > SLFM_TWNET_TRAIN)
+        return slfm_fail("twnet: unknown work mode %d", (int)mode);
     slfm_twnet_work *wk = calloc(1, sizeof *wk);
     if (!wk)
         return slfm_fail("twnet: out of memory");
     wk->h = h;
     wk->w = w;
-    wk->Hp = (h + SLFM_TWNET_ALIGN - 1) / SLFM_TWNET_ALIGN * SLFM_TWNET_ALIGN;
-    wk->Wp = (w + SLFM_TWNET_ALIGN - 1) / SLFM_TWNET_ALIGN * SLFM_TWNET_ALIGN;
-    wk->training = training;
+    wk->Hp = (int)round_up((size_t)h, SLFM_TWNET_ALIGN);
+    wk->Wp = (int)round_up((size_t)w, SLFM_TWNET_ALIGN);
+    wk->mode = mode;
+    const bool full = mode >= SLFM_TWNET_FULL, training = mode == SLFM_TWNET_TRAIN;
     for (int a = 0; a < A_COUNT; a++) {
         if (act_level[a] < 0) {
             wk->ah[a] = 3 * wk->Hp;
@@ -263,65 +277,84 @@ int slfm_twnet_work_create(int h, int w, bool training, slfm_twnet_work **out)
         }
     }
     /* Scratch: the largest staging any forward, transposed or weight-gradient convolution needs. */
+    static const int out_act[SLFM_TWNET_LAYERS] = {A_HEAD, A_S1, A_S2, A_S3, A_S4, A_BOT,
+                                                   A_D4, A_D3, A_D2, A_D1, A_EXP, A_Z};
     size_t scratch = 0;
     for (int l = 0; l < SLFM_TWNET_LAYERS; l++) {
         const slfm_twnet_layer *L = &slfm_twnet_layers[l];
-        /* Layer l runs at the resolution of its output activation. */
-        static const int out_act[SLFM_TWNET_LAYERS] = {A_HEAD, A_S1, A_S2, A_S3, A_S4, A_BOT,
-                                                       A_D4, A_D3, A_D2, A_D1, A_EXP, A_Z};
         const int H = wk->ah[out_act[l]], Wd = wk->aw[out_act[l]];
         size_t s = slfm_conv2d_scratch_bound(L->cin, L->k, Wd);
-        size_t sb = slfm_conv2d_scratch_bound(L->cout, L->k, Wd);
-        if (sb > s)
-            s = sb;
         if (training) {
+            s = s > slfm_conv2d_scratch_bound(L->cout, L->k, Wd) ? s : slfm_conv2d_scratch_bound(L->cout, L->k, Wd);
             size_t sd = slfm_conv2d_dw_scratch_floats(L->cin, L->k, H, Wd);
-            if (sd > s)
-                s = sd;
+            s = s > sd ? s : sd;
         }
-        if (s > scratch)
-            scratch = s;
+        scratch = s > scratch ? s : scratch;
     }
     /* One block, every array 64-byte aligned. */
-    size_t total = 0;
     const size_t align = 16;
-    size_t offs[2 * A_COUNT + 1];
+    size_t total = 0, offs[A_COUNT], goff[A_COUNT];
     for (int a = 0; a < A_COUNT; a++) {
-        offs[a] = total;
-        total += (act_size(wk, a) + align - 1) / align * align;
-    }
-    /* Gradients: decoder pairs (up_k, skip_k) contiguous, so the transposed convolution of dec_k writes
-     * both at once. */
-    static const int pair_up[4] = {A_U4, A_U3, A_U2, A_U1}, pair_skip[4] = {A_S4, A_S3, A_S2, A_S1};
-    size_t goff[A_COUNT];
-    for (int a = 0; a < A_COUNT; a++)
+        offs[a] = SIZE_MAX;
         goff[a] = SIZE_MAX;
+        if (!full)
+            continue;
+        offs[a] = total;
+        total += round_up(act_size(wk, a), align);
+    }
     if (training) {
+        /* Gradients: decoder pairs (up_k, skip_k) contiguous, so the transposed convolution of dec_k writes
+         * both at once. */
+        static const int pair_up[4] = {A_U4, A_U3, A_U2, A_U1}, pair_skip[4] = {A_S4, A_S3, A_S2, A_S1};
         for (int p = 0; p < 4; p++) {
             goff[pair_up[p]] = total;
             total += act_size(wk, pair_up[p]);
             goff[pair_skip[p]] = total;
-            total = (total + act_size(wk, pair_skip[p]) + align - 1) / align * align;
+            total = round_up(total + act_size(wk, pair_skip[p]), align);
         }
         for (int a = 1; a < A_COUNT; a++)
             if (goff[a] == SIZE_MAX) {
                 goff[a] = total;
-                total += (act_size(wk, a) + align - 1) / align * align;
+                total += round_up(act_size(wk, a), align);
             }
     }
-    offs[2 * A_COUNT] = total;
-    total += scratch + align;
-    wk->block = aligned_alloc(64, (total * sizeof(float) + 63) / 64 * 64);
+    /* Padded inference tensors, input to dec1; (up_k, skip_k) adjacent. */
+    size_t poff[A_COUNT];
+    static const int pad_order[] = {A_IN, A_HEAD, A_U1, A_S1, A_P1, A_U2, A_S2, A_P2, A_U3, A_S3, A_P3,
+                                    A_U4, A_S4, A_P4, A_BOT, A_D4, A_D3, A_D2, A_D1};
+    for (int a = 0; a < A_COUNT; a++)
+        poff[a] = SIZE_MAX;
+    for (size_t i = 0; i < sizeof pad_order / sizeof pad_order[0]; i++) {
+        const int a = pad_order[i];
+        wk->pstride[a] = slfm_conv2d_padded_stride(wk->aw[a]);
+        poff[a] = total;
+        total += (size_t)act_channels[a] * (wk->ah[a] + 2) * wk->pstride[a];
+        /* An up tensor is followed directly by its skip; pad everything else to the alignment. */
+        if (a != A_U1 && a != A_U2 && a != A_U3 && a != A_U4)
+            total = round_up(total, align);
+    }
+    const size_t scratch_off = total;
+    total += round_up(scratch, align);
+    wk->tail_stride = round_up(slfm_conv2d_shuffle3_stride(wk->Wp), align);
+    const size_t tail_row = (size_t)slfm_twnet_layers[L_EXPAND].cout * wk->tail_stride;
+    const size_t tail_off = total;
+    total += 4 * tail_row + round_up((size_t)9 * wk->Wp + 64, align);
+    wk->block = aligned_alloc(64, round_up(total * sizeof(float), 64));
     if (!wk->block) {
         free(wk);
         return slfm_fail("twnet: out of memory for %.1f MB of activations", total * 4.0 / 1e6);
     }
     memset(wk->block, 0, total * sizeof(float));
     for (int a = 0; a < A_COUNT; a++) {
-        wk->act[a] = wk->block + offs[a];
-        wk->grad[a] = training && goff[a] != SIZE_MAX ? wk->block + goff[a] : NULL;
+        wk->act[a] = offs[a] != SIZE_MAX ? wk->block + offs[a] : NULL;
+        wk->grad[a] = goff[a] != SIZE_MAX ? wk->block + goff[a] : NULL;
+        wk->pad[a] = poff[a] != SIZE_MAX ? wk->block + poff[a] : NULL;
     }
-    wk->scratch = wk->block + offs[2 * A_COUNT];
+    wk->scratch = wk->block + scratch_off;
+    for (int i = 0; i < 3; i++)
+        wk->tail_rows[i] = wk->block + tail_off + (size_t)i * tail_row;
+    wk->tail_zero = wk->block + tail_off + 3 * tail_row;
+    wk->tail_out = wk->block + tail_off + 4 * tail_row;
     *out = wk;
     return 0;
 }
@@ -336,7 +369,7 @@ void slfm_twnet_work_free(slfm_twnet_work *wk)
 
 const float *slfm_twnet_activation(const slfm_twnet_work *wk, int index, const char **name, int *c, int *h, int *w)
 {
-    if (index < 0 || index >= A_COUNT)
+    if (index < 0 || index >= A_COUNT || !wk->act[index])
         return NULL;
     if (name)
         *name = act_names[index];
@@ -351,6 +384,8 @@ const float *slfm_twnet_activation(const slfm_twnet_work *wk, int index, const c
 
 void slfm_twnet_logits(const slfm_twnet_work *wk, float *z)
 {
+    if (!wk->act[A_Z])
+        return;
     slfm_nn_crop(wk->act[A_Z], 1, wk->ah[A_Z], wk->aw[A_Z], 3 * wk->h, 3 * wk->w, z);
 }
 
@@ -363,7 +398,8 @@ static void conv(const slfm_twnet *n, slfm_twnet_work *wk, int layer, int in_a, 
                     relu ? SLFM_CONV_RELU : 0, wk->scratch, 0, H);
 }
 
-void slfm_twnet_forward(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases, float *r)
+/* Head, encoder, bottleneck and decoder: everything up to dec1. */
+static void trunk(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases)
 {
     slfm_nn_pad_replicate(phases, 9, wk->h, wk->w, wk->Hp, wk->Wp, wk->act[A_IN]);
     conv(n, wk, L_HEAD, A_IN, -1, A_HEAD, false);
@@ -384,6 +420,15 @@ void slfm_twnet_forward(const slfm_twnet *n, slfm_twnet_work *wk, const float *p
         slfm_nn_upsample2_forward(wk->act[f], act_channels[f], wk->ah[f], wk->aw[f], wk->act[dec_up[d]]);
         conv(n, wk, dec_layer[d], dec_up[d], dec_skip[d], dec_out[d], true);
     }
+}
+
+void slfm_twnet_forward(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases, float *r)
+{
+    if (wk->mode < SLFM_TWNET_FULL) {
+        slfm_twnet_infer(n, wk, phases, r);
+        return;
+    }
+    trunk(n, wk, phases);
     conv(n, wk, L_EXPAND, A_D1, -1, A_EXP, false);
     slfm_nn_pixel_shuffle(wk->act[A_EXP], 16, 3, wk->Hp, wk->Wp, wk->act[A_PS]);
     {
@@ -420,7 +465,7 @@ static void relu_back(slfm_twnet_work *wk, int a)
 
 void slfm_twnet_backward(const slfm_twnet *n, slfm_twnet_work *wk, const float *dz, float *grad)
 {
-    if (!wk->training)
+    if (wk->mode != SLFM_TWNET_TRAIN)
         return;
     slfm_nn_uncrop(dz, 1, 3 * wk->h, 3 * wk->w, wk->ah[A_Z], wk->aw[A_Z], wk->grad[A_Z]);
     conv_backward(n, wk, L_TAIL, A_PS, -1, A_Z, grad, wk->grad[A_PS]);
@@ -450,4 +495,81 @@ void slfm_twnet_backward(const slfm_twnet *n, slfm_twnet_work *wk, const float *
         conv_backward(n, wk, enc_layer[e], enc_in[e], -1, s, grad, wk->grad[enc_in[e]]);
     }
     conv_backward(n, wk, L_HEAD, A_IN, -1, A_HEAD, grad, NULL);
+}
+
+/* Padded-layout helpers: the interior origin and the channel stride of tensor a. */
+static inline float *pin(const slfm_twnet_work *wk, int a) { return wk->pad[a] + wk->pstride[a] + 1; }
+static inline size_t pcs(const slfm_twnet_work *wk, int a) { return (size_t)(wk->ah[a] + 2) * wk->pstride[a]; }
+
+static void pconv(const slfm_twnet *n, slfm_twnet_work *wk, int layer, int in, int out, int flags)
+{
+    slfm_conv2d_run_padded(&n->fwd[layer], wk->pad[in], wk->ah[out], wk->aw[out], wk->pstride[in], pin(wk, out),
+                           pcs(wk, out), wk->pstride[out], flags, 0, wk->ah[out]);
+}
+
+void slfm_twnet_infer(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases, float *r)
+{
+    const int Hp = wk->Hp, Wp = wk->Wp, h = wk->h, w = wk->w, Wf = 3 * w;
+    /* Replicate padding to Hp x Wp into the padded input (its zero halo is the convolution's padding). */
+    {
+        const size_t sw = wk->pstride[A_IN], cs = pcs(wk, A_IN);
+        float *dst0 = pin(wk, A_IN);
+        for (int ch = 0; ch < 9; ch++)
+            for (int y = 0; y < Hp; y++) {
+                const float *src = phases + ((size_t)ch * h + (y < h ? y : h - 1)) * w;
+                float *d = dst0 + ch * cs + (size_t)y * sw;
+                memcpy(d, src, sizeof(float) * (size_t)w);
+                for (int x = w; x < Wp; x++)
+                    d[x] = src[w - 1];
+            }
+    }
+    pconv(n, wk, L_HEAD, A_IN, A_HEAD, 0);
+    static const int enc_layer[4] = {L_ENC1, L_ENC2, L_ENC3, L_ENC4};
+    static const int enc_in[4] = {A_HEAD, A_P1, A_P2, A_P3}, enc_out[4] = {A_S1, A_S2, A_S3, A_S4};
+    static const int pool_out[4] = {A_P1, A_P2, A_P3, A_P4};
+    for (int e = 0; e < 4; e++) {
+        const int s = enc_out[e], p = pool_out[e];
+        pconv(n, wk, enc_layer[e], enc_in[e], s, SLFM_CONV_RELU);
+        slfm_nn_maxpool2_forward_strided(pin(wk, s), pcs(wk, s), wk->pstride[s], act_channels[s], wk->ah[s],
+                                         wk->aw[s], pin(wk, p), pcs(wk, p), wk->pstride[p]);
+    }
+    pconv(n, wk, L_BOT, A_P4, A_BOT, SLFM_CONV_RELU);
+    static const int dec_layer[4] = {L_DEC4, L_DEC3, L_DEC2, L_DEC1};
+    static const int dec_from[4] = {A_BOT, A_D4, A_D3, A_D2}, dec_up[4] = {A_U4, A_U3, A_U2, A_U1};
+    static const int dec_out[4] = {A_D4, A_D3, A_D2, A_D1};
+    for (int d = 0; d < 4; d++) {
+        const int f = dec_from[d], u = dec_up[d];
+        slfm_nn_upsample2_forward_strided(pin(wk, f), pcs(wk, f), wk->pstride[f], act_channels[f], wk->ah[f],
+                                          wk->aw[f], pin(wk, u), pcs(wk, u), wk->pstride[u]);
+        /* cat([up, skip]): the skip's planes follow the up tensor's in memory, in the same layout. */
+        pconv(n, wk, dec_layer[d], u, dec_out[d], SLFM_CONV_RELU);
+    }
+    /* The tail, sub-row by sub-row: E = ReLU(expand(dec1)) (ReLU commutes with the shuffle), then the
+     * shuffle and the 3x3 convolution together, on three E rows in a ring. */
+    const slfm_conv2d_plan *ex = &n->fwd[L_EXPAND];
+    const slfm_twnet_layer *T = &slfm_twnet_layers[L_TAIL];
+    const float *tail_w = n->params + T->weight_offset, tail_b = n->params[T->bias_offset];
+    const size_t S = wk->tail_stride;
+    float *const *ring = wk->tail_rows;
+#define E_ROW(y)                                                                                         \
+    slfm_conv2d_run_padded(ex, wk->pad[A_D1], Hp, Wp, wk->pstride[A_D1], ring[(y) % 3] + 1, S, 0,         \
+                           SLFM_CONV_RELU, (y), (y) + 1)
+    E_ROW(0);
+    for (int Y = 0; Y < h; Y++) {
+        if (Y + 1 < Hp)
+            E_ROW(Y + 1);
+        const float *rows[3] = {Y > 0 ? ring[(Y + 2) % 3] : wk->tail_zero, ring[Y % 3],
+                                Y + 1 < Hp ? ring[(Y + 1) % 3] : wk->tail_zero};
+        slfm_conv2d_shuffle3_row(16, rows, S, w, tail_w, wk->tail_out);
+        for (int a = 0; a < 3; a++) {
+            float *dst = r + (size_t)(3 * Y + a) * Wf;
+            for (int b = 0; b < 3; b++) {
+                const float *src = wk->tail_out + (size_t)(3 * a + b) * w;
+                for (int X = 0; X < w; X++)
+                    dst[3 * X + b] = src[X] + tail_b;
+            }
+            slfm_nn_sigmoid(dst, (size_t)Wf, dst);
+        }
+    }
+#undef E_ROW
 }

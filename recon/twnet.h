@@ -87,22 +87,36 @@ int slfm_twnet_normalise(const float *view, int h, int w, float *phases, float *
 /* Activations and gradients of one image of a fixed size; one per thread. */
 typedef struct slfm_twnet_work slfm_twnet_work;
 
-/* h, w: sub-image size (the view is 3h x 3w). training: also allocate gradient buffers. */
-int slfm_twnet_work_create(int h, int w, bool training, slfm_twnet_work **out);
+typedef enum {
+    SLFM_TWNET_INFER = 0,  /* inference only: the tail runs fused, row by row, in cache */
+    SLFM_TWNET_FULL = 1,   /* every activation kept (slfm_twnet_activation, logits) */
+    SLFM_TWNET_TRAIN = 2,  /* FULL plus the gradient buffers for slfm_twnet_backward */
+} slfm_twnet_mode;
+
+/* h, w: sub-image size (the view is 3h x 3w). */
+int slfm_twnet_work_create(int h, int w, slfm_twnet_mode mode, slfm_twnet_work **out);
 void slfm_twnet_work_free(slfm_twnet_work *wk);
 
-/* Forward pass: r [3h][3w] from phases [9][h][w]. The logits (before the sigmoid) stay in wk. */
+/* Forward pass: r [3h][3w] from phases [9][h][w], every layer materialised as PyTorch does (FULL or
+ * TRAIN work; an INFER work falls back to slfm_twnet_infer). The logits stay in wk. */
 void slfm_twnet_forward(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases, float *r);
 
+/* The same r by the inference path: the expand/shuffle/tail layers fused and evaluated sub-row by
+ * sub-row on the sub-resolution grid (recon/conv2d.h slfm_conv2d_shuffle3_row), in cache. Agrees with
+ * slfm_twnet_forward to float rounding. Any work mode. */
+void slfm_twnet_infer(const slfm_twnet *n, slfm_twnet_work *wk, const float *phases, float *r);
+
 /* Backward pass after a forward on the same wk: from dz [3h][3w], the loss gradient with respect to the
- * logits, accumulates (+=) the parameter gradients into grad [SLFM_TWNET_PARAMS]. wk must be training. */
+ * logits, accumulates (+=) the parameter gradients into grad [SLFM_TWNET_PARAMS]. wk must be TRAIN. */
 void slfm_twnet_backward(const slfm_twnet *n, slfm_twnet_work *wk, const float *dz, float *grad);
 
-/* Copies the logits (before the sigmoid) of the last forward, cropped, into z [3h][3w]. */
+/* Copies the logits (before the sigmoid) of the last slfm_twnet_forward, cropped, into z [3h][3w]
+ * (FULL or TRAIN work; otherwise z is left untouched). */
 void slfm_twnet_logits(const slfm_twnet_work *wk, float *z);
 
 /* Intermediate activations of the last forward, for the golden tests: index 0..count-1 in forward order
- * (input, head, enc1, pool1, ..., tail logits); sets the name and shape [c][h][w]. */
+ * (input, head, enc1, pool1, ..., tail logits); sets the name and shape [c][h][w]. NULL for the expand,
+ * shuffle and tail activations of an INFER work. */
 int slfm_twnet_activation_count(void);
 const float *slfm_twnet_activation(const slfm_twnet_work *wk, int index, const char **name, int *c, int *h, int *w);
 

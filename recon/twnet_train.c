@@ -281,7 +281,7 @@ static int trainer_alloc(slfm_twnet_trainer *t, const slfm_twnet_train_config *c
         goto fail;
     }
     for (int i = 0; i < t->threads; i++)
-        if (slfm_twnet_work_create(c->crop, c->crop, true, &t->work[i]) != 0 ||
+        if (slfm_twnet_work_create(c->crop, c->crop, SLFM_TWNET_TRAIN, &t->work[i]) != 0 ||
             slfm_twnet_sample_alloc(&t->samples[i], c->crop, c->crop) != 0)
             goto fail;
     for (int i = 0; i < c->batch; i++)

@@ -6,6 +6,7 @@ c_tests = {
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
   'conv2d' : 'test_conv2d.c',
+  'motion_tw' : 'test_motion_tw.c',
 }
 
 test_exes = {}
@@ -48,3 +49,10 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# Benchmarks (meson benchmark -C build): print figures and a ratio against a baseline run alongside.
+bench_env = environment()
+bench_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
+bench_twnet = executable('bench_twnet', 'bench_twnet.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('twnet', bench_twnet, env : bench_env, timeout : 1200)

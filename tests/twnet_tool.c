@@ -65,7 +65,7 @@ static int cmd_forward(int argc, char **argv)
     slfm_st_close(f);
     const int h = (int)shape[1], w = (int)shape[2];
     slfm_twnet_work *wk;
-    if (slfm_twnet_work_create(h, w, false, &wk) != 0)
+    if (slfm_twnet_work_create(h, w, SLFM_TWNET_FULL, &wk) != 0)
         return die("work");
     float *r = malloc(sizeof(float) * 9 * (size_t)h * w);
     slfm_twnet_forward(&net, wk, phases, r);
@@ -77,8 +77,17 @@ static int cmd_forward(int argc, char **argv)
         if (add(wr, name, a, 3, c, ah, aw) != 0)
             return die("writer");
     }
-    if (add(wr, "r", r, 2, 3 * h, 3 * w, 0) != 0 || slfm_st_writer_write(wr, argv[4]) != 0)
+    /* The fused inference path, on its own INFER work. */
+    float *r_infer = malloc(sizeof(float) * 9 * (size_t)h * w);
+    slfm_twnet_work *wi;
+    if (slfm_twnet_work_create(h, w, SLFM_TWNET_INFER, &wi) != 0)
+        return die("work");
+    slfm_twnet_infer(&net, wi, phases, r_infer);
+    slfm_twnet_work_free(wi);
+    if (add(wr, "r", r, 2, 3 * h, 3 * w, 0) != 0 || add(wr, "r_infer", r_infer, 2, 3 * h, 3 * w, 0) != 0 ||
+        slfm_st_writer_write(wr, argv[4]) != 0)
         return die(argv[4]);
+    free(r_infer);
     slfm_st_writer_free(wr);
     slfm_twnet_work_free(wk);
     slfm_twnet_free(&net);
@@ -112,7 +121,7 @@ static int cmd_loss(int argc, char **argv)
         slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, 0.2f) != 0)
         return die("sample");
     slfm_twnet_work *wk;
-    if (slfm_twnet_work_create(h, w, true, &wk) != 0)
+    if (slfm_twnet_work_create(h, w, SLFM_TWNET_TRAIN, &wk) != 0)
         return die("work");
     float *r = malloc(sizeof(float) * n), *z = malloc(sizeof(float) * n), *dz = malloc(sizeof(float) * n);
     float *grad = calloc(SLFM_TWNET_PARAMS, sizeof(float));

@@ -101,6 +101,7 @@ def test_forward_every_layer(h, w, tmp_path):
         assert got[name].shape == tuple(acts[name].shape[1:]), name
         assert rel_err(got[name], acts[name][0].numpy()) < 1e-4, name
     assert rel_err(got["r"], r[0, 0].numpy()) < 1e-4
+    assert rel_err(got["r_infer"], r[0, 0].numpy()) < 1e-4  # the fused inference path
 
 
 @pytest.mark.parametrize("h,w,lam", [(16, 16, 0.01), (20, 23, 0.1)])

@@ -1,0 +1,214 @@
+#include "recon/motion.h"
+
+#include "recon/array_util.h"
+#include "recon/error.h"
+#include "recon/twnet.h"
+
+#include <omp.h>
+#include <stdlib.h>
+#include <string.h>
+
+struct slfm_motion_corrector {
+    slfm_motion_config config;
+    char *model_path;
+    slfm_twnet net;
+    bool has_net;
+    /* Per-thread buffers for the current view size. */
+    int h, w, threads;
+    slfm_tw_plan *plan;
+    slfm_twnet_work **work;
+    float **phases, **rmap, **scratch;
+};
+
+void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
+{
+    memset(c, 0, sizeof *c);
+    c->method = model_path ? SLFM_MOTION_TWNET : SLFM_MOTION_TW;
+    c->r = SLFM_MOTION_DEFAULT_R;
+    c->model_path = model_path;
+    memcpy(c->order, slfm_tw_default_order, sizeof c->order);
+}
+
+const char *slfm_motion_method_name(slfm_motion_method m)
+{
+    return m == SLFM_MOTION_TWNET ? "twnet" : m == SLFM_MOTION_TW ? "tw" : "off";
+}
+
+int slfm_motion_method_parse(const char *name, slfm_motion_method *out)
+{
+    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_TWNET; m++)
+        if (strcmp(name, slfm_motion_method_name((slfm_motion_method)m)) == 0) {
+            *out = (slfm_motion_method)m;
+            return 0;
+        }
+    return slfm_fail("motion method '%s': expected off, tw or twnet", name);
+}
+
+static void free_buffers(slfm_motion_corrector *mc)
+{
+    for (int i = 0; i < mc->threads; i++) {
+        if (mc->work)
+            slfm_twnet_work_free(mc->work[i]);
+        if (mc->phases)
+            free(mc->phases[i]);
+        if (mc->rmap)
+            free(mc->rmap[i]);
+        if (mc->scratch)
+            free(mc->scratch[i]);
+    }
+    free(mc->work);
+    free(mc->phases);
+    free(mc->rmap);
+    free(mc->scratch);
+    slfm_tw_plan_free(mc->plan);
+    mc->plan = NULL;
+    mc->work = NULL;
+    mc->phases = mc->rmap = mc->scratch = NULL;
+    mc->threads = mc->h = mc->w = 0;
+}
+
+int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out)
+{
+    *out = NULL;
+    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_TWNET)
+        return slfm_fail("motion correction: unknown method %d", (int)c->method);
+    if (slfm_tw_order_validate(c->order) != 0)
+        return slfm_error_prefix("motion correction");
+    if (c->method == SLFM_MOTION_TW && !(c->r >= 0 && c->r <= 1))
+        return slfm_fail("motion correction: r = %g outside [0, 1]", c->r);
+    if (c->method == SLFM_MOTION_TWNET && (!c->model_path || !*c->model_path))
+        return slfm_fail("motion correction: method twnet needs a model file");
+    slfm_motion_corrector *mc = calloc(1, sizeof *mc);
+    if (!mc)
+        return slfm_fail("motion correction: out of memory");
+    mc->config = *c;
+    if (c->method == SLFM_MOTION_TWNET) {
+        mc->model_path = strdup(c->model_path);
+        if (!mc->model_path || slfm_twnet_init(&mc->net) != 0) {
+            free(mc->model_path);
+            free(mc);
+            return slfm_fail("motion correction: out of memory");
+        }
+        mc->has_net = true;
+        if (slfm_twnet_load(&mc->net, c->model_path) != 0) {
+            slfm_motion_corrector_free(mc);
+            return slfm_error_prefix("TW-Net model");
+        }
+    }
+    mc->config.model_path = mc->model_path;
+    *out = mc;
+    return 0;
+}
+
+void slfm_motion_corrector_free(slfm_motion_corrector *mc)
+{
+    if (!mc)
+        return;
+    free_buffers(mc);
+    if (mc->has_net)
+        slfm_twnet_free(&mc->net);
+    free(mc->model_path);
+    free(mc);
+}
+
+slfm_motion_method slfm_motion_corrector_method(const slfm_motion_corrector *mc) { return mc->config.method; }
+
+static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
+{
+    if (mc->h == h && mc->w == w && mc->threads >= threads)
+        return 0;
+    free_buffers(mc);
+    const bool net = mc->config.method == SLFM_MOTION_TWNET;
+    if (slfm_tw_plan_create(h, w, mc->config.order, &mc->plan) != 0)
+        return -1;
+    mc->work = calloc((size_t)threads, sizeof *mc->work);
+    mc->phases = calloc((size_t)threads, sizeof *mc->phases);
+    mc->rmap = calloc((size_t)threads, sizeof *mc->rmap);
+    mc->scratch = calloc((size_t)threads, sizeof *mc->scratch);
+    mc->threads = threads;
+    if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch)
+        goto oom;
+    for (int i = 0; i < threads; i++) {
+        mc->scratch[i] = malloc(sizeof(float) * slfm_tw_plan_scratch_floats(mc->plan));
+        if (!mc->scratch[i])
+            goto oom;
+        if (!net)
+            continue;
+        if (slfm_twnet_work_create(h, w, SLFM_TWNET_INFER, &mc->work[i]) != 0)
+            goto fail;
+        mc->phases[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+        mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+        if (!mc->phases[i] || !mc->rmap[i])
+            goto oom;
+    }
+    mc->h = h;
+    mc->w = w;
+    return 0;
+oom:
+    slfm_fail("motion correction: out of memory for %d view buffers", threads);
+fail:
+    free_buffers(mc);
+    return -1;
+}
+
+int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nviews, int height, int width,
+                        float *out, float *r_maps)
+{
+    if (nviews < 1 || height < 3 || width < 3 || height % 3 || width % 3)
+        return slfm_fail("motion correction: %d views of %dx%d: need views of whole 3x3 lenslets", nviews,
+                         height, width);
+    const size_t plane = (size_t)height * width;
+    for (int v = 0; v < nviews; v++) {
+        long long bad = slfm_find_nonfinite(views + (size_t)v * plane, plane);
+        if (bad >= 0)
+            return slfm_fail("motion correction: view %d: pixel (%lld, %lld) is not finite", v, bad / width,
+                             bad % width);
+    }
+    const int h = height / 3, w = width / 3;
+    const slfm_motion_config *c = &mc->config;
+    if (c->method == SLFM_MOTION_OFF) {
+        if (out != views)
+            memmove(out, views, sizeof(float) * plane * (size_t)nviews);
+        if (r_maps)
+            for (size_t i = 0; i < plane * (size_t)nviews; i++)
+                r_maps[i] = 1.0f;
+        return 0;
+    }
+    int threads = omp_get_max_threads();
+    if (threads > nviews)
+        threads = nviews;
+    if (ensure_buffers(mc, h, w, threads) != 0)
+        return -1;
+    int failed = 0;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
+    for (int v = 0; v < nviews; v++) {
+        const float *in = views + (size_t)v * plane;
+        float *o = out + (size_t)v * plane;
+        const int tid = omp_get_thread_num();
+        int rc = 0;
+        if (c->method == SLFM_MOTION_TWNET) {
+            float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
+            rc = slfm_twnet_normalise(in, h, w, mc->phases[tid], NULL, NULL);
+            if (rc == 0) {
+                slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
+                slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
+            }
+        } else {
+            slfm_tw_plan_correct(mc->plan, in, c->r, NULL, o, mc->scratch[tid]);
+            if (r_maps)
+                for (size_t i = 0; i < plane; i++)
+                    r_maps[(size_t)v * plane + i] = (float)c->r;
+        }
+        if (rc != 0) {
+#pragma omp atomic write
+            failed = 1;
+        }
+    }
+    if (failed)
+        return slfm_fail("motion correction: out of memory");
+    long long bad = slfm_find_nonfinite(out, plane * (size_t)nviews);
+    if (bad >= 0)
+        return slfm_fail("motion correction: produced a non-finite value at view %lld (a corrupt model?)",
+                         bad / (long long)plane);
+    return 0;
+}

@@ -1,0 +1,53 @@
+/* The motion-correction stage: every view of one 3x3-scanned light field corrected by the time-weighted
+ * algorithm (recon/motion_tw.h), with r from TW-Net (recon/twnet.h) when a model is configured and a
+ * global r (the classic algorithm) otherwise. Used by `slfm motion` and by slfmd's pipeline.
+ *
+ * Views are [nviews][H][W] float32 with H, W multiples of 3 (a realigned light field, any number of
+ * views, e.g. all 169 or the 49 selected ones). Views are processed in parallel (OpenMP), each by one
+ * thread; the result does not depend on the thread count.
+ */
+#ifndef SLFM_RECON_MOTION_H
+#define SLFM_RECON_MOTION_H
+
+#include "recon/motion_tw.h"
+
+#include <stdbool.h>
+
+typedef enum {
+    SLFM_MOTION_OFF = 0,     /* copy through */
+    SLFM_MOTION_TW = 1,      /* classic: one global r */
+    SLFM_MOTION_TWNET = 2,   /* r per pixel from TW-Net */
+} slfm_motion_method;
+
+/* Default global r of the classic algorithm (see docs/motion.md for how it was chosen). */
+#define SLFM_MOTION_DEFAULT_R 0.5
+
+typedef struct {
+    slfm_motion_method method;
+    double r;                     /* SLFM_MOTION_TW: in [0, 1] */
+    const char *model_path;       /* SLFM_MOTION_TWNET: a TW-Net safetensors file */
+    int order[SLFM_TW_PHASES];    /* acquisition order (order[t] = phase at time t) */
+} slfm_motion_config;
+
+/* method TWNET when model_path is given, else TW with the default r; the default order. */
+void slfm_motion_config_default(slfm_motion_config *c, const char *model_path);
+
+const char *slfm_motion_method_name(slfm_motion_method m);
+/* "off", "tw", "twnet" -> method; fails naming the value. */
+int slfm_motion_method_parse(const char *name, slfm_motion_method *out);
+
+typedef struct slfm_motion_corrector slfm_motion_corrector;
+
+/* Validates the configuration and loads the model (errors name the file). The corrector keeps its own
+ * copy of everything; per-size buffers are allocated on first use and reused. */
+int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out);
+void slfm_motion_corrector_free(slfm_motion_corrector *mc);
+slfm_motion_method slfm_motion_corrector_method(const slfm_motion_corrector *mc);
+
+/* Corrects views [nviews][height][width] into out (which may be views itself: in place). r_maps, if not
+ * NULL, receives the r used at every pixel ([nviews][height][width]; the constant r for the classic
+ * algorithm). Non-finite input is refused naming the view; one call at a time per corrector. */
+int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nviews, int height, int width,
+                        float *out, float *r_maps);
+
+#endif
