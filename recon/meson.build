@@ -9,14 +9,26 @@ recon_sources = files(
   'resample.c',
   'rng.c',
   'array_util.c',
+  'conv3d.c',
+  'depth_decompose.c',
+  'safetensors.c',
+  'serenet.c',
+  'serenet_io.c',
   'tiff_io.c',
   'views.c',
 )
 
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
 
+# The convolution kernels need FMA contraction (acc += x * w -> vfmadd), which ISO C mode turns off.
+conv_kernels_lib = static_library('slfmconvkernels', files('conv3d_kernels.c', 'fma_peak.c'),
+  include_directories : inc_root,
+  c_args : ['-ffp-contract=fast'],
+  dependencies : [openmp_dep])
+
 recon_lib = static_library('slfmrecon', recon_sources,
   include_directories : inc_root,
+  link_whole : conv_kernels_lib,
   dependencies : recon_deps)
 
 recon_dep = declare_dependency(link_with : recon_lib,

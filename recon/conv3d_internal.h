@@ -1,0 +1,18 @@
+/* Private to recon/conv3d*.c: the per-instruction-set plane kernels and their register-block shapes. */
+#ifndef SLFM_RECON_CONV3D_INTERNAL_H
+#define SLFM_RECON_CONV3D_INTERNAL_H
+
+#include "recon/conv3d.h"
+
+void slfm_conv3d_plane_avx512(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *const in[3],
+                              float *out);
+void slfm_conv3d_plane_avx2(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *const in[3],
+                            float *out);
+void slfm_conv3d_plane_generic(const slfm_conv3d_layer *L, const slfm_plane_geom *g,
+                               const float *const in[3], float *out);
+
+/* The register block (output channels mb x vectors kv of vlen floats) the kernels of `isa` use for a
+ * layer with cout output channels. */
+int slfm_conv3d_kernel_shape(int isa, int cout, int *mb, int *kv, int *vlen);
+
+#endif

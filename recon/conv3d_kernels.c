@@ -1,0 +1,75 @@
+/* The fast 3x3x3 convolution kernels, one set per instruction set, from one template written with GCC
+ * vector extensions (recon/conv3d_kernels.inc, recon/conv3d_tile.inc). Built with -ffp-contract=fast so
+ * that acc += x * w becomes an FMA. The register-block shapes: (4 output channels x KV_A vectors),
+ * (8 x KV_B) and (1 x KV_C), sized so that accumulators + loaded inputs + one broadcast weight fit the
+ * register file (32 zmm for AVX-512, 16 ymm for AVX2). */
+#include "recon/conv3d.h"
+#include "recon/conv3d_internal.h"
+
+#include <stdint.h>
+
+/* AVX-512: 32 registers of 16 floats. */
+#define SUFFIX avx512
+#define TARGET __attribute__((target("avx512f,avx512vl,avx512dq,fma")))
+#define VLEN 16
+#define KV_A 6
+#define KV_B 3
+#define KV_C 12
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#include "recon/conv3d_kernels.inc"
+#undef SUFFIX
+#undef TARGET
+#undef VLEN
+#undef KV_A
+#undef KV_B
+#undef KV_C
+#undef KERNEL_SHAPES
+
+/* AVX2 + FMA: 16 registers of 8 floats. */
+#define SUFFIX avx2
+#define TARGET __attribute__((target("avx2,fma")))
+#define VLEN 8
+#define KV_A 3
+#define KV_B 1
+#define KV_C 8
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#include "recon/conv3d_kernels.inc"
+#undef SUFFIX
+#undef TARGET
+#undef VLEN
+#undef KV_A
+#undef KV_B
+#undef KV_C
+#undef KERNEL_SHAPES
+
+/* Portable: 4-float vectors (SSE2 on x86-64, NEON elsewhere), no FMA assumed. */
+#define SUFFIX generic
+#define TARGET
+#define VLEN 4
+#define KV_A 2
+#define KV_B 1
+#define KV_C 4
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#include "recon/conv3d_kernels.inc"
+
+int slfm_conv3d_kernel_shape(int isa, int cout, int *mb, int *kv, int *vlen)
+{
+    /* Wide layers: 4 channels x 6 vectors (AVX-512); one output channel: 1 x 12. */
+    switch (isa) {
+    case SLFM_ISA_AVX512:
+        *vlen = 16;
+        if (cout == 1) { *mb = 1; *kv = 12; }
+        else { *mb = 4; *kv = 6; }
+        return 0;
+    case SLFM_ISA_AVX2:
+        *vlen = 8;
+        if (cout == 1) { *mb = 1; *kv = 8; }
+        else { *mb = 4; *kv = 3; }
+        return 0;
+    default:
+        *vlen = 4;
+        if (cout == 1) { *mb = 1; *kv = 4; }
+        else { *mb = 4; *kv = 2; }
+        return 0;
+    }
+}

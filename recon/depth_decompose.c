@@ -1,0 +1,68 @@
+#include "recon/depth_decompose.h"
+
+#include <math.h>
+#include <string.h>
+
+/* One output row of one view: out[x] = w0 * (wx0 * r0[x + fx] + wx1 * r0[x + fx + 1]) + w1 * (...r1...),
+ * with absent rows (NULL) and columns outside [0, vw) reading 0. */
+static void decompose_row(const float *r0, const float *r1, float wy0, float wy1, int vw, int x0, int n,
+                          int fx, float wx0, float wx1, float *out)
+{
+    for (int x = 0; x < n; x++) {
+        const int c0 = x0 + x + fx, c1 = c0 + 1;
+        const int ok0 = c0 >= 0 && c0 < vw, ok1 = c1 >= 0 && c1 < vw;
+        float top = 0, bottom = 0;
+        if (r0)
+            top = (ok0 ? wx0 * r0[c0] : 0.0f) + (ok1 ? wx1 * r0[c1] : 0.0f);
+        if (r1)
+            bottom = (ok0 ? wx0 * r1[c0] : 0.0f) + (ok1 ? wx1 * r1[c1] : 0.0f);
+        out[x] = wy0 * top + wy1 * bottom;
+    }
+}
+
+static void view_plane(const float *view, int vh, int vw, float sy, float sx, int y0, int x0, int h, int w,
+                       float *out, size_t pitch)
+{
+    /* Source coordinate of output (y, x): (y0 + y + sy, x0 + x + sx); its integer part moves with the
+     * pixel, its fraction is the shift's. */
+    const double fy_d = floor((double)sy), fx_d = floor((double)sx);
+    const float ty = (float)((double)sy - fy_d), tx = (float)((double)sx - fx_d);
+    const float wy0 = 1.0f - ty, wy1 = ty, wx0 = 1.0f - tx, wx1 = tx;
+    /* Shifts beyond any image read only zeros; clamp before converting to int. */
+    const double lim = 4.0 * ((double)vh + vw + h + w) + 8;
+    const int fy = (int)fmax(-lim, fmin(lim, fy_d)), fx = (int)fmax(-lim, fmin(lim, fx_d));
+    for (int y = 0; y < h; y++) {
+        const int r0 = y0 + y + fy, r1 = r0 + 1;
+        const float *p0 = (r0 >= 0 && r0 < vh) ? view + (size_t)r0 * vw : NULL;
+        const float *p1 = (r1 >= 0 && r1 < vh) ? view + (size_t)r1 * vw : NULL;
+        float *o = out + (size_t)y * pitch;
+        if (!p0 && !p1) {
+            memset(o, 0, sizeof(float) * (size_t)w);
+            continue;
+        }
+        decompose_row(p0, p1, wy0, wy1, vw, x0, w, fx, wx0, wx1, o);
+    }
+}
+
+void slfm_depth_decompose_plane(const float *views, int nviews, int vh, int vw, const float *shift,
+                                int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out)
+{
+#pragma omp parallel for schedule(static)
+    for (int a = 0; a < nviews; a++) {
+        const float *s = shift + ((size_t)a * ndepths + d) * 2;
+        view_plane(views + (size_t)a * vh * vw, vh, vw, s[0], s[1], y0, x0, g->h, g->w,
+                   out + (size_t)a * g->cstride + g->origin, (size_t)g->wp);
+    }
+}
+
+void slfm_depth_decompose(const float *views, int nviews, int vh, int vw, const float *shift, int ndepths,
+                          float *out)
+{
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int a = 0; a < nviews; a++)
+        for (int d = 0; d < ndepths; d++) {
+            const float *s = shift + ((size_t)a * ndepths + d) * 2;
+            view_plane(views + (size_t)a * vh * vw, vh, vw, s[0], s[1], 0, 0, vh, vw,
+                       out + ((size_t)a * ndepths + d) * vh * vw, (size_t)vw);
+        }
+}

@@ -1,0 +1,577 @@
+#include "recon/serenet.h"
+
+#include "recon/array_util.h"
+#include "recon/depth_decompose.h"
+#include "recon/error.h"
+#include "recon/rng.h"
+
+#include <math.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Channels of the nine convolutions after the input; the Sequential indices of the convolutions. */
+static const int conv_out[SLFM_SERENET_CONVS] = {64, 32, 32, 16, 16, 8, 8, 4, 1};
+static const int seq_index[SLFM_SERENET_CONVS] = {0, 2, 4, 6, 9, 11, 14, 16, 18};
+/* Resolution level (0: measurement grid, 1: x2, 2: x4) each convolution runs at. */
+static const int conv_level[SLFM_SERENET_CONVS] = {0, 0, 0, 0, 1, 1, 2, 2, 2};
+
+const char *slfm_serenet_tensor_name(int t)
+{
+    static char names[SLFM_SERENET_TENSORS][32];
+    static int ready;
+    if (t < 0 || t >= SLFM_SERENET_TENSORS)
+        return NULL;
+    if (!ready) {
+        /* Benign if two threads race: both write the same bytes. */
+        for (int i = 0; i < SLFM_SERENET_TENSORS; i++)
+            snprintf(names[i], sizeof names[i], "fusion.%d.%s", seq_index[i / 2], i % 2 ? "bias" : "weight");
+        ready = 1;
+    }
+    return names[t];
+}
+
+int slfm_serenet_init(slfm_serenet *net, int nviews)
+{
+    memset(net, 0, sizeof *net);
+    if (nviews < 1 || nviews > SLFM_SERENET_MAX_VIEWS)
+        return slfm_fail("serenet: %d input views (1..%d)", nviews, SLFM_SERENET_MAX_VIEWS);
+    net->nviews = nviews;
+    net->slope = 0.1f;
+    net->nnum = 13;
+    net->scan = 3;
+    snprintf(net->scaling, sizeof net->scaling, "reference");
+    size_t n = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        net->cin[i] = i == 0 ? nviews : conv_out[i - 1];
+        net->cout[i] = conv_out[i];
+        net->offset[2 * i] = n;
+        n += (size_t)net->cout[i] * net->cin[i] * 27;
+        net->offset[2 * i + 1] = n;
+        n += (size_t)net->cout[i];
+    }
+    net->num_params = n;
+    net->params = calloc(n, sizeof(float));
+    if (!net->params)
+        return slfm_fail("serenet: out of memory for %zu parameters", n);
+    for (int i = 0; i < nviews; i++)
+        net->view_index[i] = -1;
+    return 0;
+}
+
+void slfm_serenet_free(slfm_serenet *net)
+{
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        slfm_conv3d_layer_free(&net->layer[i]);
+    free(net->params);
+    memset(net, 0, sizeof *net);
+}
+
+void slfm_serenet_init_random(slfm_serenet *net, unsigned long long seed)
+{
+    slfm_rng r;
+    slfm_rng_seed(&r, seed);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const double bound = 1.0 / sqrt(27.0 * net->cin[i]);
+        float *w = net->params + net->offset[2 * i], *b = net->params + net->offset[2 * i + 1];
+        for (size_t k = 0; k < (size_t)net->cout[i] * net->cin[i] * 27; k++)
+            w[k] = (float)slfm_rng_range(&r, -bound, bound);
+        for (int k = 0; k < net->cout[i]; k++)
+            b[k] = (float)slfm_rng_range(&r, -bound, bound);
+    }
+    net->trained = false;
+    net->prepared = false;
+}
+
+int slfm_serenet_prepare(slfm_serenet *net)
+{
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        slfm_conv3d_layer_free(&net->layer[i]);
+        if (slfm_conv3d_layer_init(&net->layer[i], net->params + net->offset[2 * i],
+                                   net->params + net->offset[2 * i + 1], net->cin[i], net->cout[i], net->slope,
+                                   -1) != 0)
+            return slfm_error_prefix("serenet: layer %s", slfm_serenet_tensor_name(2 * i));
+    }
+    net->prepared = true;
+    return 0;
+}
+
+double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w)
+{
+    double m = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int f = 1 << conv_level[i];
+        m += slfm_conv3d_macs(net->cin[i], net->cout[i], ndepths, h * f, w * f);
+    }
+    return m;
+}
+
+/* ---- The streaming pass ------------------------------------------------------------------------- */
+
+/* Ring buffers: slot k of buffer b holds depth plane d with d % 3 == k. */
+enum { RING = 3 };
+
+typedef struct {
+    slfm_plane_geom g[3];          /* levels 0, 1, 2 */
+    float *in_ring;                /* decomposed input, nviews channels, level 0 */
+    float *ring[SLFM_SERENET_CONVS]; /* ring of each conv's output (NULL where the output is consumed at once) */
+    float *tmp[3];                 /* single output planes: conv4 (lvl 0), conv6 (lvl 1), conv9 (lvl 2) */
+    float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
+    float *plain;                  /* hook scratch: the largest plane unpadded */
+    slfm_linear_axis up_y[2], up_x[2];
+} engine;
+
+static size_t plane_floats(const slfm_plane_geom *g, int c) { return g->cstride * (size_t)c; }
+
+static void engine_free(engine *e)
+{
+    for (int i = 0; i < 3; i++)
+        slfm_plane_geom_free(&e->g[i]);
+    slfm_plane_free(e->in_ring);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        slfm_plane_free(e->ring[i]);
+    for (int i = 0; i < 3; i++)
+        slfm_plane_free(e->tmp[i]);
+    for (int i = 0; i < 2; i++) {
+        slfm_plane_free(e->up_ring[i]);
+        slfm_linear_axis_free(&e->up_y[i]);
+        slfm_linear_axis_free(&e->up_x[i]);
+    }
+    free(e->plain);
+    memset(e, 0, sizeof *e);
+}
+
+/* Which convolutions write a ring (their output feeds the next conv directly). conv4, conv6 and conv9
+ * write a single plane that is upsampled or resized at once. */
+static bool conv_has_ring(int i) { return i != 3 && i != 5 && i != 8; }
+
+static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool hook)
+{
+    memset(e, 0, sizeof *e);
+    for (int l = 0; l < 3; l++)
+        if (slfm_plane_geom_init(&e->g[l], h << l, w << l) != 0) {
+            engine_free(e);
+            return -1;
+        }
+    e->in_ring = slfm_plane_alloc(&e->g[0], RING * net->nviews);
+    bool ok = e->in_ring != NULL;
+    for (int i = 0; i < SLFM_SERENET_CONVS && ok; i++)
+        if (conv_has_ring(i))
+            ok = (e->ring[i] = slfm_plane_alloc(&e->g[conv_level[i]], RING * net->cout[i])) != NULL;
+    if (ok)
+        ok = (e->tmp[0] = slfm_plane_alloc(&e->g[0], net->cout[3])) && (e->tmp[1] = slfm_plane_alloc(&e->g[1], net->cout[5])) &&
+             (e->tmp[2] = slfm_plane_alloc(&e->g[2], net->cout[8])) &&
+             (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
+             (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
+    if (ok && hook) {
+        size_t most = (size_t)net->nviews * h * w;
+        for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+            size_t s = (size_t)net->cout[i] * ((size_t)h << conv_level[i]) * ((size_t)w << conv_level[i]);
+            if (s > most)
+                most = s;
+        }
+        ok = (e->plain = malloc(sizeof(float) * most)) != NULL;
+        if (!ok)
+            slfm_fail("serenet: out of memory for the hook's plane");
+    }
+    /* x2 upsampling, PyTorch's scale_factor=2: source = 0.5 * (i + 0.5) - 0.5. */
+    for (int u = 0; ok && u < 2; u++)
+        ok = slfm_linear_axis_init(&e->up_y[u], h << u, h << (u + 1), 0.5) == 0 &&
+             slfm_linear_axis_init(&e->up_x[u], w << u, w << (u + 1), 0.5) == 0;
+    if (!ok) {
+        engine_free(e);
+        return -1;
+    }
+    return 0;
+}
+
+size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
+{
+    slfm_plane_geom g[3];
+    size_t floats = 0;
+    for (int l = 0; l < 3; l++) {
+        /* Geometry without the mask: the sizes only. */
+        g[l].wp = (w << l) + 1;
+        g[l].origin = ((size_t)g[l].wp + 1 + 15) / 16 * 16;
+        g[l].npos = (size_t)(h << l) * g[l].wp;
+        g[l].cstride = (g[l].origin + g[l].npos + SLFM_CONV_MAX_BLOCK + (size_t)g[l].wp + 32 + 15) / 16 * 16;
+        floats += g[l].npos + SLFM_CONV_MAX_BLOCK + 16; /* masks */
+    }
+    floats += plane_floats(&g[0], RING * net->nviews);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        if (conv_has_ring(i))
+            floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
+    floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
+    floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
+    return floats * sizeof(float);
+}
+
+static float *slot(float *ring, const slfm_plane_geom *g, int channels, int d)
+{
+    return ring + plane_floats(g, channels) * (size_t)(d % RING);
+}
+
+/* The three input planes of depth d from a ring of `channels` channels over `ndepths` depths. */
+static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int d, int ndepths,
+                        const float **prev, const float **cur, const float **next)
+{
+    *prev = d > 0 ? slot(ring, g, channels, d - 1) : NULL;
+    *cur = slot(ring, g, channels, d);
+    *next = d + 1 < ndepths ? slot(ring, g, channels, d + 1) : NULL;
+}
+
+/* x2 bilinear upsampling of a padded plane into a padded plane of twice the size, PyTorch's order of
+ * operations (h0 * (w0 * a + w1 * b) + h1 * (w0 * c + w1 * d)). */
+static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_plane_geom *go, float *out,
+                       int channels, const slfm_linear_axis *ay, const slfm_linear_axis *ax)
+{
+    const int oh = go->h, ow = go->w;
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int c = 0; c < channels; c++)
+        for (int y = 0; y < oh; y++) {
+            const float *base = in + (size_t)c * gi->cstride + gi->origin;
+            const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
+            const float h0 = ay->w0[y], h1 = ay->w1[y];
+            float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
+            for (int x = 0; x < ow; x++) {
+                const int x0 = ax->i0[x], x1 = ax->i1[x];
+                const float w0 = ax->w0[x], w1 = ax->w1[x];
+                o[x] = h0 * (w0 * r0[x0] + w1 * r0[x1]) + h1 * (w0 * r1[x0] + w1 * r1[x1]);
+            }
+        }
+}
+
+static void call_hook(const slfm_serenet_window *win, engine *e, slfm_serenet_stage stage, int d,
+                      const slfm_plane_geom *g, const float *padded, int channels)
+{
+    if (!win->hook)
+        return;
+    slfm_plane_unpack(g, padded, channels, e->plain);
+    win->hook(win->hook_ctx, stage, d, channels, g->h, g->w, e->plain);
+}
+
+static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v; }
+
+/* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
+ * resize, whose source indices are global level-2 pixels: shift them by the window's origin. */
+static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out)
+{
+    const slfm_resize_plan *p = win->final;
+    const int ny = win->oy1 - win->oy0, nx = win->ox1 - win->ox0;
+    const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1;
+    const float *base = plane + g->origin;
+#pragma omp parallel for schedule(static)
+    for (int j = 0; j < ny; j++) {
+        const int gy = win->oy0 + j;
+        const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
+        const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
+        const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
+        float *o = out + (size_t)j * nx;
+        for (int i = 0; i < nx; i++) {
+            const int gx = win->ox0 + i;
+            const int x0 = clampi(p->x.i0[gx] - sx, 0, wmax), x1 = clampi(p->x.i1[gx] - sx, 0, wmax);
+            const float w0 = p->x.w0[gx], w1 = p->x.w1[gx];
+            o[i] = h0 * (w0 * r0[x0] + w1 * r0[x1]) + h1 * (w0 * r1[x0] + w1 * r1[x1]);
+        }
+    }
+}
+
+int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win)
+{
+    if (!net->prepared)
+        return slfm_fail("serenet: kernels not prepared (call slfm_serenet_prepare)");
+    if (win->h < 1 || win->w < 1 || win->ndepths < 1 || win->y0 < 0 || win->x0 < 0 || win->y0 + win->h > win->vh ||
+        win->x0 + win->w > win->vw)
+        return slfm_fail("serenet: window %d x %d at (%d, %d) outside the %d x %d views", win->h, win->w, win->y0,
+                         win->x0, win->vh, win->vw);
+    const slfm_resize_plan *fp = win->final;
+    if (!fp || fp->in_h != 4 * win->vh || fp->in_w != 4 * win->vw || win->oy0 < 0 || win->ox0 < 0 ||
+        win->oy1 > fp->out_h || win->ox1 > fp->out_w || win->oy1 <= win->oy0 || win->ox1 <= win->ox0)
+        return slfm_fail("serenet: output window does not match the final resize");
+    engine e;
+    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
+        return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
+    const int D = win->ndepths, V = net->nviews;
+    const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
+    const slfm_plane_geom *g0 = &e.g[0], *g1 = &e.g[1], *g2 = &e.g[2];
+    const slfm_conv3d_layer *L = net->layer;
+    const float *pv, *cu, *nx;
+    /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
+     * input it needs, and the ring slot it overwrites held a depth no longer needed. */
+    for (int t = 0; t < D + 9; t++) {
+        for (int s = 0; s <= 9; s++) {
+            const int d = t - s;
+            if (d < 0 || d >= D)
+                continue;
+            switch (s) {
+            case 0: {
+                float *o = slot(e.in_ring, g0, V, d);
+                slfm_depth_decompose_plane(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
+                call_hook(win, &e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
+                break;
+            }
+            case 1:
+            case 2:
+            case 3: {
+                float *src = s == 1 ? e.in_ring : e.ring[s - 2];
+                ring_inputs(src, g0, L[s - 1].cin, d, D, &pv, &cu, &nx);
+                float *o = slot(e.ring[s - 1], g0, L[s - 1].cout, d);
+                slfm_conv3d_plane(&L[s - 1], g0, pv, cu, nx, o);
+                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
+                break;
+            }
+            case 4: {
+                ring_inputs(e.ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
+                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e.tmp[0]);
+                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e.tmp[0], L[3].cout);
+                float *u = slot(e.up_ring[0], g1, L[3].cout, d);
+                upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0]);
+                call_hook(win, &e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
+                /* conv5 reads this ring directly. */
+                break;
+            }
+            case 5: {
+                ring_inputs(e.up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
+                float *o = slot(e.ring[4], g1, L[4].cout, d);
+                slfm_conv3d_plane(&L[4], g1, pv, cu, nx, o);
+                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
+                break;
+            }
+            case 6: {
+                ring_inputs(e.ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
+                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e.tmp[1]);
+                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e.tmp[1], L[5].cout);
+                float *u = slot(e.up_ring[1], g2, L[5].cout, d);
+                upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1]);
+                call_hook(win, &e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
+                break;
+            }
+            case 7:
+            case 8: {
+                float *src = s == 7 ? e.up_ring[1] : e.ring[6];
+                ring_inputs(src, g2, L[s - 1].cin, d, D, &pv, &cu, &nx);
+                float *o = slot(e.ring[s - 1], g2, L[s - 1].cout, d);
+                slfm_conv3d_plane(&L[s - 1], g2, pv, cu, nx, o);
+                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
+                break;
+            }
+            case 9: {
+                ring_inputs(e.ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
+                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e.tmp[2]);
+                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e.tmp[2], 1);
+                float *o = win->out + (size_t)d * out_plane;
+                final_resize(win, g2, e.tmp[2], o);
+                if (win->hook)
+                    win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
+                              win->ox1 - win->ox0, o);
+                break;
+            }
+            }
+        }
+    }
+    engine_free(&e);
+    return 0;
+}
+
+/* ---- Patches ------------------------------------------------------------------------------------ */
+
+void slfm_serenet_options_default(slfm_serenet_options *opt)
+{
+    memset(opt, 0, sizeof *opt);
+    opt->halo = -1;
+}
+
+int slfm_serenet_receptive_radius(void)
+{
+    /* Four 3x3x3 convolutions at the measurement grid (4 px), two at x2 (2 px at x2 = 1 px), three at x4
+     * (0.75 px), the two x2 upsamplings and the final resize (each under 1 px): 8 px covers it. */
+    return 8;
+}
+
+/* Patch starts along one axis: 0, step, 2 step, ... with the last one moved back so the patch ends at
+ * the image edge (never truncated). */
+static int patch_starts(int n, int patch, int overlap, int *starts, int max)
+{
+    if (patch >= n) {
+        starts[0] = 0;
+        return 1;
+    }
+    const int step = patch - overlap;
+    int k = 0;
+    for (int s = 0;; s += step) {
+        if (k >= max)
+            return -1;
+        if (s + patch >= n) {
+            starts[k++] = n - patch;
+            break;
+        }
+        starts[k++] = s;
+    }
+    return k;
+}
+
+/* Output-pixel position of a measurement-grid coordinate, as the reference: round(x * nnum / scan). */
+static int out_coord(int x, int nnum, int scan) { return (int)nearbyint((double)x * nnum / scan); }
+
+/* The reference's blending profile over a patch of n output pixels: sigmoid edges over ov pixels, flat
+ * (at the edge's maximum) between. */
+static void blend_profile(int n, int ov, float *wgt)
+{
+    if (ov <= 0 || 2 * ov > n) {
+        for (int i = 0; i < n; i++)
+            wgt[i] = 1.0f;
+        return;
+    }
+    float emax = 0;
+    for (int i = 0; i < ov; i++) {
+        const float e = (float)(1.0 / (1.0 + exp(-15.0 * (i - (ov - 1) / 2.0) / ov)));
+        wgt[i] = e;
+        wgt[n - 1 - i] = e;
+        if (e > emax)
+            emax = e;
+    }
+    for (int i = ov; i < n - ov; i++)
+        wgt[i] = emax;
+}
+
+int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
+                             int ndepths, const slfm_serenet_options *opt_in, const slfm_progress *progress,
+                             float **out, int *oh_out, int *ow_out)
+{
+    *out = NULL;
+    slfm_serenet_options opt;
+    if (opt_in)
+        opt = *opt_in;
+    else
+        slfm_serenet_options_default(&opt);
+    const int V = net->nviews;
+    if (vh < 1 || vw < 1 || ndepths < 1)
+        return slfm_fail("serenet: views %d x %d, %d depths: sizes must be positive", vh, vw, ndepths);
+    if (strcmp(net->scaling, "reference") != 0)
+        return slfm_fail("serenet: scaling '%s' is not implemented (only 'reference')", net->scaling);
+    const size_t npix = (size_t)V * vh * vw;
+    long long bad = slfm_find_nonfinite(views, npix);
+    if (bad >= 0) {
+        const size_t b = (size_t)bad, hw = (size_t)vh * vw;
+        return slfm_fail("serenet: input view %zu has a non-finite value (%g) at pixel (%zu, %zu)", b / hw,
+                         (double)views[b], (b % hw) / (size_t)vw, b % (size_t)vw);
+    }
+    bad = slfm_find_nonfinite(shift, (size_t)V * ndepths * 2);
+    if (bad >= 0)
+        return slfm_fail("serenet: centroid shift of view %lld, depth %lld is not finite", bad / 2 / ndepths,
+                         (bad / 2) % ndepths);
+    const int oh = out_coord(vh, net->nnum, net->scan), ow = out_coord(vw, net->nnum, net->scan);
+    if (oh < 1 || ow < 1)
+        return slfm_fail("serenet: output size %d x %d", oh, ow);
+    /* Patch geometry. */
+    int patch = opt.patch, overlap = opt.overlap;
+    const int halo = opt.halo < 0 ? slfm_serenet_receptive_radius() : opt.halo;
+    const size_t budget = opt.max_bytes ? opt.max_bytes : ((size_t)1 << 30);
+    if (patch < 0 || overlap < 0)
+        return slfm_fail("serenet: patch %d and overlap %d must not be negative", patch, overlap);
+    if (patch == 0) {
+        patch = vh > vw ? vh : vw;
+        while (patch > 16 && slfm_serenet_window_bytes(net, patch + 2 * halo, patch + 2 * halo) > budget)
+            patch = patch * 7 / 8;
+        if (overlap == 0 && patch < (vh > vw ? vh : vw))
+            overlap = patch / 8 > 2 ? patch / 8 : 2;
+    }
+    if (patch < 3)
+        return slfm_fail("serenet: patch %d must be at least 3 pixels", patch);
+    if (overlap >= patch)
+        return slfm_fail("serenet: overlap %d must be smaller than the patch %d", overlap, patch);
+    const int ph = patch < vh ? patch : vh, pw = patch < vw ? patch : vw;
+    int ys[4096], xs[4096];
+    const int ny = patch_starts(vh, ph, overlap < ph ? overlap : 0, ys, 4096);
+    const int nx = patch_starts(vw, pw, overlap < pw ? overlap : 0, xs, 4096);
+    if (ny < 0 || nx < 0)
+        return slfm_fail("serenet: more than 4096 patches along one axis (patch %d, overlap %d)", patch, overlap);
+
+    /* Scaling: subtract the 1 % quantile of the whole stack. */
+    float q;
+    if (slfm_quantile(views, npix, 0.01, &q) != 0)
+        return -1;
+    float *scaled = malloc(sizeof(float) * npix);
+    float *vol = calloc((size_t)ndepths * oh * ow, sizeof(float));
+    float *base = calloc((size_t)oh * ow, sizeof(float));
+    const int pmax_h = out_coord(ph, net->nnum, net->scan) + 2, pmax_w = out_coord(pw, net->nnum, net->scan) + 2;
+    float *pbuf = malloc(sizeof(float) * (size_t)ndepths * pmax_h * pmax_w);
+    float *wy = malloc(sizeof(float) * (size_t)pmax_h), *wx = malloc(sizeof(float) * (size_t)pmax_w);
+    slfm_resize_plan final;
+    memset(&final, 0, sizeof final);
+    int rc = -1;
+    if (!scaled || !vol || !base || !pbuf || !wy || !wx) {
+        slfm_fail("serenet: out of memory for a %d x %d x %d volume", ndepths, oh, ow);
+        goto done;
+    }
+    for (size_t i = 0; i < npix; i++)
+        scaled[i] = views[i] - q;
+    if (slfm_resize_plan_init(&final, 4 * vh, 4 * vw, oh, ow) != 0)
+        goto done;
+    const int ov = (int)nearbyint((double)overlap * net->nnum / net->scan);
+    const double total = (double)ny * nx;
+    for (int iy = 0; iy < ny; iy++)
+        for (int ix = 0; ix < nx; ix++) {
+            const int py = ys[iy], px = xs[ix];
+            const int wy0 = py - halo > 0 ? py - halo : 0, wx0 = px - halo > 0 ? px - halo : 0;
+            const int wy1 = py + ph + halo < vh ? py + ph + halo : vh, wx1 = px + pw + halo < vw ? px + pw + halo : vw;
+            slfm_serenet_window win = {
+                .views = scaled, .vh = vh, .vw = vw, .shift = shift, .ndepths = ndepths,
+                .y0 = wy0, .x0 = wx0, .h = wy1 - wy0, .w = wx1 - wx0, .final = &final,
+                .oy0 = out_coord(py, net->nnum, net->scan), .oy1 = out_coord(py + ph, net->nnum, net->scan),
+                .ox0 = out_coord(px, net->nnum, net->scan), .ox1 = out_coord(px + pw, net->nnum, net->scan),
+                .out = pbuf,
+            };
+            if (win.oy1 > oh)
+                win.oy1 = oh;
+            if (win.ox1 > ow)
+                win.ox1 = ow;
+            if (slfm_serenet_forward_window(net, &win) != 0)
+                goto done;
+            const int n_y = win.oy1 - win.oy0, n_x = win.ox1 - win.ox0;
+            blend_profile(n_y, ny > 1 ? ov : 0, wy);
+            blend_profile(n_x, nx > 1 ? ov : 0, wx);
+#pragma omp parallel for schedule(static)
+            for (int j = 0; j < n_y; j++)
+                for (int i = 0; i < n_x; i++) {
+                    const float wgt = wy[j] * wx[i] + 1e-3f;
+                    const size_t o = (size_t)(win.oy0 + j) * ow + (win.ox0 + i);
+                    base[o] += wgt;
+                    for (int d = 0; d < ndepths; d++)
+                        vol[(size_t)d * oh * ow + o] += wgt * pbuf[((size_t)d * n_y + j) * n_x + i];
+                }
+            if (slfm_progress_report(progress, iy * nx + ix + 1, total, "serenet")) {
+                slfm_fail("serenet: cancelled");
+                goto done;
+            }
+        }
+    const size_t plane = (size_t)oh * ow;
+#pragma omp parallel for schedule(static)
+    for (size_t o = 0; o < plane; o++) {
+        for (int d = 0; d < ndepths; d++) {
+            float v = base[o] > 0 ? vol[(size_t)d * plane + o] / base[o] : 0.0f;
+            if (!opt.raw_output)
+                v = v > 0 ? v * 100.0f : 0.0f;
+            vol[(size_t)d * plane + o] = v;
+        }
+    }
+    if (slfm_find_nonfinite(vol, (size_t)ndepths * plane) >= 0) {
+        slfm_fail("serenet: the network produced non-finite values (weights too large for this input?)");
+        goto done;
+    }
+    *out = vol;
+    vol = NULL;
+    *oh_out = oh;
+    *ow_out = ow;
+    rc = 0;
+done:
+    free(scaled);
+    free(vol);
+    free(base);
+    free(pbuf);
+    free(wy);
+    free(wx);
+    slfm_resize_plan_free(&final);
+    return rc;
+}

@@ -1,0 +1,143 @@
+/* SeReNet inference: the published network (Lu, Jin et al., Nature Methods 2025), exactly, on CPUs.
+ *
+ * Network (PyTorch names: the Sequential `fusion`):
+ *   depth decomposition [V, D, H, W] (recon/depth_decompose.h), V = 49 views as channels
+ *   fusion.0  Conv3d V->64, LeakyReLU(0.1)      fusion.2  64->32, LReLU     fusion.4  32->32, LReLU
+ *   fusion.6  32->16, LReLU, trilinear x2 in H, W (align_corners=False; depth scale 1)
+ *   fusion.9  16->16, LReLU                     fusion.11 16->8, LReLU, trilinear x2 in H, W
+ *   fusion.14 8->8, LReLU                       fusion.16 8->4, LReLU       fusion.18 4->1, LReLU
+ *   bilinear resize of every depth plane 4H x 4W -> round(H*nnum/scan) x round(W*nnum/scan)
+ * Every Conv3d is 3x3x3, stride 1, zero padding 1, with bias: 194,689 parameters for V = 49.
+ *
+ * Parameters live in one flat float buffer (llm.c style): tensor t of the 18 (weight then bias of each
+ * convolution, in order) at params + offset[t], in PyTorch's layout ([cout][cin][3][3][3], [cout]).
+ *
+ * Scaling (reference-compatible, the default): the 1 % quantile (linear interpolation) of the whole
+ * V-view stack is subtracted from the views; the network's output is clamped at 0 and multiplied by
+ * 100. Weights trained by the reference code expect exactly this.
+ *
+ * Inference streams through depth: each layer keeps three padded planes of its input, so memory is
+ * independent of the number of depths and small (about 80 MB for a 99 x 99 window); larger images are
+ * cut into overlapping patches (slfm_serenet_reconstruct), each computed with a halo of context so that
+ * a patch's interior equals the unpatched result, and blended with the reference's sigmoid weights.
+ */
+#ifndef SLFM_RECON_SERENET_H
+#define SLFM_RECON_SERENET_H
+
+#include "recon/conv3d.h"
+#include "recon/progress.h"
+#include "recon/resample.h"
+
+#include <stdbool.h>
+#include <stddef.h>
+
+enum {
+    SLFM_SERENET_CONVS = 9,
+    SLFM_SERENET_TENSORS = 18,
+    SLFM_SERENET_MAX_VIEWS = 1024,
+};
+
+/* Hook stages: the decomposed input, each convolution's activated output, the two upsamplings, the
+ * final resize (before scaling). */
+typedef enum {
+    SLFM_SERENET_STAGE_INPUT = 0,
+    SLFM_SERENET_STAGE_CONV1 = 1, /* ... SLFM_SERENET_STAGE_CONV1 + 8 = conv 9 */
+    SLFM_SERENET_STAGE_UP1 = 10,
+    SLFM_SERENET_STAGE_UP2 = 11,
+    SLFM_SERENET_STAGE_OUTPUT = 12,
+    SLFM_SERENET_STAGES = 13,
+} slfm_serenet_stage;
+
+typedef struct {
+    int nviews;                               /* input channels */
+    float slope;                              /* LeakyReLU negative slope, 0.1 */
+    float *params;                            /* [num_params], owned */
+    size_t num_params;
+    size_t offset[SLFM_SERENET_TENSORS];      /* weight of conv i at offset[2i], bias at offset[2i+1] */
+    int cin[SLFM_SERENET_CONVS], cout[SLFM_SERENET_CONVS];
+    /* Metadata carried by the model file. */
+    char preset[32];                          /* optics preset the model was trained for ("" unknown) */
+    int nnum, scan;                           /* output scale nnum / scan */
+    int view_index[SLFM_SERENET_MAX_VIEWS];   /* [nviews] page index (u+c)*nnum+(v+c) of each channel */
+    bool trained;                             /* false for random or test weights */
+    char scaling[32];                         /* "reference" (the only one implemented) */
+    /* Kernels prepared from params (slfm_serenet_prepare). */
+    slfm_conv3d_layer layer[SLFM_SERENET_CONVS];
+    bool prepared;
+} slfm_serenet;
+
+/* The PyTorch state-dict name of tensor t ("fusion.0.weight", "fusion.0.bias", "fusion.2.weight", ...). */
+const char *slfm_serenet_tensor_name(int t);
+
+/* Shapes of the network for nviews inputs: params zeroed, metadata empty (nnum 13, scan 3, not trained). */
+int slfm_serenet_init(slfm_serenet *net, int nviews);
+void slfm_serenet_free(slfm_serenet *net);
+
+/* PyTorch's default Conv3d initialisation (weights and biases U(-1/sqrt(fan_in), 1/sqrt(fan_in))) from
+ * recon/rng.h; marks the model untrained. */
+void slfm_serenet_init_random(slfm_serenet *net, unsigned long long seed);
+
+/* Packs the kernels from params; call after changing params (load does it). */
+int slfm_serenet_prepare(slfm_serenet *net);
+
+/* Model files: safetensors with the state-dict names above, float32, and __metadata__
+ * {"format": "slfm-serenet", "version": "1", "preset", "nnum", "scan", "views" (JSON list of page
+ * indices in channel order), "negative_slope", "scaling": "reference", "trained": "true"|"false"}.
+ * Loading checks every tensor's presence, shape and dtype, rejects extra tensors, non-finite weights and
+ * inconsistent metadata, with one-line errors naming the file and the field. */
+int slfm_serenet_load(const char *path, slfm_serenet *net);
+int slfm_serenet_from_safetensors(const void *st /* const slfm_safetensors * */, const char *source,
+                                  slfm_serenet *net);
+int slfm_serenet_save(const slfm_serenet *net, const char *path);
+
+/* A callback that sees every stage's output plane by plane ([channels][h][w], plain layout, valid only
+ * during the call), e.g. to compare each layer with PyTorch. */
+typedef void (*slfm_serenet_hook_fn)(void *ctx, slfm_serenet_stage stage, int depth, int channels, int h,
+                                     int w, const float *plane);
+
+/* One network pass over a window of the views. */
+typedef struct {
+    const float *views;   /* [nviews][vh][vw], already scaled (quantile subtracted) */
+    int vh, vw;
+    const float *shift;   /* [nviews][ndepths][2] (dy, dx) in measurement-grid pixels */
+    int ndepths;
+    int y0, x0, h, w;     /* the window the network sees (decomposition samples the whole views) */
+    /* Output: rows [oy0, oy1) x columns [ox0, ox1) of the full image's final resize `final`
+     * (4*vh x 4*vw -> OH x OW), whose sources must lie in the window (else they are clamped to it). */
+    const slfm_resize_plan *final;
+    int oy0, oy1, ox0, ox1;
+    float *out;           /* [ndepths][oy1-oy0][ox1-ox0], network output before scaling */
+    slfm_serenet_hook_fn hook;
+    void *hook_ctx;
+} slfm_serenet_window;
+
+/* Bytes of working memory a pass over an h x w window takes (planes, not the output). */
+size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w);
+
+int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win);
+
+typedef struct {
+    int patch;        /* patch side in measurement pixels; 0 = automatic (whole image if it fits) */
+    int overlap;      /* overlap between patches in measurement pixels (reference: blended over
+                       * round(overlap * nnum / scan) output pixels); 0 = automatic */
+    int halo;         /* extra context around each patch; -1 = the network's receptive field (exact) */
+    size_t max_bytes; /* working-memory budget for automatic patches; 0 = 1 GiB */
+    bool raw_output;  /* skip the output scaling (clamp at 0, x100); for tests */
+} slfm_serenet_options;
+
+void slfm_serenet_options_default(slfm_serenet_options *opt);
+
+/* The receptive field's half-width in measurement pixels (rounded up): the halo that makes patches exact. */
+int slfm_serenet_receptive_radius(void);
+
+/* Full reconstruction: views [nviews][vh][vw] (raw counts, any finite values), shift [nviews][ndepths][2]
+ * in measurement pixels. Writes a malloc'd volume [ndepths][*oh][*ow] (the caller frees) with
+ * *oh = round(vh * nnum / scan), *ow likewise. Fails on non-finite input, naming the view and pixel. */
+int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
+                             int ndepths, const slfm_serenet_options *opt, const slfm_progress *progress,
+                             float **out, int *oh, int *ow);
+
+/* Multiply-adds of the nine convolutions for an h x w window of ndepths depths. */
+double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w);
+
+#endif

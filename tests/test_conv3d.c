@@ -1,0 +1,81 @@
+/* The fast conv3d kernels (every instruction set this CPU has) against the plain-loop definition, on
+ * shapes that exercise every register-block shape, partial channel blocks, odd sizes and tiny planes. */
+#include "recon/conv3d.h"
+#include "recon/rng.h"
+#include "tests/check.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+static void fill(float *a, size_t n, slfm_rng *r, double scale)
+{
+    for (size_t i = 0; i < n; i++)
+        a[i] = (float)(scale * slfm_rng_normal(r));
+}
+
+static double rel_max_err(const float *a, const float *b, size_t n)
+{
+    double emax = 0, bmax = 0;
+    for (size_t i = 0; i < n; i++) {
+        double e = fabs((double)a[i] - b[i]);
+        if (!(e <= emax))
+            emax = e;
+        if (fabs(b[i]) > bmax)
+            bmax = fabs(b[i]);
+    }
+    return emax / (bmax > 0 ? bmax : 1);
+}
+
+static void check_shape(int cin, int cout, int D, int H, int W, float slope, uint64_t seed)
+{
+    slfm_rng r;
+    slfm_rng_seed(&r, seed);
+    const size_t nin = (size_t)cin * D * H * W, nout = (size_t)cout * D * H * W;
+    float *in = malloc(sizeof(float) * nin), *w = malloc(sizeof(float) * (size_t)cout * cin * 27);
+    float *b = malloc(sizeof(float) * (size_t)cout), *ref = malloc(sizeof(float) * nout);
+    float *got = malloc(sizeof(float) * nout);
+    fill(in, nin, &r, 1);
+    fill(w, (size_t)cout * cin * 27, &r, 1.0 / sqrt(27.0 * cin));
+    fill(b, (size_t)cout, &r, 0.1);
+    slfm_conv3d_forward_naive(ref, in, w, b, cin, cout, D, H, W, slope);
+    const slfm_conv_isa best = slfm_conv_isa_detect();
+    for (int isa = 0; isa <= (int)best; isa++) {
+        setenv("SLFM_CONV_ISA", slfm_conv_isa_name((slfm_conv_isa)isa), 1);
+        memset(got, 0xff, sizeof(float) * nout); /* NaN: every output must be written */
+        CHECK(slfm_conv3d_forward(got, in, w, b, cin, cout, D, H, W, slope) == 0);
+        double e = rel_max_err(got, ref, nout);
+        CHECK_MSG(e < 2e-6, "%s cin %d cout %d D %d H %d W %d: rel max err %g",
+                  slfm_conv_isa_name((slfm_conv_isa)isa), cin, cout, D, H, W, e);
+    }
+    unsetenv("SLFM_CONV_ISA");
+    free(in);
+    free(w);
+    free(b);
+    free(ref);
+    free(got);
+}
+
+int main(void)
+{
+    printf("conv3d kernels: best on this CPU %s\n", slfm_conv_isa_name(slfm_conv_isa_detect()));
+    check_shape(49, 64, 3, 9, 11, 0.1f, 1);
+    check_shape(32, 16, 4, 13, 7, 0.1f, 2);
+    check_shape(8, 4, 5, 17, 19, 0.1f, 3);
+    check_shape(4, 1, 3, 23, 29, 0.1f, 4);
+    check_shape(3, 5, 2, 1, 1, 0.1f, 5);   /* a partial block of output channels, a 1x1 plane */
+    check_shape(2, 9, 1, 2, 40, 1.0f, 6);  /* no activation, one depth */
+    check_shape(1, 1, 1, 1, 1, 0.1f, 7);
+
+    /* Geometry: pads are zero, mask marks exactly the samples. */
+    slfm_plane_geom g;
+    CHECK(slfm_plane_geom_init(&g, 3, 5) == 0);
+    CHECK_INT(g.wp, 6);
+    CHECK(g.origin % 16 == 0 && g.cstride % 16 == 0 && g.origin >= (size_t)g.wp + 1);
+    int real = 0;
+    for (size_t p = 0; p < g.npos + SLFM_CONV_MAX_BLOCK; p++)
+        real += g.mask[p] == -1;
+    CHECK_INT(real, 15);
+    slfm_plane_geom_free(&g);
+    CHECK(slfm_plane_geom_init(&g, 0, 5) == -1);
+    return check_exit();
+}
