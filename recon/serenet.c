@@ -6,7 +6,6 @@
 #include "recon/rng.h"
 
 #include <math.h>
-#include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>

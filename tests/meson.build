@@ -6,6 +6,7 @@ c_tests = {
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
   'conv3d' : 'test_conv3d.c',
+  'safetensors' : 'test_safetensors.c',
 }
 
 test_exes = {}
@@ -48,3 +49,10 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# A bounded libFuzzer run of the safetensors parser (clang; skipped where clang lacks libFuzzer).
+fuzz_script = find_program('../tools/fuzz_safetensors.sh')
+test('fuzz_safetensors', fuzz_script,
+  args : ['8', meson.current_build_dir() / 'fuzz-safetensors'],
+  suite : 'fuzz',
+  timeout : 180)
