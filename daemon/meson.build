@@ -4,6 +4,8 @@ cli_sources = files(
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_recon.c',
+  'cmd_bench.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

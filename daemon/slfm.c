@@ -2,7 +2,9 @@
 #include "daemon/commands.h"
 
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #ifndef SLFM_VERSION
 #define SLFM_VERSION "unknown"
@@ -10,6 +12,8 @@
 
 const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
+    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
+    {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {NULL, NULL, NULL},
 };
 
@@ -22,6 +26,12 @@ static void usage(FILE *out)
 
 int main(int argc, char **argv)
 {
+    /* OpenMP threads that spin at barriers steal the cores a shared or busy machine's other work needs,
+     * and then wait a whole time slice for the descheduled thread: under load that made the per-plane
+     * loops of SeReNet 3x slower. libgomp reads its policy before main runs, so set it and re-execute
+     * once (an explicit OMP_WAIT_POLICY is respected). */
+    if (!getenv("OMP_WAIT_POLICY") && setenv("OMP_WAIT_POLICY", "passive", 1) == 0)
+        execv("/proc/self/exe", argv); /* only returns on failure: carry on with the default */
     if (argc < 2) {
         usage(stderr);
         return 2;

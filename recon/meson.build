@@ -9,6 +9,7 @@ recon_sources = files(
   'resample.c',
   'rng.c',
   'array_util.c',
+  'centroids.c',
   'conv3d.c',
   'depth_decompose.c',
   'safetensors.c',

@@ -6,6 +6,7 @@
 #include "recon/rng.h"
 
 #include <math.h>
+#include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -250,6 +251,14 @@ static void call_hook(const slfm_serenet_window *win, engine *e, slfm_serenet_st
     win->hook(win->hook_ctx, stage, d, channels, g->h, g->w, e->plain);
 }
 
+static double tick(const slfm_serenet_window *win) { return win->seconds ? omp_get_wtime() : 0; }
+
+static void tock(const slfm_serenet_window *win, slfm_serenet_stage stage, double t0)
+{
+    if (win->seconds)
+        win->seconds[stage] += omp_get_wtime() - t0;
+}
+
 static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v; }
 
 /* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
@@ -306,7 +315,9 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
             switch (s) {
             case 0: {
                 float *o = slot(e.in_ring, g0, V, d);
+                const double t0 = tick(win);
                 slfm_depth_decompose_plane(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
+                tock(win, SLFM_SERENET_STAGE_INPUT, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
                 break;
             }
@@ -316,16 +327,22 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 float *src = s == 1 ? e.in_ring : e.ring[s - 2];
                 ring_inputs(src, g0, L[s - 1].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e.ring[s - 1], g0, L[s - 1].cout, d);
+                const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g0, pv, cu, nx, o);
+                tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
                 break;
             }
             case 4: {
                 ring_inputs(e.ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
+                double t0 = tick(win);
                 slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e.tmp[0]);
+                tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e.tmp[0], L[3].cout);
                 float *u = slot(e.up_ring[0], g1, L[3].cout, d);
+                t0 = tick(win);
                 upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0]);
+                tock(win, SLFM_SERENET_STAGE_UP1, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
                 /* conv5 reads this ring directly. */
                 break;
@@ -333,16 +350,22 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
             case 5: {
                 ring_inputs(e.up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e.ring[4], g1, L[4].cout, d);
+                const double t0 = tick(win);
                 slfm_conv3d_plane(&L[4], g1, pv, cu, nx, o);
+                tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
                 break;
             }
             case 6: {
                 ring_inputs(e.ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
+                double t0 = tick(win);
                 slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e.tmp[1]);
+                tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e.tmp[1], L[5].cout);
                 float *u = slot(e.up_ring[1], g2, L[5].cout, d);
+                t0 = tick(win);
                 upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1]);
+                tock(win, SLFM_SERENET_STAGE_UP2, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
                 break;
             }
@@ -351,16 +374,22 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 float *src = s == 7 ? e.up_ring[1] : e.ring[6];
                 ring_inputs(src, g2, L[s - 1].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e.ring[s - 1], g2, L[s - 1].cout, d);
+                const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g2, pv, cu, nx, o);
+                tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
                 break;
             }
             case 9: {
                 ring_inputs(e.ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
+                double t0 = tick(win);
                 slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e.tmp[2]);
+                tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e.tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
+                t0 = tick(win);
                 final_resize(win, g2, e.tmp[2], o);
+                tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
                 if (win->hook)
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
                               win->ox1 - win->ox0, o);
@@ -520,7 +549,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 .y0 = wy0, .x0 = wx0, .h = wy1 - wy0, .w = wx1 - wx0, .final = &final,
                 .oy0 = out_coord(py, net->nnum, net->scan), .oy1 = out_coord(py + ph, net->nnum, net->scan),
                 .ox0 = out_coord(px, net->nnum, net->scan), .ox1 = out_coord(px + pw, net->nnum, net->scan),
-                .out = pbuf,
+                .out = pbuf, .seconds = opt.seconds,
             };
             if (win.oy1 > oh)
                 win.oy1 = oh;

@@ -109,6 +109,7 @@ typedef struct {
     float *out;           /* [ndepths][oy1-oy0][ox1-ox0], network output before scaling */
     slfm_serenet_hook_fn hook;
     void *hook_ctx;
+    double *seconds;      /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (for benchmarks) */
 } slfm_serenet_window;
 
 /* Bytes of working memory a pass over an h x w window takes (planes, not the output). */
@@ -123,6 +124,7 @@ typedef struct {
     int halo;         /* extra context around each patch; -1 = the network's receptive field (exact) */
     size_t max_bytes; /* working-memory budget for automatic patches; 0 = 1 GiB */
     bool raw_output;  /* skip the output scaling (clamp at 0, x100); for tests */
+    double *seconds;  /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (benchmarks) */
 } slfm_serenet_options;
 
 void slfm_serenet_options_default(slfm_serenet_options *opt);

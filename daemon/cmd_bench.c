@@ -1,0 +1,160 @@
+/* slfm bench: benchmarks that print figures and ratios against baselines measured in the same run.
+ *   slfm bench serenet   seconds per 49 x D x H x W patch, GFLOP/s, the measured FMA peak, per-layer split */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "recon/conv3d.h"
+#include "recon/error.h"
+#include "recon/fma_peak.h"
+#include "recon/rng.h"
+#include "recon/serenet.h"
+
+#include <math.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+
+static int cmp_double(const void *a, const void *b)
+{
+    const double x = *(const double *)a, y = *(const double *)b;
+    return x < y ? -1 : x > y;
+}
+
+static double peak_rss_mb(void)
+{
+    struct rusage ru;
+    getrusage(RUSAGE_SELF, &ru);
+    return ru.ru_maxrss / 1024.0;
+}
+
+static double load_average(void)
+{
+    double l = -1;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf", &l) != 1)
+            l = -1;
+        fclose(f);
+    }
+    return l;
+}
+
+static int bench_serenet(int argc, char **argv)
+{
+    int depth = 101, size = 99, repeats = 3, threads = 0;
+    bool no_peak = false;
+    cli_option options[] = {
+        {"depth", 0, CLI_INT, &depth, "depth planes (101)", false},
+        {"size", 0, CLI_INT, &size, "patch side in measurement pixels (99)", false},
+        {"repeats", 0, CLI_INT, &repeats, "timed runs, the median is reported (3)", false},
+        {"threads", 0, CLI_INT, &threads, "threads (0: all cores)", false},
+        {"no-peak", 0, CLI_FLAG, &no_peak, "skip the FMA peak measurement", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T]",
+                     .options = options};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (depth < 1 || size < 3 || repeats < 1 || threads < 0 || depth > 1000 || size > 4096) {
+        fprintf(stderr, "slfm bench serenet: --depth 1..1000, --size 3..4096, --repeats >= 1\n");
+        return 2;
+    }
+    if (threads > 0)
+        omp_set_num_threads(threads);
+    threads = omp_get_max_threads();
+    const slfm_conv_isa isa = slfm_conv_isa_detect();
+    slfm_serenet net;
+    if (slfm_serenet_init(&net, 49) != 0)
+        return cli_fail("bench serenet", NULL);
+    slfm_serenet_init_random(&net, 1);
+    if (slfm_serenet_prepare(&net) != 0)
+        return cli_fail("bench serenet", NULL);
+    /* Synthetic input: Poisson-like counts and centroid shifts that grow linearly with depth, as real
+     * ones do (the values do not change the work). */
+    const int V = 49;
+    float *views = malloc(sizeof(float) * (size_t)V * size * size);
+    float *shift = malloc(sizeof(float) * (size_t)V * depth * 2);
+    slfm_rng r;
+    slfm_rng_seed(&r, 7);
+    for (size_t i = 0; i < (size_t)V * size * size; i++)
+        views[i] = (float)(100 + 20 * slfm_rng_normal(&r));
+    for (int a = 0; a < V; a++)
+        for (int d = 0; d < depth; d++) {
+            const double z = (d - depth / 2) / (double)(depth / 2 > 0 ? depth / 2 : 1);
+            shift[((size_t)a * depth + d) * 2] = (float)(3 * z * ((a % 7) - 3) / 3.0);
+            shift[((size_t)a * depth + d) * 2 + 1] = (float)(3 * z * ((a / 7) - 3) / 3.0);
+        }
+    printf("slfm bench serenet: 49 x %d x %d x %d patch, %d threads, kernels %s, load average %.2f at start\n",
+           depth, size, size, threads, slfm_conv_isa_name(isa), load_average());
+    slfm_serenet_options opt;
+    slfm_serenet_options_default(&opt);
+    opt.patch = size; /* one patch */
+    double *times = calloc((size_t)repeats, sizeof(double));
+    double stage[SLFM_SERENET_STAGES] = {0};
+    int oh = 0, ow = 0;
+    for (int k = 0; k <= repeats; k++) {
+        double s[SLFM_SERENET_STAGES] = {0};
+        opt.seconds = s;
+        float *vol;
+        const double t0 = omp_get_wtime();
+        if (slfm_serenet_reconstruct(&net, views, size, size, shift, depth, &opt, NULL, &vol, &oh, &ow) != 0)
+            return cli_fail("bench serenet", NULL);
+        const double t = omp_get_wtime() - t0;
+        free(vol);
+        if (k == 0)
+            continue; /* warm-up: page faults, thread start */
+        times[k - 1] = t;
+        for (int i = 0; i < SLFM_SERENET_STAGES; i++)
+            stage[i] += s[i] / repeats;
+        printf("  run %d: %.3f s\n", k, t);
+    }
+    double *sorted = malloc(sizeof(double) * (size_t)repeats);
+    memcpy(sorted, times, sizeof(double) * (size_t)repeats);
+    qsort(sorted, (size_t)repeats, sizeof(double), cmp_double);
+    const double median = sorted[repeats / 2];
+    const double flops = 2.0 * slfm_serenet_macs(&net, depth, size, size);
+    double conv_s = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        conv_s += stage[SLFM_SERENET_STAGE_CONV1 + i];
+    const double peak = no_peak ? 0 : slfm_fma_peak_gflops(isa, threads, 2.0);
+    printf("output %d x %d x %d; peak RSS %.0f MB\n", depth, oh, ow, peak_rss_mb());
+    printf("seconds per patch (median of %d): %.3f\n", repeats, median);
+    printf("network GFLOP per patch: %.1f; achieved %.1f GFLOP/s end to end, %.1f GFLOP/s in the conv layers\n",
+           flops * 1e-9, flops / median * 1e-9, flops / conv_s * 1e-9);
+    if (peak > 0)
+        printf("measured FP32 FMA peak (%s, %d threads): %.1f GFLOP/s; ratio end to end %.2f, conv layers %.2f\n",
+               slfm_conv_isa_name(isa), threads, peak, flops / median * 1e-9 / peak, flops / conv_s * 1e-9 / peak);
+    printf("per stage (mean seconds per run, GFLOP/s):\n");
+    printf("  %-28s %7.3f s\n", "depth decomposition", stage[SLFM_SERENET_STAGE_INPUT]);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int f = i < 4 ? 1 : i < 6 ? 2 : 4;
+        const double fl = 2 * slfm_conv3d_macs(net.cin[i], net.cout[i], depth, size * f, size * f);
+        char name[64];
+        snprintf(name, sizeof name, "%s %d->%d @%dx", slfm_serenet_tensor_name(2 * i), net.cin[i], net.cout[i], f);
+        const double t = stage[SLFM_SERENET_STAGE_CONV1 + i];
+        printf("  %-28s %7.3f s %7.1f GFLOP/s%s\n", name, t, fl / t * 1e-9, i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
+    }
+    printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
+    printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
+    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", load_average());
+    free(times);
+    free(sorted);
+    free(views);
+    free(shift);
+    slfm_serenet_free(&net);
+    return 0;
+}
+
+int cmd_bench(int argc, char **argv)
+{
+    if (argc < 2 || strcmp(argv[1], "--help") == 0 || strcmp(argv[1], "-h") == 0) {
+        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet [options]   (slfm bench serenet --help)\n");
+        return argc < 2 ? 2 : 0;
+    }
+    if (strcmp(argv[1], "serenet") == 0)
+        return bench_serenet(argc - 1, argv + 1);
+    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet)\n", argv[1]);
+    return 2;
+}

@@ -1,0 +1,232 @@
+/* slfm recon: reconstruct a realigned light field (the views as TIFF pages) into a volume.
+ * A dispatcher on --method; each method has its own runner below (SeReNet now; Richardson-Lucy comes
+ * with its issue). */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/progress.h"
+#include "recon/centroids.h"
+#include "recon/error.h"
+#include "recon/serenet.h"
+#include "recon/tiff_io.h"
+
+#include <jansson.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef struct {
+    const char *method, *model, *psf, *centroids, *output, *input;
+    bool predao, allow_untrained, quiet;
+    int patch, overlap, threads;
+} recon_args;
+
+/* The model's channels taken from the views file: all nnum^2 views as pages (page (u+c)*nnum+(v+c)), or
+ * exactly the model's views in channel order. */
+static int read_views(const char *path, const slfm_serenet *net, float **out, int *vh, int *vw)
+{
+    slfm_tiff_info info;
+    float *all;
+    *out = NULL;
+    if (slfm_tiff_read_f32(path, 0, &all, &info) != 0)
+        return -1;
+    const int full = net->nnum * net->nnum;
+    int rc = 0;
+    if (info.pages == net->nviews) {
+        *out = all;
+        all = NULL;
+    } else if (info.pages == full) {
+        const size_t plane = (size_t)info.height * info.width;
+        float *sel = malloc(sizeof(float) * plane * (size_t)net->nviews);
+        if (!sel)
+            rc = slfm_fail("%s: out of memory", path);
+        for (int k = 0; rc == 0 && k < net->nviews; k++) {
+            if (net->view_index[k] < 0 || net->view_index[k] >= full) {
+                rc = slfm_fail("%s: the model does not list its views; give exactly %d pages in channel order", path,
+                               net->nviews);
+                break;
+            }
+            memcpy(sel + plane * (size_t)k, all + plane * (size_t)net->view_index[k], sizeof(float) * plane);
+        }
+        if (rc == 0)
+            *out = sel;
+        else
+            free(sel);
+    } else {
+        rc = slfm_fail("%s: %d pages; expected all %d views (nnum %d) or the model's %d selected views", path,
+                       info.pages, full, net->nnum, net->nviews);
+    }
+    *vh = info.height;
+    *vw = info.width;
+    free(all);
+    slfm_tiff_info_free(&info);
+    return rc;
+}
+
+/* Per-channel depth shifts in measurement pixels [nviews][ndepths][2], matched to the model's views by
+ * page index (or taken in order when the model lists none). */
+static int match_shifts(const slfm_serenet *net, const slfm_centroids *c, const char *source, float **out)
+{
+    *out = NULL;
+    if (c->nnum != net->nnum || c->scan != net->scan)
+        return slfm_fail("%s: nnum %d / scan %d, but the model was made for nnum %d / scan %d", source, c->nnum,
+                         c->scan, net->nnum, net->scan);
+    const bool listed = net->view_index[0] >= 0;
+    if (!listed && c->nviews != net->nviews)
+        return slfm_fail("%s: %d views, the model has %d channels", source, c->nviews, net->nviews);
+    float *s = malloc(sizeof(float) * 2 * (size_t)net->nviews * c->ndepths);
+    if (!s)
+        return slfm_fail("out of memory");
+    const float to_measure = (float)c->scan / (float)c->nnum;
+    for (int k = 0; k < net->nviews; k++) {
+        int a = k;
+        if (listed) {
+            a = -1;
+            for (int j = 0; j < c->nviews; j++)
+                if (c->views[j].index == net->view_index[k])
+                    a = j;
+            if (a < 0) {
+                free(s);
+                return slfm_fail("%s: no centroids for view %d (channel %d of the model)", source,
+                                 net->view_index[k], k);
+            }
+        }
+        for (int d = 0; d < c->ndepths; d++)
+            for (int i = 0; i < 2; i++)
+                s[((size_t)k * c->ndepths + d) * 2 + i] = c->shift[((size_t)a * c->ndepths + d) * 2 + i] * to_measure;
+    }
+    *out = s;
+    return 0;
+}
+
+static char *volume_description(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c)
+{
+    json_t *root = json_object(), *z = json_array();
+    for (int d = 0; d < c->ndepths; d++)
+        json_array_append_new(z, json_real(c->z_um[d]));
+    json_object_set_new(root, "axes", json_string("ZYX"));
+    json_object_set_new(root, "method", json_string("serenet"));
+    json_object_set_new(root, "model", json_string(a->model));
+    json_object_set_new(root, "model_trained", json_boolean(net->trained));
+    json_object_set_new(root, "preset", json_string(net->preset));
+    json_object_set_new(root, "input", json_string(a->input));
+    json_object_set_new(root, "scaling", json_string("reference: views minus their 1% quantile; output clamped at 0, x100"));
+    json_object_set_new(root, "pixel_um", json_real(c->volume_pixel_um));
+    json_object_set_new(root, "z_um", z);
+    char *s = json_dumps(root, JSON_COMPACT | JSON_REAL_PRECISION(9));
+    json_decref(root);
+    return s;
+}
+
+static int run_serenet(const recon_args *a)
+{
+    if (a->predao)
+        return slfm_fail("--predao is not available yet (its issue has not landed)");
+    if (!a->model)
+        return slfm_fail("--method serenet needs --model M.safetensors");
+    if (!!a->psf == !!a->centroids)
+        return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
+    if (a->psf)
+        return slfm_fail("--psf: reading PSF files is not in this build yet (recon/psf.h's loader is on its way); "
+                         "use --centroids c.json");
+    slfm_serenet net;
+    if (slfm_serenet_load(a->model, &net) != 0)
+        return -1;
+    int rc = -1;
+    slfm_centroids *c = NULL;
+    float *views = NULL, *shift = NULL, *vol = NULL;
+    char *desc = NULL;
+    if (!net.trained && !a->allow_untrained) {
+        slfm_fail("%s: the model is not marked as trained (metadata 'trained' is not 'true'), so its output "
+                  "is not a reconstruction; --allow-untrained runs it anyway (tests)", a->model);
+        goto done;
+    }
+    if (!net.trained)
+        fprintf(stderr, "slfm recon: warning: %s is an untrained model; the output is NOT a reconstruction\n", a->model);
+    if (slfm_centroids_load(a->centroids, &c) != 0 || match_shifts(&net, c, a->centroids, &shift) != 0)
+        goto done;
+    int vh, vw;
+    if (read_views(a->input, &net, &views, &vh, &vw) != 0)
+        goto done;
+    slfm_serenet_options opt;
+    slfm_serenet_options_default(&opt);
+    opt.patch = a->patch;
+    opt.overlap = a->overlap;
+    cli_progress prog;
+    cli_progress_init(&prog, "serenet");
+    slfm_progress hook = {a->quiet ? NULL : cli_progress_hook, &prog};
+    int oh, ow;
+    if (slfm_serenet_reconstruct(&net, views, vh, vw, shift, c->ndepths, &opt, &hook, &vol, &oh, &ow) != 0) {
+        slfm_error_prefix("%s", a->input);
+        goto done;
+    }
+    if (!a->quiet)
+        cli_progress_finish(&prog);
+    desc = volume_description(a, &net, c);
+    slfm_tiff_write_options wo = {.type = SLFM_PIXEL_F32, .description = desc, .pixel_um = c->volume_pixel_um};
+    if (slfm_tiff_write(a->output, vol, c->ndepths, oh, ow, &wo) != 0)
+        goto done;
+    if (!a->quiet)
+        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet)\n", a->output, c->ndepths, oh, ow);
+    rc = 0;
+done:
+    free(desc);
+    free(vol);
+    free(views);
+    free(shift);
+    slfm_centroids_free(c);
+    slfm_serenet_free(&net);
+    return rc;
+}
+
+int cmd_recon(int argc, char **argv)
+{
+    recon_args a = {.method = NULL};
+    cli_option options[] = {
+        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet (rl comes with its issue)", false},
+        {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
+        {"psf", 0, CLI_STRING, &a.psf, "PSF file for the centroid table (not readable in this build yet)", false},
+        {"centroids", 0, CLI_STRING, &a.centroids, "serenet: centroid table c.json", false},
+        {"predao", 0, CLI_FLAG, &a.predao, "serenet: pre-reconstruction DAO (NOT available yet: rejected)", false},
+        {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
+        {"overlap", 0, CLI_INT, &a.overlap, "serenet: patch overlap in measurement pixels (0: automatic)", false},
+        {"allow-untrained", 0, CLI_FLAG, &a.allow_untrained, "run a model not marked trained (tests only)", false},
+        {"threads", 0, CLI_INT, &a.threads, "worker threads (0: all cores)", false},
+        {"quiet", 'q', CLI_FLAG, &a.quiet, "no progress output", false},
+        {"output", 'o', CLI_STRING, &a.output, "output volume: float32 TIFF, ZYX, JSON metadata", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "recon",
+                     .usage = "--method serenet --model M.safetensors --psf psf.tif|--centroids c.json [--predao] "
+                              "[--patch N --overlap K] views.tif -o vol.tif",
+                     .options = options, .min_positional = 1, .max_positional = 1};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    a.input = spec.positional[0];
+    if (!a.output) {
+        fprintf(stderr, "slfm recon: missing -o OUTPUT\n");
+        return 2;
+    }
+    if (!a.method) {
+        fprintf(stderr, "slfm recon: missing --method (serenet)\n");
+        return 2;
+    }
+    if (a.patch < 0 || a.overlap < 0 || a.threads < 0) {
+        fprintf(stderr, "slfm recon: --patch, --overlap and --threads must not be negative\n");
+        return 2;
+    }
+    if (a.threads > 0)
+        omp_set_num_threads(a.threads);
+    if (strcmp(a.method, "serenet") == 0) {
+        if (run_serenet(&a) != 0)
+            return cli_fail("recon", NULL);
+        return 0;
+    }
+    if (strcmp(a.method, "rl") == 0 || strcmp(a.method, "fserenet") == 0) {
+        fprintf(stderr, "slfm recon: --method %s is not available yet (its issue has not landed)\n", a.method);
+        return 1;
+    }
+    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet)\n", a.method);
+    return 2;
+}
