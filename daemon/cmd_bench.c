@@ -3,6 +3,7 @@
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
 #include "recon/conv3d.h"
+#include "recon/conv3d_dnnl.h"
 #include "recon/error.h"
 #include "recon/fma_peak.h"
 #include "recon/rng.h"
@@ -147,14 +148,124 @@ static int bench_serenet(int argc, char **argv)
     return 0;
 }
 
+/* Each SeReNet layer's shape on a slab of depth planes: slfm's plane kernels against oneDNN's
+ * convolution (its own blocked layouts; reorders excluded from its time), and their agreement. */
+static int bench_conv3d(int argc, char **argv)
+{
+    int size = 99, slab = 8, repeats = 3, threads = 0;
+    cli_option options[] = {
+        {"size", 0, CLI_INT, &size, "measurement-grid side (99): layers run at 1x, 2x, 4x of it", false},
+        {"slab", 0, CLI_INT, &slab, "depth planes per run (8)", false},
+        {"repeats", 0, CLI_INT, &repeats, "timed runs, the median is reported (3)", false},
+        {"threads", 0, CLI_INT, &threads, "threads (0: all cores)", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "bench conv3d", .usage = "[--size N] [--slab D] [--repeats R] [--threads T]",
+                     .options = options};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (size < 3 || size > 1024 || slab < 1 || slab > 64 || repeats < 1 || threads < 0) {
+        fprintf(stderr, "slfm bench conv3d: --size 3..1024, --slab 1..64, --repeats >= 1\n");
+        return 2;
+    }
+    if (threads > 0)
+        omp_set_num_threads(threads);
+    slfm_serenet net;
+    if (slfm_serenet_init(&net, 49) != 0)
+        return cli_fail("bench conv3d", NULL);
+    slfm_serenet_init_random(&net, 3);
+    printf("slfm bench conv3d: SeReNet layers on %d-plane slabs, %d threads, slfm kernels %s, oneDNN %s; load %.2f\n",
+           slab, omp_get_max_threads(), slfm_conv_isa_name(slfm_conv_isa_detect()),
+           slfm_dnnl_available() ? "yes" : "not built", load_average());
+    printf("  %-22s %10s %9s %10s %9s  %-24s %s\n", "layer", "slfm ms/pl", "GFLOP/s", "dnnl ms/pl", "GFLOP/s", "dnnl impl", "max rel diff");
+    slfm_rng r;
+    slfm_rng_seed(&r, 11);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int f = i < 4 ? 1 : i < 6 ? 2 : 4, H = size * f, W = size * f, cin = net.cin[i], cout = net.cout[i];
+        const float *w = net.params + net.offset[2 * i], *b = net.params + net.offset[2 * i + 1];
+        const size_t hw = (size_t)H * W;
+        float *in = malloc(sizeof(float) * (size_t)cin * slab * hw);
+        float *o1 = malloc(sizeof(float) * (size_t)cout * slab * hw), *o2 = malloc(sizeof(float) * (size_t)cout * slab * hw);
+        for (size_t k = 0; k < (size_t)cin * slab * hw; k++)
+            in[k] = (float)slfm_rng_uniform(&r);
+        /* slfm: padded planes of the slab, one output plane at a time as the network streams them. */
+        slfm_plane_geom g;
+        slfm_conv3d_layer L;
+        if (slfm_plane_geom_init(&g, H, W) != 0 || slfm_conv3d_layer_init(&L, w, b, cin, cout, 0.1f, -1) != 0)
+            return cli_fail("bench conv3d", NULL);
+        float *pin = slfm_plane_alloc(&g, cin * slab), *pout = slfm_plane_alloc(&g, cout);
+        if (!pin || !pout)
+            return cli_fail("bench conv3d", NULL);
+        for (int d = 0; d < slab; d++)
+            for (int c = 0; c < cin; c++)
+                slfm_plane_pack(&g, in + ((size_t)c * slab + d) * hw, 1, pin + ((size_t)d * cin + c) * g.cstride);
+        double ts[16], td[16];
+        for (int k = 0; k <= repeats && k < 16; k++) {
+            const double t0 = omp_get_wtime();
+            for (int d = 0; d < slab; d++) {
+                const float *pv = d > 0 ? pin + (size_t)(d - 1) * cin * g.cstride : NULL;
+                const float *nx = d + 1 < slab ? pin + (size_t)(d + 1) * cin * g.cstride : NULL;
+                slfm_conv3d_plane(&L, &g, pv, pin + (size_t)d * cin * g.cstride, nx, pout);
+                if (k == 0)
+                    for (int c = 0; c < cout; c++)
+                        slfm_plane_unpack(&g, pout + (size_t)c * g.cstride, 1, o1 + ((size_t)c * slab + d) * hw);
+            }
+            ts[k] = omp_get_wtime() - t0;
+        }
+        qsort(ts + 1, (size_t)(repeats < 15 ? repeats : 15), sizeof(double), cmp_double);
+        const double t_ours = ts[1 + (repeats < 15 ? repeats : 15) / 2] / slab;
+        const double fl = 2 * slfm_conv3d_macs(cin, cout, 1, H, W);
+        double t_dnnl = -1, diff = -1;
+        const char *impl = "-";
+        slfm_dnnl_conv *dc = NULL;
+        if (slfm_dnnl_available() && slfm_dnnl_conv_create(&dc, w, b, cin, cout, slab, H, W, 0.1f) == 0) {
+            impl = slfm_dnnl_conv_impl(dc);
+            for (int k = 0; k <= repeats && k < 16; k++)
+                if (slfm_dnnl_conv_run(dc, in, o2, &td[k]) != 0)
+                    return cli_fail("bench conv3d", NULL);
+            qsort(td + 1, (size_t)(repeats < 15 ? repeats : 15), sizeof(double), cmp_double);
+            t_dnnl = td[1 + (repeats < 15 ? repeats : 15) / 2] / slab;
+            double emax = 0, vmax = 0;
+            for (size_t k = 0; k < (size_t)cout * slab * hw; k++) {
+                const double e = fabs((double)o1[k] - o2[k]);
+                emax = e > emax ? e : emax;
+                vmax = fabs(o2[k]) > vmax ? fabs(o2[k]) : vmax;
+            }
+            diff = emax / (vmax > 0 ? vmax : 1);
+        }
+        char name[64];
+        snprintf(name, sizeof name, "%d->%d @%dx (%dx%d)", cin, cout, f, H, W);
+        if (t_dnnl > 0)
+            printf("  %-22s %10.3f %9.1f %10.3f %9.1f  %-24.24s %.1e  %s\n", name, t_ours * 1e3, fl / t_ours * 1e-9,
+                   t_dnnl * 1e3, fl / t_dnnl * 1e-9, impl, diff, t_ours <= t_dnnl ? "slfm faster" : "oneDNN faster");
+        else
+            printf("  %-22s %10.3f %9.1f %10s %9s  %-24s\n", name, t_ours * 1e3, fl / t_ours * 1e-9, "-", "-", impl);
+        fflush(stdout);
+        slfm_dnnl_conv_free(dc);
+        slfm_plane_free(pin);
+        slfm_plane_free(pout);
+        slfm_conv3d_layer_free(&L);
+        slfm_plane_geom_free(&g);
+        free(in);
+        free(o1);
+        free(o2);
+    }
+    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", load_average());
+    slfm_serenet_free(&net);
+    return 0;
+}
+
 int cmd_bench(int argc, char **argv)
 {
     if (argc < 2 || strcmp(argv[1], "--help") == 0 || strcmp(argv[1], "-h") == 0) {
-        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet [options]   (slfm bench serenet --help)\n");
+        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet|conv3d [options]   (slfm bench serenet --help)\n");
         return argc < 2 ? 2 : 0;
     }
     if (strcmp(argv[1], "serenet") == 0)
         return bench_serenet(argc - 1, argv + 1);
-    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet)\n", argv[1]);
+    if (strcmp(argv[1], "conv3d") == 0)
+        return bench_conv3d(argc - 1, argv + 1);
+    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet, conv3d)\n", argv[1]);
     return 2;
 }

@@ -4,8 +4,10 @@
 #include "recon/error.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 
 static size_t round_up(size_t n, size_t m) { return (n + m - 1) / m * m; }
 
@@ -37,20 +39,40 @@ void slfm_plane_geom_free(slfm_plane_geom *g)
     memset(g, 0, sizeof *g);
 }
 
+/* Planes come straight from mmap: already zero (no memset pass over tens of megabytes), and 2 MiB
+ * aligned with a transparent-huge-page hint, which cuts the page faults of a fresh pass 512-fold (they
+ * cost more than the memset on a virtual machine). A 64-byte header keeps the mapping's base and length. */
+enum { PLANE_HEADER = 64 };
+static const size_t huge_page = (size_t)2 << 20;
+
 float *slfm_plane_alloc(const slfm_plane_geom *g, int channels)
 {
-    size_t bytes = slfm_plane_bytes(g, channels < 1 ? 1 : channels);
-    void *p = NULL;
-    if (posix_memalign(&p, 64, bytes) != 0 || !p) {
-        slfm_fail("conv3d: out of memory for a %d-channel %d x %d plane (%zu bytes)", channels, g->h, g->w,
-                  bytes);
+    const size_t bytes = slfm_plane_bytes(g, channels < 1 ? 1 : channels);
+    const size_t len = bytes + PLANE_HEADER + huge_page;
+    uint8_t *map = mmap(NULL, len, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+    if (map == MAP_FAILED) {
+        slfm_fail("conv3d: out of memory for a %d-channel %d x %d plane (%zu bytes)", channels, g->h, g->w, bytes);
         return NULL;
     }
-    memset(p, 0, bytes);
-    return p;
+    /* Header in the last 64 bytes before a 2 MiB boundary, data from the boundary on. */
+    uintptr_t data = ((uintptr_t)map + PLANE_HEADER + huge_page - 1) & ~(uintptr_t)(huge_page - 1);
+    size_t *hdr = (size_t *)(data - PLANE_HEADER);
+    hdr[0] = (size_t)map;
+    hdr[1] = len;
+#ifdef MADV_HUGEPAGE
+    if (bytes >= huge_page)
+        madvise((void *)data, bytes & ~(huge_page - 1), MADV_HUGEPAGE);
+#endif
+    return (float *)data;
 }
 
-void slfm_plane_free(float *plane) { free(plane); }
+void slfm_plane_free(float *plane)
+{
+    if (!plane)
+        return;
+    const size_t *hdr = (const size_t *)((uint8_t *)plane - PLANE_HEADER);
+    munmap((void *)hdr[0], hdr[1]);
+}
 
 void slfm_plane_pack(const slfm_plane_geom *g, const float *plain, int channels, float *padded)
 {

@@ -12,7 +12,7 @@
 #define SUFFIX avx512
 #define TARGET __attribute__((target("avx512f,avx512vl,avx512dq,fma")))
 #define VLEN 16
-#define KV_A 6
+#define KV_A 5
 #define KV_B 3
 #define KV_C 12
 #define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
@@ -54,12 +54,14 @@
 
 int slfm_conv3d_kernel_shape(int isa, int cout, int *mb, int *kv, int *vlen)
 {
-    /* Wide layers: 4 channels x 6 vectors (AVX-512); one output channel: 1 x 12. */
+    /* Wide layers: 4 channels x 5 vectors (AVX-512: 20 accumulators, 5 inputs and a weight in registers,
+     * which measured faster than 4 x 6, whose one spilled accumulator chained through memory); one
+     * output channel: 1 x 12. */
     switch (isa) {
     case SLFM_ISA_AVX512:
         *vlen = 16;
         if (cout == 1) { *mb = 1; *kv = 12; }
-        else { *mb = 4; *kv = 6; }
+        else { *mb = 4; *kv = 5; }
         return 0;
     case SLFM_ISA_AVX2:
         *vlen = 8;

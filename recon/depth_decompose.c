@@ -3,21 +3,34 @@
 #include <math.h>
 #include <string.h>
 
-/* One output row of one view: out[x] = w0 * (wx0 * r0[x + fx] + wx1 * r0[x + fx + 1]) + w1 * (...r1...),
- * with absent rows (NULL) and columns outside [0, vw) reading 0. */
+/* One output row of one view: out[x] = w0 * (wx0 * r0[c] + wx1 * r0[c + 1]) + w1 * (...r1...), c = x0 + x + fx,
+ * with absent rows (NULL) and columns outside [0, vw) reading 0. The interior, where both columns exist,
+ * is a plain vector loop; only the few edge columns test bounds. */
+static float tap(const float *r, int c, int vw) { return (r && c >= 0 && c < vw) ? r[c] : 0.0f; }
+
 static void decompose_row(const float *r0, const float *r1, float wy0, float wy1, int vw, int x0, int n,
                           int fx, float wx0, float wx1, float *out)
 {
-    for (int x = 0; x < n; x++) {
-        const int c0 = x0 + x + fx, c1 = c0 + 1;
-        const int ok0 = c0 >= 0 && c0 < vw, ok1 = c1 >= 0 && c1 < vw;
-        float top = 0, bottom = 0;
-        if (r0)
-            top = (ok0 ? wx0 * r0[c0] : 0.0f) + (ok1 ? wx1 * r0[c1] : 0.0f);
-        if (r1)
-            bottom = (ok0 ? wx0 * r1[c0] : 0.0f) + (ok1 ? wx1 * r1[c1] : 0.0f);
-        out[x] = wy0 * top + wy1 * bottom;
+    const int off = x0 + fx;
+    int lo = -off, hi = vw - 1 - off; /* interior: 0 <= x + off and x + off + 1 <= vw - 1 */
+    lo = lo < 0 ? 0 : lo > n ? n : lo;
+    hi = hi < lo ? lo : hi > n ? n : hi;
+    for (int x = 0; x < lo; x++)
+        out[x] = wy0 * (wx0 * tap(r0, x + off, vw) + wx1 * tap(r0, x + off + 1, vw)) +
+                 wy1 * (wx0 * tap(r1, x + off, vw) + wx1 * tap(r1, x + off + 1, vw));
+    if (r0 && r1) {
+        const float *a = r0 + off, *b = r1 + off;
+        for (int x = lo; x < hi; x++)
+            out[x] = wy0 * (wx0 * a[x] + wx1 * a[x + 1]) + wy1 * (wx0 * b[x] + wx1 * b[x + 1]);
+    } else {
+        const float *r = r0 ? r0 + off : r1 + off;
+        const float wy = r0 ? wy0 : wy1;
+        for (int x = lo; x < hi; x++)
+            out[x] = wy * (wx0 * r[x] + wx1 * r[x + 1]);
     }
+    for (int x = hi; x < n; x++)
+        out[x] = wy0 * (wx0 * tap(r0, x + off, vw) + wx1 * tap(r0, x + off + 1, vw)) +
+                 wy1 * (wx0 * tap(r1, x + off, vw) + wx1 * tap(r1, x + off + 1, vw));
 }
 
 static void view_plane(const float *view, int vh, int vw, float sy, float sx, int y0, int x0, int h, int w,

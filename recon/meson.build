@@ -19,7 +19,16 @@ recon_sources = files(
   'views.c',
 )
 
+recon_sources += files('conv3d_dnnl.c')
+
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
+# oneDNN: the alternative conv3d backend `slfm bench conv3d` compares against (no pkg-config file).
+dnnl_dep = cc.find_library('dnnl', required : false)
+recon_c_args = []
+if dnnl_dep.found() and cc.has_header('oneapi/dnnl/dnnl.h')
+  recon_deps += dnnl_dep
+  recon_c_args += '-DSLFM_HAVE_DNNL'
+endif
 
 # The convolution kernels need FMA contraction (acc += x * w -> vfmadd), which ISO C mode turns off.
 conv_kernels_lib = static_library('slfmconvkernels', files('conv3d_kernels.c', 'fma_peak.c'),
@@ -29,6 +38,7 @@ conv_kernels_lib = static_library('slfmconvkernels', files('conv3d_kernels.c', '
 
 recon_lib = static_library('slfmrecon', recon_sources,
   include_directories : inc_root,
+  c_args : recon_c_args,
   link_whole : conv_kernels_lib,
   dependencies : recon_deps)
 

@@ -10,6 +10,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 
 /* Channels of the nine convolutions after the input; the Sequential indices of the convolutions. */
 static const int conv_out[SLFM_SERENET_CONVS] = {64, 32, 32, 16, 16, 8, 8, 4, 1};
@@ -119,6 +120,7 @@ typedef struct {
     float *tmp[3];                 /* single output planes: conv4 (lvl 0), conv6 (lvl 1), conv9 (lvl 2) */
     float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
     float *plain;                  /* hook scratch: the largest plane unpadded */
+    float *rows;                   /* one level-2 row per thread for the resampling passes */
     slfm_linear_axis up_y[2], up_x[2];
 } engine;
 
@@ -139,6 +141,7 @@ static void engine_free(engine *e)
         slfm_linear_axis_free(&e->up_x[i]);
     }
     free(e->plain);
+    free(e->rows);
     memset(e, 0, sizeof *e);
 }
 
@@ -164,6 +167,11 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
              (e->tmp[2] = slfm_plane_alloc(&e->g[2], net->cout[8])) &&
              (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
+    if (ok) {
+        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL;
+        if (!ok)
+            slfm_fail("serenet: out of memory for row buffers");
+    }
     if (ok && hook) {
         size_t most = (size_t)net->nviews * h * w;
         for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
@@ -221,25 +229,35 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
     *next = d + 1 < ndepths ? slot(ring, g, channels, d + 1) : NULL;
 }
 
-/* x2 bilinear upsampling of a padded plane into a padded plane of twice the size, PyTorch's order of
- * operations (h0 * (w0 * a + w1 * b) + h1 * (w0 * c + w1 * d)). */
+/* x2 bilinear upsampling of a padded plane into a padded plane of twice the size (PyTorch's
+ * interpolate(scale_factor=2, align_corners=False) weights from the axis plans: interior outputs
+ * 2k+1 and 2k+2 are 3/4 : 1/4 and 1/4 : 3/4 of inputs k and k+1, the edges clamp). Vertical blend of two
+ * rows first (one vector loop), then the fixed horizontal pattern, so both loops vectorise. */
 static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_plane_geom *go, float *out,
-                       int channels, const slfm_linear_axis *ay, const slfm_linear_axis *ax)
+                       int channels, const slfm_linear_axis *ay, const slfm_linear_axis *ax, float *rows)
 {
-    const int oh = go->h, ow = go->w;
-#pragma omp parallel for collapse(2) schedule(static)
-    for (int c = 0; c < channels; c++)
-        for (int y = 0; y < oh; y++) {
-            const float *base = in + (size_t)c * gi->cstride + gi->origin;
-            const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
-            const float h0 = ay->w0[y], h1 = ay->w1[y];
-            float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
-            for (int x = 0; x < ow; x++) {
-                const int x0 = ax->i0[x], x1 = ax->i1[x];
-                const float w0 = ax->w0[x], w1 = ax->w1[x];
-                o[x] = h0 * (w0 * r0[x0] + w1 * r0[x1]) + h1 * (w0 * r1[x0] + w1 * r1[x1]);
+    const int oh = go->h, ow = go->w, iw = gi->w;
+    const float a = ax->w0[1], b = ax->w1[1]; /* 0.75, 0.25 */
+#pragma omp parallel
+    {
+        float *t = rows + (size_t)omp_get_thread_num() * (size_t)(iw + 16);
+#pragma omp for collapse(2) schedule(static)
+        for (int c = 0; c < channels; c++)
+            for (int y = 0; y < oh; y++) {
+                const float *base = in + (size_t)c * gi->cstride + gi->origin;
+                const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
+                const float h0 = ay->w0[y], h1 = ay->w1[y];
+                for (int x = 0; x < iw; x++)
+                    t[x] = h0 * r0[x] + h1 * r1[x];
+                float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
+                o[0] = ax->w0[0] * t[ax->i0[0]] + ax->w1[0] * t[ax->i1[0]];
+                for (int k = 0; k + 1 < iw; k++) {
+                    o[2 * k + 1] = a * t[k] + b * t[k + 1];
+                    o[2 * k + 2] = b * t[k] + a * t[k + 1];
+                }
+                o[ow - 1] = ax->w0[ow - 1] * t[ax->i0[ow - 1]] + ax->w1[ow - 1] * t[ax->i1[ow - 1]];
             }
-        }
+    }
 }
 
 static void call_hook(const slfm_serenet_window *win, engine *e, slfm_serenet_stage stage, int d,
@@ -262,25 +280,32 @@ static void tock(const slfm_serenet_window *win, slfm_serenet_stage stage, doubl
 static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v; }
 
 /* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
- * resize, whose source indices are global level-2 pixels: shift them by the window's origin. */
-static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out)
+ * resize, whose source indices are global level-2 pixels: shift them by the window's origin. The two
+ * source rows are blended first (a vector loop), then each output column gathers two samples. */
+static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out,
+                         float *rows)
 {
     const slfm_resize_plan *p = win->final;
     const int ny = win->oy1 - win->oy0, nx = win->ox1 - win->ox0;
-    const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1;
+    const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1, w = g->w;
     const float *base = plane + g->origin;
-#pragma omp parallel for schedule(static)
-    for (int j = 0; j < ny; j++) {
-        const int gy = win->oy0 + j;
-        const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
-        const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
-        const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
-        float *o = out + (size_t)j * nx;
-        for (int i = 0; i < nx; i++) {
-            const int gx = win->ox0 + i;
-            const int x0 = clampi(p->x.i0[gx] - sx, 0, wmax), x1 = clampi(p->x.i1[gx] - sx, 0, wmax);
-            const float w0 = p->x.w0[gx], w1 = p->x.w1[gx];
-            o[i] = h0 * (w0 * r0[x0] + w1 * r0[x1]) + h1 * (w0 * r1[x0] + w1 * r1[x1]);
+#pragma omp parallel
+    {
+        float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
+#pragma omp for schedule(static)
+        for (int j = 0; j < ny; j++) {
+            const int gy = win->oy0 + j;
+            const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
+            const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
+            const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
+            for (int x = 0; x < w; x++)
+                t[x] = h0 * r0[x] + h1 * r1[x];
+            float *o = out + (size_t)j * nx;
+            for (int i = 0; i < nx; i++) {
+                const int gx = win->ox0 + i;
+                const int x0 = clampi(p->x.i0[gx] - sx, 0, wmax), x1 = clampi(p->x.i1[gx] - sx, 0, wmax);
+                o[i] = p->x.w0[gx] * t[x0] + p->x.w1[gx] * t[x1];
+            }
         }
     }
 }
@@ -341,7 +366,7 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e.tmp[0], L[3].cout);
                 float *u = slot(e.up_ring[0], g1, L[3].cout, d);
                 t0 = tick(win);
-                upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0]);
+                upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0], e.rows);
                 tock(win, SLFM_SERENET_STAGE_UP1, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
                 /* conv5 reads this ring directly. */
@@ -364,7 +389,7 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e.tmp[1], L[5].cout);
                 float *u = slot(e.up_ring[1], g2, L[5].cout, d);
                 t0 = tick(win);
-                upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1]);
+                upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1], e.rows);
                 tock(win, SLFM_SERENET_STAGE_UP2, t0);
                 call_hook(win, &e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
                 break;
@@ -388,7 +413,7 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e.tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
                 t0 = tick(win);
-                final_resize(win, g2, e.tmp[2], o);
+                final_resize(win, g2, e.tmp[2], o, e.rows);
                 tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
                 if (win->hook)
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
@@ -415,6 +440,21 @@ int slfm_serenet_receptive_radius(void)
     /* Four 3x3x3 convolutions at the measurement grid (4 px), two at x2 (2 px at x2 = 1 px), three at x4
      * (0.75 px), the two x2 upsamplings and the final resize (each under 1 px): 8 px covers it. */
     return 8;
+}
+
+/* The output volume: malloc-compatible (the caller frees it), 2 MiB aligned with a transparent-huge-page
+ * hint, because first-touch page faults of ~100 MB cost more than the final resize itself on a VM. */
+static float *alloc_volume(size_t bytes)
+{
+    const size_t huge = (size_t)2 << 20;
+    void *p = NULL;
+    if (posix_memalign(&p, huge, bytes) != 0)
+        return NULL;
+#ifdef MADV_HUGEPAGE
+    if (bytes >= huge)
+        madvise(p, bytes & ~(huge - 1), MADV_HUGEPAGE);
+#endif
+    return p;
 }
 
 /* Patch starts along one axis: 0, step, 2 step, ... with the last one moved back so the patch ends at
@@ -520,16 +560,19 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     float q;
     if (slfm_quantile(views, npix, 0.01, &q) != 0)
         return -1;
+    const bool single = ny == 1 && nx == 1;
     float *scaled = malloc(sizeof(float) * npix);
-    float *vol = calloc((size_t)ndepths * oh * ow, sizeof(float));
-    float *base = calloc((size_t)oh * ow, sizeof(float));
+    float *vol = alloc_volume(sizeof(float) * (size_t)ndepths * oh * ow);
+    /* One patch writes the volume directly; several are blended through a patch buffer. */
     const int pmax_h = out_coord(ph, net->nnum, net->scan) + 2, pmax_w = out_coord(pw, net->nnum, net->scan) + 2;
-    float *pbuf = malloc(sizeof(float) * (size_t)ndepths * pmax_h * pmax_w);
+    float *base = single ? NULL : calloc((size_t)oh * ow, sizeof(float));
+    float *pbuf = single ? NULL : malloc(sizeof(float) * (size_t)ndepths * pmax_h * pmax_w);
+    float *pw2d = single ? NULL : malloc(sizeof(float) * (size_t)pmax_h * pmax_w);
     float *wy = malloc(sizeof(float) * (size_t)pmax_h), *wx = malloc(sizeof(float) * (size_t)pmax_w);
     slfm_resize_plan final;
     memset(&final, 0, sizeof final);
     int rc = -1;
-    if (!scaled || !vol || !base || !pbuf || !wy || !wx) {
+    if (!scaled || !vol || !wy || !wx || (!single && (!base || !pbuf || !pw2d))) {
         slfm_fail("serenet: out of memory for a %d x %d x %d volume", ndepths, oh, ow);
         goto done;
     }
@@ -537,8 +580,11 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         scaled[i] = views[i] - q;
     if (slfm_resize_plan_init(&final, 4 * vh, 4 * vw, oh, ow) != 0)
         goto done;
+    if (!single)
+        memset(vol, 0, sizeof(float) * (size_t)ndepths * oh * ow);
     const int ov = (int)nearbyint((double)overlap * net->nnum / net->scan);
     const double total = (double)ny * nx;
+    const size_t plane = (size_t)oh * ow;
     for (int iy = 0; iy < ny; iy++)
         for (int ix = 0; ix < nx; ix++) {
             const int py = ys[iy], px = xs[ix];
@@ -549,39 +595,52 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 .y0 = wy0, .x0 = wx0, .h = wy1 - wy0, .w = wx1 - wx0, .final = &final,
                 .oy0 = out_coord(py, net->nnum, net->scan), .oy1 = out_coord(py + ph, net->nnum, net->scan),
                 .ox0 = out_coord(px, net->nnum, net->scan), .ox1 = out_coord(px + pw, net->nnum, net->scan),
-                .out = pbuf, .seconds = opt.seconds,
+                .out = single ? vol : pbuf, .seconds = opt.seconds,
             };
             if (win.oy1 > oh)
                 win.oy1 = oh;
             if (win.ox1 > ow)
                 win.ox1 = ow;
+            if (single) {
+                win.oy0 = win.ox0 = 0;
+                win.oy1 = oh;
+                win.ox1 = ow;
+            }
             if (slfm_serenet_forward_window(net, &win) != 0)
                 goto done;
-            const int n_y = win.oy1 - win.oy0, n_x = win.ox1 - win.ox0;
-            blend_profile(n_y, ny > 1 ? ov : 0, wy);
-            blend_profile(n_x, nx > 1 ? ov : 0, wx);
-#pragma omp parallel for schedule(static)
-            for (int j = 0; j < n_y; j++)
-                for (int i = 0; i < n_x; i++) {
-                    const float wgt = wy[j] * wx[i] + 1e-3f;
-                    const size_t o = (size_t)(win.oy0 + j) * ow + (win.ox0 + i);
-                    base[o] += wgt;
-                    for (int d = 0; d < ndepths; d++)
-                        vol[(size_t)d * oh * ow + o] += wgt * pbuf[((size_t)d * n_y + j) * n_x + i];
-                }
+            if (!single) {
+                /* Accumulate weight * patch and the weights: outer product of the two profiles + 1e-3. */
+                const int n_y = win.oy1 - win.oy0, n_x = win.ox1 - win.ox0;
+                blend_profile(n_y, ny > 1 ? ov : 0, wy);
+                blend_profile(n_x, nx > 1 ? ov : 0, wx);
+                for (int j = 0; j < n_y; j++)
+                    for (int i = 0; i < n_x; i++) {
+                        pw2d[(size_t)j * n_x + i] = wy[j] * wx[i] + 1e-3f;
+                        base[(size_t)(win.oy0 + j) * ow + win.ox0 + i] += pw2d[(size_t)j * n_x + i];
+                    }
+#pragma omp parallel for collapse(2) schedule(static)
+                for (int d = 0; d < ndepths; d++)
+                    for (int j = 0; j < n_y; j++) {
+                        float *o = vol + (size_t)d * plane + (size_t)(win.oy0 + j) * ow + win.ox0;
+                        const float *p = pbuf + ((size_t)d * n_y + j) * n_x, *w = pw2d + (size_t)j * n_x;
+                        for (int i = 0; i < n_x; i++)
+                            o[i] += w[i] * p[i];
+                    }
+            }
             if (slfm_progress_report(progress, iy * nx + ix + 1, total, "serenet")) {
                 slfm_fail("serenet: cancelled");
                 goto done;
             }
         }
-    const size_t plane = (size_t)oh * ow;
+    /* Divide by the accumulated weights (several patches); the reference scaling: clamp at 0, x100. */
 #pragma omp parallel for schedule(static)
-    for (size_t o = 0; o < plane; o++) {
-        for (int d = 0; d < ndepths; d++) {
-            float v = base[o] > 0 ? vol[(size_t)d * plane + o] / base[o] : 0.0f;
+    for (int d = 0; d < ndepths; d++) {
+        float *o = vol + (size_t)d * plane;
+        for (size_t k = 0; k < plane; k++) {
+            float v = base ? o[k] / base[k] : o[k];
             if (!opt.raw_output)
                 v = v > 0 ? v * 100.0f : 0.0f;
-            vol[(size_t)d * plane + o] = v;
+            o[k] = v;
         }
     }
     if (slfm_find_nonfinite(vol, (size_t)ndepths * plane) >= 0) {
@@ -598,6 +657,7 @@ done:
     free(vol);
     free(base);
     free(pbuf);
+    free(pw2d);
     free(wy);
     free(wx);
     slfm_resize_plan_free(&final);

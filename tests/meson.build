@@ -35,6 +35,8 @@ pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+# Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
+pytest_env.set('OMP_WAIT_POLICY', 'passive')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',

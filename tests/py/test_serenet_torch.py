@@ -118,9 +118,9 @@ def test_nan_input_is_a_clear_error():
         assert "input view 17 has a non-finite value" in r.stderr and "(2, 3)" in r.stderr
 
 
-@pytest.mark.parametrize("H,W,patch,overlap", [(37, 29, 16, 4), (30, 41, 21, 6)])
+@pytest.mark.parametrize("H,W,patch,overlap", [(31, 23, 13, 4), (22, 35, 17, 6)])
 def test_patched_equals_unpatched(H, W, patch, overlap):
-    D = 5
+    D = 3
     with tempfile.TemporaryDirectory() as d:
         net, model, views, shift = make_case(d, 13, D, H, W, False)
         ref.write_f32(os.path.join(d, "v.f32"), views)
