@@ -42,6 +42,7 @@ py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'serenet_torch' : 'py/test_serenet_torch.py',
+  'recon_cli' : 'py/test_recon_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
