@@ -9,10 +9,15 @@ recon_sources = files(
   'resample.c',
   'rng.c',
   'array_util.c',
+  'centroids.c',
+  'conv3d.c',
+  'depth_decompose.c',
+  'safetensors.c',
+  'serenet.c',
+  'serenet_io.c',
   'tiff_io.c',
   'views.c',
   'motion_tw.c',
-  'safetensors.c',
   'conv2d.c',
   'nn2d.c',
   'twnet.c',
@@ -21,10 +26,27 @@ recon_sources = files(
   'motion.c',
 )
 
+recon_sources += files('conv3d_dnnl.c')
+
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
+# oneDNN: the alternative conv3d backend `slfm bench conv3d` compares against (no pkg-config file).
+dnnl_dep = cc.find_library('dnnl', required : false)
+recon_c_args = []
+if dnnl_dep.found() and cc.has_header('oneapi/dnnl/dnnl.h')
+  recon_deps += dnnl_dep
+  recon_c_args += '-DSLFM_HAVE_DNNL'
+endif
+
+# The convolution kernels need FMA contraction (acc += x * w -> vfmadd), which ISO C mode turns off.
+conv_kernels_lib = static_library('slfmconvkernels', files('conv3d_kernels.c', 'fma_peak.c'),
+  include_directories : inc_root,
+  c_args : ['-ffp-contract=fast'],
+  dependencies : [openmp_dep])
 
 recon_lib = static_library('slfmrecon', recon_sources,
   include_directories : inc_root,
+  c_args : recon_c_args,
+  link_whole : conv_kernels_lib,
   dependencies : recon_deps)
 
 recon_dep = declare_dependency(link_with : recon_lib,

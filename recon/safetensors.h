@@ -1,14 +1,13 @@
-/* safetensors files (the Hugging Face tensor container PyTorch users exchange weights in).
+/* safetensors files: an 8-byte little-endian header length N, N bytes of JSON
+ *   {"name": {"dtype": "F32", "shape": [..], "data_offsets": [begin, end]}, ...,
+ *    "__metadata__": {"key": "string value", ...}}
+ * (trailing spaces allowed), then the byte buffer the offsets index (relative to its start).
  *
- * Layout: an 8-byte little-endian header length N, N bytes of JSON
- *     {"<name>": {"dtype": "F32", "shape": [..], "data_offsets": [begin, end]}, ...,
- *      "__metadata__": {"<key>": "<string>", ...}}
- * then the tensor bytes (little-endian, row-major), offsets relative to the end of the header.
- *
- * The reader loads the whole file, checks every entry (known dtype, shape product x element size =
- * byte range, ranges inside the data and not overlapping) and converts F32/F64/F16/BF16 to float32 on
- * request. The writer stores float32 tensors in the order added and writes atomically; its header is
- * padded with spaces to a multiple of 8 bytes, as the reference implementation does.
+ * The parser trusts nothing: the header must fit the file and SLFM_SAFETENSORS_MAX_HEADER, be a JSON object
+ * without duplicate keys, every tensor entry must have exactly those three fields with a known dtype,
+ * non-negative integer dims whose product times the dtype size equals end - begin (no overflow), offsets
+ * inside the buffer, no two tensors overlapping, and the tensors must cover the buffer without holes
+ * (as the format requires). Metadata values must be strings. Errors name the source and the field.
  */
 #ifndef SLFM_RECON_SAFETENSORS_H
 #define SLFM_RECON_SAFETENSORS_H
@@ -16,45 +15,52 @@
 #include <stddef.h>
 #include <stdint.h>
 
-enum { SLFM_ST_MAX_DIMS = 8 };
+enum { SLFM_SAFETENSORS_MAX_DIMS = 8 };
+#define SLFM_SAFETENSORS_MAX_HEADER ((uint64_t)16 << 20)
 
 typedef struct {
     char *name;
-    char dtype[8];                   /* "F32", "F64", "F16", "BF16", "I64", ... as stored */
+    char dtype[8];          /* "F32", "F16", "BF16", "F64", "I64", "I32", "I16", "I8", "U8", "BOOL" */
     int ndim;
-    int64_t shape[SLFM_ST_MAX_DIMS];
-    size_t count;                    /* product of the shape */
-    size_t begin, end;               /* byte range in the data section */
+    int64_t shape[SLFM_SAFETENSORS_MAX_DIMS];
+    size_t begin, end;      /* byte offsets into data */
 } slfm_st_tensor;
 
-typedef struct slfm_st_file slfm_st_file;
+typedef struct {
+    size_t ntensors;
+    slfm_st_tensor *tensors;    /* sorted by begin */
+    size_t nmeta;
+    char **meta_keys, **meta_values;
+    const uint8_t *data;        /* the byte buffer (points into the parsed bytes) */
+    size_t data_len;
+    uint8_t *owned;             /* the file contents when loaded from a path */
+} slfm_safetensors;
 
-/* Loads and validates path (at most max_bytes; 0 = 4 GiB). Errors name the file and the entry. */
-int slfm_st_open(const char *path, size_t max_bytes, slfm_st_file **out);
-void slfm_st_close(slfm_st_file *f);
+/* Parses bytes [0, len) (not copied: out->data points into them). `source` names them in errors.
+ * On failure *out is left empty (nothing to free). */
+int slfm_safetensors_parse(const uint8_t *bytes, size_t len, const char *source, slfm_safetensors *out);
 
-int slfm_st_count(const slfm_st_file *f);
-const slfm_st_tensor *slfm_st_at(const slfm_st_file *f, int i);
-/* NULL when absent. */
-const slfm_st_tensor *slfm_st_find(const slfm_st_file *f, const char *name);
-/* A __metadata__ string, or NULL. Valid while f is open. */
-const char *slfm_st_metadata(const slfm_st_file *f, const char *key);
+/* Reads and parses a file (at most max_bytes; 0 = 4 GiB). */
+int slfm_safetensors_load(const char *path, size_t max_bytes, slfm_safetensors *out);
 
-/* Converts tensor `name` to float32 into out[count]. If ndim > 0 the stored shape must equal
- * shape[0..ndim); the error names the tensor and both shapes. */
-int slfm_st_read_f32(const slfm_st_file *f, const char *name, const int64_t *shape, int ndim, float *out);
+void slfm_safetensors_free(slfm_safetensors *st);
 
-/* Raw bytes of a tensor (dtype as stored). */
-const void *slfm_st_data(const slfm_st_file *f, const slfm_st_tensor *t);
+const slfm_st_tensor *slfm_safetensors_find(const slfm_safetensors *st, const char *name);
+/* NULL if absent. */
+const char *slfm_safetensors_meta(const slfm_safetensors *st, const char *key);
 
-/* Writer. Tensors and metadata are copied when added. */
-typedef struct slfm_st_writer slfm_st_writer;
+/* Copies a float32 tensor out, little-endian on any host. */
+void slfm_safetensors_read_f32(const slfm_safetensors *st, const slfm_st_tensor *t, float *out);
 
-slfm_st_writer *slfm_st_writer_new(void);
-void slfm_st_writer_free(slfm_st_writer *w);
-int slfm_st_writer_add_f32(slfm_st_writer *w, const char *name, const int64_t *shape, int ndim, const float *data);
-int slfm_st_writer_set_metadata(slfm_st_writer *w, const char *key, const char *value);
-/* Writes atomically (recon/fileio.h). */
-int slfm_st_writer_write(const slfm_st_writer *w, const char *path);
+/* Writing: float32 tensors only (what slfm produces), metadata as string pairs. Atomic. */
+typedef struct {
+    const char *name;
+    int ndim;
+    int64_t shape[SLFM_SAFETENSORS_MAX_DIMS];
+    const float *data;
+} slfm_st_entry;
+
+int slfm_safetensors_write_f32(const char *path, const slfm_st_entry *entries, size_t n,
+                               const char *const *meta_keys, const char *const *meta_values, size_t nmeta);
 
 #endif

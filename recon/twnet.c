@@ -107,67 +107,115 @@ void slfm_twnet_param_name(int tensor, char *buf, size_t cap)
     snprintf(buf, cap, "%s.%s", slfm_twnet_layers[tensor / 2].name, tensor % 2 ? "bias" : "weight");
 }
 
-int slfm_twnet_load(slfm_twnet *n, const char *path)
+static void shape_text(const int64_t *s, int n, char *buf, size_t cap)
 {
-    slfm_st_file *f;
-    if (slfm_st_open(path, (size_t)64 << 20, &f) != 0)
-        return -1;
-    float *params = malloc(sizeof(float) * SLFM_TWNET_PARAMS);
-    if (!params) {
-        slfm_st_close(f);
-        return slfm_fail("%s: out of memory", path);
+    size_t used = (size_t)snprintf(buf, cap, "[");
+    for (int i = 0; i < n && used < cap; i++)
+        used += (size_t)snprintf(buf + used, cap - used, "%s%lld", i ? ", " : "", (long long)s[i]);
+    if (used < cap)
+        snprintf(buf + used, cap - used, "]");
+}
+
+int slfm_st_read_checked(const slfm_safetensors *st, const char *source, const char *name, const int64_t *shape,
+                         int ndim, float *out)
+{
+    const slfm_st_tensor *t = slfm_safetensors_find(st, name);
+    if (!t)
+        return slfm_fail("%s: no tensor '%s'", source, name);
+    if (strcmp(t->dtype, "F32") != 0)
+        return slfm_fail("%s: tensor '%s' is %s, expected F32", source, name, t->dtype);
+    int same = t->ndim == ndim;
+    for (int i = 0; same && i < ndim; i++)
+        same = t->shape[i] == shape[i];
+    if (!same) {
+        char want[160], got[160];
+        shape_text(shape, ndim, want, sizeof want);
+        shape_text(t->shape, t->ndim, got, sizeof got);
+        return slfm_fail("%s: tensor '%s' has shape %s, expected %s", source, name, got, want);
     }
+    slfm_safetensors_read_f32(st, t, out);
+    return 0;
+}
+
+void slfm_twnet_st_entries(const float *params, char names[][32], slfm_st_entry *entries)
+{
+    for (int l = 0; l < SLFM_TWNET_LAYERS; l++) {
+        const slfm_twnet_layer *L = &slfm_twnet_layers[l];
+        slfm_st_entry *w = &entries[2 * l], *b = &entries[2 * l + 1];
+        snprintf(names[2 * l], 32, "%s.weight", L->name);
+        snprintf(names[2 * l + 1], 32, "%s.bias", L->name);
+        memset(w, 0, sizeof *w);
+        memset(b, 0, sizeof *b);
+        w->name = names[2 * l];
+        w->ndim = 4;
+        w->shape[0] = L->cout;
+        w->shape[1] = L->cin;
+        w->shape[2] = L->k;
+        w->shape[3] = L->k;
+        w->data = params + L->weight_offset;
+        b->name = names[2 * l + 1];
+        b->ndim = 1;
+        b->shape[0] = L->cout;
+        b->data = params + L->bias_offset;
+    }
+}
+
+int slfm_twnet_load_params(const slfm_safetensors *st, const char *source, float *params)
+{
     for (int l = 0; l < SLFM_TWNET_LAYERS; l++) {
         const slfm_twnet_layer *L = &slfm_twnet_layers[l];
         char name[64];
         const int64_t wshape[4] = {L->cout, L->cin, L->k, L->k}, bshape[1] = {L->cout};
         snprintf(name, sizeof name, "%s.weight", L->name);
-        if (slfm_st_read_f32(f, name, wshape, 4, params + L->weight_offset) != 0)
-            goto fail;
+        if (slfm_st_read_checked(st, source, name, wshape, 4, params + L->weight_offset) != 0)
+            return -1;
         snprintf(name, sizeof name, "%s.bias", L->name);
-        if (slfm_st_read_f32(f, name, bshape, 1, params + L->bias_offset) != 0)
-            goto fail;
+        if (slfm_st_read_checked(st, source, name, bshape, 1, params + L->bias_offset) != 0)
+            return -1;
     }
     long long bad = slfm_find_nonfinite(params, SLFM_TWNET_PARAMS);
-    if (bad >= 0) {
-        slfm_fail("%s: parameter %lld is not finite", path, bad);
-        goto fail;
-    }
-    memcpy(n->params, params, sizeof(float) * SLFM_TWNET_PARAMS);
-    free(params);
-    slfm_st_close(f);
-    slfm_twnet_pack(n);
+    if (bad >= 0)
+        return slfm_fail("%s: parameter %lld is not finite", source, bad);
     return 0;
-fail:
+}
+
+int slfm_twnet_load(slfm_twnet *n, const char *path)
+{
+    slfm_safetensors st;
+    if (slfm_safetensors_load(path, (size_t)64 << 20, &st) != 0)
+        return -1;
+    float *params = malloc(sizeof(float) * SLFM_TWNET_PARAMS);
+    if (!params) {
+        slfm_safetensors_free(&st);
+        return slfm_fail("%s: out of memory", path);
+    }
+    const char *net = slfm_safetensors_meta(&st, "network");
+    int rc = 0;
+    if (net && strcmp(net, "twnet") != 0)
+        rc = slfm_fail("%s: a '%s' model, not a TW-Net", path, net);
+    if (rc == 0)
+        rc = slfm_twnet_load_params(&st, path, params);
+    if (rc == 0) {
+        memcpy(n->params, params, sizeof(float) * SLFM_TWNET_PARAMS);
+        slfm_twnet_pack(n);
+    }
     free(params);
-    slfm_st_close(f);
-    return -1;
+    slfm_safetensors_free(&st);
+    return rc;
 }
 
 int slfm_twnet_save(const slfm_twnet *n, const char *path, const char *const *metadata)
 {
-    slfm_st_writer *w = slfm_st_writer_new();
-    if (!w)
-        return -1;
-    int rc = slfm_st_writer_set_metadata(w, "format", "pt");
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "network", "twnet");
-    for (int i = 0; metadata && metadata[i] && metadata[i + 1] && rc == 0; i += 2)
-        rc = slfm_st_writer_set_metadata(w, metadata[i], metadata[i + 1]);
-    for (int l = 0; l < SLFM_TWNET_LAYERS && rc == 0; l++) {
-        const slfm_twnet_layer *L = &slfm_twnet_layers[l];
-        char name[64];
-        const int64_t wshape[4] = {L->cout, L->cin, L->k, L->k}, bshape[1] = {L->cout};
-        snprintf(name, sizeof name, "%s.weight", L->name);
-        rc = slfm_st_writer_add_f32(w, name, wshape, 4, n->params + L->weight_offset);
-        snprintf(name, sizeof name, "%s.bias", L->name);
-        if (rc == 0)
-            rc = slfm_st_writer_add_f32(w, name, bshape, 1, n->params + L->bias_offset);
+    char names[2 * SLFM_TWNET_LAYERS][32];
+    slfm_st_entry entries[2 * SLFM_TWNET_LAYERS];
+    slfm_twnet_st_entries(n->params, names, entries);
+    const char *keys[34] = {"format", "network"}, *values[34] = {"pt", "twnet"};
+    size_t nmeta = 2;
+    for (int i = 0; metadata && metadata[i] && metadata[i + 1] && nmeta < 34; i += 2) {
+        keys[nmeta] = metadata[i];
+        values[nmeta++] = metadata[i + 1];
     }
-    if (rc == 0)
-        rc = slfm_st_writer_write(w, path);
-    slfm_st_writer_free(w);
-    return rc;
+    return slfm_safetensors_write_f32(path, entries, 2 * SLFM_TWNET_LAYERS, keys, values, nmeta);
 }
 
 int slfm_twnet_view_range(const float *view, int h, int w, float *lo, float *hi)

@@ -25,6 +25,7 @@
 #define SLFM_RECON_TWNET_H
 
 #include "recon/conv2d.h"
+#include "recon/safetensors.h"
 
 #include <stdbool.h>
 #include <stddef.h>
@@ -64,10 +65,22 @@ void slfm_twnet_init_random(slfm_twnet *n, uint64_t seed, float tail_bias);
 /* Repacks the kernels' weight layouts from params; call after every change to params. */
 void slfm_twnet_pack(slfm_twnet *n);
 
-/* safetensors I/O with PyTorch-style names. Loading checks every name and shape and that every value is
- * finite; metadata (NULL-terminated key, value pairs, may be NULL) is stored in __metadata__. */
+/* safetensors I/O (recon/safetensors.h) with PyTorch-style names. Loading checks every name, dtype and
+ * shape and that every value is finite, and refuses a file whose "network" metadata names another
+ * network; saving stores metadata format=pt, network=twnet and the given NULL-terminated key, value
+ * pairs (may be NULL; at most 32 more). */
 int slfm_twnet_load(slfm_twnet *n, const char *path);
 int slfm_twnet_save(const slfm_twnet *n, const char *path, const char *const *metadata);
+
+/* The pieces, for checkpoints that store more than the model: the 24 tensor entries of params (names
+ * written into names), and reading them back from a parsed file (source names it in errors). */
+void slfm_twnet_st_entries(const float *params, char names[][32], slfm_st_entry *entries);
+int slfm_twnet_load_params(const slfm_safetensors *st, const char *source, float *params);
+
+/* Reads float32 tensor `name` of exactly shape[0..ndim) (errors name the source, the tensor and both
+ * shapes). */
+int slfm_st_read_checked(const slfm_safetensors *st, const char *source, const char *name, const int64_t *shape,
+                         int ndim, float *out);
 
 /* Parameter names for tensor i of 2 * SLFM_TWNET_LAYERS (weight, bias per layer) into buf. */
 void slfm_twnet_param_name(int tensor, char *buf, size_t cap);

@@ -402,90 +402,72 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
 
 int slfm_twnet_trainer_save_checkpoint(const slfm_twnet_trainer *t, const char *path)
 {
-    slfm_st_writer *w = slfm_st_writer_new();
-    if (!w)
-        return -1;
+    char names[2 * SLFM_TWNET_LAYERS][32];
+    slfm_st_entry entries[2 * SLFM_TWNET_LAYERS + 2];
+    slfm_twnet_st_entries(t->net.params, names, entries);
+    slfm_st_entry *m = &entries[2 * SLFM_TWNET_LAYERS], *v = m + 1;
+    memset(m, 0, 2 * sizeof *m);
+    m->name = "adam.m";
+    v->name = "adam.v";
+    m->ndim = v->ndim = 1;
+    m->shape[0] = v->shape[0] = SLFM_TWNET_PARAMS;
+    m->data = t->adam.m;
+    v->data = t->adam.v;
     char *cfg = slfm_twnet_train_config_json(&t->config);
+    if (!cfg)
+        return -1;
     char step[32], adam_t[32];
     snprintf(step, sizeof step, "%lld", t->step);
     snprintf(adam_t, sizeof adam_t, "%lld", t->adam.t);
-    int rc = cfg ? 0 : -1;
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "network", "twnet");
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "checkpoint", "1");
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "step", step);
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "adam_t", adam_t);
-    if (rc == 0)
-        rc = slfm_st_writer_set_metadata(w, "config", cfg);
-    for (int l = 0; l < SLFM_TWNET_LAYERS && rc == 0; l++) {
-        const slfm_twnet_layer *L = &slfm_twnet_layers[l];
-        char name[64];
-        const int64_t wshape[4] = {L->cout, L->cin, L->k, L->k}, bshape[1] = {L->cout};
-        snprintf(name, sizeof name, "%s.weight", L->name);
-        rc = slfm_st_writer_add_f32(w, name, wshape, 4, t->net.params + L->weight_offset);
-        snprintf(name, sizeof name, "%s.bias", L->name);
-        if (rc == 0)
-            rc = slfm_st_writer_add_f32(w, name, bshape, 1, t->net.params + L->bias_offset);
-    }
-    const int64_t nshape[1] = {SLFM_TWNET_PARAMS};
-    if (rc == 0)
-        rc = slfm_st_writer_add_f32(w, "adam.m", nshape, 1, t->adam.m);
-    if (rc == 0)
-        rc = slfm_st_writer_add_f32(w, "adam.v", nshape, 1, t->adam.v);
-    if (rc == 0)
-        rc = slfm_st_writer_write(w, path);
+    const char *keys[] = {"format", "network", "checkpoint", "step", "adam_t", "config"};
+    const char *values[] = {"pt", "twnet", "1", step, adam_t, cfg};
+    int rc = slfm_safetensors_write_f32(path, entries, 2 * SLFM_TWNET_LAYERS + 2, keys, values, 6);
     free(cfg);
-    slfm_st_writer_free(w);
     return rc;
 }
 
 int slfm_twnet_trainer_resume(slfm_twnet_trainer *t, const char *checkpoint, slfm_twnet_train_config *out)
 {
-    slfm_st_file *f;
-    if (slfm_st_open(checkpoint, (size_t)64 << 20, &f) != 0)
+    slfm_safetensors st;
+    if (slfm_safetensors_load(checkpoint, (size_t)64 << 20, &st) != 0)
         return -1;
-    const char *cfg = slfm_st_metadata(f, "config"), *step = slfm_st_metadata(f, "step");
-    const char *adam_t = slfm_st_metadata(f, "adam_t");
+    const char *cfg = slfm_safetensors_meta(&st, "config"), *step = slfm_safetensors_meta(&st, "step");
+    const char *adam_t = slfm_safetensors_meta(&st, "adam_t");
     slfm_twnet_train_config c;
-    if (!cfg || !step || !adam_t) {
-        slfm_st_close(f);
-        return slfm_fail("%s: not a TW-Net training checkpoint (no config/step/adam_t metadata)", checkpoint);
-    }
+    int rc = 0;
+    if (!cfg || !step || !adam_t)
+        rc = slfm_fail("%s: not a TW-Net training checkpoint (no config/step/adam_t metadata)", checkpoint);
     char source[512];
     snprintf(source, sizeof source, "%s: metadata 'config'", checkpoint);
-    if (config_from_json(cfg, source, &c) != 0) {
-        slfm_st_close(f);
-        return -1;
+    if (rc == 0)
+        rc = config_from_json(cfg, source, &c);
+    long long s = 0, at = 0;
+    if (rc == 0) {
+        char *end1, *end2;
+        s = strtoll(step, &end1, 10);
+        at = strtoll(adam_t, &end2, 10);
+        if (*end1 || *end2 || s < 0 || at < 0)
+            rc = slfm_fail("%s: bad step '%s' or adam_t '%s'", checkpoint, step, adam_t);
     }
-    char *end1, *end2;
-    long long s = strtoll(step, &end1, 10), at = strtoll(adam_t, &end2, 10);
-    if (*end1 || *end2 || s < 0 || at < 0) {
-        slfm_st_close(f);
-        return slfm_fail("%s: bad step '%s' or adam_t '%s'", checkpoint, step, adam_t);
+    if (rc == 0)
+        rc = trainer_alloc(t, &c);
+    if (rc == 0) {
+        const int64_t nshape[1] = {SLFM_TWNET_PARAMS};
+        rc = slfm_twnet_load_params(&st, checkpoint, t->net.params);
+        if (rc == 0)
+            rc = slfm_st_read_checked(&st, checkpoint, "adam.m", nshape, 1, t->adam.m);
+        if (rc == 0)
+            rc = slfm_st_read_checked(&st, checkpoint, "adam.v", nshape, 1, t->adam.v);
+        if (rc == 0) {
+            slfm_twnet_pack(&t->net);
+            t->adam.t = at;
+            t->step = s;
+            if (out)
+                *out = c;
+        } else {
+            slfm_twnet_trainer_free(t);
+        }
     }
-    slfm_st_close(f);
-    if (trainer_alloc(t, &c) != 0)
-        return -1;
-    if (slfm_twnet_load(&t->net, checkpoint) != 0)
-        goto fail;
-    if (slfm_st_open(checkpoint, (size_t)64 << 20, &f) != 0)
-        goto fail;
-    const int64_t nshape[1] = {SLFM_TWNET_PARAMS};
-    if (slfm_st_read_f32(f, "adam.m", nshape, 1, t->adam.m) != 0 ||
-        slfm_st_read_f32(f, "adam.v", nshape, 1, t->adam.v) != 0) {
-        slfm_st_close(f);
-        goto fail;
-    }
-    slfm_st_close(f);
-    t->adam.t = at;
-    t->step = s;
-    if (out)
-        *out = c;
-    return 0;
-fail:
-    slfm_twnet_trainer_free(t);
-    return -1;
+    slfm_safetensors_free(&st);
+    return rc;
 }

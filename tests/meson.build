@@ -7,6 +7,8 @@ c_tests = {
   'resample' : 'test_resample.c',
   'conv2d' : 'test_conv2d.c',
   'motion_tw' : 'test_motion_tw.c',
+  'conv3d' : 'test_conv3d.c',
+  'safetensors' : 'test_safetensors.c',
 }
 
 test_exes = {}
@@ -27,19 +29,27 @@ test_exe_list += resample_tool
 twnet_tool = executable('twnet_tool', 'twnet_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += twnet_tool
+serenet_tool = executable('serenet_tool', 'serenet_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += serenet_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_TWNET_TOOL', twnet_tool.full_path())
+pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+# Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
+pytest_env.set('OMP_WAIT_POLICY', 'passive')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'twnet_torch' : 'py/test_twnet_torch.py',
+  'serenet_torch' : 'py/test_serenet_torch.py',
+  'recon_cli' : 'py/test_recon_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -56,3 +66,9 @@ bench_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 bench_twnet = executable('bench_twnet', 'bench_twnet.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('twnet', bench_twnet, env : bench_env, timeout : 1200)
+# A bounded libFuzzer run of the safetensors parser (clang; skipped where clang lacks libFuzzer).
+fuzz_script = find_program('../tools/fuzz_safetensors.sh')
+test('fuzz_safetensors', fuzz_script,
+  args : ['8', meson.current_build_dir() / 'fuzz-safetensors'],
+  suite : 'fuzz',
+  timeout : 180)

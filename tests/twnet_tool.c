@@ -24,27 +24,57 @@ static int die(const char *what)
     return 1;
 }
 
-static float *read_tensor(slfm_st_file *f, const char *name, int *ndim, int64_t *shape)
+static float *read_tensor(const slfm_safetensors *f, const char *name, int *ndim, int64_t *shape)
 {
-    const slfm_st_tensor *t = slfm_st_find(f, name);
-    if (!t) {
-        slfm_fail("no tensor '%s'", name);
+    const slfm_st_tensor *t = slfm_safetensors_find(f, name);
+    if (!t || strcmp(t->dtype, "F32") != 0) {
+        slfm_fail("no F32 tensor '%s'", name);
         return NULL;
     }
-    float *data = malloc(sizeof(float) * (t->count ? t->count : 1));
-    if (!data || slfm_st_read_f32(f, name, NULL, 0, data) != 0) {
-        free(data);
+    float *data = malloc(t->end - t->begin + 4);
+    if (!data)
         return NULL;
-    }
+    slfm_safetensors_read_f32(f, t, data);
     *ndim = t->ndim;
     memcpy(shape, t->shape, sizeof(int64_t) * (size_t)t->ndim);
     return data;
 }
 
-static int add(slfm_st_writer *w, const char *name, const float *data, int ndim, int64_t a, int64_t b, int64_t c)
+/* A list of output tensors (pointers kept until written). */
+typedef struct {
+    slfm_st_entry e[64];
+    char names[64][48];
+    size_t n;
+} writer;
+
+static int add(writer *w, const char *name, const float *data, int ndim, int64_t a, int64_t b, int64_t c)
 {
-    const int64_t shape[3] = {a, b, c};
-    return slfm_st_writer_add_f32(w, name, shape, ndim, data);
+    if (w->n >= 64)
+        return -1;
+    slfm_st_entry *e = &w->e[w->n];
+    memset(e, 0, sizeof *e);
+    snprintf(w->names[w->n], sizeof w->names[0], "%s", name);
+    e->name = w->names[w->n];
+    e->ndim = ndim;
+    e->shape[0] = a;
+    e->shape[1] = b;
+    e->shape[2] = c;
+    e->data = data;
+    w->n++;
+    return 0;
+}
+
+static int add_shape(writer *w, const char *name, const float *data, int ndim, const int64_t *shape)
+{
+    if (add(w, name, data, ndim, 0, 0, 0) != 0)
+        return -1;
+    memcpy(w->e[w->n - 1].shape, shape, sizeof(int64_t) * (size_t)ndim);
+    return 0;
+}
+
+static int write_all(const writer *w, const char *path)
+{
+    return slfm_safetensors_write_f32(path, w->e, w->n, NULL, NULL, 0);
 }
 
 static int cmd_forward(int argc, char **argv)
@@ -52,24 +82,24 @@ static int cmd_forward(int argc, char **argv)
     if (argc != 5)
         return 2;
     slfm_twnet net;
-    slfm_st_file *f;
+    slfm_safetensors f;
     int ndim;
     int64_t shape[8];
     if (slfm_twnet_init(&net) != 0 || slfm_twnet_load(&net, argv[2]) != 0)
         return die(argv[2]);
-    if (slfm_st_open(argv[3], 0, &f) != 0)
+    if (slfm_safetensors_load(argv[3], 0, &f) != 0)
         return die(argv[3]);
-    float *phases = read_tensor(f, "phases", &ndim, shape);
+    float *phases = read_tensor(&f, "phases", &ndim, shape);
     if (!phases || ndim != 3 || shape[0] != 9)
         return die("phases must be [9][h][w]");
-    slfm_st_close(f);
+    slfm_safetensors_free(&f);
     const int h = (int)shape[1], w = (int)shape[2];
     slfm_twnet_work *wk;
     if (slfm_twnet_work_create(h, w, SLFM_TWNET_FULL, &wk) != 0)
         return die("work");
     float *r = malloc(sizeof(float) * 9 * (size_t)h * w);
     slfm_twnet_forward(&net, wk, phases, r);
-    slfm_st_writer *wr = slfm_st_writer_new();
+    writer *wr = calloc(1, sizeof *wr);
     for (int i = 0; i < slfm_twnet_activation_count(); i++) {
         const char *name;
         int c, ah, aw;
@@ -85,10 +115,10 @@ static int cmd_forward(int argc, char **argv)
     slfm_twnet_infer(&net, wi, phases, r_infer);
     slfm_twnet_work_free(wi);
     if (add(wr, "r", r, 2, 3 * h, 3 * w, 0) != 0 || add(wr, "r_infer", r_infer, 2, 3 * h, 3 * w, 0) != 0 ||
-        slfm_st_writer_write(wr, argv[4]) != 0)
+        write_all(wr, argv[4]) != 0)
         return die(argv[4]);
     free(r_infer);
-    slfm_st_writer_free(wr);
+    free(wr);
     slfm_twnet_work_free(wk);
     slfm_twnet_free(&net);
     free(phases);
@@ -102,15 +132,15 @@ static int cmd_loss(int argc, char **argv)
         return 2;
     const double lambda = atof(argv[5]);
     slfm_twnet net;
-    slfm_st_file *f;
+    slfm_safetensors f;
     int ndim;
     int64_t shape[8];
     if (slfm_twnet_init(&net) != 0 || slfm_twnet_load(&net, argv[2]) != 0)
         return die(argv[2]);
-    if (slfm_st_open(argv[3], 0, &f) != 0)
+    if (slfm_safetensors_load(argv[3], 0, &f) != 0)
         return die(argv[3]);
-    float *view = read_tensor(f, "view", &ndim, shape);
-    slfm_st_close(f);
+    float *view = read_tensor(&f, "view", &ndim, shape);
+    slfm_safetensors_free(&f);
     if (!view || ndim != 2 || shape[0] % 3 || shape[1] % 3)
         return die("view must be [3h][3w]");
     const int h = (int)shape[0] / 3, w = (int)shape[1] / 3;
@@ -130,7 +160,7 @@ static int cmd_loss(int argc, char **argv)
     slfm_twnet_loss_terms terms;
     slfm_twnet_loss(&s, r, z, lambda, dz, &terms);
     slfm_twnet_backward(&net, wk, dz, grad);
-    slfm_st_writer *wr = slfm_st_writer_new();
+    writer *wr = calloc(1, sizeof *wr);
     const float loss[4] = {(float)terms.loss, (float)terms.mse, (float)terms.reg, (float)s.outliers};
     int rc = add(wr, "x1", s.x1, 2, 3 * h, 3 * w, 0);
     rc |= add(wr, "phases", s.phases, 3, 9, h, w);
@@ -145,13 +175,13 @@ static int cmd_loss(int argc, char **argv)
         char name[80];
         const int64_t ws[4] = {L->cout, L->cin, L->k, L->k}, bs[1] = {L->cout};
         snprintf(name, sizeof name, "grad.%s.weight", L->name);
-        rc |= slfm_st_writer_add_f32(wr, name, ws, 4, grad + L->weight_offset);
+        rc |= add_shape(wr, name, grad + L->weight_offset, 4, ws);
         snprintf(name, sizeof name, "grad.%s.bias", L->name);
-        rc |= slfm_st_writer_add_f32(wr, name, bs, 1, grad + L->bias_offset);
+        rc |= add_shape(wr, name, grad + L->bias_offset, 1, bs);
     }
-    if (rc || slfm_st_writer_write(wr, argv[4]) != 0)
+    if (rc || write_all(wr, argv[4]) != 0)
         return die(argv[4]);
-    slfm_st_writer_free(wr);
+    free(wr);
     slfm_twnet_work_free(wk);
     slfm_twnet_sample_free(&s);
     slfm_twnet_free(&net);
@@ -167,13 +197,13 @@ static int cmd_adam(int argc, char **argv)
 {
     if (argc != 8)
         return 2;
-    slfm_st_file *f;
+    slfm_safetensors f;
     int nd1, nd2;
     int64_t s1[8], s2[8];
-    if (slfm_st_open(argv[2], 0, &f) != 0)
+    if (slfm_safetensors_load(argv[2], 0, &f) != 0)
         return die(argv[2]);
-    float *p = read_tensor(f, "p", &nd1, s1), *g = read_tensor(f, "g", &nd2, s2);
-    slfm_st_close(f);
+    float *p = read_tensor(&f, "p", &nd1, s1), *g = read_tensor(&f, "g", &nd2, s2);
+    slfm_safetensors_free(&f);
     if (!p || !g || nd1 != 1 || nd2 != 2 || s2[1] != s1[0])
         return die("p must be [n], g [steps][n]");
     slfm_adam a;
@@ -182,11 +212,11 @@ static int cmd_adam(int argc, char **argv)
     for (int64_t t = 0; t < s2[0]; t++)
         if (slfm_adam_step(&a, p, g + t * s1[0]) != 0)
             return die("step");
-    slfm_st_writer *wr = slfm_st_writer_new();
+    writer *wr = calloc(1, sizeof *wr);
     int rc = add(wr, "p", p, 1, s1[0], 0, 0) | add(wr, "m", a.m, 1, s1[0], 0, 0) | add(wr, "v", a.v, 1, s1[0], 0, 0);
-    if (rc || slfm_st_writer_write(wr, argv[3]) != 0)
+    if (rc || write_all(wr, argv[3]) != 0)
         return die(argv[3]);
-    slfm_st_writer_free(wr);
+    free(wr);
     slfm_adam_free(&a);
     free(p);
     free(g);
@@ -197,23 +227,23 @@ static int cmd_correct(int argc, char **argv)
 {
     if (argc != 5)
         return 2;
-    slfm_st_file *f;
+    slfm_safetensors f;
     int ndim;
     int64_t shape[8];
-    if (slfm_st_open(argv[2], 0, &f) != 0)
+    if (slfm_safetensors_load(argv[2], 0, &f) != 0)
         return die(argv[2]);
-    float *view = read_tensor(f, "view", &ndim, shape);
-    slfm_st_close(f);
+    float *view = read_tensor(&f, "view", &ndim, shape);
+    slfm_safetensors_free(&f);
     if (!view || ndim != 2 || shape[0] % 3 || shape[1] % 3)
         return die("view must be [3h][3w]");
     const int h = (int)shape[0] / 3, w = (int)shape[1] / 3;
     float *out = malloc(sizeof(float) * 9 * (size_t)h * w);
     if (slfm_tw_correct_view(view, h, w, slfm_tw_default_order, atof(argv[4]), out) != 0)
         return die("correct");
-    slfm_st_writer *wr = slfm_st_writer_new();
-    if (add(wr, "tw", out, 2, 3 * h, 3 * w, 0) != 0 || slfm_st_writer_write(wr, argv[3]) != 0)
+    writer *wr = calloc(1, sizeof *wr);
+    if (add(wr, "tw", out, 2, 3 * h, 3 * w, 0) != 0 || write_all(wr, argv[3]) != 0)
         return die(argv[3]);
-    slfm_st_writer_free(wr);
+    free(wr);
     free(view);
     free(out);
     return 0;
