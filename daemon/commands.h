@@ -12,6 +12,8 @@ typedef struct {
 int cmd_optics(int argc, char **argv);
 int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
+int cmd_motion(int argc, char **argv);
+int cmd_train_twnet(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

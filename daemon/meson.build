@@ -6,6 +6,8 @@ cli_sources = files(
   'cmd_optics.c',
   'cmd_recon.c',
   'cmd_bench.c',
+  'cmd_motion.c',
+  'cmd_train_twnet.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -14,6 +14,8 @@ const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
+    {"motion", cmd_motion, "motion correction of scanned views: time-weighted (--method tw) or TW-Net (twnet)"},
+    {"train-twnet", cmd_train_twnet, "train TW-Net (self-supervised) on centre views of light fields"},
     {NULL, NULL, NULL},
 };
 

@@ -7,6 +7,7 @@ c_tests = {
   'resample' : 'test_resample.c',
   'conv2d' : 'test_conv2d.c',
   'motion_tw' : 'test_motion_tw.c',
+  'twnet' : 'test_twnet.c',
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
 }

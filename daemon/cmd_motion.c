@@ -1,0 +1,151 @@
+/* slfm motion: motion correction of a realigned 3x3-scanned light field (the views as TIFF pages),
+ * with the classic time-weighted algorithm (one global r) or TW-Net (r per pixel). */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/progress.h"
+#include "recon/error.h"
+#include "recon/motion.h"
+#include "recon/tiff_io.h"
+
+#include <jansson.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* "6,7,8,5,2,1,0,3,4" -> order[9]. */
+static int parse_order(const char *text, int *order)
+{
+    const char *p = text;
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        char *end;
+        long v = strtol(p, &end, 10);
+        if (end == p || v < 0 || v > 8)
+            return slfm_fail("--order '%s': expected 9 phases 0..8 separated by commas", text);
+        order[t] = (int)v;
+        p = end;
+        if (t < SLFM_TW_PHASES - 1) {
+            if (*p != ',')
+                return slfm_fail("--order '%s': expected 9 phases 0..8 separated by commas", text);
+            p++;
+        }
+    }
+    if (*p)
+        return slfm_fail("--order '%s': trailing text after 9 phases", text);
+    return slfm_tw_order_validate(order) == 0 ? 0 : slfm_error_prefix("--order");
+}
+
+int cmd_motion(int argc, char **argv)
+{
+    const char *method_name = NULL, *model = NULL, *output = NULL, *order_text = NULL, *rmap_path = NULL;
+    double r = SLFM_MOTION_DEFAULT_R;
+    bool quiet = false;
+    cli_option options[] = {
+        {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | off; "
+                                                  "default twnet with --model, else tw", false},
+        {"r", 'r', CLI_DOUBLE, &r, "global r of the classic algorithm, 0..1 (default 0.5): 1 keeps the raw views", false},
+        {"model", 0, CLI_STRING, &model, "TW-Net model (safetensors), e.g. models/twnet-63x-1.4.safetensors", false},
+        {"order", 0, CLI_STRING, &order_text, "acquisition order, phase per time point (default 6,7,8,5,2,1,0,3,4)", false},
+        {"r-map", 0, CLI_STRING, &rmap_path, "also write the r used at every pixel (TIFF, one page per view)", false},
+        {"quiet", 'q', CLI_FLAG, &quiet, "no summary line", false},
+        {"output", 'o', CLI_STRING, &output, "corrected views (float32 TIFF, same pages)", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "motion",
+                     .usage = "[--method tw|twnet] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
+                     .options = options, .min_positional = 1, .max_positional = 1};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (!output) {
+        fprintf(stderr, "slfm motion: -o corrected.tif is required\n");
+        return 2;
+    }
+    slfm_motion_config cfg;
+    slfm_motion_config_default(&cfg, model);
+    if (method_name && slfm_motion_method_parse(method_name, &cfg.method) != 0)
+        return cli_fail("motion", NULL);
+    if (cfg.method == SLFM_MOTION_TWNET && !model) {
+        fprintf(stderr, "slfm motion: --method twnet needs --model M.safetensors\n");
+        return 2;
+    }
+    if (cfg.method != SLFM_MOTION_TWNET && model) {
+        fprintf(stderr, "slfm motion: --model is only used by --method twnet\n");
+        return 2;
+    }
+    if (cfg.method == SLFM_MOTION_TWNET && cli_option_seen(&spec, "r")) {
+        fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; TW-Net chooses r per pixel\n");
+        return 2;
+    }
+    cfg.r = r;
+    if (order_text && parse_order(order_text, cfg.order) != 0)
+        return cli_fail("motion", NULL);
+
+    const char *input = spec.positional[0];
+    slfm_tiff_info info;
+    float *views;
+    if (slfm_tiff_read_f32(input, 0, &views, &info) != 0)
+        return cli_fail("motion", NULL);
+    if (info.height % 3 || info.width % 3) {
+        fprintf(stderr, "slfm motion: %s: views of %dx%d are not made of whole 3x3 scans (sizes must be multiples of 3)\n",
+                input, info.height, info.width);
+        free(views);
+        slfm_tiff_info_free(&info);
+        return 1;
+    }
+    slfm_motion_corrector *mc;
+    if (slfm_motion_corrector_create(&cfg, &mc) != 0) {
+        free(views);
+        slfm_tiff_info_free(&info);
+        return cli_fail("motion", NULL);
+    }
+    const size_t n = (size_t)info.pages * info.height * info.width;
+    float *rmap = rmap_path ? malloc(sizeof(float) * n) : NULL;
+    if (rmap_path && !rmap) {
+        fprintf(stderr, "slfm motion: out of memory\n");
+        return 1;
+    }
+    const double t0 = cli_now_s();
+    rc = slfm_motion_correct(mc, views, info.pages, info.height, info.width, views, rmap);
+    const double elapsed = cli_now_s() - t0;
+    slfm_motion_corrector_free(mc);
+    if (rc != 0) {
+        rc = cli_fail("motion", input);
+        goto done;
+    }
+    /* Metadata: what was done, and the input's own description if it had one. */
+    json_t *meta = json_object(), *order = json_array();
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        json_array_append_new(order, json_integer(cfg.order[t]));
+    json_t *mo = json_pack("{s:s, s:o}", "method", slfm_motion_method_name(cfg.method), "order", order);
+    if (cfg.method == SLFM_MOTION_TW)
+        json_object_set_new(mo, "r", json_real(cfg.r));
+    if (model)
+        json_object_set_new(mo, "model", json_string(model));
+    json_object_set_new(meta, "motion", mo);
+    if (info.description) {
+        json_t *src = json_loads(info.description, 0, NULL);
+        json_object_set_new(meta, "source", src ? src : json_string(info.description));
+    }
+    char *desc = json_dumps(meta, JSON_COMPACT | JSON_SORT_KEYS);
+    json_decref(meta);
+    slfm_tiff_write_options wo = {.type = SLFM_PIXEL_F32, .description = desc};
+    if (slfm_tiff_write(output, views, info.pages, info.height, info.width, &wo) != 0) {
+        free(desc);
+        rc = cli_fail("motion", output);
+        goto done;
+    }
+    if (rmap_path && slfm_tiff_write(rmap_path, rmap, info.pages, info.height, info.width, &wo) != 0) {
+        free(desc);
+        rc = cli_fail("motion", rmap_path);
+        goto done;
+    }
+    free(desc);
+    if (!quiet)
+        fprintf(stderr, "slfm motion: %d views of %dx%d, method %s, %.3f s -> %s\n", info.pages, info.height,
+                info.width, slfm_motion_method_name(cfg.method), elapsed, output);
+done:
+    free(rmap);
+    free(views);
+    slfm_tiff_info_free(&info);
+    return rc;
+}
