@@ -5,6 +5,8 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'realign' : 'test_realign.c',
+  'calibration' : 'test_calibration.c',
 }
 
 test_exes = {}
