@@ -1,3 +1,15 @@
-# Sample and measurement simulators. Uses recon's public headers.
-# (The simulator sources are added here as they land; until then sim_dep is recon alone.)
-sim_dep = declare_dependency(dependencies : [recon_dep])
+# Sample and measurement simulators. Uses recon's public headers only.
+sim_sources = files(
+  'aberration.c',
+  'measure.c',
+  'motion.c',
+  'sample.c',
+)
+
+sim_lib = static_library('slfmsim', sim_sources,
+  include_directories : inc_root,
+  dependencies : [recon_dep])
+
+sim_dep = declare_dependency(link_with : sim_lib,
+  include_directories : inc_root,
+  dependencies : [recon_dep])

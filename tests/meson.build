@@ -7,6 +7,8 @@ c_tests = {
   'resample' : 'test_resample.c',
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
+  'sample' : 'test_sample.c',
+  'measure' : 'test_measure.c',
 }
 
 test_exes = {}

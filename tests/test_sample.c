@@ -1,0 +1,157 @@
+/* Simulated samples: determinism (same seed -> identical bytes, whatever the thread count), geometry of
+ * beads, shells, tubes and points against analytic volumes, the Gaussian blur's moments, and the
+ * scaling of object counts with the volume. */
+#include "recon/error.h"
+#include "sim/sample.h"
+#include "tests/check.h"
+
+#include <omp.h>
+#include <string.h>
+
+static const slfm_volume_geometry geo = {.depth = 21, .height = 64, .width = 64, .pixel_um = 0.1221, .z_step_um = 0.2};
+
+static double voxel_volume(const slfm_volume_geometry *g) { return g->pixel_um * g->pixel_um * g->z_step_um; }
+
+static double raster_sum(const slfm_object *o, float **keep)
+{
+    slfm_object_list l = {0};
+    CHECK(slfm_object_list_push(&l, o) == 0);
+    size_t n = (size_t)geo.depth * geo.height * geo.width;
+    float *v = calloc(n, sizeof(float));
+    CHECK(slfm_rasterize(&l, &geo, v) == 0);
+    double s = 0;
+    for (size_t i = 0; i < n; i++)
+        s += v[i];
+    slfm_object_list_free(&l);
+    if (keep)
+        *keep = v;
+    else
+        free(v);
+    return s;
+}
+
+static size_t at(int z, int y, int x) { return ((size_t)z * geo.height + y) * geo.width + x; }
+
+static void test_geometry(void)
+{
+    /* Spheres of several radii at sub-voxel positions: rasterised volume vs 4/3 pi r^3. */
+    const double radii[] = {0.15, 0.3, 0.8, 1.5};
+    for (int k = 0; k < 4; k++) {
+        slfm_object o = {.kind = SLFM_OBJ_SPHERE, .intensity = 2, .centre = {2.03, 3.91, 4.07}, .radius = radii[k]};
+        double vol = raster_sum(&o, NULL) / 2 * voxel_volume(&geo);
+        double expect = 4.0 / 3 * M_PI * pow(radii[k], 3);
+        CHECK_MSG(fabs(vol / expect - 1) < (radii[k] < 0.2 ? 0.04 : 0.015), "sphere r=%g: %g vs %g um^3", radii[k],
+                  vol, expect);
+    }
+    /* A shell is hollow and has the shell's volume. */
+    slfm_object sh = {.kind = SLFM_OBJ_SHELL, .intensity = 1, .centre = {2.0, 3.9, 3.9}, .radius = 1.6, .inner_radius = 1.1};
+    float *v;
+    double vol = raster_sum(&sh, &v) * voxel_volume(&geo);
+    double expect = 4.0 / 3 * M_PI * (pow(1.6, 3) - pow(1.1, 3));
+    CHECK_MSG(fabs(vol / expect - 1) < 0.02, "shell: %g vs %g um^3", vol, expect);
+    CHECK(v[at(10, 32, 32)] == 0);                 /* centre (2.0, 3.9, 3.9) um ~ voxel (10, 32, 32) */
+    CHECK(v[at(10, 32, 32 + 11)] == 1.0f);          /* 1.35 um from the centre, inside the wall */
+    CHECK(v[at(10, 32, 32 + 6)] == 0);              /* 0.74 um: inside the cavity */
+    free(v);
+    /* A straight tube (collinear control points): pi rho^2 L + the two hemispherical caps. */
+    slfm_object tb = {.kind = SLFM_OBJ_TUBE, .intensity = 3, .radius = 0.3,
+                      .ctrl = {{1.0, 1.5, 1.2}, {2.0, 4.0, 4.0}, {3.0, 6.5, 6.8}}};
+    double L = sqrt(4.0 + 25.0 + 5.6 * 5.6);
+    vol = raster_sum(&tb, &v) / 3 * voxel_volume(&geo);
+    expect = M_PI * 0.09 * L + 4.0 / 3 * M_PI * 0.027;
+    CHECK_MSG(fabs(vol / expect - 1) < 0.03, "tube: %g vs %g um^3", vol, expect);
+    CHECK(v[at(10, 33, 33)] == 3.0f);   /* (2.0, 4.03, 4.03): on the axis */
+    CHECK(v[at(10, 10, 50)] == 0);      /* far away */
+    free(v);
+    /* A point puts its intensity into one voxel. */
+    slfm_object pt = {.kind = SLFM_OBJ_POINT, .intensity = 7, .centre = {1.01, 2.0, 3.0}};
+    CHECK_CLOSE(raster_sum(&pt, &v), 7, 0);
+    CHECK(v[at(5, 16, 25)] == 7.0f);
+    free(v);
+}
+
+static void test_blur(void)
+{
+    enum { D = 31, H = 41, W = 43 };
+    float *v = calloc((size_t)D * H * W, sizeof(float));
+    v[(15 * H + 20) * W + 21] = 1;
+    const double sigma[3] = {1.5, 2.0, 2.5};
+    CHECK(slfm_gaussian_blur3d(v, D, H, W, sigma) == 0);
+    double s = 0, m2[3] = {0, 0, 0};
+    for (int z = 0; z < D; z++)
+        for (int y = 0; y < H; y++)
+            for (int x = 0; x < W; x++) {
+                double a = v[(z * H + y) * W + x];
+                s += a;
+                m2[0] += a * (z - 15) * (z - 15);
+                m2[1] += a * (y - 20) * (y - 20);
+                m2[2] += a * (x - 21) * (x - 21);
+            }
+    CHECK_CLOSE(s, 1, 1e-5);
+    for (int k = 0; k < 3; k++)
+        CHECK_MSG(fabs(m2[k] / s / (sigma[k] * sigma[k]) - 1) < 0.01, "axis %d variance %g vs %g", k, m2[k] / s,
+                  sigma[k] * sigma[k]);
+    const double bad[3] = {-1, 0, 0};
+    CHECK(slfm_gaussian_blur3d(v, D, H, W, bad) != 0);
+    free(v);
+}
+
+static float *make(slfm_sample_kind kind, uint64_t seed, int threads, json_t **meta)
+{
+    slfm_sample_options o;
+    slfm_sample_options_default(&o);
+    o.kind = kind;
+    o.seed = seed;
+    o.density_scale = 30; /* a dense sample in a small volume */
+    float *v = malloc(sizeof(float) * geo.depth * geo.height * geo.width);
+    omp_set_num_threads(threads);
+    CHECK_MSG(slfm_sample_generate(&o, &geo, v, meta) == 0, "%s", slfm_error());
+    omp_set_num_threads(2);
+    return v;
+}
+
+static void test_determinism(void)
+{
+    const size_t bytes = sizeof(float) * geo.depth * geo.height * geo.width;
+    for (int k = 0; k < 4; k++) {
+        json_t *meta;
+        float *a = make((slfm_sample_kind)k, 5, 1, &meta), *b = make((slfm_sample_kind)k, 5, 2, NULL),
+              *c = make((slfm_sample_kind)k, 6, 2, NULL);
+        CHECK_MSG(memcmp(a, b, bytes) == 0, "%s: thread count changes the sample", slfm_sample_kind_name(k));
+        CHECK_MSG(memcmp(a, c, bytes) != 0, "%s: the seed does not matter", slfm_sample_kind_name(k));
+        double s = 0;
+        for (size_t i = 0; i < bytes / sizeof(float); i++)
+            s += a[i];
+        CHECK_MSG(s > 0, "%s: empty sample", slfm_sample_kind_name(k));
+        CHECK(json_is_object(meta));
+        json_t *counts = json_object_get(meta, "counts");
+        if (k == SLFM_SAMPLE_BUBTUB) {
+            CHECK(json_integer_value(json_object_get(counts, "tubes")) >= 1);
+            CHECK(json_integer_value(json_object_get(counts, "bubbles")) >= 1);
+            CHECK(json_integer_value(json_object_get(counts, "beads")) >= 1);
+        }
+        if (k == SLFM_SAMPLE_BEADS) {
+            /* 3000 per 1.19e6 um^3, times the density scale 30, rounded stochastically. */
+            double volume = geo.depth * geo.z_step_um * pow(geo.height * geo.pixel_um, 2);
+            double expect = 3000 * 30 * volume / ((1989 * 0.1221) * (1989 * 0.1221) * (101 * 0.2));
+            long long n = json_integer_value(json_object_get(counts, "beads"));
+            CHECK_MSG(fabs(n - expect) <= 1, "beads %lld, expected %g", n, expect);
+        }
+        json_decref(meta);
+        free(a);
+        free(b);
+        free(c);
+    }
+    slfm_sample_kind kind;
+    CHECK(slfm_sample_kind_parse("bubtub", &kind) == 0 && kind == SLFM_SAMPLE_BUBTUB);
+    CHECK(slfm_sample_kind_parse("cells", &kind) != 0);
+    CHECK(strstr(slfm_error(), "cells") != NULL);
+}
+
+int main(void)
+{
+    test_geometry();
+    test_blur();
+    test_determinism();
+    return check_exit();
+}
