@@ -4,6 +4,9 @@ cli_sources = files(
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_realign.c',
+  'mip.c',
+  'png_image.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,
