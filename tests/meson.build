@@ -37,6 +37,7 @@ pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'cli_realign' : 'py/test_cli_realign.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
