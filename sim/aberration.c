@@ -46,7 +46,7 @@ json_t *slfm_aberration_to_json(const double zernike[SLFM_ZERNIKE_MAX + 1])
     json_t *noll = json_object();
     for (int j = 1; j <= SLFM_ZERNIKE_MAX; j++)
         if (zernike[j] != 0) {
-            char key[8];
+            char key[16];
             snprintf(key, sizeof key, "%d", j);
             json_object_set_new(noll, key, json_real(zernike[j]));
         }
