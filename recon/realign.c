@@ -2,6 +2,7 @@
 
 #include "recon/error.h"
 
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -69,36 +70,68 @@ int slfm_realign_config_validate(const slfm_realign_config *c, int frame_h, int 
     return slfm_lenslet_grid_validate(&c->grid, c->nnum, frame_h, frame_w);
 }
 
-void slfm_realign_mosaic_phase(int nnum, int scan, int rows, int cols, const float *mosaic, int phase,
-                               float *views)
+/* Scatters one phase of a lenslet image (mosaic rows of `stride` floats) into the views. Loop order keeps
+ * the writes sequential (stride scan) along a view row and the reads within one cached source row. */
+static void scatter_phase(int nnum, int scan, int rows, int cols, const float *src, size_t stride, int phase,
+                          float *views)
+{
+    const int vh = scan * rows, vw = scan * cols, pi = phase / scan, pj = phase % scan;
+    const size_t page = (size_t)vh * vw;
+#pragma omp parallel for schedule(static)
+    for (int P = 0; P < rows * nnum; P++) {
+        const int p = P / nnum, U = P % nnum;
+        const float *row = src + (size_t)P * stride;
+        for (int V = 0; V < nnum; V++) {
+            float *dst = views + (size_t)(U * nnum + V) * page + (size_t)(scan * p + pi) * vw + pj;
+            const float *s = row + V;
+            for (int q = 0; q < cols; q++)
+                dst[(size_t)scan * q] = s[(size_t)q * nnum];
+        }
+    }
+}
+
+static void gather_phase(int nnum, int scan, int rows, int cols, const float *views, int phase, float *mosaic)
 {
     const int vh = scan * rows, vw = scan * cols, mw = cols * nnum, pi = phase / scan, pj = phase % scan;
     const size_t page = (size_t)vh * vw;
 #pragma omp parallel for schedule(static)
     for (int P = 0; P < rows * nnum; P++) {
         const int p = P / nnum, U = P % nnum;
-        const float *src = mosaic + (size_t)P * mw;
-        float *dst_row = views + (size_t)U * nnum * page + (size_t)(scan * p + pi) * vw + pj;
-        for (int q = 0; q < cols; q++)
-            for (int V = 0; V < nnum; V++)
-                dst_row[(size_t)V * page + (size_t)scan * q] = src[q * nnum + V];
+        float *row = mosaic + (size_t)P * mw;
+        for (int V = 0; V < nnum; V++) {
+            const float *src = views + (size_t)(U * nnum + V) * page + (size_t)(scan * p + pi) * vw + pj;
+            float *d = row + V;
+            for (int q = 0; q < cols; q++)
+                d[(size_t)q * nnum] = src[(size_t)scan * q];
+        }
     }
+}
+
+void slfm_realign_mosaic_phase(int nnum, int scan, int rows, int cols, const float *mosaic, int phase,
+                               float *views)
+{
+    scatter_phase(nnum, scan, rows, cols, mosaic, (size_t)cols * nnum, phase, views);
 }
 
 void slfm_unrealign_mosaic_phase(int nnum, int scan, int rows, int cols, const float *views, int phase,
                                  float *mosaic)
 {
-    const int vh = scan * rows, vw = scan * cols, mw = cols * nnum, pi = phase / scan, pj = phase % scan;
-    const size_t page = (size_t)vh * vw;
-#pragma omp parallel for schedule(static)
-    for (int P = 0; P < rows * nnum; P++) {
-        const int p = P / nnum, U = P % nnum;
-        float *dst = mosaic + (size_t)P * mw;
-        const float *src_row = views + (size_t)U * nnum * page + (size_t)(scan * p + pi) * vw + pj;
-        for (int q = 0; q < cols; q++)
-            for (int V = 0; V < nnum; V++)
-                dst[q * nnum + V] = src_row[(size_t)V * page + (size_t)scan * q];
+    gather_phase(nnum, scan, rows, cols, views, phase, mosaic);
+}
+
+/* Realigns one frame's phase: straight from the frame on an integer grid, through the mosaic otherwise. */
+static void realign_frame_phase(const slfm_realign_config *c, const float *frame, int frame_w, float *mosaic,
+                                int frame_h, int phase, float *views)
+{
+    const slfm_lenslet_grid *g = &c->grid;
+    if (slfm_lenslet_grid_is_integer(g, c->nnum)) {
+        const long y0 = lround(g->offset_y) - c->nnum / 2, x0 = lround(g->offset_x) - c->nnum / 2;
+        scatter_phase(c->nnum, c->scan, g->rows, g->cols, frame + (size_t)y0 * frame_w + x0, (size_t)frame_w, phase,
+                      views);
+        return;
     }
+    slfm_lenslet_rectify(g, c->nnum, frame, frame_h, frame_w, mosaic);
+    scatter_phase(c->nnum, c->scan, g->rows, g->cols, mosaic, (size_t)g->cols * c->nnum, phase, views);
 }
 
 static size_t mosaic_len(const slfm_realign_config *c)
@@ -112,10 +145,8 @@ int slfm_realign_frames(const slfm_realign_config *c, const float *frames, int f
     if (!mosaic)
         return slfm_fail("realign: out of memory for a %dx%d lenslet mosaic", c->grid.rows, c->grid.cols);
     const size_t frame_len = (size_t)frame_h * frame_w;
-    for (int t = 0; t < c->scan * c->scan; t++) {
-        slfm_lenslet_rectify(&c->grid, c->nnum, frames + t * frame_len, frame_h, frame_w, mosaic);
-        slfm_realign_mosaic_phase(c->nnum, c->scan, c->grid.rows, c->grid.cols, mosaic, c->order[t], views);
-    }
+    for (int t = 0; t < c->scan * c->scan; t++)
+        realign_frame_phase(c, frames + t * frame_len, frame_w, mosaic, frame_h, c->order[t], views);
     free(mosaic);
     return 0;
 }
@@ -179,8 +210,7 @@ int slfm_realigner_push_phase(slfm_realigner *r, const float *frame, int phase)
     const slfm_realign_config *c = &r->config;
     if (phase < 0 || phase >= c->scan * c->scan)
         return slfm_fail("realign: phase %d is not in [0, %d)", phase, c->scan * c->scan);
-    slfm_lenslet_rectify(&c->grid, c->nnum, frame, r->frame_h, r->frame_w, r->mosaic);
-    slfm_realign_mosaic_phase(c->nnum, c->scan, c->grid.rows, c->grid.cols, r->mosaic, phase, r->views);
+    realign_frame_phase(c, frame, r->frame_w, r->mosaic, r->frame_h, phase, r->views);
     if (!r->seen[phase]) {
         r->seen[phase] = true;
         r->nseen++;

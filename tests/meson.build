@@ -47,3 +47,8 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# Benchmarks: programs that print figures (meson test --benchmark / meson benchmark); never pass/fail on time.
+bench_realign = executable('bench_realign', 'bench/bench_realign.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
