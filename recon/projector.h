@@ -26,8 +26,11 @@ typedef struct {
     int depth_first, depth_count;   /* depth_count 0: all depths from depth_first */
     int height, width;              /* volume grid */
     int mheight, mwidth;            /* measurement grid; 0: the same as the volume grid (no resize) */
-    size_t otf_cache_bytes;         /* bound on cached OTFs; 0: a default (1 GiB) */
+    size_t otf_cache_bytes;         /* bound on cached OTFs; 0: a default (1 GiB); below one OTF's size
+                                       (stats.otf_bytes_all / stats.otf_entries): no caching at all */
     int threads;                    /* 0: OpenMP default */
+    int mirror_sharing;             /* 0: views whose kernels are verified (in create) to be mirror images
+                                       of another view's share its OTFs; < 0: never share */
 } slfm_projector_options;
 
 typedef struct slfm_projector slfm_projector;
@@ -46,6 +49,10 @@ typedef struct {
     size_t otf_bytes_cached, otf_cache_limit;
     long long otf_hits, otf_misses;
     int fft_h, fft_w;               /* padded FFT size */
+    int otf_classes;                /* distinct OTF sets (views after mirror sharing) */
+    long long otf_entries;          /* otf_classes * depth_count: OTFs that a full cache holds */
+    size_t otf_bytes_all;           /* bytes of otf_entries OTFs (a cache bound that holds everything) */
+    size_t work_bytes;              /* FFT buffers and spectra besides the cache (allocated in create) */
 } slfm_projector_stats;
 
 void slfm_projector_get_stats(const slfm_projector *p, slfm_projector_stats *stats);

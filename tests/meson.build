@@ -5,6 +5,7 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
 }
 
 test_exes = {}
@@ -42,3 +43,8 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
+bench_projector = executable('bench_projector', 'bench_projector.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
