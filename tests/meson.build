@@ -5,6 +5,7 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
   'sample' : 'test_sample.c',
@@ -48,7 +49,10 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
-# Benchmarks: programs that print figures (meson test --benchmark / meson benchmark); never pass/fail on time.
-bench_realign = executable('bench_realign', 'bench/bench_realign.c',
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
+bench_projector = executable('bench_projector', 'bench_projector.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
+bench_realign = executable('bench_realign', 'bench_realign.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
