@@ -1,6 +1,7 @@
 # Sample and measurement simulators. Uses recon's public headers only.
 sim_sources = files(
   'aberration.c',
+  'forward.c',
   'measure.c',
   'motion.c',
   'sample.c',

@@ -10,6 +10,7 @@ c_tests = {
   'calibration' : 'test_calibration.c',
   'sample' : 'test_sample.c',
   'measure' : 'test_measure.c',
+  'sim_forward' : 'test_sim_forward.c',
 }
 
 test_exes = {}
