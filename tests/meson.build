@@ -24,6 +24,12 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
 
+# The picture code of the CLI and the live view.
+test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
+  include_directories : inc_root, dependencies : [recon_dep, png_dep])
+test_exe_list += test_mip
+test('mip', test_mip, suite : 'unit', timeout : 60)
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
