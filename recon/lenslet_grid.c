@@ -136,21 +136,31 @@ void slfm_lenslet_rectify(const slfm_lenslet_grid *g, int nnum, const float *fra
         return;
     }
     const double cr = cos(g->rotation), sr = sin(g->rotation), step = g->pitch / nnum;
+    /* Along a mosaic row the sensor position moves linearly: (y, x) = row start + Q * (dyq, dxq). Samples
+     * whose 2x2 neighbourhood lies inside the frame take the fast path; the rest are clamped. */
+    const double dyq = step * sr, dxq = step * cr;
 #pragma omp parallel for schedule(static)
     for (int P = 0; P < mh; P++) {
         const double a = (double)(P - c);
+        const double y0 = g->offset_y + step * (a * cr - c * sr), x0 = g->offset_x + step * (-a * sr - c * cr);
+        float *out = mosaic + (size_t)P * mw;
         for (int Q = 0; Q < mw; Q++) {
-            const double b = (double)(Q - c);
-            double y = g->offset_y + step * (a * cr + b * sr);
-            double x = g->offset_x + step * (-a * sr + b * cr);
+            double y = y0 + Q * dyq, x = x0 + Q * dxq;
+            if (y >= 0 && x >= 0 && y < frame_h - 1 && x < frame_w - 1) {
+                const int iy = (int)y, ix = (int)x;
+                const float fy = (float)(y - iy), fx = (float)(x - ix);
+                const float *r0 = frame + (size_t)iy * frame_w + ix, *r1 = r0 + frame_w;
+                const float top = r0[0] + fx * (r0[1] - r0[0]), bot = r1[0] + fx * (r1[1] - r1[0]);
+                out[Q] = top + fy * (bot - top);
+                continue;
+            }
             y = fmin(fmax(y, 0.0), frame_h - 1.0);
             x = fmin(fmax(x, 0.0), frame_w - 1.0);
             int iy = (int)floor(y), ix = (int)floor(x);
             const double fy = y - iy, fx = x - ix;
             const int iy1 = iy + 1 < frame_h ? iy + 1 : iy, ix1 = ix + 1 < frame_w ? ix + 1 : ix;
             const float *r0 = frame + (size_t)iy * frame_w, *r1 = frame + (size_t)iy1 * frame_w;
-            mosaic[(size_t)P * mw + Q] =
-                (float)((1 - fy) * ((1 - fx) * r0[ix] + fx * r0[ix1]) + fy * ((1 - fx) * r1[ix] + fx * r1[ix1]));
+            out[Q] = (float)((1 - fy) * ((1 - fx) * r0[ix] + fx * r0[ix1]) + fy * ((1 - fx) * r1[ix] + fx * r1[ix1]));
         }
     }
 }
