@@ -47,7 +47,7 @@ static double log_mag(dft_ctx *c, double fy, double fx) { return log(cabs(dft_at
 static void refine_peak(dft_ctx *c, double *fy, double *fx)
 {
     double dy = 0.5 / c->h, dx = 0.5 / c->w;
-    for (int it = 0; it < 10; it++) {
+    for (int it = 0; it < 7; it++) { /* step 0.5 bin / 3^7: ~2e-4 bin */
         for (int axis = 0; axis < 2; axis++) {
             const double d = axis == 0 ? dy : dx;
             const double ey = axis == 0 ? d : 0, ex = axis == 0 ? 0 : d;
