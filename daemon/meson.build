@@ -4,6 +4,7 @@ cli_sources = files(
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_psf.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

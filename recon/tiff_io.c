@@ -36,8 +36,8 @@ static void install_handlers(void)
 
 static void ensure_handlers(void) { pthread_once(&handlers_once, install_handlers); }
 
-int slfm_tiff_write(const char *path, const void *data, int pages, int height, int width,
-                    const slfm_tiff_write_options *opt)
+int slfm_tiff_write_stream(const char *path, int pages, int height, int width,
+                           const slfm_tiff_write_options *opt, slfm_tiff_page_fn fill, void *ctx)
 {
     ensure_handlers();
     if (pages < 1 || height < 1 || width < 1)
@@ -46,20 +46,32 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
     const size_t page_bytes = (size_t)height * width * bytes;
     const size_t total = page_bytes * pages;
     const bool big = opt->bigtiff || total > (size_t)3900 * 1024 * 1024;
+    unsigned char *page = malloc(page_bytes);
+    if (!page)
+        return slfm_fail("%s: out of memory for a %dx%d page", path, height, width);
     char tmp[4096];
-    if (slfm_atomic_temp_path(path, tmp, sizeof tmp) != 0)
+    if (slfm_atomic_temp_path(path, tmp, sizeof tmp) != 0) {
+        free(page);
         return -1;
+    }
     slfm_error_clear();
     TIFF *tif = TIFFOpen(tmp, big ? "w8" : "w");
-    if (!tif)
+    if (!tif) {
+        free(page);
         return slfm_error_prefix("%s: cannot create", path);
-    const unsigned char *src = data;
+    }
     uint32_t rows_per_strip = (uint32_t)(65536 / ((size_t)width * bytes));
     if (rows_per_strip < 1)
         rows_per_strip = 1;
     if (rows_per_strip > (uint32_t)height)
         rows_per_strip = (uint32_t)height;
     for (int p = 0; p < pages; p++) {
+        if (fill(ctx, p, page) != 0) {
+            TIFFClose(tif);
+            slfm_atomic_abort(tmp);
+            free(page);
+            return slfm_error_prefix("%s: page %d", path, p);
+        }
         TIFFSetField(tif, TIFFTAG_IMAGEWIDTH, (uint32_t)width);
         TIFFSetField(tif, TIFFTAG_IMAGELENGTH, (uint32_t)height);
         TIFFSetField(tif, TIFFTAG_SAMPLESPERPIXEL, 1);
@@ -68,7 +80,12 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
                      opt->type == SLFM_PIXEL_F32 ? SAMPLEFORMAT_IEEEFP : SAMPLEFORMAT_UINT);
         TIFFSetField(tif, TIFFTAG_PHOTOMETRIC, PHOTOMETRIC_MINISBLACK);
         TIFFSetField(tif, TIFFTAG_PLANARCONFIG, PLANARCONFIG_CONTIG);
-        TIFFSetField(tif, TIFFTAG_COMPRESSION, COMPRESSION_NONE);
+        if (opt->deflate) {
+            TIFFSetField(tif, TIFFTAG_COMPRESSION, COMPRESSION_ADOBE_DEFLATE);
+            TIFFSetField(tif, TIFFTAG_ZIPQUALITY, 1);
+        } else {
+            TIFFSetField(tif, TIFFTAG_COMPRESSION, COMPRESSION_NONE);
+        }
         TIFFSetField(tif, TIFFTAG_ROWSPERSTRIP, rows_per_strip);
         if (pages > 1) {
             TIFFSetField(tif, TIFFTAG_SUBFILETYPE, FILETYPE_PAGE);
@@ -93,17 +110,16 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
         }
         if (desc)
             TIFFSetField(tif, TIFFTAG_IMAGEDESCRIPTION, desc);
-        const unsigned char *page = src + page_bytes * p;
         for (uint32_t row = 0; row < (uint32_t)height; row += rows_per_strip) {
             uint32_t n = rows_per_strip;
             if (row + n > (uint32_t)height)
                 n = (uint32_t)height - row;
             tmsize_t len = (tmsize_t)((size_t)n * width * bytes);
-            if (TIFFWriteEncodedStrip(tif, row / rows_per_strip, (void *)(page + (size_t)row * width * bytes),
-                                      len) != len) {
+            if (TIFFWriteEncodedStrip(tif, row / rows_per_strip, page + (size_t)row * width * bytes, len) < 0) {
                 slfm_error_prefix("%s: write page %d", path, p);
                 TIFFClose(tif);
                 slfm_atomic_abort(tmp);
+                free(page);
                 return -1;
             }
         }
@@ -111,9 +127,11 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
             slfm_error_prefix("%s: write directory of page %d", path, p);
             TIFFClose(tif);
             slfm_atomic_abort(tmp);
+            free(page);
             return -1;
         }
     }
+    free(page);
     TIFFClose(tif);
     /* A full disk can surface only at close; re-open to be sure the file is complete. */
     slfm_tiff_info check;
@@ -125,6 +143,25 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
     }
     slfm_tiff_info_free(&check);
     return slfm_atomic_commit(tmp, path);
+}
+
+typedef struct {
+    const unsigned char *data;
+    size_t page_bytes;
+} array_pages;
+
+static int copy_page(void *ctx, int page, void *buf)
+{
+    const array_pages *a = ctx;
+    memcpy(buf, a->data + a->page_bytes * page, a->page_bytes);
+    return 0;
+}
+
+int slfm_tiff_write(const char *path, const void *data, int pages, int height, int width,
+                    const slfm_tiff_write_options *opt)
+{
+    array_pages a = {data, (size_t)height * width * (opt->type == SLFM_PIXEL_F32 ? 4 : 2)};
+    return slfm_tiff_write_stream(path, pages, height, width, opt, copy_page, &a);
 }
 
 void slfm_tiff_info_free(slfm_tiff_info *info)

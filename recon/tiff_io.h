@@ -33,12 +33,22 @@ typedef struct {
     const char *const *page_descriptions;
     /* Physical pixel size for the XResolution/YResolution tags (micrometres per pixel; 0 = none). */
     double pixel_um;
+    /* Deflate (zlib) compression, fast level; libtiff, tifffile (no imagecodecs needed) and ImageJ read
+     * it. Worth it for sparse data such as zero-padded PSF kernels. */
+    bool deflate;
 } slfm_tiff_write_options;
 
 /* Writes `pages` pages of height x width samples (row-major, page after page) atomically.
  * data points to float (F32) or uint16_t (U16) values. */
 int slfm_tiff_write(const char *path, const void *data, int pages, int height, int width,
                     const slfm_tiff_write_options *opt);
+
+/* Streaming variant: page p's samples (height x width of opt->type) are produced by fill(ctx, p, buf)
+ * just before the page is written, so a stack never has to be in memory at once. fill returns 0, or -1
+ * with an slfm error to abort (the destination is then left untouched). */
+typedef int (*slfm_tiff_page_fn)(void *ctx, int page, void *buf);
+int slfm_tiff_write_stream(const char *path, int pages, int height, int width,
+                           const slfm_tiff_write_options *opt, slfm_tiff_page_fn fill, void *ctx);
 
 /* Reads the header of every page (checks they agree) without reading pixels. */
 int slfm_tiff_read_info(const char *path, slfm_tiff_info *info);

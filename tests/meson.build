@@ -5,6 +5,7 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'debye' : 'test_debye.c',
 }
 
 test_exes = {}
