@@ -4,9 +4,14 @@ cli_sources = files(
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_psf.c',
+  'cmd_demo.c',
   'cmd_realign.c',
+  'cmd_sim.c',
   'mip.c',
   'png_image.c',
+  'psf_cache.c',
+  'sim_run.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -5,6 +5,7 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'debye' : 'test_debye.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
