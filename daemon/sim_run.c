@@ -54,6 +54,11 @@ int sim_run(const sim_run_options *o)
     if (o->size < scan || o->size % scan || o->size > 4096)
         return slfm_fail("--size %d must be a positive multiple of the scan (%d), at most 4096", o->size, scan);
     const int lenslets = o->size / scan, H = lenslets * nnum, W = H;
+    if (slfm_measure_options_validate(&o->measure) != 0)
+        return -1;
+    if (o->sample.density_scale > 1e4 || o->sample.bead_radius_um > 50)
+        return slfm_fail("--density %g must be at most 1e4 and --bead-radius %g um at most 50",
+                         o->sample.density_scale, o->sample.bead_radius_um);
 
     /* PSF of every view, aberrated if asked. */
     slfm_psf_options po;

@@ -29,7 +29,7 @@ void slfm_measurement_free(slfm_measurement *m)
     memset(m, 0, sizeof *m);
 }
 
-static int check_options(const slfm_measure_options *o)
+int slfm_measure_options_validate(const slfm_measure_options *o)
 {
     if (!isfinite(o->photons) || o->photons <= 0 || o->photons > 1e9)
         return slfm_fail("measure: photons %g must be in (0, 1e9]", o->photons);
@@ -43,6 +43,9 @@ static int check_options(const slfm_measure_options *o)
         return slfm_fail("measure: read offset %g ADU must be in [0, 65535]", o->read_offset_adu);
     if (!isfinite(o->read_sigma_adu) || o->read_sigma_adu < 0 || o->read_sigma_adu > 10000)
         return slfm_fail("measure: read noise sigma %g ADU must be in [0, 10000]", o->read_sigma_adu);
+    if (o->motion.rigid_px < 0 || o->motion.nonrigid_px < 0 || !isfinite(o->motion.rigid_px) ||
+        !isfinite(o->motion.nonrigid_px))
+        return slfm_fail("measure: motion displacements must be finite and >= 0");
     return 0;
 }
 
@@ -50,7 +53,7 @@ int slfm_measure(const slfm_optics *optics, const slfm_sim_forward *fwd, const f
                  const slfm_measure_options *opt, slfm_measurement *out)
 {
     memset(out, 0, sizeof *out);
-    if (check_options(opt) != 0)
+    if (slfm_measure_options_validate(opt) != 0)
         return -1;
     const int nnum = optics->nnum, scan = optics->scan, T = scan * scan;
     if (fwd->mheight % scan || fwd->mwidth % scan || fwd->mheight < scan || fwd->mwidth < scan)

@@ -50,6 +50,8 @@ typedef struct {
 } slfm_measure_options;
 
 void slfm_measure_options_default(slfm_measure_options *o); /* 1000 photons, offset 100, sigma 2 */
+/* Checks the photon, noise and motion fields (the message names the field). */
+int slfm_measure_options_validate(const slfm_measure_options *o);
 
 typedef struct {
     int frames, frame_height, frame_width;

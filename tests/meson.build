@@ -47,6 +47,7 @@ py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'cli_realign' : 'py/test_cli_realign.py',
+  'cli_sim' : 'py/test_cli_sim.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
