@@ -70,7 +70,7 @@ void mip_image_free(mip_image *m)
 int mip_write_png(const char *path, const float *volume, int depth, int height, int width, double z_scale)
 {
     mip_image m;
-    if (mip_compose(volume, depth, height, width, z_scale, 4, &m) != 0)
+    if (mip_compose(volume, depth, height, width, z_scale, 4 /* gap, as below */, &m) != 0)
         return -1;
     const size_t n = (size_t)m.height * m.width;
     float lo, hi;
@@ -81,6 +81,13 @@ int mip_write_png(const char *path, const float *volume, int depth, int height, 
         return slfm_fail("mip: out of memory");
     }
     png_map_to_u8(m.pixels, n, 0, hi, 0.5, px);
+    /* Grey separators between the panels. */
+    const int gap = 4, xy_w = width, z0 = width + gap;
+    for (int y = 0; y < m.height; y++)
+        for (int k = 0; k < gap; k++) {
+            px[(size_t)y * m.width + xy_w + k] = 96;
+            px[(size_t)y * m.width + z0 + m.zcols + k] = 96;
+        }
     int rc = png_write_file(path, px, m.height, m.width, 1);
     free(px);
     mip_image_free(&m);

@@ -16,7 +16,7 @@ int mip_compose(const float *volume, int depth, int height, int width, double z_
 void mip_image_free(mip_image *m);
 
 /* Writes the composed MIPs as an 8-bit grey PNG (linear from 0 to the maximum, gamma 0.5 so dim objects
- * show). */
+ * show; 4-column grey separators between the panels). */
 int mip_write_png(const char *path, const float *volume, int depth, int height, int width, double z_scale);
 
 #endif
