@@ -176,8 +176,9 @@ int cmd_realign(int argc, char **argv)
             goto fail;
         }
         fprintf(stderr, "slfm realign: calibrated grid: pitch %.4f px, rotation %.4f deg, lenslet (0,0) at (%.3f, %.3f), "
-                "%dx%d lenslets (peak contrast %.1f)\n", cfg.grid.pitch, cfg.grid.rotation * 180 / M_PI,
-                cfg.grid.offset_y, cfg.grid.offset_x, cfg.grid.rows, cfg.grid.cols, rep.peak_contrast);
+                "%dx%d lenslets (peak contrast %.1f, row/column pitch %.4f/%.4f)\n", cfg.grid.pitch,
+                cfg.grid.rotation * 180 / M_PI, cfg.grid.offset_y, cfg.grid.offset_x, cfg.grid.rows, cfg.grid.cols,
+                rep.peak_contrast, rep.pitch_y, rep.pitch_x);
         grid_source = "calibrated";
     } else if (meta_grid) {
         cfg.grid = g;

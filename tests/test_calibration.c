@@ -2,7 +2,8 @@
  * rotation: every lenslet is a smooth-edged disc (the pupil image) whose brightness and inner structure
  * vary from lenslet to lenslet like a sample's, with Poisson noise.
  * Tolerances: pitch 0.002 px, rotation 0.01 deg, and every estimated lenslet centre within 0.05 px of a
- * true one (this checks offset, pitch and rotation together over the whole frame). */
+ * true one (this checks offset, pitch and rotation together over the whole frame); for a sparse sample
+ * (a quarter of the lenslets lit) in a 21-lenslet frame, 0.01 px and 0.15 px. */
 #include "recon/error.h"
 #include "recon/lenslet_calibration.h"
 #include "recon/rng.h"
@@ -10,7 +11,7 @@
 
 #include <string.h>
 
-static float *synth_frame(const slfm_lenslet_grid *g, int h, int w, double photons, uint64_t seed)
+static float *synth_frame(const slfm_lenslet_grid *g, int h, int w, double photons, uint64_t seed, double lit)
 {
     float *f = malloc(sizeof(float) * (size_t)h * w);
     slfm_rng rng;
@@ -27,6 +28,8 @@ static float *synth_frame(const slfm_lenslet_grid *g, int h, int w, double photo
             slfm_rng lr;
             slfm_rng_seed(&lr, key);
             double bright = 0.3 + slfm_rng_uniform(&lr), tilt = slfm_rng_range(&lr, -0.5, 0.5);
+            if (slfm_rng_uniform(&lr) >= lit)
+                bright = 0; /* a sparse sample: most lenslets dark */
             double disc = 0.5 * (1 - tanh((r - 0.44 * g->pitch) / 0.7));
             double mean = photons * bright * disc * (1 + tilt * da) + 2;
             f[(size_t)y * w + x] = (float)slfm_rng_poisson(&row, mean);
@@ -35,10 +38,11 @@ static float *synth_frame(const slfm_lenslet_grid *g, int h, int w, double photo
     return f;
 }
 
-static void check_case(int h, int w, slfm_lenslet_grid truth, double photons)
+static void check_case(int h, int w, slfm_lenslet_grid truth, double photons, double lit, double pitch_tol,
+                       double centre_tol)
 {
     const int nnum = 13;
-    float *frame = synth_frame(&truth, h, w, photons, 11);
+    float *frame = synth_frame(&truth, h, w, photons, 11, lit);
     slfm_lenslet_grid est;
     slfm_calibration_report rep;
     int rc = slfm_lenslet_calibrate(frame, h, w, nnum, NULL, &est, &rep);
@@ -48,7 +52,7 @@ static void check_case(int h, int w, slfm_lenslet_grid truth, double photons)
                "(%.3f, %.3f), %dx%d lenslets, contrast %.1f\n",
                truth.pitch, truth.rotation * 180 / M_PI, truth.offset_y, truth.offset_x, est.pitch,
                est.rotation * 180 / M_PI, est.offset_y, est.offset_x, est.rows, est.cols, rep.peak_contrast);
-        CHECK_CLOSE(est.pitch, truth.pitch, 0.002 / truth.pitch);
+        CHECK_CLOSE(est.pitch, truth.pitch, pitch_tol / truth.pitch);
         CHECK(fabs(est.rotation - truth.rotation) * 180 / M_PI < 0.01);
         CHECK(slfm_lenslet_grid_validate(&est, nnum, h, w) == 0);
         double worst = 0;
@@ -60,7 +64,7 @@ static void check_case(int h, int w, slfm_lenslet_grid truth, double photons)
                 slfm_lenslet_grid_to_sensor(&truth, nearbyint(a), nearbyint(b), &ty, &tx);
                 worst = fmax(worst, hypot(y - ty, x - tx));
             }
-        CHECK_MSG(worst < 0.05, "lenslet centre error %.4f px", worst);
+        CHECK_MSG(worst < centre_tol, "lenslet centre error %.4f px", worst);
         /* The first whole lenslet is used: the one before it in each direction does not fit. */
         slfm_lenslet_grid before = est;
         slfm_lenslet_grid_to_sensor(&est, -1, 0, &before.offset_y, &before.offset_x);
@@ -72,11 +76,16 @@ static void check_case(int h, int w, slfm_lenslet_grid truth, double photons)
 int main(void)
 {
     check_case(420, 460, (slfm_lenslet_grid){.offset_y = 4.6, .offset_x = 9.3, .pitch = 13.27,
-                                             .rotation = 0.6 * M_PI / 180}, 200);
+                                             .rotation = 0.6 * M_PI / 180}, 200, 1, 0.002, 0.05);
     check_case(400, 400, (slfm_lenslet_grid){.offset_y = 12.1, .offset_x = 2.45, .pitch = 12.81,
-                                             .rotation = -0.35 * M_PI / 180}, 50);
+                                             .rotation = -0.35 * M_PI / 180}, 50, 1, 0.002, 0.05);
     /* The integer grid is recovered to a fraction of a pixel. */
-    check_case(390, 390, (slfm_lenslet_grid){.offset_y = 6, .offset_x = 6, .pitch = 13, .rotation = 0}, 100);
+    check_case(390, 390, (slfm_lenslet_grid){.offset_y = 6, .offset_x = 6, .pitch = 13, .rotation = 0}, 100, 1, 0.002,
+               0.05);
+    /* A sparse sample in a small frame (21 lenslets, a quarter of them lit): the modulation puts strong
+     * sidebands next to the lattice peaks; the harmonics keep the estimate close. */
+    check_case(273, 273, (slfm_lenslet_grid){.offset_y = 6.3, .offset_x = 5.8, .pitch = 13.1, .rotation = 0.2 * M_PI / 180},
+               300, 0.25, 0.01, 0.15);
 
     /* Bad frames. */
     float flat[64 * 64];
@@ -92,7 +101,7 @@ int main(void)
     for (int i = 0; i < 64 * 64; i++)
         flat[i] = (float)slfm_rng_normal(&rng);
     CHECK(slfm_lenslet_calibrate(flat, 64, 64, 13, NULL, &g, NULL) != 0);
-    CHECK(strstr(slfm_error(), "contrast") != NULL);
+    CHECK(strstr(slfm_error(), "lenslet") != NULL);
     flat[100] = NAN;
     CHECK(slfm_lenslet_calibrate(flat, 64, 64, 13, NULL, &g, NULL) != 0);
     CHECK(strstr(slfm_error(), "finite") != NULL);
