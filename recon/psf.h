@@ -15,7 +15,9 @@
  *   (values below 0.5 % of the per-depth maximum are zeroed), so sampling the full-resolution view at
  *   the lenslet pitch (every nnum pixels) gives the fraction of the source's photons that reach
  *   sensor pixel (u, v): summed over all nnum^2 views and the nnum^2 sub-lenslet source positions,
- *   sum_a sum H_{a,d} <= nnum^2.
+ *   sum_a sum H_{a,d} <= nnum^2. The unit sum is over the whole sensor plane: the generator divides
+ *   by the source's total light (Parseval on the pupil), so kernels do not depend on the extent of
+ *   the computed grid; the faint diffraction tails beyond it (about 1 %) are the only light missing.
  * - centroid[(a * ndepths + d) * 2 + {0, 1}] = (dy, dx): the kernel's centre of mass relative to its
  *   centre, in volume pixels (the per-depth shifts SeReNet's depth decomposition uses).
  *

@@ -75,6 +75,7 @@ typedef struct {
     slfm_psf_tuning tune;
     int nnum, c, osr, period, shift;   /* shift: largest source offset in fine samples (c * osr) */
     double dx_img, dx_obj, tan_a, ray_dev_um;
+    double field_energy;               /* integral of |U|^2 over the whole plane, object um^2 (Parseval) */
     const double *zern;
     bool aberrated, symmetric, radial;
     int nsrc;
@@ -162,6 +163,13 @@ static int model_init(model_t *m, const slfm_optics *o, const slfm_psf_options *
     m->dx_img = o->mla_pitch_um / m->period;
     m->dx_obj = m->dx_img / o->magnification;
     m->tan_a = tan(asin(o->na / o->n));
+    {
+        /* integral |U|^2 d^2x = (1/(k^2 N))^2 integral over the pupil of |A|^2 d^2k_t = 2 pi (1 - cos a) / (k N)^2,
+         * |A|^2 = 1/cos t, d^2k_t = k^2 cos t dOmega; N = (2/3)(1 - cos^1.5 a) (recon/debye.h). */
+        const double ca = sqrt(1 - pow(o->na / o->n, 2)), k = 2 * M_PI * o->n / o->wavelength_um;
+        const double nn = 2.0 / 3.0 * (1 - pow(ca, 1.5));
+        m->field_energy = 2 * M_PI * (1 - ca) / (k * k * nn * nn);
+    }
     m->zern = opt->zernike_waves;
     m->aberrated = slfm_zernike_any(opt->zernike_waves, SLFM_ZERNIKE_MAX);
     m->ray_dev_um = slfm_pupil_ray_deviation_um(o, opt->zernike_waves, SLFM_ZERNIKE_MAX);
@@ -340,8 +348,8 @@ static void fft_forward(const size_ctx *z, float complex *buf)
     fftwf_destroy_plan(p);
 }
 
-/* One source's light-field image: fills img [g->s]^2, normalised to unit sum; returns the lost fraction
- * (light outside the whole lenslets), or -1 if the image has no light. */
+/* One source's light-field image: fills img [g->s]^2, normalised to the source's total light; returns the
+ * fraction of the light on the grid that fell outside its whole lenslets, or -1 if there is no light. */
 static double source_image(const model_t *m, const grid_t *g, const size_ctx *z, const float complex *f,
                            bool conj_field, int a, int b, float complex *w, float *img)
 {
@@ -365,6 +373,14 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
                 if (!open[z->cell[px]])
                     wrow[px] = 0;
         }
+    }
+    /* An even grid has one unpaired row and column (offset -n/2, its own mirror image under the periodic
+     * m -> -m); clearing them makes the discrete problem exactly mirror-symmetric. The margin keeps the
+     * field there negligible. */
+    if (n % 2 == 0) {
+        memset(w, 0, sizeof *w * (size_t)n);
+        for (int py = 0; py < n; py++)
+            w[(size_t)py * n] = 0;
     }
     /* 2. Propagate over f_ml: F^-1[H F[w]] = conj(F[conj(H F[w])]); the outer conj is irrelevant to |.|^2. */
     fft_forward(z, w);
@@ -401,7 +417,12 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
         inside += img[i];
     if (!(inside > 0) || !isfinite(inside))
         return -1;
-    const float inv = (float)(1 / inside);
+    /* Normalise to the source's whole light: the two unnormalised DFTs scale energy by n^4, and the field's
+     * energy over the whole plane is m->field_energy, so the image holds the fraction of the source's
+     * photons reaching each sensor pixel, independent of how far the grid reaches (the far diffraction
+     * tails beyond it, light blocked between circular lenslets, are lost as in the microscope). */
+    const double full = (double)n * n * (double)n * n * m->field_energy / (m->dx_obj * m->dx_obj);
+    const float inv = (float)(1 / full);
     for (size_t i = 0; i < (size_t)s * s; i++)
         img[i] *= inv;
     return total > inside ? 1 - inside / total : 0;

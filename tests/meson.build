@@ -6,6 +6,7 @@ c_tests = {
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
   'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
 }
 
 test_exes = {}
@@ -18,6 +19,9 @@ foreach name, src : c_tests
   test_exe_list += exe
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
+
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',

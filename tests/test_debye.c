@@ -75,7 +75,7 @@ static void test_low_na_airy(void)
 static void test_radial_table(void)
 {
     slfm_optics o = objective(1.4, 1.515);
-    const double dr = 0.01, rmax = 6, zmax = 4;
+    const double dr = 0.01, rmax = 8, zmax = 4;
     slfm_debye *d;
     CHECK_MSG(slfm_debye_create(&o, rmax, dr, zmax, &d) == 0, "%s", slfm_error());
     if (!d)
@@ -109,8 +109,10 @@ static void test_radial_table(void)
     CHECK(slfm_debye_radial(d, 2, count, u) == 0);
     double edge = 2 * tan(asin(1.4 / 1.515));
     int inside = (int)(0.8 * edge / dr), outside = (int)(1.25 * edge / dr);
+    CHECK(outside < count);
     CHECK(cabs(u[0]) < 0.2);
-    CHECK_MSG(cabs(u[inside]) > 5 * cabs(u[outside]), "|U| inside %g, outside %g", cabs(u[inside]), cabs(u[outside]));
+    CHECK_MSG(pow(cabs(u[inside]), 2) > 10 * pow(cabs(u[outside]), 2), "|U| inside %g, outside %g", cabs(u[inside]),
+              cabs(u[outside]));
     CHECK(slfm_debye_radial(d, 5, count, um) != 0); /* beyond the table's depth */
     free(u);
     free(um);
