@@ -8,8 +8,11 @@
 #include "recon/optics.h"
 #include "recon/psf.h"
 
+#include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
 
 int cmd_psf(int argc, char **argv)
 {
@@ -53,6 +56,25 @@ int cmd_psf(int argc, char **argv)
     if (cli_option_seen(&spec, "view-radius") && view_radius < 0) {
         fprintf(stderr, "slfm psf: --view-radius %g must be >= 0\n", view_radius);
         return 2;
+    }
+    /* Fail before minutes of work if an output cannot be written. */
+    const char *outs[2] = {output, centroids};
+    for (int i = 0; i < 2; i++) {
+        if (!outs[i])
+            continue;
+        char dir[4096];
+        snprintf(dir, sizeof dir, "%s", outs[i]);
+        char *slash = strrchr(dir, '/');
+        if (slash == dir)
+            dir[1] = '\0';
+        else if (slash)
+            *slash = '\0';
+        else
+            snprintf(dir, sizeof dir, ".");
+        if (access(dir, W_OK) != 0) {
+            fprintf(stderr, "slfm psf: %s: cannot write into directory %s: %s\n", outs[i], dir, strerror(errno));
+            return 1;
+        }
     }
     slfm_optics o;
     if (slfm_optics_preset(preset, &o) != 0)

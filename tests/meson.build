@@ -7,6 +7,7 @@ c_tests = {
   'resample' : 'test_resample.c',
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
 }
 
 test_exes = {}
@@ -32,12 +33,15 @@ pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'psf_files' : 'py/test_psf_files.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

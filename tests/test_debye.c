@@ -231,8 +231,33 @@ static void test_zernike_defocus_sign(void)
     free(zern);
 }
 
-int main(void)
+/* "profile NA n lambda z_um r_max_um count": prints "r Re(U) Im(U)" for the Python cross-check. */
+static int print_profile(char **argv)
 {
+    slfm_optics o = objective(atof(argv[2]), atof(argv[3]));
+    o.wavelength_um = atof(argv[4]);
+    const double z = atof(argv[5]), rmax = atof(argv[6]);
+    const int count = atoi(argv[7]);
+    slfm_debye *d;
+    const double dr = rmax / (count - 1);
+    if (slfm_debye_create(&o, rmax, dr, fabs(z), &d) != 0) {
+        fprintf(stderr, "%s\n", slfm_error());
+        return 1;
+    }
+    double complex *u = malloc(sizeof *u * slfm_debye_count(d));
+    if (slfm_debye_radial(d, z, count, u) != 0)
+        return 1;
+    for (int m = 0; m < count; m++)
+        printf("%.12g %.15g %.15g\n", m * dr, creal(u[m]), cimag(u[m]));
+    free(u);
+    slfm_debye_free(d);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    if (argc == 8 && strcmp(argv[1], "profile") == 0)
+        return print_profile(argv);
     test_gauss_legendre();
     test_low_na_airy();
     test_radial_table();
