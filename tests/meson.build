@@ -6,6 +6,8 @@ c_tests = {
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
   'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
@@ -25,6 +27,8 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
 
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
 # The picture code of the CLI and the live view.
 test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
   include_directories : inc_root, dependencies : [recon_dep, png_dep])
@@ -40,12 +44,15 @@ pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'psf_files' : 'py/test_psf_files.py',
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
 }

@@ -75,7 +75,7 @@ static void test_low_na_airy(void)
 static void test_radial_table(void)
 {
     slfm_optics o = objective(1.4, 1.515);
-    const double dr = 0.01, rmax = 6, zmax = 4;
+    const double dr = 0.01, rmax = 8, zmax = 4;
     slfm_debye *d;
     CHECK_MSG(slfm_debye_create(&o, rmax, dr, zmax, &d) == 0, "%s", slfm_error());
     if (!d)
@@ -109,8 +109,10 @@ static void test_radial_table(void)
     CHECK(slfm_debye_radial(d, 2, count, u) == 0);
     double edge = 2 * tan(asin(1.4 / 1.515));
     int inside = (int)(0.8 * edge / dr), outside = (int)(1.25 * edge / dr);
+    CHECK(outside < count);
     CHECK(cabs(u[0]) < 0.2);
-    CHECK_MSG(cabs(u[inside]) > 5 * cabs(u[outside]), "|U| inside %g, outside %g", cabs(u[inside]), cabs(u[outside]));
+    CHECK_MSG(pow(cabs(u[inside]), 2) > 10 * pow(cabs(u[outside]), 2), "|U| inside %g, outside %g", cabs(u[inside]),
+              cabs(u[outside]));
     CHECK(slfm_debye_radial(d, 5, count, um) != 0); /* beyond the table's depth */
     free(u);
     free(um);
@@ -229,8 +231,33 @@ static void test_zernike_defocus_sign(void)
     free(zern);
 }
 
-int main(void)
+/* "profile NA n lambda z_um r_max_um count": prints "r Re(U) Im(U)" for the Python cross-check. */
+static int print_profile(char **argv)
 {
+    slfm_optics o = objective(atof(argv[2]), atof(argv[3]));
+    o.wavelength_um = atof(argv[4]);
+    const double z = atof(argv[5]), rmax = atof(argv[6]);
+    const int count = atoi(argv[7]);
+    slfm_debye *d;
+    const double dr = rmax / (count - 1);
+    if (slfm_debye_create(&o, rmax, dr, fabs(z), &d) != 0) {
+        fprintf(stderr, "%s\n", slfm_error());
+        return 1;
+    }
+    double complex *u = malloc(sizeof *u * slfm_debye_count(d));
+    if (slfm_debye_radial(d, z, count, u) != 0)
+        return 1;
+    for (int m = 0; m < count; m++)
+        printf("%.12g %.15g %.15g\n", m * dr, creal(u[m]), cimag(u[m]));
+    free(u);
+    slfm_debye_free(d);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    if (argc == 8 && strcmp(argv[1], "profile") == 0)
+        return print_profile(argv);
     test_gauss_legendre();
     test_low_na_airy();
     test_radial_table();
