@@ -85,7 +85,7 @@ def test_determinism_and_cache(tmp_path, cache):
 
 
 def test_motion_and_samples(tmp_path, cache):
-    for kind in ("bubbles", "tubes", "bubtub"):
+    for kind in ("bubbles", "bubtub"):  # tubes: tests/test_sample.c
         r = run("sim", "--preset", "test", "--sample", kind, "--seed", 1, "--size", 12, "--psf-cache", cache,
                 "--motion", 6, "--mip", "-o", tmp_path / kind)
         assert r.returncode == 0, r.stderr
