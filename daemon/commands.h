@@ -14,6 +14,10 @@ int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
 int cmd_motion(int argc, char **argv);
 int cmd_train_twnet(int argc, char **argv);
+int cmd_psf(int argc, char **argv);
+int cmd_realign(int argc, char **argv);
+int cmd_sim(int argc, char **argv);
+int cmd_demo(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

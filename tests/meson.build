@@ -10,6 +10,15 @@ c_tests = {
   'twnet' : 'test_twnet.c',
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
+  'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
+  'realign' : 'test_realign.c',
+  'calibration' : 'test_calibration.c',
+  'sample' : 'test_sample.c',
+  'measure' : 'test_measure.c',
+  'sim_forward' : 'test_sim_forward.c',
 }
 
 test_exes = {}
@@ -22,6 +31,14 @@ foreach name, src : c_tests
   test_exe_list += exe
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
+
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
+# The picture code of the CLI and the live view.
+test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
+  include_directories : inc_root, dependencies : [recon_dep, png_dep])
+test_exe_list += test_mip
+test('mip', test_mip, suite : 'unit', timeout : 60)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -40,6 +57,8 @@ pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_TWNET_TOOL', twnet_tool.full_path())
 pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 # Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
@@ -51,6 +70,9 @@ py_tests = {
   'twnet_torch' : 'py/test_twnet_torch.py',
   'serenet_torch' : 'py/test_serenet_torch.py',
   'recon_cli' : 'py/test_recon_cli.py',
+  'psf_files' : 'py/test_psf_files.py',
+  'cli_realign' : 'py/test_cli_realign.py',
+  'cli_sim' : 'py/test_cli_sim.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -73,3 +95,10 @@ test('fuzz_safetensors', fuzz_script,
   args : ['8', meson.current_build_dir() / 'fuzz-safetensors'],
   suite : 'fuzz',
   timeout : 180)
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
+bench_projector = executable('bench_projector', 'bench_projector.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
+bench_realign = executable('bench_realign', 'bench_realign.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
