@@ -3,6 +3,7 @@
 #include "recon/error.h"
 #include "recon/fileio.h"
 
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -76,11 +77,12 @@ int slfm_tiff_write(const char *path, const void *data, int pages, int height, i
                          (uint16_t)(pages < 65535 ? pages : 65535));
         }
         if (opt->pixel_um > 0) {
-            /* Resolution in pixels per centimetre. */
-            float ppcm = (float)(1e4 / opt->pixel_um);
-            TIFFSetField(tif, TIFFTAG_XRESOLUTION, ppcm);
-            TIFFSetField(tif, TIFFTAG_YRESOLUTION, ppcm);
-            TIFFSetField(tif, TIFFTAG_RESOLUTIONUNIT, RESUNIT_CENTIMETER);
+            /* Resolution in pixels per centimetre, or per micrometre with no unit (ImageJ). */
+            const double per = opt->resolution_per_um ? 1.0 : 1e4;
+            const double py = opt->pixel_um_y > 0 ? opt->pixel_um_y : opt->pixel_um;
+            TIFFSetField(tif, TIFFTAG_XRESOLUTION, (float)(per / opt->pixel_um));
+            TIFFSetField(tif, TIFFTAG_YRESOLUTION, (float)(per / py));
+            TIFFSetField(tif, TIFFTAG_RESOLUTIONUNIT, opt->resolution_per_um ? RESUNIT_NONE : RESUNIT_CENTIMETER);
         }
         const char *desc = NULL;
         if (p == 0 && opt->description)
@@ -162,6 +164,14 @@ static int read_page_header(TIFF *tif, const char *path, int page, slfm_tiff_inf
         char *desc = NULL;
         if (TIFFGetField(tif, TIFFTAG_IMAGEDESCRIPTION, &desc) && desc)
             info->description = strdup(desc);
+        float xres = 0, yres = 0;
+        uint16_t unit = RESUNIT_INCH;
+        if (TIFFGetField(tif, TIFFTAG_XRESOLUTION, &xres) && isfinite(xres) && xres > 0)
+            info->x_resolution = xres;
+        if (TIFFGetField(tif, TIFFTAG_YRESOLUTION, &yres) && isfinite(yres) && yres > 0)
+            info->y_resolution = yres;
+        TIFFGetFieldDefaulted(tif, TIFFTAG_RESOLUTIONUNIT, &unit);
+        info->resolution_unit = unit;
     } else if ((int)w != info->width || (int)h != info->height) {
         return slfm_fail("%s: page %d is %ux%u but page 0 is %dx%d", path, page, w, h, info->width,
                          info->height);

@@ -22,6 +22,10 @@ typedef struct {
     int sample_format;     /* libtiff SAMPLEFORMAT_* as stored */
     bool bigtiff;
     char *description;     /* page 0 ImageDescription, malloc'd (may be NULL); free with slfm_tiff_info_free */
+    /* Page 0's XResolution / YResolution (pixels per unit; 0 when absent) and ResolutionUnit
+     * (libtiff RESUNIT_*: 1 none, 2 inch, 3 centimetre; 2 when absent, the TIFF default). */
+    double x_resolution, y_resolution;
+    int resolution_unit;
 } slfm_tiff_info;
 
 typedef struct {
@@ -33,6 +37,10 @@ typedef struct {
     const char *const *page_descriptions;
     /* Physical pixel size for the XResolution/YResolution tags (micrometres per pixel; 0 = none). */
     double pixel_um;
+    /* false: the tags hold pixels per centimetre (ResolutionUnit 3). true: pixels per micrometre with
+     * ResolutionUnit 1 (none), ImageJ's convention for a description that says unit=micron. */
+    bool resolution_per_um;
+    double pixel_um_y;       /* YResolution's pixel size when it differs from pixel_um; 0: pixel_um */
 } slfm_tiff_write_options;
 
 /* Writes `pages` pages of height x width samples (row-major, page after page) atomically.
