@@ -9,8 +9,17 @@ recon_sources = files(
   'resample.c',
   'rng.c',
   'array_util.c',
+  'bead_fwhm.c',
+  'information.c',
+  'metrics_basic.c',
+  'ms_ssim.c',
+  'ome_tiff.c',
+  'reprojection.c',
+  'reprojection_projector.c',
+  'ssim.c',
   'tiff_io.c',
   'views.c',
+  'volume_read.c',
 )
 
 recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
