@@ -9,6 +9,7 @@ typedef struct {
     const char *summary;
 } slfm_command;
 
+int cmd_metrics(int argc, char **argv);
 int cmd_optics(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */

@@ -3,6 +3,7 @@ cli_sources = files(
   'slfm.c',
   'cli_util.c',
   'progress.c',
+  'cmd_metrics.c',
   'cmd_optics.c',
 )
 

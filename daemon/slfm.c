@@ -9,6 +9,7 @@
 #endif
 
 const slfm_command slfm_commands[] = {
+    {"metrics", cmd_metrics, "quality of a volume against a reference: RMSE, PSNR, SSIM, MS-SSIM, bead FWHM (JSON)"},
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {NULL, NULL, NULL},
 };

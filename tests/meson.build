@@ -5,6 +5,8 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'metrics' : 'test_metrics.c',
+  'ome_tiff' : 'test_ome_tiff.c',
 }
 
 test_exes = {}
@@ -22,17 +24,24 @@ endforeach
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += resample_tool
+metrics_tool = executable('metrics_tool', 'metrics_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += metrics_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
+pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'metrics_skimage' : 'py/test_metrics_skimage.py',
+  'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
+  'cmd_metrics' : 'py/test_cmd_metrics.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -42,3 +51,8 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
+bench_metrics = executable('bench_metrics', 'bench_metrics.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
