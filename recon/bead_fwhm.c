@@ -272,33 +272,131 @@ static int find_candidates(const float *vol, int D, int H, int W, float threshol
     return 0;
 }
 
+/* Candidates binned in a coarse grid (counting sort by cell), so that the neighbour queries cost the
+ * candidates near a bead rather than all of them. */
+typedef struct {
+    int cell[3], n[3];      /* cell size and cell count per axis (x, y, z) */
+    int *start;             /* [cells + 1] offsets into order */
+    int *order;             /* candidate indices grouped by cell */
+} cand_grid;
+
+static int coord(const candidate *c, int axis) { return axis == 0 ? c->x : axis == 1 ? c->y : c->z; }
+
+static size_t cell_of(const cand_grid *g, const candidate *c)
+{
+    return ((size_t)(c->z / g->cell[2]) * g->n[1] + (size_t)(c->y / g->cell[1])) * g->n[0] +
+           (size_t)(c->x / g->cell[0]);
+}
+
+static int grid_build(cand_grid *g, const candidate *cand, int ncand, const int dims[3], const int cell[3])
+{
+    size_t cells = 1;
+    for (int a = 0; a < 3; a++) {
+        g->cell[a] = cell[a] > 0 ? cell[a] : 1;
+        g->n[a] = (dims[a] + g->cell[a] - 1) / g->cell[a];
+        cells *= (size_t)g->n[a];
+    }
+    g->start = calloc(cells + 1, sizeof *g->start);
+    g->order = malloc(sizeof *g->order * (size_t)(ncand ? ncand : 1));
+    if (!g->start || !g->order) {
+        free(g->start);
+        free(g->order);
+        return slfm_fail("bead fwhm: out of memory for the candidate grid");
+    }
+    for (int k = 0; k < ncand; k++)
+        g->start[cell_of(g, &cand[k]) + 1]++;
+    for (size_t c = 0; c < cells; c++)
+        g->start[c + 1] += g->start[c];
+    int *fill = malloc(sizeof *fill * cells);
+    if (!fill) {
+        free(g->start);
+        free(g->order);
+        return slfm_fail("bead fwhm: out of memory for the candidate grid");
+    }
+    for (size_t c = 0; c < cells; c++)
+        fill[c] = g->start[c];
+    for (int k = 0; k < ncand; k++)
+        g->order[fill[cell_of(g, &cand[k])]++] = k;
+    free(fill);
+    return 0;
+}
+
+static void grid_free(cand_grid *g)
+{
+    free(g->start);
+    free(g->order);
+}
+
 typedef struct {
     const float *vol;
     int dims[3];            /* x, y, z sizes */
     const candidate *cand;
     int ncand;
     int max_half;
+    cand_grid grid;
 } bead_ctx;
 
-static int coord(const candidate *c, int axis) { return axis == 0 ? c->x : axis == 1 ? c->y : c->z; }
-
-/* Distance along `axis` to the nearest other candidate lying within NMS_RADIUS of the profile line. */
-static int nearest_on_line(const bead_ctx *ctx, int self, int axis)
+/* Calls visit(ctx, k, arg) for every candidate k != self whose position p satisfies
+ * |p_a - c_a| <= reach[a] on every axis; stops early when visit returns true. */
+static void for_each_near(const bead_ctx *ctx, int self, const int reach[3],
+                          bool (*visit)(const bead_ctx *, int, int, void *), void *arg)
 {
     const candidate *c = &ctx->cand[self];
-    int best = 1 << 30;
-    for (int k = 0; k < ctx->ncand; k++) {
-        if (k == self)
-            continue;
-        bool near_line = true;
-        for (int a = 0; a < 3; a++)
-            if (a != axis && abs(coord(&ctx->cand[k], a) - coord(c, a)) > NMS_RADIUS)
-                near_line = false;
-        int d = abs(coord(&ctx->cand[k], axis) - coord(c, axis));
-        if (near_line && d < best)
-            best = d;
+    const cand_grid *g = &ctx->grid;
+    int lo[3], hi[3];
+    for (int a = 0; a < 3; a++) {
+        int p = coord(c, a);
+        lo[a] = (p - reach[a] < 0 ? 0 : p - reach[a]) / g->cell[a];
+        int top = p + reach[a] > ctx->dims[a] - 1 ? ctx->dims[a] - 1 : p + reach[a];
+        hi[a] = top / g->cell[a];
     }
-    return best;
+    for (int cz = lo[2]; cz <= hi[2]; cz++)
+        for (int cy = lo[1]; cy <= hi[1]; cy++)
+            for (int cx = lo[0]; cx <= hi[0]; cx++) {
+                size_t cell = ((size_t)cz * g->n[1] + cy) * g->n[0] + cx;
+                for (int i = g->start[cell]; i < g->start[cell + 1]; i++) {
+                    int k = g->order[i];
+                    if (k == self)
+                        continue;
+                    bool inside = true;
+                    for (int a = 0; a < 3; a++)
+                        if (abs(coord(&ctx->cand[k], a) - coord(c, a)) > reach[a])
+                            inside = false;
+                    if (inside && visit(ctx, self, k, arg))
+                        return;
+                }
+            }
+}
+
+static bool found_one(const bead_ctx *ctx, int self, int k, void *arg)
+{
+    (void)ctx, (void)self, (void)k;
+    *(bool *)arg = true;
+    return true;
+}
+
+typedef struct {
+    int axis, best;
+} line_query;
+
+static bool nearer_on_line(const bead_ctx *ctx, int self, int k, void *arg)
+{
+    line_query *q = arg;
+    int d = abs(coord(&ctx->cand[k], q->axis) - coord(&ctx->cand[self], q->axis));
+    if (d < q->best)
+        q->best = d;
+    return false;
+}
+
+/* Distance along `axis` to the nearest other candidate within NMS_RADIUS of the profile line (looking
+ * as far as 2 max_half: farther ones never limit the window). */
+static int nearest_on_line(const bead_ctx *ctx, int self, int axis)
+{
+    int reach[3] = {NMS_RADIUS, NMS_RADIUS, NMS_RADIUS};
+    reach[axis] = 2 * ctx->max_half;
+    line_query q = {axis, 1 << 30};
+    for_each_near(ctx, self, reach, nearer_on_line, &q);
+    return q.best;
 }
 
 /* Fits the profile through candidate `self` along `axis` with half-window h (grown once if the bead is
@@ -383,8 +481,8 @@ int slfm_bead_fwhm(const float *volume, int depth, int height, int width, const 
     if (!(hi > threshold))
         return 0; /* nothing above the threshold (a constant volume): no beads */
 
-    candidate *cand;
-    int ncand;
+    candidate *cand = NULL;
+    int ncand = 0;
     if (find_candidates(volume, depth, height, width, (float)threshold, &cand, &ncand) != 0)
         return -1;
     out->candidates = ncand;
@@ -406,6 +504,15 @@ int slfm_bead_fwhm(const float *volume, int depth, int height, int width, const 
     bead_ctx ctx = {.vol = volume, .dims = {width, height, depth}, .cand = cand, .ncand = ncand, .max_half = hmax};
     const int half[3] = {hxy, hxy, axial ? hz : 0};
     const int iso[3] = {2 * hxy, 2 * hxy, axial ? 2 * hz : NMS_RADIUS};
+    const int cell[3] = {iso[0] + 1, iso[1] + 1, iso[2] + 1};
+    if (grid_build(&ctx.grid, cand, ncand, ctx.dims, cell) != 0) {
+        free(cand);
+        for (int a = 0; a < 3; a++)
+            free(fw[a]);
+        free(pooled);
+        slfm_bead_result_free(out);
+        return -1;
+    }
 
 #pragma omp parallel
     {
@@ -425,11 +532,10 @@ int slfm_bead_fwhm(const float *volume, int depth, int height, int width, const 
                 if (p < half[a] || p > ctx.dims[a] - 1 - half[a])
                     why = "too close to the border";
             }
-            for (int k = 0; k < ncand && !why; k++) {
-                if (k == b)
-                    continue;
-                if (abs(cand[k].x - c->x) <= iso[0] && abs(cand[k].y - c->y) <= iso[1] &&
-                    abs(cand[k].z - c->z) <= iso[2])
+            if (!why) {
+                bool near = false;
+                for_each_near(&ctx, b, iso, found_one, &near);
+                if (near)
                     why = "another bead nearby";
             }
             for (int a = 0; a < 3 && !why; a++) {
@@ -465,6 +571,7 @@ int slfm_bead_fwhm(const float *volume, int depth, int height, int width, const 
     out->fwhm_y_um = median(fw[1], used);
     out->fwhm_z_um = axial ? median(fw[2], used) : 0;
     out->fwhm_axial_um = out->fwhm_z_um;
+    grid_free(&ctx.grid);
     free(cand);
     for (int a = 0; a < 3; a++)
         free(fw[a]);
