@@ -40,6 +40,15 @@ recon_sources = files(
   'adam.c',
   'twnet_train.c',
   'motion.c',
+  'bead_fwhm.c',
+  'information.c',
+  'metrics_basic.c',
+  'ms_ssim.c',
+  'ome_tiff.c',
+  'reprojection.c',
+  'reprojection_projector.c',
+  'ssim.c',
+  'volume_read.c',
 )
 
 recon_sources += files('conv3d_dnnl.c')

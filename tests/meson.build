@@ -19,6 +19,8 @@ c_tests = {
   'sample' : 'test_sample.c',
   'measure' : 'test_measure.c',
   'sim_forward' : 'test_sim_forward.c',
+  'metrics' : 'test_metrics.c',
+  'ome_tiff' : 'test_ome_tiff.c',
 }
 
 test_exes = {}
@@ -50,6 +52,9 @@ test_exe_list += twnet_tool
 serenet_tool = executable('serenet_tool', 'serenet_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += serenet_tool
+metrics_tool = executable('metrics_tool', 'metrics_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += metrics_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -59,6 +64,7 @@ pytest_env.set('SLFM_TEST_TWNET_TOOL', twnet_tool.full_path())
 pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
+pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 # Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
@@ -73,6 +79,9 @@ py_tests = {
   'psf_files' : 'py/test_psf_files.py',
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
+  'metrics_skimage' : 'py/test_metrics_skimage.py',
+  'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
+  'cmd_metrics' : 'py/test_cmd_metrics.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -102,3 +111,7 @@ benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
 bench_realign = executable('bench_realign', 'bench_realign.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
+# Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
+bench_metrics = executable('bench_metrics', 'bench_metrics.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
