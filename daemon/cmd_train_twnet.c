@@ -3,9 +3,12 @@
  * loss and network. */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
+#include "daemon/motion_sim.h"
 #include "daemon/progress.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
+#include "recon/json_util.h"
+#include "recon/rng.h"
 #include "recon/tiff_io.h"
 #include "recon/twnet_train.h"
 
@@ -122,6 +125,93 @@ static int load_path(const char *path, slfm_twnet_dataset *d, int *count, int de
     return rc;
 }
 
+/* Simulated training views: the centre view of moving (75 %) and static (25 %) samples with random
+ * content, photon level and motion; optionally kept as TIFFs in save_dir for later runs. */
+typedef struct {
+    int count, lenslets, seed;
+    const char *save_dir, *psf_path, *preset;
+} sim_request;
+
+static int simulate_views(const sim_request *rq, slfm_twnet_dataset *d, int *count)
+{
+    slfm_optics o;
+    if (slfm_optics_preset(rq->preset, &o) != 0)
+        return -1;
+    slfm_psf *psf;
+    const double t0 = cli_now_s();
+    if (motion_sim_psf(&o, rq->psf_path, &psf) != 0)
+        return -1;
+    const int centre = motion_sim_view_index(psf, 0, 0);
+    if (centre < 0) {
+        slfm_psf_free(psf);
+        return slfm_fail("the PSF has no centre view");
+    }
+    fprintf(stderr, "slfm train-twnet: PSF ready (%.1f s); simulating %d centre views of %d lenslets\n",
+            cli_now_s() - t0, rq->count, rq->lenslets);
+    if (rq->save_dir && slfm_mkdir_p(rq->save_dir) != 0) {
+        slfm_psf_free(psf);
+        return -1;
+    }
+    motion_sim *ms;
+    if (motion_sim_create(&o, psf, rq->lenslets, &centre, 1, &ms) != 0) {
+        slfm_psf_free(psf);
+        return -1;
+    }
+    slfm_rng root;
+    slfm_rng_seed(&root, (uint64_t)rq->seed);
+    int rc = 0;
+    for (int i = 0; i < rq->count && rc == 0 && !stop_requested; i++) {
+        slfm_rng r = slfm_rng_fork(&root, (uint64_t)i);
+        motion_sim_options so;
+        motion_sim_options_default(&so);
+        so.lenslets = rq->lenslets;
+        static const slfm_sample_kind kinds[5] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS,
+                                                  SLFM_SAMPLE_TUBES, SLFM_SAMPLE_BUBBLES};
+        so.sample.kind = kinds[slfm_rng_below(&r, 5)];
+        so.sample.seed = slfm_rng_u64(&r) >> 1;
+        so.noise_seed = slfm_rng_u64(&r);
+        so.photons = exp(slfm_rng_range(&r, log(100.0), log(3000.0)));
+        const int motion = (int)slfm_rng_below(&r, 4); /* 0 static, 1 rigid, 2 non-rigid, 3 both */
+        so.motion.seed = slfm_rng_u64(&r) >> 1;
+        so.motion.rigid_px = motion & 1 ? slfm_rng_range(&r, 1, 8) : 0;
+        so.motion.nonrigid_px = motion & 2 ? slfm_rng_range(&r, 1, 6) : 0;
+        motion_sim_result res;
+        const double ts = cli_now_s();
+        if (motion_sim_run(ms, &so, &res) != 0) {
+            rc = -1;
+            break;
+        }
+        float *view = malloc(sizeof(float) * (size_t)res.height * res.width);
+        if (!view) {
+            motion_sim_result_free(&res);
+            rc = slfm_fail("out of memory");
+            break;
+        }
+        memcpy(view, res.moving, sizeof(float) * (size_t)res.height * res.width);
+        if (rq->save_dir) {
+            char path[4200];
+            snprintf(path, sizeof path, "%s/sim-%04d.tif", rq->save_dir, i);
+            char *desc = slfm_json_dump(res.meta);
+            slfm_tiff_write_options wo = {.type = SLFM_PIXEL_F32, .description = desc};
+            rc = slfm_tiff_write(path, view, 1, res.height, res.width, &wo);
+            free(desc);
+        }
+        if (rc == 0)
+            rc = slfm_twnet_dataset_add(d, view, res.height, res.width);
+        else
+            free(view);
+        if (rc == 0)
+            (*count)++;
+        fprintf(stderr, "slfm train-twnet: simulated view %d/%d (%s, %.0f photons, rigid %.1f px, non-rigid %.1f px) in %.1f s\n",
+                i + 1, rq->count, slfm_sample_kind_name(so.sample.kind), so.photons, so.motion.rigid_px,
+                so.motion.nonrigid_px, cli_now_s() - ts);
+        motion_sim_result_free(&res);
+    }
+    motion_sim_free(ms);
+    slfm_psf_free(psf);
+    return rc;
+}
+
 static int save_model(const slfm_twnet_trainer *t, const char *path)
 {
     char *cfg = slfm_twnet_train_config_json(&t->config);
@@ -139,6 +229,7 @@ int cmd_train_twnet(int argc, char **argv)
     slfm_twnet_train_defaults(&c);
     const char *output = NULL, *resume = NULL, *ckpt_path = NULL, *log_path = NULL;
     int steps = (int)c.steps, crop = c.crop, batch = c.batch, seed = (int)c.seed, every = 500, print_every = 10;
+    sim_request sim = {.count = 0, .lenslets = 51, .seed = 1000, .preset = "63x-1.4"};
     double lr = c.lr, reg = c.reg_weight, thr = c.outlier_threshold, tail = c.tail_bias;
     cli_option options[] = {
         {"steps", 0, CLI_INT, &steps, "train until this many steps in total (default 2000)", false},
@@ -155,12 +246,18 @@ int cmd_train_twnet(int argc, char **argv)
         {"checkpoint-every", 0, CLI_INT, &every, "steps between checkpoints (default 500)", false},
         {"log", 0, CLI_STRING, &log_path, "CSV log of every step (default OUTPUT.csv)", false},
         {"print-every", 0, CLI_INT, &print_every, "steps between progress lines when not on a terminal (default 10)", false},
+        {"simulate", 0, CLI_INT, &sim.count, "add this many simulated centre views (moving and static samples)", false},
+        {"sim-lenslets", 0, CLI_INT, &sim.lenslets, "side of the simulated views in lenslets (default 51: 153 pixels)", false},
+        {"sim-seed", 0, CLI_INT, &sim.seed, "seed of the simulated set (default 1000)", false},
+        {"sim-save", 0, CLI_STRING, &sim.save_dir, "keep the simulated views as TIFFs in this directory", false},
+        {"preset", 'p', CLI_STRING, &sim.preset, "optics preset of the simulation (default 63x-1.4)", false},
+        {"psf", 0, CLI_STRING, &sim.psf_path, "PSF of every view for the simulation (default: the PSF cache)", false},
         {"output", 'o', CLI_STRING, &output, "the trained model (safetensors)", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "train-twnet",
-                     .usage = "[--steps N] [--crop C] [--batch B] [--seed S] [--resume CKPT] DATA... -o model.safetensors",
-                     .options = options, .min_positional = 1, .max_positional = 8};
+                     .usage = "[--steps N] [--crop C] [--batch B] [--seed S] [--resume CKPT] [--simulate N] [DATA...] -o model.safetensors",
+                     .options = options, .min_positional = 0, .max_positional = 8};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
@@ -187,8 +284,22 @@ int cmd_train_twnet(int argc, char **argv)
             slfm_twnet_dataset_free(&data);
             return cli_fail("train-twnet", NULL);
         }
+    if (sim.count < 0 || sim.seed < 0) {
+        fprintf(stderr, "slfm train-twnet: --simulate and --sim-seed must be >= 0\n");
+        slfm_twnet_dataset_free(&data);
+        return 2;
+    }
+    struct sigaction sa = {0};
+    sa.sa_handler = on_signal;
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    if (sim.count > 0 && simulate_views(&sim, &data, &nviews) != 0) {
+        slfm_twnet_dataset_free(&data);
+        return cli_fail("train-twnet", NULL);
+    }
     if (nviews == 0) {
-        fprintf(stderr, "slfm train-twnet: no TIFF views found in the data paths\n");
+        fprintf(stderr, "slfm train-twnet: no training views: give DATA paths (TIFF views) or --simulate N\n");
+        slfm_twnet_dataset_free(&data);
         return 1;
     }
 
@@ -238,10 +349,6 @@ int cmd_train_twnet(int argc, char **argv)
             t.step, t.config.steps, cfg_json ? cfg_json : "?");
     free(cfg_json);
 
-    struct sigaction sa = {0};
-    sa.sa_handler = on_signal;
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
     const bool tty = isatty(fileno(stderr));
     const double t0 = cli_now_s();
     const long long first = t.step;

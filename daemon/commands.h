@@ -15,6 +15,7 @@ int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
 int cmd_motion(int argc, char **argv);
 int cmd_train_twnet(int argc, char **argv);
+int cmd_eval_motion(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
 int cmd_realign(int argc, char **argv);
 int cmd_sim(int argc, char **argv);

@@ -9,6 +9,8 @@ cli_sources = files(
   'cmd_bench.c',
   'cmd_motion.c',
   'cmd_train_twnet.c',
+  'motion_sim.c',
+  'cmd_eval_motion.c',
   'cmd_psf.c',
   'cmd_demo.c',
   'cmd_realign.c',

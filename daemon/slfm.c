@@ -17,6 +17,7 @@ const slfm_command slfm_commands[] = {
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"motion", cmd_motion, "motion correction of scanned views: time-weighted (--method tw) or TW-Net (twnet)"},
     {"train-twnet", cmd_train_twnet, "train TW-Net (self-supervised) on centre views of light fields"},
+    {"eval-motion", cmd_eval_motion, "evaluate motion correction on simulated moving samples (PSNR, MS-SSIM)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},

@@ -1,0 +1,265 @@
+/* slfm eval-motion: how well motion correction restores the views of moving samples, on simulated data
+ * with known motion (daemon/motion_sim.h), against the same samples held still.
+ *
+ * For each held-out sample and each condition (static, rigid drift, non-rigid field) the selected views
+ * are measured (noise included), corrected by no correction, the classic time-weighted algorithm at
+ * every global r of a sweep, and TW-Net; PSNR and MS-SSIM (recon/metrics.h) of each view against the
+ * noise-free static views, offset removed, data range the reference view's maximum. The table reports
+ * the means over views and samples, the classic algorithm at its best global r per condition (an oracle
+ * choice, the most favourable to it).
+ *
+ * Volume-level comparison needs a reconstruction of all the used views of every condition; it is not
+ * done here yet: the hook is eval_volumes() below, which reports that no reconstruction is wired in. */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/motion_sim.h"
+#include "daemon/progress.h"
+#include "recon/error.h"
+#include "recon/json_util.h"
+#include "recon/metrics.h"
+#include "recon/motion.h"
+#include "recon/fileio.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { N_R = 11, N_COND = 3 };
+static const char *const cond_names[N_COND] = {"static", "rigid", "non-rigid"};
+
+typedef struct {
+    double psnr, msssim;
+} quality;
+
+/* Mean quality of nviews corrected views against the clean static ones (offset removed from both). */
+static int view_quality(const float *ref, const float *test, int nviews, int h, int w, double offset, float *a,
+                        float *b, quality *q)
+{
+    q->psnr = q->msssim = 0;
+    const size_t plane = (size_t)h * w;
+    for (int v = 0; v < nviews; v++) {
+        for (size_t i = 0; i < plane; i++) {
+            a[i] = (float)(ref[v * plane + i] - offset);
+            b[i] = (float)(test[v * plane + i] - offset);
+        }
+        double p;
+        slfm_ms_ssim_result ms;
+        slfm_ssim_options so = {.window = SLFM_SSIM_WINDOW_2D};
+        if (slfm_psnr(a, b, plane, 0, &p) != 0 || slfm_ms_ssim(a, b, 1, h, w, &so, &ms) != 0)
+            return -1;
+        q->psnr += p / nviews;
+        q->msssim += ms.ms_ssim / nviews;
+    }
+    return 0;
+}
+
+/* Hook for the volume-level comparison (reconstruct every condition's views and compare volumes with
+ * slfm_psnr / slfm_ms_ssim against the static reconstruction): needs all the used views simulated and a
+ * reconstruction method; reports that it is not available yet. */
+static const char *eval_volumes(void) { return "not measured: needs all 49 views and a reconstruction method"; }
+
+int cmd_eval_motion(int argc, char **argv)
+{
+    const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
+    int lenslets = 51, samples = 2, seed = 5000;
+    double photons = 1000, rigid = 6, nonrigid = 5;
+    cli_option options[] = {
+        {"model", 0, CLI_STRING, &model, "TW-Net model to evaluate (without: the classic algorithm only)", false},
+        {"preset", 'p', CLI_STRING, &preset, "optics preset (default 63x-1.4)", false},
+        {"psf", 0, CLI_STRING, &psf_path, "PSF of every view (default: the PSF cache)", false},
+        {"lenslets", 0, CLI_INT, &lenslets, "view side in lenslets (default 51: 153 pixels)", false},
+        {"samples", 0, CLI_INT, &samples, "samples per condition (kinds cycle bubtub, beads, tubes, bubbles; default 2)", false},
+        {"seed", 0, CLI_INT, &seed, "first sample seed (default 5000: never used in training)", false},
+        {"photons", 0, CLI_DOUBLE, &photons, "photons at the bright quantile (default 1000)", false},
+        {"rigid", 0, CLI_DOUBLE, &rigid, "peak rigid drift, volume pixels (default 6)", false},
+        {"nonrigid", 0, CLI_DOUBLE, &nonrigid, "peak non-rigid displacement, volume pixels (default 5)", false},
+        {"views", 0, CLI_STRING, &views_name, "centre (view (0,0)) or ring (the centre and (+-2, +-2); default)", false},
+        {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "eval-motion", .usage = "[--model M] [--samples N] [--seed S] [--json F]",
+                     .options = options, .max_positional = 0};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (samples < 1 || lenslets < 4 || seed < 0 || !(photons > 0) || rigid < 0 || nonrigid < 0) {
+        fprintf(stderr, "slfm eval-motion: --samples >= 1, --lenslets >= 4, --seed >= 0, --photons > 0, motions >= 0\n");
+        return 2;
+    }
+    const bool ring = strcmp(views_name, "ring") == 0;
+    if (!ring && strcmp(views_name, "centre") != 0) {
+        fprintf(stderr, "slfm eval-motion: --views must be centre or ring\n");
+        return 2;
+    }
+    slfm_optics o;
+    if (slfm_optics_preset(preset, &o) != 0)
+        return cli_fail("eval-motion", NULL);
+    slfm_motion_corrector *net = NULL;
+    if (model) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, model);
+        if (slfm_motion_corrector_create(&mc, &net) != 0)
+            return cli_fail("eval-motion", NULL);
+    }
+    slfm_psf *psf;
+    if (motion_sim_psf(&o, psf_path, &psf) != 0) {
+        slfm_motion_corrector_free(net);
+        return cli_fail("eval-motion", NULL);
+    }
+    static const int ring_uv[5][2] = {{0, 0}, {-2, -2}, {-2, 2}, {2, -2}, {2, 2}};
+    const int nviews = ring ? 5 : 1;
+    int views[5];
+    for (int i = 0; i < nviews; i++)
+        if ((views[i] = motion_sim_view_index(psf, ring_uv[i][0], ring_uv[i][1])) < 0) {
+            slfm_psf_free(psf);
+            slfm_motion_corrector_free(net);
+            fprintf(stderr, "slfm eval-motion: the PSF lacks view (%d, %d)\n", ring_uv[i][0], ring_uv[i][1]);
+            return 1;
+        }
+    motion_sim *ms;
+    if (motion_sim_create(&o, psf, lenslets, views, nviews, &ms) != 0) {
+        slfm_psf_free(psf);
+        slfm_motion_corrector_free(net);
+        return cli_fail("eval-motion", NULL);
+    }
+    slfm_motion_corrector *tw[N_R];
+    for (int k = 0; k < N_R; k++) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        mc.r = k / (double)(N_R - 1);
+        if (slfm_motion_corrector_create(&mc, &tw[k]) != 0)
+            return cli_fail("eval-motion", NULL);
+    }
+    /* Sums over samples: [condition][method], method 0 none, 1..N_R classic r = 0..1, N_R + 1 TW-Net. */
+    quality sum[N_COND][N_R + 2];
+    double mean_r[N_COND] = {0};
+    memset(sum, 0, sizeof sum);
+    const int mh = lenslets * o.scan;
+    const size_t plane = (size_t)mh * mh, n = plane * nviews;
+    float *work = malloc(sizeof(float) * n), *rmap = malloc(sizeof(float) * n);
+    float *a = malloc(sizeof(float) * plane), *b = malloc(sizeof(float) * plane);
+    static const slfm_sample_kind kinds[4] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS, SLFM_SAMPLE_TUBES,
+                                              SLFM_SAMPLE_BUBBLES};
+    const double t0 = cli_now_s();
+    rc = 0;
+    for (int s = 0; s < samples && rc == 0; s++)
+        for (int c = 0; c < N_COND && rc == 0; c++) {
+            motion_sim_options so;
+            motion_sim_options_default(&so);
+            so.lenslets = lenslets;
+            so.sample.kind = kinds[s % 4];
+            so.sample.seed = (uint64_t)seed + (uint64_t)s;
+            so.noise_seed = (uint64_t)seed + (uint64_t)s;
+            so.photons = photons;
+            so.motion.seed = (uint64_t)seed + (uint64_t)s;
+            so.motion.rigid_px = c == 1 ? rigid : 0;
+            so.motion.nonrigid_px = c == 2 ? nonrigid : 0;
+            motion_sim_result res;
+            if (motion_sim_run(ms, &so, &res) != 0) {
+                rc = -1;
+                break;
+            }
+            const float *input = c == 0 ? res.static_noisy : res.moving;
+            const double off = so.read_offset_adu;
+            quality q;
+            rc = view_quality(res.static_clean, input, nviews, mh, mh, off, a, b, &q);
+            if (rc == 0) {
+                sum[c][0].psnr += q.psnr / samples;
+                sum[c][0].msssim += q.msssim / samples;
+            }
+            for (int k = 0; k < N_R && rc == 0; k++) {
+                rc = slfm_motion_correct(tw[k], input, nviews, mh, mh, work, NULL);
+                if (rc == 0)
+                    rc = view_quality(res.static_clean, work, nviews, mh, mh, off, a, b, &q);
+                if (rc == 0) {
+                    sum[c][1 + k].psnr += q.psnr / samples;
+                    sum[c][1 + k].msssim += q.msssim / samples;
+                }
+            }
+            if (rc == 0 && net) {
+                rc = slfm_motion_correct(net, input, nviews, mh, mh, work, rmap);
+                if (rc == 0)
+                    rc = view_quality(res.static_clean, work, nviews, mh, mh, off, a, b, &q);
+                if (rc == 0) {
+                    sum[c][N_R + 1].psnr += q.psnr / samples;
+                    sum[c][N_R + 1].msssim += q.msssim / samples;
+                    double rs = 0;
+                    for (size_t i = 0; i < n; i++)
+                        rs += rmap[i];
+                    mean_r[c] += rs / (double)n / samples;
+                }
+            }
+            fprintf(stderr, "slfm eval-motion: sample %d (%s) %s done (%.0f s)\n", s + 1,
+                    slfm_sample_kind_name(so.sample.kind), cond_names[c], cli_now_s() - t0);
+            motion_sim_result_free(&res);
+        }
+    if (rc != 0)
+        rc = cli_fail("eval-motion", NULL);
+    if (rc == 0) {
+        printf("Motion correction on simulated %s (%d views of %dx%d, %d sample(s) per condition, seeds %d.., "
+               "%.0f photons; rigid %.1f px, non-rigid %.1f px peak, volume pixels of %.4f um)\n",
+               preset, nviews, mh, mh, samples, seed, photons, rigid, nonrigid, slfm_optics_volume_pixel_um(&o));
+        printf("views against the same samples held still, noise-free; classic TW at its best global r (sweep 0..1 by 0.1)\n\n");
+        printf("%-10s | %-24s | %-24s | %-24s | %s\n", "condition", "PSNR dB: none / TW / net", "", "MS-SSIM: none / TW / net", "");
+        printf("%-10s | %7s %8s %7s | %7s %8s %7s | %s\n", "", "none", "TW(r)", "TW-Net", "none", "TW(r)", "TW-Net",
+               "best r, TW-Net mean r");
+        json_t *jr = json_array();
+        for (int c = 0; c < N_COND; c++) {
+            int best = 0;
+            for (int k = 1; k < N_R; k++)
+                if (sum[c][1 + k].psnr > sum[c][1 + best].psnr)
+                    best = k;
+            const quality *none = &sum[c][0], *twq = &sum[c][1 + best], *nq = &sum[c][N_R + 1];
+            char netp[16] = "-", netm[16] = "-", netr[16] = "-";
+            if (net) {
+                snprintf(netp, sizeof netp, "%.2f", nq->psnr);
+                snprintf(netm, sizeof netm, "%.4f", nq->msssim);
+                snprintf(netr, sizeof netr, "%.3f", mean_r[c]);
+            }
+            printf("%-10s | %7.2f %8.2f %7s | %7.4f %8.4f %7s | r = %.1f, %s\n", cond_names[c], none->psnr, twq->psnr,
+                   netp, none->msssim, twq->msssim, netm, best / (double)(N_R - 1), netr);
+            json_t *row = json_pack("{s:s, s:f, s:f, s:f, s:f, s:f}", "condition", cond_names[c], "psnr_none",
+                                    none->psnr, "msssim_none", none->msssim, "psnr_tw_best", twq->psnr,
+                                    "msssim_tw_best", twq->msssim, "best_r", best / (double)(N_R - 1));
+            json_t *sweep = json_array();
+            for (int k = 0; k < N_R; k++)
+                json_array_append_new(sweep, json_pack("{s:f, s:f, s:f}", "r", k / (double)(N_R - 1), "psnr",
+                                                       sum[c][1 + k].psnr, "msssim", sum[c][1 + k].msssim));
+            json_object_set_new(row, "tw_sweep", sweep);
+            if (net) {
+                json_object_set_new(row, "psnr_twnet", json_real(nq->psnr));
+                json_object_set_new(row, "msssim_twnet", json_real(nq->msssim));
+                json_object_set_new(row, "twnet_mean_r", json_real(mean_r[c]));
+            }
+            json_array_append_new(jr, row);
+        }
+        printf("\nvolume-level: %s\n", eval_volumes());
+        printf("wall time %.0f s\n", cli_now_s() - t0);
+        if (json_path) {
+            json_t *root = json_pack("{s:s, s:i, s:i, s:i, s:i, s:f, s:f, s:f, s:o}", "preset", preset, "views",
+                                     nviews, "size", mh, "samples", samples, "seed", seed, "photons", photons,
+                                     "rigid_px", rigid, "nonrigid_px", nonrigid, "results", jr);
+            if (model)
+                json_object_set_new(root, "model", json_string(model));
+            char *text = slfm_json_dump(root);
+            json_decref(root);
+            if (!text || slfm_write_file_atomic(json_path, text, strlen(text)) != 0)
+                rc = cli_fail("eval-motion", json_path);
+            free(text);
+        } else {
+            json_decref(jr);
+        }
+    }
+    for (int k = 0; k < N_R; k++)
+        slfm_motion_corrector_free(tw[k]);
+    slfm_motion_corrector_free(net);
+    motion_sim_free(ms);
+    slfm_psf_free(psf);
+    free(work);
+    free(rmap);
+    free(a);
+    free(b);
+    return rc;
+}
