@@ -122,6 +122,8 @@ int cmd_motion(int argc, char **argv)
     if (model)
         json_object_set_new(mo, "model", json_string(model));
     json_object_set_new(meta, "motion", mo);
+    /* tifffile reads a JSON description as its "shaped" metadata, which needs the shape. */
+    json_object_set_new(meta, "shape", json_pack("[i, i, i]", info.pages, info.height, info.width));
     if (info.description) {
         json_t *src = json_loads(info.description, 0, NULL);
         json_object_set_new(meta, "source", src ? src : json_string(info.description));

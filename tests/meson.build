@@ -74,6 +74,7 @@ py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'twnet_torch' : 'py/test_twnet_torch.py',
+  'cli_motion' : 'py/test_cli_motion.py',
   'serenet_torch' : 'py/test_serenet_torch.py',
   'recon_cli' : 'py/test_recon_cli.py',
   'psf_files' : 'py/test_psf_files.py',
