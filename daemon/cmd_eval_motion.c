@@ -26,7 +26,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { N_R = 11, N_COND = 3 };
+enum { N_R = 11, N_COND = 3, MAX_MODELS = 4 };
 static const char *const cond_names[N_COND] = {"static", "rigid", "non-rigid"};
 
 typedef struct {
@@ -66,7 +66,8 @@ int cmd_eval_motion(int argc, char **argv)
     int lenslets = 51, samples = 2, seed = 5000;
     double photons = 1000, rigid = 6, nonrigid = 5;
     cli_option options[] = {
-        {"model", 0, CLI_STRING, &model, "TW-Net model to evaluate (without: the classic algorithm only)", false},
+        {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
+                                         "algorithm only)", false},
         {"preset", 'p', CLI_STRING, &preset, "optics preset (default 63x-1.4)", false},
         {"psf", 0, CLI_STRING, &psf_path, "PSF of every view (default: the PSF cache)", false},
         {"lenslets", 0, CLI_INT, &lenslets, "view side in lenslets (default 51: 153 pixels)", false},
@@ -96,32 +97,41 @@ int cmd_eval_motion(int argc, char **argv)
     slfm_optics o;
     if (slfm_optics_preset(preset, &o) != 0)
         return cli_fail("eval-motion", NULL);
-    slfm_motion_corrector *net = NULL;
+    /* The models: a comma-separated list. */
+    char models_buf[4096] = "";
+    char *model_names[MAX_MODELS];
+    int nmodels = 0;
+    slfm_motion_corrector *nets[MAX_MODELS] = {0};
     if (model) {
-        slfm_motion_config mc;
-        slfm_motion_config_default(&mc, model);
-        if (slfm_motion_corrector_create(&mc, &net) != 0)
-            return cli_fail("eval-motion", NULL);
+        snprintf(models_buf, sizeof models_buf, "%s", model);
+        for (char *tok = strtok(models_buf, ","); tok; tok = strtok(NULL, ",")) {
+            if (nmodels == MAX_MODELS) {
+                fprintf(stderr, "slfm eval-motion: at most %d models\n", MAX_MODELS);
+                return 2;
+            }
+            model_names[nmodels] = tok;
+            slfm_motion_config mc;
+            slfm_motion_config_default(&mc, tok);
+            if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+                return cli_fail("eval-motion", NULL);
+            nmodels++;
+        }
     }
     slfm_psf *psf;
-    if (motion_sim_psf(&o, psf_path, &psf) != 0) {
-        slfm_motion_corrector_free(net);
+    if (motion_sim_psf(&o, psf_path, &psf) != 0)
         return cli_fail("eval-motion", NULL);
-    }
     static const int ring_uv[5][2] = {{0, 0}, {-2, -2}, {-2, 2}, {2, -2}, {2, 2}};
     const int nviews = ring ? 5 : 1;
     int views[5];
     for (int i = 0; i < nviews; i++)
         if ((views[i] = motion_sim_view_index(psf, ring_uv[i][0], ring_uv[i][1])) < 0) {
             slfm_psf_free(psf);
-            slfm_motion_corrector_free(net);
             fprintf(stderr, "slfm eval-motion: the PSF lacks view (%d, %d)\n", ring_uv[i][0], ring_uv[i][1]);
             return 1;
         }
     motion_sim *ms;
     if (motion_sim_create(&o, psf, lenslets, views, nviews, &ms) != 0) {
         slfm_psf_free(psf);
-        slfm_motion_corrector_free(net);
         return cli_fail("eval-motion", NULL);
     }
     slfm_motion_corrector *tw[N_R];
@@ -132,9 +142,10 @@ int cmd_eval_motion(int argc, char **argv)
         if (slfm_motion_corrector_create(&mc, &tw[k]) != 0)
             return cli_fail("eval-motion", NULL);
     }
-    /* Sums over samples: [condition][method], method 0 none, 1..N_R classic r = 0..1, N_R + 1 TW-Net. */
-    quality sum[N_COND][N_R + 2];
-    double mean_r[N_COND] = {0};
+    /* Sums over samples: [condition][method], method 0 none, 1..N_R classic r = 0..1, N_R + 1 + m model m. */
+    quality sum[N_COND][N_R + 1 + MAX_MODELS];
+    double mean_r[N_COND][MAX_MODELS];
+    memset(mean_r, 0, sizeof mean_r);
     memset(sum, 0, sizeof sum);
     const int mh = lenslets * o.scan;
     const size_t plane = (size_t)mh * mh, n = plane * nviews;
@@ -178,17 +189,17 @@ int cmd_eval_motion(int argc, char **argv)
                     sum[c][1 + k].msssim += q.msssim / samples;
                 }
             }
-            if (rc == 0 && net) {
-                rc = slfm_motion_correct(net, input, nviews, mh, mh, work, rmap);
+            for (int mi = 0; mi < nmodels && rc == 0; mi++) {
+                rc = slfm_motion_correct(nets[mi], input, nviews, mh, mh, work, rmap);
                 if (rc == 0)
                     rc = view_quality(res.static_clean, work, nviews, mh, mh, off, a, b, &q);
                 if (rc == 0) {
-                    sum[c][N_R + 1].psnr += q.psnr / samples;
-                    sum[c][N_R + 1].msssim += q.msssim / samples;
+                    sum[c][N_R + 1 + mi].psnr += q.psnr / samples;
+                    sum[c][N_R + 1 + mi].msssim += q.msssim / samples;
                     double rs = 0;
                     for (size_t i = 0; i < n; i++)
                         rs += rmap[i];
-                    mean_r[c] += rs / (double)n / samples;
+                    mean_r[c][mi] += rs / (double)n / samples;
                 }
             }
             fprintf(stderr, "slfm eval-motion: sample %d (%s) %s done (%.0f s)\n", s + 1,
@@ -202,38 +213,59 @@ int cmd_eval_motion(int argc, char **argv)
                "%.0f photons; rigid %.1f px, non-rigid %.1f px peak, volume pixels of %.4f um)\n",
                preset, nviews, mh, mh, samples, seed, photons, rigid, nonrigid, slfm_optics_volume_pixel_um(&o));
         printf("views against the same samples held still, noise-free; classic TW at its best global r (sweep 0..1 by 0.1)\n\n");
-        printf("%-10s | %-24s | %-24s | %-24s | %s\n", "condition", "PSNR dB: none / TW / net", "", "MS-SSIM: none / TW / net", "");
-        printf("%-10s | %7s %8s %7s | %7s %8s %7s | %s\n", "", "none", "TW(r)", "TW-Net", "none", "TW(r)", "TW-Net",
-               "best r, TW-Net mean r");
+        for (int mi = 0; mi < nmodels; mi++)
+            printf("TW-Net model %d: %s\n", mi + 1, model_names[mi]);
+        printf("\n%-10s | %-7s %-13s", "condition", "", "");
+        for (int mi = 0; mi < nmodels; mi++)
+            printf(" %-8s", "");
+        printf("\n");
         json_t *jr = json_array();
-        for (int c = 0; c < N_COND; c++) {
-            int best = 0;
-            for (int k = 1; k < N_R; k++)
-                if (sum[c][1 + k].psnr > sum[c][1 + best].psnr)
-                    best = k;
-            const quality *none = &sum[c][0], *twq = &sum[c][1 + best], *nq = &sum[c][N_R + 1];
-            char netp[16] = "-", netm[16] = "-", netr[16] = "-";
-            if (net) {
-                snprintf(netp, sizeof netp, "%.2f", nq->psnr);
-                snprintf(netm, sizeof netm, "%.4f", nq->msssim);
-                snprintf(netr, sizeof netr, "%.3f", mean_r[c]);
+        for (int metric = 0; metric < 2; metric++) {
+            printf("%-10s | %7s %13s", metric ? "MS-SSIM" : "PSNR (dB)", "none", "TW (best r)");
+            for (int mi = 0; mi < nmodels; mi++)
+                printf("  TW-Net%d", mi + 1);
+            printf("\n");
+            for (int c = 0; c < N_COND; c++) {
+                int best = 0;
+                for (int k = 1; k < N_R; k++)
+                    if (sum[c][1 + k].psnr > sum[c][1 + best].psnr)
+                        best = k;
+                const quality *none = &sum[c][0], *twq = &sum[c][1 + best];
+                if (metric == 0)
+                    printf("%-10s | %7.2f %7.2f r=%.1f", cond_names[c], none->psnr, twq->psnr, best / (double)(N_R - 1));
+                else
+                    printf("%-10s | %7.4f %7.4f r=%.1f", cond_names[c], none->msssim, twq->msssim, best / (double)(N_R - 1));
+                for (int mi = 0; mi < nmodels; mi++)
+                    printf(metric == 0 ? " %8.2f" : " %8.4f",
+                           metric == 0 ? sum[c][N_R + 1 + mi].psnr : sum[c][N_R + 1 + mi].msssim);
+                printf("\n");
+                if (metric == 1)
+                    continue;
+                json_t *row = json_pack("{s:s, s:f, s:f, s:f, s:f, s:f}", "condition", cond_names[c], "psnr_none",
+                                        none->psnr, "msssim_none", none->msssim, "psnr_tw_best", twq->psnr,
+                                        "msssim_tw_best", twq->msssim, "best_r", best / (double)(N_R - 1));
+                json_t *sweep = json_array();
+                for (int k = 0; k < N_R; k++)
+                    json_array_append_new(sweep, json_pack("{s:f, s:f, s:f}", "r", k / (double)(N_R - 1), "psnr",
+                                                           sum[c][1 + k].psnr, "msssim", sum[c][1 + k].msssim));
+                json_object_set_new(row, "tw_sweep", sweep);
+                json_t *jm = json_array();
+                for (int mi = 0; mi < nmodels; mi++)
+                    json_array_append_new(jm, json_pack("{s:s, s:f, s:f, s:f}", "model", model_names[mi], "psnr",
+                                                        sum[c][N_R + 1 + mi].psnr, "msssim",
+                                                        sum[c][N_R + 1 + mi].msssim, "mean_r", mean_r[c][mi]));
+                json_object_set_new(row, "twnet", jm);
+                json_array_append_new(jr, row);
             }
-            printf("%-10s | %7.2f %8.2f %7s | %7.4f %8.4f %7s | r = %.1f, %s\n", cond_names[c], none->psnr, twq->psnr,
-                   netp, none->msssim, twq->msssim, netm, best / (double)(N_R - 1), netr);
-            json_t *row = json_pack("{s:s, s:f, s:f, s:f, s:f, s:f}", "condition", cond_names[c], "psnr_none",
-                                    none->psnr, "msssim_none", none->msssim, "psnr_tw_best", twq->psnr,
-                                    "msssim_tw_best", twq->msssim, "best_r", best / (double)(N_R - 1));
-            json_t *sweep = json_array();
-            for (int k = 0; k < N_R; k++)
-                json_array_append_new(sweep, json_pack("{s:f, s:f, s:f}", "r", k / (double)(N_R - 1), "psnr",
-                                                       sum[c][1 + k].psnr, "msssim", sum[c][1 + k].msssim));
-            json_object_set_new(row, "tw_sweep", sweep);
-            if (net) {
-                json_object_set_new(row, "psnr_twnet", json_real(nq->psnr));
-                json_object_set_new(row, "msssim_twnet", json_real(nq->msssim));
-                json_object_set_new(row, "twnet_mean_r", json_real(mean_r[c]));
+        }
+        if (nmodels) {
+            printf("TW-Net mean r:");
+            for (int c = 0; c < N_COND; c++) {
+                printf("  %s", cond_names[c]);
+                for (int mi = 0; mi < nmodels; mi++)
+                    printf(" %.3f", mean_r[c][mi]);
             }
-            json_array_append_new(jr, row);
+            printf("\n");
         }
         printf("\nvolume-level: %s\n", eval_volumes());
         printf("wall time %.0f s\n", cli_now_s() - t0);
@@ -254,7 +286,8 @@ int cmd_eval_motion(int argc, char **argv)
     }
     for (int k = 0; k < N_R; k++)
         slfm_motion_corrector_free(tw[k]);
-    slfm_motion_corrector_free(net);
+    for (int mi = 0; mi < nmodels; mi++)
+        slfm_motion_corrector_free(nets[mi]);
     motion_sim_free(ms);
     slfm_psf_free(psf);
     free(work);

@@ -290,27 +290,31 @@ void slfm_tw_fuse_map_backward(const float *x1, const float *x, size_t n, const 
     }
 }
 
-size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int W, float threshold,
-                              float *target)
+size_t slfm_tw_outlier_mask(const float *x, int H, int W, float threshold, unsigned char *mask)
 {
-    size_t replaced = 0;
+    size_t count = 0;
     for (int y = 0; y < H; y++) {
         const int ym = y > 0 ? y - 1 : 1, yp = y < H - 1 ? y + 1 : H - 2;
-        const float *rm = x1 + (size_t)ym * W, *r0 = x1 + (size_t)y * W, *rp = x1 + (size_t)yp * W;
-        for (int x = 0; x < W; x++) {
-            const int xm = x > 0 ? x - 1 : 1, xp = x < W - 1 ? x + 1 : W - 2;
-            const float sum = rm[xm] + rm[x] + rm[xp] + r0[xm] + r0[xp] + rp[xm] + rp[x] + rp[xp];
+        const float *rm = x + (size_t)ym * W, *r0 = x + (size_t)y * W, *rp = x + (size_t)yp * W;
+        for (int c = 0; c < W; c++) {
+            const int cm = c > 0 ? c - 1 : 1, cp = c < W - 1 ? c + 1 : W - 2;
+            const float sum = rm[cm] + rm[c] + rm[cp] + r0[cm] + r0[cp] + rp[cm] + rp[c] + rp[cp];
             const float m = sum / 8;
-            const size_t idx = (size_t)y * W + x;
-            if (fabsf(r0[x] - m) > threshold * m) {
-                target[idx] = x_centre[idx];
-                replaced++;
-            } else {
-                target[idx] = r0[x];
-            }
+            const unsigned char out = fabsf(r0[c] - m) > threshold * m;
+            mask[(size_t)y * W + c] = out;
+            count += out;
         }
     }
-    return replaced;
+    return count;
+}
+
+size_t slfm_tw_outlier_target(const float *test, const float *x1, const float *x_centre, int H, int W,
+                              float threshold, unsigned char *mask, float *target)
+{
+    const size_t n = slfm_tw_outlier_mask(test ? test : x1, H, W, threshold, mask);
+    for (size_t i = 0; i < (size_t)H * W; i++)
+        target[i] = mask[i] ? x_centre[i] : x1[i];
+    return n;
 }
 
 /* ---- Whole views through a plan ---- */

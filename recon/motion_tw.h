@@ -71,12 +71,17 @@ void slfm_tw_fuse_map(const float *x1, const float *x, size_t n, const float *r_
 void slfm_tw_fuse_map_backward(const float *x1, const float *x, size_t n, const float *r_map,
                                const float *dout, float *dr);
 
-/* The self-supervised target: a copy of x1 [H][W] in which every pixel that differs from the mean m of
- * its 8 neighbours by more than threshold * m (|x1 - m| > threshold * m; edges reflected without
- * repeating the edge pixel, -1 -> 1) is replaced by x_centre's pixel (the central frame's ShiftCubic).
- * Returns the number of pixels replaced. H, W >= 2. target must not alias x1. */
-size_t slfm_tw_outlier_target(const float *x1, const float *x_centre, int H, int W, float threshold,
-                              float *target);
+/* Outliers of an image x [H][W]: mask[p] = 1 where x differs from the mean m of its 8 neighbours by more
+ * than threshold * m (|x - m| > threshold * m; edges reflected without repeating the edge pixel,
+ * -1 -> 1), else 0. Returns the count. H, W >= 2. */
+size_t slfm_tw_outlier_mask(const float *x, int H, int W, float threshold, unsigned char *mask);
+
+/* The self-supervised target: a copy of x1 [H][W] in which every outlier of `test` (the same image in the
+ * units the relative test is meant for; x1 itself when NULL) is replaced by x_centre's pixel (the central
+ * frame's ShiftCubic). Returns the number of pixels replaced. target must not alias x1; mask is scratch
+ * [H][W]. */
+size_t slfm_tw_outlier_target(const float *test, const float *x1, const float *x_centre, int H, int W,
+                              float threshold, unsigned char *mask, float *target);
 
 /* A plan for whole views of one size and order (the interpolation tables), reusable across views and
  * threads; every call brings its own scratch (slfm_tw_plan_scratch_floats, about 36 h w floats). */

@@ -27,7 +27,8 @@ int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w)
     s->x1 = malloc(sizeof(float) * n);
     s->x = malloc(sizeof(float) * 9 * n);
     s->target = malloc(sizeof(float) * n);
-    if (!s->phases || !s->x1 || !s->x || !s->target) {
+    s->mask = malloc(n);
+    if (!s->phases || !s->x1 || !s->x || !s->target || !s->mask) {
         slfm_twnet_sample_free(s);
         return slfm_fail("twnet sample: out of memory");
     }
@@ -40,6 +41,7 @@ void slfm_twnet_sample_free(slfm_twnet_sample *s)
     free(s->x1);
     free(s->x);
     free(s->target);
+    free(s->mask);
     memset(s, 0, sizeof *s);
 }
 
@@ -56,8 +58,8 @@ int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, fl
         s->phases[i] = s->phases[i] > 0 ? s->phases[i] : 0.0f;
     if (slfm_tw_shift_cubic_all(s->x1, h, w, order, s->x) != 0)
         return -1;
-    s->outliers = slfm_tw_outlier_target(s->x1, s->x + (size_t)SLFM_TW_CENTRE_TIME * n, 3 * h, 3 * w,
-                                         outlier_threshold, s->target);
+    s->outliers = slfm_tw_outlier_target(crop, s->x1, s->x + (size_t)SLFM_TW_CENTRE_TIME * n, 3 * h, 3 * w,
+                                         outlier_threshold, s->mask, s->target);
     return 0;
 }
 

@@ -5,8 +5,11 @@
  * quantiles (slfm_twnet_normalise): x1 = (crop - lo) / (hi - lo). From it:
  *   phases  [9][h][w]       the network input, max(phase sub-images of x1, 0)
  *   x       [9][3h][3w]     ShiftCubic of every time point (recon/motion_tw.h)
- *   target  [3h][3w]        x1 with its outliers replaced by x[4], the central frame's interpolation
- *                           (|x1 - m8| > 0.2 m8, m8 the mean of the 8 neighbours)
+ *   target  [3h][3w]        x1 with its outliers replaced by x[4], the central frame's interpolation;
+ *                           an outlier is a pixel of the crop as measured (camera units, offset included)
+ *                           that differs from the mean m8 of its 8 neighbours by more than 0.2 m8. (On
+ *                           offset-subtracted values the relative test is meaningless near a zero
+ *                           background: it marks about 70 % of the pixels of static simulated views.)
  * Loss, with r = sigmoid(z) the network output and n = 9 h w:
  *   L = (1/n) sum (TW(r) - target)^2 + lambda (1/n) sum -log r
  * The second term keeps r high (trust the raw view) where the data give no reason to lower it; -log r is
@@ -31,7 +34,8 @@
 typedef struct {
     int h, w;
     float *phases, *x1, *x, *target;
-    size_t outliers;   /* pixels of x1 the target replaced */
+    unsigned char *mask;  /* [3h][3w] the outliers */
+    size_t outliers;      /* pixels of x1 the target replaced */
 } slfm_twnet_sample;
 
 int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w);

@@ -243,13 +243,14 @@ static void test_outlier_target(void)
 {
     /* 5 x 5 flat image of 10 with a spike of 20 at (2, 2) and a dip of 5 at (0, 0). */
     float img[25], centre[25], target[25];
+    unsigned char mask[25];
     for (int i = 0; i < 25; i++) {
         img[i] = 10;
         centre[i] = 100 + (float)i;
     }
     img[12] = 20;
     img[0] = 5;
-    size_t n = slfm_tw_outlier_target(img, centre, 5, 5, 0.2f, target);
+    size_t n = slfm_tw_outlier_target(NULL, img, centre, 5, 5, 0.2f, mask, target);
     /* (2,2): mean of neighbours 10, |20 - 10| > 2: replaced. (0,0) reflects to (1,1), (0,1), (1,0)...:
      * neighbours all 10, |5 - 10| > 2: replaced. The neighbours of the spike see a mean of 11.25
      * (one 20 among 8), |10 - 11.25| = 1.25 < 2.25: kept. (1,1) has the dip and the spike as
@@ -258,7 +259,15 @@ static void test_outlier_target(void)
     CHECK(target[12] == centre[12] && target[0] == centre[0]);
     for (int i = 0; i < 25; i++)
         if (i != 12 && i != 0)
-            CHECK(target[i] == img[i]);
+            CHECK(target[i] == img[i] && !mask[i]);
+    CHECK(mask[0] && mask[12]);
+    /* The test can run on another image (the same view with a camera offset of 100: now the spike is
+     * 20 + 100 against 110, within 20 %, and the dip too): nothing is replaced. */
+    float offset_img[25];
+    for (int i = 0; i < 25; i++)
+        offset_img[i] = img[i] + 100;
+    CHECK_INT(slfm_tw_outlier_target(offset_img, img, centre, 5, 5, 0.2f, mask, target), 0);
+    CHECK(memcmp(target, img, sizeof img) == 0);
 }
 
 static void test_correct_view(void)

@@ -130,14 +130,15 @@ def shift_cubic(view, order=ORDER):
     return out[:, 0]
 
 
-def outlier_target(x1, xc, threshold=0.2):
-    """x1, xc [H, W]: x1 with pixels differing from their 8-neighbour mean m by more than threshold * m
-    replaced by xc (reflect padding)."""
-    H, W = x1.shape
-    p = F.pad(x1[None, None], (1, 1, 1, 1), mode="reflect")
+def outlier_target(x1, xc, threshold=0.2, test=None):
+    """x1, xc [H, W]: x1 with the pixels of `test` (x1 if None) that differ from their 8-neighbour mean m
+    by more than threshold * m replaced by xc (reflect padding)."""
+    t = x1 if test is None else test
+    H, W = t.shape
+    p = F.pad(t[None, None], (1, 1, 1, 1), mode="reflect")
     patches = F.unfold(p, kernel_size=3)[0]              # [9, H*W]
     neigh = torch.cat([patches[:4], patches[5:]], dim=0).mean(dim=0).reshape(H, W)
-    mask = (x1 - neigh).abs() > threshold * neigh
+    mask = (t - neigh).abs() > threshold * neigh
     return torch.where(mask, xc, x1), int(mask.sum())
 
 
@@ -168,7 +169,8 @@ def make_sample(view, order=ORDER, threshold=0.2):
     x1 = torch.from_numpy(((np.asarray(view, np.float64) - float(lo)) * scale).astype(np.float32))
     phases = F.relu(split_phases(x1))
     x = shift_cubic(x1, order)
-    target, n_out = outlier_target(x1, x[CENTRE_TIME], threshold)
+    # The relative test runs on the view as measured (camera units), the substitution in normalised units.
+    target, n_out = outlier_target(x1, x[CENTRE_TIME], threshold, test=torch.from_numpy(np.asarray(view, np.float32)))
     return {"x1": x1, "phases": phases, "x": x, "target": target, "outliers": n_out}
 
 
