@@ -19,6 +19,7 @@
 #include "recon/metrics.h"
 #include "recon/motion.h"
 #include "recon/fileio.h"
+#include "recon/tiff_io.h"
 
 #include <jansson.h>
 #include <math.h>
@@ -63,6 +64,7 @@ static const char *eval_volumes(void) { return "not measured: needs all 49 views
 int cmd_eval_motion(int argc, char **argv)
 {
     const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
+    const char *save_dir = NULL;
     int lenslets = 51, samples = 2, seed = 5000;
     double photons = 1000, rigid = 6, nonrigid = 5;
     cli_option options[] = {
@@ -78,6 +80,8 @@ int cmd_eval_motion(int argc, char **argv)
         {"nonrigid", 0, CLI_DOUBLE, &nonrigid, "peak non-rigid displacement, volume pixels (default 5)", false},
         {"views", 0, CLI_STRING, &views_name, "centre (view (0,0)) or ring (the centre and (+-2, +-2); default)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
+        {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
+                                          "DIR/s<sample>-<condition>-{measured,clean}.tif", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "eval-motion", .usage = "[--model M] [--samples N] [--seed S] [--json F]",
@@ -173,12 +177,37 @@ int cmd_eval_motion(int argc, char **argv)
                 break;
             }
             const float *input = c == 0 ? res.static_noisy : res.moving;
+            if (save_dir && rc == 0) {
+                rc = slfm_mkdir_p(save_dir);
+                for (int which = 0; which < 2 && rc == 0; which++) {
+                    char path[4200];
+                    snprintf(path, sizeof path, "%s/s%d-%s-%s.tif", save_dir, s, c == 2 ? "nonrigid" : cond_names[c],
+                             which ? "clean" : "measured");
+                    const float *src = which ? res.static_clean : input;
+                    uint16_t *u16 = malloc(sizeof(uint16_t) * n);
+                    if (!u16) {
+                        rc = slfm_fail("out of memory");
+                        break;
+                    }
+                    for (size_t i = 0; i < n; i++)
+                        u16[i] = (uint16_t)lrintf(src[i] < 0 ? 0 : src[i] > 65535 ? 65535 : src[i]);
+                    json_object_set_new(res.meta, "shape", json_pack("[i, i, i]", nviews, mh, mh));
+                    char *desc = slfm_json_dump(res.meta);
+                    slfm_tiff_write_options wo = {.type = SLFM_PIXEL_U16, .description = desc};
+                    rc = slfm_tiff_write(path, u16, nviews, mh, mh, &wo);
+                    free(desc);
+                    free(u16);
+                }
+            }
             const double off = so.read_offset_adu;
             quality q;
+            char line[512];
+            int used = 0;
             rc = view_quality(res.static_clean, input, nviews, mh, mh, off, a, b, &q);
             if (rc == 0) {
                 sum[c][0].psnr += q.psnr / samples;
                 sum[c][0].msssim += q.msssim / samples;
+                used = snprintf(line, sizeof line, "none %.2f", q.psnr);
             }
             for (int k = 0; k < N_R && rc == 0; k++) {
                 rc = slfm_motion_correct(tw[k], input, nviews, mh, mh, work, NULL);
@@ -187,6 +216,8 @@ int cmd_eval_motion(int argc, char **argv)
                 if (rc == 0) {
                     sum[c][1 + k].psnr += q.psnr / samples;
                     sum[c][1 + k].msssim += q.msssim / samples;
+                    if (k == 5 && used < (int)sizeof line)
+                        used += snprintf(line + used, sizeof line - (size_t)used, ", TW r=0.5 %.2f", q.psnr);
                 }
             }
             for (int mi = 0; mi < nmodels && rc == 0; mi++) {
@@ -200,10 +231,13 @@ int cmd_eval_motion(int argc, char **argv)
                     for (size_t i = 0; i < n; i++)
                         rs += rmap[i];
                     mean_r[c][mi] += rs / (double)n / samples;
+                    if (used < (int)sizeof line)
+                        used += snprintf(line + used, sizeof line - (size_t)used, ", TW-Net%d %.2f", mi + 1, q.psnr);
                 }
             }
-            fprintf(stderr, "slfm eval-motion: sample %d (%s) %s done (%.0f s)\n", s + 1,
-                    slfm_sample_kind_name(so.sample.kind), cond_names[c], cli_now_s() - t0);
+            if (rc == 0)
+                fprintf(stderr, "slfm eval-motion: sample %d (%s) %s: PSNR %s (%.0f s)\n", s + 1,
+                        slfm_sample_kind_name(so.sample.kind), cond_names[c], line, cli_now_s() - t0);
             motion_sim_result_free(&res);
         }
     if (rc != 0)

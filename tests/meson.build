@@ -8,6 +8,7 @@ c_tests = {
   'conv2d' : 'test_conv2d.c',
   'motion_tw' : 'test_motion_tw.c',
   'twnet' : 'test_twnet.c',
+  'twnet_model' : 'test_twnet_model.c',
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
   'debye' : 'test_debye.c',
@@ -25,13 +26,16 @@ c_tests = {
 
 test_exes = {}
 test_exe_list = []
+# C tests that read committed data or models find them through SLFM_SOURCE_ROOT.
+c_test_env = environment()
+c_test_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 foreach name, src : c_tests
   exe = executable('test_' + name, src,
     include_directories : inc_root,
     dependencies : [recon_dep, sim_dep])
   test_exes += {name : exe}
   test_exe_list += exe
-  test(name, exe, suite : 'unit', timeout : 120)
+  test(name, exe, suite : 'unit', timeout : 120, env : c_test_env)
 endforeach
 
 # The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.

@@ -1,0 +1,95 @@
+/* The shipped TW-Net model (models/twnet-63x-1.4.safetensors) on held-out simulated data
+ * (tests/data/twnet-bubtub-*.tif: the centre view of a bubtub sample, seed 5000, 1000 photons, written by
+ * `slfm eval-motion --samples 1 --views centre --save DIR`): held still, its r stays near 1; drifting
+ * (rigid, 6 volume pixels peak), r drops and the corrected view is closer to the still sample than the
+ * raw one. Skips (77) if the model is absent. */
+#include "recon/error.h"
+#include "recon/metrics.h"
+#include "recon/motion.h"
+#include "recon/tiff_io.h"
+#include "tests/check.h"
+
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+static float *load(const char *root, const char *name, slfm_tiff_info *info)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/tests/data/%s", root, name);
+    float *d = NULL;
+    if (slfm_tiff_read_f32(path, 0, &d, info) != 0) {
+        fprintf(stderr, "%s\n", slfm_error());
+        return NULL;
+    }
+    return d;
+}
+
+static double psnr_offset(const float *ref, const float *x, size_t n, double offset)
+{
+    float *a = malloc(sizeof(float) * n), *b = malloc(sizeof(float) * n);
+    for (size_t i = 0; i < n; i++) {
+        a[i] = (float)(ref[i] - offset);
+        b[i] = (float)(x[i] - offset);
+    }
+    double p = 0;
+    if (slfm_psnr(a, b, n, 0, &p) != 0)
+        p = -1;
+    free(a);
+    free(b);
+    return p;
+}
+
+int main(void)
+{
+    const char *root = getenv("SLFM_SOURCE_ROOT");
+    if (!root)
+        root = ".";
+    char model[4096];
+    snprintf(model, sizeof model, "%s/models/twnet-63x-1.4.safetensors", root);
+    if (access(model, R_OK) != 0)
+        SKIP_TEST("no %s", model);
+    slfm_tiff_info si, ri, ci;
+    float *still = load(root, "twnet-bubtub-static.tif", &si), *drift = load(root, "twnet-bubtub-rigid.tif", &ri);
+    float *clean = load(root, "twnet-bubtub-clean.tif", &ci);
+    CHECK(still && drift && clean);
+    if (!still || !drift || !clean)
+        return check_exit();
+    const int H = si.height, W = si.width;
+    const size_t n = (size_t)H * W;
+    slfm_motion_config c;
+    slfm_motion_config_default(&c, model);
+    slfm_motion_corrector *mc;
+    CHECK(slfm_motion_corrector_create(&c, &mc) == 0);
+    float *out = malloc(sizeof(float) * n), *r_still = malloc(sizeof(float) * n), *r_drift = malloc(sizeof(float) * n);
+    CHECK(slfm_motion_correct(mc, still, 1, H, W, out, r_still) == 0);
+    const double p_still_raw = psnr_offset(clean, still, n, 100), p_still_net = psnr_offset(clean, out, n, 100);
+    CHECK(slfm_motion_correct(mc, drift, 1, H, W, out, r_drift) == 0);
+    const double p_drift_raw = psnr_offset(clean, drift, n, 100), p_drift_net = psnr_offset(clean, out, n, 100);
+    double ms = 0, md = 0;
+    size_t high = 0;
+    for (size_t i = 0; i < n; i++) {
+        ms += r_still[i] / n;
+        md += r_drift[i] / n;
+        high += r_still[i] > 0.9f;
+    }
+    printf("still: mean r %.3f (%.1f %% above 0.9), PSNR raw %.2f -> TW-Net %.2f dB\n", ms, 100.0 * high / n,
+           p_still_raw, p_still_net);
+    printf("drift: mean r %.3f, PSNR raw %.2f -> TW-Net %.2f dB\n", md, p_drift_raw, p_drift_net);
+    CHECK_MSG(ms > 0.9, "a still sample should keep r near 1 (mean %.3f)", ms);
+    CHECK_MSG(high > n * 9 / 10, "r above 0.9 at only %.1f %% of a still sample's pixels", 100.0 * high / n);
+    CHECK_MSG(md < ms, "r should drop under motion (%.3f vs %.3f still)", md, ms);
+    CHECK_MSG(p_drift_net > p_drift_raw + 1.0, "TW-Net should repair the drift (%.2f -> %.2f dB)", p_drift_raw,
+              p_drift_net);
+    slfm_motion_corrector_free(mc);
+    free(still);
+    free(drift);
+    free(clean);
+    free(out);
+    free(r_still);
+    free(r_drift);
+    slfm_tiff_info_free(&si);
+    slfm_tiff_info_free(&ri);
+    slfm_tiff_info_free(&ci);
+    return check_exit();
+}
