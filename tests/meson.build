@@ -7,6 +7,7 @@ c_tests = {
   'resample' : 'test_resample.c',
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
 }
 
 test_exes = {}
@@ -52,7 +53,11 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
-# Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark;
+# never pass/fail on timings).
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
+bench_projector = executable('bench_projector', 'bench_projector.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
