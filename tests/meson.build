@@ -8,6 +8,7 @@ c_tests = {
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
+  'predao' : 'test_predao.c',
 }
 
 test_exes = {}
@@ -61,3 +62,6 @@ benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
 bench_projector = executable('bench_projector', 'bench_projector.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
+bench_predao = executable('bench_predao', 'bench_predao.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
