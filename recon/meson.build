@@ -7,6 +7,7 @@ recon_sources = files(
   'fft_size.c',
   'huge_alloc.c',
   'optics.c',
+  'dao.c',
   'predao.c',
   'shift_field.c',
   'warp.c',

@@ -49,34 +49,38 @@ void slfm_warp_translate(const float *in, int h, int w, double sy, double sx, fl
     }
 }
 
-/* Bilinear interpolation of the node grid along one axis: node index i0, i1 and weight of i1. */
-static void node_weights(double p, int n, int nodes, int *i0, int *i1, double *t)
+/* Bilinear interpolation between nodes along one axis: node indices i0, i1 and the weight of i1. */
+static void node_weights(double p, const double *node, int nodes, int *i0, int *i1, double *t)
 {
-    double g = (p + 0.5) * nodes / n - 0.5;
-    if (g <= 0) {
+    if (nodes == 1 || p <= node[0]) {
         *i0 = *i1 = 0;
         *t = 0;
-    } else if (g >= nodes - 1) {
+        return;
+    }
+    if (p >= node[nodes - 1]) {
         *i0 = *i1 = nodes - 1;
         *t = 0;
-    } else {
-        *i0 = (int)g;
-        *i1 = *i0 + 1;
-        *t = g - *i0;
+        return;
     }
+    int k = 0;
+    while (k + 1 < nodes - 1 && node[k + 1] <= p)
+        k++;
+    *i0 = k;
+    *i1 = k + 1;
+    *t = (p - node[k]) / (node[k + 1] - node[k]);
 }
 
-void slfm_warp_field(const float *in, int h, int w, const float *field, int gh, int gw, float lo, float hi,
-                     float *out)
+void slfm_warp_field(const float *in, int h, int w, const float *field, int gh, int gw, const double *node_y,
+                     const double *node_x, float lo, float hi, float *out)
 {
     for (int y = 0; y < h; y++) {
         int a0, a1;
         double ty;
-        node_weights(y, h, gh, &a0, &a1, &ty);
+        node_weights(y, node_y, gh, &a0, &a1, &ty);
         for (int x = 0; x < w; x++) {
             int b0, b1;
             double tx;
-            node_weights(x, w, gw, &b0, &b1, &tx);
+            node_weights(x, node_x, gw, &b0, &b1, &tx);
             double s[2];
             for (int c = 0; c < 2; c++) {
                 const double f00 = field[(a0 * gw + b0) * 2 + c], f01 = field[(a0 * gw + b1) * 2 + c];

@@ -19,11 +19,10 @@ void slfm_cubic_weights(double t, float w[4]);
 void slfm_warp_translate(const float *in, int h, int w, double sy, double sx, float lo, float hi, float *tmp,
                          float *out);
 
-/* Shift field given on a coarse grid of gh x gw nodes (node (i, j) at pixel
- *     ((i + 0.5) h / gh - 0.5, (j + 0.5) w / gw - 0.5),
- * the centres of a gh x gw tiling), bilinearly interpolated between the nodes and constant beyond the
- * outer ones: field[(i * gw + j) * 2 + {0, 1}] = (sy, sx). out must not alias in. */
-void slfm_warp_field(const float *in, int h, int w, const float *field, int gh, int gw, float lo, float hi,
-                     float *out);
+/* Shift field given on a coarse grid of gh x gw nodes at rows node_y[0..gh) and columns node_x[0..gw)
+ * (increasing, in pixels), bilinearly interpolated between the nodes and constant beyond the outer ones:
+ * field[(i * gw + j) * 2 + {0, 1}] = (sy, sx) at node (node_y[i], node_x[j]). out must not alias in. */
+void slfm_warp_field(const float *in, int h, int w, const float *field, int gh, int gw, const double *node_y,
+                     const double *node_x, float lo, float hi, float *out);
 
 #endif

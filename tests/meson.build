@@ -9,6 +9,7 @@ c_tests = {
   'ome_tiff' : 'test_ome_tiff.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'predao' : 'test_predao.c',
+  'dao' : 'test_dao.c',
 }
 
 test_exes = {}

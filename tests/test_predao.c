@@ -51,7 +51,8 @@ static void test_warps(void)
         field[2 * i] = (float)sy;
         field[2 * i + 1] = (float)sx;
     }
-    slfm_warp_field(in, H, W, field, 3, 2, -INFINITY, INFINITY, out2);
+    const double ny[3] = {1.5, 5, 9}, nx[2] = {3, 10};
+    slfm_warp_field(in, H, W, field, 3, 2, ny, nx, -INFINITY, INFINITY, out2);
     double d = 0;
     for (int i = 0; i < H * W; i++)
         d = fmax(d, fabs(out2[i] - out[i]));
