@@ -15,6 +15,7 @@ recon_sources = files(
   'otf_cache.c',
   'projector.c',
   'psf_core.c',
+  'rl.c',
   'psf_symmetry.c',
   'resample.c',
   'rng.c',

@@ -10,6 +10,8 @@ c_tests = {
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'predao' : 'test_predao.c',
   'dao' : 'test_dao.c',
+  'rl' : 'test_rl.c',
+  'rl_dao' : 'test_rl_dao.c',
 }
 
 test_exes = {}
