@@ -18,6 +18,22 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
 
+# Device drivers (drivers/): real backends against Aravis's fakes and umockdev, simulated backends.
+driver_tests = {
+  'frame_id' : 'test_frame_id.c',
+  'camera_sim' : 'test_camera_sim.c',
+  'camera_aravis_fake' : 'test_camera_aravis_fake.c',
+  'camera_aravis_gige' : 'test_camera_aravis_gige.c',
+}
+foreach name, src : driver_tests
+  exe = executable('test_' + name, src,
+    include_directories : inc_root,
+    dependencies : [drivers_dep])
+  test_exes += {name : exe}
+  test_exe_list += exe
+  test(name, exe, suite : 'drivers', timeout : 60)
+endforeach
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
