@@ -24,6 +24,7 @@ driver_tests = {
   'camera_sim' : 'test_camera_sim.c',
   'camera_aravis_fake' : 'test_camera_aravis_fake.c',
   'camera_aravis_gige' : 'test_camera_aravis_gige.c',
+  'gpio_fake' : 'test_gpio_fake.c',
 }
 foreach name, src : driver_tests
   exe = executable('test_' + name, src,
@@ -33,6 +34,31 @@ foreach name, src : driver_tests
   test_exe_list += exe
   test(name, exe, suite : 'drivers', timeout : 60)
 endforeach
+
+# Real backends against devices emulated with umockdev: these run under umockdev-wrapper (which
+# preloads libumockdev-preload; under ASan the preload comes first, so ASan's link-order check is
+# relaxed for them). Without umockdev they skip themselves (exit 77).
+umockdev_dep = dependency('umockdev-1.0', required : false)
+umockdev_wrapper = find_program('umockdev-wrapper', required : false)
+umockdev_env = environment()
+umockdev_env.append('ASAN_OPTIONS', 'verify_asan_link_order=0', separator : ':')
+umockdev_tests = {
+  'gpio_gpiod' : 'test_gpio_gpiod.c',
+}
+if umockdev_dep.found()
+  foreach name, src : umockdev_tests
+    exe = executable('test_' + name, src,
+      include_directories : inc_root,
+      dependencies : [drivers_dep, umockdev_dep])
+    test_exes += {name : exe}
+    test_exe_list += exe
+    if umockdev_wrapper.found()
+      test(name, umockdev_wrapper, args : [exe], env : umockdev_env, suite : 'drivers', timeout : 60)
+    else
+      test(name, exe, suite : 'drivers', timeout : 60)
+    endif
+  endforeach
+endif
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
