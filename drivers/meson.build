@@ -16,6 +16,11 @@ drivers_sources = files(
   'gpio.c',
   'gpio_gpiod.c',
   'gpio_fake.c',
+  'galvo.c',
+  'galvo_proto.c',
+  'galvo_model.c',
+  'galvo_sim.c',
+  'galvo_usb.c',
 )
 
 drivers_deps = [recon_dep, threads_dep, m_dep, aravis_dep, glib_dep, gobject_dep, gio_dep,

@@ -25,6 +25,7 @@ driver_tests = {
   'camera_aravis_fake' : 'test_camera_aravis_fake.c',
   'camera_aravis_gige' : 'test_camera_aravis_gige.c',
   'gpio_fake' : 'test_gpio_fake.c',
+  'galvo_sim' : 'test_galvo_sim.c',
 }
 foreach name, src : driver_tests
   exe = executable('test_' + name, src,
@@ -44,6 +45,7 @@ umockdev_env = environment()
 umockdev_env.append('ASAN_OPTIONS', 'verify_asan_link_order=0', separator : ':')
 umockdev_tests = {
   'gpio_gpiod' : 'test_gpio_gpiod.c',
+  'galvo_usb' : 'test_galvo_usb.c',
 }
 if umockdev_dep.found()
   foreach name, src : umockdev_tests
