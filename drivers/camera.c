@@ -182,8 +182,14 @@ int slfm_camera_configure(slfm_camera *cam, const slfm_camera_config *cfg)
         return -1;
     slfm_camera_info info;
     slfm_camera_info_get(cam, &info);
-    if (cam->ops->configure(cam->impl, cfg, &info) < 0)
+    if (cam->ops->configure(cam->impl, cfg, &info) < 0) {
+        /* The camera may hold part of the new settings: refuse slots and starts until a configure
+         * succeeds. */
+        pthread_mutex_lock(&cam->lock);
+        cam->configured = false;
+        pthread_mutex_unlock(&cam->lock);
         return -1;
+    }
     pthread_mutex_lock(&cam->lock);
     cam->info.applied = info.applied;
     cam->info.payload_bytes = info.payload_bytes;

@@ -176,7 +176,8 @@ int slfm_camera_open(const char *address, slfm_camera **out);
 const char *slfm_camera_name(const slfm_camera *cam); /* for messages: "GV01 (gige:127.0.0.1)" */
 void slfm_camera_info_get(slfm_camera *cam, slfm_camera_info *out);
 
-/* Stopped camera only. Values out of the camera's range are an error naming the field and range. */
+/* Stopped camera only. Values out of the camera's range are an error naming the field and range.
+ * After a failed configure the camera counts as unconfigured (it may hold part of the settings). */
 int slfm_camera_configure(slfm_camera *cam, const slfm_camera_config *cfg);
 int slfm_camera_start(slfm_camera *cam);
 int slfm_camera_stop(slfm_camera *cam);

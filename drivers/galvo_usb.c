@@ -78,7 +78,7 @@ static int usb_transact(void *impl, uint8_t op, const uint8_t *req, uint16_t req
     if ((size_t)done != n)
         return slfm_fail("sent %d of %zu request bytes", done, n);
     for (int tries = 0; tries <= MAX_STALE_REPLIES; tries++) {
-        uint8_t in[SLFM_GALVO_MAX_MESSAGE];
+        uint8_t in[SLFM_GALVO_MAX_MESSAGE] = {0};
         int got = 0;
         r = libusb_bulk_transfer(u->h, u->ep_in, in, sizeof in, &got, REPLY_TIMEOUT_MS);
         if (r != 0)

@@ -155,7 +155,10 @@ int slfm_gpio_fake_inject_exposure(slfm_gpio *g, bool active, uint64_t monotonic
         pthread_mutex_unlock(&g->lock);
         return 0;
     }
-    slfm_gpio_raw_event ev = {.timestamp_ns = monotonic_ns ? monotonic_ns : slfm_monotonic_ns(), .rising = physical};
+    slfm_gpio_raw_event ev;
+    memset(&ev, 0, sizeof ev); /* the padding goes through the pipe too */
+    ev.timestamp_ns = monotonic_ns ? monotonic_ns : slfm_monotonic_ns();
+    ev.rising = physical;
     ssize_t w = write(f->pipe_wr, &ev, sizeof ev);
     if (w == (ssize_t)sizeof ev)
         f->pending++;

@@ -62,6 +62,18 @@ if umockdev_dep.found()
   endforeach
 endif
 
+# meson test --setup valgrind: memcheck with definite leaks as errors; the suppressions are
+# reviewed third-party defects (see the file). The umockdev tests run through umockdev-wrapper, a
+# shell script, hence --trace-children.
+valgrind = find_program('valgrind', required : false)
+if valgrind.found()
+  add_test_setup('valgrind',
+    exe_wrapper : [valgrind, '--quiet', '--error-exitcode=99', '--leak-check=full',
+                   '--errors-for-leak-kinds=definite', '--trace-children=yes',
+                   '--suppressions=' + meson.current_source_dir() / 'valgrind.supp'],
+    timeout_multiplier : 10)
+endif
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])

@@ -226,6 +226,7 @@ static GByteArray *handle_request(const uint8_t *q, size_t n)
 
 /* ---- usbdevfs ---- */
 
+/* The URB's data buffer (a new reference: unref when done; the URB keeps it for write-back). */
 static UMockdevIoctlData *urb_buffer(UMockdevIoctlData *urb_data)
 {
     struct usbdevfs_urb *urb = (struct usbdevfs_urb *)urb_data->data;
@@ -254,6 +255,7 @@ static void deliver(void)
         UMockdevIoctlData *b = urb_buffer(u);
         int n = (int)r->len < urb->buffer_length ? (int)r->len : urb->buffer_length;
         memcpy(b->data, r->data, (size_t)n);
+        g_object_unref(b);
         g_byte_array_unref(r);
         complete_urb(u, 0, n);
     }
@@ -309,6 +311,7 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
         *(uint32_t *)d->data = USBDEVFS_CAP_BULK_CONTINUATION | USBDEVFS_CAP_NO_PACKET_SIZE_LIM |
                                USBDEVFS_CAP_REAP_AFTER_DISCONNECT | USBDEVFS_CAP_ZERO_PACKET;
         r = finish(c, 0, 0);
+        g_object_unref(d);
         break;
     }
     case USBDEVFS_CLAIMINTERFACE:
@@ -327,7 +330,7 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
             r = finish(c, -1, EFAULT);
             break;
         }
-        g_object_ref(u);
+        /* Our reference to u lasts until the URB is reaped. */
         struct usbdevfs_urb *urb = (struct usbdevfs_urb *)u->data;
         if (urb->type == USBDEVFS_URB_TYPE_CONTROL) {
             UMockdevIoctlData *b = urb_buffer(u);
@@ -336,6 +339,7 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
             int n = -1;
             if (s[0] == 0x80 && s[1] == 6 && (wvalue >> 8) == 3)
                 n = string_descriptor(wvalue & 0xFF, b->data + 8, (int)wlength);
+            g_object_unref(b);
             if (n < 0)
                 complete_urb(u, -EPIPE, 0); /* stall */
             else
@@ -343,6 +347,7 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
         } else if (urb->type == USBDEVFS_URB_TYPE_BULK && urb->endpoint == 0x01) {
             UMockdevIoctlData *b = urb_buffer(u);
             GByteArray *rep = handle_request(b->data, (size_t)urb->buffer_length);
+            g_object_unref(b);
             if (fk.corrupt_reply) {
                 rep->data[0] = 'X';
                 fk.corrupt_reply = false;
@@ -372,8 +377,9 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
         }
         UMockdevIoctlData *d = umockdev_ioctl_data_resolve(arg, 0, sizeof(void *), &err);
         umockdev_ioctl_data_set_ptr(d, 0, u);
-        g_object_unref(u);
         r = finish(c, 0, 0);
+        g_object_unref(d);
+        g_object_unref(u);
         break;
     }
     case USBDEVFS_DISCARDURB: {

@@ -70,11 +70,16 @@ static UMockdevIoctlData *resolve(UMockdevIoctlClient *c, size_t len)
     return d;
 }
 
-static gboolean done(UMockdevIoctlClient *c, long result, int err)
+/* Completes the ioctl (which writes resolved memory back to the client), then drops our reference
+ * to the resolved argument. */
+static gboolean done_with(UMockdevIoctlClient *c, UMockdevIoctlData *d, long result, int err)
 {
     umockdev_ioctl_client_complete(c, result, err);
+    if (d)
+        g_object_unref(d);
     return TRUE;
 }
+#define done(c, result, err) done_with((c), d, (result), (err))
 
 static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpointer user)
 {
@@ -82,7 +87,7 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
     (void)user;
     unsigned long req = umockdev_ioctl_client_get_request(c);
     const char *node = umockdev_ioctl_client_get_devnode(c);
-    UMockdevIoctlData *d;
+    UMockdevIoctlData *d = NULL;
     if (strncmp(node, "/dev/slfm-gpio-handle", 21) == 0) {
         int h = atoi(node + 21);
         if (req != GPIOHANDLE_SET_LINE_VALUES_IOCTL && req != GPIOHANDLE_GET_LINE_VALUES_IOCTL)
@@ -184,8 +189,10 @@ static gboolean on_ioctl(UMockdevIoctlBase *base, UMockdevIoctlClient *c, gpoint
 /* What the kernel would queue on the line-event descriptor. */
 static void kernel_event(uint64_t t, bool rising)
 {
-    struct gpioevent_data ev = {.timestamp = t,
-                                .id = rising ? GPIOEVENT_EVENT_RISING_EDGE : GPIOEVENT_EVENT_FALLING_EDGE};
+    struct gpioevent_data ev;
+    memset(&ev, 0, sizeof ev);
+    ev.timestamp = t;
+    ev.id = rising ? GPIOEVENT_EVENT_RISING_EDGE : GPIOEVENT_EVENT_FALLING_EDGE;
     CHECK(write(chip.event_wr, &ev, sizeof ev) == (ssize_t)sizeof ev);
 }
 
