@@ -4,10 +4,11 @@ cli_sources = files(
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_devices.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,
   include_directories : inc_root,
   c_args : ['-DSLFM_VERSION="' + meson.project_version() + '"'],
-  dependencies : [recon_dep, sim_dep, png_dep],
+  dependencies : [recon_dep, sim_dep, drivers_dep, png_dep],
   install : true)

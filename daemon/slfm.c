@@ -10,6 +10,7 @@
 
 const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
+    {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
     {NULL, NULL, NULL},
 };
 
