@@ -260,6 +260,14 @@ int slfm_camera_queue_slot(slfm_camera *cam, void *data, size_t capacity, void *
     return 0;
 }
 
+int slfm_camera_flush(slfm_camera *cam)
+{
+    if (slfm_camera_running(cam))
+        return slfm_fail("camera %s: flush while acquiring (stop first)", cam->name);
+    cam->ops->flush(cam->impl);
+    return 0;
+}
+
 /* Unwraps the frame's id and updates the frame counters; cam->lock held. */
 static void account_frame(slfm_camera *cam, slfm_frame *f)
 {

@@ -22,7 +22,8 @@
  *
  * Threads. Control calls (configure, start, stop, close) come from one thread at a time.
  * next_frame() is called by one consumer thread at a time; stop() may be called from another thread
- * while it waits (the wait ends within ~20 ms). queue_slot(), software_trigger(), counters() and
+ * while it waits (the wait then ends within ~20 ms, possibly returning 0). A consumer drains after a
+ * stop by calling next_frame() until a call made after stop() returned gives 0. queue_slot(), software_trigger(), counters() and
  * info() may be called from any thread at any time between open and close.
  *
  * Errors: functions return 0 or -1 with a one-line message from slfm_error() (recon/error.h) that
@@ -148,6 +149,8 @@ typedef struct {
      * held slot with status UNUSED, then 0. */
     int (*stop)(void *impl);
     int (*queue_slot)(void *impl, void *data, size_t capacity, void *user);
+    /* Stopped camera: hand every slot it holds back as UNUSED (through wait_frame). */
+    void (*flush)(void *impl);
     /* 1: *out filled (slot, geometry, status, raw_id, timestamps); 0: nothing within timeout_ms;
      * -1: error. */
     int (*wait_frame)(void *impl, slfm_frame *out, int timeout_ms);
@@ -187,8 +190,13 @@ bool slfm_camera_running(slfm_camera *cam);
 int slfm_camera_queue_slot(slfm_camera *cam, void *data, size_t capacity, void *user);
 
 /* 1: *out holds a frame or an UNUSED slot; 0: nothing arrived within timeout_ms (counted in
- * wait_timeouts while running), or the camera is stopped and holds no slot; -1: error. */
+ * wait_timeouts while running), or the camera is stopped and has nothing more to hand back (it
+ * returns at once then); -1: error. */
 int slfm_camera_next_frame(slfm_camera *cam, slfm_frame *out, int timeout_ms);
+
+/* Stopped camera only: slots queued after stop() (e.g. by a consumer racing the stop) are kept for
+ * the next start; flush() hands them back too (as UNUSED, through next_frame). */
+int slfm_camera_flush(slfm_camera *cam);
 
 /* SLFM_TRIGGER_SOFTWARE only. */
 int slfm_camera_software_trigger(slfm_camera *cam);

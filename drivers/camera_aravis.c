@@ -471,6 +471,22 @@ static int aravis_queue_slot(void *impl, void *data, size_t capacity, void *user
     return 0;
 }
 
+static void aravis_flush(void *impl)
+{
+    aravis_camera *c = impl;
+    pthread_mutex_lock(&c->lock);
+    if (c->stream) {
+        pthread_mutex_unlock(&c->lock);
+        return;
+    }
+    GPtrArray *pending = c->pending;
+    c->pending = g_ptr_array_new();
+    pthread_mutex_unlock(&c->lock);
+    for (guint i = 0; i < pending->len; i++)
+        g_object_unref(g_ptr_array_index(pending, i)); /* the destroy notify hands each slot back */
+    g_ptr_array_free(pending, TRUE);
+}
+
 static int aravis_wait_frame(void *impl, slfm_frame *out, int timeout_ms)
 {
     aravis_camera *c = impl;
@@ -566,6 +582,7 @@ static const slfm_camera_ops aravis_ops = {
     .start = aravis_start,
     .stop = aravis_stop,
     .queue_slot = aravis_queue_slot,
+    .flush = aravis_flush,
     .wait_frame = aravis_wait_frame,
     .software_trigger = aravis_software_trigger,
     .add_counters = aravis_add_counters,

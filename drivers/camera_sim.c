@@ -294,6 +294,18 @@ static int sim_start(void *impl)
     return 0;
 }
 
+/* Every free slot goes back to the caller as UNUSED; lock held. */
+static void return_free_slots(sim_camera *s)
+{
+    while (s->free_slots.len) {
+        sim_slot slot;
+        FIFO_POP(&s->free_slots, slot);
+        slfm_frame f = {.data = slot.data, .capacity = slot.capacity, .user = slot.user, .status = SLFM_FRAME_UNUSED};
+        FIFO_PUSH(&s->ready, f);
+    }
+    pthread_cond_broadcast(&s->cond);
+}
+
 static int sim_stop(void *impl)
 {
     sim_camera *s = impl;
@@ -311,15 +323,18 @@ static int sim_stop(void *impl)
     s->running = false;
     s->stopping = false;
     s->trigger_pending = false;
-    while (s->free_slots.len) {
-        sim_slot slot;
-        FIFO_POP(&s->free_slots, slot);
-        slfm_frame f = {.data = slot.data, .capacity = slot.capacity, .user = slot.user, .status = SLFM_FRAME_UNUSED};
-        FIFO_PUSH(&s->ready, f);
-    }
-    pthread_cond_broadcast(&s->cond);
+    return_free_slots(s);
     pthread_mutex_unlock(&s->lock);
     return 0;
+}
+
+static void sim_flush(void *impl)
+{
+    sim_camera *s = impl;
+    pthread_mutex_lock(&s->lock);
+    if (!s->running)
+        return_free_slots(s);
+    pthread_mutex_unlock(&s->lock);
 }
 
 static int sim_queue_slot(void *impl, void *data, size_t capacity, void *user)
@@ -398,6 +413,7 @@ static const slfm_camera_ops sim_ops = {
     .start = sim_start,
     .stop = sim_stop,
     .queue_slot = sim_queue_slot,
+    .flush = sim_flush,
     .wait_frame = sim_wait_frame,
     .software_trigger = sim_software_trigger,
     .add_counters = sim_add_counters,

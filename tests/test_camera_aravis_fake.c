@@ -6,6 +6,7 @@
 #include "tests/aravis_test_util.h"
 #include "tests/camera_test_util.h"
 
+#include <pthread.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -68,6 +69,47 @@ static int collect(slfm_camera *cam, slot_pool *pool, int n, slfm_pixel_format f
             CHECK(pool_queue(pool, cam, i) == 0);
     }
     return got;
+}
+
+/* A consumer thread: frames are verified and their slots requeued until the camera is stopped and
+ * has handed everything back. */
+typedef struct {
+    slfm_camera *cam;
+    slot_pool pool;
+    int frames, unused;
+} consumer_ctx;
+
+static void *consumer(void *arg)
+{
+    consumer_ctx *cc = arg;
+    for (;;) {
+        slfm_frame f;
+        int rc = slfm_camera_next_frame(cc->cam, &f, 5000);
+        if (rc < 0) {
+            CHECK_MSG(0, "consumer: %s", slfm_error());
+            break;
+        }
+        if (rc == 0) {
+            if (slfm_camera_running(cc->cam))
+                continue;
+            /* Stopped: this 0 may predate the end of stop(); drain with calls made after it. */
+            while ((rc = slfm_camera_next_frame(cc->cam, &f, 100)) == 1) {
+                pool_returned(&cc->pool, &f);
+                cc->unused += f.status == SLFM_FRAME_UNUSED;
+            }
+            break;
+        }
+        int i = pool_returned(&cc->pool, &f);
+        if (f.status == SLFM_FRAME_UNUSED) {
+            cc->unused++;
+            continue;
+        }
+        cc->frames++;
+        CHECK(slfm_test_pattern_check(f.data, f.size, f.width, f.height, f.format, NULL) == 0);
+        if (i >= 0 && slfm_camera_running(cc->cam))
+            pool_queue(&cc->pool, cc->cam, i); /* may race with stop: then the slot stays pending */
+    }
+    return NULL;
 }
 
 int main(void)
@@ -207,6 +249,30 @@ int main(void)
         slfm_camera_counters_get(cam, &k0);
         counters_monotonic(&k1, &k0);
         pool_free(&pool);
+    }
+
+    /* stop() from the control thread while a consumer thread waits in next_frame and requeues slots:
+     * the wait ends, every slot comes back exactly once. */
+    {
+        slfm_camera_config c;
+        configure(cam, &c, 48, 8, SLFM_PIXEL_MONO8, SLFM_TRIGGER_FREE_RUN, 200);
+        fake_fill_init(&fill, 48, 8, SLFM_PIXEL_MONO8);
+        consumer_ctx cc = {.cam = cam};
+        pool_init(&cc.pool, 4, 48 * 8);
+        pool_queue_all(&cc.pool, cam);
+        CHECK(slfm_camera_start(cam) == 0);
+        pthread_t th;
+        pthread_create(&th, NULL, consumer, &cc);
+        g_usleep(150000);
+        CHECK(slfm_camera_stop(cam) == 0);
+        pthread_join(th, NULL);
+        CHECK(cc.frames > 5);
+        /* A slot the consumer requeued just after the stop is kept for the next start; flush
+         * hands it back too. */
+        CHECK(slfm_camera_flush(cam) == 0);
+        pool_drain(&cc.pool, cam);
+        CHECK_INT(pool_held(&cc.pool), 0);
+        pool_free(&cc.pool);
     }
 
     /* Errors name the camera and the problem. */

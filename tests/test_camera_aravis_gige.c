@@ -148,7 +148,7 @@ int main(void)
         nheld++;
     }
     CHECK_INT(pool_held(&pool), 0);
-    g_usleep(100000);
+    g_usleep(200000); /* ~50 frames at 250 fps find no buffer */
     pool_queue_all(&pool, cam);
     /* The first frame may be one whose leader arrived while we had no buffer (no id, failed). */
     slfm_frame f;

@@ -183,7 +183,9 @@ static void test_line_trigger(void)
     edge_log log = {.lock = PTHREAD_MUTEX_INITIALIZER};
     CHECK(slfm_camera_sim_set_exposure_hook(cam, record_edge, &log) == 0);
     slfm_camera_config c;
-    config(&c, SLFM_TRIGGER_LINE, 0, 20000, SLFM_PIXEL_MONO12);
+    /* 100 ms exposures: the second edge below lands inside the first exposure unless this thread
+     * is descheduled for that long. */
+    config(&c, SLFM_TRIGGER_LINE, 0, 100000, SLFM_PIXEL_MONO12);
     CHECK(slfm_camera_configure(cam, &c) == 0);
     slot_pool pool;
     pool_init(&pool, 4, W * H * 2);
@@ -218,7 +220,7 @@ static void test_line_trigger(void)
     CHECK_INT(log.n, 6);
     for (int e = 0; e + 1 < log.n; e += 2) {
         CHECK(log.active[e] && !log.active[e + 1]);
-        CHECK_INT(log.t[e + 1] - log.t[e], 20000000); /* exactly the exposure */
+        CHECK_INT(log.t[e + 1] - log.t[e], 100000000); /* exactly the exposure */
     }
     pool_free(&pool);
     slfm_camera_close(cam);
@@ -370,11 +372,17 @@ static void test_stop_and_restart(void)
     }
     for (int i = 0; i < pool.n; i++)
         CHECK_INT(pool.returned[i], 3);
+    /* A slot queued while stopped stays for the next start; flush() hands it back. */
+    CHECK(pool_queue(&pool, cam, 0) == 0);
+    CHECK_INT(pool_drain(&pool, cam), 0);
+    CHECK(slfm_camera_flush(cam) == 0);
+    CHECK_INT(pool_drain(&pool, cam), 1);
+    CHECK_INT(pool_held(&pool), 0);
     slfm_camera_counters k;
     slfm_camera_counters_get(cam, &k);
     CHECK_INT(k.starts, 3);
     CHECK_INT(k.stops, 3);
-    CHECK_INT(k.frames + k.by_status[SLFM_FRAME_UNUSED], 48);
+    CHECK_INT(k.frames + k.by_status[SLFM_FRAME_UNUSED], 49);
     CHECK_INT(k.id_discontinuities, 0);
     pool_free(&pool);
     slfm_camera_close(cam);
