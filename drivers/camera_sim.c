@@ -28,20 +28,32 @@ typedef struct {
     size_t head, len, cap;
 } frame_fifo;
 
+/* Grows q to hold at least n items; false on out of memory. */
+#define FIFO_RESERVE(q, n)                                                                                  \
+    ({                                                                                                      \
+        bool ok_ = true;                                                                                    \
+        if ((q)->cap < (n)) {                                                                               \
+            size_t ncap_ = (q)->cap ? (q)->cap : 16;                                                        \
+            while (ncap_ < (n))                                                                             \
+                ncap_ *= 2;                                                                                 \
+            __typeof__((q)->v) nv_ = malloc(ncap_ * sizeof *nv_);                                           \
+            if (nv_) {                                                                                      \
+                for (size_t i_ = 0; i_ < (q)->len; i_++)                                                    \
+                    nv_[i_] = (q)->v[((q)->head + i_) % (q)->cap];                                          \
+                free((q)->v);                                                                               \
+                (q)->v = nv_;                                                                               \
+                (q)->head = 0;                                                                              \
+                (q)->cap = ncap_;                                                                           \
+            } else {                                                                                        \
+                ok_ = false;                                                                                \
+            }                                                                                               \
+        }                                                                                                   \
+        ok_;                                                                                                \
+    })
+
+/* Capacity is reserved in queue_slot (see there), so pushes never allocate. */
 #define FIFO_PUSH(q, item)                                                                                  \
     do {                                                                                                    \
-        if ((q)->len == (q)->cap) {                                                                         \
-            size_t ncap_ = (q)->cap ? 2 * (q)->cap : 16;                                                    \
-            __typeof__((q)->v) nv_ = malloc(ncap_ * sizeof *nv_);                                           \
-            if (!nv_)                                                                                       \
-                abort(); /* a few dozen bytes per slot: out of memory here is not recoverable */            \
-            for (size_t i_ = 0; i_ < (q)->len; i_++)                                                        \
-                nv_[i_] = (q)->v[((q)->head + i_) % (q)->cap];                                              \
-            free((q)->v);                                                                                   \
-            (q)->v = nv_;                                                                                   \
-            (q)->head = 0;                                                                                  \
-            (q)->cap = ncap_;                                                                               \
-        }                                                                                                   \
         (q)->v[((q)->head + (q)->len) % (q)->cap] = (item);                                                 \
         (q)->len++;                                                                                         \
     } while (0)
@@ -342,6 +354,13 @@ static int sim_queue_slot(void *impl, void *data, size_t capacity, void *user)
     sim_camera *s = impl;
     sim_slot slot = {data, capacity, user};
     pthread_mutex_lock(&s->lock);
+    /* Every slot the camera holds may end up in either queue: reserve room for all of them now,
+     * so that the simulator thread never allocates. */
+    size_t held = s->free_slots.len + s->ready.len + 2; /* + this one + one being filled */
+    if (!FIFO_RESERVE(&s->free_slots, held) || !FIFO_RESERVE(&s->ready, held)) {
+        pthread_mutex_unlock(&s->lock);
+        return slfm_fail("camera %s: out of memory queueing a slot", s->device_id);
+    }
     FIFO_PUSH(&s->free_slots, slot);
     pthread_mutex_unlock(&s->lock);
     return 0;
