@@ -139,10 +139,14 @@ static void *sim_thread(void *arg)
                 break;
             t0 = next_tick;
             next_tick += period;
+            /* A frame whose tick passed less than a period ago is produced late (on the grid);
+             * ticks a whole period or more in the past are skipped and counted (a frame source
+             * slower than the frame rate). */
             uint64_t now = slfm_monotonic_ns();
-            if (now > next_tick) { /* the source is slower than the frame period: skip ticks */
-                s->ticks_late += (now - next_tick) / period + 1;
-                next_tick += ((now - next_tick) / period + 1) * period;
+            if (now >= next_tick + period) {
+                uint64_t skip = (now - next_tick) / period;
+                s->ticks_late += skip;
+                next_tick += skip * period;
             }
         } else {
             while (!s->stopping && !s->trigger_pending)

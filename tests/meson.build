@@ -36,6 +36,11 @@ foreach name, src : driver_tests
   test(name, exe, suite : 'drivers', timeout : 60)
 endforeach
 
+# Figures, not pass/fail: meson test --benchmark (or run build/tests/bench_camera [seconds]).
+bench_camera = executable('bench_camera', 'bench_camera.c',
+  include_directories : inc_root, dependencies : [drivers_dep])
+benchmark('camera', bench_camera, args : ['3'], suite : 'bench', timeout : 120)
+
 # Real backends against devices emulated with umockdev: these run under umockdev-wrapper (which
 # preloads libumockdev-preload; under ASan the preload comes first, so ASan's link-order check is
 # relaxed for them). Without umockdev they skip themselves (exit 77).
