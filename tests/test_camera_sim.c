@@ -112,8 +112,10 @@ static void test_free_run(slfm_pixel_format fmt)
     slfm_camera_counters_get(cam, &k);
     CHECK(k.frames >= 30);
     CHECK_INT(k.by_status[SLFM_FRAME_OK], k.frames);
-    CHECK_INT(k.by_status[SLFM_FRAME_UNUSED], 8);
-    CHECK_INT(k.slots_queued, 8 + k.frames);
+    /* Every slot came back once: as a frame, or unused at stop (how many of each depends on
+     * whether a frame completed before the stop). */
+    CHECK_INT(k.frames + k.by_status[SLFM_FRAME_UNUSED], k.slots_queued);
+    CHECK_INT(k.slots_queued, 8 + 30);
     CHECK_INT(k.ids_missing, k.underruns); /* any gap is an underrun */
     pool_free(&pool);
     slfm_camera_close(cam);
