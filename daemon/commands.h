@@ -11,6 +11,7 @@ typedef struct {
 
 int cmd_metrics(int argc, char **argv);
 int cmd_optics(int argc, char **argv);
+int cmd_devices(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];
