@@ -25,6 +25,67 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
 
+# Device drivers (drivers/): real backends against Aravis's fakes and umockdev, simulated backends.
+driver_tests = {
+  'frame_id' : 'test_frame_id.c',
+  'camera_sim' : 'test_camera_sim.c',
+  'camera_aravis_fake' : 'test_camera_aravis_fake.c',
+  'camera_aravis_gige' : 'test_camera_aravis_gige.c',
+  'gpio_fake' : 'test_gpio_fake.c',
+  'galvo_sim' : 'test_galvo_sim.c',
+}
+foreach name, src : driver_tests
+  exe = executable('test_' + name, src,
+    include_directories : inc_root,
+    dependencies : [drivers_dep])
+  test_exes += {name : exe}
+  test_exe_list += exe
+  test(name, exe, suite : 'drivers', timeout : 60)
+endforeach
+
+# Figures, not pass/fail: meson test --benchmark (or run build/tests/bench_camera [seconds]).
+bench_camera = executable('bench_camera', 'bench_camera.c',
+  include_directories : inc_root, dependencies : [drivers_dep])
+benchmark('camera', bench_camera, args : ['3'], suite : 'bench', timeout : 120)
+
+# Real backends against devices emulated with umockdev: these run under umockdev-wrapper (which
+# preloads libumockdev-preload; under ASan the preload comes first, so ASan's link-order check is
+# relaxed for them). Without umockdev they skip themselves (exit 77).
+umockdev_dep = dependency('umockdev-1.0', required : false)
+umockdev_wrapper = find_program('umockdev-wrapper', required : false)
+umockdev_env = environment()
+umockdev_env.append('ASAN_OPTIONS', 'verify_asan_link_order=0', separator : ':')
+umockdev_tests = {
+  'gpio_gpiod' : 'test_gpio_gpiod.c',
+  'galvo_usb' : 'test_galvo_usb.c',
+}
+if umockdev_dep.found()
+  foreach name, src : umockdev_tests
+    exe = executable('test_' + name, src,
+      include_directories : inc_root,
+      dependencies : [drivers_dep, umockdev_dep])
+    test_exes += {name : exe}
+    test_exe_list += exe
+    if umockdev_wrapper.found()
+      test(name, umockdev_wrapper, args : [exe], env : umockdev_env, suite : 'drivers', timeout : 60)
+    else
+      test(name, exe, suite : 'drivers', timeout : 60)
+    endif
+  endforeach
+endif
+
+# meson test --setup valgrind: memcheck with definite leaks as errors; the suppressions are
+# reviewed third-party defects (see the file). The umockdev tests run through umockdev-wrapper, a
+# shell script, hence --trace-children.
+valgrind = find_program('valgrind', required : false)
+if valgrind.found()
+  add_test_setup('valgrind',
+    exe_wrapper : [valgrind, '--quiet', '--error-exitcode=99', '--leak-check=full',
+                   '--errors-for-leak-kinds=definite', '--trace-children=yes',
+                   '--suppressions=' + meson.current_source_dir() / 'valgrind.supp'],
+    timeout_multiplier : 10)
+endif
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
@@ -47,6 +108,7 @@ py_tests = {
   'metrics_skimage' : 'py/test_metrics_skimage.py',
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',
+  'devices_cli' : 'py/test_devices_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
