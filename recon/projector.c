@@ -81,7 +81,7 @@ struct slfm_projector {
     int batch_cap;
     fftwf_complex *scratch_arena;
     fftwf_complex **scratch;       /* [batch_cap] */
-    int *miss;                     /* [batch_cap] item indices */
+    int *miss;                     /* [nclasses * nd] item indices of a batch's misses */
 
     /* Per-call bookkeeping, sized in create. */
     int *slot_of_view, *slot_view, *slot_next, *slot_first_pos, *slot_count;
@@ -283,11 +283,13 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->view_meas = xalloc(sizeof(float) * (size_t)nv * p->mh * p->mw, &total);
     if (p->resize)
         p->view_full = xalloc(sizeof(float) * (size_t)nv * p->h * p->w, &total);
-    /* Misses computed per batch: each batch costs two barriers, so not too few. */
-    p->batch_cap = 4 * p->threads > 8 ? 4 * p->threads : 8;
+    /* OTFs computed into scratch per batch. Each batch costs two barriers, which on a busy machine
+     * cost a preempted thread's time slice: ~32 MB of scratch, at least 4 per thread, at most 64. */
+    p->batch_cap = (int)(((size_t)32 << 20) / spec_bytes);
+    p->batch_cap = p->batch_cap < 4 * p->threads ? 4 * p->threads : p->batch_cap > 64 ? 64 : p->batch_cap;
     p->scratch_arena = xalloc(spec_bytes * (size_t)p->batch_cap, &total);
     p->scratch = malloc(sizeof *p->scratch * (size_t)p->batch_cap);
-    p->miss = malloc(sizeof(int) * (size_t)p->batch_cap);
+    p->miss = malloc(sizeof(int) * (size_t)p->nclasses * p->nd);
     p->slot_of_view = malloc(sizeof(int) * (size_t)nv);
     p->slot_view = malloc(sizeof(int) * (size_t)nv);
     p->slot_next = malloc(sizeof(int) * (size_t)nv);
@@ -418,12 +420,12 @@ static void unmap_views(slfm_projector *p, int nslots, int nclasses)
         p->class_seen[p->class_order[i]] = 0;
 }
 
-/* Gathers the next batch from items[i...]: up to batch_cap misses (and any number of hits) from the
- * cache, misses pointed at a pinned slot or a scratch buffer. Returns the end of the batch. */
+/* Gathers the next batch from items[i...]: hits, and misses pointed at a pinned slot (any number) or a
+ * scratch buffer (up to batch_cap). Returns the end of the batch. */
 static int gather_batch(slfm_projector *p, int i, int nitems, int *nmiss_out)
 {
-    int nmiss = 0;
-    for (; i < nitems && nmiss < p->batch_cap; i++) {
+    int nmiss = 0, nscratch = 0;
+    for (; i < nitems && nscratch < p->batch_cap; i++) {
         work_item *it = &p->items[i];
         const int key = it->cls * p->nd + it->depth;
         it->scratch = -1;
@@ -431,8 +433,8 @@ static int gather_batch(slfm_projector *p, int i, int nitems, int *nmiss_out)
         if (!it->otf) {
             it->otf = slfm_otf_cache_pin(&p->cache, key);
             if (!it->otf) {
-                it->scratch = nmiss;
-                it->otf = p->scratch[nmiss];
+                it->scratch = nscratch;
+                it->otf = p->scratch[nscratch++];
             }
             p->miss[nmiss++] = i;
         }
