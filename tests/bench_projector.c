@@ -300,20 +300,25 @@ static int planned_pair(const char *label, const slfm_psf *psf, const slfm_proje
     return 0;
 }
 
-/* RL pattern: for each of `count` views in turn, forward then backward of that one view. */
+/* RL pattern: iterations of view-sequential updates, each view in turn: forward then backward of that
+ * one view through all depths. Prints the seconds per iteration (nviews updates) for each iteration. */
 static void rl_pattern(const char *label, const slfm_psf *psf, const slfm_projector_options *opt, const float *vol,
-                       int count, float *meas, float *back)
+                       int iterations, float *meas, float *back)
 {
     slfm_projector *p;
     if (slfm_projector_create(psf, opt, &p) != 0)
         return;
-    double t0 = now();
-    for (int a = 0; a < count; a++) {
-        slfm_projector_forward(p, vol, &a, 1, meas);
-        slfm_projector_backward(p, meas, &a, 1, back);
+    printf("  %-34s", label);
+    for (int it = 0; it < iterations; it++) {
+        double t0 = now();
+        for (int a = 0; a < psf->nviews; a++) {
+            slfm_projector_forward(p, vol, &a, 1, meas);
+            slfm_projector_backward(p, meas, &a, 1, back);
+        }
+        double t = now() - t0;
+        printf(" iteration %d: %.2f s (%.3f s per view update);", it + 1, t, t / psf->nviews);
     }
-    double t = now() - t0;
-    printf("  %-34s %.3f s per view update (forward + backward of one view, all depths)\n", label, t / count);
+    printf("\n");
     print_stats("", p, 0, 0);
     slfm_projector_free(p);
 }
@@ -385,10 +390,21 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_free(out);
 }
 
+static bool want(const char *sections, const char *name)
+{
+    if (!sections)
+        return true;
+    const size_t n = strlen(name);
+    for (const char *c = sections; (c = strstr(c, name)); c += n)
+        if ((c == sections || c[-1] == ',') && (c[n] == ',' || c[n] == '\0'))
+            return true;
+    return false;
+}
+
 int main(int argc, char **argv)
 {
     int nd = 101, size = 429, nviews = 49, threads = 0;
-    bool baseline = true, full = true;
+    const char *sections = NULL;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--depths") && i + 1 < argc)
             nd = atoi(argv[++i]);
@@ -398,12 +414,12 @@ int main(int argc, char **argv)
             nviews = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--threads") && i + 1 < argc)
             threads = atoi(argv[++i]);
-        else if (!strcmp(argv[i], "--no-baseline"))
-            baseline = false;
-        else if (!strcmp(argv[i], "--no-full"))
-            full = false;
+        else if (!strcmp(argv[i], "--sections") && i + 1 < argc)
+            sections = argv[++i];
         else {
-            fprintf(stderr, "usage: %s [--depths D] [--size N] [--views V] [--threads T] [--no-baseline] [--no-full]\n",
+            fprintf(stderr,
+                    "usage: %s [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
+                    "  sections (comma-separated, default all): fft,naive,planned,nosym,full,fullnosym,rl,train,patch\n",
                     argv[0]);
             return 2;
         }
@@ -453,9 +469,12 @@ int main(int argc, char **argv)
     slfm_projector_stats st;
     slfm_projector_get_stats(probe, &st);
     slfm_projector_free(probe);
-    fft_strategies(st.fft_h, st.fft_w, nd, threads);
+    const double need_all = st.otf_bytes_all / 1e9, need_all_nosym = need_all * nviews / st.otf_classes;
+    if (want(sections, "fft"))
+        fft_strategies(st.fft_h, st.fft_w, nd, threads);
 
     double naive_f = 0, naive_b = 0;
+    const bool baseline = want(sections, "naive");
     if (baseline) {
         naive_ctx c = {psf, nd, size, size, msize, msize, st.fft_h, st.fft_w, threads};
         t0 = now();
@@ -470,63 +489,82 @@ int main(int argc, char **argv)
                naive_f, naive_b, naive_f + naive_b, peak_rss_gb());
     }
 
-    pair_time def;
-    if (planned_pair("planned, default cache (1 GiB), mirror sharing", psf, &opt, vol, views, nviews, meas, back,
-                     &def) != 0)
-        return 1;
-    if (baseline) {
-        printf("  speed-up over naive: forward %.1fx, backward %.1fx, pair %.1fx; max difference %.1e (forward), "
-               "%.1e (backward) of the largest value\n",
-               naive_f / def.fwd, naive_b / def.bwd, (naive_f + naive_b) / (def.fwd + def.bwd),
-               rel_max_diff(meas, meas_ref, nmeas), rel_max_diff(back, back_ref, nvol));
-    }
-    double lhs = 0, rhs = 0;
-    for (size_t i = 0; i < nmeas; i++)
-        lhs += (double)meas[i] * meas[i];
-    for (size_t i = 0; i < nvol; i++)
-        rhs += (double)vol[i] * back[i];
-    printf("  adjoint check <Ax, Ax> = %.9g, <x, A^T A x> = %.9g, relative difference %.1e\n", lhs, rhs,
-           fabs(lhs - rhs) / lhs);
-
-    slfm_projector_options nosym = opt;
-    nosym.mirror_sharing = -1;
     pair_time t;
-    planned_pair("planned, default cache (1 GiB), no mirror sharing", psf, &nosym, vol, views, nviews, meas, back, &t);
-
-    const double avail = available_gb();
-    if (full) {
-        slfm_projector_options all = opt;
-        all.otf_cache_bytes = (size_t)1 << 40;
-        if (st.otf_bytes_all / 1e9 + 1.5 < avail) {
-            planned_pair("planned, cache holding everything, mirror sharing", psf, &all, vol, views, nviews, meas,
-                         back, &t);
-            printf("  speed-up over naive: pair %.1fx\n", baseline ? (naive_f + naive_b) / (t.fwd + t.bwd) : 0.0);
-        } else {
-            printf("planned, full cache: skipped (%.2f GB needed, %.2f GB available)\n", st.otf_bytes_all / 1e9, avail);
-        }
-        all.mirror_sharing = -1;
-        const double need = st.otf_bytes_all / 1e9 * nviews / st.otf_classes;
-        if (need + 1.5 < available_gb())
-            planned_pair("planned, cache holding everything, no mirror sharing", psf, &all, vol, views, nviews, meas,
-                         back, &t);
-        else
-            printf("planned, full cache without mirror sharing: skipped (%.2f GB needed, %.2f GB available)\n", need,
-                   available_gb());
+    if (want(sections, "planned")) {
+        if (planned_pair("planned, default cache (1 GiB), mirror sharing", psf, &opt, vol, views, nviews, meas, back,
+                         &t) != 0)
+            return 1;
+        if (baseline)
+            printf("  speed-up over naive: forward %.1fx, backward %.1fx, pair %.1fx; max difference %.1e (forward), "
+                   "%.1e (backward) of the largest value\n",
+                   naive_f / t.fwd, naive_b / t.bwd, (naive_f + naive_b) / (t.fwd + t.bwd),
+                   rel_max_diff(meas, meas_ref, nmeas), rel_max_diff(back, back_ref, nvol));
+        double lhs = 0, rhs = 0;
+        for (size_t i = 0; i < nmeas; i++)
+            lhs += (double)meas[i] * meas[i];
+        for (size_t i = 0; i < nvol; i++)
+            rhs += (double)vol[i] * back[i];
+        printf("  adjoint check <Ax, Ax> = %.9g, <x, A^T A x> = %.9g, relative difference %.1e\n", lhs, rhs,
+               fabs(lhs - rhs) / lhs);
     }
-
-    printf("RL pattern (view-sequential):\n");
-    const int rl_views = nviews < 8 ? nviews : 8;
-    rl_pattern("default cache:", psf, &opt, vol, rl_views, meas, back);
-    slfm_projector_options none = opt;
+    slfm_projector_options nosym = opt, all = opt, all_nosym = opt, none = opt;
+    nosym.mirror_sharing = -1;
+    all.otf_cache_bytes = (size_t)1 << 40;
+    all_nosym.otf_cache_bytes = (size_t)1 << 40;
+    all_nosym.mirror_sharing = -1;
     none.otf_cache_bytes = 1;
-    rl_pattern("no cache:", psf, &none, vol, rl_views, meas, back);
-    printf("training pattern (random view subsets):\n");
+    if (want(sections, "nosym") &&
+        planned_pair("planned, default cache (1 GiB), no mirror sharing", psf, &nosym, vol, views, nviews, meas, back,
+                     &t) == 0 && baseline)
+        printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+    if (want(sections, "full")) {
+        if (need_all + 1.5 < available_gb()) {
+            if (planned_pair("planned, cache holding everything, mirror sharing", psf, &all, vol, views, nviews, meas,
+                             back, &t) == 0 && baseline)
+                printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+        } else {
+            printf("planned, full cache: skipped (%.2f GB needed, %.2f GB available)\n", need_all, available_gb());
+        }
+    }
+    if (want(sections, "fullnosym")) {
+        if (need_all_nosym + 1.5 < available_gb()) {
+            if (planned_pair("planned, cache holding everything, no mirror sharing", psf, &all_nosym, vol, views,
+                             nviews, meas, back, &t) == 0 && baseline)
+                printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+        } else {
+            printf("planned, full cache without mirror sharing: skipped (%.2f GB needed, %.2f GB available)\n",
+                   need_all_nosym, available_gb());
+        }
+    }
+    if (want(sections, "rl")) {
+        printf("RL pattern (view-sequential, all %d views per iteration):\n", nviews);
+        rl_pattern("default cache:", psf, &opt, vol, 2, meas, back);
+        rl_pattern("no cache:", psf, &none, vol, 1, meas, back);
+        if (need_all + 1.5 < available_gb())
+            rl_pattern("cache holding everything:", psf, &all, vol, 2, meas, back);
+    }
     const int k = nviews < 13 ? nviews : 13;
-    train_pattern("default cache:", psf, &opt, vol, k, 4, meas, back);
-    if (full && st.otf_bytes_all / 1e9 + 1.5 < available_gb()) {
-        slfm_projector_options all = opt;
-        all.otf_cache_bytes = (size_t)1 << 40;
-        train_pattern("cache holding everything:", psf, &all, vol, k, 8, meas, back);
+    if (want(sections, "train")) {
+        printf("training pattern (steps of k random views, forward + backward), %d x %d volume:\n", size, size);
+        train_pattern("default cache:", psf, &opt, vol, k, 4, meas, back);
+        if (need_all + 1.5 < available_gb())
+            train_pattern("cache holding everything:", psf, &all, vol, k, 8, meas, back);
+    }
+    if (want(sections, "patch")) {
+        /* A training patch of 64 x 64 measurement pixels: a 277 x 277 volume. */
+        slfm_projector_options patch = opt;
+        patch.height = patch.width = 277;
+        patch.mheight = patch.mwidth = 64;
+        const size_t pvol = (size_t)nd * 277 * 277;
+        float *pv = malloc(sizeof(float) * pvol), *pb = malloc(sizeof(float) * pvol);
+        float *pm = malloc(sizeof(float) * (size_t)k * 64 * 64);
+        for (size_t i = 0; i < pvol; i++)
+            pv[i] = (float)slfm_rng_uniform(&r);
+        printf("training pattern, 64 x 64 patches (277 x 277 volume):\n");
+        train_pattern("default cache:", psf, &patch, pv, k, 12, pm, pb);
+        free(pv);
+        free(pb);
+        free(pm);
     }
     printf("peak RSS %.2f GB\n", peak_rss_gb());
     free(vol);
