@@ -4,6 +4,7 @@ recon_sources = files(
   'error.c',
   'fileio.c',
   'json_util.c',
+  'fft2r.c',
   'fft_size.c',
   'huge_alloc.c',
   'optics.c',

@@ -11,12 +11,13 @@
  * OTF(view, depth) * plane spectrum accumulated over depths in the Fourier domain; one c2r per view;
  * crop; bilinear resize to the measurement grid. Backward (the exact adjoint): resize adjoint, one r2c
  * per view, conj(OTF) * view spectrum accumulated per depth over the views, one c2r per depth, crop.
+ * Transforms skip the zero rows of the padding and of the kernels (recon/fft2r.h).
  * Fourier-domain accumulation is in float: the sum over ~100 depths of products of O(1) magnitudes loses
  * ~1e-6 relative (checked against a double-precision direct convolution in tests/test_projector.c).
  * Repeated views are projected once (forward) or have their measurements summed first (backward).
  *
  * The work is split into (OTF class, depth) items, processed in batches: the OTFs a batch misses in the
- * cache are computed in parallel (one single-threaded FFTW plan, executed on per-thread buffers: 1.35x
+ * cache are computed in parallel (single-threaded FFTW plans executed on per-thread buffers: 1.5-1.9x
  * faster than FFTW's own threads on 2 cores), then all of the batch's multiply-accumulates run in
  * parallel over blocks of spectrum rows, so the accumulators of a class stay in cache across depths and
  * every output element is summed by one thread in a fixed order: results are bitwise independent of the
@@ -29,6 +30,7 @@
 #include "recon/projector.h"
 
 #include "recon/error.h"
+#include "recon/fft2r.h"
 #include "recon/fft_size.h"
 #include "recon/huge_alloc.h"
 #include "recon/otf_cache.h"
@@ -60,13 +62,14 @@ struct slfm_projector {
     int d0, nd;
     int h, w, mh, mw;
     bool resize;
-    int nh, nw, nwc;
+    int nh, nw, nwc, ld;           /* FFT grid, half-spectrum width, spectrum row stride */
     size_t spec_len, real_len;
     int threads;
     int row_block;
-    fftwf_plan r2c, c2r;
+    slfm_fft2r fft;
 
     float *real_arena;             /* 3 * threads real buffers of real_len floats */
+    fftwf_complex *tmp_arena;      /* threads spectra: row-pass scratch of the OTF transforms */
     fftwf_complex *depth_spec;     /* [nd][spec_len] */
     fftwf_complex *view_spec;      /* [nviews][spec_len] */
     float *view_full;              /* [nviews][h][w] when resizing */
@@ -131,11 +134,9 @@ void slfm_projector_free(slfm_projector *p)
 {
     if (!p)
         return;
-    if (p->r2c)
-        fftwf_destroy_plan(p->r2c);
-    if (p->c2r)
-        fftwf_destroy_plan(p->c2r);
+    slfm_fft2r_free(&p->fft);
     free(p->real_arena);
+    free(p->tmp_arena);
     free(p->depth_spec);
     free(p->view_spec);
     free(p->view_full);
@@ -206,6 +207,7 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     slfm_projector *p = calloc(1, sizeof *p);
     if (!p)
         return slfm_fail("projector: out of memory");
+    int rc;
     p->psf = psf;
     p->d0 = opt->depth_first;
     p->nd = opt->depth_count ? opt->depth_count : psf->ndepths - opt->depth_first;
@@ -228,9 +230,10 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
         goto fail;
     }
     p->nwc = p->nw / 2 + 1;
-    p->spec_len = ((size_t)p->nh * p->nwc + 7) & ~(size_t)7;
+    p->ld = (p->nwc + 3) & ~3; /* as slfm_fft2r chooses */
+    p->spec_len = ((size_t)p->nh * p->ld + 7) & ~(size_t)7;
     p->real_len = ((size_t)p->nh * p->nw + 15) & ~(size_t)15;
-    p->row_block = 8192 / (p->nwc * (int)sizeof(fftwf_complex));
+    p->row_block = 8192 / (p->ld * (int)sizeof(fftwf_complex));
     if (p->row_block < 1)
         p->row_block = 1;
     const size_t spec_bytes = p->spec_len * sizeof(fftwf_complex);
@@ -278,6 +281,7 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     /* Buffers. */
     size_t total = 0;
     p->real_arena = xalloc(sizeof(float) * p->real_len * 3 * (size_t)p->threads, &total);
+    p->tmp_arena = xalloc(spec_bytes * (size_t)p->threads, &total);
     p->depth_spec = xalloc(spec_bytes * (size_t)p->nd, &total);
     p->view_spec = xalloc(spec_bytes * (size_t)nv, &total);
     p->view_meas = xalloc(sizeof(float) * (size_t)nv * p->mh * p->mw, &total);
@@ -300,7 +304,7 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->class_order = malloc(sizeof(int) * (size_t)p->nclasses);
     p->class_seen = malloc(sizeof(int) * (size_t)p->nclasses);
     p->items = malloc(sizeof *p->items * (size_t)p->nclasses * p->nd);
-    if (!p->real_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && !p->view_full) ||
+    if (!p->real_arena || !p->tmp_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && !p->view_full) ||
         !p->scratch_arena || !p->scratch || !p->miss || !p->slot_of_view || !p->slot_view || !p->slot_next ||
         !p->slot_first_pos || !p->slot_count || !p->slot_meas || !p->class_head || !p->class_order ||
         !p->class_seen || !p->items) {
@@ -323,14 +327,25 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
 
     /* Plans: single-threaded (the projector runs independent transforms in parallel), measured once;
      * FFTW keeps the wisdom, so later projectors of the same size plan at once. */
+    int *sparse_rows = malloc(sizeof(int) * (size_t)p->nd);
+    if (!sparse_rows) {
+        slfm_fail("projector: out of memory");
+        goto fail;
+    }
+    for (int d = 0; d < p->nd; d++) {
+        const int r = psf->radius[p->d0 + d];
+        sparse_rows[d] = 2 * (r < p->h - 1 ? r : p->h - 1) + 1;
+    }
     pthread_once(&fftw_once, fftw_init_once);
     const int saved_threads = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(1);
-    p->r2c = fftwf_plan_dft_r2c_2d(p->nh, p->nw, pad_out(p, 0), p->depth_spec, FFTW_MEASURE);
-    p->c2r = fftwf_plan_dft_c2r_2d(p->nh, p->nw, p->depth_spec, pad_out(p, 0), FFTW_MEASURE);
+    rc = slfm_fft2r_init(&p->fft, p->nh, p->nw, p->h, sparse_rows, p->nd, pad_out(p, 0), p->depth_spec,
+                         p->tmp_arena);
     fftwf_plan_with_nthreads(saved_threads);
-    if (!p->r2c || !p->c2r) {
-        slfm_fail("projector: FFTW could not plan %d x %d transforms", p->nh, p->nw);
+    free(sparse_rows);
+    if (rc != 0 || p->fft.ld != p->ld) {
+        if (rc == 0)
+            slfm_fail("projector: FFT row stride %d, expected %d", p->fft.ld, p->ld);
         goto fail;
     }
     /* Padding regions must be zero; kernel buffers are cleared after each use. */
@@ -358,22 +373,23 @@ void slfm_projector_get_stats(const slfm_projector *p, slfm_projector_stats *s)
 }
 
 /* OTF of the representative view of class c at local depth d, scaled by 1 / (nh nw) (the unnormalised
- * inverse FFT's factor), into dst. buf is a zeroed real buffer, zeroed again on return. */
-static void compute_otf(const slfm_projector *p, int c, int d, fftwf_complex *dst, float *buf)
+ * inverse FFT's factor), into dst. The kernel's rows go compactly into buf (zero, and zeroed again on
+ * return), its columns centred by a circular shift; the sparse transform puts row oy at grid row oy mod nh.
+ * tmp: row-pass scratch. */
+static void compute_otf(const slfm_projector *p, int c, int d, fftwf_complex *dst, float *buf, fftwf_complex *tmp)
 {
     const int depth = p->d0 + d, r = p->psf->radius[depth], side = 2 * r + 1;
     const float *k = slfm_psf_kernel(p->psf, p->class_rep[c], depth);
-    const int ly = r < p->h - 1 ? r : p->h - 1, lx = r < p->w - 1 ? r : p->w - 1;
+    const int ly = r < p->h - 1 ? r : p->h - 1, lx = r < p->w - 1 ? r : p->w - 1, rows = 2 * ly + 1;
     const float scale = 1.0f / ((float)p->nh * (float)p->nw);
     for (int oy = -ly; oy <= ly; oy++) {
         const float *krow = k + (size_t)(oy + r) * side + r;
-        float *row = buf + (size_t)((oy + p->nh) % p->nh) * p->nw;
+        float *row = buf + (size_t)(oy + ly) * p->nw;
         for (int ox = -lx; ox <= lx; ox++)
             row[(ox + p->nw) % p->nw] = scale * krow[ox];
     }
-    fftwf_execute_dft_r2c(p->r2c, buf, dst);
-    for (int oy = -ly; oy <= ly; oy++)
-        memset(buf + (size_t)((oy + p->nh) % p->nh) * p->nw, 0, sizeof(float) * (size_t)p->nw);
+    slfm_fft2r_forward_sparse(&p->fft, buf, rows, p->nh - ly, tmp, dst);
+    memset(buf, 0, sizeof(float) * (size_t)rows * p->nw);
 }
 
 /* Sets up the distinct slots of a call's view list and the classes they belong to (in order of first
@@ -447,7 +463,7 @@ static int gather_batch(slfm_projector *p, int i, int nitems, int *nmiss_out)
  * depth_spec[d] += conj(O_a) view_spec[a]; else view_spec[a] += O_a depth_spec[d]. */
 static void mac_rows(const slfm_projector *p, int i0, int i1, int y0, int y1, bool backward)
 {
-    const int nh = p->nh, nwc = p->nwc;
+    const int nh = p->nh, nwc = p->nwc, ld = p->ld;
     for (int j = i0; j < i1; j++) {
         const work_item *it = &p->items[j];
         const float *o = (const float *)it->otf;
@@ -460,7 +476,7 @@ static void mac_rows(const slfm_projector *p, int i0, int i1, int y0, int y1, bo
             const float *x = backward ? vspec : dspec;
             for (int y = y0; y < y1; y++) {
                 const int oy = flip ? (nh - y) % nh : y;
-                mac_row(acc + (size_t)2 * y * nwc, o + (size_t)2 * oy * nwc, x + (size_t)2 * y * nwc, nwc, cj);
+                mac_row(acc + (size_t)2 * y * ld, o + (size_t)2 * oy * ld, x + (size_t)2 * y * ld, nwc, cj);
             }
         }
     }
@@ -479,7 +495,8 @@ static void run_items(slfm_projector *p, int nitems, bool backward)
 #pragma omp for schedule(dynamic, 1)
             for (int m = 0; m < nmiss; m++) {
                 const work_item *it = &p->items[p->miss[m]];
-                compute_otf(p, it->cls, it->depth, it->otf, kernel_buf(p, omp_get_thread_num()));
+                const int t = omp_get_thread_num();
+                compute_otf(p, it->cls, it->depth, it->otf, kernel_buf(p, t), p->tmp_arena + (size_t)t * p->spec_len);
             }
 #pragma omp for schedule(static)
             for (int b = 0; b < nblocks; b++)
@@ -542,7 +559,7 @@ int slfm_projector_forward(slfm_projector *p, const float *volume, const int *vi
     for (int d = 0; d < p->nd; d++) {
         float *buf = pad_in(p, omp_get_thread_num());
         finite &= load_padded(p, volume + (size_t)d * plane, buf);
-        fftwf_execute_dft_r2c(p->r2c, buf, p->depth_spec + (size_t)d * p->spec_len);
+        slfm_fft2r_forward_data(&p->fft, buf, p->depth_spec + (size_t)d * p->spec_len);
     }
     if (!finite) {
         unmap_views(p, nslots, ncls);
@@ -559,7 +576,7 @@ int slfm_projector_forward(slfm_projector *p, const float *volume, const int *vi
 #pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads)
     for (int s = 0; s < nslots; s++) {
         float *buf = pad_out(p, omp_get_thread_num());
-        fftwf_execute_dft_c2r(p->c2r, p->view_spec + (size_t)s * p->spec_len, buf);
+        slfm_fft2r_inverse_data(&p->fft, p->view_spec + (size_t)s * p->spec_len, buf);
         float *dst = out + (size_t)p->slot_first_pos[s] * mplane;
         if (p->resize) {
             float *full = p->view_full + (size_t)s * plane;
@@ -618,7 +635,7 @@ int slfm_projector_backward(slfm_projector *p, const float *meas, const int *vie
         }
         float *buf = pad_in(p, omp_get_thread_num());
         finite &= load_padded(p, img, buf);
-        fftwf_execute_dft_r2c(p->r2c, buf, p->view_spec + (size_t)s * p->spec_len);
+        slfm_fft2r_forward_data(&p->fft, buf, p->view_spec + (size_t)s * p->spec_len);
     }
     if (rc != 0 || !finite) {
         unmap_views(p, nslots, ncls);
@@ -638,7 +655,7 @@ int slfm_projector_backward(slfm_projector *p, const float *meas, const int *vie
 #pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads)
     for (int d = 0; d < p->nd; d++) {
         float *buf = pad_out(p, omp_get_thread_num());
-        fftwf_execute_dft_c2r(p->c2r, p->depth_spec + (size_t)d * p->spec_len, buf);
+        slfm_fft2r_inverse_data(&p->fft, p->depth_spec + (size_t)d * p->spec_len, buf);
         store_cropped(p, buf, volume_out + (size_t)d * plane);
     }
     unmap_views(p, nslots, ncls);

@@ -33,7 +33,7 @@ int slfm_psf_mirror_classes(const slfm_psf *psf, int depth_first, int depth_coun
             const float *k = slfm_psf_kernel(psf, a, depth_first + d);
             float m = 0;
             for (size_t i = 0; i < (size_t)side * side; i++)
-                m = fmaxf(m, fabsf(k[i]));
+                m = fabsf(k[i]) > m ? fabsf(k[i]) : m;
             maxabs[(size_t)a * depth_count + d] = m;
         }
     int classes = 0;

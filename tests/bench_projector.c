@@ -34,6 +34,15 @@ static double now(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* Process CPU seconds (all threads): on a busy machine wall times inflate, the CPU time of the work much
+ * less so (run with OMP_WAIT_POLICY=passive so that threads waiting at barriers do not spin it up). */
+static double cpu(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
 static double peak_rss_gb(void)
 {
     struct rusage u;
@@ -284,6 +293,7 @@ static int planned_pair(const char *label, const slfm_psf *psf, const slfm_proje
     printf("  cold: forward %.2f s, backward %.2f s\n", t1 - t0, t2 - t1);
     slfm_projector_get_stats(p, &st);
     long long h0 = st.otf_hits, m0 = st.otf_misses;
+    const double c0 = cpu();
     t0 = now();
     slfm_projector_forward(p, vol, views, nviews, meas);
     t1 = now();
@@ -292,8 +302,8 @@ static int planned_pair(const char *label, const slfm_psf *psf, const slfm_proje
     warm->fwd = t1 - t0;
     warm->bwd = t2 - t1;
     const double vv = (double)opt->depth_count * opt->height * opt->width * nviews;
-    printf("  warm: forward %.2f s, backward %.2f s, pair %.2f s; %.2f G voxel-views/s per direction\n", warm->fwd,
-           warm->bwd, warm->fwd + warm->bwd, 2 * vv / (warm->fwd + warm->bwd) / 1e9);
+    printf("  warm: forward %.2f s, backward %.2f s, pair %.2f s (CPU %.2f s); %.2f G voxel-views/s per direction\n",
+           warm->fwd, warm->bwd, warm->fwd + warm->bwd, cpu() - c0, 2 * vv / (warm->fwd + warm->bwd) / 1e9);
     print_stats("warm pair:", p, h0, m0);
     printf("  peak RSS so far %.2f GB\n", peak_rss_gb());
     slfm_projector_free(p);
@@ -310,13 +320,13 @@ static void rl_pattern(const char *label, const slfm_psf *psf, const slfm_projec
         return;
     printf("  %-34s", label);
     for (int it = 0; it < iterations; it++) {
-        double t0 = now();
+        double t0 = now(), c0 = cpu();
         for (int a = 0; a < psf->nviews; a++) {
             slfm_projector_forward(p, vol, &a, 1, meas);
             slfm_projector_backward(p, meas, &a, 1, back);
         }
         double t = now() - t0;
-        printf(" iteration %d: %.2f s (%.3f s per view update);", it + 1, t, t / psf->nviews);
+        printf(" iteration %d: %.2f s, CPU %.2f s (%.3f s per view update);", it + 1, t, cpu() - c0, t / psf->nviews);
     }
     printf("\n");
     print_stats("", p, 0, 0);
@@ -333,7 +343,7 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
     slfm_rng r;
     slfm_rng_seed(&r, 99);
     int *views = malloc(sizeof(int) * (size_t)psf->nviews);
-    double t_first = 0, t0 = now();
+    double t_first = 0, c_first = 0, t0 = now(), c0 = cpu();
     for (int s = 0; s < steps; s++) {
         for (int a = 0; a < psf->nviews; a++)
             views[a] = a;
@@ -345,12 +355,14 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
         }
         slfm_projector_forward(p, vol, views, k, meas);
         slfm_projector_backward(p, meas, views, k, back);
-        if (s == 0)
+        if (s == 0) {
             t_first = now() - t0;
+            c_first = cpu() - c0;
+        }
     }
-    double t = now() - t0;
-    printf("  %-34s first step %.2f s, then %.3f s per step (k = %d views)\n", label, t_first,
-           steps > 1 ? (t - t_first) / (steps - 1) : t, k);
+    double t = now() - t0, c = cpu() - c0;
+    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views)\n", label, t_first,
+           steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k);
     print_stats("", p, 0, 0);
     free(views);
     slfm_projector_free(p);
@@ -477,6 +489,7 @@ int main(int argc, char **argv)
     const bool baseline = want(sections, "naive");
     if (baseline) {
         naive_ctx c = {psf, nd, size, size, msize, msize, st.fft_h, st.fft_w, threads};
+        const double c0 = cpu();
         t0 = now();
         naive_forward(&c, vol, views, nviews, meas_ref);
         double t1 = now();
@@ -485,8 +498,8 @@ int main(int argc, char **argv)
         naive_f = t1 - t0;
         naive_b = t2 - t1;
         printf("naive baseline (plans per call, OTF + FFT pair per view and depth): forward %.2f s, backward %.2f s, "
-               "pair %.2f s; peak RSS %.2f GB\n",
-               naive_f, naive_b, naive_f + naive_b, peak_rss_gb());
+               "pair %.2f s (CPU %.2f s); peak RSS %.2f GB\n",
+               naive_f, naive_b, naive_f + naive_b, cpu() - c0, peak_rss_gb());
     }
 
     pair_time t;

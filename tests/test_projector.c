@@ -3,6 +3,7 @@
  * results bitwise independent of the cache size and of the thread count; mirror sharing only where
  * the kernels really are mirror images; clear errors for bad options. */
 #include "recon/error.h"
+#include "recon/fft2r.h"
 #include "recon/fft_size.h"
 #include "recon/projector.h"
 #include "recon/psf_symmetry.h"
@@ -395,6 +396,62 @@ static void errors(void)
     slfm_psf_free(psf);
 }
 
+/* The pruned 2D transforms against FFTW's own 2D plans, on a grid large enough to be measured. */
+static void fft2r_against_fftw(void)
+{
+    const int nh = 150, nw = 162, data_rows = 97, sparse[2] = {33, 5};
+    const int nwc = nw / 2 + 1;
+    float *real = fftwf_malloc(sizeof(float) * nh * nw), *back = fftwf_malloc(sizeof(float) * nh * nw);
+    fftwf_complex *ref = fftwf_malloc(sizeof(fftwf_complex) * nh * nwc);
+    fftwf_complex *spec = fftwf_malloc(sizeof(fftwf_complex) * nh * 84), *tmp = fftwf_malloc(sizeof(fftwf_complex) * nh * 84);
+    slfm_fft2r f;
+    CHECK(slfm_fft2r_init(&f, nh, nw, data_rows, sparse, 2, real, spec, tmp) == 0);
+    CHECK_INT(f.ld, 84);
+    fftwf_plan p = fftwf_plan_dft_r2c_2d(nh, nw, real, ref, FFTW_ESTIMATE);
+    for (int mode = 0; mode < 3; mode++) {
+        /* mode 0: data rows; 1, 2: sparse rows (33 and 5) wrapping around the grid's end. */
+        const int rows = mode == 0 ? data_rows : sparse[mode - 1], first = mode == 0 ? 0 : nh - 3 * mode;
+        memset(real, 0, sizeof(float) * nh * nw);
+        fill_random(real, (size_t)rows * nw, 40 + mode);
+        float *compact = fftwf_malloc(sizeof(float) * nh * nw);
+        memset(compact, 0, sizeof(float) * nh * nw);
+        memcpy(compact, real, sizeof(float) * rows * nw);
+        if (mode > 0) { /* move the rows to their grid positions for the reference */
+            memset(real, 0, sizeof(float) * nh * nw);
+            for (int i = 0; i < rows; i++)
+                memcpy(real + (size_t)((first + i) % nh) * nw, compact + (size_t)i * nw, sizeof(float) * nw);
+        }
+        fftwf_execute(p);
+        if (mode == 0)
+            slfm_fft2r_forward_data(&f, real, spec);
+        else
+            slfm_fft2r_forward_sparse(&f, compact, rows, first, tmp, spec);
+        double err = 0, scale = 0;
+        for (int y = 0; y < nh; y++)
+            for (int x = 0; x < nwc; x++)
+                for (int c = 0; c < 2; c++) {
+                    err = fmax(err, fabs(spec[y * 84 + x][c] - ref[y * nwc + x][c]));
+                    scale = fmax(scale, fabs(ref[y * nwc + x][c]));
+                }
+        CHECK_MSG(err <= 1e-5 * scale, "fft2r mode %d: error %g of %g", mode, err, scale);
+        if (mode == 0) { /* inverse: the data rows come back, times nh * nw */
+            slfm_fft2r_inverse_data(&f, spec, back);
+            double e = 0;
+            for (int i = 0; i < data_rows * nw; i++)
+                e = fmax(e, fabs(back[i] / (nh * nw) - real[i]));
+            CHECK_MSG(e < 1e-5, "fft2r inverse: error %g", e);
+        }
+        fftwf_free(compact);
+    }
+    fftwf_destroy_plan(p);
+    slfm_fft2r_free(&f);
+    fftwf_free(real);
+    fftwf_free(back);
+    fftwf_free(ref);
+    fftwf_free(spec);
+    fftwf_free(tmp);
+}
+
 static void fft_sizes(void)
 {
     for (int n = 1; n < 3000; n += 7) {
@@ -413,6 +470,7 @@ static void fft_sizes(void)
 int main(void)
 {
     fft_sizes();
+    fft2r_against_fftw();
     const int all[NVIEWS] = {0, 1, 2, 3, 4, 5, 6, 7, 8}, some[5] = {4, 0, 4, 7, 2};
     against_direct(13, 17, 0, 0, 0, 5, all, NVIEWS);   /* odd sizes, no resize */
     against_direct(16, 10, 5, 4, 1, 3, some, 5);       /* even, resize down, depth subset, repeats */
