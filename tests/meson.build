@@ -93,12 +93,16 @@ test_exe_list += resample_tool
 metrics_tool = executable('metrics_tool', 'metrics_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += metrics_tool
+projector_tool = executable('projector_tool', 'projector_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += projector_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
+pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
@@ -109,6 +113,7 @@ py_tests = {
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',
   'devices_cli' : 'py/test_devices_cli.py',
+  'projector_torch' : 'py/test_projector_torch.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
