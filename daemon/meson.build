@@ -6,6 +6,7 @@ cli_sources = files(
   'cmd_metrics.c',
   'cmd_optics.c',
   'cmd_devices.c',
+  'cmd_psf.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -12,6 +12,7 @@ const slfm_command slfm_commands[] = {
     {"metrics", cmd_metrics, "quality of a volume against a reference: RMSE, PSNR, SSIM, MS-SSIM, bead FWHM (JSON)"},
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
+    {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {NULL, NULL, NULL},
 };
 

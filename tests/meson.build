@@ -12,6 +12,9 @@ c_tests = {
   'dao' : 'test_dao.c',
   'rl' : 'test_rl.c',
   'rl_dao' : 'test_rl_dao.c',
+  'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
 }
 
 test_exes = {}
@@ -85,6 +88,8 @@ if valgrind.found()
                    '--suppressions=' + meson.current_source_dir() / 'valgrind.supp'],
     timeout_multiplier : 10)
 endif
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -103,6 +108,8 @@ pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
@@ -114,6 +121,7 @@ py_tests = {
   'cmd_metrics' : 'py/test_cmd_metrics.py',
   'devices_cli' : 'py/test_devices_cli.py',
   'projector_torch' : 'py/test_projector_torch.py',
+  'psf_files' : 'py/test_psf_files.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
