@@ -89,10 +89,12 @@ static void test_noise(const slfm_optics *o)
     opt.seed = 9;
     float dummy = 0;
     slfm_measurement a, b;
+    const int threads = omp_get_max_threads();
     omp_set_num_threads(1);
     CHECK_MSG(slfm_measure(o, &f, &dummy, &opt, &a) == 0, "%s", slfm_error());
-    omp_set_num_threads(2);
+    omp_set_num_threads(threads > 1 ? threads : 2);
     CHECK(slfm_measure(o, &f, &dummy, &opt, &b) == 0);
+    omp_set_num_threads(threads);
     const size_t n = (size_t)a.frames * a.frame_height * a.frame_width;
     CHECK(memcmp(a.raw, b.raw, n * sizeof(uint16_t)) == 0);
     CHECK_CLOSE(a.photon_scale, 1000, 1e-6);

@@ -104,9 +104,10 @@ static float *make(slfm_sample_kind kind, uint64_t seed, int threads, json_t **m
     o.seed = seed;
     o.density_scale = 30; /* a dense sample in a small volume */
     float *v = malloc(sizeof(float) * geo.depth * geo.height * geo.width);
+    const int saved = omp_get_max_threads();
     omp_set_num_threads(threads);
     CHECK_MSG(slfm_sample_generate(&o, &geo, v, meta) == 0, "%s", slfm_error());
-    omp_set_num_threads(2);
+    omp_set_num_threads(saved);
     return v;
 }
 
