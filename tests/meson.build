@@ -15,6 +15,11 @@ c_tests = {
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
+  'realign' : 'test_realign.c',
+  'calibration' : 'test_calibration.c',
+  'sample' : 'test_sample.c',
+  'measure' : 'test_measure.c',
+  'sim_forward' : 'test_sim_forward.c',
 }
 
 test_exes = {}
@@ -90,6 +95,11 @@ if valgrind.found()
 endif
 # The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
 test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
+# The picture code of the CLI and the live view.
+test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
+  include_directories : inc_root, dependencies : [recon_dep, png_dep])
+test_exe_list += test_mip
+test('mip', test_mip, suite : 'unit', timeout : 60)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -122,6 +132,8 @@ py_tests = {
   'devices_cli' : 'py/test_devices_cli.py',
   'projector_torch' : 'py/test_projector_torch.py',
   'psf_files' : 'py/test_psf_files.py',
+  'cli_realign' : 'py/test_cli_realign.py',
+  'cli_sim' : 'py/test_cli_sim.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -143,3 +155,6 @@ benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
 bench_predao = executable('bench_predao', 'bench_predao.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
+bench_realign = executable('bench_realign', 'bench_realign.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
