@@ -13,6 +13,9 @@ int cmd_metrics(int argc, char **argv);
 int cmd_optics(int argc, char **argv);
 int cmd_devices(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
+int cmd_predao(int argc, char **argv);
+int cmd_recon(int argc, char **argv);
+int cmd_recon_rl(int argc, char **argv); /* --method rl of cmd_recon */
 int cmd_realign(int argc, char **argv);
 int cmd_sim(int argc, char **argv);
 int cmd_demo(int argc, char **argv);

@@ -16,6 +16,8 @@ const slfm_command slfm_commands[] = {
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},
     {"demo", cmd_demo, "the optics demo: PSF, a simulated bead sample, its views and a MIP picture"},
+    {"predao", cmd_predao, "one-shot digital adaptive optics: per-view shifts against the centre view, views resampled"},
+    {"recon", cmd_recon, "reconstruct views into a volume (--method rl: Richardson-Lucy with DAO / preDAO)"},
     {NULL, NULL, NULL},
 };
 

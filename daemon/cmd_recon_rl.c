@@ -1,0 +1,271 @@
+/* slfm recon --method rl: Richardson-Lucy reconstruction along angular PSFs (recon/rl.h), with optional
+ * preDAO before it (recon/predao.h) and DAO inside it (recon/dao.h), written as an OME-TIFF volume with
+ * the method, its parameters and its report in the metadata. */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/progress.h"
+#include "daemon/views_input.h"
+#include "recon/error.h"
+#include "recon/fileio.h"
+#include "recon/json_util.h"
+#include "recon/ome_tiff.h"
+#include "recon/predao.h"
+#include "recon/psf.h"
+#include "recon/rl.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static int parse_ints(const char *text, int *v, int n, const char *option)
+{
+    const char *p = text;
+    for (int i = 0; i < n; i++) {
+        char *end;
+        const long x = strtol(p, &end, 10);
+        if (end == p || x < 0 || x > 1 << 20)
+            return slfm_fail("--%s '%s': expected %d non-negative integers separated by commas", option, text, n);
+        v[i] = (int)x;
+        p = end;
+        if (i + 1 < n) {
+            if (*p != ',')
+                return slfm_fail("--%s '%s': expected %d non-negative integers separated by commas", option, text, n);
+            p++;
+        }
+    }
+    if (*p)
+        return slfm_fail("--%s '%s': trailing characters", option, text);
+    return 0;
+}
+
+/* --z-um MIN,MAX -> the psf's depths within [MIN, MAX]. */
+static int parse_z_range(const char *text, const slfm_psf *psf, int *first, int *count)
+{
+    char *end;
+    const double lo = strtod(text, &end);
+    if (end == text || *end != ',')
+        return slfm_fail("--z-um '%s': expected MIN,MAX in µm", text);
+    const char *p = end + 1;
+    const double hi = strtod(p, &end);
+    if (end == p || *end || !(hi >= lo))
+        return slfm_fail("--z-um '%s': expected MIN,MAX in µm with MIN <= MAX", text);
+    int f = -1, l = -1;
+    for (int d = 0; d < psf->ndepths; d++)
+        if (psf->z_um[d] >= lo - 1e-6 && psf->z_um[d] <= hi + 1e-6) {
+            if (f < 0)
+                f = d;
+            l = d;
+        }
+    if (f < 0)
+        return slfm_fail("--z-um '%s': no psf depth within the range (the psf covers %g..%g µm)", text, psf->z_um[0],
+                         psf->z_um[psf->ndepths - 1]);
+    *first = f;
+    *count = l - f + 1;
+    return 0;
+}
+
+static int write_json_file(const char *path, json_t *j)
+{
+    char *text = json_dumps(j, JSON_INDENT(1) | JSON_REAL_PRECISION(6));
+    const int rc = text ? slfm_write_file_atomic(path, text, strlen(text)) : slfm_fail("out of memory");
+    free(text);
+    return rc ? slfm_error_prefix("%s", path) : 0;
+}
+
+int cmd_recon_rl(int argc, char **argv)
+{
+    const char *method = "rl", *psf_path = NULL, *out = NULL, *variant = "sequential", *z_range = NULL, *roi = NULL,
+               *background = "auto", *saturation = "auto", *dao_maps = NULL, *predao_shifts = NULL, *report_path = NULL,
+               *format = "ome";
+    int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0;
+    double tolerance = 0, relaxation = 1;
+    bool dao = false, predao = false, quiet = false, uint16 = false;
+    cli_option options[] = {
+        {"method", 'm', CLI_STRING, &method, "rl (this command)", false},
+        {"psf", 0, CLI_STRING, &psf_path, "psf.tif (slfm psf), required", false},
+        {"output", 'o', CLI_STRING, &out, "volume file (OME-TIFF; .tif)", false},
+        {"iters", 'n', CLI_INT, &iters, "iterations (default 10)", false},
+        {"tolerance", 0, CLI_DOUBLE, &tolerance, "stop when the relative change falls below this (default: off)", false},
+        {"variant", 0, CLI_STRING, &variant, "sequential (default), simultaneous or standard", false},
+        {"views", 0, CLI_INT, &views, "use the first K views of the centre-out spiral (default: all, e.g. 49)", false},
+        {"relaxation", 0, CLI_DOUBLE, &relaxation, "scale of the per-view weights, (0, 1] (default 1)", false},
+        {"z-um", 0, CLI_STRING, &z_range, "reconstruct only the psf depths within MIN,MAX µm", false},
+        {"roi", 0, CLI_STRING, &roi, "reconstruct only Y,X,H,W of the views (samples, whole scan cycles)", false},
+        {"margin", 0, CLI_INT, &margin, "context samples around the roi (multiple of the scan)", false},
+        {"background", 0, CLI_STRING, &background, "auto (metadata or 1% quantile), none or a value", false},
+        {"saturation", 0, CLI_STRING, &saturation, "auto (65535 for 16-bit data), none or a value", false},
+        {"dao", 0, CLI_FLAG, &dao, "digital adaptive optics inside RL", false},
+        {"dao-tiles", 0, CLI_INT, &dao_tiles, "DAO tiles per axis (default 3, fewer for small views)", false},
+        {"dao-max-shift", 0, CLI_INT, &dao_max_shift, "DAO search range, samples (default 3)", false},
+        {"dao-start", 0, CLI_INT, &dao_start, "first iteration with DAO (default 2)", false},
+        {"dao-maps", 0, CLI_STRING, &dao_maps, "write the DAO shift maps as JSON", false},
+        {"predao", 0, CLI_FLAG, &predao, "preDAO on the views before RL", false},
+        {"predao-shifts", 0, CLI_STRING, &predao_shifts, "write the preDAO shifts as JSON", false},
+        {"report", 0, CLI_STRING, &report_path, "write the reconstruction report (options, convergence) as JSON", false},
+        {"format", 0, CLI_STRING, &format, "ome (default) or imagej", false},
+        {"uint16", 0, CLI_FLAG, &uint16, "store uint16 (scaled, calibration in the metadata) instead of float32", false},
+        {"threads", 0, CLI_INT, &threads, "threads (default: all)", false},
+        {"quiet", 'q', CLI_FLAG, &quiet, "no progress bar", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "recon",
+                     .usage = "--method rl [--iters N] [--dao] [--predao] [--views 49|K] --psf psf.tif views.tif "
+                              "-o vol.ome.tif",
+                     .options = options, .min_positional = 1, .max_positional = 1};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (strcmp(method, "rl") != 0) {
+        fprintf(stderr, "slfm recon: --method '%s' is not Richardson-Lucy\n", method);
+        return 2;
+    }
+    if (!psf_path || !out) {
+        fprintf(stderr, "slfm recon: %s\nusage: slfm recon %s\n", !psf_path ? "--psf is required" : "-o is required",
+                spec.usage);
+        return 2;
+    }
+    slfm_rl_options o;
+    slfm_rl_options_default(&o);
+    if (strcmp(variant, "sequential") == 0)
+        o.variant = SLFM_RL_SEQUENTIAL;
+    else if (strcmp(variant, "simultaneous") == 0)
+        o.variant = SLFM_RL_SIMULTANEOUS;
+    else if (strcmp(variant, "standard") == 0)
+        o.variant = SLFM_RL_STANDARD;
+    else {
+        fprintf(stderr, "slfm recon: --variant '%s': expected sequential, simultaneous or standard\n", variant);
+        return 2;
+    }
+    if (strcmp(format, "ome") != 0 && strcmp(format, "imagej") != 0) {
+        fprintf(stderr, "slfm recon: --format '%s': expected ome or imagej\n", format);
+        return 2;
+    }
+    if (iters < 1 || views < 0 || threads < 0 || margin < 0) {
+        fprintf(stderr, "slfm recon: --iters must be >= 1 and --views, --threads, --margin >= 0\n");
+        return 2;
+    }
+    o.iterations = iters;
+    o.tolerance = tolerance;
+    o.max_views = views;
+    o.relaxation = relaxation;
+    o.margin = margin;
+    o.threads = threads;
+    o.dao = dao;
+    o.dao_first_iteration = dao_start;
+    o.dao_options.tiles = dao_tiles;
+    o.dao_options.max_shift = dao_max_shift;
+
+    const char *in_path = spec.positional[0];
+    slfm_psf *psf = NULL;
+    views_input in = {0};
+    slfm_predao *pd = NULL;
+    slfm_rl *rl = NULL;
+    float *vol = NULL;
+    json_t *meta = NULL;
+    char *meta_text = NULL;
+    rc = 1;
+    if (slfm_psf_load(psf_path, &psf) != 0 || views_input_read(in_path, psf, &in) != 0)
+        goto done;
+    if (views_input_level(background, "background", in.background, &o.background) != 0 ||
+        views_input_level(saturation, "saturation", in.saturation, &o.saturation) != 0)
+        goto done;
+    o.mheight = in.height;
+    o.mwidth = in.width;
+    if (z_range && parse_z_range(z_range, psf, &o.depth_first, &o.depth_count) != 0)
+        goto done;
+    if (roi) {
+        int r[4];
+        if (parse_ints(roi, r, 4, "roi") != 0)
+            goto done;
+        o.roi_y = r[0];
+        o.roi_x = r[1];
+        o.roi_h = r[2];
+        o.roi_w = r[3];
+    }
+    meta = json_object();
+    if (predao) {
+        slfm_predao_options po;
+        slfm_predao_options_default(&po);
+        po.threads = threads;
+        if (slfm_predao_create(psf->views, psf->nviews, in.height, in.width, &po, &pd) != 0 ||
+            slfm_predao_run(pd, in.views, in.views) != 0) {
+            slfm_error_prefix("%s: predao", in_path);
+            goto done;
+        }
+        json_t *s = slfm_predao_shifts_json(pd, (double)psf->optics.nnum / psf->optics.scan);
+        if (predao_shifts && write_json_file(predao_shifts, s) != 0) {
+            json_decref(s);
+            goto done;
+        }
+        json_object_set_new(meta, "predao_defocus_per_u", json_real(slfm_predao_defocus(pd)));
+        json_decref(s);
+    }
+    if (slfm_rl_create(psf, &o, &rl) != 0)
+        goto done;
+    int d, h, w;
+    slfm_rl_geometry(rl, &d, &h, &w);
+    vol = malloc(sizeof(float) * (size_t)d * h * w);
+    if (!vol) {
+        slfm_fail("out of memory for a %d x %d x %d volume", d, h, w);
+        goto done;
+    }
+    cli_progress bar;
+    cli_progress_init(&bar, "rl");
+    const slfm_progress progress = {quiet ? NULL : cli_progress_hook, &bar};
+    slfm_rl_report rep;
+    if (slfm_rl_run(rl, in.views, NULL, vol, false, &progress, &rep) != 0) {
+        slfm_error_prefix("%s", in_path);
+        goto done;
+    }
+    if (!quiet)
+        cli_progress_finish(&bar);
+    /* Metadata: the method, its parameters and what happened. */
+    json_t *r = slfm_rl_report_json(rl, &rep);
+    json_object_update(meta, r);
+    json_decref(r);
+    json_object_set_new(meta, "psf", json_string(psf_path));
+    json_object_set_new(meta, "input", json_string(in_path));
+    json_object_set_new(meta, "predao", json_boolean(predao));
+    json_object_set_new(meta, "background_source",
+                        json_string(strcmp(background, "auto") == 0 ? in.background_source : "option"));
+    json_object_set_new(meta, "z_step_um", json_real(psf->optics.z_step_um));
+    if (dao) {
+        json_t *maps = slfm_dao_maps_json(slfm_rl_dao(rl));
+        if (dao_maps && write_json_file(dao_maps, maps) != 0) {
+            json_decref(maps);
+            goto done;
+        }
+        json_decref(maps);
+    }
+    if (report_path && write_json_file(report_path, meta) != 0)
+        goto done;
+    meta_text = slfm_json_dump(meta);
+    const double px = slfm_optics_volume_pixel_um(&psf->optics);
+    const slfm_volume_write_options wo = {
+        .format = strcmp(format, "imagej") == 0 ? SLFM_VOLUME_IMAGEJ : SLFM_VOLUME_OME_TIFF,
+        .type = uint16 ? SLFM_PIXEL_U16 : SLFM_PIXEL_F32,
+        .voxel_um = {px, px, psf->optics.z_step_um},
+        .metadata_json = meta_text,
+        .name = "slfm rl"};
+    if (!meta_text || slfm_volume_write(out, vol, d, h, w, &wo) != 0) {
+        slfm_error_prefix("%s", out);
+        goto done;
+    }
+    fprintf(stderr, "slfm recon: rl %s, %d views, %d iterations%s in %.2f s -> %s (%d x %d x %d)\n", variant,
+            rep.views_used, rep.iterations, rep.converged ? " (converged)" : "",
+            rep.iterations ? rep.seconds[rep.iterations - 1] : rep.setup_seconds, out, d, h, w);
+    rc = 0;
+done:
+    if (rc)
+        cli_fail("recon", NULL);
+    free(meta_text);
+    json_decref(meta);
+    free(vol);
+    slfm_rl_free(rl);
+    slfm_predao_free(pd);
+    views_input_free(&in);
+    slfm_psf_free(psf);
+    return rc;
+}
