@@ -134,6 +134,7 @@ py_tests = {
   'psf_files' : 'py/test_psf_files.py',
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
+  'cli_rl' : 'py/test_cli_rl.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
