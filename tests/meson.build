@@ -159,3 +159,10 @@ benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
 bench_realign = executable('bench_realign', 'bench_realign.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
+# RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
+# bead FWHM, DAO / preDAO shifts against the truth.
+rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+bench_rl = executable('bench_rl', 'bench_rl.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
