@@ -19,9 +19,9 @@
 
 int cmd_predao(int argc, char **argv)
 {
-    const char *psf_path = NULL, *out = NULL, *shifts_path = NULL, *peak = "fourier";
+    const char *psf_path = NULL, *out = NULL, *shifts_path = NULL, *peak = "fourier", *shift_ref = "centre";
     int max_shift = 0, threads = 0, passes = 0;
-    double max_correction = 0, min_conf = -1;
+    double max_correction = 0, min_conf = -1, whitening = 0;
     bool keep_defocus = false;
     cli_option options[] = {
         {"psf", 0, CLI_STRING, &psf_path, "psf.tif: gives the views (u, v) and the optics (required)", false},
@@ -33,6 +33,9 @@ int cmd_predao(int argc, char **argv)
         {"peak", 0, CLI_STRING, &peak, "sub-pixel peak: fourier (default), parabolic or integer", false},
         {"passes", 0, CLI_INT, &passes, "correlations per view (default 2)", false},
         {"keep-defocus", 0, CLI_FLAG, &keep_defocus, "do not remove the defocus component", false},
+        {"shift-reference", 0, CLI_STRING, &shift_ref, "keep the centre view (centre, default) or the mean in place",
+         false},
+        {"whitening", 0, CLI_DOUBLE, &whitening, "spectral whitening of the correlation, 0 (default) .. 1", false},
         {"threads", 0, CLI_INT, &threads, "threads (default: all)", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -53,6 +56,12 @@ int cmd_predao(int argc, char **argv)
     po.keep_defocus = keep_defocus;
     po.threads = threads;
     po.passes = passes;
+    po.whitening = whitening;
+    if (strcmp(shift_ref, "centre") != 0 && strcmp(shift_ref, "center") != 0 && strcmp(shift_ref, "mean") != 0) {
+        fprintf(stderr, "slfm predao: --shift-reference '%s': expected centre or mean\n", shift_ref);
+        return 2;
+    }
+    po.mean_reference = strcmp(shift_ref, "mean") == 0;
     if (min_conf >= 0)
         po.min_confidence = min_conf;
     if (strcmp(peak, "fourier") == 0)

@@ -78,7 +78,7 @@ int cmd_recon_rl(int argc, char **argv)
 {
     const char *method = "rl", *psf_path = NULL, *out = NULL, *variant = "sequential", *z_range = NULL, *roi = NULL,
                *background = "auto", *saturation = "auto", *dao_maps = NULL, *predao_shifts = NULL, *report_path = NULL,
-               *format = "ome";
+               *format = "ome", *shift_ref = "centre";
     int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0;
     double tolerance = 0, relaxation = 1;
     bool dao = false, predao = false, quiet = false, uint16 = false;
@@ -101,6 +101,8 @@ int cmd_recon_rl(int argc, char **argv)
         {"dao-max-shift", 0, CLI_INT, &dao_max_shift, "DAO search range, samples (default 3)", false},
         {"dao-start", 0, CLI_INT, &dao_start, "first iteration with DAO (default 2)", false},
         {"dao-maps", 0, CLI_STRING, &dao_maps, "write the DAO shift maps as JSON", false},
+        {"shift-reference", 0, CLI_STRING, &shift_ref,
+         "DAO/preDAO keep the centre view in place (centre, default) or the views' mean position (mean)", false},
         {"predao", 0, CLI_FLAG, &predao, "preDAO on the views before RL", false},
         {"predao-shifts", 0, CLI_STRING, &predao_shifts, "write the preDAO shifts as JSON", false},
         {"report", 0, CLI_STRING, &report_path, "write the reconstruction report (options, convergence) as JSON", false},
@@ -146,6 +148,12 @@ int cmd_recon_rl(int argc, char **argv)
         fprintf(stderr, "slfm recon: --iters must be >= 1 and --views, --threads, --margin >= 0\n");
         return 2;
     }
+    if (strcmp(shift_ref, "centre") != 0 && strcmp(shift_ref, "center") != 0 && strcmp(shift_ref, "mean") != 0) {
+        fprintf(stderr, "slfm recon: --shift-reference '%s': expected centre or mean\n", shift_ref);
+        return 2;
+    }
+    const bool mean_ref = strcmp(shift_ref, "mean") == 0;
+    o.dao_options.mean_reference = mean_ref;
     o.iterations = iters;
     o.tolerance = tolerance;
     o.max_views = views;
@@ -189,6 +197,7 @@ int cmd_recon_rl(int argc, char **argv)
         slfm_predao_options po;
         slfm_predao_options_default(&po);
         po.threads = threads;
+        po.mean_reference = mean_ref;
         if (slfm_predao_create(psf->views, psf->nviews, in.height, in.width, &po, &pd) != 0 ||
             slfm_predao_run(pd, in.views, in.views) != 0) {
             slfm_error_prefix("%s: predao", in_path);
@@ -228,6 +237,7 @@ int cmd_recon_rl(int argc, char **argv)
     json_object_set_new(meta, "psf", json_string(psf_path));
     json_object_set_new(meta, "input", json_string(in_path));
     json_object_set_new(meta, "predao", json_boolean(predao));
+    json_object_set_new(meta, "shift_reference", json_string(mean_ref ? "mean" : "centre"));
     json_object_set_new(meta, "background_source",
                         json_string(strcmp(background, "auto") == 0 ? in.background_source : "option"));
     json_object_set_new(meta, "z_step_um", json_real(psf->optics.z_step_um));

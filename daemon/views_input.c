@@ -48,6 +48,7 @@ int views_input_read(const char *path, const slfm_psf *psf, views_input *out)
     else if (out->pages != psf->nviews) {
         free(data);
         json_decref(out->meta);
+        out->meta = NULL;
         return slfm_fail("%s: %d pages: expected all %d views (nnum %d) or the psf's %d selected views", path,
                          out->pages, nnum * nnum, nnum, psf->nviews);
     }

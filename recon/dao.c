@@ -153,7 +153,8 @@ int slfm_dao_create(const slfm_view *views, int nviews, int height, int width, c
         return -1;
     }
     const slfm_xcorr_options xo = {.height = d->win_h, .width = d->win_w, .max_shift = o.max_shift,
-                                   .taper = o.taper, .peak = SLFM_PEAK_FOURIER, .threads = d->threads};
+                                   .taper = o.taper, .peak = SLFM_PEAK_FOURIER, .threads = d->threads,
+                                   .whitening = o.whitening};
     if (slfm_xcorr_create(&xo, &d->xc) != 0) {
         slfm_dao_free(d);
         return slfm_error_prefix("dao");
@@ -216,8 +217,8 @@ int slfm_dao_estimate(slfm_dao *d, const float *model, const float *measured)
             d->fit[2 * a] = ok ? d->measured[((size_t)a * nt + t) * 2] : 0.0f;
             d->fit[2 * a + 1] = ok ? d->measured[((size_t)a * nt + t) * 2 + 1] : 0.0f;
         }
-        d->kappa[t] = (float)slfm_shift_remove_defocus(d->views, d->nviews, d->ref, d->fit_w, !d->opt.keep_defocus,
-                                                       d->fit, 2);
+        d->kappa[t] = (float)slfm_shift_remove_defocus(d->views, d->nviews, d->opt.mean_reference ? -1 : d->ref,
+                                                       d->fit_w, !d->opt.keep_defocus, d->fit, 2);
         for (int a = 0; a < d->nviews; a++) {
             float *ap = d->applied + ((size_t)a * nt + t) * 2;
             ap[0] = d->fit_w[a] > 0 ? d->fit[2 * a] : 0.0f;
@@ -235,7 +236,7 @@ int slfm_dao_estimate(slfm_dao *d, const float *model, const float *measured)
         if (d->opt.smooth_passes > 0 && nb > 1)
             slfm_shift_smooth(map, d->map_w, nb, nb, d->opt.smooth_passes, d->smooth_tmp);
         slfm_shift_clamp(map, nt, 2, d->opt.max_correction);
-        if (a == d->ref)
+        if (a == d->ref && !d->opt.mean_reference)
             memset(map, 0, sizeof(float) * (size_t)nt * 2);
     }
     d->estimates++;
@@ -305,6 +306,7 @@ json_t *slfm_dao_maps_json(const slfm_dao *d)
     json_object_set_new(root, "units", json_string("measurement samples (dy, dx); dy along u (rows); tiles row-major"));
     json_object_set_new(root, "estimates", json_integer(d->estimates));
     json_object_set_new(root, "defocus_removed", json_boolean(!d->opt.keep_defocus));
+    json_object_set_new(root, "reference", json_string(d->opt.mean_reference ? "mean of the views" : "centre view"));
     json_object_set_new(root, "max_shift", json_integer(d->opt.max_shift));
     json_object_set_new(root, "max_correction", json_real(d->opt.max_correction));
     json_object_set_new(root, "rms_applied", json_real(slfm_dao_rms(d)));

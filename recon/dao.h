@@ -40,6 +40,8 @@ typedef struct {
     double overlap;          /* window margin beyond the tile per side, in tiles; < 0: 0.25 */
     int passes;              /* correlations per tile; 0: 2 */
     double min_confidence;   /* < 0: 0.2 */
+    double whitening;        /* spectral whitening of the correlation (xcorr.h), [0, 1] */
+    bool mean_reference;     /* remove the views' mean shift instead of the centre view's (shift_field.h) */
     int smooth_passes;       /* < 0: 1; 0 disables smoothing */
     bool keep_defocus;       /* true: do not remove kappa_t (u, v) */
     int threads;             /* 0: OpenMP default */

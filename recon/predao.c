@@ -83,6 +83,8 @@ int slfm_predao_create(const slfm_view *views, int nviews, int height, int width
         o.taper = 0.5;
     if (o.min_confidence < 0)
         o.min_confidence = 0.1;
+    if (!(o.whitening >= 0 && o.whitening <= 1))
+        return slfm_fail("predao: whitening %g must be within [0, 1]", o.whitening);
     if (o.passes < 0 || o.passes > 8)
         return slfm_fail("predao: passes %d must be within 0..8", o.passes);
     if (o.passes == 0)
@@ -100,7 +102,7 @@ int slfm_predao_create(const slfm_view *views, int nviews, int height, int width
     p->opt = o;
     p->threads = o.threads ? o.threads : omp_get_max_threads();
     const slfm_xcorr_options xo = {.height = height, .width = width, .max_shift = o.max_shift, .taper = o.taper,
-                                   .peak = o.peak, .threads = p->threads};
+                                   .peak = o.peak, .threads = p->threads, .whitening = o.whitening};
     if (slfm_xcorr_create(&xo, &p->xc) != 0) {
         slfm_predao_free(p);
         return slfm_error_prefix("predao");
@@ -161,7 +163,8 @@ int slfm_predao_run(slfm_predao *p, const float *in, float *out)
         p->shift2[2 * a] = ok ? p->shifts[a].measured[0] : 0.0f;
         p->shift2[2 * a + 1] = ok ? p->shifts[a].measured[1] : 0.0f;
     }
-    p->kappa = slfm_shift_remove_defocus(p->views, p->nviews, p->ref, p->weight, !p->opt.keep_defocus, p->shift2, 2);
+    p->kappa = slfm_shift_remove_defocus(p->views, p->nviews, p->opt.mean_reference ? -1 : p->ref, p->weight,
+                                         !p->opt.keep_defocus, p->shift2, 2);
     slfm_shift_clamp(p->shift2, p->nviews, 2, p->opt.max_correction);
     for (int a = 0; a < p->nviews; a++) {
         const bool ok = p->weight[a] > 0;
@@ -207,6 +210,7 @@ json_t *slfm_predao_shifts_json(const slfm_predao *p, double volume_px_per_sampl
         json_object_set_new(root, "volume_px_per_sample", json_real(volume_px_per_sample));
     json_object_set_new(root, "defocus_per_u", json_real(p->kappa));
     json_object_set_new(root, "defocus_removed", json_boolean(!p->opt.keep_defocus));
+    json_object_set_new(root, "reference", json_string(p->opt.mean_reference ? "mean of the views" : "centre view"));
     json_object_set_new(root, "max_shift", json_integer(p->opt.max_shift));
     json_object_set_new(root, "max_correction", json_real(p->opt.max_correction));
     json_object_set_new(root, "min_confidence", json_real(p->opt.min_confidence));

@@ -40,6 +40,8 @@ typedef struct {
     int passes;              /* correlations per view, each after resampling by the estimate so far
                                 (xcorr.h: removes the window's pull to zero); 0: 2 */
     double min_confidence;   /* views below it are not corrected; < 0: 0.1 */
+    double whitening;        /* spectral whitening of the correlation (xcorr.h), [0, 1] */
+    bool mean_reference;     /* remove the views' mean shift instead of the centre view's (shift_field.h) */
     bool keep_defocus;       /* true: do not remove kappa (u, v) */
     int threads;             /* 0: OpenMP default */
 } slfm_predao_options;

@@ -183,6 +183,9 @@ int slfm_rl_create(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl **ou
         o.roi_x + o.roi_w > o.mwidth)
         return slfm_fail("rl: roi %d x %d at (%d, %d) does not fit the %d x %d views", o.roi_h, o.roi_w, o.roi_y,
                          o.roi_x, o.mheight, o.mwidth);
+    if (o.roi_y % scan || o.roi_x % scan)
+        return slfm_fail("rl: roi origin (%d, %d) must be a multiple of the scan %d (the sampling phase of the "
+                         "volume grid)", o.roi_y, o.roi_x, scan);
     if (o.margin < 0 || o.margin % scan)
         return slfm_fail("rl: margin %d must be a non-negative multiple of the scan %d", o.margin, scan);
     if ((o.roi_h * nnum) % scan || (o.roi_w * nnum) % scan)

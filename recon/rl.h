@@ -70,7 +70,8 @@ typedef struct {
     double tolerance;            /* relative-change stop; 0: run every iteration */
     int mheight, mwidth;         /* input views' size (measurement grid), required */
     int depth_first, depth_count;/* psf depths reconstructed; count 0: all from depth_first */
-    int roi_y, roi_x, roi_h, roi_w; /* region of the input views, samples; roi_h = roi_w = 0: all */
+    int roi_y, roi_x, roi_h, roi_w; /* region of the input views, samples (multiples of the scan: whole
+                                       lenslets); roi_h = roi_w = 0: all */
     int margin;                  /* context samples around the roi (a multiple of the scan) */
     int max_views;               /* the first K views of the psf's spiral; 0: all */
     double min_view_energy;      /* < 0: 0.02 */

@@ -7,24 +7,50 @@
 double slfm_shift_remove_defocus(const slfm_view *views, int nviews, int ref, const float *weights,
                                  bool remove_defocus, float *shift, int stride)
 {
-    const float ry = shift[(size_t)ref * stride], rx = shift[(size_t)ref * stride + 1];
+    /* The common shift t: the reference view's, or (ref < 0) the one fitted jointly with kappa. */
+    double ty = 0, tx = 0, u0 = 0, v0 = 0;
+    if (ref >= 0) {
+        ty = shift[(size_t)ref * stride];
+        tx = shift[(size_t)ref * stride + 1];
+        u0 = views[ref].u;
+        v0 = views[ref].v;
+    } else {
+        /* least squares s_a ~ t + kappa (u_a, v_a): centre (u, v) and s on their weighted means */
+        double sw = 0, su = 0, sv = 0, sy = 0, sx = 0;
+        for (int a = 0; a < nviews; a++) {
+            const double w = weights ? weights[a] : 1.0;
+            if (!(w > 0))
+                continue;
+            sw += w;
+            su += w * views[a].u;
+            sv += w * views[a].v;
+            sy += w * shift[(size_t)a * stride];
+            sx += w * shift[(size_t)a * stride + 1];
+        }
+        if (sw > 0) {
+            u0 = su / sw;
+            v0 = sv / sw;
+            ty = sy / sw;
+            tx = sx / sw;
+        }
+    }
     for (int a = 0; a < nviews; a++) {
-        shift[(size_t)a * stride] -= ry;
-        shift[(size_t)a * stride + 1] -= rx;
+        shift[(size_t)a * stride] = (float)(shift[(size_t)a * stride] - ty);
+        shift[(size_t)a * stride + 1] = (float)(shift[(size_t)a * stride + 1] - tx);
     }
     double num = 0, den = 0;
     for (int a = 0; a < nviews; a++) {
         const double w = weights ? weights[a] : 1.0;
         if (!(w > 0))
             continue;
-        const double u = views[a].u - views[ref].u, v = views[a].v - views[ref].v;
+        const double u = views[a].u - u0, v = views[a].v - v0;
         num += w * (u * shift[(size_t)a * stride] + v * shift[(size_t)a * stride + 1]);
         den += w * (u * u + v * v);
     }
     const double kappa = den > 0 ? num / den : 0;
     if (remove_defocus)
         for (int a = 0; a < nviews; a++) {
-            const double u = views[a].u - views[ref].u, v = views[a].v - views[ref].v;
+            const double u = views[a].u - u0, v = views[a].v - v0;
             shift[(size_t)a * stride] = (float)(shift[(size_t)a * stride] - kappa * u);
             shift[(size_t)a * stride + 1] = (float)(shift[(size_t)a * stride + 1] - kappa * v);
         }

@@ -19,7 +19,11 @@
 #include <stdbool.h>
 
 /* shift[a * stride + {0, 1}] = (dy, dx) of view a. Returns kappa (0 when no view has u, v != 0 and
- * weight > 0). remove_defocus false: only the reference shift is removed (kappa is still returned). */
+ * weight > 0). remove_defocus false: only the reference shift is removed (kappa is still returned).
+ * ref < 0: no reference view; the common shift t is fitted with kappa, s_a ~ t + kappa (u_a - u_m, v_a - v_m)
+ * around the weighted mean view (u_m, v_m), so the result has zero weighted mean: the correction then
+ * keeps the light-weighted mean position of the views (where an uncorrected reconstruction puts the
+ * sample) instead of the centre view's. */
 double slfm_shift_remove_defocus(const slfm_view *views, int nviews, int ref, const float *weights,
                                  bool remove_defocus, float *shift, int stride);
 

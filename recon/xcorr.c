@@ -26,6 +26,7 @@ typedef struct {
 struct slfm_xcorr {
     int h, w, max_shift, py, px, pxc;
     slfm_peak_method peak;
+    double whitening;
     size_t spec_len;
     double *wy, *wx;          /* window */
     float *wxf;               /* wx in float */
@@ -94,6 +95,8 @@ int slfm_xcorr_create(const slfm_xcorr_options *opt, slfm_xcorr **out)
                          opt->max_shift, opt->height, opt->width);
     if (!(opt->taper >= 0 && opt->taper <= 1))
         return slfm_fail("xcorr: taper %g must be within [0, 1]", opt->taper);
+    if (!(opt->whitening >= 0 && opt->whitening <= 1))
+        return slfm_fail("xcorr: whitening %g must be within [0, 1]", opt->whitening);
     if (opt->peak < SLFM_PEAK_FOURIER || opt->peak > SLFM_PEAK_INTEGER)
         return slfm_fail("xcorr: unknown peak method %d", (int)opt->peak);
     if (opt->threads < 0)
@@ -105,6 +108,7 @@ int slfm_xcorr_create(const slfm_xcorr_options *opt, slfm_xcorr **out)
     x->w = opt->width;
     x->max_shift = opt->max_shift;
     x->peak = opt->peak;
+    x->whitening = opt->whitening;
     x->py = slfm_fft_size(x->h + x->max_shift);
     x->px = slfm_fft_size(x->w + x->max_shift);
     x->pxc = x->px / 2 + 1;
@@ -334,6 +338,27 @@ static void match(slfm_xcorr *x, int t, const fftwf_complex *spec_a, double ener
         keep[2 * k] = p[2 * k] = ar * br + ai * bi;
         keep[2 * k + 1] = p[2 * k + 1] = ar * bi - ai * br;
     }
+    if (x->whitening > 0) {
+        /* |C|^-alpha with a floor at 1e-4 of the largest |C| (bins with no signal stay small) */
+        float cmax = 0;
+        for (size_t k = 0; k < x->spec_len; k++)
+            cmax = fmaxf(cmax, hypotf(keep[2 * k], keep[2 * k + 1]));
+        const float fl = 1e-4f * cmax, alpha = (float)x->whitening;
+        /* the energy normalisation of the peak value no longer holds: rescale so that a perfect match
+         * still scores 1 (sum of |C|^(1 - alpha) over the full spectrum, Hermitian half counted twice) */
+        double total = 0;
+        for (size_t k = 0; k < x->spec_len; k++) {
+            const float mag = hypotf(keep[2 * k], keep[2 * k + 1]);
+            const float f = cmax > 0 ? powf(fmaxf(mag, fl), -alpha) : 0.0f;
+            keep[2 * k] = p[2 * k] *= f;
+            keep[2 * k + 1] = p[2 * k + 1] *= f;
+            const int col = (int)(k % (size_t)x->pxc);
+            total += (col == 0 || col == x->px / 2 ? 1.0 : 2.0) * mag * f;
+        }
+        const float r = total > 0 ? (float)((double)x->py * x->px / total) : 0.0f;
+        for (size_t k = 0; k < 2 * x->spec_len; k++)
+            keep[k] = p[k] *= r;
+    }
     fftwf_execute_dft_c2r(x->c2r, ws->prod, ws->real);
     const float *c = ws->real;
     const int L = x->max_shift;
@@ -397,10 +422,10 @@ static void resample_tile(const slfm_xcorr *x, workspace *ws, const float *b, in
     float wy[4], wx[4];
     slfm_cubic_weights(sy - fy, wy);
     slfm_cubic_weights(sx - fx, wx);
-    /* interior columns: all four taps inside b */
-    int c0 = 1 - ox, c1 = bw - 2 - ox; /* ox + c - 1 >= 0 and ox + c + 2 <= bw - 1 */
+    /* interior columns [c0, c1): all four taps inside b, ox + c - 1 >= 0 and ox + c + 2 <= bw - 1 */
+    int c0 = 1 - ox, c1 = bw - 2 - ox;
     c0 = c0 < 0 ? 0 : c0 > w ? w : c0;
-    c1 = c1 + 1 > w ? w : c1 + 1 < c0 ? c0 : c1 + 1;
+    c1 = c1 > w ? w : c1 < c0 ? c0 : c1;
     for (int k = 0; k < x->h + 3; k++) {
         const float *src = b + (size_t)clampi(oy - 1 + k, 0, bh - 1) * stride;
         float *dst = ws->rows + (size_t)k * w;

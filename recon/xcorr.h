@@ -47,6 +47,11 @@ typedef struct {
     double taper;            /* Tukey fraction in [0, 1]; 0: no window (mean removal only) */
     slfm_peak_method peak;
     int threads;             /* workspaces; 0: OpenMP's maximum */
+    /* Spectral whitening: the cross-power spectrum C is divided by |C|^whitening before the peak search
+     * (0: plain cross-correlation; 1: phase correlation). Partial whitening favours sharp (in-focus)
+     * structure over the blurred out-of-focus light of a thick sample, whose parallax is not the shift
+     * being measured. */
+    double whitening;
 } slfm_xcorr_options;
 
 typedef struct {

@@ -9,7 +9,9 @@
  * they measure structure, not the photon scale. The true shift of view a is the depth average of its
  * aberrated PSF's centroid minus the aberration-free one's, in measurement samples, with the centre
  * view's shift and the defocus component removed like the estimators do; DAO maps are averaged over
- * tiles. Correlation is Pearson's over the (dy, dx) pairs of the used views.
+ * tiles (and added to preDAO's when both run: DAO then measures what preDAO left). Correlation is
+ * Pearson's over the (dy, dx) pairs of the used views. MS-SSIM is also given after a rigid translation of
+ * the volume onto the truth (register_to).
  *
  * usage: rl_quality --psf ideal.tif --views views.tif --gt gt.tif [--iters 10] [--at 1,3,10] [--dao]
  *        [--predao] [--psf-true aberrated.tif] [--beads] [--variant sequential|simultaneous|standard]
@@ -23,6 +25,9 @@
 #include "recon/rl.h"
 #include "recon/shift_field.h"
 #include "recon/tiff_io.h"
+#include "recon/xcorr.h"
+
+#include <fftw3.h>
 
 #include <jansson.h>
 #include <math.h>
@@ -41,12 +46,87 @@ static double now(void)
 typedef struct {
     const float *gt;
     int d, h, w;
-    float *vol, *scaled;
+    float *vol, *scaled, *reg;
     int at[32], nat;
     double t0, excluded, predao_s;
     const char *label;
-    double last_ms_ssim;
+    double last_ms_ssim, last_ms_ssim_reg;
 } ctx;
+
+/* Rigid translation of x onto the ground truth: the peak of their circular cross-correlation (mean
+ * removed) within +-8 voxels laterally and +-4 axially, refined by a parabola per axis, applied by
+ * trilinear interpolation with clamped edges into out. An aberration's mean tilt and defocus move the
+ * whole image, and neither RL nor DAO can know where the sample "really" is, so quality is also compared
+ * after this registration. */
+static void register_to(const ctx *c, const float *x, float *out, double shift[3])
+{
+    const int d = c->d, h = c->h, w = c->w, wc = w / 2 + 1;
+    const size_t n = (size_t)d * h * w, nc = (size_t)d * h * wc;
+    float *a = fftwf_malloc(sizeof(float) * n), *b = fftwf_malloc(sizeof(float) * n);
+    fftwf_complex *fa = fftwf_malloc(sizeof(fftwf_complex) * nc), *fb = fftwf_malloc(sizeof(fftwf_complex) * nc);
+    double ma = 0, mb = 0;
+    for (size_t i = 0; i < n; i++) {
+        ma += c->gt[i];
+        mb += x[i];
+    }
+    for (size_t i = 0; i < n; i++) {
+        a[i] = (float)(c->gt[i] - ma / n);
+        b[i] = (float)(x[i] - mb / n);
+    }
+    fftwf_plan p1 = fftwf_plan_dft_r2c_3d(d, h, w, a, fa, FFTW_ESTIMATE);
+    fftwf_execute_dft_r2c(p1, a, fa);
+    fftwf_execute_dft_r2c(p1, b, fb);
+    for (size_t k = 0; k < nc; k++) {
+        const float ar = fa[k][0], ai = fa[k][1], br = fb[k][0], bi = fb[k][1];
+        fb[k][0] = ar * br + ai * bi;
+        fb[k][1] = ar * bi - ai * br;
+    }
+    fftwf_plan p2 = fftwf_plan_dft_c2r_3d(d, h, w, fb, a, FFTW_ESTIMATE);
+    fftwf_execute(p2);
+#define AT(z, y, xx) a[((size_t)(((z) + d) % d) * h + ((y) + h) % h) * w + ((xx) + w) % w]
+    int bz = 0, by = 0, bx = 0;
+    float best = -INFINITY;
+    const int lz = d / 2 < 4 ? d / 2 : 4, ll = 8;
+    for (int z = -lz; z <= lz; z++)
+        for (int y = -ll; y <= ll; y++)
+            for (int xx = -ll; xx <= ll; xx++)
+                if (AT(z, y, xx) > best) {
+                    best = AT(z, y, xx);
+                    bz = z;
+                    by = y;
+                    bx = xx;
+                }
+    const double fz = slfm_parabolic_peak(AT(bz - 1, by, bx), best, AT(bz + 1, by, bx));
+    const double fy = slfm_parabolic_peak(AT(bz, by - 1, bx), best, AT(bz, by + 1, bx));
+    const double fx = slfm_parabolic_peak(AT(bz, by, bx - 1), best, AT(bz, by, bx + 1));
+#undef AT
+    /* x displaced by s relative to the truth: out(p) = x(p + s) */
+    shift[0] = bz + fz;
+    shift[1] = by + fy;
+    shift[2] = bx + fx;
+    for (int z = 0; z < d; z++)
+        for (int y = 0; y < h; y++)
+            for (int xx = 0; xx < w; xx++) {
+                const double pz = z + shift[0], py = y + shift[1], px = xx + shift[2];
+                const int z0 = (int)floor(pz), y0 = (int)floor(py), x0 = (int)floor(px);
+                const double tz = pz - z0, ty = py - y0, tx = px - x0;
+                double v = 0;
+                for (int k = 0; k < 8; k++) {
+                    const int zz = z0 + (k >> 2), yy = y0 + ((k >> 1) & 1), xk = x0 + (k & 1);
+                    const double wt = ((k >> 2) ? tz : 1 - tz) * (((k >> 1) & 1) ? ty : 1 - ty) * ((k & 1) ? tx : 1 - tx);
+                    const int cz = zz < 0 ? 0 : zz >= d ? d - 1 : zz, cy = yy < 0 ? 0 : yy >= h ? h - 1 : yy;
+                    const int cx = xk < 0 ? 0 : xk >= w ? w - 1 : xk;
+                    v += wt * x[((size_t)cz * h + cy) * w + cx];
+                }
+                out[((size_t)z * h + y) * w + xx] = (float)v;
+            }
+    fftwf_destroy_plan(p1);
+    fftwf_destroy_plan(p2);
+    fftwf_free(a);
+    fftwf_free(b);
+    fftwf_free(fa);
+    fftwf_free(fb);
+}
 
 static int score(const ctx *c, const float *x, double *ms, double *psnr)
 {
@@ -81,9 +161,17 @@ static int hook(void *vctx, const slfm_rl *rl, int iteration)
             fprintf(stderr, "rl_quality: %s\n", slfm_error());
             return 1;
         }
+        double shift[3], ms_reg = 0, psnr_reg = 0;
+        register_to(c, c->vol, c->reg, shift);
+        if (score(c, c->reg, &ms_reg, &psnr_reg) != 0) {
+            fprintf(stderr, "rl_quality: %s\n", slfm_error());
+            return 1;
+        }
         c->last_ms_ssim = ms;
-        printf("{\"label\":\"%s\",\"iteration\":%d,\"seconds\":%.3f,\"ms_ssim\":%.4f,\"psnr\":%.2f}\n", c->label,
-               iteration, t - c->t0 - c->excluded, ms, psnr);
+        c->last_ms_ssim_reg = ms_reg;
+        printf("{\"label\":\"%s\",\"iteration\":%d,\"seconds\":%.3f,\"ms_ssim\":%.4f,\"psnr\":%.2f,"
+               "\"ms_ssim_registered\":%.4f,\"registration_shift\":[%.2f,%.2f,%.2f]}\n",
+               c->label, iteration, t - c->t0 - c->excluded, ms, psnr, ms_reg, shift[0], shift[1], shift[2]);
         fflush(stdout);
     }
     c->excluded += now() - t;
@@ -116,7 +204,8 @@ static double rms_diff(const float *a, const float *b, int n)
 }
 
 /* True per-view shifts of the used views (samples), or -1 when a view is missing from psf_true. */
-static int true_shifts(const slfm_psf *ideal, const slfm_psf *ab, const slfm_rl *rl, float *out, slfm_view *views)
+static int true_shifts(const slfm_psf *ideal, const slfm_psf *ab, const slfm_rl *rl, bool mean_ref, float *out,
+                       slfm_view *views)
 {
     const int n = slfm_rl_views_used(rl);
     if (ideal->ndepths != ab->ndepths)
@@ -145,7 +234,7 @@ static int true_shifts(const slfm_psf *ideal, const slfm_psf *ab, const slfm_rl 
     }
     if (ref < 0)
         return slfm_fail("the used views lack the centre view");
-    slfm_shift_remove_defocus(views, n, ref, NULL, true, out, 2);
+    slfm_shift_remove_defocus(views, n, mean_ref ? -1 : ref, NULL, true, out, 2);
     return 0;
 }
 
@@ -167,7 +256,8 @@ int main(int argc, char **argv)
     const char *psf_path = NULL, *views_path = NULL, *gt_path = NULL, *true_path = NULL, *label = "rl",
                *variant = "sequential", *at = "1,3,10";
     int iters = 10, threads = 0;
-    bool dao = false, predao = false, beads = false;
+    double pw = -1, dw = -1;
+    bool dao = false, predao = false, beads = false, mean_ref = false;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (strcmp(a, "--psf") == 0 && v)
@@ -188,6 +278,12 @@ int main(int argc, char **argv)
             iters = atoi(argv[++i]);
         else if (strcmp(a, "--threads") == 0 && v)
             threads = atoi(argv[++i]);
+        else if (strcmp(a, "--predao-whitening") == 0 && v)
+            pw = atof(argv[++i]);
+        else if (strcmp(a, "--dao-whitening") == 0 && v)
+            dw = atof(argv[++i]);
+        else if (strcmp(a, "--mean-reference") == 0)
+            mean_ref = true;
         else if (strcmp(a, "--dao") == 0)
             dao = true;
         else if (strcmp(a, "--predao") == 0)
@@ -232,6 +328,9 @@ int main(int argc, char **argv)
     o.saturation = in.saturation;
     o.threads = threads;
     o.dao = dao;
+    if (dw >= 0)
+        o.dao_options.whitening = dw;
+    o.dao_options.mean_reference = mean_ref;
     o.on_iteration = hook;
     o.on_iteration_ctx = &c;
     c.t0 = now();
@@ -240,6 +339,9 @@ int main(int argc, char **argv)
         slfm_predao_options po;
         slfm_predao_options_default(&po);
         po.threads = threads;
+        if (pw >= 0)
+            po.whitening = pw;
+        po.mean_reference = mean_ref;
         const double tp = now();
         if (slfm_predao_create(psf->views, psf->nviews, in.height, in.width, &po, &pd) != 0 ||
             slfm_predao_run(pd, in.views, in.views) != 0) {
@@ -263,15 +365,16 @@ int main(int argc, char **argv)
     const size_t n = (size_t)c.d * c.h * c.w;
     c.vol = malloc(sizeof(float) * n);
     c.scaled = malloc(sizeof(float) * n);
+    c.reg = malloc(sizeof(float) * n);
     slfm_rl_report rep;
     if (slfm_rl_run(rl, in.views, NULL, c.vol, false, NULL, &rep) != 0) {
         fprintf(stderr, "rl_quality: %s\n", slfm_error());
         return 1;
     }
-    json_t *sum = json_pack("{s:s,s:s,s:i,s:b,s:b,s:f,s:f,s:f}", "label", label, "variant", variant, "iterations",
-                            rep.iterations, "dao", dao, "predao", predao, "seconds",
+    json_t *sum = json_pack("{s:s,s:s,s:i,s:b,s:b,s:f,s:f,s:f,s:f}", "label", label, "variant", variant,
+                            "iterations", rep.iterations, "dao", dao, "predao", predao, "seconds",
                             rep.seconds[rep.iterations - 1] + c.predao_s, "predao_seconds", c.predao_s,
-                            "ms_ssim", c.last_ms_ssim);
+                            "ms_ssim", c.last_ms_ssim, "ms_ssim_registered", c.last_ms_ssim_reg);
     if (beads) {
         const double px = slfm_optics_volume_pixel_um(&psf->optics);
         slfm_bead_options bo = {.voxel_um = {px, px, psf->optics.z_step_um}};
@@ -280,6 +383,14 @@ int main(int argc, char **argv)
             json_object_set_new(sum, "beads", json_integer(br.beads_used));
             json_object_set_new(sum, "fwhm_lateral_um", json_real(br.fwhm_lateral_um));
             json_object_set_new(sum, "fwhm_axial_um", json_real(br.fwhm_axial_um));
+            json_object_set_new(sum, "bead_candidates", json_integer(br.candidates));
+            json_t *why = json_object();
+            for (int b = 0; b < br.nbeads; b++)
+                if (br.beads[b].rejected) {
+                    json_t *cnt = json_object_get(why, br.beads[b].rejected);
+                    json_object_set_new(why, br.beads[b].rejected, json_integer(cnt ? json_integer_value(cnt) + 1 : 1));
+                }
+            json_object_set_new(sum, "bead_rejections", why);
             slfm_bead_result_free(&br);
         } else {
             json_object_set_new(sum, "beads_error", json_string(slfm_error()));
@@ -292,7 +403,7 @@ int main(int argc, char **argv)
         const int nu = slfm_rl_views_used(rl);
         float *truth = malloc(sizeof(float) * 2 * nu), *est = malloc(sizeof(float) * 2 * nu);
         slfm_view *views = malloc(sizeof *views * nu);
-        if (true_shifts(psf, ab, rl, truth, views) != 0) {
+        if (true_shifts(psf, ab, rl, mean_ref, truth, views) != 0) {
             fprintf(stderr, "rl_quality: %s\n", slfm_error());
             return 1;
         }
@@ -300,21 +411,6 @@ int main(int argc, char **argv)
         for (int i = 0; i < 2 * nu; i++)
             tr += truth[i] * truth[i];
         json_object_set_new(sum, "true_shift_rms", json_real(sqrt(tr / (2 * nu))));
-        if (dao) {
-            const slfm_dao *d = slfm_rl_dao(rl);
-            const int nt = slfm_dao_tiles(d) * slfm_dao_tiles(d);
-            for (int k = 0; k < nu; k++) {
-                double sy = 0, sx = 0;
-                for (int t = 0; t < nt; t++) {
-                    sy += slfm_dao_map(d, k)[2 * t];
-                    sx += slfm_dao_map(d, k)[2 * t + 1];
-                }
-                est[2 * k] = (float)(sy / nt);
-                est[2 * k + 1] = (float)(sx / nt);
-            }
-            json_object_set_new(sum, "dao_correlation", json_real(pearson(est, truth, 2 * nu)));
-            json_object_set_new(sum, "dao_rms_error", json_real(rms_diff(est, truth, 2 * nu)));
-        }
         if (pd) {
             for (int k = 0; k < nu; k++) {
                 const int a = slfm_rl_view(rl, k, NULL);
@@ -323,6 +419,24 @@ int main(int argc, char **argv)
             }
             json_object_set_new(sum, "predao_correlation", json_real(pearson(est, truth, 2 * nu)));
             json_object_set_new(sum, "predao_rms_error", json_real(rms_diff(est, truth, 2 * nu)));
+        } else {
+            memset(est, 0, sizeof(float) * 2 * nu);
+        }
+        if (dao) {
+            /* DAO after preDAO measures what preDAO left: the total correction is the sum */
+            const slfm_dao *d = slfm_rl_dao(rl);
+            const int nt = slfm_dao_tiles(d) * slfm_dao_tiles(d);
+            for (int k = 0; k < nu; k++) {
+                double sy = 0, sx = 0;
+                for (int t = 0; t < nt; t++) {
+                    sy += slfm_dao_map(d, k)[2 * t];
+                    sx += slfm_dao_map(d, k)[2 * t + 1];
+                }
+                est[2 * k] += (float)(sy / nt);
+                est[2 * k + 1] += (float)(sx / nt);
+            }
+            json_object_set_new(sum, "dao_correlation", json_real(pearson(est, truth, 2 * nu)));
+            json_object_set_new(sum, "dao_rms_error", json_real(rms_diff(est, truth, 2 * nu)));
         }
         free(truth);
         free(est);
@@ -339,6 +453,7 @@ int main(int argc, char **argv)
     free(gt);
     free(c.vol);
     free(c.scaled);
+    free(c.reg);
     slfm_psf_free(psf);
     slfm_psf_free(ab);
     return 0;

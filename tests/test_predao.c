@@ -158,6 +158,28 @@ static void test_defocus_removal(void)
     for (int i = 0; i < 2 * n; i++)
         worst = fmax(worst, fabs(s[i]));
     CHECK_MSG(worst < 1e-5, "residual of a pure defocus field %g", worst);
+    /* the same with the mean as the reference (t fitted with kappa) */
+    for (int a = 0; a < n; a++) {
+        s[2 * a] = (float)(-0.21 * views[a].u + 0.75);
+        s[2 * a + 1] = (float)(-0.21 * views[a].v + 2.5);
+    }
+    CHECK_CLOSE(slfm_shift_remove_defocus(views, n, -1, NULL, true, s, 2), -0.21, 1e-6);
+    worst = 0;
+    for (int i = 0; i < 2 * n; i++)
+        worst = fmax(worst, fabs(s[i]));
+    CHECK_MSG(worst < 1e-5, "mean reference: residual of a pure defocus field %g", worst);
+    /* with the mean reference a general field keeps zero mean */
+    for (int a = 0; a < n; a++) {
+        s[2 * a] = (float)(0.1 * a - 1);
+        s[2 * a + 1] = (float)(0.05 * a * a / 49.0);
+    }
+    slfm_shift_remove_defocus(views, n, -1, NULL, true, s, 2);
+    double my = 0, mx = 0;
+    for (int a = 0; a < n; a++) {
+        my += s[2 * a];
+        mx += s[2 * a + 1];
+    }
+    CHECK(fabs(my) < 1e-4 && fabs(mx) < 1e-4);
     /* a field with no defocus part (odd under u -> -u only in a way orthogonal to (u, v)) is untouched
      * apart from the reference shift */
     for (int a = 0; a < n; a++) {

@@ -387,6 +387,8 @@ static void test_limits(void)
     o.roi_h = 9;
     o.roi_y = 12;
     CHECK(slfm_rl_create(p.psf, &o, &rl) != 0 && strstr(slfm_error(), "does not fit"));
+    o.roi_y = 4;
+    CHECK(slfm_rl_create(p.psf, &o, &rl) != 0 && strstr(slfm_error(), "origin"));
     o.roi_y = 0;
     o.margin = 2;
     CHECK(slfm_rl_create(p.psf, &o, &rl) != 0 && strstr(slfm_error(), "margin"));
