@@ -147,6 +147,7 @@ static void baseline_run(baseline *b, const float *in, float *out, int threads)
 
 int main(int argc, char **argv)
 {
+    setvbuf(stdout, NULL, _IOLBF, 0); /* progress lines show up in logs while it runs */
     int runs = 30, threads = 2, n = 99;
     for (int i = 1; i < argc; i++) {
         if (strcmp(argv[i], "--runs") == 0 && i + 1 < argc)

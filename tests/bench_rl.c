@@ -89,6 +89,7 @@ static slfm_psf *make_psf(int ndepths)
 
 int main(int argc, char **argv)
 {
+    setvbuf(stdout, NULL, _IOLBF, 0); /* progress lines show up in logs while it runs */
     int depths = 101, size = 429, iters = 1, threads = 0;
     double sens_gb = 0;
     bool dao = true, simultaneous = true;
