@@ -10,6 +10,7 @@ typedef struct {
 } slfm_command;
 
 int cmd_optics(int argc, char **argv);
+int cmd_serve_mock(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

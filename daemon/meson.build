@@ -1,13 +1,56 @@
 # slfm (offline command line) and slfmd (the rig daemon).
+microhttpd_dep = dependency('libmicrohttpd', version : '>=0.9.75')
+
+# The embedded files: the live-view page and the OpenAPI spec, as a C table (tools/embed_files.py).
+web_files = files('../web/index.html', '../web/app.js', '../web/style.css')
+openapi_file = files('../proto/openapi.json')
+web_assets_c = custom_target('web_assets',
+  input : [web_files, openapi_file],
+  output : 'web_assets.c',
+  command : [python3, files('../tools/embed_files.py'), '@OUTPUT@',
+             'index.html=@INPUT0@', 'app.js=@INPUT1@', 'style.css=@INPUT2@', 'openapi.json=@INPUT3@'])
+
+# The HTTP layer and the api.h objects the daemon core shares with it.
+http_sources = files(
+  'api.c',
+  'event_bus.c',
+  'histogram.c',
+  'volume_store.c',
+  'http_buf.c',
+  'http_routes.c',
+  'http_security.c',
+  'http_json.c',
+  'http_upload.c',
+  'http_volume.c',
+  'http_image.c',
+  'http_metrics.c',
+  'http_sse.c',
+  'http_static.c',
+  'http_respond.c',
+  'http_handlers.c',
+  'http_server.c',
+)
+http_lib = static_library('slfmdhttp', http_sources, web_assets_c,
+  include_directories : inc_root,
+  dependencies : [recon_dep, microhttpd_dep, png_dep, jansson_dep, threads_dep, m_dep])
+http_dep = declare_dependency(link_with : http_lib, include_directories : inc_root,
+  dependencies : [recon_dep, microhttpd_dep, png_dep, jansson_dep, threads_dep, m_dep])
+
+# The simulated rig behind api.h (tests, slfm serve-mock, the load benchmark).
+mock_lib = static_library('slfmdmock', 'api_mock.c',
+  include_directories : inc_root, dependencies : [http_dep])
+mock_dep = declare_dependency(link_with : mock_lib, dependencies : [http_dep])
+
 cli_sources = files(
   'slfm.c',
   'cli_util.c',
   'progress.c',
   'cmd_optics.c',
+  'cmd_serve_mock.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,
   include_directories : inc_root,
   c_args : ['-DSLFM_VERSION="' + meson.project_version() + '"'],
-  dependencies : [recon_dep, sim_dep, png_dep],
+  dependencies : [recon_dep, sim_dep, png_dep, mock_dep],
   install : true)

@@ -10,6 +10,7 @@
 
 const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
+    {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
     {NULL, NULL, NULL},
 };
 

@@ -1,0 +1,35 @@
+/* Preview images: maximum-intensity projections of a volume, camera-frame previews, percentile
+ * contrast to 8 bits, and PNG encoding into memory (libpng). */
+#ifndef SLFM_DAEMON_HTTP_IMAGE_H
+#define SLFM_DAEMON_HTTP_IMAGE_H
+
+#include "daemon/api.h"
+
+#include <stddef.h>
+#include <stdint.h>
+
+typedef enum {
+    HTTP_AXIS_XY = 0,   /* max over z: image [ny][nx] */
+    HTTP_AXIS_XZ,       /* max over y: image [nz][nx] (rows are z) */
+    HTTP_AXIS_YZ,       /* max over x: image [nz][ny] (rows are z) */
+} http_axis;
+
+int http_axis_parse(const char *name, http_axis *out);   /* NULL -> xy */
+
+/* The projection as a malloc'd float image; *h, *w its size. NULL on allocation failure. */
+float *http_mip(const slfmd_volume *v, http_axis axis, int *h, int *w);
+
+/* The p-th percentile (0..100) of n values, exact when n <= 65536, otherwise estimated from an evenly
+ * strided sample of 65536 values. n > 0. */
+double http_percentile(const float *values, size_t n, double p);
+
+/* Maps [lo, hi] linearly to 0..255 (clamped); lo == hi gives 0. */
+void http_to_u8(const float *values, size_t n, double lo, double hi, uint8_t *out);
+
+/* PNG of an 8- or 16-bit grayscale image (16-bit samples in host order) into a malloc'd buffer. */
+int http_png_encode(const void *pixels, int h, int w, int bit_depth, uint8_t **png, size_t *len);
+
+/* The camera frame binned down (by max) so that neither side exceeds max_side (>= 16), as float. */
+float *http_frame_preview(const slfmd_frame *f, int max_side, int *h, int *w);
+
+#endif
