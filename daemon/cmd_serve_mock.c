@@ -35,7 +35,7 @@ int cmd_serve_mock(int argc, char **argv)
     const char *config = NULL, *port_file = NULL;
     int port = 8080, seed = 1, max_upload_mb = 512, max_body_kb = 64, per_ip = 64, max_conn = 256, max_sse = 32;
     int heartbeat_ms = 15000, threads = 2, timeout_s = 30, retain = 32;
-    bool routes = false;
+    bool routes = false, token_for_reads = false;
     cli_option opts[] = {
         {"listen", 0, CLI_STRING, &listen, "numeric address to listen on (default 127.0.0.1)", false},
         {"port", 'p', CLI_INT, &port, "TCP port, 0 for an ephemeral one (default 8080)", false},
@@ -54,6 +54,7 @@ int cmd_serve_mock(int argc, char **argv)
         {"heartbeat-ms", 0, CLI_INT, &heartbeat_ms, "event-stream heartbeat period (default 15000)", false},
         {"threads", 0, CLI_INT, &threads, "HTTP worker threads (default 2)", false},
         {"timeout-s", 0, CLI_INT, &timeout_s, "idle connection timeout (default 30)", false},
+        {"token-for-reads", 0, CLI_FLAG, &token_for_reads, "require the token for every /api request", false},
         {"routes", 0, CLI_FLAG, &routes, "print the route table and exit", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -110,6 +111,7 @@ int cmd_serve_mock(int argc, char **argv)
         .listen_address = listen,
         .port = (unsigned)port,
         .token = token,
+        .token_for_reads = token_for_reads,
         .allowed_hosts = host_list,
         .allowed_origins = origin_list,
         .max_body_bytes = (size_t)max_body_kb * 1024,

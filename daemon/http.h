@@ -9,6 +9,7 @@
 
 #include "daemon/api.h"
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdio.h>
 
@@ -16,6 +17,9 @@ typedef struct {
     const char *listen_address;   /* numeric IPv4 or IPv6 address; NULL = "127.0.0.1" */
     unsigned port;                /* 0 = an ephemeral port (see slfmd_http_port) */
     const char *token;            /* the bearer token (slfmd_token_load_or_create); required */
+    bool token_for_reads;         /* require the token for every /api request even on loopback (e.g.
+                                     behind a reverse proxy on the same host); beyond loopback it is
+                                     always required */
     const char *const *allowed_hosts;   /* extra Host names (NULL-terminated, may be NULL) */
     const char *const *allowed_origins; /* extra Origins "https://name[:port]" (NULL-terminated) */
     size_t max_body_bytes;        /* JSON bodies; 0 = 64 KiB */

@@ -61,6 +61,11 @@ typedef struct {
 /* path: the decoded request path without the query string. Any byte sequence is accepted. */
 http_match_result http_route_match(const char *method, const char *path, http_match *m);
 
+/* Percent-decodes s in place (the URL path and query values; '+' stays '+' in paths, MHD handles
+ * query '+'), returns the new length. "%00" and malformed escapes are left as they are, so a decoded
+ * string never holds a NUL that would cut it short. */
+size_t http_unescape(char *s);
+
 /* Strict decimal u64 parse of [s, s+len): digits only, no sign, no leading zeros, value > 0. */
 bool http_parse_id(const char *s, size_t len, uint64_t *out);
 

@@ -22,7 +22,7 @@
 
 typedef struct {
     char token[HTTP_TOKEN_HEX + 1];
-    bool loopback_only;                    /* the listener is on a loopback address */
+    bool loopback_only;                    /* reads need no token: a loopback listener, token_for_reads off */
     char hosts[HTTP_MAX_ALLOWED][128];     /* lowercase host names/addresses without port */
     int nhosts;
     char origins[HTTP_MAX_ALLOWED][160];   /* lowercase "scheme://host[:port]" */

@@ -193,6 +193,13 @@ static void on_connection(void *cls, struct MHD_Connection *conn, void **socket_
     }
 }
 
+static size_t unescape(void *cls, struct MHD_Connection *conn, char *s)
+{
+    (void)cls;
+    (void)conn;
+    return http_unescape(s);
+}
+
 static bool is_loopback(const struct sockaddr *sa)
 {
     if (sa->sa_family == AF_INET)
@@ -282,7 +289,8 @@ slfmd_http *slfmd_http_start(const slfmd_http_config *cfg_in, const slfmd_api *a
     }
     if (open_listener(srv, address, cfg->port, &loopback) < 0)
         goto fail;
-    if (http_security_init(&srv->sec, cfg->token, address, loopback, cfg->allowed_hosts, cfg->allowed_origins) < 0) {
+    if (http_security_init(&srv->sec, cfg->token, address, loopback && !cfg->token_for_reads, cfg->allowed_hosts,
+                           cfg->allowed_origins) < 0) {
         slfm_error_prefix("http");
         goto fail;
     }
@@ -305,6 +313,7 @@ slfmd_http *slfmd_http_start(const slfmd_http_config *cfg_in, const slfmd_api *a
                                 MHD_OPTION_CONNECTION_LIMIT, (unsigned)cfg->max_connections,
                                 MHD_OPTION_PER_IP_CONNECTION_LIMIT, (unsigned)cfg->per_ip_connections,
                                 MHD_OPTION_CONNECTION_MEMORY_LIMIT, (size_t)(64 * 1024),
+                                MHD_OPTION_UNESCAPE_CALLBACK, unescape, srv,
                                 MHD_OPTION_NOTIFY_COMPLETED, on_completed, srv,
                                 MHD_OPTION_NOTIFY_CONNECTION, on_connection, srv,
                                 MHD_OPTION_END);

@@ -74,15 +74,21 @@ static int read_ifd(const tiff_reader *r, uint64_t at, int page, tiff_page *p, u
     if (n == 0 || n > 4096 || !in_bounds(r, at + count_size, n * entry_size + inline_size))
         return FAIL("bad_tiff", "page %d: IFD with %llu entries does not fit the file", page,
                     (unsigned long long)n);
-    uint64_t last_tag = 0;
+    uint32_t seen_structural = 0;   /* bit per structural tag: each may appear once */
     for (uint64_t e = 0; e < n; e++) {
         size_t ent = (size_t)(at + count_size + e * entry_size);
         unsigned tag = (unsigned)rd(r, ent, 2), type = (unsigned)rd(r, ent + 2, 2);
         uint64_t count = rd(r, ent + 4, r->bigtiff ? 8 : 4);
         size_t value_at = ent + 4 + (r->bigtiff ? 8 : 4);
-        if (e && tag <= last_tag)
-            return FAIL("bad_tiff", "page %d: IFD tags are not in ascending order (tag %u)", page, tag);
-        last_tag = tag;
+        /* Writers do not always sort their tags or keep them unique (tifffile repeats ImageDescription):
+         * any order is read, the first ImageDescription wins, a repeated structural tag is an error. */
+        static const unsigned structural[] = {256, 257, 258, 259, 273, 277, 278, 279, 284, 339};
+        for (unsigned k = 0; k < sizeof structural / sizeof structural[0]; k++)
+            if (tag == structural[k]) {
+                if (seen_structural & (1u << k))
+                    return FAIL("bad_tiff", "page %d: tag %u appears twice", page, tag);
+                seen_structural |= 1u << k;
+            }
         unsigned ts = type_size(type);
         if (ts == 0)
             continue;   /* unknown types are skipped, as the TIFF spec asks */
@@ -115,7 +121,7 @@ static int read_ifd(const tiff_reader *r, uint64_t at, int page, tiff_page *p, u
             if (tag == 339) p->sample_format = scalar;
             break;
         case 270:
-            if (type == 2) {
+            if (type == 2 && !p->desc_len) {
                 p->desc_at = data_at;
                 p->desc_len = count;
             }

@@ -33,6 +33,7 @@ pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'http_api' : 'py/test_http_api.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
