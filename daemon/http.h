@@ -49,7 +49,8 @@ unsigned slfmd_http_port(const slfmd_http *h);
  * closes the listener and frees. Safe with NULL. */
 void slfmd_http_stop(slfmd_http *h);
 
-/* Prints the route table, one "METHOD PATH" per line (HEAD is implied by GET). */
+/* Prints the route table, one "METHOD PATH [action] [public]" per line (HEAD is implied by GET;
+ * action: needs the token; public: served without one even beyond loopback). */
 void slfmd_http_print_routes(FILE *out);
 
 #endif

@@ -357,7 +357,8 @@ void slfmd_http_stop(slfmd_http *srv)
 void slfmd_http_print_routes(FILE *out)
 {
     for (size_t i = 0; i < http_route_count; i++)
-        fprintf(out, "%s %s\n", http_routes[i].method, http_routes[i].pattern);
+        fprintf(out, "%s %s%s%s\n", http_routes[i].method, http_routes[i].pattern,
+                http_routes[i].flags & ROUTE_F_ACTION ? " action" : "", http_routes[i].flags & ROUTE_F_PUBLIC ? " public" : "");
 }
 
 static const char *route_label(int i)

@@ -29,11 +29,15 @@ pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'http_api' : 'py/test_http_api.py',
+  'http_openapi' : 'py/test_http_openapi.py',
+  'http_client_readme' : 'py/test_http_client_readme.py',
+  'web_chromium' : 'py/test_web_chromium.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

@@ -137,7 +137,7 @@ async function showProjections() {
   const v = await volumeEntry(id).catch(() => null);
   if (!v) return;
   const [nz, ny, nx] = v.shape, [vz, vy, vx] = v.voxel_um;
-  const scale = 360 / Math.max(nx * vx, ny * vy);   // screen pixels per micrometre, true aspect
+  const scale = 300 / Math.max(nx * vx, ny * vy);   // screen pixels per micrometre, true aspect
   const size = { xy: [nx * vx, ny * vy], xz: [nx * vx, nz * vz], yz: [ny * vy, nz * vz] };
   const q = "&lo=" + $("lo").value + "&hi=" + $("hi").value;
   let last = null;
@@ -148,7 +148,7 @@ async function showProjections() {
     last = await loadImage(img, api + "/volumes/" + id + "/mip.png?axis=" + axis + q) || last;
     img.dataset.volumeId = id;
   }
-  if (last) $("display-range").textContent = "xz range " + (last.headers.get("X-Slfm-Display-Range") || "");
+  if (last) $("display-range").textContent = "display range " + (last.headers.get("X-Slfm-Display-Range") || "");
   view.shownVolumeId = id;
   $("volume-caption").textContent = "#" + id + " · " + v.mode + " · " + nz + "×" + ny + "×" + nx +
                                    " · " + v.latency_ms.toFixed(1) + " ms";

@@ -16,7 +16,7 @@ import time
 
 import jsonschema
 
-ROOT = os.environ.get("SLFM_SOURCE_ROOT", os.path.join(os.path.dirname(__file__), "..", ".."))
+ROOT = os.path.abspath(os.environ.get("SLFM_SOURCE_ROOT", os.path.join(os.path.dirname(__file__), "..", "..")))
 sys.path.insert(0, os.path.join(ROOT, "proto", "python"))
 with open(os.path.join(ROOT, "proto", "openapi.json")) as f:
     SPEC = json.load(f)
