@@ -57,6 +57,7 @@ typedef struct {
     http_match match;
     http_match_result match_result;
     int route_index;           /* index in http_routes, or http_route_count when unmatched */
+    bool admitted;             /* Host, Origin, route, token and body limits checked */
     bool responded;
     http_buf body;             /* limit set from the route's kind */
     double t0;

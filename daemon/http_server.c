@@ -53,17 +53,24 @@ static bool content_type_is(const char *ct, const char *want)
     return ct && strncasecmp(ct, want, n) == 0 && (ct[n] == '\0' || ct[n] == ';' || ct[n] == ' ');
 }
 
-/* The first call for a request: everything that can be decided from the request line and headers. */
-static enum MHD_Result admit(slfmd_http *srv, struct MHD_Connection *conn, http_request *req, const char *url,
-                             const char *method)
+#define REJECT(response)                                                                                \
+    do {                                                                                                \
+        *rc = (response);                                                                               \
+        return false;                                                                                   \
+    } while (0)
+
+/* Everything that can be decided from the request line and headers. Returns true if the request may
+ * proceed; otherwise an error response has been queued (*rc is MHD's result). */
+static bool admit(slfmd_http *srv, struct MHD_Connection *conn, http_request *req, const char *url,
+                  const char *method, enum MHD_Result *rc)
 {
     const char *host = MHD_lookup_connection_value(conn, MHD_HEADER_KIND, MHD_HTTP_HEADER_HOST);
     http_verdict v = http_check_host(&srv->sec, host);
     if (v.status)
-        return http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message);
+        REJECT(http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message));
     v = http_check_origin(&srv->sec, MHD_lookup_connection_value(conn, MHD_HEADER_KIND, "Origin"), host);
     if (v.status)
-        return http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message);
+        REJECT(http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message));
 
     req->match_result = http_route_match(method, url, &req->match);
     const http_route *route = req->match_result == HTTP_MATCH_OK ? req->match.route : NULL;
@@ -73,21 +80,21 @@ static enum MHD_Result admit(slfmd_http *srv, struct MHD_Connection *conn, http_
     if (needs_token) {
         v = http_check_token(&srv->sec, MHD_lookup_connection_value(conn, MHD_HEADER_KIND, MHD_HTTP_HEADER_AUTHORIZATION));
         if (v.status)
-            return http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message);
+            REJECT(http_respond_error(conn, req, (unsigned)v.status, v.code, NULL, "%s", v.message));
     }
     switch (req->match_result) {
     case HTTP_MATCH_NOT_FOUND:
-        return http_respond_error(conn, req, 404, "not_found", NULL, "no route for %s %.200s", method, url);
+        REJECT(http_respond_error(conn, req, 404, "not_found", NULL, "no route for %s %.200s", method, url));
     case HTTP_MATCH_BAD_ID:
-        return http_respond_error(conn, req, 400, "invalid_id", NULL,
-                                  "%.200s: an id must be a decimal number from 1 to 18446744073709551615", url);
+        REJECT(http_respond_error(conn, req, 400, "invalid_id", NULL,
+                                  "%.200s: an id must be a decimal number from 1 to 18446744073709551615", url));
     case HTTP_MATCH_BAD_METHOD: {
         char message[400];
         snprintf(message, sizeof message, "%s is not allowed on %.200s (allowed: %s)", method, url, req->match.allow);
         struct MHD_Response *r = http_error_response(405, "method_not_allowed", NULL, message);
         if (r)
             MHD_add_response_header(r, MHD_HTTP_HEADER_ALLOW, req->match.allow);
-        return http_respond(conn, req, 405, r);
+        REJECT(http_respond(conn, req, 405, r));
     }
     case HTTP_MATCH_OK:
         break;
@@ -102,26 +109,30 @@ static enum MHD_Result admit(slfmd_http *srv, struct MHD_Connection *conn, http_
             errno = 0;
             unsigned long long n = strtoull(cl, &end, 10);
             if (errno || *end || cl[0] == '-')
-                return http_respond_error(conn, req, 400, "bad_content_length", NULL, "Content-Length is malformed");
+                REJECT(http_respond_error(conn, req, 400, "bad_content_length", NULL, "Content-Length is malformed"));
             if (n > limit)
-                return http_respond_error(conn, req, 413, "body_too_large", NULL,
-                                          "the body of %llu bytes exceeds the limit of %zu bytes", n, limit);
+                REJECT(http_respond_error(conn, req, 413, "body_too_large", NULL,
+                                          "the body of %llu bytes exceeds the limit of %zu bytes", n, limit));
         }
         const char *ct = MHD_lookup_connection_value(conn, MHD_HEADER_KIND, MHD_HTTP_HEADER_CONTENT_TYPE);
         if (header_has_body(conn) && (!cl || strcmp(cl, "0") != 0)) {
             bool ok = upload ? content_type_is(ct, "image/tiff") || content_type_is(ct, "application/octet-stream")
                              : content_type_is(ct, "application/json");
             if (!ok)
-                return http_respond_error(conn, req, 415, "unsupported_media_type", NULL,
+                REJECT(http_respond_error(conn, req, 415, "unsupported_media_type", NULL,
                                           "Content-Type must be %s", upload ? "image/tiff or application/octet-stream"
-                                                                             : "application/json");
+                                                                             : "application/json"));
         }
         req->body.limit = limit;
-        return MHD_YES;   /* wait for the body */
     }
-    return http_dispatch(srv, conn, req);
+    return true;
 }
 
+/* MHD calls this at least twice per request: after the headers, with each piece of the body, and once
+ * more when the request is complete. The response is queued at that last call: libmicrohttpd 0.9.75
+ * closes a keep-alive connection whose response was queued at the first call. A request that announces
+ * a body is admitted at the first call, so an unwanted body is refused (413, 401, ...) before it is
+ * read; that refusal closes the connection, which is what it should do. */
 static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const char *url, const char *method,
                                   const char *version, const char *upload_data, size_t *upload_data_size,
                                   void **con_cls)
@@ -129,6 +140,7 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
     (void)version;
     slfmd_http *srv = cls;
     http_request *req = *con_cls;
+    enum MHD_Result rc = MHD_YES;
     if (!req) {
         req = calloc(1, sizeof *req);
         if (!req)
@@ -136,7 +148,12 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
         req->t0 = http_now_s();
         req->route_index = (int)http_route_count;
         *con_cls = req;
-        return admit(srv, conn, req, url, method);
+        if (header_has_body(conn)) {
+            req->admitted = true;
+            if (!admit(srv, conn, req, url, method, &rc))
+                return rc;
+        }
+        return MHD_YES;
     }
     if (*upload_data_size) {
         if (!req->responded) {
@@ -153,6 +170,11 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
     }
     if (req->responded)
         return MHD_YES;
+    if (!req->admitted) {
+        req->admitted = true;
+        if (!admit(srv, conn, req, url, method, &rc))
+            return rc;
+    }
     return http_dispatch(srv, conn, req);
 }
 

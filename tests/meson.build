@@ -18,6 +18,24 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
 
+test_http_units = executable('test_http_units', 'test_http_units.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_units', test_http_units, suite : 'unit', timeout : 120)
+
+# Load on the HTTP server: a 3-second smoke run in the suite (no request may fail), the full 60-second
+# measurement as a benchmark (meson test --benchmark, or run it with --url against slfmd).
+bench_http_load = executable('bench_http_load', 'bench_http_load.c',
+  include_directories : inc_root, dependencies : [mock_dep])
+test('http_load_smoke', bench_http_load, args : ['--seconds', '3', '--status-clients', '20'],
+  suite : 'unit', timeout : 120)
+benchmark('http_load', bench_http_load, args : ['--seconds', '60'], suite : 'bench', timeout : 300)
+
+# libFuzzer + ASan/UBSan on the router, the JSON bodies and config validation, the TIFF upload reader:
+# a bounded run on the committed corpora (tests/fuzz/corpus), SLFM_FUZZ_SECONDS each (default 15).
+test('fuzz_http', find_program('fuzz/run_fuzz.sh'),
+  args : [meson.project_source_root(), meson.current_build_dir() / 'fuzz-work'],
+  suite : 'fuzz', timeout : 600)
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
