@@ -503,9 +503,37 @@ def test_limits_of_a_strict_server(tmp_path):
         assert r.status == 503 and r.code == "too_many_clients"
         for c in conns:
             c.close()
-        # Per-IP cap: with 4 connections open, a fifth is closed at once.
-        idle = [socket.create_connection(("127.0.0.1", s.port)) for _ in range(4)]
-        time.sleep(0.2)
+        # A suspended stream's disconnect is seen at the next heartbeat (300 ms here); until then it
+        # still counts against the per-IP cap.
+        deadline = time.monotonic() + 10
+        while s.get("/api/v1/status", token=True).json()["http"]["event_clients"] != 0:
+            assert time.monotonic() < deadline, "closed event streams were never reaped"
+            time.sleep(0.1)
+        # Per-IP cap: with 4 kept-alive connections open (each proved open by a served request; a
+        # connection the server is still tearing down may count for a moment, hence the retries), a
+        # fifth is closed at once.
+        def kept_alive():
+            for _ in range(50):
+                c = socket.create_connection(("127.0.0.1", s.port))
+                c.settimeout(3)
+                c.sendall(f"GET /api/v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                          f"Authorization: Bearer {s.token}\r\n\r\n".encode())
+                data = b""
+                while b"\r\n\r\n" not in data:
+                    chunk = c.recv(65536)
+                    if not chunk:
+                        break
+                    data += chunk
+                if data.startswith(b"HTTP/1.1 200"):
+                    head, _, body = data.partition(b"\r\n\r\n")
+                    length = int([h for h in head.split(b"\r\n") if h.lower().startswith(b"content-length")][0].split(b":")[1])
+                    while len(body) < length:
+                        body += c.recv(65536)
+                    return c
+                c.close()
+                time.sleep(0.1)
+            raise AssertionError("could not open a connection under the cap")
+        idle = [kept_alive() for _ in range(4)]
         extra = socket.create_connection(("127.0.0.1", s.port))
         extra.settimeout(3)
         extra.sendall(b"GET /api/v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
