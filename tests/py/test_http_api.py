@@ -581,3 +581,28 @@ def test_zz_every_operation_was_exercised():
                 missing.append(f"{method.upper()} {path}")
     # The event stream never ends, so it is read through raw sockets and the client (checked above).
     assert [m for m in missing if m != "GET /api/v1/events"] == [], missing
+
+
+@needs_mock
+def test_shutdown_ends_open_event_streams(tmp_path):
+    """SIGTERM with event streams open (their connections suspended): every stream ends, exit 0."""
+    s = start_mock(tmp_path, "--heartbeat-ms", "60000")
+    socks = []
+    for _ in range(3):
+        c = socket.create_connection(("127.0.0.1", s.port), timeout=10)
+        c.sendall(b"GET /api/v1/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        assert b" 200 " in c.recv(4096)
+        socks.append(c)
+    time.sleep(0.2)   # all three are idle and suspended now
+    t0 = time.monotonic()
+    s.stop()          # asserts exit status 0
+    assert time.monotonic() - t0 < 10
+    for c in socks:
+        rest = b""
+        while True:
+            chunk = c.recv(4096)
+            if not chunk:
+                break
+            rest += chunk
+        assert rest.endswith(b"0\r\n\r\n"), rest[-40:]   # the last chunk: the stream ended properly
+        c.close()
