@@ -31,7 +31,8 @@ typedef struct {
     unsigned threads;             /* MHD worker threads, each with its own epoll; 0 = 2 */
     unsigned heartbeat_ms;        /* SSE comment heartbeat; 0 = 15000 */
     const char *version;          /* reported by the server header; NULL = "unknown" */
-    /* Optional log sink for one-line messages (connection errors, MHD warnings); NULL = stderr. */
+    /* Optional log sink for one-line messages (connection errors, MHD warnings); NULL = stderr with a
+     * syslog priority prefix (<4> warnings, <7> for clients that went away mid-response). */
     void (*log)(void *log_ctx, const char *line);
     void *log_ctx;
 } slfmd_http_config;

@@ -25,10 +25,12 @@ static void log_line(const slfmd_http *srv, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(line, sizeof line, fmt, ap);
     va_end(ap);
+    /* A client that went away mid-response (a closed tab, an aborted download) is routine: debug level. */
+    bool routine = strstr(line, "no longer available") || strstr(line, "reset by peer") || strstr(line, "Broken pipe");
     if (srv->cfg.log)
         srv->cfg.log(srv->cfg.log_ctx, line);
     else
-        fprintf(stderr, "<4>slfmd http: %s\n", line);
+        fprintf(stderr, "<%d>slfmd http: %s\n", routine ? 7 : 4, line);
 }
 
 static void mhd_log(void *cls, const char *fmt, va_list ap)
@@ -363,8 +365,13 @@ void slfmd_http_stop(slfmd_http *srv)
      * never stop with suspended connections), then the hub its responses pointed into. */
     if (srv->subscription >= 0)
         srv->api->unsubscribe(srv->api->ctx, srv->subscription);
-    if (srv->hub)
+    if (srv->hub) {
         http_sse_hub_close(srv->hub);
+        /* Give the resumed streams a moment (at most 2 s) to send their last chunk, so clients see a
+         * clean end of stream rather than a reset. */
+        for (int i = 0; srv->mhd && i < 400 && http_sse_client_count(srv->hub) > 0; i++)
+            usleep(5000);
+    }
     if (srv->mhd)
         MHD_stop_daemon(srv->mhd);
     http_sse_hub_free(srv->hub);
