@@ -560,6 +560,25 @@ def test_limits_of_a_strict_server(tmp_path):
 
 
 @needs_mock
+def test_ipv6_loopback_listener(tmp_path):
+    try:
+        socket.socket(socket.AF_INET6).bind(("::1", 0))
+    except OSError:
+        pytest.skip("no IPv6 loopback here")
+    s = start_mock(tmp_path, "--listen", "::1")
+    try:
+        c = socket.create_connection(("::1", s.port), timeout=5)
+        c.sendall(f"GET /api/v1/status HTTP/1.1\r\nHost: [::1]:{s.port}\r\nConnection: close\r\n\r\n".encode())
+        out = b""
+        while chunk := c.recv(65536):
+            out += chunk
+        c.close()
+        assert out.startswith(b"HTTP/1.1 200"), out[:100]   # loopback: reads need no token
+    finally:
+        s.stop()
+
+
+@needs_mock
 def test_world_readable_token_is_refused(tmp_path):
     state = tmp_path / "state"
     state.mkdir()
