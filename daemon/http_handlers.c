@@ -155,7 +155,8 @@ static enum MHD_Result respond_png(struct MHD_Connection *conn, http_request *re
                                    const char *extra_value)
 {
     size_t n = (size_t)h * (size_t)w;
-    double lo = http_percentile(img, n, lo_pct), hi = http_percentile(img, n, hi_pct);
+    double lo, hi;
+    http_percentile_pair(img, n, lo_pct, hi_pct, &lo, &hi);
     uint8_t *u8 = malloc(n);
     if (!u8) {
         free(img);
@@ -184,7 +185,8 @@ static enum MHD_Result respond_png(struct MHD_Connection *conn, http_request *re
     return http_respond(conn, req, 200, r);
 }
 
-/* A copy of the cached projection of (volume, axis), computing it on a miss. */
+/* A copy of the cached projection of (volume, axis). On a miss all three projections are computed in
+ * one pass over the volume (a page asks for all three) and cached. */
 static float *cached_mip(slfmd_http *srv, slfmd_volume *v, http_axis axis, int *h, int *w)
 {
     float *copy = NULL;
@@ -205,23 +207,33 @@ static float *cached_mip(slfmd_http *srv, slfmd_volume *v, http_axis axis, int *
     pthread_mutex_unlock(&srv->mip_lock);
     if (copy)
         return copy;
-    float *img = http_mip(v, axis, h, w);
-    if (!img)
+    float *img[3];
+    int hh[3], ww[3];
+    if (http_mip_all(v, img, hh, ww) < 0)
         return NULL;
-    size_t bytes = (size_t)*h * (size_t)*w * sizeof(float);
-    float *keep = malloc(bytes);
-    if (keep) {
-        memcpy(keep, img, bytes);
-        pthread_mutex_lock(&srv->mip_lock);
-        int victim = 0;
-        for (int i = 1; i < HTTP_MIP_CACHE; i++)
-            if (srv->mip[i].last_used < srv->mip[victim].last_used)
-                victim = i;
-        free(srv->mip[victim].image);
-        srv->mip[victim] = (http_mip_entry){v->id, axis, keep, *h, *w, ++srv->mip_clock};
-        pthread_mutex_unlock(&srv->mip_lock);
+    size_t bytes = (size_t)hh[axis] * (size_t)ww[axis] * sizeof(float);
+    copy = malloc(bytes);
+    if (copy)
+        memcpy(copy, img[axis], bytes);
+    *h = hh[axis];
+    *w = ww[axis];
+    pthread_mutex_lock(&srv->mip_lock);
+    for (int a = 0; a < 3; a++) {
+        int slot = -1;
+        for (int i = 0; i < HTTP_MIP_CACHE && slot < 0; i++)   /* another thread may have cached it meanwhile */
+            if (srv->mip[i].volume_id == v->id && srv->mip[i].axis == (http_axis)a)
+                slot = i;
+        if (slot < 0) {
+            slot = 0;
+            for (int i = 1; i < HTTP_MIP_CACHE; i++)
+                if (srv->mip[i].last_used < srv->mip[slot].last_used)
+                    slot = i;
+        }
+        free(srv->mip[slot].image);
+        srv->mip[slot] = (http_mip_entry){v->id, (http_axis)a, img[a], hh[a], ww[a], ++srv->mip_clock};
     }
-    return img;
+    pthread_mutex_unlock(&srv->mip_lock);
+    return copy;
 }
 
 static enum MHD_Result handle_mip(slfmd_http *srv, struct MHD_Connection *conn, http_request *req)
@@ -278,8 +290,10 @@ static enum MHD_Result handle_reconstruct(slfmd_http *srv, struct MHD_Connection
     if (!req->body.len)
         return http_respond_error(conn, req, 400, "empty_body", NULL, "the body must be a TIFF light field");
     slfmd_stack stack;
-    /* Every stored sample takes at least one byte, so the body size bounds the decoded values. */
-    if (http_tiff_decode((const uint8_t *)req->body.data, req->body.len, req->body.len, &stack, &err) < 0)
+    /* Decoded float32 values are capped at half the upload limit (what a full-size 16-bit upload
+     * needs), so no upload decodes to more than twice the limit in bytes, whatever it shares or packs. */
+    size_t max_values = srv->cfg.max_upload_bytes / 2;
+    if (http_tiff_decode((const uint8_t *)req->body.data, req->body.len, max_values, &stack, &err) < 0)
         return http_respond_api_error(conn, req, &err);
     http_buf_free(&req->body);   /* the decoded stack replaces it */
     stack.kind = kind;

@@ -20,60 +20,74 @@ int http_axis_parse(const char *name, http_axis *out)
     return 0;
 }
 
-float *http_mip(const slfmd_volume *v, http_axis axis, int *h, int *w)
-{
-    int nz = v->nz, ny = v->ny, nx = v->nx;
-    *h = axis == HTTP_AXIS_XY ? ny : nz;
-    *w = axis == HTTP_AXIS_YZ ? ny : nx;
-    float *img = malloc((size_t)*h * (size_t)*w * sizeof(float));
-    if (!img)
-        return NULL;
-    for (size_t i = 0; i < (size_t)*h * (size_t)*w; i++)
-        img[i] = -INFINITY;
-    for (int z = 0; z < nz; z++)
-        for (int y = 0; y < ny; y++) {
-            const float *row = v->data + ((size_t)z * ny + y) * nx;
-            if (axis == HTTP_AXIS_XY) {
-                float *o = img + (size_t)y * nx;
-                for (int x = 0; x < nx; x++)
-                    o[x] = fmaxf(o[x], row[x]);
-            } else if (axis == HTTP_AXIS_XZ) {
-                float *o = img + (size_t)z * nx;
-                for (int x = 0; x < nx; x++)
-                    o[x] = fmaxf(o[x], row[x]);
-            } else {
-                float m = -INFINITY;
-                for (int x = 0; x < nx; x++)
-                    m = fmaxf(m, row[x]);
-                float *o = img + (size_t)z * ny + y;
-                *o = fmaxf(*o, m);
-            }
-        }
-    return img;
-}
-
 static int cmp_float(const void *a, const void *b)
 {
     float x = *(const float *)a, y = *(const float *)b;
     return (x > y) - (x < y);
 }
 
-double http_percentile(const float *values, size_t n, double p)
+static double sorted_percentile(const float *s, size_t m, double p)
+{
+    double pos = fmin(fmax(p, 0.0), 100.0) / 100.0 * (double)(m - 1);
+    size_t i0 = (size_t)pos;
+    size_t i1 = i0 + 1 < m ? i0 + 1 : i0;
+    return s[i0] + (s[i1] - s[i0]) * (pos - (double)i0);   /* numpy's "linear" method */
+}
+
+void http_percentile_pair(const float *values, size_t n, double p_lo, double p_hi, double *lo, double *hi)
 {
     enum { SAMPLE = 65536 };
     size_t m = n < SAMPLE ? n : SAMPLE;
     float *s = malloc(m * sizeof(float));
-    if (!s)
-        return values[0];
+    if (!s) {
+        *lo = *hi = values[0];
+        return;
+    }
     for (size_t i = 0; i < m; i++)
         s[i] = values[n <= SAMPLE ? i : (size_t)((double)i * (double)n / (double)m)];
     qsort(s, m, sizeof(float), cmp_float);
-    double pos = fmin(fmax(p, 0.0), 100.0) / 100.0 * (double)(m - 1);
-    size_t i0 = (size_t)pos;
-    size_t i1 = i0 + 1 < m ? i0 + 1 : i0;
-    double r = s[i0] + (s[i1] - s[i0]) * (pos - (double)i0);   /* numpy's "linear" method */
+    *lo = sorted_percentile(s, m, p_lo);
+    *hi = sorted_percentile(s, m, p_hi);
     free(s);
-    return r;
+}
+
+double http_percentile(const float *values, size_t n, double p)
+{
+    double a, b;
+    http_percentile_pair(values, n, p, p, &a, &b);
+    return a;
+}
+
+int http_mip_all(const slfmd_volume *v, float *out[3], int h[3], int w[3])
+{
+    int nz = v->nz, ny = v->ny, nx = v->nx;
+    h[HTTP_AXIS_XY] = ny, w[HTTP_AXIS_XY] = nx;
+    h[HTTP_AXIS_XZ] = nz, w[HTTP_AXIS_XZ] = nx;
+    h[HTTP_AXIS_YZ] = nz, w[HTTP_AXIS_YZ] = ny;
+    for (int a = 0; a < 3; a++) {
+        out[a] = malloc((size_t)h[a] * (size_t)w[a] * sizeof(float));
+        if (!out[a]) {
+            for (int b = 0; b < a; b++)
+                free(out[b]);
+            return -1;
+        }
+        for (size_t i = 0; i < (size_t)h[a] * (size_t)w[a]; i++)
+            out[a][i] = -INFINITY;
+    }
+    float *xy = out[HTTP_AXIS_XY], *xz = out[HTTP_AXIS_XZ], *yz = out[HTTP_AXIS_YZ];
+    for (int z = 0; z < nz; z++)
+        for (int y = 0; y < ny; y++) {
+            const float *row = v->data + ((size_t)z * ny + y) * nx;
+            float *oxy = xy + (size_t)y * nx, *oxz = xz + (size_t)z * nx;
+            float m = -INFINITY;
+            for (int x = 0; x < nx; x++) {
+                oxy[x] = fmaxf(oxy[x], row[x]);
+                oxz[x] = fmaxf(oxz[x], row[x]);
+                m = fmaxf(m, row[x]);
+            }
+            yz[(size_t)z * ny + y] = m;
+        }
+    return 0;
 }
 
 void http_to_u8(const float *values, size_t n, double lo, double hi, uint8_t *out)

@@ -16,12 +16,14 @@ typedef enum {
 
 int http_axis_parse(const char *name, http_axis *out);   /* NULL -> xy */
 
-/* The projection as a malloc'd float image; *h, *w its size. NULL on allocation failure. */
-float *http_mip(const slfmd_volume *v, http_axis axis, int *h, int *w);
-
 /* The p-th percentile (0..100) of n values, exact when n <= 65536, otherwise estimated from an evenly
- * strided sample of 65536 values. n > 0. */
+ * strided sample of 65536 values (numpy's "linear" definition). n > 0. */
 double http_percentile(const float *values, size_t n, double p);
+/* Both percentiles from one sort. */
+void http_percentile_pair(const float *values, size_t n, double p_lo, double p_hi, double *lo, double *hi);
+
+/* All three projections in one pass over the volume (each malloc'd; NULL on failure, all freed). */
+int http_mip_all(const slfmd_volume *v, float *out[3], int h[3], int w[3]);
 
 /* Maps [lo, hi] linearly to 0..255 (clamped); lo == hi gives 0. */
 void http_to_u8(const float *values, size_t n, double lo, double hi, uint8_t *out);

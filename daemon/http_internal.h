@@ -20,7 +20,7 @@
 #define HTTP_STAT_CODES 17
 extern const unsigned http_stat_codes[HTTP_STAT_CODES - 1];
 
-#define HTTP_MIP_CACHE 6
+#define HTTP_MIP_CACHE 9   /* three volumes x three axes */
 
 typedef struct {
     uint64_t volume_id;   /* 0 = empty slot */
