@@ -108,12 +108,16 @@ async function pollStatus() {
 }
 
 // ---- images ----
+// Decodes the new picture off-screen and only then swaps it in: no flicker, and the element always
+// shows a complete image.
 async function loadImage(img, url) {
   const r = await fetch(url, { headers: headers() });
   if (!r.ok) return null;
-  const blob = await r.blob();
+  const next = new Image();
+  next.src = URL.createObjectURL(await r.blob());
+  try { await next.decode(); } catch (e) { URL.revokeObjectURL(next.src); return null; }
   const old = img.src;
-  img.src = URL.createObjectURL(blob);
+  img.src = next.src;
   await img.decode().catch(() => {});
   if (old.startsWith("blob:")) URL.revokeObjectURL(old);
   return r;

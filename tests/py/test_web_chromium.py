@@ -61,11 +61,14 @@ def test_live_view(srv, browser):
     # The three projections are real images of the volume: its shape and visible structure.
     entry = next(v for v in client.volumes(since=newer - 1, limit=1))
     nz, ny, nx = entry["shape"]
-    sizes = browser.evaluate("['xy','xz','yz'].map(a => { const i = document.getElementById('mip-' + a);"
-                             " return [i.naturalWidth, i.naturalHeight]; })")
+    # (A newer volume may be swapping in meanwhile: read the images once each is complete.)
+    sizes = browser.wait_for("(() => { const s = ['xy','xz','yz'].map(a => document.getElementById('mip-' + a));"
+                             " return s.every(i => i.complete && i.naturalWidth) ?"
+                             " s.map(i => [i.naturalWidth, i.naturalHeight]) : null; })()", what="complete images")
     assert sizes == [[nx, ny], [nx, nz], [ny, nz]], sizes
-    contrast = browser.evaluate(
-        "(() => { const i = document.getElementById('mip-xy'); const c = document.createElement('canvas');"
+    contrast = browser.wait_for(
+        "(() => { const i = document.getElementById('mip-xy'); if (!i.complete || !i.naturalWidth) return null;"
+        " const c = document.createElement('canvas');"
         " c.width = i.naturalWidth; c.height = i.naturalHeight; const g = c.getContext('2d'); g.drawImage(i, 0, 0);"
         " const d = g.getImageData(0, 0, c.width, c.height).data; let lo = 255, hi = 0;"
         " for (let k = 0; k < d.length; k += 4) { lo = Math.min(lo, d[k]); hi = Math.max(hi, d[k]); }"
@@ -86,6 +89,10 @@ def test_live_view(srv, browser):
 
 
 def test_start_without_token_is_refused_in_the_page(srv, browser):
+    client = srv.client()
+    if client.status()["state"] not in ("idle", "error"):
+        client.stop()
+        client.wait_state(("idle", "error"))
     browser.evaluate("sessionStorage.clear()")
     browser.call("Page.navigate", url=f"{srv.url}/")
     browser.wait_for("document.readyState === 'complete' && window.slfmView && window.slfmView.streamOpen",
