@@ -152,7 +152,10 @@ async function showProjections() {
     last = await loadImage(img, api + "/volumes/" + id + "/mip.png?axis=" + axis + q) || last;
     img.dataset.volumeId = id;
   }
-  if (last) $("display-range").textContent = "display range " + (last.headers.get("X-Slfm-Display-Range") || "");
+  if (last) {
+    const range = (last.headers.get("X-Slfm-Display-Range") || "").split(" ").map(Number);
+    if (range.length === 2) $("display-range").textContent = "shown range " + range[0].toPrecision(4) + " – " + range[1].toPrecision(4);
+  }
   view.shownVolumeId = id;
   $("volume-caption").textContent = "#" + id + " · " + v.mode + " · " + nz + "×" + ny + "×" + nx +
                                    " · " + v.latency_ms.toFixed(1) + " ms";
@@ -171,10 +174,15 @@ for (const id of ["lo", "hi"]) {
   $(id).addEventListener("change", () => { view.shownVolumeId = 0; scheduleProjections(); });
 }
 
+let lastFrameAt = 0;
 async function refreshFrame() {
-  if (view.state !== "acquiring") return;
+  if (view.state !== "acquiring" || performance.now() - lastFrameAt < 1000) return;
+  lastFrameAt = performance.now();
   const r = await loadImage($("frame"), api + "/frames/latest.png?max_side=512").catch(() => null);
-  if (r) $("frame-caption").textContent = "frame / scan index " + (r.headers.get("X-Slfm-Frame") || "");
+  if (r) {
+    const [id, scan] = (r.headers.get("X-Slfm-Frame") || "? ?").split(" ");
+    $("frame-caption").textContent = "frame " + id + " · scan position " + scan;
+  }
 }
 
 // ---- the event stream, parsed from a fetch body (EventSource cannot send a token) ----
@@ -190,6 +198,7 @@ function handleEvent(type, data) {
   view.eventsSeen++;
   if (type === "volume-ready") {
     if (data.id > view.lastVolumeId) { view.lastVolumeId = data.id; scheduleProjections(); }
+    refreshFrame();
   } else if (type === "state-change") {
     logEvent(type, data);
     pollStatus();
