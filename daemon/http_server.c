@@ -420,7 +420,7 @@ void http_server_metrics(slfmd_http *srv, slfmd_metrics_sink *sink)
         slfmd_hist_export(&srv->latency[r], sink, "slfm_http_request_duration_seconds",
                           "Time from the request's headers to its completion, by route", labels);
     }
-    slfmd_metric_gauge(sink, "slfm_http_connections", "Open HTTP connections", NULL,
+    slfmd_metric_gauge(sink, "slfm_http_open_connections", "Open HTTP connections", NULL,
                        atomic_load(&srv->connections));
     slfmd_metric_counter(sink, "slfm_http_connections_total", "HTTP connections accepted", NULL,
                          (double)atomic_load(&srv->connections_total));

@@ -302,6 +302,10 @@ def test_events_replay_and_heartbeat(srv, client):
         seen.append(ev)
         if ev.type == "state-change" and ev.data["to"] == "idle":
             break
+    schema_of = {"volume-ready": "VolumeReadyEvent", "state-change": "StateChangeEvent", "error": "ErrorEvent"}
+    for e in seen:   # every event's data against the spec's event schemas
+        assert e.type in schema_of, e.type
+        assert hs.schema_errors({"$ref": f"#/components/schemas/{schema_of[e.type]}"}, e.data) == [], e
     kinds = [e.data["to"] for e in seen if e.type == "state-change"]
     assert kinds == ["acquiring", "stopping", "idle"] or kinds == ["starting", "acquiring", "stopping", "idle"], kinds
     ids = [e.id for e in seen]
@@ -403,6 +407,7 @@ def test_reconstruct_params_and_type(srv):
 
 
 def test_metrics(srv, client):
+    assert srv.get("/api/v1/status").status == 200   # at least one completed request to count
     text = srv.get("/metrics").body.decode()
     families, samples = {}, {}
     for line in text.splitlines():
@@ -430,6 +435,14 @@ def test_metrics(srv, client):
     if srv.is_mock:
         assert samples["slfm_frames_in_total"] == client.status()["counters"]["frames_in"]
     assert srv.get("/api/v1/metrics").status == 200
+    # An independent reader of the exposition format: the Prometheus project's own parser.
+    from prometheus_client.parser import text_string_to_metric_families
+    parsed = {f.name: f for f in text_string_to_metric_families(text)}
+    assert parsed["slfm_http_request_duration_seconds"].type == "histogram"
+    assert parsed["slfm_http_requests"].type == "counter"   # the parser strips _total
+    assert len(parsed) == len(families)
+    for f in parsed.values():
+        assert f.samples and f.documentation, f.name
 
 
 def test_modes_and_spec_and_page(srv):
