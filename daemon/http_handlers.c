@@ -359,6 +359,9 @@ static enum MHD_Result handle_events(slfmd_http *srv, struct MHD_Connection *con
     }
     MHD_add_response_header(r, MHD_HTTP_HEADER_CONTENT_TYPE, "text/event-stream");
     MHD_add_response_header(r, "X-Accel-Buffering", "no");
+    /* A stream ends only when the server drops the client or shuts down: close the connection then
+     * (the client reconnects, with Last-Event-ID). */
+    MHD_add_response_header(r, MHD_HTTP_HEADER_CONNECTION, "close");
     http_common_headers(r, false);
     return http_respond(conn, req, 200, r);
 }

@@ -26,7 +26,8 @@ static void log_line(const slfmd_http *srv, const char *fmt, ...)
     vsnprintf(line, sizeof line, fmt, ap);
     va_end(ap);
     /* A client that went away mid-response (a closed tab, an aborted download) is routine: debug level. */
-    bool routine = strstr(line, "no longer available") || strstr(line, "reset by peer") || strstr(line, "Broken pipe");
+    bool routine = strstr(line, "no longer available") || strstr(line, "reset by peer") || strstr(line, "Broken pipe") ||
+                   strstr(line, "forcibly closed");
     if (srv->cfg.log)
         srv->cfg.log(srv->cfg.log_ctx, line);
     else

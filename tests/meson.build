@@ -21,6 +21,9 @@ endforeach
 test_http_units = executable('test_http_units', 'test_http_units.c',
   include_directories : inc_root, dependencies : [http_dep])
 test('http_units', test_http_units, suite : 'unit', timeout : 120)
+test_http_sse = executable('test_http_sse', 'test_http_sse.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_sse', test_http_sse, suite : 'unit', timeout : 120)
 
 # Load on the HTTP server: a 3-second smoke run in the suite (no request may fail), the full 60-second
 # measurement as a benchmark (meson test --benchmark, or run it with --url against slfmd).
