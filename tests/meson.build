@@ -80,6 +80,26 @@ if valgrind.found()
                    '--suppressions=' + meson.current_source_dir() / 'valgrind.supp'],
     timeout_multiplier : 10)
 endif
+test_http_units = executable('test_http_units', 'test_http_units.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_units', test_http_units, suite : 'unit', timeout : 120)
+test_http_sse = executable('test_http_sse', 'test_http_sse.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_sse', test_http_sse, suite : 'unit', timeout : 120)
+
+# Load on the HTTP server: a 3-second smoke run in the suite (no request may fail), the full 60-second
+# measurement as a benchmark (meson test --benchmark, or run it with --url against slfmd).
+bench_http_load = executable('bench_http_load', 'bench_http_load.c',
+  include_directories : inc_root, dependencies : [mock_dep])
+test('http_load_smoke', bench_http_load, args : ['--seconds', '3', '--status-clients', '20'],
+  suite : 'unit', timeout : 120)
+benchmark('http_load', bench_http_load, args : ['--seconds', '60'], suite : 'bench', timeout : 300)
+
+# libFuzzer + ASan/UBSan on the router, the JSON bodies and config validation, the TIFF upload reader:
+# a bounded run on the committed corpora (tests/fuzz/corpus), SLFM_FUZZ_SECONDS each (default 15).
+test('fuzz_http', find_program('fuzz/run_fuzz.sh'),
+  args : [meson.project_source_root(), meson.current_build_dir() / 'fuzz-work'],
+  suite : 'fuzz', timeout : 600)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -96,6 +116,7 @@ pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
@@ -104,6 +125,10 @@ py_tests = {
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',
   'devices_cli' : 'py/test_devices_cli.py',
+  'http_api' : 'py/test_http_api.py',
+  'http_openapi' : 'py/test_http_openapi.py',
+  'http_client_readme' : 'py/test_http_client_readme.py',
+  'web_chromium' : 'py/test_web_chromium.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
