@@ -10,6 +10,12 @@ static void fftw_setup(void) { fftwf_make_planner_thread_safe(); }
 
 void slfm_fftw_init(void) { pthread_once(&fftw_once, fftw_setup); }
 
+static pthread_mutex_t planner = PTHREAD_MUTEX_INITIALIZER;
+
+void slfm_fftw_lock(void) { pthread_mutex_lock(&planner); }
+
+void slfm_fftw_unlock(void) { pthread_mutex_unlock(&planner); }
+
 static int smooth(int n)
 {
     while (n % 2 == 0)

@@ -289,8 +289,11 @@ typedef struct {
 
 static void size_ctx_free(size_ctx *z)
 {
-    if (z->plan)
+    if (z->plan) {
+        slfm_fftw_lock();
         fftwf_destroy_plan(z->plan);
+        slfm_fftw_unlock();
+    }
     fftwf_free(z->tf);
     free(z->cell);
     free(z->tcol);
@@ -324,7 +327,9 @@ static int size_ctx_init(size_ctx *z, const model_t *m, int n, int nworkers)
     z->flags = m->tune.measure_plans && !m->tune.plan_per_call ? FFTW_MEASURE : FFTW_ESTIMATE;
     if (!m->tune.plan_per_call) {
         /* Planned on worker 0's buffer (FFTW_MEASURE overwrites it); executed on every worker's. */
+        slfm_fftw_lock();
         z->plan = fftwf_plan_dft_2d(n, n, z->work[0], z->work[0], FFTW_FORWARD, z->flags);
+        slfm_fftw_unlock();
         if (!z->plan) {
             size_ctx_free(z);
             return slfm_fail("psf: FFTW could not plan a %d^2 transform", n);
@@ -342,10 +347,14 @@ static void fft_forward(const size_ctx *z, float complex *buf)
         fftwf_execute_dft(z->plan, buf, buf);
         return;
     }
-    /* Naive baseline: plan every call. */
+    /* Naive baseline: plan every call (under the planner lock, as any concurrent planning must be). */
+    slfm_fftw_lock();
     fftwf_plan p = fftwf_plan_dft_2d(z->n, z->n, buf, buf, FFTW_FORWARD, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     fftwf_execute(p);
+    slfm_fftw_lock();
     fftwf_destroy_plan(p);
+    slfm_fftw_unlock();
 }
 
 /* One source's light-field image: fills img [g->s]^2, normalised to the source's total light; returns the

@@ -137,7 +137,9 @@ static int nufft_init(nufft_t *t, int half, float complex *scratch)
         return slfm_fail("pupil field: out of memory");
     for (int m = -half; m <= half; m++)
         t->deconv[m + half] = sqrt(M_PI / t->tau) * exp((double)m * m * t->tau) / t->grid;
+    slfm_fftw_lock();
     t->plan = fftwf_plan_dft_1d(t->grid, scratch, scratch, FFTW_BACKWARD, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     if (!t->plan) {
         free(t->deconv);
         return slfm_fail("pupil field: FFTW could not plan %d points", t->grid);
@@ -148,8 +150,11 @@ static int nufft_init(nufft_t *t, int half, float complex *scratch)
 static void nufft_free(nufft_t *t)
 {
     free(t->deconv);
-    if (t->plan)
+    if (t->plan) {
+        slfm_fftw_lock();
         fftwf_destroy_plan(t->plan);
+        slfm_fftw_unlock();
+    }
 }
 
 /* Adds c exp(-(tau0 - l h)^2 / (4 tau)) to grid[l mod G] for the grid points near tau0. */

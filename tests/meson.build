@@ -51,3 +51,8 @@ foreach name, script : py_tests
     suite : 'python',
     timeout : 300)
 endforeach
+
+# Benchmarks (programs that print figures; `meson test -C build --benchmark`).
+bench_psf = executable('bench_psf', 'bench_psf.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf', bench_psf, timeout : 1800)
