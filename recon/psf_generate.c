@@ -65,7 +65,7 @@ void slfm_psf_tuning_default(slfm_psf_tuning *t)
     memset(t, 0, sizeof *t);
     t->margin_pitches = 3;
     t->symmetry = true;
-    t->measure_plans = true;
+    t->measure_plans = false;
 }
 
 /* ---- the model: optics-derived constants, source set and symmetry map ---- */
@@ -276,15 +276,21 @@ static void fill_radial(const double complex *u, int hf, float complex *f)
 
 /* ---- per-FFT-size context ---- */
 
+/* Buffers are allocated once for the largest size (so that changing sizes costs no page faults); the
+ * plan, transfer function and MLA columns are redone per size. Rows are ld = n + ROW_PAD elements apart:
+ * with a power-of-two-rich n the column passes of an unpadded n x n array hit the same cache sets, which
+ * made FFTW_ESTIMATE plans up to 20x slower (1536^2: 100-170 ns per point, padded 10); padded, ESTIMATE
+ * plans run about as fast as FFTW_MEASURE ones, which cost 1-3 s of planning per size. */
+enum { ROW_PAD = 8 };
 typedef struct {
-    int n;
+    int n, ld, cap_n;
     fftwf_plan plan;        /* forward, in place, n x n */
     unsigned flags;
-    float complex *tf;      /* [n * n] angular spectrum over f_ml, FFTW order */
+    float complex *tf;      /* [n][ld] angular spectrum over f_ml, FFTW order */
     int *cell;              /* [n] lenslet-cell index of fine offset (p - n/2) */
     float complex *tcol;    /* [n] lenslet phase of column p */
     int nworkers;
-    float complex **work;   /* [nworkers][n * n] */
+    float complex **work;   /* [nworkers][n][ld] */
 } size_ctx;
 
 static void size_ctx_free(size_ctx *z)
@@ -304,41 +310,59 @@ static void size_ctx_free(size_ctx *z)
     memset(z, 0, sizeof *z);
 }
 
-static int size_ctx_init(size_ctx *z, const model_t *m, int n, int nworkers)
+static int size_ctx_init(size_ctx *z, int cap_n, int nworkers)
 {
     memset(z, 0, sizeof *z);
-    z->n = n;
+    z->cap_n = cap_n;
     z->nworkers = nworkers;
-    const size_t nn = (size_t)n * n;
+    const size_t nn = (size_t)cap_n * (cap_n + ROW_PAD);
     z->tf = fftwf_malloc(sizeof *z->tf * nn);
-    z->cell = malloc(sizeof *z->cell * (size_t)n);
-    z->tcol = malloc(sizeof *z->tcol * (size_t)n);
+    z->cell = malloc(sizeof *z->cell * (size_t)cap_n);
+    z->tcol = malloc(sizeof *z->tcol * (size_t)cap_n);
     z->work = calloc((size_t)nworkers, sizeof *z->work);
     if (!z->tf || !z->cell || !z->tcol || !z->work)
         goto oom;
     for (int i = 0; i < nworkers; i++)
         if (!(z->work[i] = fftwf_malloc(sizeof **z->work * nn)))
             goto oom;
+    return 0;
+oom:
+    size_ctx_free(z);
+    return slfm_fail("psf: out of memory for %d^2 transforms on %d threads", cap_n, nworkers);
+}
+
+static int size_ctx_set(size_ctx *z, const model_t *m, int n)
+{
+    if (n > z->cap_n)
+        return slfm_fail("psf: internal: transform %d beyond the buffers' %d", n, z->cap_n);
+    if (z->plan) {
+        slfm_fftw_lock();
+        fftwf_destroy_plan(z->plan);
+        slfm_fftw_unlock();
+        z->plan = NULL;
+    }
+    z->n = n;
+    z->ld = m->tune.unpadded_rows ? n : n + ROW_PAD;
     for (int p = 0; p < n; p++) {
         z->cell[p] = slfm_mla_cell(&m->mla, p - n / 2);
         z->tcol[p] = m->mla.phase[z->cell[p]];
     }
     slfm_angular_spectrum(n, m->dx_img, m->o.wavelength_um, m->o.mla_focal_um, z->tf);
+    if (z->ld != n) /* spread the rows out to the padded stride, last row first */
+        for (int py = n - 1; py > 0; py--)
+            memmove(z->tf + (size_t)py * z->ld, z->tf + (size_t)py * n, sizeof *z->tf * (size_t)n);
     z->flags = m->tune.measure_plans && !m->tune.plan_per_call ? FFTW_MEASURE : FFTW_ESTIMATE;
     if (!m->tune.plan_per_call) {
         /* Planned on worker 0's buffer (FFTW_MEASURE overwrites it); executed on every worker's. */
+        const int dims[2] = {n, n}, embed[2] = {n, z->ld};
         slfm_fftw_lock();
-        z->plan = fftwf_plan_dft_2d(n, n, z->work[0], z->work[0], FFTW_FORWARD, z->flags);
+        z->plan = fftwf_plan_many_dft(2, dims, 1, z->work[0], embed, 1, 0, z->work[0], embed, 1, 0, FFTW_FORWARD,
+                                      z->flags);
         slfm_fftw_unlock();
-        if (!z->plan) {
-            size_ctx_free(z);
+        if (!z->plan)
             return slfm_fail("psf: FFTW could not plan a %d^2 transform", n);
-        }
     }
     return 0;
-oom:
-    size_ctx_free(z);
-    return slfm_fail("psf: out of memory for %d^2 transforms on %d threads", n, nworkers);
 }
 
 static void fft_forward(const size_ctx *z, float complex *buf)
@@ -348,8 +372,9 @@ static void fft_forward(const size_ctx *z, float complex *buf)
         return;
     }
     /* Naive baseline: plan every call (under the planner lock, as any concurrent planning must be). */
+    const int dims[2] = {z->n, z->n}, embed[2] = {z->n, z->ld};
     slfm_fftw_lock();
-    fftwf_plan p = fftwf_plan_dft_2d(z->n, z->n, buf, buf, FFTW_FORWARD, FFTW_ESTIMATE);
+    fftwf_plan p = fftwf_plan_many_dft(2, dims, 1, buf, embed, 1, 0, buf, embed, 1, 0, FFTW_FORWARD, FFTW_ESTIMATE);
     slfm_fftw_unlock();
     fftwf_execute(p);
     slfm_fftw_lock();
@@ -362,25 +387,29 @@ static void fft_forward(const size_ctx *z, float complex *buf)
 static double source_image(const model_t *m, const grid_t *g, const size_ctx *z, const float complex *f,
                            bool conj_field, int a, int b, float complex *w, float *img)
 {
-    const int n = g->n, c0 = n / 2, sa = a * m->osr, sb = b * m->osr;
+    const int n = g->n, ld = z->ld, c0 = n / 2, sa = a * m->osr, sb = b * m->osr;
     const int period = m->period;
-    /* 1. Shifted objective field times the MLA. */
+    /* 1. Shifted objective field times the MLA. Complex products written out in reals: C's complex
+     * multiply carries NaN recovery that keeps the compiler from vectorising. */
+    const float sign = conj_field ? -1.0f : 1.0f;
+    const float *tc = (const float *)z->tcol;
     for (int py = 0; py < n; py++) {
         const int my = py - c0, cy = z->cell[py];
-        const float complex ty = m->mla.phase[cy];
-        const float complex *frow = f + (size_t)(my - sa + g->hf) * g->side_f + (g->hf - c0 - sb);
-        float complex *wrow = w + (size_t)py * n;
-        if (conj_field)
-            for (int px = 0; px < n; px++)
-                wrow[px] = conjf(frow[px]) * ty * z->tcol[px];
-        else
-            for (int px = 0; px < n; px++)
-                wrow[px] = frow[px] * ty * z->tcol[px];
+        const float tyr = crealf(m->mla.phase[cy]), tyi = cimagf(m->mla.phase[cy]);
+        const float *fr = (const float *)(f + (size_t)(my - sa + g->hf) * g->side_f + (g->hf - c0 - sb));
+        float *wr = (float *)(w + (size_t)py * ld);
+#pragma omp simd
+        for (int px = 0; px < n; px++) {
+            const float ar = fr[2 * px], ai = sign * fr[2 * px + 1];
+            const float tr = tyr * tc[2 * px] - tyi * tc[2 * px + 1], ti = tyr * tc[2 * px + 1] + tyi * tc[2 * px];
+            wr[2 * px] = ar * tr - ai * ti;
+            wr[2 * px + 1] = ar * ti + ai * tr;
+        }
         if (m->mla.circular) {
             const unsigned char *open = m->mla.open + (size_t)cy * period;
             for (int px = 0; px < n; px++)
                 if (!open[z->cell[px]])
-                    wrow[px] = 0;
+                    wr[2 * px] = wr[2 * px + 1] = 0;
         }
     }
     /* An even grid has one unpaired row and column (offset -n/2, its own mirror image under the periodic
@@ -389,13 +418,20 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
     if (n % 2 == 0) {
         memset(w, 0, sizeof *w * (size_t)n);
         for (int py = 0; py < n; py++)
-            w[(size_t)py * n] = 0;
+            w[(size_t)py * ld] = 0;
     }
     /* 2. Propagate over f_ml: F^-1[H F[w]] = conj(F[conj(H F[w])]); the outer conj is irrelevant to |.|^2. */
     fft_forward(z, w);
-    const size_t nn = (size_t)n * n;
-    for (size_t i = 0; i < nn; i++)
-        w[i] = conjf(w[i] * z->tf[i]);
+    for (int py = 0; py < n; py++) {
+        float *wf = (float *)(w + (size_t)py * ld);
+        const float *hf = (const float *)(z->tf + (size_t)py * ld);
+#pragma omp simd
+        for (int px = 0; px < n; px++) {
+            const float xr = wf[2 * px], xi = wf[2 * px + 1], hr = hf[2 * px], hi = hf[2 * px + 1];
+            wf[2 * px] = xr * hr - xi * hi;
+            wf[2 * px + 1] = -(xr * hi + xi * hr);
+        }
+    }
     fft_forward(z, w);
     /* 3. Intensity, binned into sensor pixels over the whole lenslets, in one pass over the rows. */
     const int osr = m->osr, h = osr / 2, s = g->s, kn = g->k * m->nnum + m->c;
@@ -403,7 +439,7 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
     memset(img, 0, sizeof *img * (size_t)s * s);
     double total = 0, inside = 0;
     for (int py = 0; py < n; py++) {
-        const float complex *wr = w + (size_t)py * n;
+        const float complex *wr = w + (size_t)py * ld;
         float rsum = 0;
         for (int px = 0; px < n; px++)
             rsum += crealf(wr[px]) * crealf(wr[px]) + cimagf(wr[px]) * cimagf(wr[px]);
@@ -733,8 +769,9 @@ int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *o
             goto done;
         if (g.n != sz.n) {
             t0 = now_s();
-            size_ctx_free(&sz);
-            if (size_ctx_init(&sz, &m, g.n, nthreads) != 0)
+            if (sz.cap_n == 0 && size_ctx_init(&sz, gmax.n, nthreads) != 0)
+                goto done;
+            if (size_ctx_set(&sz, &m, g.n) != 0)
                 goto done;
             st.seconds_plans += now_s() - t0;
             st.fft_sizes++;
@@ -905,7 +942,7 @@ int slfm_psf_source_image(const slfm_optics *optics, const slfm_psf_options *opt
         slfm_fail("psf: source (%d, %d) at %g um is not inside the on-axis lenslet (|a|, |b| <= %d)", a, b, z_um, c);
         goto done;
     }
-    if (grid_for(&m, fabs(z_um), &g) != 0 || size_ctx_init(&sz, &m, g.n, 1) != 0)
+    if (grid_for(&m, fabs(z_um), &g) != 0 || size_ctx_init(&sz, g.n, 1) != 0 || size_ctx_set(&sz, &m, g.n) != 0)
         goto done;
     field = malloc(sizeof *field * (size_t)g.side_f * g.side_f);
     out = malloc(sizeof *out * (size_t)g.s * g.s);

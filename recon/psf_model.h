@@ -21,9 +21,11 @@ typedef struct {
     double margin_pitches;
     bool symmetry;        /* D4 mirror symmetry of source positions and U(-z) = conj U(z); default true */
     bool plan_per_call;   /* naive baseline: a new FFTW plan for every transform; default false */
-    bool measure_plans;   /* FFTW_MEASURE plans (one per FFT size) instead of FFTW_ESTIMATE */
+    bool measure_plans;   /* FFTW_MEASURE plans (one per FFT size, 1-3 s of planning each) instead of
+                             FFTW_ESTIMATE; default false: with padded rows ESTIMATE plans are as fast */
     bool pupil_quadrature; /* objective field by the 2-D pupil integral even for a perfect pupil (cross-check) */
     bool direct_debye;    /* naive baseline: Debye quadrature recomputed per depth, no shared J0 table */
+    bool unpadded_rows;   /* benchmark: n x n arrays without the row padding that keeps ESTIMATE plans fast */
 } slfm_psf_tuning;
 
 void slfm_psf_tuning_default(slfm_psf_tuning *t);
