@@ -173,3 +173,28 @@ double complex slfm_debye_point(const slfm_optics *o, double r_um, double z_um, 
     const double norm = norm_constant(alpha);
     return (re + I * im) / norm;
 }
+
+int slfm_debye_profile_direct(const slfm_optics *o, double z_um, double dr_um, int count, double complex *out)
+{
+    const double alpha = half_angle(o), k = 2 * M_PI * o->n / o->wavelength_um;
+    const int nodes = nodes_for(o, count * dr_um, fabs(z_um));
+    double *t = malloc(sizeof *t * 2 * (size_t)nodes);
+    if (!t)
+        return slfm_fail("debye: out of memory");
+    double *w = t + nodes;
+    slfm_gauss_legendre(nodes, 0, alpha, t, w);
+    const double norm = norm_constant(alpha);
+#pragma omp parallel for schedule(dynamic, 16)
+    for (int m = 0; m < count; m++) {
+        double re = 0, im = 0;
+        for (int q = 0; q < nodes; q++) {
+            double ct = cos(t[q]), st = sin(t[q]);
+            double a = w[q] * sqrt(ct) * st * j0(k * m * dr_um * st);
+            re += a * cos(k * z_um * ct);
+            im += a * sin(k * z_um * ct);
+        }
+        out[m] = (re + I * im) / norm;
+    }
+    free(t);
+    return 0;
+}

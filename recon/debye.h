@@ -46,6 +46,10 @@ int slfm_debye_radial(const slfm_debye *d, double z_um, int count, double comple
  * tests and the naive baseline. Same normalisation. */
 double complex slfm_debye_point(const slfm_optics *o, double r_um, double z_um, int nodes);
 
+/* U(m dr, z) for m = 0 .. count-1 by direct quadrature at this depth only (no table, no conjugation):
+ * the naive baseline of the benchmark and a cross-check. Returns 0 or -1 (out of memory). */
+int slfm_debye_profile_direct(const slfm_optics *o, double z_um, double dr_um, int count, double complex *out);
+
 /* Gauss-Legendre nodes x[n] and weights w[n] on [a, b] (Newton iteration on P_n). */
 void slfm_gauss_legendre(int n, double a, double b, double *x, double *w);
 

@@ -505,9 +505,8 @@ static int objective_field(const model_t *m, field_ctx *fc, const grid_t *g, dou
     }
     const double dr = m->dx_obj / RADIAL_SUB;
     if (m->tune.direct_debye) {
-#pragma omp parallel for schedule(dynamic, 32)
-        for (int i = 0; i < count; i++)
-            fc->radial[i] = slfm_debye_point(&m->o, i * dr, z, 0);
+        if (slfm_debye_profile_direct(&m->o, z, dr, count, fc->radial) != 0)
+            return -1;
     } else if (slfm_debye_radial(fc->debye, z, count, fc->radial) != 0) {
         return -1;
     }
@@ -542,6 +541,7 @@ static int assemble_depth(const model_t *m, const grid_t *g, float *const *imgs,
     const int nnum = m->nnum, c = m->c, s = g->s, k = g->k;
     const size_t npix = (size_t)s * s;
     float vmax = 0;
+#pragma omp parallel for reduction(max : vmax) schedule(static)
     for (int i = 0; i < m->nsrc; i++)
         for (size_t p = 0; p < npix; p++)
             if (imgs[i][p] > vmax)
@@ -550,6 +550,7 @@ static int assemble_depth(const model_t *m, const grid_t *g, float *const *imgs,
     /* Support: largest Chebyshev offset of a kept value in a selected view. The selected views are a
      * disc, so the D4 images of the computed sources have the same support. */
     int radius = 0;
+#pragma omp parallel for reduction(max : radius) schedule(dynamic)
     for (int i = 0; i < m->nsrc; i++) {
         const int a = m->src[i][0], b = m->src[i][1];
         for (int va = 0; va < nviews; va++) {
@@ -638,9 +639,8 @@ static double resolve_threshold(const slfm_psf_options *opt)
     return opt->threshold == 0 ? 0.005 : opt->threshold < 0 ? 0 : opt->threshold;
 }
 
-int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *opt,
-                            const slfm_psf_tuning *tuning, const slfm_progress *progress, slfm_psf **out,
-                            slfm_psf_stats *stats)
+static int generate(const slfm_optics *optics, const slfm_psf_options *opt, const slfm_psf_tuning *tuning,
+                    const slfm_progress *progress, slfm_psf **out, slfm_psf_stats *stats)
 {
     *out = NULL;
     slfm_psf_tuning tune;
@@ -906,6 +906,21 @@ done:
             st.fft_size_min = 0;
         *stats = st;
     }
+    return rc;
+}
+
+int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *opt,
+                            const slfm_psf_tuning *tuning, const slfm_progress *progress, slfm_psf **out,
+                            slfm_psf_stats *stats)
+{
+    /* opt->threads bounds every parallel region of the call (the calling thread's OpenMP setting is
+     * restored afterwards). */
+    const int saved = omp_get_max_threads();
+    if (opt->threads > 0)
+        omp_set_num_threads(opt->threads);
+    int rc = generate(optics, opt, tuning, progress, out, stats);
+    if (opt->threads > 0)
+        omp_set_num_threads(saved);
     return rc;
 }
 

@@ -4,9 +4,10 @@
  *      stage times, FFT sizes; optionally the time and size of writing it (--save FILE);
  *   2. on a subset of depths (default z = -10, -5, 0, 5, 10 um), the optimised generator against a naive
  *      baseline measured in the same run: every source position (no mirror symmetry), no +-z conjugate
- *      fields, a new FFTW plan for every transform, the Debye quadrature recomputed per depth.
+ *      fields, a new FFTW plan for every transform on plain n x n arrays, the Debye quadrature recomputed
+ *      per depth.
  * Each measurement runs in a forked child, so its peak RSS is its own (wait4's ru_maxrss).
- * Usage: bench_psf [--preset P] [--threads N] [--subset zmin,zmax,step] [--skip-full] [--estimate]
+ * Usage: bench_psf [--preset P] [--threads N] [--subset zmin,zmax,step] [--skip-full] [--measure]
  *                  [--save FILE]
  */
 #include "recon/error.h"
@@ -127,7 +128,7 @@ int main(int argc, char **argv)
 {
     const char *preset = "63x-1.4", *save = NULL;
     int threads = 0;
-    bool skip_full = false, estimate = false;
+    bool skip_full = false, measure_plans = false;
     double sub[3] = {-10, 10, 5};
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--preset") && i + 1 < argc)
@@ -141,13 +142,13 @@ int main(int argc, char **argv)
             }
         } else if (!strcmp(argv[i], "--skip-full"))
             skip_full = true;
-        else if (!strcmp(argv[i], "--estimate"))
-            estimate = true;
+        else if (!strcmp(argv[i], "--measure"))
+            measure_plans = true;
         else if (!strcmp(argv[i], "--save") && i + 1 < argc)
             save = argv[++i];
         else {
             fprintf(stderr, "usage: bench_psf [--preset P] [--threads N] [--subset zmin,zmax,step] [--skip-full] "
-                            "[--estimate] [--save FILE]\n");
+                            "[--measure] [--save FILE]\n");
             return 2;
         }
     }
@@ -161,16 +162,17 @@ int main(int argc, char **argv)
     opt.threads = threads;
     slfm_psf_tuning fast, naive;
     slfm_psf_tuning_default(&fast);
-    fast.measure_plans = !estimate;
+    fast.measure_plans = measure_plans;
     slfm_psf_tuning_default(&naive);
     naive.symmetry = false;
     naive.plan_per_call = true;
     naive.direct_debye = true;
     naive.measure_plans = false;
+    naive.unpadded_rows = true;
     printf("slfm PSF benchmark: preset %s, %d threads (%ld online CPUs), FFTW %s plans; a shared machine "
            "times noisily\n",
            preset, threads > 0 ? threads : omp_get_max_threads(), sysconf(_SC_NPROCESSORS_ONLN),
-           estimate ? "ESTIMATE" : "MEASURE");
+           measure_plans ? "MEASURE" : "ESTIMATE");
     result_t r;
     usage_t u;
     if (!skip_full) {

@@ -410,6 +410,19 @@ static void test_centroids_follow_rays(double threshold, double axis_tol, double
     CHECK_MSG(worst_axis < axis_tol, "axis views off the ray by %.2f %%", 100 * worst_axis);
     CHECK_MSG(worst_all < all_tol, "views off the ray by %.2f %%", 100 * worst_all);
     CHECK_MSG(worst_lin < 0.01, "centroids depart from a line by %.2f %% of the largest shift", 100 * worst_lin);
+    /* +-z: each view's kernel at -8 um against its point mirror at +8 um (recorded in docs/psf.md). */
+    const int nd = psf->ndepths, rr = psf->radius[0] > psf->radius[nd - 1] ? psf->radius[0] : psf->radius[nd - 1];
+    double num = 0, den = 0;
+    for (int b = 0; b < psf->nviews; b++)
+        for (int dy = -rr; dy <= rr; dy++)
+            for (int dx = -rr; dx <= rr; dx++) {
+                double p = at(psf, b, 0, dy, dx), q = at(psf, b, nd - 1, -dy, -dx);
+                num += fabs(p - q);
+                den += p + q;
+            }
+    printf("threshold %g: 63x-1.4 kernels at -8 um vs point-mirrored +8 um: relative L1 difference %.3f\n",
+           threshold, num / den);
+    CHECK_MSG(num / den < 0.1, "+-8 um point mirror off by %.3f", num / den);
     /* Sign: positive z (farther from the objective) moves view u > 0 towards +y. */
     int a = view_of(psf, 3, 0);
     CHECK(a >= 0 && psf->centroid[((size_t)a * psf->ndepths + psf->ndepths - 1) * 2] > 10);
@@ -559,6 +572,18 @@ static void test_progress_and_options(void)
     CHECK(slfm_psf_generate(&o, &opt, NULL, &psf) == 0);
     CHECK(psf && psf->nviews == 1 && psf->views[0].u == 0 && psf->views[0].v == 0);
     slfm_psf_free(psf);
+    slfm_psf_options_default(&opt);
+
+    /* The result does not depend on the thread count (one work item per source and depth). */
+    slfm_psf *one = NULL, *two = NULL;
+    opt.threads = 1;
+    CHECK(slfm_psf_generate_tuned(&o, &opt, &quick, NULL, &one, NULL) == 0);
+    opt.threads = 2;
+    CHECK(slfm_psf_generate_tuned(&o, &opt, &quick, NULL, &two, NULL) == 0);
+    CHECK(one && two && one->data_len == two->data_len &&
+          memcmp(one->data, two->data, sizeof(float) * one->data_len) == 0);
+    slfm_psf_free(one);
+    slfm_psf_free(two);
     slfm_psf_options_default(&opt);
 
     /* Bad options are named. */
