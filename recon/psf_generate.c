@@ -12,12 +12,13 @@
  *   H_view(u,v)[Nnum i - a][Nnum j - b] = image of source (a, b) at sensor pixel (u, v) behind lenslet (i, j)
  * (kernel offsets from its centre). A source at the centre of the on-axis lenslet, in focus, thus lands at
  * the centre of the centre view's kernel.
- * Symmetries (perfect pupil, square or circular lenslets on a square grid with an on-axis lenslet): the
- * problem is invariant under the 8 mirrors/rotations of the square (D4) applied to source, lenslet and
- * view alike, so only sources with 0 <= a <= b <= c are computed (28 of 169 for Nnum 13) and the others
- * read mirrored; the Debye field is computed for |z| and conjugated for -z. The FFT grid is periodic and
- * centred on the axis, so the discrete problem is exactly D4-symmetric. An aberrated pupil breaks both:
- * every source is computed and each depth has its own 2-D pupil integral.
+ * Symmetries: square or circular lenslets on a square grid with an on-axis lenslet, a perfect pupil and
+ * the disc of selected views are invariant under the 8 mirrors/rotations of the square (D4) applied to
+ * source, lenslet and view alike, so one source per orbit is computed (28 of 169 for Nnum 13) and the
+ * others read mirrored; the Debye field is computed for |z| and conjugated for -z. The FFT grid is
+ * periodic and centred on the axis, so the discrete problem is exactly D4-symmetric. An aberrated pupil
+ * keeps the D4 elements that leave its wavefront unchanged (a subgroup), loses the conjugation, and
+ * each depth has its own 2-D pupil integral.
  * Work is grouped by |z| (sizes ascend, so every FFT size is planned once), parallel over (depth, source).
  */
 #include "recon/psf.h"
@@ -78,6 +79,7 @@ typedef struct {
     double field_energy;               /* integral of |U|^2 over the whole plane, object um^2 (Parseval) */
     const double *zern;
     bool aberrated, symmetric, radial;
+    int group_order;                   /* D4 elements that leave the problem invariant */
     int nsrc;
     int (*src)[2];                     /* [nsrc] computed source positions (a, b) */
     int *map_src;                      /* [(a + c) nnum + b + c]: computed source holding (a, b) ... */
@@ -85,8 +87,8 @@ typedef struct {
     slfm_mla mla;
 } model_t;
 
-/* D4 element g = bits (swap << 2 | flip_y << 1 | flip_x): g(p) = S P p, P the optional transpose, S the
- * sign flips. The inverse is g^-1(q) = P S q. */
+/* D4 element g = bits (swap << 2 | flip_y << 1 | flip_x) acting on (y, x): g(p) = S P p, P the optional
+ * transpose, S the sign flips. The inverse is g^-1(q) = P S q. */
 static inline void d4_inverse(int g, int qy, int qx, int *py, int *px)
 {
     if (g & 2)
@@ -173,7 +175,6 @@ static int model_init(model_t *m, const slfm_optics *o, const slfm_psf_options *
     m->zern = opt->zernike_waves;
     m->aberrated = slfm_zernike_any(opt->zernike_waves, SLFM_ZERNIKE_MAX);
     m->ray_dev_um = slfm_pupil_ray_deviation_um(o, opt->zernike_waves, SLFM_ZERNIKE_MAX);
-    m->symmetric = t->symmetry && !m->aberrated;
     m->radial = !m->aberrated && !t->pupil_quadrature;
     if (slfm_mla_init(&m->mla, o) != 0)
         return -1;
@@ -185,36 +186,64 @@ static int model_init(model_t *m, const slfm_optics *o, const slfm_psf_options *
         model_free(m);
         return slfm_fail("psf: out of memory");
     }
-    if (m->symmetric) {
-        /* Fundamental domain 0 <= a <= b <= c. */
-        for (int a = 0; a <= c; a++)
-            for (int b = a; b <= c; b++) {
-                m->src[m->nsrc][0] = a;
-                m->src[m->nsrc][1] = b;
-                m->nsrc++;
+    /* The symmetry group: the D4 elements that leave the pupil's wavefront unchanged (all 8 for a
+     * perfect pupil, e.g. 4 for astigmatism cos 2 phi, 2 for x coma, 1 for a general aberration). The
+     * lens array, the square grid and the disc of selected views are invariant under all of D4. */
+    int group[8], ngroup = 0;
+    slfm_wavefront wf;
+    slfm_wavefront_init(&wf, opt->zernike_waves, SLFM_ZERNIKE_MAX);
+    for (int g = 0; g < 8; g++) {
+        bool keep = g == 0 || t->symmetry;
+        for (int i = 0; keep && m->aberrated && i < 97; i++) {
+            /* Points spread over the pupil (a golden-angle spiral), compared with their images. */
+            const double rho = sqrt((i + 0.5) / 97), phi = 2.399963229728653 * i;
+            const double py = rho * sin(phi), px = rho * cos(phi);
+            double qy = py, qx = px;
+            if (g & 4) {
+                qy = px;
+                qx = py;
             }
-        for (int a = -c; a <= c; a++)
-            for (int b = -c; b <= c; b++) {
-                int aa = abs(a), ab = abs(b), lo = aa <= ab ? aa : ab, hi = aa <= ab ? ab : aa;
-                int g = (aa > ab ? 4 : 0) | (a < 0 ? 2 : 0) | (b < 0 ? 1 : 0);
-                /* Index of (lo, hi) in the domain: rows a' < lo hold (c + 1 - a') entries each. */
-                int idx = 0;
-                for (int r = 0; r < lo; r++)
-                    idx += c + 1 - r;
-                idx += hi - lo;
-                m->map_src[(a + c) * nnum + b + c] = idx;
-                m->map_g[(a + c) * nnum + b + c] = (unsigned char)g;
-            }
-    } else {
-        for (int a = -c; a <= c; a++)
-            for (int b = -c; b <= c; b++) {
-                int idx = m->nsrc++;
-                m->src[idx][0] = a;
-                m->src[idx][1] = b;
-                m->map_src[(a + c) * nnum + b + c] = idx;
-                m->map_g[(a + c) * nnum + b + c] = 0;
-            }
+            if (g & 2)
+                qy = -qy;
+            if (g & 1)
+                qx = -qx;
+            const double w0 = slfm_wavefront_eval(&wf, px, py), w1 = slfm_wavefront_eval(&wf, qx, qy);
+            keep = fabs(w0 - w1) <= 1e-9 * (1 + fabs(w0));
+        }
+        if (keep)
+            group[ngroup++] = g;
     }
+    m->symmetric = ngroup > 1;
+    m->group_order = ngroup;
+    /* One computed source per orbit (its first position in row-major order); every position maps to it
+     * and to the element carrying it there. */
+    for (int i = 0; i < nnum * nnum; i++)
+        m->map_src[i] = -1;
+    for (int a = -c; a <= c; a++)
+        for (int b = -c; b <= c; b++) {
+            if (m->map_src[(a + c) * nnum + b + c] >= 0)
+                continue;
+            const int idx = m->nsrc++;
+            m->src[idx][0] = a;
+            m->src[idx][1] = b;
+            for (int k = 0; k < ngroup; k++) {
+                const int g = group[k];
+                int y = a, x = b;
+                if (g & 4) {
+                    y = b;
+                    x = a;
+                }
+                if (g & 2)
+                    y = -y;
+                if (g & 1)
+                    x = -x;
+                const int cell = (y + c) * nnum + x + c;
+                if (m->map_src[cell] < 0) {
+                    m->map_src[cell] = idx;
+                    m->map_g[cell] = (unsigned char)g;
+                }
+            }
+        }
     return 0;
 }
 
@@ -708,7 +737,7 @@ static int generate(const slfm_optics *optics, const slfm_psf_options *opt, cons
                 continue;
             group_t gr = {.d = {d, -1}, .conj = {false, false}, .z_field = z[d], .z_abs = fabs(z[d])};
             used[d] = true;
-            if (m.symmetric && m.radial) {
+            if (m.symmetric && m.radial) { /* perfect pupil: U(-z) = conj U(z) */
                 gr.z_field = fabs(z[d]);
                 gr.conj[0] = z[d] < 0;
                 for (int e = d + 1; e < nd; e++)

@@ -520,6 +520,30 @@ static void test_aberrations(void)
         CHECK_MSG(mirror_error(pa, 2) > 1e-2 * peak, "astigmatism kept the transpose symmetry (%g)",
                   mirror_error(pa, 2) / peak);
         CHECK_INT(memcmp(pa->zernike_waves, astig.zernike_waves, sizeof pa->zernike_waves), 0);
+        /* The symmetries the aberration keeps are still used: astigmatism cos 2 phi keeps both mirrors
+         * (16 of 49 source positions), a tilt or coma along x keeps the y mirror (28 of 49), and the
+         * result equals the computation without any shortcut. */
+        slfm_psf_tuning none = quick_tuning();
+        none.symmetry = false;
+        slfm_psf_tuning q = quick_tuning();
+        slfm_psf_stats st_sym, st_none, st_tilt;
+        slfm_psf *pa_none = NULL, *pt2 = NULL, *pa2 = NULL;
+        CHECK(slfm_psf_generate_tuned(&o, &astig, &q, NULL, &pa2, &st_sym) == 0);
+        CHECK(slfm_psf_generate_tuned(&o, &astig, &none, NULL, &pa_none, &st_none) == 0);
+        CHECK(slfm_psf_generate_tuned(&o, &tilt, &q, NULL, &pt2, &st_tilt) == 0);
+        CHECK_INT(st_sym.sources_per_depth, 16);
+        CHECK_INT(st_none.sources_per_depth, 49);
+        CHECK_INT(st_tilt.sources_per_depth, 28);
+        if (pa2 && pa_none) {
+            double e = 0;
+            for (size_t i = 0; i < pa2->data_len && i < pa_none->data_len; i++)
+                if (fabs(pa2->data[i] - pa_none->data[i]) > e)
+                    e = fabs(pa2->data[i] - pa_none->data[i]);
+            CHECK_MSG(e < 1e-5 * peak, "astigmatism with its symmetries vs none: %g of the peak", e / peak);
+        }
+        slfm_psf_free(pa2);
+        slfm_psf_free(pa_none);
+        slfm_psf_free(pt2);
     }
     slfm_psf_free(p0);
     slfm_psf_free(pt);
