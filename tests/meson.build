@@ -7,6 +7,9 @@ c_tests = {
   'resample' : 'test_resample.c',
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
+  'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
 }
 
 test_exes = {}
@@ -100,6 +103,8 @@ benchmark('http_load', bench_http_load, args : ['--seconds', '60'], suite : 'ben
 test('fuzz_http', find_program('fuzz/run_fuzz.sh'),
   args : [meson.project_source_root(), meson.current_build_dir() / 'fuzz-work'],
   suite : 'fuzz', timeout : 600)
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -114,6 +119,8 @@ pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
@@ -129,6 +136,7 @@ py_tests = {
   'http_openapi' : 'py/test_http_openapi.py',
   'http_client_readme' : 'py/test_http_client_readme.py',
   'web_chromium' : 'py/test_web_chromium.py',
+  'psf_files' : 'py/test_psf_files.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -143,3 +151,7 @@ endforeach
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
+# Benchmarks (programs that print figures; `meson test -C build --benchmark`).
+bench_psf = executable('bench_psf', 'bench_psf.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf', bench_psf, timeout : 1800)
