@@ -40,6 +40,8 @@ static int fsync_path(const char *path, int flags)
 
 int slfm_atomic_commit(const char *tmp, const char *path)
 {
+    if (!tmp || !path)
+        return slfm_fail("atomic commit: missing path");
     if (fsync_path(tmp, O_RDONLY) != 0) {
         slfm_fail_errno("%s: fsync", tmp);
         unlink(tmp);

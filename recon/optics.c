@@ -138,6 +138,11 @@ int slfm_optics_apply_json(slfm_optics *o, const char *json_text, size_t len, co
     switch (slfm_json_string(root, "preset", false, source, &s)) {
     case -1: goto out;
     case 1:
+        /* "" marks custom optics (what slfm_optics_to_json writes for them): nothing to reset. */
+        if (s[0] == '\0') {
+            t.preset[0] = '\0';
+            break;
+        }
         if (slfm_optics_preset(s, &t) != 0) {
             slfm_error_prefix("%s: field 'preset'", source);
             goto out;

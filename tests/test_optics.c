@@ -55,6 +55,17 @@ int main(void)
     CHECK(strcmp(o.preset, "20x-0.5") == 0);
     CHECK_CLOSE(o.na, 0.5, 0);
 
+    /* Custom optics round-trip too: their JSON says "preset": "". */
+    slfm_optics_preset("63x-1.4", &o);
+    o.na = 1.3;
+    o.preset[0] = '\0';
+    json = slfm_optics_to_json(&o);
+    slfm_optics_preset("test", &back);
+    CHECK_MSG(slfm_optics_apply_json(&back, json, strlen(json), "custom") == 0, "%s", slfm_error());
+    CHECK(slfm_optics_equal(&o, &back));
+    CHECK(back.preset[0] == '\0');
+    free(json);
+
     expect_error("{\"na\": 1.6}", "na");
     expect_error("{\"na\": 1.6}", "below");
     expect_error("{\"nnum\": 12}", "nnum");
