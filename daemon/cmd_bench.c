@@ -178,7 +178,8 @@ static int bench_conv3d(int argc, char **argv)
     printf("slfm bench conv3d: SeReNet layers on %d-plane slabs, %d threads, slfm kernels %s, oneDNN %s; load %.2f\n",
            slab, omp_get_max_threads(), slfm_conv_isa_name(slfm_conv_isa_detect()),
            slfm_dnnl_available() ? "yes" : "not built", load_average());
-    printf("  %-22s %10s %9s %10s %9s  %-24s %s\n", "layer", "slfm ms/pl", "GFLOP/s", "dnnl ms/pl", "GFLOP/s", "dnnl impl", "max rel diff");
+    printf("  %-22s %10s %9s %10s %9s %10s %9s  %-20s %s\n", "layer", "slfm ms/pl", "GFLOP/s", "dnnl slab", "GFLOP/s",
+           "dnnl 3->1", "GFLOP/s", "dnnl impl", "max rel diff");
     slfm_rng r;
     slfm_rng_seed(&r, 11);
     for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
@@ -219,7 +220,7 @@ static int bench_conv3d(int argc, char **argv)
         double t_dnnl = -1, diff = -1;
         const char *impl = "-";
         slfm_dnnl_conv *dc = NULL;
-        if (slfm_dnnl_available() && slfm_dnnl_conv_create(&dc, w, b, cin, cout, slab, H, W, 0.1f) == 0) {
+        if (slfm_dnnl_available() && slfm_dnnl_conv_create(&dc, w, b, cin, cout, slab, H, W, 0.1f, 1) == 0) {
             impl = slfm_dnnl_conv_impl(dc);
             for (int k = 0; k <= repeats && k < 16; k++)
                 if (slfm_dnnl_conv_run(dc, in, o2, &td[k]) != 0)
@@ -234,11 +235,35 @@ static int bench_conv3d(int argc, char **argv)
             }
             diff = emax / (vmax > 0 ? vmax : 1);
         }
+        /* oneDNN the way the streaming network would use it: three input planes -> one output plane. */
+        double t_plane = -1;
+        slfm_dnnl_conv *dp = NULL;
+        if (slfm_dnnl_available() && slab >= 3 && slfm_dnnl_conv_create(&dp, w, b, cin, cout, 3, H, W, 0.1f, 0) == 0) {
+            float *in3 = malloc(sizeof(float) * (size_t)cin * 3 * hw), *o3 = malloc(sizeof(float) * (size_t)cout * hw);
+            for (int c = 0; c < cin; c++)
+                memcpy(in3 + (size_t)c * 3 * hw, in + (size_t)c * slab * hw, sizeof(float) * 3 * hw);
+            double tp[16];
+            for (int k = 0; k <= repeats && k < 16; k++) {
+                tp[k] = 0;
+                for (int d = 0; d < slab; d++) {
+                    double t1;
+                    if (slfm_dnnl_conv_run(dp, in3, o3, &t1) != 0)
+                        return cli_fail("bench conv3d", NULL);
+                    tp[k] += t1;
+                }
+            }
+            qsort(tp + 1, (size_t)(repeats < 15 ? repeats : 15), sizeof(double), cmp_double);
+            t_plane = tp[1 + (repeats < 15 ? repeats : 15) / 2] / slab;
+            free(in3);
+            free(o3);
+            slfm_dnnl_conv_free(dp);
+        }
         char name[64];
         snprintf(name, sizeof name, "%d->%d @%dx (%dx%d)", cin, cout, f, H, W);
         if (t_dnnl > 0)
-            printf("  %-22s %10.3f %9.1f %10.3f %9.1f  %-24.24s %.1e  %s\n", name, t_ours * 1e3, fl / t_ours * 1e-9,
-                   t_dnnl * 1e3, fl / t_dnnl * 1e-9, impl, diff, t_ours <= t_dnnl ? "slfm faster" : "oneDNN faster");
+            printf("  %-22s %10.3f %9.1f %10.3f %9.1f %10.3f %9.1f  %-20.20s %.1e  %s\n", name, t_ours * 1e3,
+                   fl / t_ours * 1e-9, t_dnnl * 1e3, fl / t_dnnl * 1e-9, t_plane * 1e3, fl / t_plane * 1e-9, impl, diff,
+                   t_ours <= t_dnnl && t_ours <= t_plane ? "slfm fastest" : "oneDNN faster");
         else
             printf("  %-22s %10.3f %9.1f %10s %9s  %-24s\n", name, t_ours * 1e3, fl / t_ours * 1e-9, "-", "-", impl);
         fflush(stdout);

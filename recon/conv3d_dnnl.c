@@ -57,9 +57,11 @@ fail:
 }
 
 int slfm_dnnl_conv_create(slfm_dnnl_conv **out, const float *weight, const float *bias, int cin, int cout, int D,
-                          int H, int W, float slope)
+                          int H, int W, float slope, int depth_pad)
 {
     *out = NULL;
+    if (D - 2 * (1 - depth_pad) < 1)
+        return slfm_fail("oneDNN: %d planes are too few", D);
     slfm_dnnl_conv *c = calloc(1, sizeof *c);
     dnnl_primitive_attr_t attr = NULL;
     dnnl_post_ops_t po = NULL;
@@ -69,8 +71,9 @@ int slfm_dnnl_conv_create(slfm_dnnl_conv **out, const float *weight, const float
         return slfm_fail("oneDNN: out of memory");
     TRY(dnnl_engine_create(&c->eng, dnnl_cpu, 0));
     TRY(dnnl_stream_create(&c->stream, c->eng, dnnl_stream_default_flags));
-    dnnl_dims_t sd = {1, cin, D, H, W}, wd = {cout, cin, 3, 3, 3}, bd = {cout}, dd = {1, cout, D, H, W};
-    dnnl_dims_t strides = {1, 1, 1}, pad = {1, 1, 1};
+    dnnl_dims_t sd = {1, cin, D, H, W}, wd = {cout, cin, 3, 3, 3}, bd = {cout},
+                dd = {1, cout, D - 2 * (1 - depth_pad), H, W};
+    dnnl_dims_t strides = {1, 1, 1}, pad = {depth_pad, 1, 1};
     dnnl_memory_desc_t s_any, w_any, b_md, d_any, s_user, w_user, d_user;
     TRY(dnnl_memory_desc_init_by_tag(&s_any, 5, sd, dnnl_f32, dnnl_format_tag_any));
     TRY(dnnl_memory_desc_init_by_tag(&w_any, 5, wd, dnnl_f32, dnnl_format_tag_any));
@@ -174,9 +177,9 @@ void slfm_dnnl_conv_free(slfm_dnnl_conv *c)
 bool slfm_dnnl_available(void) { return false; }
 
 int slfm_dnnl_conv_create(slfm_dnnl_conv **out, const float *weight, const float *bias, int cin, int cout, int D,
-                          int H, int W, float slope)
+                          int H, int W, float slope, int depth_pad)
 {
-    (void)weight, (void)bias, (void)cin, (void)cout, (void)D, (void)H, (void)W, (void)slope;
+    (void)weight, (void)bias, (void)cin, (void)cout, (void)D, (void)H, (void)W, (void)slope, (void)depth_pad;
     *out = NULL;
     return slfm_fail("oneDNN: slfm was built without libdnnl");
 }

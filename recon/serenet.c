@@ -310,7 +310,7 @@ static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *
     }
 }
 
-int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win)
+static int window_check(const slfm_serenet *net, const slfm_serenet_window *win)
 {
     if (!net->prepared)
         return slfm_fail("serenet: kernels not prepared (call slfm_serenet_prepare)");
@@ -322,12 +322,16 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
     if (!fp || fp->in_h != 4 * win->vh || fp->in_w != 4 * win->vw || win->oy0 < 0 || win->ox0 < 0 ||
         win->oy1 > fp->out_h || win->ox1 > fp->out_w || win->oy1 <= win->oy0 || win->ox1 <= win->ox0)
         return slfm_fail("serenet: output window does not match the final resize");
-    engine e;
-    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
-        return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
+    return 0;
+}
+
+/* One pass through depth over a window with an engine sized for it (its planes may hold a previous
+ * pass's data: every plane is written before it is read). */
+static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
+{
     const int D = win->ndepths, V = net->nviews;
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
-    const slfm_plane_geom *g0 = &e.g[0], *g1 = &e.g[1], *g2 = &e.g[2];
+    const slfm_plane_geom *g0 = &e->g[0], *g1 = &e->g[1], *g2 = &e->g[2];
     const slfm_conv3d_layer *L = net->layer;
     const float *pv, *cu, *nx;
     /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
@@ -339,81 +343,81 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 continue;
             switch (s) {
             case 0: {
-                float *o = slot(e.in_ring, g0, V, d);
+                float *o = slot(e->in_ring, g0, V, d);
                 const double t0 = tick(win);
                 slfm_depth_decompose_plane(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
                 tock(win, SLFM_SERENET_STAGE_INPUT, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
+                call_hook(win, e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
                 break;
             }
             case 1:
             case 2:
             case 3: {
-                float *src = s == 1 ? e.in_ring : e.ring[s - 2];
+                float *src = s == 1 ? e->in_ring : e->ring[s - 2];
                 ring_inputs(src, g0, L[s - 1].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[s - 1], g0, L[s - 1].cout, d);
+                float *o = slot(e->ring[s - 1], g0, L[s - 1].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g0, pv, cu, nx, o);
                 tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
+                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
                 break;
             }
             case 4: {
-                ring_inputs(e.ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e.tmp[0]);
+                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e->tmp[0]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e.tmp[0], L[3].cout);
-                float *u = slot(e.up_ring[0], g1, L[3].cout, d);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e->tmp[0], L[3].cout);
+                float *u = slot(e->up_ring[0], g1, L[3].cout, d);
                 t0 = tick(win);
-                upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0], e.rows);
+                upsample2x(g0, e->tmp[0], g1, u, L[3].cout, &e->up_y[0], &e->up_x[0], e->rows);
                 tock(win, SLFM_SERENET_STAGE_UP1, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
                 /* conv5 reads this ring directly. */
                 break;
             }
             case 5: {
-                ring_inputs(e.up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[4], g1, L[4].cout, d);
+                ring_inputs(e->up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
+                float *o = slot(e->ring[4], g1, L[4].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[4], g1, pv, cu, nx, o);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
                 break;
             }
             case 6: {
-                ring_inputs(e.ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e.tmp[1]);
+                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e->tmp[1]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e.tmp[1], L[5].cout);
-                float *u = slot(e.up_ring[1], g2, L[5].cout, d);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e->tmp[1], L[5].cout);
+                float *u = slot(e->up_ring[1], g2, L[5].cout, d);
                 t0 = tick(win);
-                upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1], e.rows);
+                upsample2x(g1, e->tmp[1], g2, u, L[5].cout, &e->up_y[1], &e->up_x[1], e->rows);
                 tock(win, SLFM_SERENET_STAGE_UP2, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
                 break;
             }
             case 7:
             case 8: {
-                float *src = s == 7 ? e.up_ring[1] : e.ring[6];
+                float *src = s == 7 ? e->up_ring[1] : e->ring[6];
                 ring_inputs(src, g2, L[s - 1].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[s - 1], g2, L[s - 1].cout, d);
+                float *o = slot(e->ring[s - 1], g2, L[s - 1].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g2, pv, cu, nx, o);
                 tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
+                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
                 break;
             }
             case 9: {
-                ring_inputs(e.ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e.tmp[2]);
+                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e->tmp[2]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e.tmp[2], 1);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
                 t0 = tick(win);
-                final_resize(win, g2, e.tmp[2], o, e.rows);
+                final_resize(win, g2, e->tmp[2], o, e->rows);
                 tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
                 if (win->hook)
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
@@ -423,8 +427,19 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
             }
         }
     }
-    engine_free(&e);
     return 0;
+}
+
+int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win)
+{
+    if (window_check(net, win) != 0)
+        return -1;
+    engine e;
+    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
+        return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
+    const int rc = window_pass(net, win, &e);
+    engine_free(&e);
+    return rc;
 }
 
 /* ---- Patches ------------------------------------------------------------------------------------ */
@@ -571,6 +586,8 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     float *wy = malloc(sizeof(float) * (size_t)pmax_h), *wx = malloc(sizeof(float) * (size_t)pmax_w);
     slfm_resize_plan final;
     memset(&final, 0, sizeof final);
+    engine eng;
+    bool have_engine = false;
     int rc = -1;
     if (!scaled || !vol || !wy || !wx || (!single && (!base || !pbuf || !pw2d))) {
         slfm_fail("serenet: out of memory for a %d x %d x %d volume", ndepths, oh, ow);
@@ -606,7 +623,20 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 win.oy1 = oh;
                 win.ox1 = ow;
             }
-            if (slfm_serenet_forward_window(net, &win) != 0)
+            /* Reuse the engine while the window size stays (interior patches); re-make it at the edges. */
+            if (window_check(net, &win) != 0)
+                goto done;
+            if (!have_engine || eng.g[0].h != win.h || eng.g[0].w != win.w) {
+                if (have_engine)
+                    engine_free(&eng);
+                have_engine = false;
+                if (engine_init(&eng, net, win.h, win.w, false) != 0) {
+                    slfm_error_prefix("serenet: %d x %d window", win.h, win.w);
+                    goto done;
+                }
+                have_engine = true;
+            }
+            if (window_pass(net, &win, &eng) != 0)
                 goto done;
             if (!single) {
                 /* Accumulate weight * patch and the weights: outer product of the two profiles + 1e-3. */
@@ -658,6 +688,8 @@ done:
     free(base);
     free(pbuf);
     free(pw2d);
+    if (have_engine)
+        engine_free(&eng);
     free(wy);
     free(wx);
     slfm_resize_plan_free(&final);

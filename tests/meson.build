@@ -43,6 +43,7 @@ py_tests = {
   'resample_torch' : 'py/test_resample_torch.py',
   'serenet_torch' : 'py/test_serenet_torch.py',
   'recon_cli' : 'py/test_recon_cli.py',
+  'serenet_memory' : 'py/test_serenet_memory.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
