@@ -12,25 +12,20 @@
 #include <string.h>
 #include <sys/mman.h>
 
-/* Channels of the nine convolutions after the input; the Sequential indices of the convolutions. */
+/* Output channels of the nine convolutions (their Sequential indices are in slfm_serenet_tensor_name). */
 static const int conv_out[SLFM_SERENET_CONVS] = {64, 32, 32, 16, 16, 8, 8, 4, 1};
-static const int seq_index[SLFM_SERENET_CONVS] = {0, 2, 4, 6, 9, 11, 14, 16, 18};
 /* Resolution level (0: measurement grid, 1: x2, 2: x4) each convolution runs at. */
 static const int conv_level[SLFM_SERENET_CONVS] = {0, 0, 0, 0, 1, 1, 2, 2, 2};
 
 const char *slfm_serenet_tensor_name(int t)
 {
-    static char names[SLFM_SERENET_TENSORS][32];
-    static int ready;
-    if (t < 0 || t >= SLFM_SERENET_TENSORS)
-        return NULL;
-    if (!ready) {
-        /* Benign if two threads race: both write the same bytes. */
-        for (int i = 0; i < SLFM_SERENET_TENSORS; i++)
-            snprintf(names[i], sizeof names[i], "fusion.%d.%s", seq_index[i / 2], i % 2 ? "bias" : "weight");
-        ready = 1;
-    }
-    return names[t];
+    static const char *const names[SLFM_SERENET_TENSORS] = {
+        "fusion.0.weight",  "fusion.0.bias",  "fusion.2.weight",  "fusion.2.bias",  "fusion.4.weight",
+        "fusion.4.bias",    "fusion.6.weight", "fusion.6.bias",   "fusion.9.weight", "fusion.9.bias",
+        "fusion.11.weight", "fusion.11.bias", "fusion.14.weight", "fusion.14.bias", "fusion.16.weight",
+        "fusion.16.bias",   "fusion.18.weight", "fusion.18.bias",
+    };
+    return t >= 0 && t < SLFM_SERENET_TENSORS ? names[t] : NULL;
 }
 
 int slfm_serenet_init(slfm_serenet *net, int nviews)

@@ -44,6 +44,7 @@ py_tests = {
   'serenet_torch' : 'py/test_serenet_torch.py',
   'recon_cli' : 'py/test_recon_cli.py',
   'serenet_memory' : 'py/test_serenet_memory.py',
+  'convert_checkpoint' : 'py/test_convert_checkpoint.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

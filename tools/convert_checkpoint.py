@@ -31,37 +31,26 @@ def expected_shapes(nviews):
     return shapes
 
 
-def spiral_views(nnum, radius2, count):
-    """slfm's view order (recon/views.h): a clockwise square spiral from (0,0), first step (0,+1)."""
+def default_views(nnum, count):
+    """slfm's view order (recon/views.h): views with u^2 + v^2 <= r^2 along a clockwise square spiral from
+    (0, 0) whose first step is (0, +1); r is the smallest radius giving `count` views."""
     c = nnum // 2
-    out, u, v = [], 0, 0
+    order, u, v = [(0, 0)], 0, 0
     dirs = [(0, 1), (1, 0), (0, -1), (-1, 0)]
-
-    def take(u, v):
-        if abs(u) <= c and abs(v) <= c and u * u + v * v <= radius2:
-            out.append((u + c) * nnum + (v + c))
-    take(0, 0)
     step, k = 1, 0
-    while step <= 2 * nnum + 2:
+    while len(order) < nnum * nnum:
         for _ in range(2):
             du, dv = dirs[k % 4]
             for _ in range(step):
                 u, v = u + du, v + dv
-                take(u, v)
+                if abs(u) <= c and abs(v) <= c:
+                    order.append((u, v))
             k += 1
         step += 1
-    if len(out) < count:
-        raise SystemExit(f"convert_checkpoint: cannot pick {count} views at nnum {nnum}; give --views")
-    # The smallest radius that yields `count` views, in spiral order.
-    return out
-
-
-def default_views(nnum, count):
-    c = nnum // 2
     for r2 in range(0, 2 * c * c + 1):
-        v = spiral_views(nnum, r2, 0)
-        if len(v) == count:
-            return v
+        sel = [(u + c) * nnum + (v + c) for u, v in order if u * u + v * v <= r2]
+        if len(sel) == count:
+            return sel
     raise SystemExit(f"convert_checkpoint: no disc of views has {count} views at nnum {nnum}; give --views")
 
 
