@@ -555,9 +555,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         if (overlap == 0 && patch < (vh > vw ? vh : vw))
             overlap = patch / 8 > 2 ? patch / 8 : 2;
     }
-    if (patch < 3)
-        return slfm_fail("serenet: patch %d must be at least 3 pixels", patch);
-    if (overlap >= patch)
+    if (patch < (vh > vw ? vh : vw) && overlap >= patch)
         return slfm_fail("serenet: overlap %d must be smaller than the patch %d", overlap, patch);
     const int ph = patch < vh ? patch : vh, pw = patch < vw ? patch : vw;
     int ys[4096], xs[4096];

@@ -43,7 +43,8 @@ def make_case(d, seed, D, H, W, wrapped, shift_range=2.5):
     return net, model, views, shift
 
 
-@pytest.mark.parametrize("D,H,W,wrapped", [(5, 7, 9, False), (13, 11, 16, True), (21, 15, 13, False)])
+@pytest.mark.parametrize("D,H,W,wrapped", [(5, 7, 9, False), (13, 11, 16, True), (21, 15, 13, False),
+                                            (1, 1, 2, False), (2, 3, 1, True)])
 def test_every_stage_matches_torch(D, H, W, wrapped):
     with tempfile.TemporaryDirectory() as d:
         net, model, views, shift = make_case(d, D * 100 + H, D, H, W, wrapped)
