@@ -60,6 +60,7 @@ int main(void)
     printf("conv3d kernels: best on this CPU %s\n", slfm_conv_isa_name(slfm_conv_isa_detect()));
     check_shape(49, 64, 3, 9, 11, 0.1f, 1);
     check_shape(32, 16, 4, 13, 7, 0.1f, 2);
+    check_shape(5, 32, 3, 7, 13, 0.1f, 8);  /* 32 channels: the 2-vector channel tile */
     check_shape(8, 4, 5, 17, 19, 0.1f, 3);
     check_shape(4, 1, 3, 23, 29, 0.1f, 4);
     check_shape(3, 5, 2, 1, 1, 0.1f, 5);   /* a partial block of output channels, a 1x1 plane */
