@@ -61,3 +61,8 @@ test('fuzz_safetensors', fuzz_script,
   args : ['8', meson.current_build_dir() / 'fuzz-safetensors'],
   suite : 'fuzz',
   timeout : 180)
+
+# Benchmarks (`meson test -C build --benchmark`): figures and ratios against baselines measured in the
+# same run, never pass/fail on timing.
+benchmark('serenet', slfm_exe, args : ['bench', 'serenet'], timeout : 600)
+benchmark('conv3d', slfm_exe, args : ['bench', 'conv3d'], timeout : 600)
