@@ -437,6 +437,82 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
     return rc;
 }
 
+static int out_coord(int x, int nnum, int scan);
+
+/* ---- Whole-volume forward (plain layouts) ------------------------------------------------------- */
+
+int slfm_serenet_acts_alloc(slfm_serenet_acts *a, const slfm_serenet *net, int ndepths, int h, int w)
+{
+    memset(a, 0, sizeof *a);
+    if (ndepths < 1 || h < 1 || w < 1)
+        return slfm_fail("serenet: activations for %d x %d x %d", ndepths, h, w);
+    a->ndepths = ndepths;
+    const int oh = out_coord(h, net->nnum, net->scan), ow = out_coord(w, net->nnum, net->scan);
+    for (int s = 0; s < SLFM_SERENET_STAGES; s++) {
+        int c, l;
+        if (s == SLFM_SERENET_STAGE_INPUT)
+            c = net->nviews, l = 0;
+        else if (s <= SLFM_SERENET_CONVS)
+            c = net->cout[s - 1], l = conv_level[s - 1];
+        else if (s == SLFM_SERENET_STAGE_UP1)
+            c = net->cout[3], l = 1;
+        else if (s == SLFM_SERENET_STAGE_UP2)
+            c = net->cout[5], l = 2;
+        else
+            c = 1, l = -1;
+        a->channels[s] = c;
+        a->height[s] = l < 0 ? oh : h << l;
+        a->width[s] = l < 0 ? ow : w << l;
+        a->offset[s] = a->num;
+        a->num += (size_t)c * ndepths * a->height[s] * a->width[s];
+    }
+    a->mem = malloc(sizeof(float) * a->num);
+    if (!a->mem)
+        return slfm_fail("serenet: out of memory for %zu activations", a->num);
+    return 0;
+}
+
+void slfm_serenet_acts_free(slfm_serenet_acts *a)
+{
+    free(a->mem);
+    memset(a, 0, sizeof *a);
+}
+
+int slfm_serenet_forward_plain(const slfm_serenet *net, slfm_serenet_acts *a, const float *views,
+                               const float *shift)
+{
+    const int D = a->ndepths, h = a->height[0], w = a->width[0];
+    float *x = a->mem + a->offset[SLFM_SERENET_STAGE_INPUT];
+    slfm_depth_decompose(views, net->nviews, h, w, shift, D, x);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int s = SLFM_SERENET_STAGE_CONV1 + i;
+        float *y = a->mem + a->offset[s];
+        if (slfm_conv3d_forward(y, x, net->params + net->offset[2 * i], net->params + net->offset[2 * i + 1],
+                                net->cin[i], net->cout[i], D, a->height[s], a->width[s], net->slope) != 0)
+            return -1;
+        x = y;
+        if (i == 3 || i == 5) {
+            /* x2 in H and W per (channel, depth) plane: PyTorch's scale 0.5 equals the size ratio. */
+            const int u = i == 3 ? SLFM_SERENET_STAGE_UP1 : SLFM_SERENET_STAGE_UP2;
+            slfm_resize_plan p;
+            if (slfm_resize_plan_init(&p, a->height[s], a->width[s], a->height[u], a->width[u]) != 0)
+                return -1;
+            float *z = a->mem + a->offset[u];
+            slfm_resize_forward(&p, x, a->channels[s] * D, z);
+            slfm_resize_plan_free(&p);
+            x = z;
+        }
+    }
+    const int o = SLFM_SERENET_STAGE_OUTPUT;
+    slfm_resize_plan p;
+    if (slfm_resize_plan_init(&p, a->height[SLFM_SERENET_STAGE_CONV1 + 8], a->width[SLFM_SERENET_STAGE_CONV1 + 8],
+                              a->height[o], a->width[o]) != 0)
+        return -1;
+    slfm_resize_forward(&p, x, D, a->mem + a->offset[o]);
+    slfm_resize_plan_free(&p);
+    return 0;
+}
+
 /* ---- Patches ------------------------------------------------------------------------------------ */
 
 void slfm_serenet_options_default(slfm_serenet_options *opt)

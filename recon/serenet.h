@@ -139,6 +139,27 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                              int ndepths, const slfm_serenet_options *opt, const slfm_progress *progress,
                              float **out, int *oh, int *ow);
 
+/* Whole-volume forward in plain layouts, every activation kept in one flat buffer (llm.c style): the
+ * form training needs (a backward pass reads these), and an independent check of the streaming pass.
+ * Stage s's output is acts->mem + acts->offset[s], shaped [channels[s]][ndepths][height[s]][width[s]]
+ * (the input stage [nviews][D][h][w], conv i [cout][D][h<<l][w<<l] at level l, the upsamplings at their
+ * level, the output [1][D][oh][ow]). Memory: about 150 floats per input voxel, so for training-size
+ * patches only. */
+typedef struct {
+    float *mem;
+    size_t num;
+    size_t offset[SLFM_SERENET_STAGES];
+    int channels[SLFM_SERENET_STAGES], height[SLFM_SERENET_STAGES], width[SLFM_SERENET_STAGES];
+    int ndepths;
+} slfm_serenet_acts;
+
+int slfm_serenet_acts_alloc(slfm_serenet_acts *a, const slfm_serenet *net, int ndepths, int h, int w);
+void slfm_serenet_acts_free(slfm_serenet_acts *a);
+
+/* views [nviews][h][w] (already scaled), shift [nviews][ndepths][2]; fills every stage of acts. */
+int slfm_serenet_forward_plain(const slfm_serenet *net, slfm_serenet_acts *acts, const float *views,
+                               const float *shift);
+
 /* Multiply-adds of the nine convolutions for an h x w window of ndepths depths. */
 double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w);
 

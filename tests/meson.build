@@ -7,17 +7,21 @@ c_tests = {
   'resample' : 'test_resample.c',
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
+  'serenet' : 'test_serenet.c',
 }
 
 test_exes = {}
 test_exe_list = []
+# Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
+c_test_env = environment()
+c_test_env.set('OMP_WAIT_POLICY', 'passive')
 foreach name, src : c_tests
   exe = executable('test_' + name, src,
     include_directories : inc_root,
     dependencies : [recon_dep, sim_dep])
   test_exes += {name : exe}
   test_exe_list += exe
-  test(name, exe, suite : 'unit', timeout : 120)
+  test(name, exe, suite : 'unit', timeout : 120, env : c_test_env)
 endforeach
 
 # Small programs the Python tests drive.

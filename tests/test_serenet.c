@@ -1,0 +1,128 @@
+/* The streaming SeReNet pass against the whole-volume plain-layout forward (a second, independent
+ * composition of the same layers: plain conv3d per volume, resample.h for the upsamplings), stage by
+ * stage; the reference scaling of slfm_serenet_reconstruct; input checks. PyTorch comparisons are in
+ * tests/py/test_serenet_torch.py. */
+#include "recon/error.h"
+#include "recon/array_util.h"
+#include "recon/rng.h"
+#include "recon/serenet.h"
+#include "tests/check.h"
+
+#include <string.h>
+
+typedef struct {
+    const slfm_serenet_acts *acts;
+    double worst[SLFM_SERENET_STAGES];
+    int seen[SLFM_SERENET_STAGES];
+} compare_ctx;
+
+static void compare_hook(void *vctx, slfm_serenet_stage s, int d, int channels, int h, int w, const float *plane)
+{
+    compare_ctx *c = vctx;
+    const slfm_serenet_acts *a = c->acts;
+    if (channels != a->channels[s] || h != a->height[s] || w != a->width[s]) {
+        c->worst[s] = 1e9;
+        return;
+    }
+    const float *ref = a->mem + a->offset[s];
+    double emax = 0, vmax = 1e-30;
+    for (int k = 0; k < channels; k++)
+        for (int i = 0; i < h * w; i++) {
+            const double r = ref[((size_t)k * a->ndepths + d) * h * w + i], g = plane[(size_t)k * h * w + i];
+            emax = fmax(emax, fabs(r - g));
+            vmax = fmax(vmax, fabs(r));
+        }
+    c->worst[s] = fmax(c->worst[s], emax / vmax);
+    c->seen[s]++;
+}
+
+static void check_case(int nviews, int D, int H, int W, uint64_t seed)
+{
+    slfm_serenet net;
+    CHECK(slfm_serenet_init(&net, nviews) == 0);
+    slfm_serenet_init_random(&net, seed);
+    CHECK(slfm_serenet_prepare(&net) == 0);
+    slfm_rng r;
+    slfm_rng_seed(&r, seed + 1);
+    float *views = malloc(sizeof(float) * (size_t)nviews * H * W), *shift = malloc(sizeof(float) * (size_t)nviews * D * 2);
+    for (int i = 0; i < nviews * H * W; i++)
+        views[i] = (float)slfm_rng_range(&r, 0, 10);
+    for (int i = 0; i < nviews * D * 2; i++)
+        shift[i] = (float)slfm_rng_range(&r, -2.5, 2.5);
+    slfm_serenet_acts acts;
+    CHECK(slfm_serenet_acts_alloc(&acts, &net, D, H, W) == 0);
+    CHECK(slfm_serenet_forward_plain(&net, &acts, views, shift) == 0);
+    const int oh = acts.height[SLFM_SERENET_STAGE_OUTPUT], ow = acts.width[SLFM_SERENET_STAGE_OUTPUT];
+    slfm_resize_plan fp;
+    CHECK(slfm_resize_plan_init(&fp, 4 * H, 4 * W, oh, ow) == 0);
+    float *out = malloc(sizeof(float) * (size_t)D * oh * ow);
+    compare_ctx c = {.acts = &acts};
+    slfm_serenet_window win = {.views = views, .vh = H, .vw = W, .shift = shift, .ndepths = D, .h = H, .w = W,
+                               .final = &fp, .oy1 = oh, .ox1 = ow, .out = out, .hook = compare_hook, .hook_ctx = &c};
+    CHECK_MSG(slfm_serenet_forward_window(&net, &win) == 0, "%s", slfm_error());
+    for (int s = 0; s < SLFM_SERENET_STAGES; s++) {
+        CHECK_INT(c.seen[s], D);
+        CHECK_MSG(c.worst[s] < 1e-5, "views %d D %d %dx%d stage %d: rel max err %g", nviews, D, H, W, s, c.worst[s]);
+    }
+    /* The reconstruction: same network on views minus their 1 % quantile, clamped at 0, x100. */
+    float *vol;
+    int vh2, vw2;
+    CHECK(slfm_serenet_reconstruct(&net, views, H, W, shift, D, NULL, NULL, &vol, &vh2, &vw2) == 0);
+    CHECK_INT(vh2, oh);
+    CHECK_INT(vw2, ow);
+    float q;
+    CHECK(slfm_quantile(views, (size_t)nviews * H * W, 0.01, &q) == 0);
+    float *scaled = malloc(sizeof(float) * (size_t)nviews * H * W);
+    for (int i = 0; i < nviews * H * W; i++)
+        scaled[i] = views[i] - q;
+    CHECK(slfm_serenet_forward_plain(&net, &acts, scaled, shift) == 0);
+    const float *ref = acts.mem + acts.offset[SLFM_SERENET_STAGE_OUTPUT];
+    double emax = 0, vmax = 1e-30;
+    for (int i = 0; i < D * oh * ow; i++) {
+        const double want = ref[i] > 0 ? 100.0 * ref[i] : 0.0;
+        emax = fmax(emax, fabs(vol[i] - want));
+        vmax = fmax(vmax, fabs(want));
+        CHECK(vol[i] >= 0);
+    }
+    CHECK_MSG(emax / vmax < 1e-5, "reconstruction rel max err %g", emax / vmax);
+    free(vol);
+    free(scaled);
+    free(out);
+    free(views);
+    free(shift);
+    slfm_resize_plan_free(&fp);
+    slfm_serenet_acts_free(&acts);
+    slfm_serenet_free(&net);
+}
+
+int main(void)
+{
+    check_case(49, 4, 6, 5, 1);
+    check_case(7, 9, 11, 13, 2);
+    check_case(3, 1, 1, 1, 3);
+
+    /* Input checks: NaN in a view, a bad shift, a window outside the views. */
+    slfm_serenet net;
+    CHECK(slfm_serenet_init(&net, 2) == 0);
+    slfm_serenet_init_random(&net, 9);
+    CHECK(slfm_serenet_prepare(&net) == 0);
+    float views[2 * 3 * 3] = {0}, shift[2 * 2 * 2] = {0};
+    float *vol;
+    int oh, ow;
+    views[9 + 4] = NAN;
+    CHECK(slfm_serenet_reconstruct(&net, views, 3, 3, shift, 2, NULL, NULL, &vol, &oh, &ow) == -1);
+    CHECK(strstr(slfm_error(), "input view 1 has a non-finite value") && strstr(slfm_error(), "(1, 1)"));
+    views[9 + 4] = 0;
+    shift[5] = INFINITY;
+    CHECK(slfm_serenet_reconstruct(&net, views, 3, 3, shift, 2, NULL, NULL, &vol, &oh, &ow) == -1);
+    CHECK(strstr(slfm_error(), "view 1, depth 0") != NULL);
+    shift[5] = 0;
+    slfm_serenet_options opt;
+    slfm_serenet_options_default(&opt);
+    opt.patch = 2;
+    opt.overlap = 2;
+    CHECK(slfm_serenet_reconstruct(&net, views, 3, 3, shift, 2, &opt, NULL, &vol, &oh, &ow) == -1);
+    CHECK(strstr(slfm_error(), "overlap") != NULL);
+    slfm_serenet_free(&net);
+    return check_exit();
+}
