@@ -7,6 +7,7 @@
 
 #include <math.h>
 #include <omp.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -194,12 +195,12 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
     slfm_plane_geom g[3];
     size_t floats = 0;
     for (int l = 0; l < 3; l++) {
-        /* Geometry without the mask: the sizes only. */
-        g[l].wp = (w << l) + 1;
-        g[l].origin = ((size_t)g[l].wp + 1 + 15) / 16 * 16;
-        g[l].npos = (size_t)(h << l) * g[l].wp;
-        g[l].cstride = (g[l].origin + g[l].npos + SLFM_CONV_MAX_BLOCK + (size_t)g[l].wp + 32 + 15) / 16 * 16;
-        floats += g[l].npos + SLFM_CONV_MAX_BLOCK + 16; /* masks */
+        if (slfm_plane_geom_init(&g[l], h << l, w << l) != 0) {
+            for (int k = 0; k < l; k++)
+                slfm_plane_geom_free(&g[k]);
+            return SIZE_MAX;
+        }
+        floats += g[l].npos + SLFM_CONV_MAX_BLOCK + 16; /* the mask */
     }
     floats += plane_floats(&g[0], RING * net->nviews);
     for (int i = 0; i < SLFM_SERENET_CONVS; i++)
@@ -207,6 +208,8 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
             floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
     floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
     floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
+    for (int l = 0; l < 3; l++)
+        slfm_plane_geom_free(&g[l]);
     return floats * sizeof(float);
 }
 

@@ -101,6 +101,50 @@ int main(void)
     check_case(7, 9, 11, 13, 2);
     check_case(3, 1, 1, 1, 3);
 
+    /* Working memory: tens of MB for a 99 x 99 window, independent of depth. */
+    {
+        slfm_serenet n49;
+        CHECK(slfm_serenet_init(&n49, 49) == 0);
+        const size_t b = slfm_serenet_window_bytes(&n49, 99, 99);
+        CHECK_MSG(b > (20u << 20) && b < (150u << 20), "%zu bytes", b);
+        slfm_serenet_free(&n49);
+    }
+    /* Automatic patches under a small memory budget reproduce the whole-image pass. */
+    {
+        slfm_serenet n;
+        CHECK(slfm_serenet_init(&n, 3) == 0);
+        slfm_serenet_init_random(&n, 4);
+        CHECK(slfm_serenet_prepare(&n) == 0);
+        const int H = 41, W = 37, D = 2;
+        slfm_rng r;
+        slfm_rng_seed(&r, 5);
+        float *v = malloc(sizeof(float) * 3 * H * W), *sh = malloc(sizeof(float) * 3 * D * 2);
+        for (int i = 0; i < 3 * H * W; i++)
+            v[i] = (float)slfm_rng_range(&r, 0, 5);
+        for (int i = 0; i < 3 * D * 2; i++)
+            sh[i] = (float)slfm_rng_range(&r, -1.5, 1.5);
+        slfm_serenet_options o;
+        slfm_serenet_options_default(&o);
+        o.raw_output = true;
+        float *whole, *patched;
+        int h1, w1, h2, w2;
+        CHECK(slfm_serenet_reconstruct(&n, v, H, W, sh, D, &o, NULL, &whole, &h1, &w1) == 0);
+        o.max_bytes = slfm_serenet_window_bytes(&n, 24, 24);
+        CHECK(slfm_serenet_reconstruct(&n, v, H, W, sh, D, &o, NULL, &patched, &h2, &w2) == 0);
+        CHECK(h1 == h2 && w1 == w2);
+        double emax = 0, vmax = 1e-30;
+        for (int i = 0; i < D * h1 * w1; i++) {
+            emax = fmax(emax, fabs((double)whole[i] - patched[i]));
+            vmax = fmax(vmax, fabs(whole[i]));
+        }
+        CHECK_MSG(emax / vmax < 1e-5, "auto patches: rel max err %g", emax / vmax);
+        free(whole);
+        free(patched);
+        free(v);
+        free(sh);
+        slfm_serenet_free(&n);
+    }
+
     /* Input checks: NaN in a view, a bad shift, a window outside the views. */
     slfm_serenet net;
     CHECK(slfm_serenet_init(&net, 2) == 0);
