@@ -117,6 +117,7 @@ typedef struct {
     float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
     float *plain;                  /* hook scratch: the largest plane unpadded */
     float *rows;                   /* one level-2 row per thread for the resampling passes */
+    int *cols;                     /* final resize column tables: 2 x (output width) */
     slfm_linear_axis up_y[2], up_x[2];
 } engine;
 
@@ -138,6 +139,7 @@ static void engine_free(engine *e)
     }
     free(e->plain);
     free(e->rows);
+    free(e->cols);
     memset(e, 0, sizeof *e);
 }
 
@@ -164,7 +166,10 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
              (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
     if (ok) {
-        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL;
+        /* A window's output columns: at most round(w * nnum / scan) + 1. */
+        const size_t ncols = (size_t)((double)(w + 2) * net->nnum / net->scan) + 2;
+        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL &&
+             (e->cols = malloc(sizeof(int) * 2 * ncols)) != NULL;
         if (!ok)
             slfm_fail("serenet: out of memory for row buffers");
     }
@@ -279,14 +284,21 @@ static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v;
 
 /* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
  * resize, whose source indices are global level-2 pixels: shift them by the window's origin. The two
- * source rows are blended first (a vector loop), then each output column gathers two samples. */
+ * source rows are blended first (a vector loop), then each output column gathers two samples through
+ * column tables made once per call. */
 static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out,
-                         float *rows)
+                         float *rows, int *cols)
 {
     const slfm_resize_plan *p = win->final;
     const int ny = win->oy1 - win->oy0, nx = win->ox1 - win->ox0;
     const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1, w = g->w;
     const float *base = plane + g->origin;
+    int *c0 = cols, *c1 = cols + nx;
+    for (int i = 0; i < nx; i++) {
+        c0[i] = clampi(p->x.i0[win->ox0 + i] - sx, 0, wmax);
+        c1[i] = clampi(p->x.i1[win->ox0 + i] - sx, 0, wmax);
+    }
+    const float *w0 = p->x.w0 + win->ox0, *w1 = p->x.w1 + win->ox0;
 #pragma omp parallel
     {
         float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
@@ -299,11 +311,8 @@ static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *
             for (int x = 0; x < w; x++)
                 t[x] = h0 * r0[x] + h1 * r1[x];
             float *o = out + (size_t)j * nx;
-            for (int i = 0; i < nx; i++) {
-                const int gx = win->ox0 + i;
-                const int x0 = clampi(p->x.i0[gx] - sx, 0, wmax), x1 = clampi(p->x.i1[gx] - sx, 0, wmax);
-                o[i] = p->x.w0[gx] * t[x0] + p->x.w1[gx] * t[x1];
-            }
+            for (int i = 0; i < nx; i++)
+                o[i] = w0[i] * t[c0[i]] + w1[i] * t[c1[i]];
         }
     }
 }
@@ -415,7 +424,7 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
                 t0 = tick(win);
-                final_resize(win, g2, e->tmp[2], o, e->rows);
+                final_resize(win, g2, e->tmp[2], o, e->rows, e->cols);
                 tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
                 if (win->hook)
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
