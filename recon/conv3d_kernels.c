@@ -8,6 +8,7 @@
 
 #include <stdint.h>
 
+#if defined(__x86_64__) || defined(__i386__)
 /* AVX-512: 32 registers of 16 floats. */
 #define SUFFIX avx512
 #define TARGET __attribute__((target("avx512f,avx512vl,avx512dq,fma")))
@@ -41,6 +42,20 @@
 #undef KV_B
 #undef KV_C
 #undef KERNEL_SHAPES
+
+#else
+/* Elsewhere only the portable kernels exist; slfm_conv_isa_detect never picks these. */
+void slfm_conv3d_plane_avx512(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *const in[3],
+                              float *out)
+{
+    slfm_conv3d_plane_generic(L, g, in, out);
+}
+void slfm_conv3d_plane_avx2(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *const in[3],
+                            float *out)
+{
+    slfm_conv3d_plane_generic(L, g, in, out);
+}
+#endif
 
 /* Portable: 4-float vectors (SSE2 on x86-64, NEON elsewhere), no FMA assumed. */
 #define SUFFIX generic

@@ -46,8 +46,13 @@ static double now_s(void)
         return 2.0 * VLEN * 12.0 * (double)iters;                                                       \
     }
 
+#if defined(__x86_64__) || defined(__i386__)
 PEAK_KERNEL24(peak_avx512, __attribute__((target("avx512f,fma"))), 16)
 PEAK_KERNEL12(peak_avx2, __attribute__((target("avx2,fma"))), 8)
+#else
+#define peak_avx512 peak_generic
+#define peak_avx2 peak_generic
+#endif
 PEAK_KERNEL12(peak_generic, , 4)
 
 double slfm_fma_peak_gflops(slfm_conv_isa isa, int threads, double seconds)
