@@ -6,6 +6,7 @@
 #include "daemon/progress.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
+#include "recon/psf.h"
 #include "recon/serenet.h"
 #include "recon/tiff_io.h"
 
@@ -126,9 +127,6 @@ static int run_serenet(const recon_args *a)
         return slfm_fail("--method serenet needs --model M.safetensors");
     if (!!a->psf == !!a->centroids)
         return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
-    if (a->psf)
-        return slfm_fail("--psf: reading PSF files is not in this build yet (recon/psf.h's loader is on its way); "
-                         "use --centroids c.json");
     slfm_serenet net;
     if (slfm_serenet_load(a->model, &net) != 0)
         return -1;
@@ -143,7 +141,23 @@ static int run_serenet(const recon_args *a)
     }
     if (!net.trained)
         fprintf(stderr, "slfm recon: warning: %s is an untrained model; the output is NOT a reconstruction\n", a->model);
-    if (slfm_centroids_load(a->centroids, &c) != 0 || match_shifts(&net, c, a->centroids, &shift) != 0)
+    const char *table = a->centroids ? a->centroids : a->psf;
+    if (a->centroids) {
+        if (slfm_centroids_load(a->centroids, &c) != 0)
+            goto done;
+    } else {
+        slfm_psf *psf;
+        if (slfm_psf_load(a->psf, &psf) != 0)
+            goto done;
+        rc = slfm_centroids_from_psf(psf, &c);
+        slfm_psf_free(psf);
+        if (rc != 0) {
+            rc = -1;
+            goto done;
+        }
+        rc = -1;
+    }
+    if (match_shifts(&net, c, table, &shift) != 0)
         goto done;
     int vh, vw;
     if (read_views(a->input, &net, &views, &vh, &vw) != 0)
@@ -185,7 +199,7 @@ int cmd_recon(int argc, char **argv)
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet (rl comes with its issue)", false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
-        {"psf", 0, CLI_STRING, &a.psf, "PSF file for the centroid table (not readable in this build yet)", false},
+        {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
         {"centroids", 0, CLI_STRING, &a.centroids, "serenet: centroid table c.json", false},
         {"predao", 0, CLI_FLAG, &a.predao, "serenet: pre-reconstruction DAO (NOT available yet: rejected)", false},
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},

@@ -6,6 +6,7 @@ cli_sources = files(
   'cmd_optics.c',
   'cmd_recon.c',
   'cmd_bench.c',
+  'cmd_psf.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

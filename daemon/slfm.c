@@ -14,6 +14,7 @@ const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
+    {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {NULL, NULL, NULL},
 };
 

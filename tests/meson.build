@@ -8,6 +8,9 @@ c_tests = {
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
+  'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
 }
 
 test_exes = {}
@@ -24,6 +27,9 @@ foreach name, src : c_tests
   test(name, exe, suite : 'unit', timeout : 120, env : c_test_env)
 endforeach
 
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300, env : c_test_env)
+
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
@@ -37,6 +43,8 @@ pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 # Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
@@ -49,6 +57,7 @@ py_tests = {
   'recon_cli' : 'py/test_recon_cli.py',
   'serenet_memory' : 'py/test_serenet_memory.py',
   'convert_checkpoint' : 'py/test_convert_checkpoint.py',
+  'psf_files' : 'py/test_psf_files.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -70,3 +79,7 @@ test('fuzz_safetensors', fuzz_script,
 # same run, never pass/fail on timing.
 benchmark('serenet', slfm_exe, args : ['bench', 'serenet'], timeout : 600)
 benchmark('conv3d', slfm_exe, args : ['bench', 'conv3d'], timeout : 600)
+# Benchmarks (programs that print figures; `meson test -C build --benchmark`).
+bench_psf = executable('bench_psf', 'bench_psf.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf', bench_psf, timeout : 1800)
