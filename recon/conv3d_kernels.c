@@ -1,7 +1,7 @@
 /* The fast 3x3x3 convolution kernels, one set per instruction set, from one template written with GCC
  * vector extensions (recon/conv3d_kernels.inc, recon/conv3d_tile.inc). Built with -ffp-contract=fast so
- * that acc += x * w becomes an FMA. The register-block shapes: (4 output channels x KV_A vectors),
- * (8 x KV_B) and (1 x KV_C), sized so that accumulators + loaded inputs + one broadcast weight fit the
+ * that acc += x * w becomes an FMA. The register-block shapes: (4 output channels x KV_A vectors)
+ * and (1 x KV_C), sized so that accumulators + loaded inputs + one broadcast weight fit the
  * register file (32 zmm for AVX-512, 16 ymm for AVX2). */
 #include "recon/conv3d.h"
 #include "recon/conv3d_internal.h"
@@ -14,15 +14,13 @@
 #define TARGET __attribute__((target("avx512f,avx512vl,avx512dq,fma")))
 #define VLEN 16
 #define KV_A 5
-#define KV_B 3
 #define KV_C 12
-#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(1, KV_C)
 #include "recon/conv3d_kernels.inc"
 #undef SUFFIX
 #undef TARGET
 #undef VLEN
 #undef KV_A
-#undef KV_B
 #undef KV_C
 #undef KERNEL_SHAPES
 
@@ -31,15 +29,13 @@
 #define TARGET __attribute__((target("avx2,fma")))
 #define VLEN 8
 #define KV_A 3
-#define KV_B 1
 #define KV_C 8
-#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(1, KV_C)
 #include "recon/conv3d_kernels.inc"
 #undef SUFFIX
 #undef TARGET
 #undef VLEN
 #undef KV_A
-#undef KV_B
 #undef KV_C
 #undef KERNEL_SHAPES
 
@@ -62,9 +58,8 @@ void slfm_conv3d_plane_avx2(const slfm_conv3d_layer *L, const slfm_plane_geom *g
 #define TARGET
 #define VLEN 4
 #define KV_A 2
-#define KV_B 1
 #define KV_C 4
-#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(8, KV_B) SHAPE(1, KV_C)
+#define KERNEL_SHAPES SHAPE(4, KV_A) SHAPE(1, KV_C)
 #include "recon/conv3d_kernels.inc"
 
 int slfm_conv3d_kernel_shape(int isa, int cout, int *mb, int *kv, int *vlen)

@@ -1,5 +1,5 @@
 /* The plane kernels of one instruction set. Included by conv3d_kernels.c with SUFFIX, TARGET and VLEN
- * defined, and KERNEL_SHAPES listing the (MB, KV) register blocks this set offers. */
+ * defined, and KERNEL_SHAPES listing the (MB, KV) register blocks this set offers: (4, KV_A) and (1, KV_C). */
 #define CAT_(a, b) a##b
 #define CAT(a, b) CAT_(a, b)
 #define VF CAT(vf_, SUFFIX)
@@ -18,10 +18,6 @@ KERNEL_SHAPES
 #define TILE_MB 4
 #define TILE_KV KV_A
 #include "recon/conv3d_tile.inc"
-#define TILE_NAME TILE_FN(8, KV_B)
-#define TILE_MB 8
-#define TILE_KV KV_B
-#include "recon/conv3d_tile.inc"
 #define TILE_NAME TILE_FN(1, KV_C)
 #define TILE_MB 1
 #define TILE_KV KV_C
@@ -37,8 +33,6 @@ void CAT(slfm_conv3d_plane_, SUFFIX)(const slfm_conv3d_layer *L, const slfm_plan
     CAT(tile_fn_, SUFFIX) fn;
     if (L->mb == 4 && L->kv == KV_A)
         fn = TILE_FN(4, KV_A);
-    else if (L->mb == 8 && L->kv == KV_B)
-        fn = TILE_FN(8, KV_B);
     else
         fn = TILE_FN(1, KV_C);
     const int mb = L->mb, cin = L->cin, cout = L->cout;
