@@ -49,6 +49,8 @@ cli_sources = files(
   'cmd_optics.c',
   'cmd_devices.c',
   'cmd_serve_mock.c',
+  'cmd_recon.c',
+  'cmd_bench.c',
   'cmd_psf.c',
 )
 

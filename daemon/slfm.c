@@ -2,7 +2,9 @@
 #include "daemon/commands.h"
 
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #ifndef SLFM_VERSION
 #define SLFM_VERSION "unknown"
@@ -13,6 +15,8 @@ const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
     {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
+    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
+    {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {NULL, NULL, NULL},
 };
@@ -26,6 +30,12 @@ static void usage(FILE *out)
 
 int main(int argc, char **argv)
 {
+    /* OpenMP threads that spin at barriers steal the cores a shared or busy machine's other work needs,
+     * and then wait a whole time slice for the descheduled thread: under load that made the per-plane
+     * loops of SeReNet 3x slower. libgomp reads its policy before main runs, so set it and re-execute
+     * once (an explicit OMP_WAIT_POLICY is respected). */
+    if (!getenv("OMP_WAIT_POLICY") && setenv("OMP_WAIT_POLICY", "passive", 1) == 0)
+        execv("/proc/self/exe", argv); /* only returns on failure: carry on with the default */
     if (argc < 2) {
         usage(stderr);
         return 2;
