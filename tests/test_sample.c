@@ -2,6 +2,7 @@
  * beads, shells, tubes and points against analytic volumes, the Gaussian blur's moments, and the
  * scaling of object counts with the volume. */
 #include "recon/error.h"
+#include "sim/aberration.h"
 #include "sim/sample.h"
 #include "tests/check.h"
 
@@ -149,8 +150,30 @@ static void test_determinism(void)
     CHECK(strstr(slfm_error(), "cells") != NULL);
 }
 
+static void test_aberration(void)
+{
+    double z[SLFM_ZERNIKE_MAX + 1], z2[SLFM_ZERNIKE_MAX + 1];
+    CHECK(slfm_aberration_random(0.15, 7, z) == 0);
+    CHECK(slfm_aberration_random(0.15, 7, z2) == 0);
+    CHECK(memcmp(z, z2, sizeof z) == 0);
+    CHECK_CLOSE(slfm_aberration_rms(z), 0.15, 1e-12);
+    for (int j = 1; j <= SLFM_ZERNIKE_MAX; j++)
+        CHECK((z[j] != 0) == (j >= SLFM_ABERRATION_FIRST_NOLL && j <= SLFM_ABERRATION_LAST_NOLL));
+    CHECK(slfm_aberration_random(0.15, 8, z2) == 0 && memcmp(z, z2, sizeof z) != 0);
+    CHECK_INT(slfm_zernike_noll_order(1), 0);
+    CHECK_INT(slfm_zernike_noll_order(3), 1);
+    CHECK_INT(slfm_zernike_noll_order(6), 2);
+    CHECK_INT(slfm_zernike_noll_order(11), 4);
+    CHECK_INT(slfm_zernike_noll_order(16), 5);
+    CHECK(slfm_aberration_random(-1, 7, z) != 0);
+    json_t *j = slfm_aberration_to_json(z2);
+    CHECK_INT(json_object_size(json_object_get(j, "noll")), 11);
+    json_decref(j);
+}
+
 int main(void)
 {
+    test_aberration();
     test_geometry();
     test_blur();
     test_determinism();

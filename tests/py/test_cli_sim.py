@@ -81,7 +81,7 @@ def test_determinism_and_cache(tmp_path, cache):
              "--psf-cache", cache, "-o", tmp_path / "c")
     assert r3.returncode == 0, r3.stderr
     assert not np.array_equal(tifffile.imread(tmp_path / "a" / "raw.tif"), tifffile.imread(tmp_path / "c" / "raw.tif"))
-    assert len(list(cache.glob("psf-*.tif"))) == 1
+    assert len(list(cache.glob("psf-*.tif"))) >= 1
 
 
 def test_motion_and_samples(tmp_path, cache):
@@ -95,6 +95,20 @@ def test_motion_and_samples(tmp_path, cache):
         assert m["frames"][4]["peak_px"] == 0 and m["frames"][0]["peak_px"] > 5
         png = open(tmp_path / kind / "mip.png", "rb").read(8)
         assert png == b"\x89PNG\r\n\x1a\n"
+
+
+def test_aberration(tmp_path, cache):
+    sim(tmp_path / "ab", cache, "--aberration-rms", 0.2)
+    meta = json.loads(tifffile.TiffFile(tmp_path / "ab" / "raw.tif").pages[0].description)
+    ab = meta["simulation"]["aberration"]
+    assert abs(ab["rms_waves"] - 0.2) < 1e-9
+    assert sorted(int(k) for k in ab["noll"]) == list(range(5, 16))
+    assert abs(np.sqrt(sum(c * c for c in ab["noll"].values())) - 0.2) < 1e-9
+    sim(tmp_path / "ideal", cache)
+    a = tifffile.imread(tmp_path / "ab" / "views.tif")
+    b = tifffile.imread(tmp_path / "ideal" / "views.tif")
+    assert not np.array_equal(a, b)
+    assert len(list(cache.glob("psf-*.tif"))) == 2  # the aberrated PSF is cached under its own key
 
 
 def one_line_error(r, *words):
