@@ -39,6 +39,9 @@ test('mip', test_mip, suite : 'unit', timeout : 60)
 resample_tool = executable('resample_tool', 'resample_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += resample_tool
+projector_tool = executable('projector_tool', 'projector_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += projector_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -46,6 +49,7 @@ pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
+pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
@@ -55,6 +59,7 @@ py_tests = {
   'psf_files' : 'py/test_psf_files.py',
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
+  'projector_torch' : 'py/test_projector_torch.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
