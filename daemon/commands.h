@@ -16,6 +16,9 @@ int cmd_serve_mock(int argc, char **argv);
 int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
+int cmd_realign(int argc, char **argv);
+int cmd_sim(int argc, char **argv);
+int cmd_demo(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

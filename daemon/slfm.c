@@ -18,6 +18,9 @@ const slfm_command slfm_commands[] = {
     {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
+    {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
+    {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},
+    {"demo", cmd_demo, "the optics demo: PSF, a simulated bead sample, its views and a MIP picture"},
     {NULL, NULL, NULL},
 };
 

@@ -13,6 +13,12 @@ c_tests = {
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
+  'realign' : 'test_realign.c',
+  'calibration' : 'test_calibration.c',
+  'sample' : 'test_sample.c',
+  'measure' : 'test_measure.c',
+  'sim_forward' : 'test_sim_forward.c',
 }
 
 test_exes = {}
@@ -111,6 +117,11 @@ test('fuzz_http', find_program('fuzz/run_fuzz.sh'),
   suite : 'fuzz', timeout : 600)
 # The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
 test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300, env : c_test_env)
+# The picture code of the CLI and the live view.
+test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
+  include_directories : inc_root, dependencies : [recon_dep, png_dep])
+test_exe_list += test_mip
+test('mip', test_mip, suite : 'unit', timeout : 60)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -122,6 +133,9 @@ test_exe_list += metrics_tool
 serenet_tool = executable('serenet_tool', 'serenet_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += serenet_tool
+projector_tool = executable('projector_tool', 'projector_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += projector_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -131,6 +145,7 @@ pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
 pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
+pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
@@ -153,6 +168,9 @@ py_tests = {
   'serenet_memory' : 'py/test_serenet_memory.py',
   'convert_checkpoint' : 'py/test_convert_checkpoint.py',
   'psf_files' : 'py/test_psf_files.py',
+  'cli_realign' : 'py/test_cli_realign.py',
+  'cli_sim' : 'py/test_cli_sim.py',
+  'projector_torch' : 'py/test_projector_torch.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -182,3 +200,10 @@ benchmark('conv3d', slfm_exe, args : ['bench', 'conv3d'], timeout : 600)
 bench_psf = executable('bench_psf', 'bench_psf.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('psf', bench_psf, timeout : 1800)
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
+bench_projector = executable('bench_projector', 'bench_projector.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
+bench_realign = executable('bench_realign', 'bench_realign.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
