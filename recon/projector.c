@@ -91,6 +91,8 @@ struct slfm_projector {
     int *class_head, *class_order, *class_seen;
     const float **slot_meas;
     work_item *items;              /* [nclasses * nd] */
+    int *mac_order;                /* [nclasses * nd] a batch's items in depth order */
+    int *depth_start;              /* [nd + 1] counting-sort bins */
     size_t work_bytes;
 };
 
@@ -160,6 +162,8 @@ void slfm_projector_free(slfm_projector *p)
     free(p->class_seen);
     free(p->slot_meas);
     free(p->items);
+    free(p->mac_order);
+    free(p->depth_start);
     free(p);
 }
 
@@ -304,10 +308,12 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->class_order = malloc(sizeof(int) * (size_t)p->nclasses);
     p->class_seen = malloc(sizeof(int) * (size_t)p->nclasses);
     p->items = malloc(sizeof *p->items * (size_t)p->nclasses * p->nd);
+    p->mac_order = malloc(sizeof(int) * (size_t)p->nclasses * p->nd);
+    p->depth_start = malloc(sizeof(int) * (size_t)(p->nd + 1));
     if (!p->real_arena || !p->tmp_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && !p->view_full) ||
         !p->scratch_arena || !p->scratch || !p->miss || !p->slot_of_view || !p->slot_view || !p->slot_next ||
         !p->slot_first_pos || !p->slot_count || !p->slot_meas || !p->class_head || !p->class_order ||
-        !p->class_seen || !p->items) {
+        !p->class_seen || !p->items || !p->mac_order || !p->depth_start) {
         slfm_fail("projector: out of memory for %zu MB of FFT buffers", total >> 20);
         goto fail;
     }
@@ -459,13 +465,29 @@ static int gather_batch(slfm_projector *p, int i, int nitems, int *nmiss_out)
     return i;
 }
 
+/* mac_order[i0..i1) = the batch's items sorted by depth, stably. Depth-major, a row block's plane
+ * spectrum (forward) or depth accumulator (backward) is loaded once for all classes, while the blocks of
+ * the views (~50 x 8 KB) stay in L2. Each accumulator still sums in the item list's order, so batching
+ * does not change a bit of the result. */
+static void order_by_depth(slfm_projector *p, int i0, int i1)
+{
+    int *start = p->depth_start;
+    memset(start, 0, sizeof(int) * (size_t)(p->nd + 1));
+    for (int j = i0; j < i1; j++)
+        start[p->items[j].depth + 1]++;
+    for (int d = 0; d < p->nd; d++)
+        start[d + 1] += start[d];
+    for (int j = i0; j < i1; j++)
+        p->mac_order[i0 + start[p->items[j].depth]++] = j;
+}
+
 /* The multiply-accumulates of items [i0, i1) on spectrum rows [y0, y1). backward:
  * depth_spec[d] += conj(O_a) view_spec[a]; else view_spec[a] += O_a depth_spec[d]. */
 static void mac_rows(const slfm_projector *p, int i0, int i1, int y0, int y1, bool backward)
 {
     const int nh = p->nh, nwc = p->nwc, ld = p->ld;
     for (int j = i0; j < i1; j++) {
-        const work_item *it = &p->items[j];
+        const work_item *it = &p->items[p->mac_order[j]];
         const float *o = (const float *)it->otf;
         float *dspec = (float *)(p->depth_spec + (size_t)it->depth * p->spec_len);
         for (int s = p->class_head[it->cls]; s >= 0; s = p->slot_next[s]) {
@@ -490,6 +512,7 @@ static void run_items(slfm_projector *p, int nitems, bool backward)
     const int rb = p->row_block, nblocks = (p->nh + rb - 1) / rb;
     for (int i0 = 0, i1, nmiss; i0 < nitems; i0 = i1) {
         i1 = gather_batch(p, i0, nitems, &nmiss);
+        order_by_depth(p, i0, i1);
 #pragma omp parallel num_threads(p->threads)
         {
 #pragma omp for schedule(dynamic, 1)

@@ -64,6 +64,19 @@ static double available_gb(void)
     return kb / (1024.0 * 1024.0);
 }
 
+/* The 1-minute load average: the benchmark's conditions on a shared machine. */
+static double load_average(void)
+{
+    double l = -1;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf", &l) != 1)
+            l = -1;
+        fclose(f);
+    }
+    return l;
+}
+
 static slfm_psf *synthetic_psf(int ndepths, int nviews_max)
 {
     slfm_optics o;
@@ -450,8 +463,8 @@ int main(int argc, char **argv)
         return 1;
     }
     nviews = psf->nviews;
-    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads\n", nd, size, size,
-           nviews, msize, msize, threads);
+    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads, load average %.2f\n",
+           nd, size, size, nviews, msize, msize, threads, load_average());
     printf("synthetic PSF (radius %d..%d): %.2f GB, made in %.1f s\n", psf->radius[nd / 2], psf->radius[0],
            psf->data_len * 4 / 1e9, now() - t0);
 
@@ -579,7 +592,7 @@ int main(int argc, char **argv)
         free(pb);
         free(pm);
     }
-    printf("peak RSS %.2f GB\n", peak_rss_gb());
+    printf("peak RSS %.2f GB; load average at the end %.2f\n", peak_rss_gb(), load_average());
     free(vol);
     free(meas);
     free(back);
