@@ -374,8 +374,11 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
         }
     }
     double t = now() - t0, c = cpu() - c0;
-    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views)\n", label, t_first,
-           steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k);
+    slfm_projector_stats st;
+    slfm_projector_get_stats(p, &st);
+    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views; FFT %d x %d, all OTFs %.2f GB)\n",
+           label, t_first, steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k,
+           st.fft_h, st.fft_w, st.otf_bytes_all / 1e9);
     print_stats("", p, 0, 0);
     free(views);
     slfm_projector_free(p);
@@ -566,6 +569,7 @@ int main(int argc, char **argv)
         printf("RL pattern (view-sequential, all %d views per iteration):\n", nviews);
         rl_pattern("default cache:", psf, &opt, vol, 2, meas, back);
         rl_pattern("no cache:", psf, &none, vol, 1, meas, back);
+        rl_pattern("default cache, no mirror sharing:", psf, &nosym, vol, 1, meas, back);
         if (need_all + 1.5 < available_gb())
             rl_pattern("cache holding everything:", psf, &all, vol, 2, meas, back);
     }
