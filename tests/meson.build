@@ -6,6 +6,9 @@ c_tests = {
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
+  'debye' : 'test_debye.c',
+  'psf' : 'test_psf.c',
+  'psf_io' : 'test_psf_io.c',
 }
 
 test_exes = {}
@@ -18,6 +21,9 @@ foreach name, src : c_tests
   test_exe_list += exe
   test(name, exe, suite : 'unit', timeout : 120)
 endforeach
+
+# The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
 
 # Small programs the Python tests drive.
 resample_tool = executable('resample_tool', 'resample_tool.c',
@@ -32,6 +38,8 @@ pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
+pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
+pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 
@@ -39,6 +47,7 @@ py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
   'projector_torch' : 'py/test_projector_torch.py',
+  'psf_files' : 'py/test_psf_files.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -49,7 +58,11 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
-# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
+# Benchmarks: programs that print figures against a baseline measured in the same run
+# (`meson test -C build --benchmark`).
 bench_projector = executable('bench_projector', 'bench_projector.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
+bench_psf = executable('bench_psf', 'bench_psf.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf', bench_psf, timeout : 1800)
