@@ -1,9 +1,19 @@
 #include "recon/fft2r.h"
 
 #include "recon/error.h"
+#include "recon/fft_util.h"
 
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* FFTW's planner thread count is global: if any part of the process turned FFTW's threads on, our plans
+ * must still be single-threaded (they run concurrently on OpenMP threads). Initialised once; saved and
+ * restored under the planner lock. */
+static pthread_once_t threads_once = PTHREAD_ONCE_INIT;
+static void threads_init(void) { fftwf_init_threads(); }
+
+static void destroy_plans(slfm_fft2r *f);
 
 static int bucket_of(int rows) { return (rows + SLFM_FFT2R_BUCKET - 1) / SLFM_FFT2R_BUCKET - 1; }
 
@@ -16,12 +26,9 @@ static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_comp
     return fftwf_plan_many_dft_r2c(1, n, rows, real, NULL, 1, f->nw, spec, NULL, 1, f->ld, plan_flags(f));
 }
 
-int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse,
-                    float *real, fftwf_complex *spec, fftwf_complex *tmp)
+static int plan_all(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse, float *real,
+                    fftwf_complex *spec, fftwf_complex *tmp)
 {
-    memset(f, 0, sizeof *f);
-    if (nh < 1 || nw < 2 || nw % 2 || data_rows < 1 || data_rows > nh)
-        return slfm_fail("fft2r: bad grid %d x %d with %d data rows", nh, nw, data_rows);
     f->nh = nh;
     f->nw = nw;
     f->nwc = nw / 2 + 1;
@@ -36,12 +43,12 @@ int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
     f->nbuckets = bucket_of(nh) + 1;
     f->bucket_fwd = calloc((size_t)f->nbuckets, sizeof *f->bucket_fwd);
     if (!f->data_fwd || !f->data_inv || !f->cols_fwd || !f->cols_inv || !f->bucket_fwd) {
-        slfm_fft2r_free(f);
+        destroy_plans(f);
         return slfm_fail("fft2r: FFTW could not plan %d x %d transforms", nh, nw);
     }
     for (int i = 0; i < nsparse; i++) {
         if (sparse_rows[i] < 1 || sparse_rows[i] > nh) {
-            slfm_fft2r_free(f);
+            destroy_plans(f);
             return slfm_fail("fft2r: %d sparse rows on a %d-row grid", sparse_rows[i], nh);
         }
         const int b = bucket_of(sparse_rows[i]);
@@ -50,14 +57,31 @@ int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
         int rows = (b + 1) * SLFM_FFT2R_BUCKET;
         rows = rows < nh ? rows : nh;
         if (!(f->bucket_fwd[b] = row_r2c(f, rows, real, tmp))) {
-            slfm_fft2r_free(f);
+            destroy_plans(f);
             return slfm_fail("fft2r: FFTW could not plan %d rows of %d", rows, nw);
         }
     }
     return 0;
 }
 
-void slfm_fft2r_free(slfm_fft2r *f)
+int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse,
+                    float *real, fftwf_complex *spec, fftwf_complex *tmp)
+{
+    memset(f, 0, sizeof *f);
+    if (nh < 1 || nw < 2 || nw % 2 || data_rows < 1 || data_rows > nh)
+        return slfm_fail("fft2r: bad grid %d x %d with %d data rows", nh, nw, data_rows);
+    slfm_fftw_init();
+    pthread_once(&threads_once, threads_init);
+    slfm_fftw_lock();
+    const int saved = fftwf_planner_nthreads();
+    fftwf_plan_with_nthreads(1);
+    int rc = plan_all(f, nh, nw, data_rows, sparse_rows, nsparse, real, spec, tmp);
+    fftwf_plan_with_nthreads(saved);
+    slfm_fftw_unlock();
+    return rc;
+}
+
+static void destroy_plans(slfm_fft2r *f)
 {
     fftwf_plan plans[4] = {f->data_fwd, f->data_inv, f->cols_fwd, f->cols_inv};
     for (int i = 0; i < 4; i++)
@@ -68,6 +92,13 @@ void slfm_fft2r_free(slfm_fft2r *f)
             fftwf_destroy_plan(f->bucket_fwd[b]);
     free(f->bucket_fwd);
     memset(f, 0, sizeof *f);
+}
+
+void slfm_fft2r_free(slfm_fft2r *f)
+{
+    slfm_fftw_lock();
+    destroy_plans(f);
+    slfm_fftw_unlock();
 }
 
 void slfm_fft2r_forward_data(const slfm_fft2r *f, const float *real, fftwf_complex *spec)

@@ -5,7 +5,6 @@ recon_sources = files(
   'fileio.c',
   'json_util.c',
   'fft2r.c',
-  'fft_size.c',
   'huge_alloc.c',
   'optics.c',
   'otf_cache.c',

@@ -31,7 +31,7 @@
 
 #include "recon/error.h"
 #include "recon/fft2r.h"
-#include "recon/fft_size.h"
+#include "recon/fft_util.h"
 #include "recon/huge_alloc.h"
 #include "recon/otf_cache.h"
 #include "recon/psf_symmetry.h"
@@ -40,7 +40,6 @@
 #include <fftw3.h>
 #include <math.h>
 #include <omp.h>
-#include <pthread.h>
 #include <stdbool.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -95,13 +94,6 @@ struct slfm_projector {
     int *depth_start;              /* [nd + 1] counting-sort bins */
     size_t work_bytes;
 };
-
-static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
-static void fftw_init_once(void)
-{
-    fftwf_init_threads();
-    fftwf_make_planner_thread_safe();
-}
 
 static inline float *pad_in(const slfm_projector *p, int t) { return p->real_arena + (size_t)(3 * t) * p->real_len; }
 static inline float *pad_out(const slfm_projector *p, int t) { return p->real_arena + (size_t)(3 * t + 1) * p->real_len; }
@@ -227,8 +219,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     int rmax = 0;
     for (int d = p->d0; d < p->d0 + p->nd; d++)
         rmax = psf->radius[d] > rmax ? psf->radius[d] : rmax;
-    p->nh = slfm_fft_size(p->h + (rmax < p->h - 1 ? rmax : p->h - 1));
-    p->nw = slfm_fft_size(p->w + (rmax < p->w - 1 ? rmax : p->w - 1));
+    p->nh = slfm_fft_fast_size(p->h + (rmax < p->h - 1 ? rmax : p->h - 1));
+    p->nw = slfm_fft_fast_size(p->w + (rmax < p->w - 1 ? rmax : p->w - 1));
     if (p->nh < 0 || p->nw < 0) {
         slfm_fail("projector: no FFT size for %d x %d with kernel radius %d", p->h, p->w, rmax);
         goto fail;
@@ -331,8 +323,9 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     if (slfm_otf_cache_init(&p->cache, p->nclasses * p->nd, p->spec_len, budget, p->nd) != 0)
         goto fail;
 
-    /* Plans: single-threaded (the projector runs independent transforms in parallel), measured once;
-     * FFTW keeps the wisdom, so later projectors of the same size plan at once. */
+    /* Plans: single-threaded (the projector runs independent transforms in parallel), measured once
+     * under the process-wide planner lock; FFTW keeps the wisdom, so later projectors of the same size
+     * plan at once. */
     int *sparse_rows = malloc(sizeof(int) * (size_t)p->nd);
     if (!sparse_rows) {
         slfm_fail("projector: out of memory");
@@ -342,12 +335,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
         const int r = psf->radius[p->d0 + d];
         sparse_rows[d] = 2 * (r < p->h - 1 ? r : p->h - 1) + 1;
     }
-    pthread_once(&fftw_once, fftw_init_once);
-    const int saved_threads = fftwf_planner_nthreads();
-    fftwf_plan_with_nthreads(1);
     rc = slfm_fft2r_init(&p->fft, p->nh, p->nw, p->h, sparse_rows, p->nd, pad_out(p, 0), p->depth_spec,
                          p->tmp_arena);
-    fftwf_plan_with_nthreads(saved_threads);
     free(sparse_rows);
     if (rc != 0 || p->fft.ld != p->ld) {
         if (rc == 0)

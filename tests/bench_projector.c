@@ -11,6 +11,7 @@
  *   --size: volume side (429); the measurement side is round(N * 3 / 13).
  */
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/optics.h"
 #include "recon/projector.h"
 #include "recon/psf.h"
@@ -157,11 +158,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int i = 0; i < nviews; i++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -185,11 +185,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
             for (size_t j = 0; j < plane; j++)
                 full[(size_t)i * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -217,11 +216,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int d = 0; d < c->nd; d++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -245,11 +243,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
             for (size_t j = 0; j < plane; j++)
                 vol[(size_t)d * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -392,6 +389,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_complex *out = fftwf_malloc(sizeof(fftwf_complex) * nc * (size_t)count);
     memset(in, 0, sizeof(float) * n * (size_t)threads);
     memset(out, 0, sizeof(fftwf_complex) * nc * (size_t)count);
+    slfm_fftw_lock();
     fftwf_init_threads();
     int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(threads);
@@ -399,6 +397,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_plan_with_nthreads(1);
     fftwf_plan p1 = fftwf_plan_dft_r2c_2d(nh, nw, in, out, FFTW_MEASURE);
     fftwf_plan_with_nthreads(saved);
+    slfm_fftw_unlock();
     for (size_t i = 0; i < n * (size_t)threads; i++)
         in[i] = (float)(i % 17);
     double t0 = now();
@@ -412,8 +411,10 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     printf("FFT strategy, %d r2c transforms of %d x %d on %d threads: FFTW threads %.3f ms each, "
            "independent transforms %.3f ms each (%.2fx)\n",
            count, nh, nw, threads, (t1 - t0) / count * 1e3, (t2 - t1) / count * 1e3, (t1 - t0) / (t2 - t1));
+    slfm_fftw_lock();
     fftwf_destroy_plan(pt);
     fftwf_destroy_plan(p1);
+    slfm_fftw_unlock();
     fftwf_free(in);
     fftwf_free(out);
 }

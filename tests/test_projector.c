@@ -4,7 +4,7 @@
  * the kernels really are mirror images; clear errors for bad options. */
 #include "recon/error.h"
 #include "recon/fft2r.h"
-#include "recon/fft_size.h"
+#include "recon/fft_util.h"
 #include "recon/projector.h"
 #include "recon/psf_symmetry.h"
 #include "recon/rng.h"
@@ -407,7 +407,9 @@ static void fft2r_against_fftw(void)
     slfm_fft2r f;
     CHECK(slfm_fft2r_init(&f, nh, nw, data_rows, sparse, 2, real, spec, tmp) == 0);
     CHECK_INT(f.ld, 84);
+    slfm_fftw_lock();
     fftwf_plan p = fftwf_plan_dft_r2c_2d(nh, nw, real, ref, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     for (int mode = 0; mode < 3; mode++) {
         /* mode 0: data rows; 1, 2: sparse rows (33 and 5) wrapping around the grid's end. */
         const int rows = mode == 0 ? data_rows : sparse[mode - 1], first = mode == 0 ? 0 : nh - 3 * mode;
@@ -443,7 +445,9 @@ static void fft2r_against_fftw(void)
         }
         fftwf_free(compact);
     }
+    slfm_fftw_lock();
     fftwf_destroy_plan(p);
+    slfm_fftw_unlock();
     slfm_fft2r_free(&f);
     fftwf_free(real);
     fftwf_free(back);
@@ -455,16 +459,16 @@ static void fft2r_against_fftw(void)
 static void fft_sizes(void)
 {
     for (int n = 1; n < 3000; n += 7) {
-        int m = slfm_fft_size(n), k = m;
+        int m = slfm_fft_fast_size(n), k = m;
         CHECK(m >= n && m <= 2 * n + 2 && m % 2 == 0);
         for (int f = 2; f <= 7; f++)
             while (k % f == 0)
                 k /= f;
         CHECK_MSG(k == 1, "fft size %d for %d is not 7-smooth", m, n);
     }
-    CHECK_INT(slfm_fft_size(552), 576);
-    CHECK_INT(slfm_fft_size(512), 512);
-    CHECK_INT(slfm_fft_size(0), -1);
+    CHECK_INT(slfm_fft_fast_size(552), 576);
+    CHECK_INT(slfm_fft_fast_size(512), 512);
+    CHECK_INT(slfm_fft_fast_size(0), -1);
 }
 
 int main(void)
