@@ -11,6 +11,7 @@ typedef struct {
 
 int cmd_optics(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
+int cmd_project(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

@@ -5,6 +5,7 @@ cli_sources = files(
   'progress.c',
   'cmd_optics.c',
   'cmd_psf.c',
+  'cmd_project.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -11,6 +11,7 @@
 const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
+    {"project", cmd_project, "forward-project a volume through a PSF file onto the measurement grid (views.tif)"},
     {NULL, NULL, NULL},
 };
 

@@ -48,6 +48,7 @@ py_tests = {
   'resample_torch' : 'py/test_resample_torch.py',
   'projector_torch' : 'py/test_projector_torch.py',
   'psf_files' : 'py/test_psf_files.py',
+  'project_cli' : 'py/test_project_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
