@@ -47,8 +47,9 @@
 
 enum { MAX_GRID = 1 << 16 };
 static const size_t DEFAULT_CACHE_BYTES = (size_t)1 << 30;
-/* Kernels within this fraction of the representative's peak count as mirror images. */
-static const double MIRROR_TOLERANCE = 1e-6;
+/* Kernels within this fraction of the representative's peak count as mirror images: the wave-optics
+ * PSF's mirror pairs agree to ~1e-6 (float rounding), an aberration breaks them by orders more. */
+static const double MIRROR_TOLERANCE = 1e-5;
 
 typedef struct {
     int cls, depth;      /* OTF class, local depth index */

@@ -7,8 +7,9 @@
  * +-10 µm, each kernel a Gaussian spot displaced along the view's ray direction (z tan theta_u), so the
  * set has the mirror symmetries of an aberration-free rig (exactly, by construction).
  *
- * usage: bench_projector [--depths D] [--size N] [--views V] [--no-baseline] [--no-full] [--threads T]
- *   --size: volume side (429); the measurement side is round(N * 3 / 13).
+ * usage: bench_projector [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]
+ *   --psf: a PSF file (slfm psf) instead of the synthetic one; --size: volume side (429); the
+ *   measurement side is round(N * 3 / 13).
  */
 #include "recon/error.h"
 #include "recon/fft_util.h"
@@ -433,9 +434,11 @@ static bool want(const char *sections, const char *name)
 int main(int argc, char **argv)
 {
     int nd = 101, size = 429, nviews = 49, threads = 0;
-    const char *sections = NULL;
+    const char *sections = NULL, *psf_path = NULL;
     for (int i = 1; i < argc; i++) {
-        if (!strcmp(argv[i], "--depths") && i + 1 < argc)
+        if (!strcmp(argv[i], "--psf") && i + 1 < argc)
+            psf_path = argv[++i];
+        else if (!strcmp(argv[i], "--depths") && i + 1 < argc)
             nd = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--size") && i + 1 < argc)
             size = atoi(argv[++i]);
@@ -447,7 +450,7 @@ int main(int argc, char **argv)
             sections = argv[++i];
         else {
             fprintf(stderr,
-                    "usage: %s [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
+                    "usage: %s [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
                     "  sections (comma-separated, default all): fft,naive,planned,nosym,full,fullnosym,rl,train,patch\n",
                     argv[0]);
             return 2;
@@ -461,16 +464,17 @@ int main(int argc, char **argv)
         threads = omp_get_max_threads();
     const int msize = (int)lround(size * 3.0 / 13.0);
     double t0 = now();
-    slfm_psf *psf = synthetic_psf(nd, nviews);
-    if (!psf) {
+    slfm_psf *psf = NULL;
+    if (psf_path ? slfm_psf_load(psf_path, &psf) != 0 : !(psf = synthetic_psf(nd, nviews))) {
         fprintf(stderr, "bench: %s\n", slfm_error());
         return 1;
     }
     nviews = psf->nviews;
+    nd = psf->ndepths;
     printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads, load average %.2f\n",
            nd, size, size, nviews, msize, msize, threads, load_average());
-    printf("synthetic PSF (radius %d..%d): %.2f GB, made in %.1f s\n", psf->radius[nd / 2], psf->radius[0],
-           psf->data_len * 4 / 1e9, now() - t0);
+    printf("%s PSF (radius %d..%d): %.2f GB, %s in %.1f s\n", psf_path ? psf_path : "synthetic", psf->radius[nd / 2],
+           psf->radius[0], psf->data_len * 4 / 1e9, psf_path ? "loaded" : "made", now() - t0);
 
     const size_t nvol = (size_t)nd * size * size, nmeas = (size_t)nviews * msize * msize;
     float *vol = malloc(sizeof(float) * nvol), *meas = malloc(sizeof(float) * nmeas);
