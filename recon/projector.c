@@ -198,8 +198,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     if (opt->depth_count < 0 || opt->depth_count > psf->ndepths - opt->depth_first)
         return slfm_fail("projector: depth_count %d from depth_first %d exceeds the psf's %d depths",
                          opt->depth_count, opt->depth_first, psf->ndepths);
-    if (opt->threads < 0)
-        return slfm_fail("projector: threads %d must be >= 0", opt->threads);
+    if (opt->threads < 0 || opt->threads > 1024)
+        return slfm_fail("projector: threads %d must be within 0..1024 (0: OpenMP's default)", opt->threads);
 
     slfm_projector *p = calloc(1, sizeof *p);
     if (!p)

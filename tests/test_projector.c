@@ -224,7 +224,7 @@ static void cache_and_threads(void)
     struct {
         size_t cache;
         int threads;
-    } cases[] = {{1, 2}, {1, 1}, {5 * entry, 2}, {13 * entry, 1}, {0, 1}};
+    } cases[] = {{1, 2}, {1, 1}, {5 * entry, 2}, {13 * entry, 1}, {0, 1}, {5 * entry, 3}};
     for (size_t k = 0; k < sizeof cases / sizeof cases[0]; k++) {
         slfm_projector *p = make_projector(psf, 0, 0, h, w, mh, mw, cases[k].cache, cases[k].threads, -1);
         for (int rep = 0; rep < 2; rep++) {
