@@ -39,8 +39,12 @@ int slfm_fft_good_size(int n)
             return m;
 }
 
-/* Relative cost of a 7-smooth even size, or -1 if m is not of that form: powers of two are fastest per
- * point, each factor 3 adds ~5 %, 5 ~8 %, 7 ~15 % (2D square transforms, 448..648, AVX2/AVX-512). */
+/* Relative cost of a 7-smooth even size, or -1 if m is not of that form. The transform's part: powers of
+ * two are fastest per point, each factor 3 adds ~5 %, 5 ~8 %, 7 ~15 %, and a real transform of m is a
+ * complex one of m / 2, so a single factor 2 (450 = 2 3^2 5^2: 1.4x slower than 480) adds 30 %, two
+ * factors 10 % (2D square transforms, 448..648, AVX2/AVX-512). Plus a per-point part as large as a
+ * transform's (log2 m ~ 9 units): the projector's multiply-accumulates and OTF memory grow with the
+ * grid's area, whatever its factors. */
 static double size_cost(int m)
 {
     int a = 0, b = 0, c = 0, d = 0, k = m;
@@ -50,7 +54,8 @@ static double size_cost(int m)
     while (k % 7 == 0) { k /= 7; d++; }
     if (k != 1 || a == 0)
         return -1;
-    return m * log2((double)m + 1) * (1 + 0.05 * b + 0.08 * c + 0.15 * d);
+    const double twos = a == 1 ? 0.3 : a == 2 ? 0.1 : 0;
+    return m * (log2((double)m + 1) * (1 + 0.05 * b + 0.08 * c + 0.15 * d + twos) + 9.0);
 }
 
 int slfm_fft_fast_size(int n)

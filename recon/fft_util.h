@@ -19,10 +19,11 @@ void slfm_fftw_unlock(void);
  * 2^a 3^b 5^c 7^d below that). */
 int slfm_fft_good_size(int n);
 
-/* The even size m >= n (n >= 1) of the form 2^a 3^b 5^c 7^d that minimises an estimate of FFTW's
- * single-precision time (m log m weighted by the odd factors; fitted to FFTW 3.3.10 r2c/c2r timings:
- * 576 = 2^6 3^2 transforms ~1.4x faster than 560 = 2^4 5 7, odd sizes 2-3x slower). Searches [n, 2n + 2];
- * -1 if n < 1 or n > 2^28. The projector's grid (docs/projector.md). */
+/* The even size m >= n (n >= 1) of the form 2^a 3^b 5^c 7^d that minimises an estimate of the
+ * projector's cost per grid axis: FFTW's single-precision time (m log m weighted by the odd factors,
+ * fitted to FFTW 3.3.10 r2c/c2r timings: 576 = 2^6 3^2 transforms ~1.4x faster than 560 = 2^4 5 7, odd
+ * sizes 2-3x slower) plus work proportional to m (the multiply-accumulates and OTF bytes). Searches
+ * [n, 2n + 2]; -1 if n < 1 or n > 2^28. docs/projector.md. */
 int slfm_fft_fast_size(int n);
 
 #endif
