@@ -13,7 +13,11 @@
  *
  * The projector keeps a pointer to the psf (which must outlive it) and owns its FFT plans, buffers and a
  * bounded OTF cache. Execute calls are not reentrant on one projector (one caller at a time); they
- * parallelise internally with OpenMP.
+ * parallelise internally with OpenMP, allocate nothing, and give results that are bitwise independent
+ * of the thread count and of what the cache holds. Views may repeat (a repeated view's output is
+ * copied; backward sums its measurements); nviews 0 is allowed (backward then writes zeros). A NaN or
+ * Inf in the volume or the measurements fails the call with a message naming the plane.
+ * Design, costs and the cache sizes RL and training want: docs/projector.md.
  */
 #ifndef SLFM_RECON_PROJECTOR_H
 #define SLFM_RECON_PROJECTOR_H
