@@ -410,6 +410,19 @@ static void test_centroids_follow_rays(double threshold, double axis_tol, double
     CHECK_MSG(worst_axis < axis_tol, "axis views off the ray by %.2f %%", 100 * worst_axis);
     CHECK_MSG(worst_all < all_tol, "views off the ray by %.2f %%", 100 * worst_all);
     CHECK_MSG(worst_lin < 0.01, "centroids depart from a line by %.2f %% of the largest shift", 100 * worst_lin);
+    /* +-z: each view's kernel at -8 um against its point mirror at +8 um (recorded in docs/psf.md). */
+    const int nd = psf->ndepths, rr = psf->radius[0] > psf->radius[nd - 1] ? psf->radius[0] : psf->radius[nd - 1];
+    double num = 0, den = 0;
+    for (int b = 0; b < psf->nviews; b++)
+        for (int dy = -rr; dy <= rr; dy++)
+            for (int dx = -rr; dx <= rr; dx++) {
+                double p = at(psf, b, 0, dy, dx), q = at(psf, b, nd - 1, -dy, -dx);
+                num += fabs(p - q);
+                den += p + q;
+            }
+    printf("threshold %g: 63x-1.4 kernels at -8 um vs point-mirrored +8 um: relative L1 difference %.3f\n",
+           threshold, num / den);
+    CHECK_MSG(num / den < 0.1, "+-8 um point mirror off by %.3f", num / den);
     /* Sign: positive z (farther from the objective) moves view u > 0 towards +y. */
     int a = view_of(psf, 3, 0);
     CHECK(a >= 0 && psf->centroid[((size_t)a * psf->ndepths + psf->ndepths - 1) * 2] > 10);
@@ -507,6 +520,30 @@ static void test_aberrations(void)
         CHECK_MSG(mirror_error(pa, 2) > 1e-2 * peak, "astigmatism kept the transpose symmetry (%g)",
                   mirror_error(pa, 2) / peak);
         CHECK_INT(memcmp(pa->zernike_waves, astig.zernike_waves, sizeof pa->zernike_waves), 0);
+        /* The symmetries the aberration keeps are still used: astigmatism cos 2 phi keeps both mirrors
+         * (16 of 49 source positions), a tilt or coma along x keeps the y mirror (28 of 49), and the
+         * result equals the computation without any shortcut. */
+        slfm_psf_tuning none = quick_tuning();
+        none.symmetry = false;
+        slfm_psf_tuning q = quick_tuning();
+        slfm_psf_stats st_sym, st_none, st_tilt;
+        slfm_psf *pa_none = NULL, *pt2 = NULL, *pa2 = NULL;
+        CHECK(slfm_psf_generate_tuned(&o, &astig, &q, NULL, &pa2, &st_sym) == 0);
+        CHECK(slfm_psf_generate_tuned(&o, &astig, &none, NULL, &pa_none, &st_none) == 0);
+        CHECK(slfm_psf_generate_tuned(&o, &tilt, &q, NULL, &pt2, &st_tilt) == 0);
+        CHECK_INT(st_sym.sources_per_depth, 16);
+        CHECK_INT(st_none.sources_per_depth, 49);
+        CHECK_INT(st_tilt.sources_per_depth, 28);
+        if (pa2 && pa_none) {
+            double e = 0;
+            for (size_t i = 0; i < pa2->data_len && i < pa_none->data_len; i++)
+                if (fabs(pa2->data[i] - pa_none->data[i]) > e)
+                    e = fabs(pa2->data[i] - pa_none->data[i]);
+            CHECK_MSG(e < 1e-5 * peak, "astigmatism with its symmetries vs none: %g of the peak", e / peak);
+        }
+        slfm_psf_free(pa2);
+        slfm_psf_free(pa_none);
+        slfm_psf_free(pt2);
     }
     slfm_psf_free(p0);
     slfm_psf_free(pt);
@@ -559,6 +596,18 @@ static void test_progress_and_options(void)
     CHECK(slfm_psf_generate(&o, &opt, NULL, &psf) == 0);
     CHECK(psf && psf->nviews == 1 && psf->views[0].u == 0 && psf->views[0].v == 0);
     slfm_psf_free(psf);
+    slfm_psf_options_default(&opt);
+
+    /* The result does not depend on the thread count (one work item per source and depth). */
+    slfm_psf *one = NULL, *two = NULL;
+    opt.threads = 1;
+    CHECK(slfm_psf_generate_tuned(&o, &opt, &quick, NULL, &one, NULL) == 0);
+    opt.threads = 2;
+    CHECK(slfm_psf_generate_tuned(&o, &opt, &quick, NULL, &two, NULL) == 0);
+    CHECK(one && two && one->data_len == two->data_len &&
+          memcmp(one->data, two->data, sizeof(float) * one->data_len) == 0);
+    slfm_psf_free(one);
+    slfm_psf_free(two);
     slfm_psf_options_default(&opt);
 
     /* Bad options are named. */
