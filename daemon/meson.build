@@ -59,6 +59,7 @@ cli_sources = files(
   'png_image.c',
   'psf_cache.c',
   'sim_run.c',
+  'cmd_project.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -7,10 +7,12 @@
  * +-10 µm, each kernel a Gaussian spot displaced along the view's ray direction (z tan theta_u), so the
  * set has the mirror symmetries of an aberration-free rig (exactly, by construction).
  *
- * usage: bench_projector [--depths D] [--size N] [--views V] [--no-baseline] [--no-full] [--threads T]
- *   --size: volume side (429); the measurement side is round(N * 3 / 13).
+ * usage: bench_projector [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]
+ *   --psf: a PSF file (slfm psf) instead of the synthetic one; --size: volume side (429); the
+ *   measurement side is round(N * 3 / 13).
  */
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/optics.h"
 #include "recon/projector.h"
 #include "recon/psf.h"
@@ -62,6 +64,19 @@ static double available_gb(void)
             break;
     fclose(f);
     return kb / (1024.0 * 1024.0);
+}
+
+/* The 1-minute load average: the benchmark's conditions on a shared machine. */
+static double load_average(void)
+{
+    double l = -1;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf", &l) != 1)
+            l = -1;
+        fclose(f);
+    }
+    return l;
 }
 
 static slfm_psf *synthetic_psf(int ndepths, int nviews_max)
@@ -144,11 +159,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int i = 0; i < nviews; i++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -172,11 +186,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
             for (size_t j = 0; j < plane; j++)
                 full[(size_t)i * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -204,11 +217,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int d = 0; d < c->nd; d++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -232,11 +244,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
             for (size_t j = 0; j < plane; j++)
                 vol[(size_t)d * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -361,8 +372,11 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
         }
     }
     double t = now() - t0, c = cpu() - c0;
-    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views)\n", label, t_first,
-           steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k);
+    slfm_projector_stats st;
+    slfm_projector_get_stats(p, &st);
+    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views; FFT %d x %d, all OTFs %.2f GB)\n",
+           label, t_first, steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k,
+           st.fft_h, st.fft_w, st.otf_bytes_all / 1e9);
     print_stats("", p, 0, 0);
     free(views);
     slfm_projector_free(p);
@@ -376,6 +390,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_complex *out = fftwf_malloc(sizeof(fftwf_complex) * nc * (size_t)count);
     memset(in, 0, sizeof(float) * n * (size_t)threads);
     memset(out, 0, sizeof(fftwf_complex) * nc * (size_t)count);
+    slfm_fftw_lock();
     fftwf_init_threads();
     int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(threads);
@@ -383,6 +398,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_plan_with_nthreads(1);
     fftwf_plan p1 = fftwf_plan_dft_r2c_2d(nh, nw, in, out, FFTW_MEASURE);
     fftwf_plan_with_nthreads(saved);
+    slfm_fftw_unlock();
     for (size_t i = 0; i < n * (size_t)threads; i++)
         in[i] = (float)(i % 17);
     double t0 = now();
@@ -396,8 +412,10 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     printf("FFT strategy, %d r2c transforms of %d x %d on %d threads: FFTW threads %.3f ms each, "
            "independent transforms %.3f ms each (%.2fx)\n",
            count, nh, nw, threads, (t1 - t0) / count * 1e3, (t2 - t1) / count * 1e3, (t1 - t0) / (t2 - t1));
+    slfm_fftw_lock();
     fftwf_destroy_plan(pt);
     fftwf_destroy_plan(p1);
+    slfm_fftw_unlock();
     fftwf_free(in);
     fftwf_free(out);
 }
@@ -416,9 +434,11 @@ static bool want(const char *sections, const char *name)
 int main(int argc, char **argv)
 {
     int nd = 101, size = 429, nviews = 49, threads = 0;
-    const char *sections = NULL;
+    const char *sections = NULL, *psf_path = NULL;
     for (int i = 1; i < argc; i++) {
-        if (!strcmp(argv[i], "--depths") && i + 1 < argc)
+        if (!strcmp(argv[i], "--psf") && i + 1 < argc)
+            psf_path = argv[++i];
+        else if (!strcmp(argv[i], "--depths") && i + 1 < argc)
             nd = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--size") && i + 1 < argc)
             size = atoi(argv[++i]);
@@ -430,7 +450,7 @@ int main(int argc, char **argv)
             sections = argv[++i];
         else {
             fprintf(stderr,
-                    "usage: %s [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
+                    "usage: %s [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
                     "  sections (comma-separated, default all): fft,naive,planned,nosym,full,fullnosym,rl,train,patch\n",
                     argv[0]);
             return 2;
@@ -444,16 +464,17 @@ int main(int argc, char **argv)
         threads = omp_get_max_threads();
     const int msize = (int)lround(size * 3.0 / 13.0);
     double t0 = now();
-    slfm_psf *psf = synthetic_psf(nd, nviews);
-    if (!psf) {
+    slfm_psf *psf = NULL;
+    if (psf_path ? slfm_psf_load(psf_path, &psf) != 0 : !(psf = synthetic_psf(nd, nviews))) {
         fprintf(stderr, "bench: %s\n", slfm_error());
         return 1;
     }
     nviews = psf->nviews;
-    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads\n", nd, size, size,
-           nviews, msize, msize, threads);
-    printf("synthetic PSF (radius %d..%d): %.2f GB, made in %.1f s\n", psf->radius[nd / 2], psf->radius[0],
-           psf->data_len * 4 / 1e9, now() - t0);
+    nd = psf->ndepths;
+    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads, load average %.2f\n",
+           nd, size, size, nviews, msize, msize, threads, load_average());
+    printf("%s PSF (radius %d..%d): %.2f GB, %s in %.1f s\n", psf_path ? psf_path : "synthetic", psf->radius[nd / 2],
+           psf->radius[0], psf->data_len * 4 / 1e9, psf_path ? "loaded" : "made", now() - t0);
 
     const size_t nvol = (size_t)nd * size * size, nmeas = (size_t)nviews * msize * msize;
     float *vol = malloc(sizeof(float) * nvol), *meas = malloc(sizeof(float) * nmeas);
@@ -553,6 +574,7 @@ int main(int argc, char **argv)
         printf("RL pattern (view-sequential, all %d views per iteration):\n", nviews);
         rl_pattern("default cache:", psf, &opt, vol, 2, meas, back);
         rl_pattern("no cache:", psf, &none, vol, 1, meas, back);
+        rl_pattern("default cache, no mirror sharing:", psf, &nosym, vol, 1, meas, back);
         if (need_all + 1.5 < available_gb())
             rl_pattern("cache holding everything:", psf, &all, vol, 2, meas, back);
     }
@@ -579,7 +601,7 @@ int main(int argc, char **argv)
         free(pb);
         free(pm);
     }
-    printf("peak RSS %.2f GB\n", peak_rss_gb());
+    printf("peak RSS %.2f GB; load average at the end %.2f\n", peak_rss_gb(), load_average());
     free(vol);
     free(meas);
     free(back);
