@@ -17,6 +17,7 @@ recon_sources = files(
   'resample.c',
   'rng.c',
   'array_util.c',
+  'adam.c',
   'bead_fwhm.c',
   'information.c',
   'metrics_basic.c',
