@@ -2,7 +2,9 @@
 #include "daemon/commands.h"
 
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #ifndef SLFM_VERSION
 #define SLFM_VERSION "unknown"
@@ -12,12 +14,15 @@ const slfm_command slfm_commands[] = {
     {"metrics", cmd_metrics, "quality of a volume against a reference: RMSE, PSNR, SSIM, MS-SSIM, bead FWHM (JSON)"},
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
+    {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
+    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet | rl)"},
+    {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},
     {"demo", cmd_demo, "the optics demo: PSF, a simulated bead sample, its views and a MIP picture"},
+    {"project", cmd_project, "forward-project a volume through a PSF file onto the measurement grid (views.tif)"},
     {"predao", cmd_predao, "one-shot digital adaptive optics: per-view shifts against the centre view, views resampled"},
-    {"recon", cmd_recon, "reconstruct views into a volume (--method rl: Richardson-Lucy with DAO / preDAO)"},
     {NULL, NULL, NULL},
 };
 
@@ -30,6 +35,12 @@ static void usage(FILE *out)
 
 int main(int argc, char **argv)
 {
+    /* OpenMP threads that spin at barriers steal the cores a shared or busy machine's other work needs,
+     * and then wait a whole time slice for the descheduled thread: under load that made the per-plane
+     * loops of SeReNet 3x slower. libgomp reads its policy before main runs, so set it and re-execute
+     * once (an explicit OMP_WAIT_POLICY is respected). */
+    if (!getenv("OMP_WAIT_POLICY") && setenv("OMP_WAIT_POLICY", "passive", 1) == 0)
+        execv("/proc/self/exe", argv); /* only returns on failure: carry on with the default */
     if (argc < 2) {
         usage(stderr);
         return 2;

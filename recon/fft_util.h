@@ -1,16 +1,29 @@
 /* Small FFTW helpers shared by the FFT users of recon.
  *
- * FFTW's planner is not thread-safe; slfm_fftw_init() (idempotent, thread-safe) makes it so, once per
- * process, so that plans can be created while other threads execute or plan. Executing an existing plan
- * (fftwf_execute_dft on arrays of the planned alignment) is always thread-safe.
+ * FFTW's planner (every fftwf_plan_* and fftwf_destroy_plan) is not thread-safe, and
+ * fftwf_make_planner_thread_safe() does not take effect with Debian's fftw3f_omp (concurrent planning
+ * still corrupts the heap; it does with fftw3f_threads). So every planner call in slfm holds
+ * slfm_fftw_lock(). Executing an existing plan (fftwf_execute_dft on arrays of the planned alignment) is
+ * thread-safe and needs no lock.
  */
 #ifndef SLFM_RECON_FFT_UTIL_H
 #define SLFM_RECON_FFT_UTIL_H
 
 void slfm_fftw_init(void);
 
+/* The process-wide planner lock (a plain mutex: do not nest). */
+void slfm_fftw_lock(void);
+void slfm_fftw_unlock(void);
+
 /* Smallest n' >= n that FFTW transforms fast: 2^a 3^b 5^c 7^d with a multiple of 8 for n > 64 (and any
  * 2^a 3^b 5^c 7^d below that). */
 int slfm_fft_good_size(int n);
+
+/* The even size m >= n (n >= 1) of the form 2^a 3^b 5^c 7^d that minimises an estimate of the
+ * projector's cost per grid axis: FFTW's single-precision time (m log m weighted by the odd factors,
+ * fitted to FFTW 3.3.10 r2c/c2r timings: 576 = 2^6 3^2 transforms ~1.4x faster than 560 = 2^4 5 7, odd
+ * sizes 2-3x slower) plus work proportional to m (the multiply-accumulates and OTF bytes). Searches
+ * [n, 2n + 2]; -1 if n < 1 or n > 2^28. docs/projector.md. */
+int slfm_fft_fast_size(int n);
 
 #endif

@@ -12,12 +12,13 @@
  *   H_view(u,v)[Nnum i - a][Nnum j - b] = image of source (a, b) at sensor pixel (u, v) behind lenslet (i, j)
  * (kernel offsets from its centre). A source at the centre of the on-axis lenslet, in focus, thus lands at
  * the centre of the centre view's kernel.
- * Symmetries (perfect pupil, square or circular lenslets on a square grid with an on-axis lenslet): the
- * problem is invariant under the 8 mirrors/rotations of the square (D4) applied to source, lenslet and
- * view alike, so only sources with 0 <= a <= b <= c are computed (28 of 169 for Nnum 13) and the others
- * read mirrored; the Debye field is computed for |z| and conjugated for -z. The FFT grid is periodic and
- * centred on the axis, so the discrete problem is exactly D4-symmetric. An aberrated pupil breaks both:
- * every source is computed and each depth has its own 2-D pupil integral.
+ * Symmetries: square or circular lenslets on a square grid with an on-axis lenslet, a perfect pupil and
+ * the disc of selected views are invariant under the 8 mirrors/rotations of the square (D4) applied to
+ * source, lenslet and view alike, so one source per orbit is computed (28 of 169 for Nnum 13) and the
+ * others read mirrored; the Debye field is computed for |z| and conjugated for -z. The FFT grid is
+ * periodic and centred on the axis, so the discrete problem is exactly D4-symmetric. An aberrated pupil
+ * keeps the D4 elements that leave its wavefront unchanged (a subgroup), loses the conjugation, and
+ * each depth has its own 2-D pupil integral.
  * Work is grouped by |z| (sizes ascend, so every FFT size is planned once), parallel over (depth, source).
  */
 #include "recon/psf.h"
@@ -65,7 +66,7 @@ void slfm_psf_tuning_default(slfm_psf_tuning *t)
     memset(t, 0, sizeof *t);
     t->margin_pitches = 3;
     t->symmetry = true;
-    t->measure_plans = true;
+    t->measure_plans = false;
 }
 
 /* ---- the model: optics-derived constants, source set and symmetry map ---- */
@@ -78,6 +79,7 @@ typedef struct {
     double field_energy;               /* integral of |U|^2 over the whole plane, object um^2 (Parseval) */
     const double *zern;
     bool aberrated, symmetric, radial;
+    int group_order;                   /* D4 elements that leave the problem invariant */
     int nsrc;
     int (*src)[2];                     /* [nsrc] computed source positions (a, b) */
     int *map_src;                      /* [(a + c) nnum + b + c]: computed source holding (a, b) ... */
@@ -85,8 +87,8 @@ typedef struct {
     slfm_mla mla;
 } model_t;
 
-/* D4 element g = bits (swap << 2 | flip_y << 1 | flip_x): g(p) = S P p, P the optional transpose, S the
- * sign flips. The inverse is g^-1(q) = P S q. */
+/* D4 element g = bits (swap << 2 | flip_y << 1 | flip_x) acting on (y, x): g(p) = S P p, P the optional
+ * transpose, S the sign flips. The inverse is g^-1(q) = P S q. */
 static inline void d4_inverse(int g, int qy, int qx, int *py, int *px)
 {
     if (g & 2)
@@ -173,7 +175,6 @@ static int model_init(model_t *m, const slfm_optics *o, const slfm_psf_options *
     m->zern = opt->zernike_waves;
     m->aberrated = slfm_zernike_any(opt->zernike_waves, SLFM_ZERNIKE_MAX);
     m->ray_dev_um = slfm_pupil_ray_deviation_um(o, opt->zernike_waves, SLFM_ZERNIKE_MAX);
-    m->symmetric = t->symmetry && !m->aberrated;
     m->radial = !m->aberrated && !t->pupil_quadrature;
     if (slfm_mla_init(&m->mla, o) != 0)
         return -1;
@@ -185,36 +186,64 @@ static int model_init(model_t *m, const slfm_optics *o, const slfm_psf_options *
         model_free(m);
         return slfm_fail("psf: out of memory");
     }
-    if (m->symmetric) {
-        /* Fundamental domain 0 <= a <= b <= c. */
-        for (int a = 0; a <= c; a++)
-            for (int b = a; b <= c; b++) {
-                m->src[m->nsrc][0] = a;
-                m->src[m->nsrc][1] = b;
-                m->nsrc++;
+    /* The symmetry group: the D4 elements that leave the pupil's wavefront unchanged (all 8 for a
+     * perfect pupil, e.g. 4 for astigmatism cos 2 phi, 2 for x coma, 1 for a general aberration). The
+     * lens array, the square grid and the disc of selected views are invariant under all of D4. */
+    int group[8], ngroup = 0;
+    slfm_wavefront wf;
+    slfm_wavefront_init(&wf, opt->zernike_waves, SLFM_ZERNIKE_MAX);
+    for (int g = 0; g < 8; g++) {
+        bool keep = g == 0 || t->symmetry;
+        for (int i = 0; keep && m->aberrated && i < 97; i++) {
+            /* Points spread over the pupil (a golden-angle spiral), compared with their images. */
+            const double rho = sqrt((i + 0.5) / 97), phi = 2.399963229728653 * i;
+            const double py = rho * sin(phi), px = rho * cos(phi);
+            double qy = py, qx = px;
+            if (g & 4) {
+                qy = px;
+                qx = py;
             }
-        for (int a = -c; a <= c; a++)
-            for (int b = -c; b <= c; b++) {
-                int aa = abs(a), ab = abs(b), lo = aa <= ab ? aa : ab, hi = aa <= ab ? ab : aa;
-                int g = (aa > ab ? 4 : 0) | (a < 0 ? 2 : 0) | (b < 0 ? 1 : 0);
-                /* Index of (lo, hi) in the domain: rows a' < lo hold (c + 1 - a') entries each. */
-                int idx = 0;
-                for (int r = 0; r < lo; r++)
-                    idx += c + 1 - r;
-                idx += hi - lo;
-                m->map_src[(a + c) * nnum + b + c] = idx;
-                m->map_g[(a + c) * nnum + b + c] = (unsigned char)g;
-            }
-    } else {
-        for (int a = -c; a <= c; a++)
-            for (int b = -c; b <= c; b++) {
-                int idx = m->nsrc++;
-                m->src[idx][0] = a;
-                m->src[idx][1] = b;
-                m->map_src[(a + c) * nnum + b + c] = idx;
-                m->map_g[(a + c) * nnum + b + c] = 0;
-            }
+            if (g & 2)
+                qy = -qy;
+            if (g & 1)
+                qx = -qx;
+            const double w0 = slfm_wavefront_eval(&wf, px, py), w1 = slfm_wavefront_eval(&wf, qx, qy);
+            keep = fabs(w0 - w1) <= 1e-9 * (1 + fabs(w0));
+        }
+        if (keep)
+            group[ngroup++] = g;
     }
+    m->symmetric = ngroup > 1;
+    m->group_order = ngroup;
+    /* One computed source per orbit (its first position in row-major order); every position maps to it
+     * and to the element carrying it there. */
+    for (int i = 0; i < nnum * nnum; i++)
+        m->map_src[i] = -1;
+    for (int a = -c; a <= c; a++)
+        for (int b = -c; b <= c; b++) {
+            if (m->map_src[(a + c) * nnum + b + c] >= 0)
+                continue;
+            const int idx = m->nsrc++;
+            m->src[idx][0] = a;
+            m->src[idx][1] = b;
+            for (int k = 0; k < ngroup; k++) {
+                const int g = group[k];
+                int y = a, x = b;
+                if (g & 4) {
+                    y = b;
+                    x = a;
+                }
+                if (g & 2)
+                    y = -y;
+                if (g & 1)
+                    x = -x;
+                const int cell = (y + c) * nnum + x + c;
+                if (m->map_src[cell] < 0) {
+                    m->map_src[cell] = idx;
+                    m->map_g[cell] = (unsigned char)g;
+                }
+            }
+        }
     return 0;
 }
 
@@ -276,21 +305,30 @@ static void fill_radial(const double complex *u, int hf, float complex *f)
 
 /* ---- per-FFT-size context ---- */
 
+/* Buffers are allocated once for the largest size (so that changing sizes costs no page faults); the
+ * plan, transfer function and MLA columns are redone per size. Rows are ld = n + ROW_PAD elements apart:
+ * with a power-of-two-rich n the column passes of an unpadded n x n array hit the same cache sets, which
+ * made FFTW_ESTIMATE plans up to 20x slower (1536^2: 100-170 ns per point, padded 10); padded, ESTIMATE
+ * plans run about as fast as FFTW_MEASURE ones, which cost 1-3 s of planning per size. */
+enum { ROW_PAD = 8 };
 typedef struct {
-    int n;
+    int n, ld, cap_n;
     fftwf_plan plan;        /* forward, in place, n x n */
     unsigned flags;
-    float complex *tf;      /* [n * n] angular spectrum over f_ml, FFTW order */
+    float complex *tf;      /* [n][ld] angular spectrum over f_ml, FFTW order */
     int *cell;              /* [n] lenslet-cell index of fine offset (p - n/2) */
     float complex *tcol;    /* [n] lenslet phase of column p */
     int nworkers;
-    float complex **work;   /* [nworkers][n * n] */
+    float complex **work;   /* [nworkers][n][ld] */
 } size_ctx;
 
 static void size_ctx_free(size_ctx *z)
 {
-    if (z->plan)
+    if (z->plan) {
+        slfm_fftw_lock();
         fftwf_destroy_plan(z->plan);
+        slfm_fftw_unlock();
+    }
     fftwf_free(z->tf);
     free(z->cell);
     free(z->tcol);
@@ -301,39 +339,59 @@ static void size_ctx_free(size_ctx *z)
     memset(z, 0, sizeof *z);
 }
 
-static int size_ctx_init(size_ctx *z, const model_t *m, int n, int nworkers)
+static int size_ctx_init(size_ctx *z, int cap_n, int nworkers)
 {
     memset(z, 0, sizeof *z);
-    z->n = n;
+    z->cap_n = cap_n;
     z->nworkers = nworkers;
-    const size_t nn = (size_t)n * n;
+    const size_t nn = (size_t)cap_n * (cap_n + ROW_PAD);
     z->tf = fftwf_malloc(sizeof *z->tf * nn);
-    z->cell = malloc(sizeof *z->cell * (size_t)n);
-    z->tcol = malloc(sizeof *z->tcol * (size_t)n);
+    z->cell = malloc(sizeof *z->cell * (size_t)cap_n);
+    z->tcol = malloc(sizeof *z->tcol * (size_t)cap_n);
     z->work = calloc((size_t)nworkers, sizeof *z->work);
     if (!z->tf || !z->cell || !z->tcol || !z->work)
         goto oom;
     for (int i = 0; i < nworkers; i++)
         if (!(z->work[i] = fftwf_malloc(sizeof **z->work * nn)))
             goto oom;
+    return 0;
+oom:
+    size_ctx_free(z);
+    return slfm_fail("psf: out of memory for %d^2 transforms on %d threads", cap_n, nworkers);
+}
+
+static int size_ctx_set(size_ctx *z, const model_t *m, int n)
+{
+    if (n > z->cap_n)
+        return slfm_fail("psf: internal: transform %d beyond the buffers' %d", n, z->cap_n);
+    if (z->plan) {
+        slfm_fftw_lock();
+        fftwf_destroy_plan(z->plan);
+        slfm_fftw_unlock();
+        z->plan = NULL;
+    }
+    z->n = n;
+    z->ld = m->tune.unpadded_rows ? n : n + ROW_PAD;
     for (int p = 0; p < n; p++) {
         z->cell[p] = slfm_mla_cell(&m->mla, p - n / 2);
         z->tcol[p] = m->mla.phase[z->cell[p]];
     }
     slfm_angular_spectrum(n, m->dx_img, m->o.wavelength_um, m->o.mla_focal_um, z->tf);
+    if (z->ld != n) /* spread the rows out to the padded stride, last row first */
+        for (int py = n - 1; py > 0; py--)
+            memmove(z->tf + (size_t)py * z->ld, z->tf + (size_t)py * n, sizeof *z->tf * (size_t)n);
     z->flags = m->tune.measure_plans && !m->tune.plan_per_call ? FFTW_MEASURE : FFTW_ESTIMATE;
     if (!m->tune.plan_per_call) {
         /* Planned on worker 0's buffer (FFTW_MEASURE overwrites it); executed on every worker's. */
-        z->plan = fftwf_plan_dft_2d(n, n, z->work[0], z->work[0], FFTW_FORWARD, z->flags);
-        if (!z->plan) {
-            size_ctx_free(z);
+        const int dims[2] = {n, n}, embed[2] = {n, z->ld};
+        slfm_fftw_lock();
+        z->plan = fftwf_plan_many_dft(2, dims, 1, z->work[0], embed, 1, 0, z->work[0], embed, 1, 0, FFTW_FORWARD,
+                                      z->flags);
+        slfm_fftw_unlock();
+        if (!z->plan)
             return slfm_fail("psf: FFTW could not plan a %d^2 transform", n);
-        }
     }
     return 0;
-oom:
-    size_ctx_free(z);
-    return slfm_fail("psf: out of memory for %d^2 transforms on %d threads", n, nworkers);
 }
 
 static void fft_forward(const size_ctx *z, float complex *buf)
@@ -342,10 +400,15 @@ static void fft_forward(const size_ctx *z, float complex *buf)
         fftwf_execute_dft(z->plan, buf, buf);
         return;
     }
-    /* Naive baseline: plan every call. */
-    fftwf_plan p = fftwf_plan_dft_2d(z->n, z->n, buf, buf, FFTW_FORWARD, FFTW_ESTIMATE);
+    /* Naive baseline: plan every call (under the planner lock, as any concurrent planning must be). */
+    const int dims[2] = {z->n, z->n}, embed[2] = {z->n, z->ld};
+    slfm_fftw_lock();
+    fftwf_plan p = fftwf_plan_many_dft(2, dims, 1, buf, embed, 1, 0, buf, embed, 1, 0, FFTW_FORWARD, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     fftwf_execute(p);
+    slfm_fftw_lock();
     fftwf_destroy_plan(p);
+    slfm_fftw_unlock();
 }
 
 /* One source's light-field image: fills img [g->s]^2, normalised to the source's total light; returns the
@@ -353,25 +416,29 @@ static void fft_forward(const size_ctx *z, float complex *buf)
 static double source_image(const model_t *m, const grid_t *g, const size_ctx *z, const float complex *f,
                            bool conj_field, int a, int b, float complex *w, float *img)
 {
-    const int n = g->n, c0 = n / 2, sa = a * m->osr, sb = b * m->osr;
+    const int n = g->n, ld = z->ld, c0 = n / 2, sa = a * m->osr, sb = b * m->osr;
     const int period = m->period;
-    /* 1. Shifted objective field times the MLA. */
+    /* 1. Shifted objective field times the MLA. Complex products written out in reals: C's complex
+     * multiply carries NaN recovery that keeps the compiler from vectorising. */
+    const float sign = conj_field ? -1.0f : 1.0f;
+    const float *tc = (const float *)z->tcol;
     for (int py = 0; py < n; py++) {
         const int my = py - c0, cy = z->cell[py];
-        const float complex ty = m->mla.phase[cy];
-        const float complex *frow = f + (size_t)(my - sa + g->hf) * g->side_f + (g->hf - c0 - sb);
-        float complex *wrow = w + (size_t)py * n;
-        if (conj_field)
-            for (int px = 0; px < n; px++)
-                wrow[px] = conjf(frow[px]) * ty * z->tcol[px];
-        else
-            for (int px = 0; px < n; px++)
-                wrow[px] = frow[px] * ty * z->tcol[px];
+        const float tyr = crealf(m->mla.phase[cy]), tyi = cimagf(m->mla.phase[cy]);
+        const float *fr = (const float *)(f + (size_t)(my - sa + g->hf) * g->side_f + (g->hf - c0 - sb));
+        float *wr = (float *)(w + (size_t)py * ld);
+#pragma omp simd
+        for (int px = 0; px < n; px++) {
+            const float ar = fr[2 * px], ai = sign * fr[2 * px + 1];
+            const float tr = tyr * tc[2 * px] - tyi * tc[2 * px + 1], ti = tyr * tc[2 * px + 1] + tyi * tc[2 * px];
+            wr[2 * px] = ar * tr - ai * ti;
+            wr[2 * px + 1] = ar * ti + ai * tr;
+        }
         if (m->mla.circular) {
             const unsigned char *open = m->mla.open + (size_t)cy * period;
             for (int px = 0; px < n; px++)
                 if (!open[z->cell[px]])
-                    wrow[px] = 0;
+                    wr[2 * px] = wr[2 * px + 1] = 0;
         }
     }
     /* An even grid has one unpaired row and column (offset -n/2, its own mirror image under the periodic
@@ -380,13 +447,20 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
     if (n % 2 == 0) {
         memset(w, 0, sizeof *w * (size_t)n);
         for (int py = 0; py < n; py++)
-            w[(size_t)py * n] = 0;
+            w[(size_t)py * ld] = 0;
     }
     /* 2. Propagate over f_ml: F^-1[H F[w]] = conj(F[conj(H F[w])]); the outer conj is irrelevant to |.|^2. */
     fft_forward(z, w);
-    const size_t nn = (size_t)n * n;
-    for (size_t i = 0; i < nn; i++)
-        w[i] = conjf(w[i] * z->tf[i]);
+    for (int py = 0; py < n; py++) {
+        float *wf = (float *)(w + (size_t)py * ld);
+        const float *hf = (const float *)(z->tf + (size_t)py * ld);
+#pragma omp simd
+        for (int px = 0; px < n; px++) {
+            const float xr = wf[2 * px], xi = wf[2 * px + 1], hr = hf[2 * px], hi = hf[2 * px + 1];
+            wf[2 * px] = xr * hr - xi * hi;
+            wf[2 * px + 1] = -(xr * hi + xi * hr);
+        }
+    }
     fft_forward(z, w);
     /* 3. Intensity, binned into sensor pixels over the whole lenslets, in one pass over the rows. */
     const int osr = m->osr, h = osr / 2, s = g->s, kn = g->k * m->nnum + m->c;
@@ -394,7 +468,7 @@ static double source_image(const model_t *m, const grid_t *g, const size_ctx *z,
     memset(img, 0, sizeof *img * (size_t)s * s);
     double total = 0, inside = 0;
     for (int py = 0; py < n; py++) {
-        const float complex *wr = w + (size_t)py * n;
+        const float complex *wr = w + (size_t)py * ld;
         float rsum = 0;
         for (int px = 0; px < n; px++)
             rsum += crealf(wr[px]) * crealf(wr[px]) + cimagf(wr[px]) * cimagf(wr[px]);
@@ -460,9 +534,8 @@ static int objective_field(const model_t *m, field_ctx *fc, const grid_t *g, dou
     }
     const double dr = m->dx_obj / RADIAL_SUB;
     if (m->tune.direct_debye) {
-#pragma omp parallel for schedule(dynamic, 32)
-        for (int i = 0; i < count; i++)
-            fc->radial[i] = slfm_debye_point(&m->o, i * dr, z, 0);
+        if (slfm_debye_profile_direct(&m->o, z, dr, count, fc->radial) != 0)
+            return -1;
     } else if (slfm_debye_radial(fc->debye, z, count, fc->radial) != 0) {
         return -1;
     }
@@ -497,6 +570,7 @@ static int assemble_depth(const model_t *m, const grid_t *g, float *const *imgs,
     const int nnum = m->nnum, c = m->c, s = g->s, k = g->k;
     const size_t npix = (size_t)s * s;
     float vmax = 0;
+#pragma omp parallel for reduction(max : vmax) schedule(static)
     for (int i = 0; i < m->nsrc; i++)
         for (size_t p = 0; p < npix; p++)
             if (imgs[i][p] > vmax)
@@ -505,6 +579,7 @@ static int assemble_depth(const model_t *m, const grid_t *g, float *const *imgs,
     /* Support: largest Chebyshev offset of a kept value in a selected view. The selected views are a
      * disc, so the D4 images of the computed sources have the same support. */
     int radius = 0;
+#pragma omp parallel for reduction(max : radius) schedule(dynamic)
     for (int i = 0; i < m->nsrc; i++) {
         const int a = m->src[i][0], b = m->src[i][1];
         for (int va = 0; va < nviews; va++) {
@@ -593,9 +668,8 @@ static double resolve_threshold(const slfm_psf_options *opt)
     return opt->threshold == 0 ? 0.005 : opt->threshold < 0 ? 0 : opt->threshold;
 }
 
-int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *opt,
-                            const slfm_psf_tuning *tuning, const slfm_progress *progress, slfm_psf **out,
-                            slfm_psf_stats *stats)
+static int generate(const slfm_optics *optics, const slfm_psf_options *opt, const slfm_psf_tuning *tuning,
+                    const slfm_progress *progress, slfm_psf **out, slfm_psf_stats *stats)
 {
     *out = NULL;
     slfm_psf_tuning tune;
@@ -663,7 +737,7 @@ int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *o
                 continue;
             group_t gr = {.d = {d, -1}, .conj = {false, false}, .z_field = z[d], .z_abs = fabs(z[d])};
             used[d] = true;
-            if (m.symmetric && m.radial) {
+            if (m.symmetric && m.radial) { /* perfect pupil: U(-z) = conj U(z) */
                 gr.z_field = fabs(z[d]);
                 gr.conj[0] = z[d] < 0;
                 for (int e = d + 1; e < nd; e++)
@@ -724,8 +798,9 @@ int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *o
             goto done;
         if (g.n != sz.n) {
             t0 = now_s();
-            size_ctx_free(&sz);
-            if (size_ctx_init(&sz, &m, g.n, nthreads) != 0)
+            if (sz.cap_n == 0 && size_ctx_init(&sz, gmax.n, nthreads) != 0)
+                goto done;
+            if (size_ctx_set(&sz, &m, g.n) != 0)
                 goto done;
             st.seconds_plans += now_s() - t0;
             st.fft_sizes++;
@@ -863,6 +938,21 @@ done:
     return rc;
 }
 
+int slfm_psf_generate_tuned(const slfm_optics *optics, const slfm_psf_options *opt,
+                            const slfm_psf_tuning *tuning, const slfm_progress *progress, slfm_psf **out,
+                            slfm_psf_stats *stats)
+{
+    /* opt->threads bounds every parallel region of the call (the calling thread's OpenMP setting is
+     * restored afterwards). */
+    const int saved = omp_get_max_threads();
+    if (opt->threads > 0)
+        omp_set_num_threads(opt->threads);
+    int rc = generate(optics, opt, tuning, progress, out, stats);
+    if (opt->threads > 0)
+        omp_set_num_threads(saved);
+    return rc;
+}
+
 int slfm_psf_generate(const slfm_optics *optics, const slfm_psf_options *opt, const slfm_progress *progress,
                       slfm_psf **out)
 {
@@ -896,7 +986,7 @@ int slfm_psf_source_image(const slfm_optics *optics, const slfm_psf_options *opt
         slfm_fail("psf: source (%d, %d) at %g um is not inside the on-axis lenslet (|a|, |b| <= %d)", a, b, z_um, c);
         goto done;
     }
-    if (grid_for(&m, fabs(z_um), &g) != 0 || size_ctx_init(&sz, &m, g.n, 1) != 0)
+    if (grid_for(&m, fabs(z_um), &g) != 0 || size_ctx_init(&sz, g.n, 1) != 0 || size_ctx_set(&sz, &m, g.n) != 0)
         goto done;
     field = malloc(sizeof *field * (size_t)g.side_f * g.side_f);
     out = malloc(sizeof *out * (size_t)g.s * g.s);

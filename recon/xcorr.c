@@ -2,12 +2,11 @@
 #include "recon/xcorr.h"
 
 #include "recon/error.h"
-#include "recon/fft_size.h"
+#include "recon/fft_util.h"
 #include "recon/warp.h"
 
 #include <math.h>
 #include <omp.h>
-#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -37,9 +36,6 @@ struct slfm_xcorr {
     fftwf_plan r2c, c2r;
 };
 
-static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
-static void fftw_init_once(void) { fftwf_make_planner_thread_safe(); }
-
 static void tukey(double *w, int n, double taper)
 {
     for (int i = 0; i < n; i++) {
@@ -60,10 +56,14 @@ void slfm_xcorr_free(slfm_xcorr *x)
 {
     if (!x)
         return;
-    if (x->r2c)
-        fftwf_destroy_plan(x->r2c);
-    if (x->c2r)
-        fftwf_destroy_plan(x->c2r);
+    if (x->r2c || x->c2r) {
+        slfm_fftw_lock(); /* FFTW's planner (destroy included) is not thread-safe: fft_util.h */
+        if (x->r2c)
+            fftwf_destroy_plan(x->r2c);
+        if (x->c2r)
+            fftwf_destroy_plan(x->c2r);
+        slfm_fftw_unlock();
+    }
     if (x->ws)
         for (int t = 0; t < x->threads; t++) {
             fftwf_free(x->ws[t].real);
@@ -109,8 +109,10 @@ int slfm_xcorr_create(const slfm_xcorr_options *opt, slfm_xcorr **out)
     x->max_shift = opt->max_shift;
     x->peak = opt->peak;
     x->whitening = opt->whitening;
-    x->py = slfm_fft_size(x->h + x->max_shift);
-    x->px = slfm_fft_size(x->w + x->max_shift);
+    x->py = slfm_fft_good_size(x->h + x->max_shift);
+    x->px = slfm_fft_good_size(x->w + x->max_shift);
+    x->py += x->py % 2; /* even: the Nyquist bins are dropped symmetrically */
+    x->px += x->px % 2;
     x->pxc = x->px / 2 + 1;
     x->spec_len = (size_t)x->py * x->pxc;
     x->threads = opt->threads ? opt->threads : omp_get_max_threads();
@@ -152,12 +154,14 @@ int slfm_xcorr_create(const slfm_xcorr_options *opt, slfm_xcorr **out)
         if (!ws->real || !ws->prod || !ws->cross || !ws->ex_re || !ws->ex_im || !ws->om_x || !ws->specb || !ws->tile || !ws->rows)
             goto oom;
     }
-    pthread_once(&fftw_once, fftw_init_once);
+    slfm_fftw_init();
+    slfm_fftw_lock();
     const int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(1);
     x->r2c = fftwf_plan_dft_r2c_2d(x->py, x->px, x->ws[0].real, x->ws[0].prod, FFTW_MEASURE);
     x->c2r = fftwf_plan_dft_c2r_2d(x->py, x->px, x->ws[0].prod, x->ws[0].real, FFTW_MEASURE);
     fftwf_plan_with_nthreads(saved);
+    slfm_fftw_unlock();
     if (!x->r2c || !x->c2r) {
         slfm_xcorr_free(x);
         return slfm_fail("xcorr: FFTW could not plan %d x %d transforms", x->py, x->px);

@@ -4,7 +4,7 @@
  *
  * Grid and windowing. Both images (h x w, any row stride) have their window-weighted mean removed and
  * are multiplied by a separable Tukey window (cosine tapers over `taper` / 2 of each side, flat in
- * between; taper 1 is a Hann window), then zero-padded to P_y x P_x = fft_size(h + L) x fft_size(w + L),
+ * between; taper 1 is a Hann window), then zero-padded to P_y x P_x = good_size(h + L) x good_size(w + L) (fft_util.h, even),
  * L = max_shift, so that every lag |s| <= L is a linear (not circular) correlation:
  *     c(s) = sum_p a(p) b(p + s),
  * maximal at the shift s with b(p) ~ a(p - s) ("b is a displaced by s"). The integer peak is searched
@@ -24,7 +24,8 @@
  * coefficient of the windowed images at the peak lag (for small lags), in [-1, 1]; 0 when either image
  * is flat.
  *
- * The plan owns single-threaded FFTW plans and one workspace per thread (`threads`); calls with
+ * The plan owns single-threaded FFTW plans (made and destroyed under fft_util.h's planner lock) and one
+ * workspace per thread (`threads`); calls with
  * different thread slots may run concurrently. Spectra handed between calls live in caller buffers of
  * slfm_xcorr_spectrum_len() complex values, allocated with slfm_xcorr_spectrum_alloc (FFTW alignment).
  */

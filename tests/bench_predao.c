@@ -9,6 +9,7 @@
  * usage: bench_predao [--runs N] [--threads T] [--size S]
  */
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/predao.h"
 #include "recon/shift_field.h"
 #include "recon/views.h"
@@ -243,8 +244,10 @@ int main(int argc, char **argv)
     b.spec = fftwf_malloc(sizeof(fftwf_complex) * (size_t)big * bc * threads);
     b.shift = malloc(sizeof(float) * 2 * nv);
     b.wtmp = malloc(sizeof(float) * plane * threads);
+    slfm_fftw_lock();
     b.r2c = fftwf_plan_dft_r2c_2d(big, big, b.up, b.ref_spec, FFTW_ESTIMATE);
     b.c2r = fftwf_plan_dft_c2r_2d(big, big, b.spec, b.corr, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     const int bruns = runs < 5 ? runs : 5;
     c0 = cpu_now();
     for (int k = 0; k < bruns; k++) {
@@ -271,8 +274,10 @@ int main(int argc, char **argv)
            err_base / fmax(err_ours, 1e-9), 1e3 * t_plan);
     printf("  target <= 20 ms on 2 cores; paper: 5 ms on an A100. CPU ms/frame: all threads' CPU time, which\n"
            "  other processes on a shared machine do not inflate (wall time / threads at best)\n");
+    slfm_fftw_lock();
     fftwf_destroy_plan(b.r2c);
     fftwf_destroy_plan(b.c2r);
+    slfm_fftw_unlock();
     fftwf_free(b.up);
     fftwf_free(b.corr);
     free(b.tmp);

@@ -7,6 +7,9 @@ c_tests = {
   'resample' : 'test_resample.c',
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
+  'conv3d' : 'test_conv3d.c',
+  'safetensors' : 'test_safetensors.c',
+  'serenet' : 'test_serenet.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'predao' : 'test_predao.c',
   'dao' : 'test_dao.c',
@@ -24,13 +27,16 @@ c_tests = {
 
 test_exes = {}
 test_exe_list = []
+# Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
+c_test_env = environment()
+c_test_env.set('OMP_WAIT_POLICY', 'passive')
 foreach name, src : c_tests
   exe = executable('test_' + name, src,
     include_directories : inc_root,
     dependencies : [recon_dep, sim_dep])
   test_exes += {name : exe}
   test_exe_list += exe
-  test(name, exe, suite : 'unit', timeout : 120)
+  test(name, exe, suite : 'unit', timeout : 120, env : c_test_env)
 endforeach
 
 # Device drivers (drivers/): real backends against Aravis's fakes and umockdev, simulated backends.
@@ -93,8 +99,28 @@ if valgrind.found()
                    '--suppressions=' + meson.current_source_dir() / 'valgrind.supp'],
     timeout_multiplier : 10)
 endif
+test_http_units = executable('test_http_units', 'test_http_units.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_units', test_http_units, suite : 'unit', timeout : 120)
+test_http_sse = executable('test_http_sse', 'test_http_sse.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('http_sse', test_http_sse, suite : 'unit', timeout : 120)
+
+# Load on the HTTP server: a 3-second smoke run in the suite (no request may fail), the full 60-second
+# measurement as a benchmark (meson test --benchmark, or run it with --url against slfmd).
+bench_http_load = executable('bench_http_load', 'bench_http_load.c',
+  include_directories : inc_root, dependencies : [mock_dep])
+test('http_load_smoke', bench_http_load, args : ['--seconds', '3', '--status-clients', '20'],
+  suite : 'unit', timeout : 120)
+benchmark('http_load', bench_http_load, args : ['--seconds', '60'], suite : 'bench', timeout : 300)
+
+# libFuzzer + ASan/UBSan on the router, the JSON bodies and config validation, the TIFF upload reader:
+# a bounded run on the committed corpora (tests/fuzz/corpus), SLFM_FUZZ_SECONDS each (default 15).
+test('fuzz_http', find_program('fuzz/run_fuzz.sh'),
+  args : [meson.project_source_root(), meson.current_build_dir() / 'fuzz-work'],
+  suite : 'fuzz', timeout : 600)
 # The 63x-1.4 centroid-vs-ray checks of test_psf, run beside its other half.
-test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300)
+test('psf_rays', test_exes['psf'], args : ['rays'], suite : 'unit', timeout : 300, env : c_test_env)
 # The picture code of the CLI and the live view.
 test_mip = executable('test_mip', 'test_mip.c', '../daemon/mip.c', '../daemon/png_image.c',
   include_directories : inc_root, dependencies : [recon_dep, png_dep])
@@ -108,6 +134,9 @@ test_exe_list += resample_tool
 metrics_tool = executable('metrics_tool', 'metrics_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += metrics_tool
+serenet_tool = executable('serenet_tool', 'serenet_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += serenet_tool
 projector_tool = executable('projector_tool', 'projector_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += projector_tool
@@ -117,11 +146,15 @@ pytest_env.set('SLFM_BIN', slfm_exe.full_path())
 pytest_env.set('SLFM_TEST_TIFF', test_exes['tiff'].full_path())
 pytest_env.set('SLFM_TEST_RESAMPLE_TOOL', resample_tool.full_path())
 pytest_env.set('SLFM_TEST_METRICS_TOOL', metrics_tool.full_path())
-pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
+pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
+pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
+pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
+# Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
+pytest_env.set('OMP_WAIT_POLICY', 'passive')
 
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
@@ -130,10 +163,19 @@ py_tests = {
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',
   'devices_cli' : 'py/test_devices_cli.py',
-  'projector_torch' : 'py/test_projector_torch.py',
+  'http_api' : 'py/test_http_api.py',
+  'http_openapi' : 'py/test_http_openapi.py',
+  'http_client_readme' : 'py/test_http_client_readme.py',
+  'web_chromium' : 'py/test_web_chromium.py',
+  'serenet_torch' : 'py/test_serenet_torch.py',
+  'recon_cli' : 'py/test_recon_cli.py',
+  'serenet_memory' : 'py/test_serenet_memory.py',
+  'convert_checkpoint' : 'py/test_convert_checkpoint.py',
   'psf_files' : 'py/test_psf_files.py',
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
+  'projector_torch' : 'py/test_projector_torch.py',
+  'project_cli' : 'py/test_project_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
 }
 foreach name, script : py_tests
@@ -145,24 +187,41 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
-# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark;
-# never pass/fail on timings).
+# Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
+# A bounded libFuzzer run of the safetensors parser (clang; skipped where clang lacks libFuzzer).
+fuzz_script = find_program('../tools/fuzz_safetensors.sh')
+test('fuzz_safetensors', fuzz_script,
+  args : ['8', meson.current_build_dir() / 'fuzz-safetensors'],
+  suite : 'fuzz',
+  timeout : 180)
+
+# Benchmarks (`meson test -C build --benchmark`): figures and ratios against baselines measured in the
+# same run, never pass/fail on timing.
+benchmark('serenet', slfm_exe, args : ['bench', 'serenet'], timeout : 600)
+benchmark('conv3d', slfm_exe, args : ['bench', 'conv3d'], timeout : 600)
+# Benchmarks (programs that print figures; `meson test -C build --benchmark`).
+bench_psf = executable('bench_psf', 'bench_psf.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf', bench_psf, timeout : 1800)
+# Benchmarks: programs that print figures against a baseline measured in the same run (meson benchmark).
 bench_projector = executable('bench_projector', 'bench_projector.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
-bench_predao = executable('bench_predao', 'bench_predao.c',
-  include_directories : inc_root, dependencies : [recon_dep])
-benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
 bench_realign = executable('bench_realign', 'bench_realign.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
+# Benchmarks: programs that print figures against a baseline measured in the same run
+# (`meson test -C build --benchmark`).
+bench_predao = executable('bench_predao', 'bench_predao.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
+bench_rl = executable('bench_rl', 'bench_rl.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
 # RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
 # bead FWHM, DAO / preDAO shifts against the truth.
 rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
   include_directories : inc_root, dependencies : [recon_dep])
-bench_rl = executable('bench_rl', 'bench_rl.c',
-  include_directories : inc_root, dependencies : [recon_dep])
-benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)

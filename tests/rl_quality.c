@@ -19,6 +19,7 @@
  */
 #include "daemon/views_input.h"
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/metrics.h"
 #include "recon/predao.h"
 #include "recon/psf.h"
@@ -73,7 +74,10 @@ static void register_to(const ctx *c, const float *x, float *out, double shift[3
         a[i] = (float)(c->gt[i] - ma / n);
         b[i] = (float)(x[i] - mb / n);
     }
+    slfm_fftw_lock();
     fftwf_plan p1 = fftwf_plan_dft_r2c_3d(d, h, w, a, fa, FFTW_ESTIMATE);
+    fftwf_plan p2 = fftwf_plan_dft_c2r_3d(d, h, w, fb, a, FFTW_ESTIMATE);
+    slfm_fftw_unlock();
     fftwf_execute_dft_r2c(p1, a, fa);
     fftwf_execute_dft_r2c(p1, b, fb);
     for (size_t k = 0; k < nc; k++) {
@@ -81,7 +85,6 @@ static void register_to(const ctx *c, const float *x, float *out, double shift[3
         fb[k][0] = ar * br + ai * bi;
         fb[k][1] = ar * bi - ai * br;
     }
-    fftwf_plan p2 = fftwf_plan_dft_c2r_3d(d, h, w, fb, a, FFTW_ESTIMATE);
     fftwf_execute(p2);
 #define AT(z, y, xx) a[((size_t)(((z) + d) % d) * h + ((y) + h) % h) * w + ((xx) + w) % w]
     int bz = 0, by = 0, bx = 0;
@@ -120,8 +123,10 @@ static void register_to(const ctx *c, const float *x, float *out, double shift[3
                 }
                 out[((size_t)z * h + y) * w + xx] = (float)v;
             }
+    slfm_fftw_lock();
     fftwf_destroy_plan(p1);
     fftwf_destroy_plan(p2);
+    slfm_fftw_unlock();
     fftwf_free(a);
     fftwf_free(b);
     fftwf_free(fa);
