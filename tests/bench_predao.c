@@ -186,6 +186,8 @@ int main(int argc, char **argv)
     memcpy(expected, truth, sizeof truth);
     slfm_shift_remove_defocus(views, nv, 0, NULL, true, expected, 2);
 
+    printf("OMP_WAIT_POLICY=%s (slfm itself runs passive; spinning threads suffer on a loaded machine)\n",
+           getenv("OMP_WAIT_POLICY") ? getenv("OMP_WAIT_POLICY") : "(default)");
     printf("preDAO benchmark: %d views of %d x %d, %d thread(s), median of %d runs (a shared machine: noisy)\n", nv, n,
            n, threads, runs);
     /* ours */

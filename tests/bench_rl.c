@@ -124,6 +124,8 @@ int main(int argc, char **argv)
         return 1;
     }
     const int nv = psf->nviews;
+    printf("OMP_WAIT_POLICY=%s (slfm itself runs passive; spinning threads suffer on a loaded machine)\n",
+           getenv("OMP_WAIT_POLICY") ? getenv("OMP_WAIT_POLICY") : "(default)");
     printf("RL benchmark: %d x %d x %d volume, %d views, %d x %d measurement, %d thread(s); a shared machine's\n"
            "timings are noisy (CPU time shown beside wall time)\n", depths, vh, vh, nv, mh, mh,
            threads ? threads : omp_get_max_threads());
