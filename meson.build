@@ -22,6 +22,8 @@ fftw_dep = dependency('fftw3f')
 # Debian ships no pkg-config file for the OpenMP-threaded FFTW.
 fftw_omp_dep = cc.find_library('fftw3f_omp')
 tiff_dep = dependency('libtiff-4')
+# Deflate of TIFF strips on several threads (libtiff itself uses it too, one strip at a time).
+deflate_dep = dependency('libdeflate')
 jansson_dep = dependency('jansson')
 png_dep = dependency('libpng')
 

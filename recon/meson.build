@@ -31,7 +31,7 @@ recon_sources = files(
   'volume_read.c',
 )
 
-recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
+recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, deflate_dep, jansson_dep]
 
 recon_lib = static_library('slfmrecon', recon_sources,
   include_directories : inc_root,

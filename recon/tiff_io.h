@@ -1,4 +1,6 @@
-/* Multi-page TIFF stacks: every page the same size, one sample per pixel.
+/* Multi-page TIFF stacks, one sample per pixel: stacks whose pages share one size (slfm_tiff_write,
+ * slfm_tiff_read_f32, ...) and stacks whose pages have their own sizes (slfm_tiff_write_pages,
+ * slfm_tiff_read_layout, slfm_tiff_read_each_f32; e.g. PSF kernels whose side grows with depth).
  *
  * Written files are plain (or Big-) TIFF that tifffile and ImageJ read; page 0 carries a free-text
  * ImageDescription (slfm puts JSON metadata there, OME-XML for OME-TIFF). Writes are atomic.
@@ -42,7 +44,7 @@ typedef struct {
     bool resolution_per_um;
     double pixel_um_y;       /* YResolution's pixel size when it differs from pixel_um; 0: pixel_um */
     /* Deflate (zlib) compression, fast level; libtiff, tifffile (no imagecodecs needed) and ImageJ read
-     * it. Worth it for sparse data such as zero-padded PSF kernels. */
+     * it. Worth it for sparse data such as PSF kernels (mostly zeros outside each view's light). */
     bool deflate;
 } slfm_tiff_write_options;
 
@@ -67,7 +69,51 @@ void slfm_tiff_info_free(slfm_tiff_info *info);
  * over max_bytes (of float output; 0 = 16 GiB). */
 int slfm_tiff_read_f32(const char *path, size_t max_bytes, float **data, slfm_tiff_info *info);
 
-/* Reads pages [first, first+count) only. */
+/* Reads pages [first, first+count) only (one seek to page first, then along the directory chain). */
 int slfm_tiff_read_pages_f32(const char *path, int first, int count, float *out, const slfm_tiff_info *info);
+
+/* ---- pages of their own sizes ---- */
+
+/* Writes pages[p] of heights[p] x widths[p] samples, produced by fill(ctx, p, buf) into a buffer of that
+ * size (opt->type samples), atomically; page 0 carries opt->description. */
+int slfm_tiff_write_pages(const char *path, int pages, const int *heights, const int *widths,
+                          const slfm_tiff_write_options *opt, slfm_tiff_page_fn fill, void *ctx);
+
+typedef struct {
+    int height, width;
+    int bits_per_sample, sample_format; /* as stored (libtiff SAMPLEFORMAT_*) */
+    uint64_t dir_offset;                /* file offset of the page's directory */
+} slfm_tiff_page_info;
+
+typedef struct {
+    int pages;
+    slfm_tiff_page_info *page; /* [pages] */
+    bool bigtiff;
+    char *description;         /* page 0's ImageDescription or NULL */
+} slfm_tiff_layout;
+
+/* Walks the directory chain once and records every page's size, pixel type and directory offset (no
+ * pixels are read). Fails on an unreadable chain or an unsupported page. Free with slfm_tiff_layout_free. */
+int slfm_tiff_read_layout(const char *path, slfm_tiff_layout *layout);
+void slfm_tiff_layout_free(slfm_tiff_layout *layout);
+
+/* Receives page `page` converted to float32 (height x width, row-major, in a buffer owned by the reader
+ * and valid during the call). Returns 0, or -1 with an slfm error to stop the reading. */
+typedef int (*slfm_tiff_page_sink)(void *ctx, int page, const float *data, int height, int width);
+
+/* Optionally names where page `page` (height x width floats) is decoded, so that it lands in its final
+ * place without a copy; NULL: a buffer of the reader's. */
+typedef float *(*slfm_tiff_page_dest)(void *ctx, int page, int height, int width);
+
+/* Reads every page of a layout from slfm_tiff_read_layout(path), decoding it into dest(ctx, ...) (dest may
+ * be NULL) and handing it to sink once (data then points to that destination). The pages
+ * are split into contiguous runs (balanced by pixel count) over up to `threads` threads (0: the OpenMP
+ * default); each thread opens its own handle, jumps to its run's first directory by its offset and
+ * follows the chain from there, so no page is reached by a walk from the file's start. sink is called
+ * concurrently for different pages (each thread's pages in file order) and must be thread-safe across
+ * pages. Errors (truncated data, a page that differs from the layout, a sink failure) are one line
+ * naming the file and the page; the first one wins. */
+int slfm_tiff_read_each_f32(const char *path, const slfm_tiff_layout *layout, int threads, slfm_tiff_page_dest dest,
+                            slfm_tiff_page_sink sink, void *ctx);
 
 #endif

@@ -1,10 +1,12 @@
-/* TIFF stacks: float32 and uint16 round trips, descriptions, BigTIFF, and the errors for truncated,
- * mis-sized and unsupported files. With an argument, also leaves a float32 stack at that path for the
+/* TIFF stacks: float32 and uint16 round trips, descriptions, BigTIFF, pages of their own sizes read on
+ * several threads (every split of the pages into runs), and the errors for truncated, mis-sized and
+ * unsupported files. With an argument, also leaves a float32 stack at that path for the
  * tifffile cross-check (tests/py/test_tiff_tifffile.py). */
 #include "recon/error.h"
 #include "recon/tiff_io.h"
 #include "tests/check.h"
 
+#include <stdatomic.h>
 #include <stdint.h>
 #include <string.h>
 #include <unistd.h>
@@ -39,12 +41,112 @@ static void roundtrip(const char *dir, bool big)
     }
 }
 
+/* Pages of their own sizes: page p is (3 + p % 5) x (2 + p % 7), value = 1000 p + 10 y + x. */
+enum { VAR_PAGES = 23 };
+static int var_h(int p) { return 3 + p % 5; }
+static int var_w(int p) { return 2 + p % 7; }
+
+static int fill_var(void *ctx, int page, void *buf)
+{
+    const bool u16 = *(const bool *)ctx;
+    for (int y = 0; y < var_h(page); y++)
+        for (int x = 0; x < var_w(page); x++) {
+            const int v = 1000 * page + 10 * y + x;
+            if (u16)
+                ((uint16_t *)buf)[y * var_w(page) + x] = (uint16_t)(v % 65536);
+            else
+                ((float *)buf)[y * var_w(page) + x] = (float)v;
+        }
+    return 0;
+}
+
+typedef struct {
+    atomic_int seen[VAR_PAGES];
+    atomic_int wrong;
+    bool u16;
+    int fail_page;
+} var_sink;
+
+static int check_var(void *ctx, int page, const float *data, int height, int width)
+{
+    var_sink *vs = ctx;
+    atomic_fetch_add(&vs->seen[page], 1);
+    if (height != var_h(page) || width != var_w(page))
+        atomic_fetch_add(&vs->wrong, 1);
+    else
+        for (int y = 0; y < height; y++)
+            for (int x = 0; x < width; x++)
+                if (data[y * width + x] != (float)((1000 * page + 10 * y + x) % (vs->u16 ? 65536 : 1 << 24)))
+                    atomic_fetch_add(&vs->wrong, 1);
+    return page == vs->fail_page ? slfm_fail("sink refused") : 0;
+}
+
+static void variable_pages(const char *dir)
+{
+    int hs[VAR_PAGES], ws[VAR_PAGES];
+    for (int p = 0; p < VAR_PAGES; p++) {
+        hs[p] = var_h(p);
+        ws[p] = var_w(p);
+    }
+    char path[512];
+    for (int kind = 0; kind < 3; kind++) { /* float32, float32 deflate, uint16 */
+        bool u16 = kind == 2;
+        snprintf(path, sizeof path, "%s/var%d.tif", dir, kind);
+        slfm_tiff_write_options opt = {.type = u16 ? SLFM_PIXEL_U16 : SLFM_PIXEL_F32, .bigtiff = kind == 0,
+                                       .description = "{\"var\":1}", .deflate = kind == 1};
+        CHECK_MSG(slfm_tiff_write_pages(path, VAR_PAGES, hs, ws, &opt, fill_var, &u16) == 0, "%s", slfm_error());
+        slfm_tiff_layout lay;
+        CHECK_MSG(slfm_tiff_read_layout(path, &lay) == 0, "%s", slfm_error());
+        CHECK_INT(lay.pages, VAR_PAGES);
+        CHECK(lay.description && strcmp(lay.description, "{\"var\":1}") == 0);
+        for (int p = 0; p < lay.pages && p < VAR_PAGES; p++) {
+            CHECK_INT(lay.page[p].height, hs[p]);
+            CHECK_INT(lay.page[p].width, ws[p]);
+            CHECK_INT(lay.page[p].bits_per_sample, u16 ? 16 : 32);
+        }
+        /* Every split of the pages into runs (1 to more threads than pages) sees each page once, whole. */
+        const int threads[] = {1, 2, 3, 7, 40};
+        for (size_t t = 0; t < sizeof threads / sizeof threads[0]; t++) {
+            var_sink vs = {.u16 = u16, .fail_page = -1};
+            CHECK_MSG(slfm_tiff_read_each_f32(path, &lay, threads[t], NULL, check_var, &vs) == 0, "%s", slfm_error());
+            for (int p = 0; p < VAR_PAGES; p++)
+                CHECK_MSG(atomic_load(&vs.seen[p]) == 1, "%d threads: page %d seen %d times", threads[t], p,
+                          atomic_load(&vs.seen[p]));
+            CHECK_INT(atomic_load(&vs.wrong), 0);
+        }
+        /* A sink's error stops the reading and names the file and the page. */
+        var_sink vs = {.u16 = u16, .fail_page = 17};
+        CHECK(slfm_tiff_read_each_f32(path, &lay, 3, NULL, check_var, &vs) != 0);
+        CHECK_MSG(strstr(slfm_error(), path) && strstr(slfm_error(), "page 17") && strstr(slfm_error(), "refused"),
+                  "%s", slfm_error());
+        /* Same-size readers refuse the mixed sizes. */
+        slfm_tiff_info info;
+        CHECK(slfm_tiff_read_info(path, &info) != 0);
+        CHECK_MSG(strstr(slfm_error(), "page 1 is"), "%s", slfm_error());
+        slfm_tiff_layout_free(&lay);
+    }
+    /* Truncated inside a page's data: the layout stops there with an error naming the page. */
+    snprintf(path, sizeof path, "%s/var1.tif", dir);
+    FILE *f = fopen(path, "r+b");
+    CHECK(f != NULL);
+    if (f) {
+        fseek(f, 0, SEEK_END);
+        long len = ftell(f);
+        CHECK(ftruncate(fileno(f), len * 2 / 3) == 0);
+        fclose(f);
+    }
+    slfm_tiff_layout lay;
+    CHECK(slfm_tiff_read_layout(path, &lay) != 0);
+    CHECK_MSG(strstr(slfm_error(), "var1.tif: page") && strstr(slfm_error(), "truncated"), "%s", slfm_error());
+}
+
 int main(int argc, char **argv)
 {
     char dir[] = "/tmp/slfm-test-tiff-XXXXXX";
     CHECK(mkdtemp(dir) != NULL);
     roundtrip(dir, false);
     roundtrip(dir, true);
+    variable_pages(dir);
 
     /* uint16 pages come back as exact floats. */
     char path[512];
