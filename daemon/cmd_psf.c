@@ -17,7 +17,7 @@
 int cmd_psf(int argc, char **argv)
 {
     const char *preset = "63x-1.4", *config = NULL, *output = NULL, *centroids = NULL;
-    bool all_views = false, quiet = false;
+    bool all_views = false, quiet = false, uncompressed = false;
     int threads = 0;
     double view_radius = -1, threshold = 0;
     cli_option options[] = {
@@ -29,13 +29,15 @@ int cmd_psf(int argc, char **argv)
         {"view-radius", 0, CLI_DOUBLE, &view_radius, "views with u^2 + v^2 <= R^2 (default: the optics')", false},
         {"threshold", 0, CLI_DOUBLE, &threshold,
          "zero values below this fraction of each depth's maximum (default 0.005; 0 or negative: none)", false},
+        {"uncompressed", 0, CLI_FLAG, &uncompressed,
+         "write the kernels without deflate (files ~20x larger, quicker to write)", false},
         {"threads", 't', CLI_INT, &threads, "worker threads (default: all cores)", false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no progress bar", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "psf",
                      .usage = "--preset P [--config F.json] -o psf.tif [--centroids c.json] [--all-views] "
-                              "[--threads N]",
+                              "[--uncompressed] [--threads N]",
                      .options = options,
                      .max_positional = 0};
     int rc = cli_parse(&spec, argc, argv);
@@ -95,7 +97,10 @@ int cmd_psf(int argc, char **argv)
         return cli_fail("psf", NULL);
     if (!quiet)
         cli_progress_finish(&bar);
-    if (slfm_psf_save(psf, output) != 0) {
+    slfm_psf_save_options save;
+    slfm_psf_save_options_default(&save);
+    save.deflate = !uncompressed;
+    if (slfm_psf_save_with(psf, output, &save) != 0) {
         slfm_psf_free(psf);
         return cli_fail("psf", NULL);
     }

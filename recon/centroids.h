@@ -1,5 +1,6 @@
 /* The PSF centroid table: for every selected view and depth, the (dy, dx) shift of the view's angular PSF
- * in volume-grid pixels. SeReNet's depth decomposition needs only this, so it travels on its own as
+ * in volume-grid pixels (psf->centroid: the centre of mass of the view's un-thresholded light for a
+ * generated PSF, see recon/psf.h). SeReNet's depth decomposition needs only this, so it travels on its own as
  * c.json:
  *   {"views":[{"u":0,"v":0,"index":84}, ...], "z_um":[...], "shift_px":[[[dy,dx] per depth] per view],
  *    "nnum":13, "scan":3, "volume_pixel_um":0.1221}

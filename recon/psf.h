@@ -18,8 +18,16 @@
  *   sum_a sum H_{a,d} <= nnum^2. The unit sum is over the whole sensor plane: the generator divides
  *   by the source's total light (Parseval on the pupil), so kernels do not depend on the extent of
  *   the computed grid; the faint diffraction tails beyond it (about 1 %) are the only light missing.
- * - centroid[(a * ndepths + d) * 2 + {0, 1}] = (dy, dx): the kernel's centre of mass relative to its
- *   centre, in volume pixels (the per-depth shifts SeReNet's depth decomposition uses).
+ * - centroid[(a * ndepths + d) * 2 + {0, 1}] = (dy, dx), volume pixels from the kernel's centre: the
+ *   per-depth shifts SeReNet's depth decomposition uses. Two definitions, told apart by
+ *   centroid_of_kernels:
+ *   - false (slfm_psf_generate, and files written from it): the centre of mass of the view's physical,
+ *     un-thresholded light over the whole computed grid. The threshold is a storage and compute
+ *     optimisation of the kernels; it would bias the centroid (it removes the low inner skirt of an
+ *     off-axis view and keeps the higher outer one: ~1.5 % of the slope for 63x-1.4), so the table
+ *     does not depend on it.
+ *   - true (after slfm_psf_update_centroids, for kernels edited in memory): the centre of mass of the
+ *     stored kernels, sum k[ky][kx] (ky - r, kx - r) / sum k.
  *
  * Ownership: slfm_psf_generate and slfm_psf_load return a psf the caller releases with slfm_psf_free.
  */
@@ -30,6 +38,7 @@
 #include "recon/progress.h"
 #include "recon/views.h"
 
+#include <stdbool.h>
 #include <stddef.h>
 
 enum { SLFM_ZERNIKE_MAX = 37 };
@@ -58,6 +67,7 @@ typedef struct {
     float *data;         /* all kernels */
     size_t data_len;     /* floats in data */
     float *centroid;     /* [nviews * ndepths * 2] (dy, dx), volume pixels */
+    bool centroid_of_kernels; /* centroid[] is the stored kernels' centre of mass, not the light's (above) */
     double zernike_waves[SLFM_ZERNIKE_MAX + 1]; /* the pupil it was computed with */
 } slfm_psf;
 
@@ -74,18 +84,35 @@ static inline const float *slfm_psf_kernel(const slfm_psf *psf, int view, int de
 
 static inline int slfm_psf_side(const slfm_psf *psf, int depth) { return 2 * psf->radius[depth] + 1; }
 
-/* Allocates an empty psf with the given geometry (kernels zeroed, centroids zero). For tests and loaders.
+/* Allocates an empty psf with the given geometry (kernels zeroed, centroids zero, centroid_of_kernels
+ * false: fill the table, or call slfm_psf_update_centroids once the kernels are set). For tests and loaders.
  * views may be NULL (then nviews views are taken from the optics' selection, which must match). */
 int slfm_psf_alloc(const slfm_optics *optics, int nviews, const slfm_view *views, int ndepths,
                    const double *z_um, const int *radius, slfm_psf **out);
 
-/* Recomputes centroid[] from the kernels. */
+/* Recomputes centroid[] as the stored kernels' centres of mass and sets centroid_of_kernels (for
+ * kernels edited in memory; a generated table is the un-thresholded light's, see above). */
 void slfm_psf_update_centroids(slfm_psf *psf);
 
-/* File: float32 BigTIFF, one page per kernel padded to the largest side (pages ordered view-major:
- * page a * ndepths + d), JSON metadata in page 0's ImageDescription: optics, views, z list, radii,
- * pixel sizes, centroid table, pupil. tifffile reads it. Loading checks page count, sizes and metadata. */
-int slfm_psf_save(const slfm_psf *psf, const char *path);
+/* File (format version 2): float32 BigTIFF, one page per kernel in its own depth's size
+ * (2 radius[d] + 1)^2, pages ordered view-major (page a * ndepths + d), no padding. Page 0's
+ * ImageDescription is JSON: optics, views, z list, radii, pixel sizes, the centroid table and which
+ * definition it follows ("centroid_of": "light" or "kernels"), the pupil. tifffile reads every page
+ * with its own shape (pages of one size form a series). Deflate compression is optional (the kernels
+ * are mostly zeros outside each view's light: 63x-1.4 files are 12-23x smaller; see docs/psf.md).
+ * Loading reads the directory chain once, then the pages on parallel threads (each seeks once to its
+ * run of pages and walks on), and checks page count, every page's size against its depth's radius,
+ * pixel type, finite non-negative values and the metadata (optics re-validated, z list, views, radii;
+ * a "kernels" centroid table against the kernels' centres of mass, a "light" table for plausibility:
+ * within the objective's geometric cone at that depth or the kernel, plus two lenslets), with
+ * one-line errors naming the file and the field or page. */
+typedef struct {
+    bool deflate; /* deflate (zlib) pages; default true */
+} slfm_psf_save_options;
+
+void slfm_psf_save_options_default(slfm_psf_save_options *opt);
+int slfm_psf_save_with(const slfm_psf *psf, const char *path, const slfm_psf_save_options *opt);
+int slfm_psf_save(const slfm_psf *psf, const char *path); /* default options */
 int slfm_psf_load(const char *path, slfm_psf **out);
 
 void slfm_psf_free(slfm_psf *psf);

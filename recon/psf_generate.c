@@ -11,7 +11,8 @@
  * that depth, all views), find the support, and re-index into angular PSFs:
  *   H_view(u,v)[Nnum i - a][Nnum j - b] = image of source (a, b) at sensor pixel (u, v) behind lenslet (i, j)
  * (kernel offsets from its centre). A source at the centre of the on-axis lenslet, in focus, thus lands at
- * the centre of the centre view's kernel.
+ * the centre of the centre view's kernel. The centroid table comes from the same images before the
+ * threshold (the light's centre of mass, recon/psf.h).
  * Symmetries: square or circular lenslets on a square grid with an on-axis lenslet, a perfect pupil and
  * the disc of selected views are invariant under the 8 mirrors/rotations of the square (D4) applied to
  * source, lenslet and view alike, so one source per orbit is computed (28 of 169 for Nnum 13) and the
@@ -89,6 +90,17 @@ typedef struct {
 
 /* D4 element g = bits (swap << 2 | flip_y << 1 | flip_x) acting on (y, x): g(p) = S P p, P the optional
  * transpose, S the sign flips. The inverse is g^-1(q) = P S q. */
+static inline void d4_apply(int g, double py, double px, double *qy, double *qx)
+{
+    if (g & 4) {
+        const double t = py;
+        py = px;
+        px = t;
+    }
+    *qy = g & 2 ? -py : py;
+    *qx = g & 1 ? -px : px;
+}
+
 static inline void d4_inverse(int g, int qy, int qx, int *py, int *px)
 {
     if (g & 2)
@@ -549,6 +561,7 @@ typedef struct {
     int radius;
     size_t floats;
     float *data;   /* [nviews][side][side], mmap'd so that it returns to the system when released */
+    float *centroid; /* [nviews][2] (dy, dx) of the un-thresholded light, volume pixels */
 } depth_kernels;
 
 static float *big_alloc(size_t floats)
@@ -561,6 +574,58 @@ static void big_free(float *p, size_t floats)
 {
     if (p)
         munmap(p, floats * sizeof(float) + 1);
+}
+
+/* The centre of mass of each selected view's light at one depth, from the un-thresholded light-field
+ * images over the grid's whole lenslets: the physical PSF's centroid (recon/psf.h), which the threshold
+ * would bias (it removes the low inner skirt of an off-axis view and keeps the higher outer one).
+ * Per computed source and sensor pixel P, S0 = sum over lenslets L of img[L][P] and S1 = sum of L img[L][P];
+ * the kernel of view V holds, for the cell (a, b) = g(src), img[g^-1 L][g^-1 V] at offset nnum L - (a, b),
+ * so its moments are S0 and nnum g(S1) - (a, b) S0 at P = g^-1 V (g a signed permutation, linear). */
+static int depth_centroids(const model_t *m, const grid_t *g, float *const *imgs, const slfm_view *views, int nviews,
+                           float *centroid)
+{
+    const int nnum = m->nnum, c = m->c, s = g->s, k = g->k, npx = nnum * nnum;
+    double *mom = malloc(sizeof *mom * (size_t)m->nsrc * npx * 3); /* [src][pixel]{S0, S1y, S1x} */
+    if (!mom)
+        return slfm_fail("psf: out of memory for the centroid moments");
+#pragma omp parallel for schedule(dynamic)
+    for (int i = 0; i < m->nsrc; i++) {
+        double *mi = mom + (size_t)i * npx * 3;
+        memset(mi, 0, sizeof *mi * (size_t)npx * 3);
+        for (int y = 0; y < s; y++) {
+            const int li = y / nnum - k, pu = y % nnum;
+            const float *row = imgs[i] + (size_t)y * s;
+            for (int lj = -k; lj <= k; lj++) {
+                const float *cell = row + (size_t)(lj + k) * nnum;
+                for (int pv = 0; pv < nnum; pv++) {
+                    double *e = mi + ((size_t)pu * nnum + pv) * 3;
+                    const double val = cell[pv];
+                    e[0] += val;
+                    e[1] += li * val;
+                    e[2] += lj * val;
+                }
+            }
+        }
+    }
+    for (int va = 0; va < nviews; va++) {
+        double s0 = 0, sy = 0, sx = 0;
+        for (int cell = 0; cell < npx; cell++) {
+            const int ap = cell / nnum - c, bp = cell % nnum - c, gg = m->map_g[cell];
+            int pu, pv;
+            d4_inverse(gg, views[va].u, views[va].v, &pu, &pv);
+            const double *e = mom + ((size_t)m->map_src[cell] * npx + (size_t)(pu + c) * nnum + pv + c) * 3;
+            double gy, gx;
+            d4_apply(gg, e[1], e[2], &gy, &gx);
+            s0 += e[0];
+            sy += nnum * gy - ap * e[0];
+            sx += nnum * gx - bp * e[0];
+        }
+        centroid[2 * va] = s0 > 0 ? (float)(sy / s0) : 0.0f;
+        centroid[2 * va + 1] = s0 > 0 ? (float)(sx / s0) : 0.0f;
+    }
+    free(mom);
+    return 0;
 }
 
 /* Threshold, support and re-indexing of one depth from its nsrc light-field images. */
@@ -598,6 +663,9 @@ static int assemble_depth(const model_t *m, const grid_t *g, float *const *imgs,
             }
         }
     }
+    out->centroid = malloc(sizeof *out->centroid * (size_t)nviews * 2);
+    if (!out->centroid || depth_centroids(m, g, imgs, views, nviews, out->centroid) != 0)
+        return out->centroid ? -1 : slfm_fail("psf: out of memory");
     const int side = 2 * radius + 1;
     out->radius = radius;
     out->floats = (size_t)nviews * side * side;
@@ -903,9 +971,12 @@ static int generate(const slfm_optics *optics, const slfm_psf_options *opt, cons
             memcpy(psf->data + psf->offset[(size_t)a * nd + d], dk[d].data + (size_t)a * sq, sq * sizeof(float));
         big_free(dk[d].data, dk[d].floats);
         dk[d].data = NULL;
+        for (int a = 0; a < nviews; a++) {
+            psf->centroid[((size_t)a * nd + d) * 2] = dk[d].centroid[2 * a];
+            psf->centroid[((size_t)a * nd + d) * 2 + 1] = dk[d].centroid[2 * a + 1];
+        }
     }
     memcpy(psf->zernike_waves, opt->zernike_waves, sizeof psf->zernike_waves);
-    slfm_psf_update_centroids(psf);
     st.seconds_kernels += now_s() - t0;
     slfm_progress_report(progress, total_work, total_work, "done");
     *out = psf;
@@ -916,8 +987,10 @@ done:
         slfm_error_prefix("psf");
     slfm_psf_free(psf);
     if (dk)
-        for (int d = 0; d < nd; d++)
+        for (int d = 0; d < nd; d++) {
             big_free(dk[d].data, dk[d].floats);
+            free(dk[d].centroid);
+        }
     free(dk);
     if (imgs)
         free(imgs[0]);

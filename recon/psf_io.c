@@ -1,43 +1,42 @@
-/* PSF files: float32 BigTIFF, deflate-compressed, one page per kernel (see recon/psf.h).
+/* PSF files, format version 2 (see recon/psf.h): float32 BigTIFF, one page per kernel in its own size.
  *
- * Page a * ndepths + d holds the kernel of view a at depth d, (2 radius[d] + 1)^2, centred in a
- * side x side page (side = the largest kernel side) and zero around it. Page 0's ImageDescription is a
- * JSON object:
- *   {"slfm": {"kind": "psf", "version": 1},
- *    "shape": [nviews, ndepths, side, side],       (tifffile reads the file as that 4-D array)
- *    "layout": "...", "model": "...",
- *    "nviews", "ndepths", "side", "optics": {...slfm_optics_to_json...},
+ * Page a * ndepths + d holds the kernel of view a at depth d, (2 radius[d] + 1)^2, nothing around it.
+ * Page 0's ImageDescription is a JSON object:
+ *   {"slfm": {"kind": "psf", "version": 2}, "layout": "...", "model": "...",
+ *    "nviews", "ndepths", "optics": {...slfm_optics_to_json...},
  *    "views": [{"u", "v", "index"}...], "z_um": [...], "radius": [...],
  *    "volume_pixel_um", "sensor_pixel_um", "measure_pixel_um", "z_step_um",
- *    "centroid_px": [[[dy, dx] per depth] per view], "zernike_waves": [38 values, index = Noll j]}
- * The loader checks all of it against the pages: count, size, pixel type, finite non-negative values,
- * zero padding outside each kernel, and the centroid table against the kernels.
+ *    "centroid_px": [[[dy, dx] per depth] per view], "centroid_of": "light" | "kernels",
+ *    "zernike_waves": [38 values, index = Noll j]}
+ * It never contains the key "shape": tifffile would take the file for one shaped array (its
+ * "shaped" series), which pages of several sizes are not.
+ * Version 1 padded every page to the largest side and needed deflate to stay small; loading one meant
+ * decompressing ~13.5 GB for the 169-view 63x-1.4 PSF, with a fresh seek from the file's start per view.
  */
 #include "recon/psf.h"
 
 #include "recon/array_util.h"
 #include "recon/error.h"
 #include "recon/json_util.h"
+#include "recon/pupil_field.h"
 #include "recon/tiff_io.h"
 
 #include <jansson.h>
 #include <math.h>
+#include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
 #include <tiffio.h>
 
-enum { PSF_FORMAT_VERSION = 1 };
+enum { PSF_FORMAT_VERSION = 2 };
 
-static int largest_side(const slfm_psf *psf)
+void slfm_psf_save_options_default(slfm_psf_save_options *opt)
 {
-    int side = 1;
-    for (int d = 0; d < psf->ndepths; d++)
-        if (slfm_psf_side(psf, d) > side)
-            side = slfm_psf_side(psf, d);
-    return side;
+    memset(opt, 0, sizeof *opt);
+    opt->deflate = true;
 }
 
-static json_t *build_metadata(const slfm_psf *psf, int side)
+static json_t *build_metadata(const slfm_psf *psf)
 {
     char *optics_text = slfm_optics_to_json(&psf->optics);
     if (!optics_text)
@@ -45,8 +44,8 @@ static json_t *build_metadata(const slfm_psf *psf, int side)
     json_t *optics = json_loads(optics_text, 0, NULL);
     free(optics_text);
     json_t *root = json_object(), *views = json_array(), *z = json_array(), *radius = json_array();
-    json_t *cent = json_array(), *zern = json_array(), *shape = json_array(), *tag = json_object();
-    if (!optics || !root || !views || !z || !radius || !cent || !zern || !shape || !tag)
+    json_t *cent = json_array(), *zern = json_array(), *tag = json_object();
+    if (!optics || !root || !views || !z || !radius || !cent || !zern || !tag)
         goto oom;
     for (int a = 0; a < psf->nviews; a++) {
         json_array_append_new(views, json_pack("{s:i, s:i, s:i}", "u", psf->views[a].u, "v", psf->views[a].v,
@@ -64,26 +63,19 @@ static json_t *build_metadata(const slfm_psf *psf, int side)
     }
     for (int j = 0; j <= SLFM_ZERNIKE_MAX; j++)
         json_array_append_new(zern, json_real(psf->zernike_waves[j]));
-    json_array_append_new(shape, json_integer(psf->nviews));
-    json_array_append_new(shape, json_integer(psf->ndepths));
-    json_array_append_new(shape, json_integer(side));
-    json_array_append_new(shape, json_integer(side));
     json_object_set_new(tag, "kind", json_string("psf"));
     json_object_set_new(tag, "version", json_integer(PSF_FORMAT_VERSION));
     json_object_set_new(root, "slfm", tag);
-    json_object_set_new(root, "shape", shape);
     json_object_set_new(root, "layout",
-                        json_string("page = view * ndepths + depth; the (2 radius[depth] + 1)^2 kernel is "
-                                    "centred in each side x side page, zero around it; kernel [ky][kx] is "
-                                    "the light a unit point at volume (y0, x0) puts into the view at "
-                                    "(y0 + ky - r, x0 + kx - r)"));
+                        json_string("page = view * ndepths + depth holds that kernel, (2 radius[depth] + 1) "
+                                    "pixels square; kernel [ky][kx] is the light a unit point at volume (y0, x0) "
+                                    "puts into the view at (y0 + ky - r, x0 + kx - r)"));
     json_object_set_new(root, "model",
                         json_string("scalar Debye objective (sqrt(cos) aplanatic apodization), microlens "
                                     "array, angular-spectrum propagation over f_ml, binned, unit sum per "
                                     "source position, thresholded per depth (docs/psf.md)"));
     json_object_set_new(root, "nviews", json_integer(psf->nviews));
     json_object_set_new(root, "ndepths", json_integer(psf->ndepths));
-    json_object_set_new(root, "side", json_integer(side));
     json_object_set_new(root, "optics", optics);
     json_object_set_new(root, "views", views);
     json_object_set_new(root, "z_um", z);
@@ -93,6 +85,7 @@ static json_t *build_metadata(const slfm_psf *psf, int side)
     json_object_set_new(root, "measure_pixel_um", json_real(slfm_optics_measure_pixel_um(&psf->optics)));
     json_object_set_new(root, "z_step_um", json_real(psf->optics.z_step_um));
     json_object_set_new(root, "centroid_px", cent);
+    json_object_set_new(root, "centroid_of", json_string(psf->centroid_of_kernels ? "kernels" : "light"));
     json_object_set_new(root, "zernike_waves", zern);
     return root;
 oom:
@@ -103,50 +96,57 @@ oom:
     json_decref(radius);
     json_decref(cent);
     json_decref(zern);
-    json_decref(shape);
     json_decref(tag);
     slfm_fail("psf: out of memory for the metadata");
     return NULL;
 }
 
-typedef struct {
-    const slfm_psf *psf;
-    int side;
-} save_ctx;
-
 static int fill_page(void *ctx, int page, void *buf)
 {
-    const save_ctx *s = ctx;
-    const slfm_psf *psf = s->psf;
-    const int a = page / psf->ndepths, d = page % psf->ndepths;
-    const int ks = slfm_psf_side(psf, d), off = (s->side - ks) / 2;
-    float *out = buf;
-    memset(out, 0, sizeof *out * (size_t)s->side * s->side);
-    const float *k = slfm_psf_kernel(psf, a, d);
-    for (int y = 0; y < ks; y++)
-        memcpy(out + (size_t)(y + off) * s->side + off, k + (size_t)y * ks, sizeof *k * (size_t)ks);
+    const slfm_psf *psf = ctx;
+    const int a = page / psf->ndepths, d = page % psf->ndepths, side = slfm_psf_side(psf, d);
+    memcpy(buf, slfm_psf_kernel(psf, a, d), sizeof(float) * (size_t)side * side);
     return 0;
 }
 
-int slfm_psf_save(const slfm_psf *psf, const char *path)
+int slfm_psf_save_with(const slfm_psf *psf, const char *path, const slfm_psf_save_options *opt)
 {
     long long bad = slfm_find_nonfinite(psf->data, psf->data_len);
     if (bad >= 0)
         return slfm_fail("%s: refusing to write a PSF with a non-finite value (element %lld)", path, bad);
-    const int side = largest_side(psf);
-    json_t *meta = build_metadata(psf, side);
+    for (size_t i = 0; i < (size_t)psf->nviews * psf->ndepths * 2; i++)
+        if (!isfinite(psf->centroid[i]))
+            return slfm_fail("%s: refusing to write a non-finite centroid (view %zu, depth %zu)", path,
+                             i / 2 / (size_t)psf->ndepths, i / 2 % (size_t)psf->ndepths);
+    json_t *meta = build_metadata(psf);
     if (!meta)
         return slfm_error_prefix("%s", path);
     char *desc = slfm_json_dump(meta);
     json_decref(meta);
     if (!desc)
         return slfm_error_prefix("%s", path);
-    slfm_tiff_write_options opt = {.type = SLFM_PIXEL_F32, .bigtiff = true, .description = desc,
-                                   .pixel_um = slfm_optics_volume_pixel_um(&psf->optics), .deflate = true};
-    save_ctx ctx = {psf, side};
-    int rc = slfm_tiff_write_stream(path, psf->nviews * psf->ndepths, side, side, &opt, fill_page, &ctx);
+    const int pages = psf->nviews * psf->ndepths;
+    int *sides = malloc(sizeof *sides * (size_t)pages);
+    if (!sides) {
+        free(desc);
+        return slfm_fail("%s: out of memory", path);
+    }
+    for (int p = 0; p < pages; p++)
+        sides[p] = slfm_psf_side(psf, p % psf->ndepths);
+    slfm_tiff_write_options topt = {.type = SLFM_PIXEL_F32, .bigtiff = true, .description = desc,
+                                    .pixel_um = slfm_optics_volume_pixel_um(&psf->optics),
+                                    .deflate = opt->deflate};
+    int rc = slfm_tiff_write_pages(path, pages, sides, sides, &topt, fill_page, (void *)psf);
+    free(sides);
     free(desc);
     return rc;
+}
+
+int slfm_psf_save(const slfm_psf *psf, const char *path)
+{
+    slfm_psf_save_options opt;
+    slfm_psf_save_options_default(&opt);
+    return slfm_psf_save_with(psf, path, &opt);
 }
 
 /* ---- loading ---- */
@@ -187,12 +187,12 @@ static int array_number(const json_t *a, size_t i, const char *key, const char *
     return 0;
 }
 
-/* Parses and checks the metadata; allocates *out with the right geometry (kernels still zero). */
-static int parse_metadata(const char *path, const char *desc, const slfm_tiff_info *info, slfm_psf **out,
-                          float **centroids, int *side_out)
+/* Parses and checks the metadata against the file's pages; allocates *out with the right geometry
+ * (kernels still zero) and fills its centroid table. */
+static int parse_metadata(const char *path, const slfm_tiff_layout *layout, slfm_psf **out)
 {
     *out = NULL;
-    *centroids = NULL;
+    const char *desc = layout->description;
     if (!desc)
         return slfm_fail("%s: no ImageDescription: not an slfm PSF file", path);
     json_t *root;
@@ -207,34 +207,28 @@ static int parse_metadata(const char *path, const char *desc, const slfm_tiff_in
     int *radius = NULL;
     float *cent = NULL;
     json_t *tag = json_object_get(root, "slfm");
-    const char *kind = "";
     long long version = 0;
     if (!json_is_object(tag) || !json_is_string(json_object_get(tag, "kind")) ||
-        strcmp((kind = json_string_value(json_object_get(tag, "kind"))), "psf") != 0) {
+        strcmp(json_string_value(json_object_get(tag, "kind")), "psf") != 0) {
         slfm_fail("%s: metadata: field 'slfm' must be {\"kind\": \"psf\", ...}: not an slfm PSF file", path);
         goto out;
     }
     if (!json_is_integer(json_object_get(tag, "version")) ||
         (version = json_integer_value(json_object_get(tag, "version"))) != PSF_FORMAT_VERSION) {
-        slfm_fail("%s: metadata: field 'slfm.version' must be %d", path, PSF_FORMAT_VERSION);
+        if (version == 1)
+            slfm_fail("%s: metadata: field 'slfm.version' is 1 (padded pages, an earlier format): regenerate it "
+                      "with slfm psf, which writes version %d",
+                      path, PSF_FORMAT_VERSION);
+        else
+            slfm_fail("%s: metadata: field 'slfm.version' must be %d", path, PSF_FORMAT_VERSION);
         goto out;
     }
-    int nviews = 0, ndepths = 0, side = 0;
-    if (get_int(root, "nviews", 1, 4096, path, &nviews) || get_int(root, "ndepths", 1, 4097, path, &ndepths) ||
-        get_int(root, "side", 1, 8193, path, &side))
+    int nviews = 0, ndepths = 0;
+    if (get_int(root, "nviews", 1, 4096, path, &nviews) || get_int(root, "ndepths", 1, 4097, path, &ndepths))
         goto out;
-    if (info->pages != nviews * ndepths) {
-        slfm_fail("%s: %d pages, but the metadata declare %d views x %d depths = %d", path, info->pages, nviews,
+    if (layout->pages != nviews * ndepths) {
+        slfm_fail("%s: %d pages, but the metadata declare %d views x %d depths = %d", path, layout->pages, nviews,
                   ndepths, nviews * ndepths);
-        goto out;
-    }
-    if (info->width != side || info->height != side) {
-        slfm_fail("%s: pages are %dx%d, but field 'side' is %d", path, info->height, info->width, side);
-        goto out;
-    }
-    if (info->sample_format != SAMPLEFORMAT_IEEEFP || info->bits_per_sample != 32) {
-        slfm_fail("%s: pages must be float32 (found %d-bit, format %d)", path, info->bits_per_sample,
-                  info->sample_format);
         goto out;
     }
     json_t *jopt = json_object_get(root, "optics");
@@ -326,12 +320,33 @@ static int parse_metadata(const char *path, const char *desc, const slfm_tiff_in
                       slfm_optics_depth_um(&optics, d));
             goto out;
         }
-        if (r != floor(r) || r < 0 || 2 * r + 1 > side) {
-            slfm_fail("%s: metadata: field 'radius'[%d] = %g must be an integer with 2 r + 1 <= side %d", path, d,
-                      r, side);
+        if (r != floor(r) || r < 0 || r > 4096) {
+            slfm_fail("%s: metadata: field 'radius'[%d] = %g must be an integer in [0, 4096]", path, d, r);
             goto out;
         }
         radius[d] = (int)r;
+    }
+    /* Every page's size against its depth's radius, before any pixel is read. */
+    for (int pg = 0; pg < layout->pages; pg++) {
+        const slfm_tiff_page_info *pi = &layout->page[pg];
+        const int d = pg % ndepths, side = 2 * radius[d] + 1;
+        if (pi->height != side || pi->width != side) {
+            slfm_fail("%s: page %d (view %d, depth %d) is %dx%d, but field 'radius'[%d] = %d makes it %dx%d", path,
+                      pg, pg / ndepths, d, pi->height, pi->width, d, radius[d], side, side);
+            goto out;
+        }
+        if (pi->sample_format != SAMPLEFORMAT_IEEEFP || pi->bits_per_sample != 32) {
+            slfm_fail("%s: page %d must be float32 (found %d-bit, format %d)", path, pg, pi->bits_per_sample,
+                      pi->sample_format);
+            goto out;
+        }
+    }
+    const char *cof = NULL;
+    if (slfm_json_string(root, "centroid_of", true, msrc, &cof) != 1)
+        goto out;
+    if (strcmp(cof, "light") != 0 && strcmp(cof, "kernels") != 0) {
+        slfm_fail("%s: metadata: field 'centroid_of' = '%s' must be 'light' or 'kernels'", path, cof);
+        goto out;
     }
     double vox;
     if (slfm_json_number(root, "volume_pixel_um", true, msrc, &vox) != 1)
@@ -348,11 +363,10 @@ static int parse_metadata(const char *path, const char *desc, const slfm_tiff_in
     for (int j = 0; j <= SLFM_ZERNIKE_MAX; j++)
         if (array_number(jzern, (size_t)j, "zernike_waves", path, &psf->zernike_waves[j]))
             goto out;
+    memcpy(psf->centroid, cent, sizeof *cent * (size_t)nviews * ndepths * 2);
+    psf->centroid_of_kernels = strcmp(cof, "kernels") == 0;
     *out = psf;
     psf = NULL;
-    *centroids = cent;
-    cent = NULL;
-    *side_out = side;
     rc = 0;
 out:
     slfm_psf_free(psf);
@@ -364,82 +378,118 @@ out:
     return rc;
 }
 
+typedef struct {
+    slfm_psf *psf;
+    double *moments; /* [pages][3]: sum, sum dy, sum dx of each kernel (for a "kernels" centroid table) */
+} load_ctx;
+
+/* Pages decode straight into their kernels (their sizes were checked against the radii). */
+static float *page_dest(void *ctx, int page, int height, int width)
+{
+    slfm_psf *psf = ((const load_ctx *)ctx)->psf;
+    const int nd = psf->ndepths, d = page % nd, side = slfm_psf_side(psf, d);
+    if (height != side || width != side)
+        return NULL; /* take_page reports it */
+    return psf->data + psf->offset[(size_t)(page / nd) * nd + d];
+}
+
+/* One page, in its kernel: finite and non-negative values, and its moments (called concurrently for
+ * different pages). */
+static int take_page(void *ctx, int page, const float *data, int height, int width)
+{
+    const load_ctx *lc = ctx;
+    slfm_psf *psf = lc->psf;
+    const int nd = psf->ndepths, a = page / nd, d = page % nd, r = psf->radius[d], side = 2 * r + 1;
+    if (height != side || width != side)
+        return slfm_fail("view %d, depth %d: %dx%d, not the %dx%d of its radius", a, d, height, width, side, side);
+    double s = 0, sy = 0, sx = 0;
+    for (int y = 0; y < side; y++) {
+        const float *row = data + (size_t)y * side;
+        double rs = 0, rx = 0;
+        bool ok = true;
+        for (int x = 0; x < side; x++) {
+            const float v = row[x];
+            ok &= isfinite(v) && v >= 0;
+            rs += v;
+            rx += (double)v * (x - r);
+        }
+        if (!ok)
+            for (int x = 0; x < side; x++) {
+                if (!isfinite(row[x]))
+                    return slfm_fail("view %d, depth %d: non-finite value at pixel (%d, %d)", a, d, y, x);
+                if (row[x] < 0)
+                    return slfm_fail("view %d, depth %d: negative value %g at pixel (%d, %d)", a, d, row[x], y, x);
+            }
+        s += rs;
+        sy += rs * (y - r);
+        sx += rx;
+    }
+    double *m = lc->moments + (size_t)page * 3;
+    m[0] = s;
+    m[1] = sy;
+    m[2] = sx;
+    return 0;
+}
+
+/* The stored centroid table against the kernels: exactly (to float rounding) for a "kernels" table; for
+ * the un-thresholded light's, which the kernels cannot reproduce, within the objective's geometric cone
+ * at that depth (plus the pupil's ray deviation) or the kernel, plus two lenslets. */
+static int check_centroids(const char *path, const slfm_psf *psf, const double *moments)
+{
+    const slfm_optics *o = &psf->optics;
+    const double vox = slfm_optics_volume_pixel_um(o), tan_a = tan(asin(o->na / o->n));
+    const double dev = slfm_pupil_ray_deviation_um(o, psf->zernike_waves, SLFM_ZERNIKE_MAX);
+    const int nd = psf->ndepths;
+    for (int a = 0; a < psf->nviews; a++)
+        for (int d = 0; d < nd; d++) {
+            const size_t at = (size_t)a * nd + d;
+            const float *c = psf->centroid + at * 2;
+            const double *m = moments + at * 3;
+            if (psf->centroid_of_kernels) {
+                const double ky = m[0] > 0 ? m[1] / m[0] : 0, kx = m[0] > 0 ? m[2] / m[0] : 0;
+                if (fabs(c[0] - ky) > 1e-3 * (1 + fabs(ky)) || fabs(c[1] - kx) > 1e-3 * (1 + fabs(kx)))
+                    return slfm_fail("%s: metadata: field 'centroid_px'[%d][%d] = [%g, %g] disagrees with the kernel's "
+                                     "centre of mass [%g, %g] (field 'centroid_of' is 'kernels')",
+                                     path, a, d, c[0], c[1], ky, kx);
+            } else {
+                double bound = (fabs(psf->z_um[d]) * tan_a + dev) / vox;
+                if (psf->radius[d] > bound)
+                    bound = psf->radius[d];
+                bound += 2 * o->nnum;
+                if (fabs(c[0]) > bound || fabs(c[1]) > bound)
+                    return slfm_fail("%s: metadata: field 'centroid_px'[%d][%d] = [%g, %g] lies outside the light's "
+                                     "reach at z %g um (%.0f px)",
+                                     path, a, d, c[0], c[1], psf->z_um[d], bound);
+            }
+        }
+    return 0;
+}
+
 int slfm_psf_load(const char *path, slfm_psf **out)
 {
     *out = NULL;
-    slfm_tiff_info info;
-    if (slfm_tiff_read_info(path, &info) != 0)
+    slfm_tiff_layout layout;
+    if (slfm_tiff_read_layout(path, &layout) != 0)
         return -1;
-    slfm_psf *psf;
-    float *centroids;
-    int side;
-    if (parse_metadata(path, info.description, &info, &psf, &centroids, &side) != 0) {
-        slfm_tiff_info_free(&info);
-        return -1;
-    }
-    /* Read a view's pages at a time (about ndepths x side^2 floats), crop, and check. */
-    const int nd = psf->ndepths;
-    const size_t page = (size_t)side * side;
-    float *buf = malloc(sizeof *buf * page * nd);
+    slfm_psf *psf = NULL;
+    load_ctx lc = {0};
     int rc = -1;
-    if (!buf) {
-        slfm_fail("%s: out of memory for %d pages of %dx%d", path, nd, side, side);
+    if (parse_metadata(path, &layout, &psf) != 0)
+        goto out;
+    lc.psf = psf;
+    lc.moments = malloc(sizeof *lc.moments * (size_t)layout.pages * 3);
+    if (!lc.moments) {
+        slfm_fail("%s: out of memory", path);
         goto out;
     }
-    for (int a = 0; a < psf->nviews; a++) {
-        if (slfm_tiff_read_pages_f32(path, a * nd, nd, buf, &info) != 0)
-            goto out;
-        for (int d = 0; d < nd; d++) {
-            const float *p = buf + page * d;
-            const int pg = a * nd + d;
-            long long bad = slfm_find_nonfinite(p, page);
-            if (bad >= 0) {
-                slfm_fail("%s: page %d (view %d, depth %d): non-finite value at pixel (%lld, %lld)", path, pg, a, d,
-                          bad / side, bad % side);
-                goto out;
-            }
-            const int ks = slfm_psf_side(psf, d), off = (side - ks) / 2;
-            float *k = psf->data + psf->offset[(size_t)a * nd + d];
-            for (int y = 0; y < side; y++)
-                for (int x = 0; x < side; x++) {
-                    const float v = p[(size_t)y * side + x];
-                    if (v < 0) {
-                        slfm_fail("%s: page %d (view %d, depth %d): negative value %g at pixel (%d, %d)", path, pg,
-                                  a, d, v, y, x);
-                        goto out;
-                    }
-                    const bool inside = y >= off && y < off + ks && x >= off && x < off + ks;
-                    if (inside)
-                        k[(size_t)(y - off) * ks + (x - off)] = v;
-                    else if (v != 0) {
-                        slfm_fail("%s: page %d (view %d, depth %d): light at pixel (%d, %d), outside the kernel "
-                                  "radius %d of field 'radius'",
-                                  path, pg, a, d, y, x, psf->radius[d]);
-                        goto out;
-                    }
-                }
-        }
-    }
-    slfm_psf_update_centroids(psf);
-    for (int a = 0; a < psf->nviews; a++)
-        for (int d = 0; d < nd; d++)
-            for (int i = 0; i < 2; i++) {
-                const size_t at = ((size_t)a * nd + d) * 2 + i;
-                if (fabs(psf->centroid[at] - centroids[at]) > 1e-3 * (1 + fabs(centroids[at]))) {
-                    slfm_fail("%s: metadata: field 'centroid_px'[%d][%d] = [%g, %g] disagrees with the kernel's "
-                              "centre of mass [%g, %g]",
-                              path, a, d, centroids[at - i], centroids[at - i + 1], psf->centroid[at - i],
-                              psf->centroid[at - i + 1]);
-                    goto out;
-                }
-            }
+    if (slfm_tiff_read_each_f32(path, &layout, 0, page_dest, take_page, &lc) != 0 || check_centroids(path, psf, lc.moments) != 0)
+        goto out;
     *out = psf;
     psf = NULL;
     rc = 0;
 out:
-    free(buf);
-    free(centroids);
+    free(lc.moments);
     slfm_psf_free(psf);
-    slfm_tiff_info_free(&info);
+    slfm_tiff_layout_free(&layout);
     return rc;
 }

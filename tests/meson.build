@@ -155,3 +155,6 @@ benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
 bench_psf = executable('bench_psf', 'bench_psf.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('psf', bench_psf, timeout : 1800)
+bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf_io', bench_psf_io, args : ['--loads', '2'], timeout : 1800)

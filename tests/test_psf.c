@@ -1,6 +1,6 @@
 /* The wave-optics light-field PSF: sampling validation; an in-focus point at the on-axis lenslet centre
  * lands behind that lenslet as the pupil image; flux normalisation and re-indexing checked against the
- * single-source light-field images; the D4 mirror symmetries of views (without the symmetry shortcut),
+ * single-source light-field images; the centroid table's two definitions; the D4 mirror symmetries of views (without the symmetry shortcut),
  * the shortcut against the full computation, the +-z relation; centroids against the geometric ray
  * directions (63x-1.4); convergence in margin and oversampling; aberrated pupils (a tilt moves every
  * view by -2 c lambda / NA, astigmatism keeps the mirrors but breaks the transpose); options and
@@ -264,6 +264,41 @@ static void test_flux_and_reindexing(void)
     slfm_psf_free(psf);
 }
 
+/* The centroid table is the centre of mass of the un-thresholded light: the same whatever the threshold,
+ * equal to the kernels' own centres of mass when nothing is thresholded (the kernels then hold all the
+ * light on the grid; computed independently, from the kernels), and not to those of thresholded kernels.
+ * slfm_psf_update_centroids switches to the kernels' definition. */
+static void test_centroid_definitions(void)
+{
+    slfm_optics o = small_optics();
+    slfm_psf_options none, dflt;
+    slfm_psf_options_default(&none);
+    slfm_psf_options_default(&dflt);
+    none.threshold = -1;
+    slfm_psf *p0 = generate(&o, &none, NULL), *p1 = generate(&o, &dflt, NULL);
+    if (p0 && p1) {
+        const size_t n = (size_t)p0->nviews * p0->ndepths * 2;
+        CHECK(!p0->centroid_of_kernels && !p1->centroid_of_kernels);
+        CHECK_MSG(memcmp(p0->centroid, p1->centroid, sizeof(float) * n) == 0, "the threshold changed the table");
+        float *light = malloc(sizeof *light * n);
+        memcpy(light, p0->centroid, sizeof *light * n);
+        slfm_psf_update_centroids(p0);
+        slfm_psf_update_centroids(p1);
+        CHECK(p0->centroid_of_kernels);
+        double same = 0, bias = 0;
+        for (size_t i = 0; i < n; i++) {
+            same = fmax(same, fabs(p0->centroid[i] - light[i]));
+            bias = fmax(bias, fabs(p1->centroid[i] - light[i]));
+        }
+        printf("centroids: light vs un-thresholded kernels %.1e px; vs thresholded kernels %.3f px\n", same, bias);
+        CHECK_MSG(same < 1e-4, "light's centroid vs the un-thresholded kernels': %g px", same);
+        CHECK_MSG(bias > 1e-3, "the threshold should move the kernels' centres of mass (%g px)", bias);
+        free(light);
+    }
+    slfm_psf_free(p0);
+    slfm_psf_free(p1);
+}
+
 static double mirror_error(const slfm_psf *psf, int mode)
 {
     /* mode 0: H(-u,v)(dy,dx) = H(u,v)(-dy,dx); 1: H(u,-v)(dy,dx) = H(u,v)(dy,-dx); 2: H(v,u)(dy,dx) = H(u,v)(dx,dy) */
@@ -363,9 +398,92 @@ static void fit_line(const double *z, const double *c, int n, double *slope, dou
     }
 }
 
-/* Centroids of 63x-1.4 views move linearly with z along the geometric ray: n sin(theta) = M |u| p / f_ml,
- * shift z tan(theta) (volume pixels). */
-static void test_centroids_follow_rays(double threshold, double axis_tol, double all_tol)
+/* The geometric ray of the discrete view pixel (u, v): sensor positions y, x in [u - 1/2, u + 1/2] x
+ * [v - 1/2, v + 1/2] pixels behind a lenslet see object-side directions with n sin(theta) (per axis)
+ * rho = M (y, x) pixel / f_ml (Abbe sine condition); a ray of direction rho moves by z rho / sqrt(n^2 -
+ * |rho|^2) laterally; the aplanatic emission pupil carries 1/cos(theta) per unit rho-area. *py, *px: the
+ * centre ray's shift (the issue's n sin(theta_u) = M |u| (pitch / nnum) / f_ml) and *ay, *ax the pixel's
+ * light-weighted mean, in volume pixels per micrometre. */
+static void pixel_rays(const slfm_optics *o, int u, int v, double *py, double *px, double *ay, double *ax)
+{
+    const double vox = slfm_optics_volume_pixel_um(o), step = o->magnification * o->mla_pitch_um / o->nnum / o->mla_focal_um;
+    const double n = o->n;
+    double ry = u * step, rx = v * step, t = sqrt(n * n - ry * ry - rx * rx);
+    *py = ry / t / vox;
+    *px = rx / t / vox;
+    double w = 0, sy = 0, sx = 0;
+    const int q = 64;
+    for (int i = 0; i < q; i++)
+        for (int j = 0; j < q; j++) {
+            ry = (u - 0.5 + (i + 0.5) / q) * step;
+            rx = (v - 0.5 + (j + 0.5) / q) * step;
+            t = sqrt(n * n - ry * ry - rx * rx);
+            const double wt = n / t;
+            w += wt;
+            sy += wt * ry / t;
+            sx += wt * rx / t;
+        }
+    *ay = sy / w / vox;
+    *ax = sx / w / vox;
+}
+
+typedef struct {
+    double axis;   /* axis views (u, 0), (0, v): |slope / centre ray - 1| per axis */
+    double centre; /* all views: |slope - centre ray| / |centre ray| */
+    double pixel;  /* all views: |slope - pixel's mean ray| / |pixel's mean ray| */
+    double lin;    /* largest departure from the fitted line / the largest shift */
+    double offset; /* largest |in-focus offset| of the fitted lines, volume pixels */
+} ray_errors;
+
+/* Fits each view's centroid (dy, dx) against z and compares the slopes with the rays (the centre view
+ * has none). print: one line per view. */
+static ray_errors ray_fit(const slfm_optics *o, const slfm_psf *psf, bool print)
+{
+    ray_errors e = {0};
+    for (int a = 0; a < psf->nviews; a++) {
+        const int u = psf->views[a].u, v = psf->views[a].v;
+        if (u == 0 && v == 0)
+            continue;
+        double ray[2], avg[2], slope[2];
+        pixel_rays(o, u, v, &ray[0], &ray[1], &avg[0], &avg[1]);
+        for (int axis = 0; axis < 2; axis++) {
+            double c[16], offset, resid;
+            for (int d = 0; d < psf->ndepths; d++)
+                c[d] = psf->centroid[((size_t)a * psf->ndepths + d) * 2 + axis];
+            fit_line(psf->z_um, c, psf->ndepths, &slope[axis], &offset, &resid);
+            const double lin = resid / (hypot(ray[0], ray[1]) * o->z_max_um);
+            if (lin > e.lin)
+                e.lin = lin;
+            if (fabs(offset) > e.offset)
+                e.offset = fabs(offset);
+            if ((axis == 0 ? u : v) != 0 && (axis == 0 ? v : u) == 0 && fabs(slope[axis] / ray[axis] - 1) > e.axis)
+                e.axis = fabs(slope[axis] / ray[axis] - 1);
+        }
+        const double vc = hypot(slope[0] - ray[0], slope[1] - ray[1]) / hypot(ray[0], ray[1]);
+        const double vp = hypot(slope[0] - avg[0], slope[1] - avg[1]) / hypot(avg[0], avg[1]);
+        if (print && u >= 0 && v >= 0 && v <= u)
+            printf("  view (%d, %d): slope (%.4f, %.4f) px/um; centre ray (%.4f, %.4f) %+.2f %%; pixel's mean ray "
+                   "(%.4f, %.4f) %+.2f %%\n",
+                   u, v, slope[0], slope[1], ray[0], ray[1], 100 * vc * (hypot(slope[0], slope[1]) > hypot(ray[0], ray[1]) ? 1 : -1),
+                   avg[0], avg[1], 100 * vp * (hypot(slope[0], slope[1]) > hypot(avg[0], avg[1]) ? 1 : -1));
+        if (vc > e.centre)
+            e.centre = vc;
+        if (vp > e.pixel)
+            e.pixel = vp;
+    }
+    return e;
+}
+
+/* Centroids of 63x-1.4 views move linearly with z along the geometric rays (shift z tan(theta), volume
+ * pixels), with the default threshold: the centroid table is the un-thresholded light's centre of mass,
+ * so the threshold does not change it (checked exactly on small optics in test_flux_and_reindexing).
+ * - Axis views against the issue's ray n sin(theta_u) = M |u| (pitch / nnum) / f_ml: within 2 %.
+ * - Every view against its pixel's mean ray (the geometric prediction for a pixel of finite size: the
+ *   centre ray is its small-pixel limit, 0.6-1.4 % lower because tan(theta) is convex): within 2 %.
+ *   Against the centre ray diagonal views miss by up to 2.9 %, recorded in docs/psf.md.
+ * - What remains is the lenslets' diffraction (lambda f_ml nnum / pitch^2 = 1.4 sensor pixels): it
+ *   halves at half the wavelength. */
+static void test_centroids_follow_rays(void)
 {
     slfm_optics o;
     slfm_optics_preset("63x-1.4", &o);
@@ -374,42 +492,18 @@ static void test_centroids_follow_rays(double threshold, double axis_tol, double
     o.z_step_um = 8;
     slfm_psf_options opt;
     slfm_psf_options_default(&opt);
-    opt.threshold = threshold;
     slfm_psf *psf = generate(&o, &opt, NULL);
     if (!psf)
         return;
-    const double vox = slfm_optics_volume_pixel_um(&o), s1 = o.magnification * o.mla_pitch_um / o.nnum / (o.n * o.mla_focal_um);
-    double worst_axis = 0, worst_all = 0, worst_lin = 0;
-    for (int a = 0; a < psf->nviews; a++) {
-        const int u = psf->views[a].u, v = psf->views[a].v;
-        if (u == 0 && v == 0)
-            continue;
-        const double sy = u * s1, sx = v * s1, cz = sqrt(1 - sy * sy - sx * sx);
-        for (int axis = 0; axis < 2; axis++) {
-            const double ray = (axis == 0 ? sy : sx) / cz / vox; /* pixels per micrometre */
-            if ((axis == 0 ? u : v) == 0)
-                continue;
-            double c[16], slope, offset, resid;
-            for (int d = 0; d < psf->ndepths; d++)
-                c[d] = psf->centroid[((size_t)a * psf->ndepths + d) * 2 + axis];
-            fit_line(psf->z_um, c, psf->ndepths, &slope, &offset, &resid);
-            const double rel = fabs(slope / ray - 1);
-            const bool on_axis = (axis == 0 ? v : u) == 0;
-            if (on_axis && rel > worst_axis)
-                worst_axis = rel;
-            if (rel > worst_all)
-                worst_all = rel;
-            const double lin = resid / fabs(ray * o.z_max_um);
-            if (lin > worst_lin)
-                worst_lin = lin;
-        }
-    }
-    printf("threshold %g: centroid slope vs ray tan(theta): axis views %.2f %%, all views %.2f %%, "
-           "non-linearity %.2f %%\n",
-           threshold, 100 * worst_axis, 100 * worst_all, 100 * worst_lin);
-    CHECK_MSG(worst_axis < axis_tol, "axis views off the ray by %.2f %%", 100 * worst_axis);
-    CHECK_MSG(worst_all < all_tol, "views off the ray by %.2f %%", 100 * worst_all);
-    CHECK_MSG(worst_lin < 0.01, "centroids depart from a line by %.2f %% of the largest shift", 100 * worst_lin);
+    printf("63x-1.4, z -8, 0, 8 um, default threshold:\n");
+    const ray_errors e = ray_fit(&o, psf, true);
+    printf("centroid slope vs the centre ray: axis views %.2f %%, all views %.2f %%; vs the pixel's mean ray "
+           "%.2f %%; non-linearity %.3f %%; in-focus offsets up to %.3f px\n",
+           100 * e.axis, 100 * e.centre, 100 * e.pixel, 100 * e.lin, e.offset);
+    CHECK_MSG(e.axis < 0.02, "axis views off the centre ray by %.2f %%", 100 * e.axis);
+    CHECK_MSG(e.pixel < 0.02, "views off their pixel's ray by %.2f %%", 100 * e.pixel);
+    CHECK_MSG(e.centre < 0.03, "views off the centre ray by %.2f %%", 100 * e.centre);
+    CHECK_MSG(e.lin < 0.001, "centroids depart from a line by %.3f %% of the largest shift", 100 * e.lin);
     /* +-z: each view's kernel at -8 um against its point mirror at +8 um (recorded in docs/psf.md). */
     const int nd = psf->ndepths, rr = psf->radius[0] > psf->radius[nd - 1] ? psf->radius[0] : psf->radius[nd - 1];
     double num = 0, den = 0;
@@ -420,13 +514,35 @@ static void test_centroids_follow_rays(double threshold, double axis_tol, double
                 num += fabs(p - q);
                 den += p + q;
             }
-    printf("threshold %g: 63x-1.4 kernels at -8 um vs point-mirrored +8 um: relative L1 difference %.3f\n",
-           threshold, num / den);
+    printf("63x-1.4 kernels at -8 um vs point-mirrored +8 um: relative L1 difference %.3f\n", num / den);
     CHECK_MSG(num / den < 0.1, "+-8 um point mirror off by %.3f", num / den);
     /* Sign: positive z (farther from the objective) moves view u > 0 towards +y. */
     int a = view_of(psf, 3, 0);
     CHECK(a >= 0 && psf->centroid[((size_t)a * psf->ndepths + psf->ndepths - 1) * 2] > 10);
     slfm_psf_free(psf);
+
+    /* The departure from the pixel's ray is diffraction: at half the wavelength (oversampling 7 keeps the
+     * sampling) it halves; z -4, 0, 4 um keeps the finer grid small. */
+    o.z_min_um = -4;
+    o.z_max_um = 4;
+    o.z_step_um = 4;
+    ray_errors e1 = {0}, e2 = {0};
+    psf = generate(&o, &opt, NULL);
+    if (psf)
+        e1 = ray_fit(&o, psf, false);
+    slfm_psf_free(psf);
+    o.preset[0] = '\0';
+    o.wavelength_um /= 2;
+    o.oversampling = 7;
+    psf = generate(&o, &opt, NULL);
+    if (psf)
+        e2 = ray_fit(&o, psf, false);
+    slfm_psf_free(psf);
+    printf("z -4, 0, 4 um: off the pixel's mean ray by %.2f %% at 525 nm, %.2f %% at 262.5 nm (ratio %.2f)\n",
+           100 * e1.pixel, 100 * e2.pixel, e2.pixel / e1.pixel);
+    CHECK_MSG(e1.pixel > 0.005 && e2.pixel > 0.3 * e1.pixel && e2.pixel < 0.7 * e1.pixel,
+              "the departure from the pixel's ray does not scale with the wavelength: %.2f %% -> %.2f %%",
+              100 * e1.pixel, 100 * e2.pixel);
 }
 
 static void test_convergence(void)
@@ -464,7 +580,8 @@ static void test_convergence(void)
         printf("margin 3 -> 6 pitches: kernels %.1e of the peak, centroids %.4f px; oversampling 3 -> 5: centroids %.4f px\n",
                wm, wc, fc);
         CHECK_MSG(wm < 1e-3, "margin changes kernels by %g of the peak", wm);
-        CHECK_MSG(wc < 0.01, "margin changes centroids by %g px", wc);
+        /* The centroids are the light's over the whole grid, so its far tails count (0.2 % of the shift at most). */
+        CHECK_MSG(wc < 0.02, "margin changes centroids by %g px", wc);
         CHECK_MSG(fc < 0.05, "oversampling changes centroids by %g px", fc);
     }
     slfm_psf_free(base);
@@ -628,13 +745,13 @@ int main(int argc, char **argv)
 {
     /* "rays": only the 63x-1.4 centroid checks (a separate meson test, so the two halves run in parallel). */
     if (argc > 1 && strcmp(argv[1], "rays") == 0) {
-        test_centroids_follow_rays(-1, 0.02, 0.035);
-        test_centroids_follow_rays(0.005, 0.04, 0.05);
+        test_centroids_follow_rays();
         return check_exit();
     }
     test_sampling_validation();
     test_on_axis_focus();
     test_flux_and_reindexing();
+    test_centroid_definitions();
     test_symmetries();
     test_convergence();
     test_aberrations();

@@ -1,6 +1,6 @@
 /* PSF files and centroid tables: exact round trips, and one-line errors naming the file and the field for
  * truncated files, wrong page counts and sizes, wrong or missing metadata, non-finite and negative values,
- * light outside the declared kernel radius, and tampered centroid tables. With an argument, leaves a small
+ * pages of the wrong size for their depth, and tampered centroid tables (both definitions). With an argument, leaves a small
  * PSF and its c.json in that directory for the tifffile cross-check (tests/py/test_psf_files.py). */
 #include "recon/centroids.h"
 #include "recon/error.h"
@@ -63,17 +63,40 @@ static void expect_load_error(const char *path, const char *what, const char *ne
     CHECK_MSG(strstr(msg, path) != NULL, "%s: message does not name the file: %s", what, msg);
     CHECK_MSG(strstr(msg, needle) != NULL, "%s: message lacks '%s': %s", what, needle, msg);
     CHECK_MSG(strchr(msg, '\n') == NULL, "%s: message is not one line", what);
+    printf("%-52s %s\n", what, msg);
     if (rc == 0)
         slfm_psf_free(back);
 }
 
-/* Rewrites the file with a modified description and/or pages. */
+/* Rewrites the file with a modified description and/or pages (pages of sides[p]^2 floats, one after the
+ * other, as psf->data holds them). */
 typedef void (*json_edit)(json_t *root);
 
-static void write_variant(const char *path, const float *data, int pages, int side, const char *desc)
+typedef struct {
+    const float *data;
+    const size_t *start;
+    const int *sides;
+} pages_src;
+
+static int copy_page(void *ctx, int page, void *buf)
 {
+    const pages_src *ps = ctx;
+    memcpy(buf, ps->data + ps->start[page], sizeof(float) * (size_t)ps->sides[page] * ps->sides[page]);
+    return 0;
+}
+
+static void write_variant(const char *path, const float *data, int pages, const int *sides, const char *desc)
+{
+    size_t *start = malloc(sizeof *start * (size_t)pages);
+    size_t at = 0;
+    for (int p = 0; p < pages; p++) {
+        start[p] = at;
+        at += (size_t)sides[p] * sides[p];
+    }
+    pages_src ps = {data, start, sides};
     slfm_tiff_write_options opt = {.type = SLFM_PIXEL_F32, .bigtiff = true, .description = desc};
-    CHECK_MSG(slfm_tiff_write(path, data, pages, side, side, &opt) == 0, "%s", slfm_error());
+    CHECK_MSG(slfm_tiff_write_pages(path, pages, sides, sides, &opt, copy_page, &ps) == 0, "%s", slfm_error());
+    free(start);
 }
 
 static char *edited(const char *desc, json_edit edit)
@@ -99,12 +122,46 @@ static void bad_view(json_t *r)
     json_object_set_new(json_array_get(json_object_get(r, "views"), 1), "index", json_integer(3));
 }
 static void not_psf(json_t *r) { json_object_set_new(json_object_get(r, "slfm"), "kind", json_string("volume")); }
+static void version_1(json_t *r) { json_object_set_new(json_object_get(r, "slfm"), "version", json_integer(1)); }
+static void far_centroid(json_t *r)
+{
+    json_t *pair = json_array_get(json_array_get(json_object_get(r, "centroid_px"), 2), 1);
+    json_array_set_new(pair, 0, json_real(json_real_value(json_array_get(pair, 0)) + 500));
+}
+static void nan_centroid(json_t *r)
+{
+    json_t *pair = json_array_get(json_array_get(json_object_get(r, "centroid_px"), 2), 1);
+    json_array_set_new(pair, 1, json_string("NaN"));
+}
 static void moved_centroid(json_t *r)
 {
     json_t *pair = json_array_get(json_array_get(json_object_get(r, "centroid_px"), 2), 1);
     json_array_set_new(pair, 0, json_real(json_real_value(json_array_get(pair, 0)) + 0.5));
 }
+static void claims_kernels(json_t *r) { json_object_set_new(r, "centroid_of", json_string("kernels")); }
+static void bad_centroid_of(json_t *r) { json_object_set_new(r, "centroid_of", json_string("mean")); }
 static void string_depths(json_t *r) { json_object_set_new(r, "ndepths", json_string("six")); }
+
+static void check_same(const slfm_psf *psf, const slfm_psf *back)
+{
+    CHECK(slfm_optics_equal(&psf->optics, &back->optics));
+    CHECK_INT(back->nviews, psf->nviews);
+    CHECK_INT(back->ndepths, psf->ndepths);
+    CHECK(memcmp(back->views, psf->views, sizeof *psf->views * psf->nviews) == 0);
+    CHECK(memcmp(back->z_um, psf->z_um, sizeof *psf->z_um * psf->ndepths) == 0);
+    CHECK(memcmp(back->radius, psf->radius, sizeof *psf->radius * psf->ndepths) == 0);
+    CHECK_INT(back->data_len, psf->data_len);
+    bool same = back->data_len == psf->data_len;
+    for (int a = 0; same && a < psf->nviews; a++)
+        for (int d = 0; d < psf->ndepths; d++) {
+            size_t sq = (size_t)slfm_psf_side(psf, d) * slfm_psf_side(psf, d);
+            same &= memcmp(slfm_psf_kernel(psf, a, d), slfm_psf_kernel(back, a, d), sq * sizeof(float)) == 0;
+        }
+    CHECK_MSG(same, "kernels differ after the round trip");
+    CHECK(memcmp(back->centroid, psf->centroid, sizeof(float) * 2 * psf->nviews * psf->ndepths) == 0);
+    CHECK_INT(back->centroid_of_kernels, psf->centroid_of_kernels);
+    CHECK(memcmp(back->zernike_waves, psf->zernike_waves, sizeof psf->zernike_waves) == 0);
+}
 
 static void test_roundtrip_and_errors(const char *dir)
 {
@@ -112,56 +169,66 @@ static void test_roundtrip_and_errors(const char *dir)
     char path[600], bad[600];
     snprintf(path, sizeof path, "%s/psf.tif", dir);
     snprintf(bad, sizeof bad, "%s/bad.tif", dir);
-    CHECK_MSG(slfm_psf_save(psf, path) == 0, "%s", slfm_error());
-    slfm_psf *back = NULL;
-    CHECK_MSG(slfm_psf_load(path, &back) == 0, "%s", slfm_error());
-    if (back) {
-        CHECK(slfm_optics_equal(&psf->optics, &back->optics));
-        CHECK_INT(back->nviews, psf->nviews);
-        CHECK_INT(back->ndepths, psf->ndepths);
-        CHECK(memcmp(back->views, psf->views, sizeof *psf->views * psf->nviews) == 0);
-        CHECK(memcmp(back->z_um, psf->z_um, sizeof *psf->z_um * psf->ndepths) == 0);
-        CHECK(memcmp(back->radius, psf->radius, sizeof *psf->radius * psf->ndepths) == 0);
-        CHECK_INT(back->data_len, psf->data_len);
-        bool same = true;
-        for (int a = 0; a < psf->nviews; a++)
-            for (int d = 0; d < psf->ndepths; d++) {
-                size_t sq = (size_t)slfm_psf_side(psf, d) * slfm_psf_side(psf, d);
-                same &= memcmp(slfm_psf_kernel(psf, a, d), slfm_psf_kernel(back, a, d), sq * sizeof(float)) == 0;
-            }
-        CHECK_MSG(same, "kernels differ after the round trip");
-        CHECK(memcmp(back->centroid, psf->centroid, sizeof(float) * 2 * psf->nviews * psf->ndepths) == 0);
-        CHECK(memcmp(back->zernike_waves, psf->zernike_waves, sizeof psf->zernike_waves) == 0);
+    /* Both encodings round-trip exactly; each page has its own depth's size. */
+    for (int deflate = 0; deflate < 2; deflate++) {
+        slfm_psf_save_options so;
+        slfm_psf_save_options_default(&so);
+        so.deflate = deflate;
+        CHECK_MSG(slfm_psf_save_with(psf, path, &so) == 0, "%s", slfm_error());
+        slfm_psf *back = NULL;
+        CHECK_MSG(slfm_psf_load(path, &back) == 0, "%s", slfm_error());
+        if (back)
+            check_same(psf, back);
         slfm_psf_free(back);
     }
-
-    /* The raw pages and description, to make broken variants. */
-    slfm_tiff_info info;
-    float *data = NULL;
-    CHECK_MSG(slfm_tiff_read_f32(path, 0, &data, &info) == 0, "%s", slfm_error());
-    if (!data) {
+    slfm_tiff_layout layout;
+    CHECK_MSG(slfm_tiff_read_layout(path, &layout) == 0, "%s", slfm_error());
+    const int pages = psf->nviews * psf->ndepths;
+    CHECK_INT(layout.pages, pages);
+    CHECK(layout.bigtiff);
+    if (layout.pages != pages) {
+        slfm_tiff_layout_free(&layout);
         slfm_psf_free(psf);
         return;
     }
-    const int pages = info.pages, side = info.width;
-    CHECK_INT(pages, psf->nviews * psf->ndepths);
-    CHECK(info.bigtiff);
+    int *sides = malloc(sizeof *sides * (size_t)pages);
+    bool sizes_differ = false;
+    for (int p = 0; p < pages; p++) {
+        sides[p] = slfm_psf_side(psf, p % psf->ndepths);
+        CHECK_INT(layout.page[p].height, sides[p]);
+        CHECK_INT(layout.page[p].width, sides[p]);
+        sizes_differ |= sides[p] != sides[0];
+    }
+    CHECK_MSG(sizes_differ, "the fixture should have kernels of several sizes");
+    CHECK(strstr(layout.description, "\"shape\":") == NULL); /* tifffile would take it for one shaped array */
+    const char *desc = layout.description;
+    float *data = malloc(sizeof *data * psf->data_len);
+    memcpy(data, psf->data, sizeof *data * psf->data_len);
 
-    /* Truncated file. */
+    /* Truncated files: in the middle, and inside the last page. */
     char *bytes;
     size_t len;
     CHECK(slfm_read_file(path, (size_t)1 << 30, &bytes, &len) == 0);
     CHECK(slfm_write_file_atomic(bad, bytes, len * 6 / 10) == 0);
+    expect_load_error(bad, "truncated", "truncated");
+    CHECK(slfm_write_file_atomic(bad, bytes, len - 64) == 0);
+    expect_load_error(bad, "truncated at the end", "bad.tif");
     free(bytes);
-    expect_load_error(bad, "truncated", "bad.tif");
 
-    /* Wrong page count and wrong page size. */
-    write_variant(bad, data, pages - 1, side, info.description);
+    /* Wrong page count; a page of the wrong size for its depth. */
+    write_variant(bad, data, pages - 1, sides, desc);
     expect_load_error(bad, "page count", "pages");
-    float *wide = calloc((size_t)pages * (side + 2) * (side + 2), sizeof *wide);
-    write_variant(bad, wide, pages, side + 2, info.description);
-    expect_load_error(bad, "page size", "side");
-    free(wide);
+    {
+        int *wrong = malloc(sizeof *wrong * (size_t)pages);
+        memcpy(wrong, sides, sizeof *wrong * (size_t)pages);
+        wrong[3] += 2;
+        float *more = calloc(psf->data_len + 4 * (size_t)sides[3] + 4, sizeof *more);
+        write_variant(bad, more, pages, wrong, desc);
+        expect_load_error(bad, "page size", "page 3 (view 0, depth 3)");
+        expect_load_error(bad, "page size", "'radius'[3]");
+        free(more);
+        free(wrong);
+    }
 
     /* Metadata. */
     struct {
@@ -171,56 +238,68 @@ static void test_roundtrip_and_errors(const char *dir)
         {drop_radius, "missing radius", "'radius'"},
         {bad_na, "invalid optics", "na 1.2"},
         {big_radius, "radius beyond the page", "'radius'[0]"},
-        {small_radius, "radius smaller than the light", "outside the kernel radius"},
+        {small_radius, "radius smaller than the page", "'radius'[5]"},
         {shifted_z, "z list", "'z_um'[1]"},
         {bad_view, "view index", "'views'[1]"},
         {not_psf, "not a PSF", "'slfm'"},
-        {moved_centroid, "centroid table", "'centroid_px'[2][1]"},
+        {version_1, "the padded format", "regenerate"},
+        {far_centroid, "centroid beyond the light", "'centroid_px'[2][1]"},
+        {nan_centroid, "centroid not a number", "'centroid_px'[2][1]"},
+        {claims_kernels, "centroid table of the light said to be the kernels'", "'centroid_px'"},
+        {bad_centroid_of, "centroid definition", "'centroid_of'"},
         {string_depths, "typed field", "'ndepths'"},
     };
     for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++) {
-        char *desc = edited(info.description, cases[i].edit);
-        write_variant(bad, data, pages, side, desc);
+        char *d = edited(desc, cases[i].edit);
+        write_variant(bad, data, pages, sides, d);
         expect_load_error(bad, cases[i].what, cases[i].needle);
-        free(desc);
+        free(d);
     }
-    write_variant(bad, data, pages, side, "{\"oops\": ");
+    write_variant(bad, data, pages, sides, "{\"oops\": ");
     expect_load_error(bad, "broken JSON", "invalid JSON");
-    write_variant(bad, data, pages, side, NULL);
+    write_variant(bad, data, pages, sides, NULL);
     expect_load_error(bad, "no description", "ImageDescription");
 
-    /* Values. */
-    const size_t page = (size_t)side * side;
-    float saved = data[3 * page + page / 2];
-    data[3 * page + page / 2] = NAN;
-    write_variant(bad, data, pages, side, info.description);
+    /* Values: one pixel of page 3 (view 0, depth 3). */
+    const size_t at = psf->offset[3] + (size_t)sides[3] * sides[3] / 2;
+    const float saved = data[at];
+    data[at] = NAN;
+    write_variant(bad, data, pages, sides, desc);
     expect_load_error(bad, "NaN", "non-finite");
-    data[3 * page + page / 2] = INFINITY;
-    write_variant(bad, data, pages, side, info.description);
+    data[at] = INFINITY;
+    write_variant(bad, data, pages, sides, desc);
     expect_load_error(bad, "Inf", "page 3");
-    data[3 * page + page / 2] = -saved - 1;
-    write_variant(bad, data, pages, side, info.description);
+    data[at] = -saved - 1;
+    write_variant(bad, data, pages, sides, desc);
     expect_load_error(bad, "negative", "negative");
-    data[3 * page + page / 2] = saved;
-    /* Light in the padding of a small kernel (depth 2 of view 0 has the smallest radius of this z range?
-     * Any depth whose kernel is smaller than the page will do). */
-    int d_small = -1;
-    for (int d = 0; d < psf->ndepths; d++)
-        if (slfm_psf_side(psf, d) < side)
-            d_small = d;
-    CHECK(d_small >= 0);
-    if (d_small >= 0) {
-        data[(size_t)d_small * page] = 1e-3f; /* corner of page (view 0, depth d_small) */
-        write_variant(bad, data, pages, side, info.description);
-        expect_load_error(bad, "padding", "outside the kernel radius");
-        data[(size_t)d_small * page] = 0;
-    }
+    data[at] = saved;
     /* The unmodified data through the same writer loads (the variants failed for their reason only). */
-    write_variant(bad, data, pages, side, info.description);
+    write_variant(bad, data, pages, sides, desc);
+    slfm_psf *back = NULL;
     CHECK_MSG(slfm_psf_load(bad, &back) == 0, "%s", slfm_error());
     slfm_psf_free(back);
+
+    /* Kernels edited in memory: their own centres of mass, which the loader checks exactly. */
+    psf->data[psf->offset[2 * psf->ndepths + 1] + 3] += 0.05f;
+    slfm_psf_update_centroids(psf);
+    CHECK(psf->centroid_of_kernels);
+    CHECK_MSG(slfm_psf_save(psf, path) == 0, "%s", slfm_error());
+    back = NULL;
+    CHECK_MSG(slfm_psf_load(path, &back) == 0, "%s", slfm_error());
+    if (back)
+        check_same(psf, back);
+    slfm_psf_free(back);
+    slfm_tiff_layout_free(&layout);
+    CHECK_MSG(slfm_tiff_read_layout(path, &layout) == 0, "%s", slfm_error());
+    memcpy(data, psf->data, sizeof *data * psf->data_len);
+    char *d = edited(layout.description, moved_centroid);
+    write_variant(bad, data, pages, sides, d);
+    expect_load_error(bad, "kernel centroid moved by 0.5 px", "'centroid_px'[2][1]");
+    free(d);
+
     free(data);
-    slfm_tiff_info_free(&info);
+    free(sides);
+    slfm_tiff_layout_free(&layout);
     slfm_psf_free(psf);
 }
 

@@ -1,7 +1,9 @@
 """Independent checks of slfm's PSF files, centroid tables, `slfm psf` and the objective's Debye field.
 
-- tifffile reads psf.tif as a (views, depths, side, side) float32 array whose JSON metadata describe it;
-  numpy's centres of mass of the kernels equal the file's and c.json's centroid tables.
+- tifffile reads psf.tif page by page, each kernel in its own depth's size (pages of one size form a
+  series), with JSON metadata that describe it; without a threshold numpy's centres of mass of the
+  kernels equal the file's and c.json's centroid tables (the un-thresholded light's), which the default
+  threshold leaves unchanged.
 - `slfm psf` writes both files, and fails with one line naming the flag, file or field for bad input.
 - The high-NA Debye field (1.4 / 1.515) equals an independent numpy evaluation of the 2-D pupil integral
   (plane waves summed over theta and phi, no Bessel function), and so does its FWHM.
@@ -50,16 +52,27 @@ def centre_of_mass(kernel, r):
     return (kernel * ys).sum(dtype=np.float64) / s, (kernel * xs).sum(dtype=np.float64) / s
 
 
-def check_psf_file(path, centroids_path, nnum, view_radius):
+def read_psf(path):
+    """Every page with its own shape, the metadata, and the series tifffile forms (pages of one size)."""
     with tifffile.TiffFile(path) as tf:
         assert tf.is_bigtiff
-        data = tf.asarray()
+        assert not tf.is_shaped  # pages of several sizes are no single shaped array
         meta = json.loads(tf.pages[0].description)
-    nviews, ndepths, side = meta["nviews"], meta["ndepths"], meta["side"]
-    assert data.shape == (nviews, ndepths, side, side) == tuple(meta["shape"])
-    assert data.dtype == np.float32
-    assert np.isfinite(data).all() and (data >= 0).all()
-    assert meta["slfm"] == {"kind": "psf", "version": 1}
+        kernels = [page.asarray() for page in tf.pages]
+        series = [(lvl.shape, len(lvl.pages)) for s in tf.series for lvl in s.levels]
+    return kernels, meta, series
+
+
+def check_psf_file(path, centroids_path, nnum, view_radius):
+    kernels, meta, series = read_psf(path)
+    nviews, ndepths = meta["nviews"], meta["ndepths"]
+    assert meta["slfm"] == {"kind": "psf", "version": 2}
+    assert "shape" not in meta and "side" not in meta
+    assert len(kernels) == nviews * ndepths
+    # tifffile's series (one per page size, some as pyramid levels) hold every page once.
+    assert sum(n for _, n in series) == len(kernels)
+    sides = {2 * r + 1 for r in meta["radius"]}
+    assert all(shape[-2:] in {(s, s) for s in sides} for shape, _ in series)
     views = [(v["u"], v["v"], v["index"]) for v in meta["views"]]
     assert views == spiral_views(nnum, view_radius)
     optics = meta["optics"]
@@ -68,19 +81,22 @@ def check_psf_file(path, centroids_path, nnum, view_radius):
     np.testing.assert_allclose(meta["volume_pixel_um"],
                                optics["mla_pitch_um"] / (optics["nnum"] * optics["magnification"]), rtol=1e-12)
     assert len(meta["zernike_waves"]) == 38
+    assert meta["centroid_of"] == "light"
     cent = np.array(meta["centroid_px"])
     assert cent.shape == (nviews, ndepths, 2)
+    kernel_com = np.zeros_like(cent)
     for d, r in enumerate(meta["radius"]):
-        assert 2 * r + 1 <= side
-        off = (side - (2 * r + 1)) // 2
-        mask = np.zeros((side, side), bool)
-        mask[off:off + 2 * r + 1, off:off + 2 * r + 1] = True
-        assert not data[:, d][:, ~mask].any(), "light outside the declared radius"
+        depth = [kernels[a * ndepths + d] for a in range(nviews)]
+        flux = 0.0
+        for a, k in enumerate(depth):
+            assert k.shape == (2 * r + 1, 2 * r + 1) and k.dtype == np.float32
+            assert np.isfinite(k).all() and (k >= 0).all()
+            flux += k.sum(dtype=np.float64)
+            kernel_com[a, d] = centre_of_mass(k, r)
         # Flux: at most one photon per source position and view pixel.
-        assert 0 < data[:, d].sum(dtype=np.float64) <= nnum * nnum
-        for a in range(nviews):
-            k = data[a, d, off:off + 2 * r + 1, off:off + 2 * r + 1]
-            np.testing.assert_allclose(centre_of_mass(k, r), cent[a, d], atol=2e-5)
+        assert 0 < flux <= nnum * nnum
+    # The light's centroid sits within the kernel's own centre of mass up to the threshold's bias.
+    assert np.abs(cent - kernel_com).max() < 0.25
     with open(centroids_path) as f:
         c = json.load(f)
     assert sorted(c) == sorted(["views", "z_um", "shift_px", "nnum", "scan", "volume_pixel_um"])
@@ -88,14 +104,15 @@ def check_psf_file(path, centroids_path, nnum, view_radius):
     np.testing.assert_allclose(c["shift_px"], cent, atol=1e-6)
     np.testing.assert_allclose(c["z_um"], meta["z_um"], atol=1e-8)
     assert c["nnum"] == nnum and c["scan"] == optics["scan"]
-    return data, meta
+    return kernels, meta, kernel_com
 
 
 def test_library_files_read_by_tifffile():
     with tempfile.TemporaryDirectory() as d:
         subprocess.run([IO_TOOL, d], check=True)
-        data, meta = check_psf_file(os.path.join(d, "psf.tif"), os.path.join(d, "c.json"), 7, 1)
+        kernels, meta, _ = check_psf_file(os.path.join(d, "psf.tif"), os.path.join(d, "c.json"), 7, 1)
         assert meta["zernike_waves"][7] == 0.05
+        assert len({k.shape for k in kernels}) > 1
 
 
 def run(args, **kw):
@@ -110,13 +127,23 @@ def test_cli_writes_psf_and_centroids():
         out, cj = os.path.join(d, "psf.tif"), os.path.join(d, "c.json")
         r = run(["psf", "--config", cfg, "-o", out, "--centroids", cj, "--threads", "2"])
         assert r.returncode == 0, r.stderr
-        check_psf_file(out, cj, 7, 1)
+        _, meta, thresholded_com = check_psf_file(out, cj, 7, 1)
+        # Without a threshold the kernels hold all the light on the grid, so their centres of mass (numpy)
+        # are the centroid table (C, from the light-field images' moments); the default threshold leaves
+        # the table unchanged and moves the kernels' own centres of mass.
+        r = run(["psf", "--config", cfg, "-o", out, "--centroids", cj, "--threshold", "0", "--quiet"])
+        assert r.returncode == 0, r.stderr
+        _, meta0, com0 = check_psf_file(out, cj, 7, 1)
+        np.testing.assert_allclose(meta0["centroid_px"], com0, atol=2e-4)
+        np.testing.assert_allclose(meta["centroid_px"], meta0["centroid_px"], atol=1e-6)
+        assert np.abs(thresholded_com - com0).max() > 1e-3
         r = run(["psf", "--config", cfg, "-o", out, "--centroids", cj, "--all-views", "--quiet"])
         assert r.returncode == 0, r.stderr
-        data, meta = check_psf_file(out, cj, 7, 7)
+        kernels, meta, _ = check_psf_file(out, cj, 7, 7)
         assert meta["nviews"] == 49
         # All views: every photon of every source position is somewhere (up to far tails and the threshold).
-        assert 0.9 * 49 < data[:, 1].sum(dtype=np.float64) <= 49
+        flux = sum(kernels[a * meta["ndepths"] + 1].sum(dtype=np.float64) for a in range(49))
+        assert 0.9 * 49 < flux <= 49
 
 
 def one_line_error(r, *needles):
