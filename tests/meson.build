@@ -137,6 +137,7 @@ py_tests = {
   'http_client_readme' : 'py/test_http_client_readme.py',
   'web_chromium' : 'py/test_web_chromium.py',
   'psf_files' : 'py/test_psf_files.py',
+  'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

@@ -1,0 +1,60 @@
+"""Every FFTW planner call in slfm's C sources holds slfm_fftw_lock() (DEVELOPERS.md, recon/fft_util.h).
+
+FFTW's planner is not thread-safe and fftwf_make_planner_thread_safe() has no effect with Debian's
+fftw3f_omp, so concurrent planning corrupts the heap. A call is taken as locked when, in the file's text
+before it, the last slfm_fftw_lock() comes after the last slfm_fftw_unlock() (a plain mutex: no nesting).
+"""
+import os
+import re
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+DIRS = ("recon", "sim", "daemon", "drivers")
+# Planner functions (plans made or destroyed); fftwf_execute* and fftwf_malloc/free are thread-safe.
+CALL = re.compile(r"\bfftwf_(plan_\w+|destroy_plan|make_planner_thread_safe|cleanup\w*|plan_with_nthreads"
+                  r"|import_wisdom\w*|forget_wisdom)\s*\(")
+EXEMPT = {"fftwf_make_planner_thread_safe"}  # called once, inside slfm_fftw_init's pthread_once
+
+
+def strip_comments(text):
+    """Blanks C comments, string and character literals, keeping offsets (and line numbers) intact."""
+    def blank(m):
+        return re.sub(r"[^\n]", " ", m.group(0))
+    return re.sub(r"""/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"|'(?:\\.|[^'\\\n])+'""", blank, text, flags=re.S)
+
+
+def unlocked_calls(text):
+    code = strip_comments(text)
+    bad = []
+    for m in CALL.finditer(code):
+        name = m.group(0).split("(")[0].strip()
+        if name in EXEMPT:
+            continue
+        before = code[:m.start()]
+        if before.rfind("slfm_fftw_lock()") <= before.rfind("slfm_fftw_unlock()"):
+            bad.append((code.count("\n", 0, m.start()) + 1, name))
+    return bad
+
+
+def test_checker_sees_unlocked_calls():
+    good = "slfm_fftw_lock();\np = fftwf_plan_dft_1d(n, a, a, 1, 0);\nq = fftwf_plan_dft_1d(n, b, b, 1, 0);\n" \
+           "slfm_fftw_unlock();\nfftwf_execute(p);\n"
+    assert unlocked_calls(good) == []
+    bad = good + "/* slfm_fftw_lock(); */\nfftwf_destroy_plan(p);\n"
+    assert unlocked_calls(bad) == [(7, "fftwf_destroy_plan")]
+
+
+def test_every_planner_call_holds_the_lock():
+    seen, bad = 0, []
+    for d in DIRS:
+        for dirpath, _, files in os.walk(os.path.join(ROOT, d)):
+            for f in files:
+                if not f.endswith((".c", ".h")):
+                    continue
+                path = os.path.join(dirpath, f)
+                with open(path, encoding="utf-8", errors="replace") as fh:
+                    text = fh.read()
+                seen += len(CALL.findall(strip_comments(text)))
+                bad += [f"{os.path.relpath(path, ROOT)}:{line}: {name} without slfm_fftw_lock()"
+                        for line, name in unlocked_calls(text)]
+    assert seen > 0  # the PSF generator plans transforms
+    assert not bad, "\n".join(bad)
