@@ -65,12 +65,22 @@ typedef struct {
     atomic_int wrong;
     bool u16;
     int fail_page;
+    float *arena;              /* with a destination: pages decode at arena + at[page] */
+    size_t at[VAR_PAGES + 1];
 } var_sink;
+
+static float *var_dest(void *ctx, int page, int height, int width)
+{
+    var_sink *vs = ctx;
+    return (size_t)height * width == vs->at[page + 1] - vs->at[page] ? vs->arena + vs->at[page] : NULL;
+}
 
 static int check_var(void *ctx, int page, const float *data, int height, int width)
 {
     var_sink *vs = ctx;
     atomic_fetch_add(&vs->seen[page], 1);
+    if (vs->arena && data != vs->arena + vs->at[page])
+        atomic_fetch_add(&vs->wrong, 1);
     if (height != var_h(page) || width != var_w(page))
         atomic_fetch_add(&vs->wrong, 1);
     else
@@ -114,6 +124,15 @@ static void variable_pages(const char *dir)
                           atomic_load(&vs.seen[p]));
             CHECK_INT(atomic_load(&vs.wrong), 0);
         }
+        /* Pages decoded straight into a caller's destination. */
+        var_sink vd = {.u16 = u16, .fail_page = -1};
+        for (int p = 0; p < VAR_PAGES; p++)
+            vd.at[p + 1] = vd.at[p] + (size_t)hs[p] * ws[p];
+        vd.arena = calloc(vd.at[VAR_PAGES], sizeof *vd.arena);
+        CHECK_MSG(slfm_tiff_read_each_f32(path, &lay, 2, var_dest, check_var, &vd) == 0, "%s", slfm_error());
+        CHECK_INT(atomic_load(&vd.wrong), 0);
+        CHECK(vd.arena[vd.at[VAR_PAGES - 1] + 1] == (float)(1000 * (VAR_PAGES - 1) + 1));
+        free(vd.arena);
         /* A sink's error stops the reading and names the file and the page. */
         var_sink vs = {.u16 = u16, .fail_page = 17};
         CHECK(slfm_tiff_read_each_f32(path, &lay, 3, NULL, check_var, &vs) != 0);
