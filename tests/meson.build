@@ -177,6 +177,7 @@ py_tests = {
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
+  'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -225,3 +226,6 @@ benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
 # bead FWHM, DAO / preDAO shifts against the truth.
 rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
   include_directories : inc_root, dependencies : [recon_dep])
+bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf_io', bench_psf_io, args : ['--loads', '2'], timeout : 1800)
