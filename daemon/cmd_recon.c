@@ -1,11 +1,11 @@
 /* slfm recon: reconstruct a realigned light field (the views as TIFF pages) into a volume.
- * A dispatcher on --method; each method has its own runner below (SeReNet now; Richardson-Lucy comes
- * with its issue). */
+ * A dispatcher on --method; SeReNet's runner is below, Richardson-Lucy's is daemon/cmd_recon_rl.c. */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
 #include "daemon/progress.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
+#include "recon/psf.h"
 #include "recon/serenet.h"
 #include "recon/tiff_io.h"
 
@@ -126,9 +126,6 @@ static int run_serenet(const recon_args *a)
         return slfm_fail("--method serenet needs --model M.safetensors");
     if (!!a->psf == !!a->centroids)
         return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
-    if (a->psf)
-        return slfm_fail("--psf: reading PSF files is not in this build yet (recon/psf.h's loader is on its way); "
-                         "use --centroids c.json");
     slfm_serenet net;
     if (slfm_serenet_load(a->model, &net) != 0)
         return -1;
@@ -143,7 +140,23 @@ static int run_serenet(const recon_args *a)
     }
     if (!net.trained)
         fprintf(stderr, "slfm recon: warning: %s is an untrained model; the output is NOT a reconstruction\n", a->model);
-    if (slfm_centroids_load(a->centroids, &c) != 0 || match_shifts(&net, c, a->centroids, &shift) != 0)
+    const char *table = a->centroids ? a->centroids : a->psf;
+    if (a->centroids) {
+        if (slfm_centroids_load(a->centroids, &c) != 0)
+            goto done;
+    } else {
+        slfm_psf *psf;
+        if (slfm_psf_load(a->psf, &psf) != 0)
+            goto done;
+        rc = slfm_centroids_from_psf(psf, &c);
+        slfm_psf_free(psf);
+        if (rc != 0) {
+            rc = -1;
+            goto done;
+        }
+        rc = -1;
+    }
+    if (match_shifts(&net, c, table, &shift) != 0)
         goto done;
     int vh, vw;
     if (read_views(a->input, &net, &views, &vh, &vw) != 0)
@@ -181,11 +194,18 @@ done:
 
 int cmd_recon(int argc, char **argv)
 {
+    /* --method rl has its own options and runner (daemon/cmd_recon_rl.c). */
+    for (int i = 1; i < argc; i++)
+        if (((strcmp(argv[i], "--method") == 0 || strcmp(argv[i], "-m") == 0) && i + 1 < argc &&
+             strcmp(argv[i + 1], "rl") == 0) ||
+            strcmp(argv[i], "--method=rl") == 0)
+            return cmd_recon_rl(argc, argv);
     recon_args a = {.method = NULL};
     cli_option options[] = {
-        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet (rl comes with its issue)", false},
+        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, or rl (slfm recon --method rl --help)",
+         false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
-        {"psf", 0, CLI_STRING, &a.psf, "PSF file for the centroid table (not readable in this build yet)", false},
+        {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
         {"centroids", 0, CLI_STRING, &a.centroids, "serenet: centroid table c.json", false},
         {"predao", 0, CLI_FLAG, &a.predao, "serenet: pre-reconstruction DAO (NOT available yet: rejected)", false},
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
@@ -223,10 +243,10 @@ int cmd_recon(int argc, char **argv)
             return cli_fail("recon", NULL);
         return 0;
     }
-    if (strcmp(a.method, "rl") == 0 || strcmp(a.method, "fserenet") == 0) {
+    if (strcmp(a.method, "fserenet") == 0) {
         fprintf(stderr, "slfm recon: --method %s is not available yet (its issue has not landed)\n", a.method);
         return 1;
     }
-    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet)\n", a.method);
+    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, rl)\n", a.method);
     return 2;
 }

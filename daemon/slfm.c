@@ -13,7 +13,9 @@
 const slfm_command slfm_commands[] = {
     {"metrics", cmd_metrics, "quality of a volume against a reference: RMSE, PSNR, SSIM, MS-SSIM, bead FWHM (JSON)"},
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
-    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
+    {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
+    {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
+    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet | rl)"},
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"motion", cmd_motion, "motion correction of scanned views: time-weighted (--method tw) or TW-Net (twnet)"},
     {"train-twnet", cmd_train_twnet, "train TW-Net (self-supervised) on centre views of light fields"},
@@ -22,6 +24,8 @@ const slfm_command slfm_commands[] = {
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},
     {"demo", cmd_demo, "the optics demo: PSF, a simulated bead sample, its views and a MIP picture"},
+    {"project", cmd_project, "forward-project a volume through a PSF file onto the measurement grid (views.tif)"},
+    {"predao", cmd_predao, "one-shot digital adaptive optics: per-view shifts against the centre view, views resampled"},
     {NULL, NULL, NULL},
 };
 

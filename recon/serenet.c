@@ -7,30 +7,26 @@
 
 #include <math.h>
 #include <omp.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/mman.h>
 
-/* Channels of the nine convolutions after the input; the Sequential indices of the convolutions. */
+/* Output channels of the nine convolutions (their Sequential indices are in slfm_serenet_tensor_name). */
 static const int conv_out[SLFM_SERENET_CONVS] = {64, 32, 32, 16, 16, 8, 8, 4, 1};
-static const int seq_index[SLFM_SERENET_CONVS] = {0, 2, 4, 6, 9, 11, 14, 16, 18};
 /* Resolution level (0: measurement grid, 1: x2, 2: x4) each convolution runs at. */
 static const int conv_level[SLFM_SERENET_CONVS] = {0, 0, 0, 0, 1, 1, 2, 2, 2};
 
 const char *slfm_serenet_tensor_name(int t)
 {
-    static char names[SLFM_SERENET_TENSORS][32];
-    static int ready;
-    if (t < 0 || t >= SLFM_SERENET_TENSORS)
-        return NULL;
-    if (!ready) {
-        /* Benign if two threads race: both write the same bytes. */
-        for (int i = 0; i < SLFM_SERENET_TENSORS; i++)
-            snprintf(names[i], sizeof names[i], "fusion.%d.%s", seq_index[i / 2], i % 2 ? "bias" : "weight");
-        ready = 1;
-    }
-    return names[t];
+    static const char *const names[SLFM_SERENET_TENSORS] = {
+        "fusion.0.weight",  "fusion.0.bias",  "fusion.2.weight",  "fusion.2.bias",  "fusion.4.weight",
+        "fusion.4.bias",    "fusion.6.weight", "fusion.6.bias",   "fusion.9.weight", "fusion.9.bias",
+        "fusion.11.weight", "fusion.11.bias", "fusion.14.weight", "fusion.14.bias", "fusion.16.weight",
+        "fusion.16.bias",   "fusion.18.weight", "fusion.18.bias",
+    };
+    return t >= 0 && t < SLFM_SERENET_TENSORS ? names[t] : NULL;
 }
 
 int slfm_serenet_init(slfm_serenet *net, int nviews)
@@ -121,6 +117,7 @@ typedef struct {
     float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
     float *plain;                  /* hook scratch: the largest plane unpadded */
     float *rows;                   /* one level-2 row per thread for the resampling passes */
+    int *cols;                     /* final resize column tables: 2 x (output width) */
     slfm_linear_axis up_y[2], up_x[2];
 } engine;
 
@@ -142,6 +139,7 @@ static void engine_free(engine *e)
     }
     free(e->plain);
     free(e->rows);
+    free(e->cols);
     memset(e, 0, sizeof *e);
 }
 
@@ -168,7 +166,10 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
              (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
     if (ok) {
-        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL;
+        /* A window's output columns: at most round(w * nnum / scan) + 1. */
+        const size_t ncols = (size_t)((double)(w + 2) * net->nnum / net->scan) + 2;
+        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL &&
+             (e->cols = malloc(sizeof(int) * 2 * ncols)) != NULL;
         if (!ok)
             slfm_fail("serenet: out of memory for row buffers");
     }
@@ -199,12 +200,12 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
     slfm_plane_geom g[3];
     size_t floats = 0;
     for (int l = 0; l < 3; l++) {
-        /* Geometry without the mask: the sizes only. */
-        g[l].wp = (w << l) + 1;
-        g[l].origin = ((size_t)g[l].wp + 1 + 15) / 16 * 16;
-        g[l].npos = (size_t)(h << l) * g[l].wp;
-        g[l].cstride = (g[l].origin + g[l].npos + SLFM_CONV_MAX_BLOCK + (size_t)g[l].wp + 32 + 15) / 16 * 16;
-        floats += g[l].npos + SLFM_CONV_MAX_BLOCK + 16; /* masks */
+        if (slfm_plane_geom_init(&g[l], h << l, w << l) != 0) {
+            for (int k = 0; k < l; k++)
+                slfm_plane_geom_free(&g[k]);
+            return SIZE_MAX;
+        }
+        floats += g[l].npos + SLFM_CONV_MAX_BLOCK + 16; /* the mask */
     }
     floats += plane_floats(&g[0], RING * net->nviews);
     for (int i = 0; i < SLFM_SERENET_CONVS; i++)
@@ -212,6 +213,8 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
             floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
     floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
     floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
+    for (int l = 0; l < 3; l++)
+        slfm_plane_geom_free(&g[l]);
     return floats * sizeof(float);
 }
 
@@ -281,14 +284,21 @@ static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v;
 
 /* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
  * resize, whose source indices are global level-2 pixels: shift them by the window's origin. The two
- * source rows are blended first (a vector loop), then each output column gathers two samples. */
+ * source rows are blended first (a vector loop), then each output column gathers two samples through
+ * column tables made once per call. */
 static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out,
-                         float *rows)
+                         float *rows, int *cols)
 {
     const slfm_resize_plan *p = win->final;
     const int ny = win->oy1 - win->oy0, nx = win->ox1 - win->ox0;
     const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1, w = g->w;
     const float *base = plane + g->origin;
+    int *c0 = cols, *c1 = cols + nx;
+    for (int i = 0; i < nx; i++) {
+        c0[i] = clampi(p->x.i0[win->ox0 + i] - sx, 0, wmax);
+        c1[i] = clampi(p->x.i1[win->ox0 + i] - sx, 0, wmax);
+    }
+    const float *w0 = p->x.w0 + win->ox0, *w1 = p->x.w1 + win->ox0;
 #pragma omp parallel
     {
         float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
@@ -301,16 +311,13 @@ static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *
             for (int x = 0; x < w; x++)
                 t[x] = h0 * r0[x] + h1 * r1[x];
             float *o = out + (size_t)j * nx;
-            for (int i = 0; i < nx; i++) {
-                const int gx = win->ox0 + i;
-                const int x0 = clampi(p->x.i0[gx] - sx, 0, wmax), x1 = clampi(p->x.i1[gx] - sx, 0, wmax);
-                o[i] = p->x.w0[gx] * t[x0] + p->x.w1[gx] * t[x1];
-            }
+            for (int i = 0; i < nx; i++)
+                o[i] = w0[i] * t[c0[i]] + w1[i] * t[c1[i]];
         }
     }
 }
 
-int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win)
+static int window_check(const slfm_serenet *net, const slfm_serenet_window *win)
 {
     if (!net->prepared)
         return slfm_fail("serenet: kernels not prepared (call slfm_serenet_prepare)");
@@ -322,12 +329,16 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
     if (!fp || fp->in_h != 4 * win->vh || fp->in_w != 4 * win->vw || win->oy0 < 0 || win->ox0 < 0 ||
         win->oy1 > fp->out_h || win->ox1 > fp->out_w || win->oy1 <= win->oy0 || win->ox1 <= win->ox0)
         return slfm_fail("serenet: output window does not match the final resize");
-    engine e;
-    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
-        return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
+    return 0;
+}
+
+/* One pass through depth over a window with an engine sized for it (its planes may hold a previous
+ * pass's data: every plane is written before it is read). */
+static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
+{
     const int D = win->ndepths, V = net->nviews;
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
-    const slfm_plane_geom *g0 = &e.g[0], *g1 = &e.g[1], *g2 = &e.g[2];
+    const slfm_plane_geom *g0 = &e->g[0], *g1 = &e->g[1], *g2 = &e->g[2];
     const slfm_conv3d_layer *L = net->layer;
     const float *pv, *cu, *nx;
     /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
@@ -339,81 +350,81 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
                 continue;
             switch (s) {
             case 0: {
-                float *o = slot(e.in_ring, g0, V, d);
+                float *o = slot(e->in_ring, g0, V, d);
                 const double t0 = tick(win);
                 slfm_depth_decompose_plane(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
                 tock(win, SLFM_SERENET_STAGE_INPUT, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
+                call_hook(win, e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
                 break;
             }
             case 1:
             case 2:
             case 3: {
-                float *src = s == 1 ? e.in_ring : e.ring[s - 2];
+                float *src = s == 1 ? e->in_ring : e->ring[s - 2];
                 ring_inputs(src, g0, L[s - 1].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[s - 1], g0, L[s - 1].cout, d);
+                float *o = slot(e->ring[s - 1], g0, L[s - 1].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g0, pv, cu, nx, o);
                 tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
+                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
                 break;
             }
             case 4: {
-                ring_inputs(e.ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e.tmp[0]);
+                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e->tmp[0]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e.tmp[0], L[3].cout);
-                float *u = slot(e.up_ring[0], g1, L[3].cout, d);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e->tmp[0], L[3].cout);
+                float *u = slot(e->up_ring[0], g1, L[3].cout, d);
                 t0 = tick(win);
-                upsample2x(g0, e.tmp[0], g1, u, L[3].cout, &e.up_y[0], &e.up_x[0], e.rows);
+                upsample2x(g0, e->tmp[0], g1, u, L[3].cout, &e->up_y[0], &e->up_x[0], e->rows);
                 tock(win, SLFM_SERENET_STAGE_UP1, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
                 /* conv5 reads this ring directly. */
                 break;
             }
             case 5: {
-                ring_inputs(e.up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[4], g1, L[4].cout, d);
+                ring_inputs(e->up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
+                float *o = slot(e->ring[4], g1, L[4].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[4], g1, pv, cu, nx, o);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
                 break;
             }
             case 6: {
-                ring_inputs(e.ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e.tmp[1]);
+                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e->tmp[1]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e.tmp[1], L[5].cout);
-                float *u = slot(e.up_ring[1], g2, L[5].cout, d);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e->tmp[1], L[5].cout);
+                float *u = slot(e->up_ring[1], g2, L[5].cout, d);
                 t0 = tick(win);
-                upsample2x(g1, e.tmp[1], g2, u, L[5].cout, &e.up_y[1], &e.up_x[1], e.rows);
+                upsample2x(g1, e->tmp[1], g2, u, L[5].cout, &e->up_y[1], &e->up_x[1], e->rows);
                 tock(win, SLFM_SERENET_STAGE_UP2, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
+                call_hook(win, e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
                 break;
             }
             case 7:
             case 8: {
-                float *src = s == 7 ? e.up_ring[1] : e.ring[6];
+                float *src = s == 7 ? e->up_ring[1] : e->ring[6];
                 ring_inputs(src, g2, L[s - 1].cin, d, D, &pv, &cu, &nx);
-                float *o = slot(e.ring[s - 1], g2, L[s - 1].cout, d);
+                float *o = slot(e->ring[s - 1], g2, L[s - 1].cout, d);
                 const double t0 = tick(win);
                 slfm_conv3d_plane(&L[s - 1], g2, pv, cu, nx, o);
                 tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, &e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
+                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
                 break;
             }
             case 9: {
-                ring_inputs(e.ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
+                ring_inputs(e->ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e.tmp[2]);
+                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e->tmp[2]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
-                call_hook(win, &e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e.tmp[2], 1);
+                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
                 t0 = tick(win);
-                final_resize(win, g2, e.tmp[2], o, e.rows);
+                final_resize(win, g2, e->tmp[2], o, e->rows, e->cols);
                 tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
                 if (win->hook)
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
@@ -423,7 +434,94 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
             }
         }
     }
+    return 0;
+}
+
+int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win)
+{
+    if (window_check(net, win) != 0)
+        return -1;
+    engine e;
+    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
+        return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
+    const int rc = window_pass(net, win, &e);
     engine_free(&e);
+    return rc;
+}
+
+static int out_coord(int x, int nnum, int scan);
+
+/* ---- Whole-volume forward (plain layouts) ------------------------------------------------------- */
+
+int slfm_serenet_acts_alloc(slfm_serenet_acts *a, const slfm_serenet *net, int ndepths, int h, int w)
+{
+    memset(a, 0, sizeof *a);
+    if (ndepths < 1 || h < 1 || w < 1)
+        return slfm_fail("serenet: activations for %d x %d x %d", ndepths, h, w);
+    a->ndepths = ndepths;
+    const int oh = out_coord(h, net->nnum, net->scan), ow = out_coord(w, net->nnum, net->scan);
+    for (int s = 0; s < SLFM_SERENET_STAGES; s++) {
+        int c, l;
+        if (s == SLFM_SERENET_STAGE_INPUT)
+            c = net->nviews, l = 0;
+        else if (s <= SLFM_SERENET_CONVS)
+            c = net->cout[s - 1], l = conv_level[s - 1];
+        else if (s == SLFM_SERENET_STAGE_UP1)
+            c = net->cout[3], l = 1;
+        else if (s == SLFM_SERENET_STAGE_UP2)
+            c = net->cout[5], l = 2;
+        else
+            c = 1, l = -1;
+        a->channels[s] = c;
+        a->height[s] = l < 0 ? oh : h << l;
+        a->width[s] = l < 0 ? ow : w << l;
+        a->offset[s] = a->num;
+        a->num += (size_t)c * ndepths * a->height[s] * a->width[s];
+    }
+    a->mem = malloc(sizeof(float) * a->num);
+    if (!a->mem)
+        return slfm_fail("serenet: out of memory for %zu activations", a->num);
+    return 0;
+}
+
+void slfm_serenet_acts_free(slfm_serenet_acts *a)
+{
+    free(a->mem);
+    memset(a, 0, sizeof *a);
+}
+
+int slfm_serenet_forward_plain(const slfm_serenet *net, slfm_serenet_acts *a, const float *views,
+                               const float *shift)
+{
+    const int D = a->ndepths, h = a->height[0], w = a->width[0];
+    float *x = a->mem + a->offset[SLFM_SERENET_STAGE_INPUT];
+    slfm_depth_decompose(views, net->nviews, h, w, shift, D, x);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int s = SLFM_SERENET_STAGE_CONV1 + i;
+        float *y = a->mem + a->offset[s];
+        if (slfm_conv3d_forward(y, x, net->params + net->offset[2 * i], net->params + net->offset[2 * i + 1],
+                                net->cin[i], net->cout[i], D, a->height[s], a->width[s], net->slope) != 0)
+            return -1;
+        x = y;
+        if (i == 3 || i == 5) {
+            /* x2 in H and W per (channel, depth) plane: PyTorch's scale 0.5 equals the size ratio. */
+            const int u = i == 3 ? SLFM_SERENET_STAGE_UP1 : SLFM_SERENET_STAGE_UP2;
+            slfm_resize_plan p;
+            if (slfm_resize_plan_init(&p, a->height[s], a->width[s], a->height[u], a->width[u]) != 0)
+                return -1;
+            float *z = a->mem + a->offset[u];
+            slfm_resize_forward(&p, x, a->channels[s] * D, z);
+            slfm_resize_plan_free(&p);
+            x = z;
+        }
+    }
+    const int o = SLFM_SERENET_STAGE_OUTPUT;
+    slfm_resize_plan p;
+    if (slfm_resize_plan_init(&p, a->height[SLFM_SERENET_STAGE_CONV1 + 8], a->width[SLFM_SERENET_STAGE_CONV1 + 8],
+                              a->height[o], a->width[o]) != 0)
+        return -1;
+    slfm_resize_forward(&p, x, D, a->mem + a->offset[o]);
+    slfm_resize_plan_free(&p);
     return 0;
 }
 
@@ -545,9 +643,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         if (overlap == 0 && patch < (vh > vw ? vh : vw))
             overlap = patch / 8 > 2 ? patch / 8 : 2;
     }
-    if (patch < 3)
-        return slfm_fail("serenet: patch %d must be at least 3 pixels", patch);
-    if (overlap >= patch)
+    if (patch < (vh > vw ? vh : vw) && overlap >= patch)
         return slfm_fail("serenet: overlap %d must be smaller than the patch %d", overlap, patch);
     const int ph = patch < vh ? patch : vh, pw = patch < vw ? patch : vw;
     int ys[4096], xs[4096];
@@ -571,6 +667,8 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     float *wy = malloc(sizeof(float) * (size_t)pmax_h), *wx = malloc(sizeof(float) * (size_t)pmax_w);
     slfm_resize_plan final;
     memset(&final, 0, sizeof final);
+    engine eng;
+    bool have_engine = false;
     int rc = -1;
     if (!scaled || !vol || !wy || !wx || (!single && (!base || !pbuf || !pw2d))) {
         slfm_fail("serenet: out of memory for a %d x %d x %d volume", ndepths, oh, ow);
@@ -606,7 +704,20 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 win.oy1 = oh;
                 win.ox1 = ow;
             }
-            if (slfm_serenet_forward_window(net, &win) != 0)
+            /* Reuse the engine while the window size stays (interior patches); re-make it at the edges. */
+            if (window_check(net, &win) != 0)
+                goto done;
+            if (!have_engine || eng.g[0].h != win.h || eng.g[0].w != win.w) {
+                if (have_engine)
+                    engine_free(&eng);
+                have_engine = false;
+                if (engine_init(&eng, net, win.h, win.w, false) != 0) {
+                    slfm_error_prefix("serenet: %d x %d window", win.h, win.w);
+                    goto done;
+                }
+                have_engine = true;
+            }
+            if (window_pass(net, &win, &eng) != 0)
                 goto done;
             if (!single) {
                 /* Accumulate weight * patch and the weights: outer product of the two profiles + 1e-3. */
@@ -658,6 +769,8 @@ done:
     free(base);
     free(pbuf);
     free(pw2d);
+    if (have_engine)
+        engine_free(&eng);
     free(wy);
     free(wx);
     slfm_resize_plan_free(&final);

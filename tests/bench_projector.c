@@ -7,10 +7,12 @@
  * +-10 µm, each kernel a Gaussian spot displaced along the view's ray direction (z tan theta_u), so the
  * set has the mirror symmetries of an aberration-free rig (exactly, by construction).
  *
- * usage: bench_projector [--depths D] [--size N] [--views V] [--no-baseline] [--no-full] [--threads T]
- *   --size: volume side (429); the measurement side is round(N * 3 / 13).
+ * usage: bench_projector [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]
+ *   --psf: a PSF file (slfm psf) instead of the synthetic one; --size: volume side (429); the
+ *   measurement side is round(N * 3 / 13).
  */
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/optics.h"
 #include "recon/projector.h"
 #include "recon/psf.h"
@@ -34,6 +36,15 @@ static double now(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* Process CPU seconds (all threads): on a busy machine wall times inflate, the CPU time of the work much
+ * less so (run with OMP_WAIT_POLICY=passive so that threads waiting at barriers do not spin it up). */
+static double cpu(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
 static double peak_rss_gb(void)
 {
     struct rusage u;
@@ -53,6 +64,19 @@ static double available_gb(void)
             break;
     fclose(f);
     return kb / (1024.0 * 1024.0);
+}
+
+/* The 1-minute load average: the benchmark's conditions on a shared machine. */
+static double load_average(void)
+{
+    double l = -1;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf", &l) != 1)
+            l = -1;
+        fclose(f);
+    }
+    return l;
 }
 
 static slfm_psf *synthetic_psf(int ndepths, int nviews_max)
@@ -135,11 +159,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int i = 0; i < nviews; i++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -163,11 +186,10 @@ static void naive_forward(const naive_ctx *c, const float *vol, const int *views
             for (size_t j = 0; j < plane; j++)
                 full[(size_t)i * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -195,11 +217,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
         fftwf_complex *ks = fftwf_malloc(sizeof(fftwf_complex) * nc), *vs = fftwf_malloc(sizeof(fftwf_complex) * nc);
         double *acc = malloc(sizeof(double) * plane);
         fftwf_plan r2c, c2r;
-#pragma omp critical(naive_plan)
-        {
-            r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
-            c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
-        }
+        slfm_fftw_lock(); /* FFTW's planner is not thread-safe */
+        r2c = fftwf_plan_dft_r2c_2d(c->nh, c->nw, buf, vs, FFTW_ESTIMATE);
+        c2r = fftwf_plan_dft_c2r_2d(c->nh, c->nw, vs, buf, FFTW_ESTIMATE);
+        slfm_fftw_unlock();
 #pragma omp for schedule(dynamic, 1)
         for (int d = 0; d < c->nd; d++) {
             memset(acc, 0, sizeof(double) * plane);
@@ -223,11 +244,10 @@ static void naive_backward(const naive_ctx *c, const float *meas, const int *vie
             for (size_t j = 0; j < plane; j++)
                 vol[(size_t)d * plane + j] = (float)acc[j];
         }
-#pragma omp critical(naive_plan)
-        {
-            fftwf_destroy_plan(r2c);
-            fftwf_destroy_plan(c2r);
-        }
+        slfm_fftw_lock();
+        fftwf_destroy_plan(r2c);
+        fftwf_destroy_plan(c2r);
+        slfm_fftw_unlock();
         fftwf_free(buf);
         fftwf_free(ks);
         fftwf_free(vs);
@@ -284,6 +304,7 @@ static int planned_pair(const char *label, const slfm_psf *psf, const slfm_proje
     printf("  cold: forward %.2f s, backward %.2f s\n", t1 - t0, t2 - t1);
     slfm_projector_get_stats(p, &st);
     long long h0 = st.otf_hits, m0 = st.otf_misses;
+    const double c0 = cpu();
     t0 = now();
     slfm_projector_forward(p, vol, views, nviews, meas);
     t1 = now();
@@ -292,28 +313,33 @@ static int planned_pair(const char *label, const slfm_psf *psf, const slfm_proje
     warm->fwd = t1 - t0;
     warm->bwd = t2 - t1;
     const double vv = (double)opt->depth_count * opt->height * opt->width * nviews;
-    printf("  warm: forward %.2f s, backward %.2f s, pair %.2f s; %.2f G voxel-views/s per direction\n", warm->fwd,
-           warm->bwd, warm->fwd + warm->bwd, 2 * vv / (warm->fwd + warm->bwd) / 1e9);
+    printf("  warm: forward %.2f s, backward %.2f s, pair %.2f s (CPU %.2f s); %.2f G voxel-views/s per direction\n",
+           warm->fwd, warm->bwd, warm->fwd + warm->bwd, cpu() - c0, 2 * vv / (warm->fwd + warm->bwd) / 1e9);
     print_stats("warm pair:", p, h0, m0);
     printf("  peak RSS so far %.2f GB\n", peak_rss_gb());
     slfm_projector_free(p);
     return 0;
 }
 
-/* RL pattern: for each of `count` views in turn, forward then backward of that one view. */
+/* RL pattern: iterations of view-sequential updates, each view in turn: forward then backward of that
+ * one view through all depths. Prints the seconds per iteration (nviews updates) for each iteration. */
 static void rl_pattern(const char *label, const slfm_psf *psf, const slfm_projector_options *opt, const float *vol,
-                       int count, float *meas, float *back)
+                       int iterations, float *meas, float *back)
 {
     slfm_projector *p;
     if (slfm_projector_create(psf, opt, &p) != 0)
         return;
-    double t0 = now();
-    for (int a = 0; a < count; a++) {
-        slfm_projector_forward(p, vol, &a, 1, meas);
-        slfm_projector_backward(p, meas, &a, 1, back);
+    printf("  %-34s", label);
+    for (int it = 0; it < iterations; it++) {
+        double t0 = now(), c0 = cpu();
+        for (int a = 0; a < psf->nviews; a++) {
+            slfm_projector_forward(p, vol, &a, 1, meas);
+            slfm_projector_backward(p, meas, &a, 1, back);
+        }
+        double t = now() - t0;
+        printf(" iteration %d: %.2f s, CPU %.2f s (%.3f s per view update);", it + 1, t, cpu() - c0, t / psf->nviews);
     }
-    double t = now() - t0;
-    printf("  %-34s %.3f s per view update (forward + backward of one view, all depths)\n", label, t / count);
+    printf("\n");
     print_stats("", p, 0, 0);
     slfm_projector_free(p);
 }
@@ -328,7 +354,7 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
     slfm_rng r;
     slfm_rng_seed(&r, 99);
     int *views = malloc(sizeof(int) * (size_t)psf->nviews);
-    double t_first = 0, t0 = now();
+    double t_first = 0, c_first = 0, t0 = now(), c0 = cpu();
     for (int s = 0; s < steps; s++) {
         for (int a = 0; a < psf->nviews; a++)
             views[a] = a;
@@ -340,12 +366,17 @@ static void train_pattern(const char *label, const slfm_psf *psf, const slfm_pro
         }
         slfm_projector_forward(p, vol, views, k, meas);
         slfm_projector_backward(p, meas, views, k, back);
-        if (s == 0)
+        if (s == 0) {
             t_first = now() - t0;
+            c_first = cpu() - c0;
+        }
     }
-    double t = now() - t0;
-    printf("  %-34s first step %.2f s, then %.3f s per step (k = %d views)\n", label, t_first,
-           steps > 1 ? (t - t_first) / (steps - 1) : t, k);
+    double t = now() - t0, c = cpu() - c0;
+    slfm_projector_stats st;
+    slfm_projector_get_stats(p, &st);
+    printf("  %-34s first step %.2f s, then %.3f s per step, CPU %.3f s (k = %d views; FFT %d x %d, all OTFs %.2f GB)\n",
+           label, t_first, steps > 1 ? (t - t_first) / (steps - 1) : t, steps > 1 ? (c - c_first) / (steps - 1) : c, k,
+           st.fft_h, st.fft_w, st.otf_bytes_all / 1e9);
     print_stats("", p, 0, 0);
     free(views);
     slfm_projector_free(p);
@@ -359,6 +390,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_complex *out = fftwf_malloc(sizeof(fftwf_complex) * nc * (size_t)count);
     memset(in, 0, sizeof(float) * n * (size_t)threads);
     memset(out, 0, sizeof(fftwf_complex) * nc * (size_t)count);
+    slfm_fftw_lock();
     fftwf_init_threads();
     int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(threads);
@@ -366,6 +398,7 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     fftwf_plan_with_nthreads(1);
     fftwf_plan p1 = fftwf_plan_dft_r2c_2d(nh, nw, in, out, FFTW_MEASURE);
     fftwf_plan_with_nthreads(saved);
+    slfm_fftw_unlock();
     for (size_t i = 0; i < n * (size_t)threads; i++)
         in[i] = (float)(i % 17);
     double t0 = now();
@@ -379,18 +412,33 @@ static void fft_strategies(int nh, int nw, int count, int threads)
     printf("FFT strategy, %d r2c transforms of %d x %d on %d threads: FFTW threads %.3f ms each, "
            "independent transforms %.3f ms each (%.2fx)\n",
            count, nh, nw, threads, (t1 - t0) / count * 1e3, (t2 - t1) / count * 1e3, (t1 - t0) / (t2 - t1));
+    slfm_fftw_lock();
     fftwf_destroy_plan(pt);
     fftwf_destroy_plan(p1);
+    slfm_fftw_unlock();
     fftwf_free(in);
     fftwf_free(out);
+}
+
+static bool want(const char *sections, const char *name)
+{
+    if (!sections)
+        return true;
+    const size_t n = strlen(name);
+    for (const char *c = sections; (c = strstr(c, name)); c += n)
+        if ((c == sections || c[-1] == ',') && (c[n] == ',' || c[n] == '\0'))
+            return true;
+    return false;
 }
 
 int main(int argc, char **argv)
 {
     int nd = 101, size = 429, nviews = 49, threads = 0;
-    bool baseline = true, full = true;
+    const char *sections = NULL, *psf_path = NULL;
     for (int i = 1; i < argc; i++) {
-        if (!strcmp(argv[i], "--depths") && i + 1 < argc)
+        if (!strcmp(argv[i], "--psf") && i + 1 < argc)
+            psf_path = argv[++i];
+        else if (!strcmp(argv[i], "--depths") && i + 1 < argc)
             nd = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--size") && i + 1 < argc)
             size = atoi(argv[++i]);
@@ -398,12 +446,12 @@ int main(int argc, char **argv)
             nviews = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--threads") && i + 1 < argc)
             threads = atoi(argv[++i]);
-        else if (!strcmp(argv[i], "--no-baseline"))
-            baseline = false;
-        else if (!strcmp(argv[i], "--no-full"))
-            full = false;
+        else if (!strcmp(argv[i], "--sections") && i + 1 < argc)
+            sections = argv[++i];
         else {
-            fprintf(stderr, "usage: %s [--depths D] [--size N] [--views V] [--threads T] [--no-baseline] [--no-full]\n",
+            fprintf(stderr,
+                    "usage: %s [--psf FILE] [--depths D] [--size N] [--views V] [--threads T] [--sections LIST]\n"
+                    "  sections (comma-separated, default all): fft,naive,planned,nosym,full,fullnosym,rl,train,patch\n",
                     argv[0]);
             return 2;
         }
@@ -416,16 +464,17 @@ int main(int argc, char **argv)
         threads = omp_get_max_threads();
     const int msize = (int)lround(size * 3.0 / 13.0);
     double t0 = now();
-    slfm_psf *psf = synthetic_psf(nd, nviews);
-    if (!psf) {
+    slfm_psf *psf = NULL;
+    if (psf_path ? slfm_psf_load(psf_path, &psf) != 0 : !(psf = synthetic_psf(nd, nviews))) {
         fprintf(stderr, "bench: %s\n", slfm_error());
         return 1;
     }
     nviews = psf->nviews;
-    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads\n", nd, size, size,
-           nviews, msize, msize, threads);
-    printf("synthetic PSF (radius %d..%d): %.2f GB, made in %.1f s\n", psf->radius[nd / 2], psf->radius[0],
-           psf->data_len * 4 / 1e9, now() - t0);
+    nd = psf->ndepths;
+    printf("projector benchmark: volume %d x %d x %d, %d views, measurement %d x %d, %d threads, load average %.2f\n",
+           nd, size, size, nviews, msize, msize, threads, load_average());
+    printf("%s PSF (radius %d..%d): %.2f GB, %s in %.1f s\n", psf_path ? psf_path : "synthetic", psf->radius[nd / 2],
+           psf->radius[0], psf->data_len * 4 / 1e9, psf_path ? "loaded" : "made", now() - t0);
 
     const size_t nvol = (size_t)nd * size * size, nmeas = (size_t)nviews * msize * msize;
     float *vol = malloc(sizeof(float) * nvol), *meas = malloc(sizeof(float) * nmeas);
@@ -453,11 +502,15 @@ int main(int argc, char **argv)
     slfm_projector_stats st;
     slfm_projector_get_stats(probe, &st);
     slfm_projector_free(probe);
-    fft_strategies(st.fft_h, st.fft_w, nd, threads);
+    const double need_all = st.otf_bytes_all / 1e9, need_all_nosym = need_all * nviews / st.otf_classes;
+    if (want(sections, "fft"))
+        fft_strategies(st.fft_h, st.fft_w, nd, threads);
 
     double naive_f = 0, naive_b = 0;
+    const bool baseline = want(sections, "naive");
     if (baseline) {
         naive_ctx c = {psf, nd, size, size, msize, msize, st.fft_h, st.fft_w, threads};
+        const double c0 = cpu();
         t0 = now();
         naive_forward(&c, vol, views, nviews, meas_ref);
         double t1 = now();
@@ -466,69 +519,89 @@ int main(int argc, char **argv)
         naive_f = t1 - t0;
         naive_b = t2 - t1;
         printf("naive baseline (plans per call, OTF + FFT pair per view and depth): forward %.2f s, backward %.2f s, "
-               "pair %.2f s; peak RSS %.2f GB\n",
-               naive_f, naive_b, naive_f + naive_b, peak_rss_gb());
+               "pair %.2f s (CPU %.2f s); peak RSS %.2f GB\n",
+               naive_f, naive_b, naive_f + naive_b, cpu() - c0, peak_rss_gb());
     }
 
-    pair_time def;
-    if (planned_pair("planned, default cache (1 GiB), mirror sharing", psf, &opt, vol, views, nviews, meas, back,
-                     &def) != 0)
-        return 1;
-    if (baseline) {
-        printf("  speed-up over naive: forward %.1fx, backward %.1fx, pair %.1fx; max difference %.1e (forward), "
-               "%.1e (backward) of the largest value\n",
-               naive_f / def.fwd, naive_b / def.bwd, (naive_f + naive_b) / (def.fwd + def.bwd),
-               rel_max_diff(meas, meas_ref, nmeas), rel_max_diff(back, back_ref, nvol));
-    }
-    double lhs = 0, rhs = 0;
-    for (size_t i = 0; i < nmeas; i++)
-        lhs += (double)meas[i] * meas[i];
-    for (size_t i = 0; i < nvol; i++)
-        rhs += (double)vol[i] * back[i];
-    printf("  adjoint check <Ax, Ax> = %.9g, <x, A^T A x> = %.9g, relative difference %.1e\n", lhs, rhs,
-           fabs(lhs - rhs) / lhs);
-
-    slfm_projector_options nosym = opt;
-    nosym.mirror_sharing = -1;
     pair_time t;
-    planned_pair("planned, default cache (1 GiB), no mirror sharing", psf, &nosym, vol, views, nviews, meas, back, &t);
-
-    const double avail = available_gb();
-    if (full) {
-        slfm_projector_options all = opt;
-        all.otf_cache_bytes = (size_t)1 << 40;
-        if (st.otf_bytes_all / 1e9 + 1.5 < avail) {
-            planned_pair("planned, cache holding everything, mirror sharing", psf, &all, vol, views, nviews, meas,
-                         back, &t);
-            printf("  speed-up over naive: pair %.1fx\n", baseline ? (naive_f + naive_b) / (t.fwd + t.bwd) : 0.0);
-        } else {
-            printf("planned, full cache: skipped (%.2f GB needed, %.2f GB available)\n", st.otf_bytes_all / 1e9, avail);
-        }
-        all.mirror_sharing = -1;
-        const double need = st.otf_bytes_all / 1e9 * nviews / st.otf_classes;
-        if (need + 1.5 < available_gb())
-            planned_pair("planned, cache holding everything, no mirror sharing", psf, &all, vol, views, nviews, meas,
-                         back, &t);
-        else
-            printf("planned, full cache without mirror sharing: skipped (%.2f GB needed, %.2f GB available)\n", need,
-                   available_gb());
+    if (want(sections, "planned")) {
+        if (planned_pair("planned, default cache (1 GiB), mirror sharing", psf, &opt, vol, views, nviews, meas, back,
+                         &t) != 0)
+            return 1;
+        if (baseline)
+            printf("  speed-up over naive: forward %.1fx, backward %.1fx, pair %.1fx; max difference %.1e (forward), "
+                   "%.1e (backward) of the largest value\n",
+                   naive_f / t.fwd, naive_b / t.bwd, (naive_f + naive_b) / (t.fwd + t.bwd),
+                   rel_max_diff(meas, meas_ref, nmeas), rel_max_diff(back, back_ref, nvol));
+        double lhs = 0, rhs = 0;
+        for (size_t i = 0; i < nmeas; i++)
+            lhs += (double)meas[i] * meas[i];
+        for (size_t i = 0; i < nvol; i++)
+            rhs += (double)vol[i] * back[i];
+        printf("  adjoint check <Ax, Ax> = %.9g, <x, A^T A x> = %.9g, relative difference %.1e\n", lhs, rhs,
+               fabs(lhs - rhs) / lhs);
     }
-
-    printf("RL pattern (view-sequential):\n");
-    const int rl_views = nviews < 8 ? nviews : 8;
-    rl_pattern("default cache:", psf, &opt, vol, rl_views, meas, back);
-    slfm_projector_options none = opt;
+    slfm_projector_options nosym = opt, all = opt, all_nosym = opt, none = opt;
+    nosym.mirror_sharing = -1;
+    all.otf_cache_bytes = (size_t)1 << 40;
+    all_nosym.otf_cache_bytes = (size_t)1 << 40;
+    all_nosym.mirror_sharing = -1;
     none.otf_cache_bytes = 1;
-    rl_pattern("no cache:", psf, &none, vol, rl_views, meas, back);
-    printf("training pattern (random view subsets):\n");
-    const int k = nviews < 13 ? nviews : 13;
-    train_pattern("default cache:", psf, &opt, vol, k, 4, meas, back);
-    if (full && st.otf_bytes_all / 1e9 + 1.5 < available_gb()) {
-        slfm_projector_options all = opt;
-        all.otf_cache_bytes = (size_t)1 << 40;
-        train_pattern("cache holding everything:", psf, &all, vol, k, 8, meas, back);
+    if (want(sections, "nosym") &&
+        planned_pair("planned, default cache (1 GiB), no mirror sharing", psf, &nosym, vol, views, nviews, meas, back,
+                     &t) == 0 && baseline)
+        printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+    if (want(sections, "full")) {
+        if (need_all + 1.5 < available_gb()) {
+            if (planned_pair("planned, cache holding everything, mirror sharing", psf, &all, vol, views, nviews, meas,
+                             back, &t) == 0 && baseline)
+                printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+        } else {
+            printf("planned, full cache: skipped (%.2f GB needed, %.2f GB available)\n", need_all, available_gb());
+        }
     }
-    printf("peak RSS %.2f GB\n", peak_rss_gb());
+    if (want(sections, "fullnosym")) {
+        if (need_all_nosym + 1.5 < available_gb()) {
+            if (planned_pair("planned, cache holding everything, no mirror sharing", psf, &all_nosym, vol, views,
+                             nviews, meas, back, &t) == 0 && baseline)
+                printf("  speed-up over naive: pair %.1fx\n", (naive_f + naive_b) / (t.fwd + t.bwd));
+        } else {
+            printf("planned, full cache without mirror sharing: skipped (%.2f GB needed, %.2f GB available)\n",
+                   need_all_nosym, available_gb());
+        }
+    }
+    if (want(sections, "rl")) {
+        printf("RL pattern (view-sequential, all %d views per iteration):\n", nviews);
+        rl_pattern("default cache:", psf, &opt, vol, 2, meas, back);
+        rl_pattern("no cache:", psf, &none, vol, 1, meas, back);
+        rl_pattern("default cache, no mirror sharing:", psf, &nosym, vol, 1, meas, back);
+        if (need_all + 1.5 < available_gb())
+            rl_pattern("cache holding everything:", psf, &all, vol, 2, meas, back);
+    }
+    const int k = nviews < 13 ? nviews : 13;
+    if (want(sections, "train")) {
+        printf("training pattern (steps of k random views, forward + backward), %d x %d volume:\n", size, size);
+        train_pattern("default cache:", psf, &opt, vol, k, 4, meas, back);
+        if (need_all + 1.5 < available_gb())
+            train_pattern("cache holding everything:", psf, &all, vol, k, 8, meas, back);
+    }
+    if (want(sections, "patch")) {
+        /* A training patch of 64 x 64 measurement pixels: a 277 x 277 volume. */
+        slfm_projector_options patch = opt;
+        patch.height = patch.width = 277;
+        patch.mheight = patch.mwidth = 64;
+        const size_t pvol = (size_t)nd * 277 * 277;
+        float *pv = malloc(sizeof(float) * pvol), *pb = malloc(sizeof(float) * pvol);
+        float *pm = malloc(sizeof(float) * (size_t)k * 64 * 64);
+        for (size_t i = 0; i < pvol; i++)
+            pv[i] = (float)slfm_rng_uniform(&r);
+        printf("training pattern, 64 x 64 patches (277 x 277 volume):\n");
+        train_pattern("default cache:", psf, &patch, pv, k, 12, pm, pb);
+        free(pv);
+        free(pb);
+        free(pm);
+    }
+    printf("peak RSS %.2f GB; load average at the end %.2f\n", peak_rss_gb(), load_average());
     free(vol);
     free(meas);
     free(back);

@@ -122,6 +122,31 @@ def test_wrong_page_count_and_nan(setup):
 
 def test_other_methods_are_not_available_yet(setup):
     d, _ = setup
-    r = subprocess.run([SLFM, "recon", "--method", "rl", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
+    r = subprocess.run([SLFM, "recon", "--method", "fserenet", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "not available yet" in r.stderr
+
+
+def test_psf_and_its_centroid_table_give_the_same_volume(setup):
+    """`slfm psf --preset test` writes psf.tif and c.json; --psf and --centroids must agree, and both equal
+    the PyTorch pipeline fed with that table's shifts."""
+    d, _ = setup
+    psf, cj = os.path.join(d, "psf.tif"), os.path.join(d, "tc.json")
+    subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "--centroids", cj, "-q"], check=True,
+                   capture_output=True)
+    model = os.path.join(d, "trained.safetensors")
+    sel = os.path.join(d, "sel.tif")
+    a, b = os.path.join(d, "from_psf.tif"), os.path.join(d, "from_table.tif")
+    for src, out in ((["--psf", psf], a), (["--centroids", cj], b)):
+        subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, *src, "-q", sel, "-o", out],
+                       check=True, capture_output=True, text=True)
+    va, vb = tifffile.imread(a), tifffile.imread(b)
+    table = json.load(open(cj))
+    assert va.shape == vb.shape == (len(table["z_um"]), 52, 43)
+    assert np.array_equal(va, vb)
+    shift = np.asarray(table["shift_px"], np.float32) * 3 / 13
+    net = ref.SeReNet(49).eval()
+    net.load_state_dict(torch.load(os.path.join(d, "ck.pth"))["model"]["sd"])
+    with torch.no_grad():
+        want = ref.reconstruct(net, torch.from_numpy(tifffile.imread(sel)), torch.from_numpy(shift)).numpy()
+    assert ref.rel_max_err(va, want) < 1e-4
