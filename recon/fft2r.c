@@ -22,6 +22,7 @@ static unsigned plan_flags(const slfm_fft2r *f) { return (size_t)f->nh * f->nw <
 
 static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_complex *spec)
 {
+    slfm_fftw_assert_locked();
     int n[1] = {f->nw};
     return fftwf_plan_many_dft_r2c(1, n, rows, real, NULL, 1, f->nw, spec, NULL, 1, f->ld, plan_flags(f));
 }
@@ -29,6 +30,7 @@ static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_comp
 static int plan_all(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse, float *real,
                     fftwf_complex *spec, fftwf_complex *tmp)
 {
+    slfm_fftw_assert_locked();
     f->nh = nh;
     f->nw = nw;
     f->nwc = nw / 2 + 1;
@@ -83,6 +85,7 @@ int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
 
 static void destroy_plans(slfm_fft2r *f)
 {
+    slfm_fftw_assert_locked();
     fftwf_plan plans[4] = {f->data_fwd, f->data_inv, f->cols_fwd, f->cols_inv};
     for (int i = 0; i < 4; i++)
         if (plans[i])

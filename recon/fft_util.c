@@ -4,6 +4,8 @@
 #include <fftw3.h>
 #include <math.h>
 #include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
 
 static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
 
@@ -13,9 +15,28 @@ void slfm_fftw_init(void) { pthread_once(&fftw_once, fftw_setup); }
 
 static pthread_mutex_t planner = PTHREAD_MUTEX_INITIALIZER;
 
-void slfm_fftw_lock(void) { pthread_mutex_lock(&planner); }
+/* Whether this thread holds the planner lock (for slfm_fftw_assert_locked). */
+static _Thread_local int holding;
 
-void slfm_fftw_unlock(void) { pthread_mutex_unlock(&planner); }
+void slfm_fftw_lock(void)
+{
+    pthread_mutex_lock(&planner);
+    holding = 1;
+}
+
+void slfm_fftw_unlock(void)
+{
+    holding = 0;
+    pthread_mutex_unlock(&planner);
+}
+
+void slfm_fftw_assert_locked(void)
+{
+    if (!holding) {
+        fprintf(stderr, "slfm: FFTW planner called without slfm_fftw_lock() (recon/fft_util.h)\n");
+        abort();
+    }
+}
 
 static int smooth(int n)
 {

@@ -14,6 +14,10 @@ void slfm_fftw_init(void);
 /* The process-wide planner lock (a plain mutex: do not nest). */
 void slfm_fftw_lock(void);
 void slfm_fftw_unlock(void);
+/* For helpers whose callers hold the lock: aborts when the calling thread does not hold it (planner
+ * misuse is heap corruption, so it is caught at once, not later). tests/py/test_fftw_planner_lock.py
+ * takes the planner calls after it, up to the next slfm_fftw_unlock(), as locked. */
+void slfm_fftw_assert_locked(void);
 
 /* Smallest n' >= n that FFTW transforms fast: 2^a 3^b 5^c 7^d with a multiple of 8 for n > 64 (and any
  * 2^a 3^b 5^c 7^d below that). */

@@ -2,17 +2,16 @@
 
 #include "recon/array_util.h"
 #include "recon/error.h"
+#include "recon/fft_util.h"
 
 #include <complex.h>
 #include <stdbool.h>
 #include <fftw3.h>
 #include <math.h>
-#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 
 /* FFTW's planner is not thread-safe. */
-static pthread_mutex_t plan_lock = PTHREAD_MUTEX_INITIALIZER;
 
 typedef struct {
     const float *g;          /* windowed, mean-free frame */
@@ -252,18 +251,18 @@ int slfm_lenslet_calibrate(const float *frame, int h, int w, int nnum, const slf
         slfm_fail("calibration: the frame is constant; it shows no lenslet pattern");
         goto out;
     }
-    pthread_mutex_lock(&plan_lock);
+    slfm_fftw_lock();
     fftwf_plan plan = fftwf_plan_dft_r2c_2d(h, w, g, spec, FFTW_ESTIMATE);
-    pthread_mutex_unlock(&plan_lock);
+    slfm_fftw_unlock();
     if (!plan) {
         slfm_fail("calibration: FFTW could not plan a %dx%d transform", h, w);
         goto out;
     }
     /* FFTW_ESTIMATE leaves the input intact. */
     fftwf_execute(plan);
-    pthread_mutex_lock(&plan_lock);
+    slfm_fftw_lock();
     fftwf_destroy_plan(plan);
-    pthread_mutex_unlock(&plan_lock);
+    slfm_fftw_unlock();
 
     const double f_lo = 1.0 / (pitch0 * (1 + tol)), f_hi = 1.0 / (pitch0 * (1 - tol));
     const double max_angle = 12.0 * M_PI / 180.0;

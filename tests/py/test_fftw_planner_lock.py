@@ -30,7 +30,8 @@ def unlocked_calls(text):
         if name in EXEMPT:
             continue
         before = code[:m.start()]
-        if before.rfind("slfm_fftw_lock()") <= before.rfind("slfm_fftw_unlock()"):
+        held = max(before.rfind("slfm_fftw_lock()"), before.rfind("slfm_fftw_assert_locked()"))
+        if held <= before.rfind("slfm_fftw_unlock()"):
             bad.append((code.count("\n", 0, m.start()) + 1, name))
     return bad
 
@@ -41,6 +42,8 @@ def test_checker_sees_unlocked_calls():
     assert unlocked_calls(good) == []
     bad = good + "/* slfm_fftw_lock(); */\nfftwf_destroy_plan(p);\n"
     assert unlocked_calls(bad) == [(7, "fftwf_destroy_plan")]
+    helper = "static void drop(void)\n{\n    slfm_fftw_assert_locked();\n    fftwf_destroy_plan(p);\n}\n"
+    assert unlocked_calls(good + helper) == []
 
 
 def test_every_planner_call_holds_the_lock():

@@ -34,19 +34,21 @@ def make_psf(tmp):
     r = run("psf", "--config", cfg, "-o", psf, "--quiet")
     assert r.returncode == 0, r.stderr
     with tifffile.TiffFile(psf) as tf:
-        kernels = tf.asarray()
         meta = json.loads(tf.pages[0].description)
+        # PSF files v2: page view*ndepths + depth, each kernel in its own depth's size (2r+1)^2.
+        pages = [page.asarray() for page in tf.pages]
+    kernels = [pages[a * meta["ndepths"]:(a + 1) * meta["ndepths"]] for a in range(meta["nviews"])]
     return psf, kernels, meta
 
 
-def reference(vol, kernels, radius, side, nviews, mh, mw):
+def reference(vol, kernels, radius, nviews, mh, mw):
     x = torch.tensor(vol, dtype=torch.float64)
     out = []
     for a in range(nviews):
         acc = 0
         for d, r in enumerate(radius):
-            off = (side - (2 * r + 1)) // 2
-            k = torch.tensor(kernels[a, d, off:off + 2 * r + 1, off:off + 2 * r + 1], dtype=torch.float64)
+            assert kernels[a][d].shape == (2 * r + 1, 2 * r + 1)
+            k = torch.tensor(kernels[a][d], dtype=torch.float64)
             acc = acc + F.conv2d(x[d][None, None], torch.flip(k, (0, 1))[None, None], padding=r)[0, 0]
         out.append(acc)
     return F.interpolate(torch.stack(out)[None], size=(mh, mw), mode="bilinear", align_corners=False)[0].numpy()
@@ -55,7 +57,7 @@ def reference(vol, kernels, radius, side, nviews, mh, mw):
 def test_project_matches_torch():
     with tempfile.TemporaryDirectory() as tmp:
         psf, kernels, meta = make_psf(tmp)
-        nviews, ndepths, side = meta["nviews"], meta["ndepths"], meta["side"]
+        nviews, ndepths = meta["nviews"], meta["ndepths"]
         h, w = 28, 35
         vol = np.random.default_rng(5).random((ndepths, h, w)).astype(np.float32)
         vpath, out = os.path.join(tmp, "vol.tif"), os.path.join(tmp, "views.tif")
@@ -70,14 +72,14 @@ def test_project_matches_torch():
         assert vmeta["kind"] == "slfm-views"
         assert vmeta["views"] == meta["views"]  # page k is psf view k
         assert (vmeta["height"], vmeta["width"]) == (mh, mw)
-        ref = reference(vol, kernels, meta["radius"], side, nviews, mh, mw)
+        ref = reference(vol, kernels, meta["radius"], nviews, mh, mw)
         np.testing.assert_allclose(views, ref, rtol=0, atol=2e-6 * np.abs(ref).max())
 
         # --views N keeps the first N pages; --size N sets the grid.
         r = run("project", "--psf", psf, vpath, "-o", out, "--views", "2", "--size", "9")
         assert r.returncode == 0, r.stderr
         two = tifffile.imread(out)
-        ref9 = reference(vol, kernels, meta["radius"], side, 2, 9, 9)
+        ref9 = reference(vol, kernels, meta["radius"], 2, 9, 9)
         np.testing.assert_allclose(two, ref9, rtol=0, atol=2e-6 * np.abs(ref9).max())
 
 
