@@ -380,6 +380,42 @@ static void test_limits(void)
     for (int k = 0; k < 9; k++)
         CHECK_INT(slfm_rl_view(rl, k, NULL), k);
     slfm_rl_free(rl);
+    /* the pupil mask: views with u^2 + v^2 > view_radius^2 are skipped (the 13 within radius 2 remain, in
+     * the spiral's order), and each used view's weight is relaxation * its kernels' light / the brightest view's */
+    {
+        const double saved = p.psf->optics.view_radius;
+        p.psf->optics.view_radius = 2;
+        o = base_options(&p, SLFM_RL_SEQUENTIAL, 2);
+        o.relaxation = 0.8;
+        CHECK(slfm_rl_create(p.psf, &o, &rl) == 0);
+        double energy[49], emax = 0;
+        for (int a = 0; a < p.psf->nviews && a < 49; a++) {
+            energy[a] = 0;
+            for (int d = 0; d < p.psf->ndepths; d++) {
+                const float *k = slfm_psf_kernel(p.psf, a, d);
+                for (int i = 0; i < slfm_psf_side(p.psf, d) * slfm_psf_side(p.psf, d); i++)
+                    energy[a] += k[i];
+            }
+            emax = energy[a] > emax ? energy[a] : emax;
+        }
+        CHECK_INT(slfm_rl_views_used(rl), 13);
+        int prev = -1;
+        for (int k = 0; k < slfm_rl_views_used(rl); k++) {
+            double wk;
+            const int a = slfm_rl_view(rl, k, &wk);
+            CHECK(a > prev); /* the psf's (spiral, centre-out) order, skipping the masked views */
+            prev = a;
+            CHECK(p.psf->views[a].u * p.psf->views[a].u + p.psf->views[a].v * p.psf->views[a].v <= 4);
+            CHECK_CLOSE(wk, 0.8 * energy[a] / emax, 1e-6);
+        }
+        float *full = malloc(sizeof(float) * nvox);
+        CHECK(slfm_rl_run(rl, p.meas, NULL, full, false, NULL, &rep) == 0);
+        CHECK_INT(rep.views_used, 13);
+        CHECK(all_finite_nonneg(full, nvox));
+        free(full);
+        slfm_rl_free(rl);
+        p.psf->optics.view_radius = saved;
+    }
     /* bad options */
     o.roi_h = 10;
     o.roi_w = 9;
