@@ -73,6 +73,7 @@ struct slfm_projector {
     fftwf_complex *depth_spec;     /* [nd][spec_len] */
     fftwf_complex *view_spec;      /* [nviews][spec_len] */
     float *view_full;              /* [nviews][h][w] when resizing */
+    float *resize_rows;            /* [threads][w] scratch of the resize adjoint */
     float *view_meas;              /* [nviews][mh][mw] sums of repeated measurements */
     slfm_resize_plan rp;
 
@@ -135,6 +136,7 @@ void slfm_projector_free(slfm_projector *p)
     free(p->depth_spec);
     free(p->view_spec);
     free(p->view_full);
+    free(p->resize_rows);
     free(p->view_meas);
     slfm_resize_plan_free(&p->rp);
     free(p->class_of);
@@ -282,8 +284,10 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->depth_spec = xalloc(spec_bytes * (size_t)p->nd, &total);
     p->view_spec = xalloc(spec_bytes * (size_t)nv, &total);
     p->view_meas = xalloc(sizeof(float) * (size_t)nv * p->mh * p->mw, &total);
-    if (p->resize)
+    if (p->resize) {
         p->view_full = xalloc(sizeof(float) * (size_t)nv * p->h * p->w, &total);
+        p->resize_rows = malloc(sizeof(float) * (size_t)p->w * (size_t)p->threads);
+    }
     /* OTFs computed into scratch per batch. Each batch costs two barriers, which on a busy machine
      * cost a preempted thread's time slice: ~32 MB of scratch, at least 4 per thread, at most 64. */
     p->batch_cap = (int)(((size_t)32 << 20) / spec_bytes);
@@ -303,7 +307,7 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->items = malloc(sizeof *p->items * (size_t)p->nclasses * p->nd);
     p->mac_order = malloc(sizeof(int) * (size_t)p->nclasses * p->nd);
     p->depth_start = malloc(sizeof(int) * (size_t)(p->nd + 1));
-    if (!p->real_arena || !p->tmp_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && !p->view_full) ||
+    if (!p->real_arena || !p->tmp_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && (!p->view_full || !p->resize_rows)) ||
         !p->scratch_arena || !p->scratch || !p->miss || !p->slot_of_view || !p->slot_view || !p->slot_next ||
         !p->slot_first_pos || !p->slot_count || !p->slot_meas || !p->class_head || !p->class_order ||
         !p->class_seen || !p->items || !p->mac_order || !p->depth_start) {
@@ -637,23 +641,21 @@ int slfm_projector_backward(slfm_projector *p, const float *meas, const int *vie
         for (size_t k = 0; k < mplane; k++)
             sum[k] += m[k];
     }
-    int finite = 1, rc = 0;
-#pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads) reduction(& : finite) reduction(| : rc)
+    int finite = 1;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads) reduction(& : finite)
     for (int s = 0; s < nslots; s++) {
         const float *img = p->slot_meas[s];
         if (p->resize) {
             float *full = p->view_full + (size_t)s * plane;
-            rc |= slfm_resize_adjoint(&p->rp, img, 1, full);
+            slfm_resize_adjoint_plane(&p->rp, img, full, p->resize_rows + (size_t)omp_get_thread_num() * p->w);
             img = full;
         }
         float *buf = pad_in(p, omp_get_thread_num());
         finite &= load_padded(p, img, buf);
         slfm_fft2r_forward_data(&p->fft, buf, p->view_spec + (size_t)s * p->spec_len);
     }
-    if (rc != 0 || !finite) {
+    if (!finite) {
         unmap_views(p, nslots, ncls);
-        if (rc != 0)
-            return slfm_fail("projector: out of memory in the resize adjoint");
         return report_nonfinite(meas, nviews, mplane, "measurement of view position");
     }
 #pragma omp parallel for schedule(static) num_threads(p->threads)

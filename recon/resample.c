@@ -96,12 +96,32 @@ void slfm_resize_forward(const slfm_resize_plan *p, const float *in, int channel
     }
 }
 
-int slfm_resize_adjoint(const slfm_resize_plan *p, const float *out_grad, int channels, float *in_grad)
+void slfm_resize_adjoint_plane(const slfm_resize_plan *p, const float *out_grad, float *in_grad, float *row)
 {
     const int ih = p->in_h, iw = p->in_w, oh = p->out_h, ow = p->out_w;
     const slfm_linear_axis *ay = &p->y, *ax = &p->x;
-    /* Scatter per channel (channels are independent, so no races). Within a channel, first the x
-     * adjoint of each output row into a row buffer, then the y adjoint scatters whole rows. */
+    /* First the x adjoint of each output row into the row buffer, then the y adjoint scatters whole rows. */
+    memset(in_grad, 0, sizeof(float) * (size_t)ih * iw);
+    for (int y = 0; y < oh; y++) {
+        const float *o = out_grad + (size_t)y * ow;
+        memset(row, 0, sizeof(float) * (size_t)iw);
+        for (int x = 0; x < ow; x++) {
+            row[ax->i0[x]] += ax->w0[x] * o[x];
+            row[ax->i1[x]] += ax->w1[x] * o[x];
+        }
+        float *g0 = in_grad + (size_t)ay->i0[y] * iw, *g1 = in_grad + (size_t)ay->i1[y] * iw;
+        const float wy0 = ay->w0[y], wy1 = ay->w1[y];
+        for (int x = 0; x < iw; x++) {
+            g0[x] += wy0 * row[x];
+            g1[x] += wy1 * row[x];
+        }
+    }
+}
+
+int slfm_resize_adjoint(const slfm_resize_plan *p, const float *out_grad, int channels, float *in_grad)
+{
+    const int ih = p->in_h, iw = p->in_w, oh = p->out_h, ow = p->out_w;
+    /* Scatter per channel (channels are independent, so no races), one row buffer per thread. */
     const int threads = omp_get_max_threads();
     float *rows = malloc(sizeof(float) * (size_t)iw * (size_t)threads);
     if (!rows)
@@ -110,24 +130,8 @@ int slfm_resize_adjoint(const slfm_resize_plan *p, const float *out_grad, int ch
     {
         float *row = rows + (size_t)omp_get_thread_num() * iw;
 #pragma omp for schedule(static)
-        for (int c = 0; c < channels; c++) {
-            float *g = in_grad + (size_t)c * ih * iw;
-            memset(g, 0, sizeof(float) * (size_t)ih * iw);
-            for (int y = 0; y < oh; y++) {
-                const float *o = out_grad + ((size_t)c * oh + y) * ow;
-                memset(row, 0, sizeof(float) * (size_t)iw);
-                for (int x = 0; x < ow; x++) {
-                    row[ax->i0[x]] += ax->w0[x] * o[x];
-                    row[ax->i1[x]] += ax->w1[x] * o[x];
-                }
-                float *g0 = g + (size_t)ay->i0[y] * iw, *g1 = g + (size_t)ay->i1[y] * iw;
-                const float wy0 = ay->w0[y], wy1 = ay->w1[y];
-                for (int x = 0; x < iw; x++) {
-                    g0[x] += wy0 * row[x];
-                    g1[x] += wy1 * row[x];
-                }
-            }
-        }
+        for (int c = 0; c < channels; c++)
+            slfm_resize_adjoint_plane(p, out_grad + (size_t)c * oh * ow, in_grad + (size_t)c * ih * iw, row);
     }
     free(rows);
     return 0;

@@ -33,4 +33,8 @@ void slfm_resize_forward(const slfm_resize_plan *p, const float *in, int channel
 /* in_grad[c][in_h][in_w] = R^T out_grad (overwritten). Fails only if scratch memory is unavailable. */
 int slfm_resize_adjoint(const slfm_resize_plan *p, const float *out_grad, int channels, float *in_grad);
 
+/* The same for one channel on the calling thread, with the caller's scratch row (in_w floats): no
+ * allocation, for callers that run many small adjoints inside their own parallel loops (the projector). */
+void slfm_resize_adjoint_plane(const slfm_resize_plan *p, const float *out_grad, float *in_grad, float *row);
+
 #endif
