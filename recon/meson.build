@@ -38,6 +38,7 @@ recon_sources = files(
   'safetensors.c',
   'serenet.c',
   'serenet_io.c',
+  'scene_extent.c',
   'debye.c',
   'fft_util.c',
   'mla.c',

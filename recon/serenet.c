@@ -555,6 +555,23 @@ static float *alloc_volume(size_t bytes)
     return p;
 }
 
+/* Largest value of all views [nviews][vh][vw] over rows [y0, y1) x columns [x0, x1), clipped to the views. */
+static float region_max(const float *views, int nviews, int vh, int vw, int y0, int x0, int y1, int x1)
+{
+    y0 = clampi(y0, 0, vh);
+    y1 = clampi(y1, 0, vh);
+    x0 = clampi(x0, 0, vw);
+    x1 = clampi(x1, 0, vw);
+    float m = -INFINITY;
+    for (int a = 0; a < nviews; a++)
+        for (int y = y0; y < y1; y++) {
+            const float *row = views + ((size_t)a * vh + y) * vw;
+            for (int x = x0; x < x1; x++)
+                m = row[x] > m ? row[x] : m;
+        }
+    return m;
+}
+
 /* Patch starts along one axis: 0, step, 2 step, ... with the last one moved back so the patch ends at
  * the image edge (never truncated). */
 static int patch_starts(int n, int patch, int overlap, int *starts, int max)
@@ -680,6 +697,14 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         goto done;
     if (!single)
         memset(vol, 0, sizeof(float) * (size_t)ndepths * oh * ow);
+    /* The decomposition of a window reads the views up to the largest shift beyond it (bilinear: +1). */
+    int reach = 0;
+    if (opt.empty_level > 0)
+        for (size_t i = 0; i < (size_t)V * ndepths * 2; i++) {
+            const int r = (int)ceil(fabs((double)shift[i])) + 1;
+            reach = r > reach ? r : reach;
+        }
+    slfm_serenet_work work = {.patches = ny * nx};
     const int ov = (int)nearbyint((double)overlap * net->nnum / net->scan);
     const double total = (double)ny * nx;
     const size_t plane = (size_t)oh * ow;
@@ -707,6 +732,20 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
             /* Reuse the engine while the window size stays (interior patches); re-make it at the edges. */
             if (window_check(net, &win) != 0)
                 goto done;
+            const double macs = slfm_serenet_macs(net, ndepths, win.h, win.w);
+            work.macs_full += macs;
+            if (opt.empty_level > 0 &&
+                region_max(scaled, V, vh, vw, wy0 - reach, wx0 - reach, wy1 + reach, wx1 + reach) <= opt.empty_level) {
+                work.patches_skipped++;
+                if (single)
+                    memset(vol, 0, sizeof(float) * (size_t)ndepths * oh * ow);
+                if (slfm_progress_report(progress, iy * nx + ix + 1, total, "serenet")) {
+                    slfm_fail("serenet: cancelled");
+                    goto done;
+                }
+                continue;
+            }
+            work.macs_done += macs;
             if (!have_engine || eng.g[0].h != win.h || eng.g[0].w != win.w) {
                 if (have_engine)
                     engine_free(&eng);
@@ -748,7 +787,8 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     for (int d = 0; d < ndepths; d++) {
         float *o = vol + (size_t)d * plane;
         for (size_t k = 0; k < plane; k++) {
-            float v = base ? o[k] / base[k] : o[k];
+            /* base 0: only skipped patches cover the pixel, which is background. */
+            float v = base ? (base[k] > 0 ? o[k] / base[k] : 0.0f) : o[k];
             if (!opt.raw_output)
                 v = v > 0 ? v * 100.0f : 0.0f;
             o[k] = v;
@@ -758,6 +798,8 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         slfm_fail("serenet: the network produced non-finite values (weights too large for this input?)");
         goto done;
     }
+    if (opt.work)
+        *opt.work = work;
     *out = vol;
     vol = NULL;
     *oh_out = oh;

@@ -117,6 +117,13 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w);
 
 int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_window *win);
 
+/* Work counted by slfm_serenet_reconstruct (issue 9: what skipping saved). MACs are those of the nine
+ * convolutions over each patch's window (halo included), slfm_serenet_macs. */
+typedef struct {
+    int patches, patches_skipped; /* patches of the grid; those written as background without a pass */
+    double macs_done, macs_full;  /* multiply-adds run; those a run without skipping would have run */
+} slfm_serenet_work;
+
 typedef struct {
     int patch;        /* patch side in measurement pixels; 0 = automatic (whole image if it fits) */
     int overlap;      /* overlap between patches in measurement pixels (reference: blended over
@@ -124,6 +131,13 @@ typedef struct {
     int halo;         /* extra context around each patch; -1 = the network's receptive field (exact) */
     size_t max_bytes; /* working-memory budget for automatic patches; 0 = 1 GiB */
     bool raw_output;  /* skip the output scaling (clamp at 0, x100); for tests */
+    /* Empty-tile skipping: > 0 skips every patch whose input - all views over its window, halo and the
+     * reach of the depth decomposition's shifts - stays at or below this level (in the units of the
+     * views after the 1 % quantile is subtracted; recon/scene_extent.h estimates a noise floor). A skipped
+     * patch takes no part in the blend; output pixels no computed patch covers are background (0).
+     * 0: every patch is computed. */
+    float empty_level;
+    slfm_serenet_work *work; /* NULL, or filled with the work done and skipped */
     double *seconds;  /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (benchmarks) */
 } slfm_serenet_options;
 

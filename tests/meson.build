@@ -23,6 +23,7 @@ c_tests = {
   'sample' : 'test_sample.c',
   'measure' : 'test_measure.c',
   'sim_forward' : 'test_sim_forward.c',
+  'scene_extent' : 'test_scene_extent.c',
 }
 
 test_exes = {}
