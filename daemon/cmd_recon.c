@@ -6,6 +6,7 @@
 #include "recon/centroids.h"
 #include "recon/error.h"
 #include "recon/psf.h"
+#include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "recon/tiff_io.h"
 
@@ -17,9 +18,18 @@
 
 typedef struct {
     const char *method, *model, *psf, *centroids, *output, *input;
-    bool predao, allow_untrained, quiet;
+    bool predao, allow_untrained, quiet, full_depth, no_skip_tiles;
     int patch, overlap, threads;
 } recon_args;
+
+/* What the run modelled and skipped (issue 9 §3), for the metadata. */
+typedef struct {
+    slfm_depth_extent extent;
+    bool depth_skip;
+    float empty_level;
+    int net_first, net_count;
+    slfm_serenet_work work;
+} recon_skips;
 
 /* The model's channels taken from the views file: all nnum^2 views as pages (page (u+c)*nnum+(v+c)), or
  * exactly the model's views in channel order. */
@@ -99,7 +109,21 @@ static int match_shifts(const slfm_serenet *net, const slfm_centroids *c, const 
     return 0;
 }
 
-static char *volume_description(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c)
+static json_t *skips_json(const recon_args *a, const recon_skips *k, const slfm_centroids *c)
+{
+    json_t *j = json_object();
+    json_object_set_new(j, "depths", slfm_depth_extent_json(&k->extent, k->depth_skip, c->z_um, 2));
+    json_object_set_new(j, "network_planes", json_pack("{s:i,s:i}", "first", k->net_first, "count", k->net_count));
+    json_object_set_new(j, "tiles", json_pack("{s:b,s:f,s:i,s:i}", "enabled", !a->no_skip_tiles, "level",
+                                              (double)k->empty_level, "patches", k->work.patches, "skipped",
+                                              k->work.patches_skipped));
+    json_object_set_new(j, "macs_done", json_real(k->work.macs_done));
+    json_object_set_new(j, "macs_full", json_real(k->work.macs_full));
+    return j;
+}
+
+static char *volume_description(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c,
+                                const recon_skips *k)
 {
     json_t *root = json_object(), *z = json_array();
     for (int d = 0; d < c->ndepths; d++)
@@ -113,6 +137,7 @@ static char *volume_description(const recon_args *a, const slfm_serenet *net, co
     json_object_set_new(root, "scaling", json_string("reference: views minus their 1% quantile; output clamped at 0, x100"));
     json_object_set_new(root, "pixel_um", json_real(c->volume_pixel_um));
     json_object_set_new(root, "z_um", z);
+    json_object_set_new(root, "skipped", skips_json(a, k, c));
     char *s = json_dumps(root, JSON_COMPACT | JSON_REAL_PRECISION(9));
     json_decref(root);
     return s;
@@ -165,22 +190,54 @@ static int run_serenet(const recon_args *a)
     slfm_serenet_options_default(&opt);
     opt.patch = a->patch;
     opt.overlap = a->overlap;
+    /* Model only what the scene needs: its occupied depths (plus the receptive field) and its non-empty
+     * tiles; --full-depth and --no-skip-tiles turn either off. */
+    recon_skips skips = {.depth_skip = !a->full_depth};
+    if (a->full_depth) {
+        slfm_depth_extent_full(c->ndepths, &skips.extent);
+    } else {
+        slfm_view *angles = malloc(sizeof(slfm_view) * (size_t)net.nviews);
+        if (!angles) {
+            slfm_fail("out of memory");
+            goto done;
+        }
+        const int half = net.nnum / 2;
+        for (int k = 0; k < net.nviews; k++) {
+            const int idx = net.view_index[0] >= 0 ? net.view_index[k] : c->views[k].index;
+            angles[k] = (slfm_view){.u = idx / net.nnum - half, .v = idx % net.nnum - half, .index = idx};
+        }
+        const int erc = slfm_depth_extent_estimate(views, angles, net.nviews, vh, vw, shift, c->ndepths, NULL,
+                                                   &skips.extent, NULL);
+        free(angles);
+        if (erc != 0) {
+            slfm_error_prefix("%s: occupied depths", a->input);
+            goto done;
+        }
+    }
+    if (!a->no_skip_tiles)
+        skips.empty_level = slfm_serenet_noise_floor(views, net.nviews, vh, vw, 0);
+    opt.empty_level = skips.empty_level;
+    opt.work = &skips.work;
     cli_progress prog;
     cli_progress_init(&prog, "serenet");
     slfm_progress hook = {a->quiet ? NULL : cli_progress_hook, &prog};
     int oh, ow;
-    if (slfm_serenet_reconstruct(&net, views, vh, vw, shift, c->ndepths, &opt, &hook, &vol, &oh, &ow) != 0) {
+    if (slfm_serenet_reconstruct_depths(&net, views, vh, vw, shift, c->ndepths, skips.extent.first, skips.extent.count,
+                                        &opt, &hook, &vol, &oh, &ow, &skips.net_first, &skips.net_count) != 0) {
         slfm_error_prefix("%s", a->input);
         goto done;
     }
     if (!a->quiet)
         cli_progress_finish(&prog);
-    desc = volume_description(a, &net, c);
+    desc = volume_description(a, &net, c, &skips);
     slfm_tiff_write_options wo = {.type = SLFM_PIXEL_F32, .description = desc, .pixel_um = c->volume_pixel_um};
     if (slfm_tiff_write(a->output, vol, c->ndepths, oh, ow, &wo) != 0)
         goto done;
     if (!a->quiet)
-        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet)\n", a->output, c->ndepths, oh, ow);
+        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet; modelled %d planes, network over %d, %d of %d "
+                "tiles skipped, %.0f%% of the full work)\n", a->output, c->ndepths, oh, ow, skips.extent.count,
+                skips.net_count, skips.work.patches_skipped, skips.work.patches,
+                skips.work.macs_full > 0 ? 100.0 * skips.work.macs_done / skips.work.macs_full : 0.0);
     rc = 0;
 done:
     free(desc);
@@ -210,6 +267,10 @@ int cmd_recon(int argc, char **argv)
         {"predao", 0, CLI_FLAG, &a.predao, "serenet: pre-reconstruction DAO (NOT available yet: rejected)", false},
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
         {"overlap", 0, CLI_INT, &a.overlap, "serenet: patch overlap in measurement pixels (0: automatic)", false},
+        {"full-depth", 0, CLI_FLAG, &a.full_depth,
+         "serenet: model every depth (default: only the occupied depths found in the views, plus margins)", false},
+        {"no-skip-tiles", 0, CLI_FLAG, &a.no_skip_tiles,
+         "serenet: compute every patch (default: patches below the noise floor are written as background)", false},
         {"allow-untrained", 0, CLI_FLAG, &a.allow_untrained, "run a model not marked trained (tests only)", false},
         {"threads", 0, CLI_INT, &a.threads, "worker threads (0: all cores)", false},
         {"quiet", 'q', CLI_FLAG, &a.quiet, "no progress output", false},
@@ -218,7 +279,7 @@ int cmd_recon(int argc, char **argv)
     };
     cli_spec spec = {.command = "recon",
                      .usage = "--method serenet --model M.safetensors --psf psf.tif|--centroids c.json [--predao] "
-                              "[--patch N --overlap K] views.tif -o vol.tif",
+                              "[--patch N --overlap K] [--full-depth] [--no-skip-tiles] views.tif -o vol.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)

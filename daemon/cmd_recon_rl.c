@@ -12,6 +12,8 @@
 #include "recon/predao.h"
 #include "recon/psf.h"
 #include "recon/rl.h"
+#include "recon/scene_extent.h"
+#include "recon/array_util.h"
 
 #include <jansson.h>
 #include <math.h>
@@ -80,18 +82,22 @@ int cmd_recon_rl(int argc, char **argv)
                *background = "auto", *saturation = "auto", *dao_maps = NULL, *predao_shifts = NULL, *report_path = NULL,
                *format = "ome", *shift_ref = "centre";
     int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0;
-    double tolerance = 0, relaxation = 1;
-    bool dao = false, predao = false, quiet = false, uint16 = false;
+    double tolerance = 1e-3, relaxation = 1;
+    bool dao = false, predao = false, quiet = false, uint16 = false, full_depth = false;
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &method, "rl (this command)", false},
         {"psf", 0, CLI_STRING, &psf_path, "psf.tif (slfm psf), required", false},
         {"output", 'o', CLI_STRING, &out, "volume file (OME-TIFF; .tif)", false},
         {"iters", 'n', CLI_INT, &iters, "iterations (default 10)", false},
-        {"tolerance", 0, CLI_DOUBLE, &tolerance, "stop when the relative change falls below this (default: off)", false},
+        {"tolerance", 0, CLI_DOUBLE, &tolerance,
+         "stop when the relative change per iteration falls below this (default 1e-3; 0: run every iteration)", false},
         {"variant", 0, CLI_STRING, &variant, "sequential (default), simultaneous or standard", false},
         {"views", 0, CLI_INT, &views, "use the first K views of the centre-out spiral (default: all, e.g. 49)", false},
         {"relaxation", 0, CLI_DOUBLE, &relaxation, "scale of the per-view weights, (0, 1] (default 1)", false},
         {"z-um", 0, CLI_STRING, &z_range, "reconstruct only the psf depths within MIN,MAX µm", false},
+        {"full-depth", 0, CLI_FLAG, &full_depth,
+         "model every depth (default: only the occupied depths found in the views plus 2 planes; not with --z-um)",
+         false},
         {"roi", 0, CLI_STRING, &roi, "reconstruct only Y,X,H,W of the views (samples, whole scan cycles)", false},
         {"margin", 0, CLI_INT, &margin, "context samples around the roi (multiple of the scan)", false},
         {"background", 0, CLI_STRING, &background, "auto (metadata or 1% quantile), none or a value", false},
@@ -144,8 +150,8 @@ int cmd_recon_rl(int argc, char **argv)
         fprintf(stderr, "slfm recon: --format '%s': expected ome or imagej\n", format);
         return 2;
     }
-    if (iters < 1 || views < 0 || threads < 0 || margin < 0) {
-        fprintf(stderr, "slfm recon: --iters must be >= 1 and --views, --threads, --margin >= 0\n");
+    if (iters < 1 || views < 0 || threads < 0 || margin < 0 || tolerance < 0) {
+        fprintf(stderr, "slfm recon: --iters must be >= 1 and --views, --threads, --margin, --tolerance >= 0\n");
         return 2;
     }
     if (strcmp(shift_ref, "centre") != 0 && strcmp(shift_ref, "center") != 0 && strcmp(shift_ref, "mean") != 0) {
@@ -211,29 +217,93 @@ int cmd_recon_rl(int argc, char **argv)
         json_object_set_new(meta, "predao_defocus_per_u", json_real(slfm_predao_defocus(pd)));
         json_decref(s);
     }
-    if (slfm_rl_create(psf, &o, &rl) != 0)
-        goto done;
-    int d, h, w;
-    slfm_rl_geometry(rl, &d, &h, &w);
-    vol = malloc(sizeof(float) * (size_t)d * h * w);
-    if (!vol) {
-        slfm_fail("out of memory for a %d x %d x %d volume", d, h, w);
-        goto done;
+    /* Model only the occupied depths (issue 9 §3), unless --z-um sets them or --full-depth asks for all.
+     * The volume keeps every depth of the range; the planes not modelled are background (0). */
+    slfm_depth_extent extent;
+    const bool depth_skip = !full_depth && !z_range;
+    const int all_first = o.depth_first, all_count = o.depth_count ? o.depth_count : psf->ndepths - o.depth_first;
+    slfm_depth_extent_full(psf->ndepths, &extent);
+    if (depth_skip) {
+        const size_t nin = (size_t)psf->nviews * in.height * in.width;
+        float *shift = malloc(sizeof(float) * 2 * (size_t)psf->nviews * psf->ndepths);
+        float *clean = malloc(sizeof(float) * nin);
+        if (!shift || !clean) {
+            free(shift);
+            free(clean);
+            slfm_fail("out of memory");
+            goto done;
+        }
+        const float to_measure = (float)psf->optics.scan / (float)psf->optics.nnum;
+        for (size_t i = 0; i < 2 * (size_t)psf->nviews * psf->ndepths; i++)
+            shift[i] = psf->centroid[i] * to_measure;
+        memcpy(clean, in.views, sizeof(float) * nin);
+        slfm_sanitize(clean, nin, 0, (float)(o.saturation > 0 ? o.saturation : 3.4e38)); /* RL distrusts them */
+        const int erc = slfm_depth_extent_estimate(clean, psf->views, psf->nviews, in.height, in.width, shift,
+                                                   psf->ndepths, NULL, &extent, NULL);
+        free(shift);
+        free(clean);
+        if (erc != 0) {
+            slfm_error_prefix("%s: occupied depths", in_path);
+            goto done;
+        }
+        o.depth_first = extent.first;
+        o.depth_count = extent.count;
     }
-    cli_progress bar;
-    cli_progress_init(&bar, "rl");
-    const slfm_progress progress = {quiet ? NULL : cli_progress_hook, &bar};
     slfm_rl_report rep;
-    if (slfm_rl_run(rl, in.views, NULL, vol, false, &progress, &rep) != 0) {
-        slfm_error_prefix("%s", in_path);
-        goto done;
+    memset(&rep, 0, sizeof rep);
+    int d = all_count, h, w;
+    if (depth_skip && extent.count == 0) {
+        /* An empty scene: nothing to reconstruct. */
+        h = o.roi_h ? o.roi_h * psf->optics.nnum / psf->optics.scan : in.height * psf->optics.nnum / psf->optics.scan;
+        w = o.roi_w ? o.roi_w * psf->optics.nnum / psf->optics.scan : in.width * psf->optics.nnum / psf->optics.scan;
+        vol = calloc((size_t)d * h * w, sizeof(float));
+        if (!vol) {
+            slfm_fail("out of memory for a %d x %d x %d volume", d, h, w);
+            goto done;
+        }
+        json_object_set_new(meta, "method", json_string("rl"));
+        json_object_set_new(meta, "iterations", json_integer(0));
+        json_object_set_new(meta, "empty", json_true());
+    } else {
+        if (slfm_rl_create(psf, &o, &rl) != 0)
+            goto done;
+        int dm;
+        slfm_rl_geometry(rl, &dm, &h, &w);
+        if (!depth_skip)
+            d = dm;
+        vol = calloc((size_t)d * h * w, sizeof(float));
+        if (!vol) {
+            slfm_fail("out of memory for a %d x %d x %d volume", d, h, w);
+            goto done;
+        }
+        cli_progress bar;
+        cli_progress_init(&bar, "rl");
+        const slfm_progress progress = {quiet ? NULL : cli_progress_hook, &bar};
+        float *dst = vol + (depth_skip ? (size_t)(extent.first - all_first) * h * w : 0);
+        if (slfm_rl_run(rl, in.views, NULL, dst, false, &progress, &rep) != 0) {
+            slfm_error_prefix("%s", in_path);
+            goto done;
+        }
+        if (!quiet)
+            cli_progress_finish(&bar);
+        /* Metadata: the method, its parameters and what happened. */
+        json_t *r = slfm_rl_report_json(rl, &rep);
+        json_object_update(meta, r);
+        json_decref(r);
     }
-    if (!quiet)
-        cli_progress_finish(&bar);
-    /* Metadata: the method, its parameters and what happened. */
-    json_t *r = slfm_rl_report_json(rl, &rep);
-    json_object_update(meta, r);
-    json_decref(r);
+    json_t *sk = json_object();
+    json_object_set_new(sk, "depths", slfm_depth_extent_json(&extent, depth_skip, psf->z_um, 2));
+    json_object_set_new(sk, "converged", json_boolean(rep.converged));
+    json_object_set_new(sk, "tolerance", json_real(tolerance));
+    json_object_set_new(sk, "iterations_done", json_integer(rep.iterations));
+    json_object_set_new(sk, "iterations_max", json_integer(iters));
+    json_object_set_new(meta, "skipped", sk);
+    if (depth_skip) {
+        json_t *zl = json_array();
+        for (int k = 0; k < d; k++)
+            json_array_append_new(zl, json_real(psf->z_um[all_first + k]));
+        json_object_set_new(meta, "z_um", zl);
+    }
     json_object_set_new(meta, "psf", json_string(psf_path));
     json_object_set_new(meta, "input", json_string(in_path));
     json_object_set_new(meta, "predao", json_boolean(predao));
@@ -263,9 +333,9 @@ int cmd_recon_rl(int argc, char **argv)
         slfm_error_prefix("%s", out);
         goto done;
     }
-    fprintf(stderr, "slfm recon: rl %s, %d views, %d iterations%s in %.2f s -> %s (%d x %d x %d)\n", variant,
-            rep.views_used, rep.iterations, rep.converged ? " (converged)" : "",
-            rep.iterations ? rep.seconds[rep.iterations - 1] : rep.setup_seconds, out, d, h, w);
+    fprintf(stderr, "slfm recon: rl %s, %d views, %d iterations%s in %.2f s -> %s (%d x %d x %d, %d planes modelled)\n",
+            variant, rep.views_used, rep.iterations, rep.converged ? " (converged)" : "",
+            rep.iterations ? rep.seconds[rep.iterations - 1] : rep.setup_seconds, out, d, h, w, extent.count);
     rc = 0;
 done:
     if (rc)

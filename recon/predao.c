@@ -6,6 +6,7 @@
 #include "recon/warp.h"
 
 #include <float.h>
+#include <limits.h>
 #include <math.h>
 #include <omp.h>
 #include <stdlib.h>
@@ -127,15 +128,17 @@ int slfm_predao_create(const slfm_view *views, int nviews, int height, int width
 int slfm_predao_run(slfm_predao *p, const float *in, float *out)
 {
     const size_t plane = (size_t)p->h * p->w;
-    long long bad = -1;
-#pragma omp parallel for schedule(static) num_threads(p->threads) reduction(max : bad)
+    /* The first non-finite sample (a min reduction: the message must not depend on the thread count). */
+    long long bad = LLONG_MAX;
+#pragma omp parallel for schedule(static) num_threads(p->threads) reduction(min : bad)
     for (int a = 0; a < p->nviews; a++)
         for (size_t i = 0; i < plane; i++)
             if (!isfinite(in[(size_t)a * plane + i])) {
-                bad = (long long)a * (long long)plane + (long long)i;
+                const long long k = (long long)a * (long long)plane + (long long)i;
+                bad = k < bad ? k : bad;
                 break;
             }
-    if (bad >= 0) {
+    if (bad != LLONG_MAX) {
         const int a = (int)(bad / (long long)plane);
         const long long i = bad % (long long)plane;
         return slfm_fail("predao: view %d (u %d, v %d) has a non-finite value (%g) at pixel (%lld, %lld)", a,

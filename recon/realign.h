@@ -69,7 +69,9 @@ void slfm_unrealign_mosaic_phase(int nnum, int scan, int rows, int cols, const f
                                  float *mosaic);
 
 /* frames: scan^2 frames [scan^2][frame_h][frame_w] in time order -> views (slfm_realign_views_len).
- * The config must be valid for the frame size. Fails only for lack of memory. */
+ * The config must be valid for the frame size. Fails only for lack of memory. On an integer grid this is
+ * a permutation: every value, NaN, Inf and denormals included, is carried bit for bit (the stages after
+ * it decide: RL sanitises non-finite samples, SeReNet and preDAO reject them; tests/test_extremes.c). */
 int slfm_realign_frames(const slfm_realign_config *c, const float *frames, int frame_h, int frame_w, float *views);
 
 /* The inverse: views -> scan^2 raw frames in time order (lenslet_render of each phase's mosaic; pixels off

@@ -5,6 +5,7 @@
 #include "recon/error.h"
 #include "recon/warp.h"
 
+#include <float.h>
 #include <math.h>
 #include <omp.h>
 #include <stdlib.h>
@@ -47,7 +48,7 @@ double slfm_views_noise_sigma(const float *views, int nviews, int vh, int vw)
         for (int y = 0; y < vh; y++) {
             const float *row = views + ((size_t)a * vh + y) * vw;
             for (int x = 0; x + 1 < vw; x++)
-                d[k++] = fabsf(row[x + 1] - row[x]);
+                d[k++] = (float)fmin(fabs((double)row[x + 1] - row[x]), FLT_MAX);
         }
     qsort(d, n, sizeof(float), cmp_float);
     const double med = (n % 2) ? d[n / 2] : 0.5 * ((double)d[n / 2 - 1] + d[n / 2]);
@@ -170,12 +171,23 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
         free(arg);
         return slfm_fail("depth extent: no pair of opposite views (u, v), (-u, -v) with u^2 + v^2 >= 2");
     }
-    for (int a = 0; a < nviews; a++) {
+    /* Mean-free views divided by the largest |value| (computed in double): the products then neither
+     * underflow (denormal input) nor overflow (1e30 samples), and the votes do not depend on the scale. */
+    double *mean = malloc(sizeof(double) * (size_t)nviews);
+    double amax = 0;
+    for (int a = 0; mean && a < nviews; a++) {
         const float *v = views + (size_t)a * hw;
-        const double m = slfm_sum(v, hw) / (double)hw;
+        mean[a] = slfm_sum(v, hw) / (double)hw;
         for (size_t i = 0; i < hw; i++)
-            y[(size_t)a * hw + i] = (float)(v[i] - m);
+            amax = fmax(amax, fabs((double)v[i] - mean[a]));
     }
+    const double inv = amax > 0 ? 1.0 / amax : 0;
+    for (int a = 0; mean && a < nviews; a++) {
+        const float *v = views + (size_t)a * hw;
+        for (size_t i = 0; i < hw; i++)
+            y[(size_t)a * hw + i] = (float)(((double)v[i] - mean[a]) * inv);
+    }
+    free(mean);
     for (size_t i = 0; i < hw; i++) {
         best[i] = -INFINITY;
         arg[i] = -1;
@@ -245,8 +257,10 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
     out->ndepths = ndepths;
     out->noise_sigma = slfm_views_noise_sigma(views, nviews, vh, vw);
     out->pairs = npairs;
-    /* Noise of a pixel's coherence: the mean of 9 npairs products of independent noises. */
-    out->coherence_noise = out->noise_sigma * out->noise_sigma / sqrt(9.0 * npairs);
+    /* Noise of a pixel's coherence: the mean of 9 npairs products of independent noises (in the
+     * normalised units of y). */
+    const double sn = out->noise_sigma * inv;
+    out->coherence_noise = sn * sn / sqrt(9.0 * npairs);
     const double thr = opt.noise_sigmas * out->coherence_noise;
     long long *count = calloc((size_t)ndepths, sizeof(long long));
     if (!count) {

@@ -22,7 +22,11 @@
  * (1.4826 * median |v(y, x+1) - v(y, x)| / sqrt 2, pooled over all views): structures are smooth at the
  * sample spacing and cover a minority of the differences.
  *
- * Thread count: C_d is summed in double per depth in a fixed order, so results do not depend on it.
+ * Scale: the mean-free views are divided by their largest |value| first, so denormal or 1e30 inputs give
+ * the same votes as any other scale (no underflow or overflow in the products).
+ *
+ * Thread count: each depth is summed in a fixed order and the per-pixel peaks merged by a total order
+ * (value, then the smaller depth), so results do not depend on it.
  */
 #ifndef SLFM_RECON_SCENE_EXTENT_H
 #define SLFM_RECON_SCENE_EXTENT_H
@@ -50,7 +54,8 @@ typedef struct {
     int signal_first, signal_last;   /* occupied depths before the margin; -1, -1 when none */
     int first, count;                /* the range to model: occupied plus margin, clipped; count 0: empty */
     double noise_sigma;              /* per-sample noise estimate of the views */
-    double coherence_noise;          /* the per-pixel coherence's noise deviation */
+    double coherence_noise;          /* the per-pixel coherence's noise deviation, in units of the largest
+                                        |view - its mean| squared (the views are normalised by it) */
     int pairs;                       /* antipodal view pairs used */
     long long pixels;                /* pixels that voted */
 } slfm_depth_extent;

@@ -24,6 +24,7 @@ c_tests = {
   'measure' : 'test_measure.c',
   'sim_forward' : 'test_sim_forward.c',
   'scene_extent' : 'test_scene_extent.c',
+  'extremes' : 'test_extremes.c',
 }
 
 test_exes = {}

@@ -58,8 +58,13 @@ def setup():
     return d, want
 
 
+# The views here are uniform noise, a scene with nothing in it, which depth and tile skipping (issue 9)
+# would rightly write as background: these tests check the network itself, so they model everything.
+FULL = ["--full-depth", "--no-skip-tiles"]
+
+
 def recon(d, *extra, check=True):
-    return subprocess.run([SLFM, "recon", "--method", "serenet", "--centroids", os.path.join(d, "c.json"), "-q"] +
+    return subprocess.run([SLFM, "recon", "--method", "serenet", "--centroids", os.path.join(d, "c.json"), "-q"] + FULL +
                           list(extra), capture_output=True, text=True, check=check)
 
 
@@ -138,7 +143,7 @@ def test_psf_and_its_centroid_table_give_the_same_volume(setup):
     sel = os.path.join(d, "sel.tif")
     a, b = os.path.join(d, "from_psf.tif"), os.path.join(d, "from_table.tif")
     for src, out in ((["--psf", psf], a), (["--centroids", cj], b)):
-        subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, *src, "-q", sel, "-o", out],
+        subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, *src, "-q", *FULL, sel, "-o", out],
                        check=True, capture_output=True, text=True)
     va, vb = tifffile.imread(a), tifffile.imread(b)
     table = json.load(open(cj))
