@@ -179,6 +179,7 @@ py_tests = {
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
+  'bench_trade' : 'py/test_bench_trade.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests

@@ -1,0 +1,924 @@
+/* slfm bench trade: the speed/accuracy trade of the reconstruction modes, measured (issue 9 §1).
+ *
+ * On simulated held-out data (sim/: sample, forward model, noise, realignment; the seeds differ from any
+ * training seed), every available mode reconstructs every sample at every photon level; each run's
+ * wall time, the process's peak resident memory during it, MS-SSIM and PSNR against the ground truth
+ * (after a least-squares intensity scale: the modes' outputs have arbitrary units), bead FWHM and the
+ * information throughput (recon/metrics.h: sum over axial blocks of 16 Dx Dy Dz / (r_xy^2 r_z), per
+ * second) are recorded. Writes DIR/trade.json (every run and a per-mode summary: median seconds, mean
+ * quality), DIR/trade.md (the summary table) and DIR/trade.svg (log time against MS-SSIM, one curve
+ * per family, the Pareto front marked). Timings are figures, never pass/fail.
+ *
+ * Modes on this build: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count,
+ * time from the run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10, RL 10 modelling only the
+ * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image), SeReNet in patches (two sizes/overlaps), preDAO +
+ * SeReNet, SeReNet with depth and tile skipping. Hooks: F-SeReNet (--fmodel) and TW-Net (moving
+ * samples) are listed as unavailable, with the reason, until recon/fserenet.h and the motion module
+ * are on main; their entries in the mode table below are where they plug in.
+ */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/progress.h"
+#include "daemon/psf_cache.h"
+#include "recon/error.h"
+#include "recon/fileio.h"
+#include "recon/metrics.h"
+#include "recon/predao.h"
+#include "recon/psf.h"
+#include "recon/realign.h"
+#include "recon/rl.h"
+#include "recon/scene_extent.h"
+#include "recon/serenet.h"
+#include "sim/forward.h"
+#include "sim/measure.h"
+#include "sim/sample.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+
+enum { MAX_LIST = 16, RL_COUNTS = 4 };
+
+/* ---- memory -------------------------------------------------------------------------------------- */
+
+/* Resets the kernel's peak-RSS mark (VmHWM) so the next reading is the peak of one run. */
+static bool reset_peak(void)
+{
+    FILE *f = fopen("/proc/self/clear_refs", "w");
+    if (!f)
+        return false;
+    const bool ok = fputs("5", f) >= 0;
+    return fclose(f) == 0 && ok;
+}
+
+static double peak_mb(void)
+{
+    FILE *f = fopen("/proc/self/status", "r");
+    char line[256];
+    double kb = -1;
+    while (f && fgets(line, sizeof line, f))
+        if (strncmp(line, "VmHWM:", 6) == 0)
+            kb = atof(line + 6);
+    if (f)
+        fclose(f);
+    if (kb < 0) {
+        struct rusage ru;
+        getrusage(RUSAGE_SELF, &ru);
+        kb = (double)ru.ru_maxrss;
+    }
+    return kb / 1024.0;
+}
+
+/* ---- one data set ---------------------------------------------------------------------------------- */
+
+typedef struct {
+    const char *sample;
+    double photons;
+    float *truth;      /* [D][H][W] */
+    float *views;      /* [rec psf nviews][mh][mw] */
+    int D, H, W, mh, mw;
+    double background; /* the camera offset (ADU) */
+} dataset;
+
+static int make_dataset(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_psf *rec_psf, slfm_sample_kind kind,
+                        double photons, int size, uint64_t seed, dataset *ds)
+{
+    memset(ds, 0, sizeof *ds);
+    ds->photons = photons;
+    ds->sample = slfm_sample_kind_name(kind);
+    const int H = size / op->scan * op->nnum, W = H;
+    ds->D = sim_psf->ndepths;
+    ds->H = H;
+    ds->W = W;
+    const slfm_volume_geometry g = {.depth = ds->D, .height = H, .width = W,
+                                    .pixel_um = slfm_optics_volume_pixel_um(op), .z_step_um = op->z_step_um};
+    slfm_sample_options so;
+    slfm_sample_options_default(&so);
+    so.kind = kind;
+    so.seed = seed;
+    ds->truth = malloc(sizeof(float) * (size_t)ds->D * H * W);
+    if (!ds->truth)
+        return slfm_fail("out of memory");
+    if (slfm_sample_generate(&so, &g, ds->truth, NULL) != 0)
+        return -1;
+    slfm_sim_forward fwd = {0};
+    slfm_measurement m = {0};
+    slfm_measure_options mo;
+    slfm_measure_options_default(&mo);
+    mo.photons = photons;
+    mo.seed = seed ^ 0x9e3779b97f4a7c15ull;
+    ds->background = mo.read_offset_adu;
+    int rc = -1;
+    float *rawf = NULL, *all = NULL;
+    if (slfm_sim_forward_from_psf(sim_psf, H, W, 0, &fwd) != 0 || slfm_measure(op, &fwd, ds->truth, &mo, &m) != 0)
+        goto out;
+    slfm_realign_config cfg;
+    if (slfm_realign_config_default(op, m.frame_height, m.frame_width, &cfg) != 0)
+        goto out;
+    const size_t flen = (size_t)m.frame_height * m.frame_width;
+    rawf = malloc(sizeof(float) * flen * m.frames);
+    all = malloc(sizeof(float) * slfm_realign_views_len(&cfg));
+    if (!rawf || !all) {
+        slfm_fail("out of memory");
+        goto out;
+    }
+    for (size_t i = 0; i < flen * m.frames; i++)
+        rawf[i] = m.raw[i];
+    if (slfm_realign_frames(&cfg, rawf, m.frame_height, m.frame_width, all) != 0)
+        goto out;
+    ds->mh = slfm_realign_view_height(&cfg);
+    ds->mw = slfm_realign_view_width(&cfg);
+    const size_t plane = (size_t)ds->mh * ds->mw;
+    ds->views = malloc(sizeof(float) * plane * rec_psf->nviews);
+    if (!ds->views) {
+        slfm_fail("out of memory");
+        goto out;
+    }
+    for (int a = 0; a < rec_psf->nviews; a++)
+        memcpy(ds->views + plane * a, all + plane * rec_psf->views[a].index, sizeof(float) * plane);
+    rc = 0;
+out:
+    free(rawf);
+    free(all);
+    slfm_measurement_free(&m);
+    slfm_sim_forward_free(&fwd);
+    return rc;
+}
+
+static void free_dataset(dataset *ds)
+{
+    free(ds->truth);
+    free(ds->views);
+}
+
+/* ---- quality of one result ------------------------------------------------------------------------- */
+
+typedef struct {
+    double seconds, peak_mb, ms_ssim, psnr, fwhm_xy, fwhm_z, info_per_s;
+    int beads;
+    double work_fraction; /* MACs or plane-iterations done / those of full modelling; 1 without skipping */
+} run_result;
+
+static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_result *r)
+{
+    const size_t n = (size_t)ds->D * ds->H * ds->W;
+    /* Least-squares intensity scale of the result onto the truth. */
+    double xy = 0, yy = 0;
+    for (size_t i = 0; i < n; i++) {
+        xy += (double)vol[i] * ds->truth[i];
+        yy += (double)vol[i] * vol[i];
+    }
+    const double s = yy > 0 ? xy / yy : 0;
+    for (size_t i = 0; i < n; i++)
+        vol[i] = (float)(vol[i] * s);
+    slfm_ms_ssim_result ms;
+    if (slfm_ms_ssim(ds->truth, vol, ds->D, ds->H, ds->W, NULL, &ms) != 0 ||
+        slfm_psnr(ds->truth, vol, n, 0, &r->psnr) != 0)
+        return -1;
+    r->ms_ssim = ms.ms_ssim;
+    const double px = slfm_optics_volume_pixel_um(op);
+    slfm_bead_options bo = {.voxel_um = {px, px, op->z_step_um}};
+    r->fwhm_xy = r->fwhm_z = r->info_per_s = 0;
+    r->beads = 0;
+    if (ds->D >= 7) {
+        slfm_information_result info;
+        slfm_bead_result br;
+        if (slfm_bead_fwhm(vol, ds->D, ds->H, ds->W, &bo, &br) == 0) {
+            r->beads = br.beads_used;
+            r->fwhm_xy = br.fwhm_lateral_um;
+            r->fwhm_z = br.fwhm_axial_um;
+            slfm_bead_result_free(&br);
+        }
+        if (r->beads > 0 && slfm_information_content(vol, ds->D, ds->H, ds->W, &bo, 1, &info) == 0 && r->seconds > 0)
+            r->info_per_s = info.content / r->seconds;
+    }
+    return 0;
+}
+
+/* ---- the modes ------------------------------------------------------------------------------------- */
+
+typedef struct {
+    const slfm_psf *psf;
+    const slfm_serenet *net;
+    int threads;
+} mode_ctx;
+
+/* RL with snapshots after the given iteration counts. vols[k]: [D][H][W] each (the psf's depths). */
+typedef struct {
+    const int *counts;
+    int ncounts;
+    float **vols;
+    int D, H, W, first;
+} rl_snap;
+
+static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
+{
+    rl_snap *s = ctx;
+    for (int k = 0; k < s->ncounts; k++)
+        if (s->counts[k] == iteration)
+            slfm_rl_current_volume(rl, s->vols[k] + (size_t)s->first * s->H * s->W);
+    return 0;
+}
+
+/* Runs RL (opt. preDAO, DAO, depth skipping) and fills one result per count. */
+static int run_rl(const mode_ctx *mc, const dataset *ds, bool predao, bool dao, bool skip, const int *counts,
+                  int ncounts, float **vols, double *seconds, double *work)
+{
+    const size_t n = (size_t)ds->mh * ds->mw * mc->psf->nviews;
+    float *views = malloc(sizeof(float) * n);
+    if (!views)
+        return slfm_fail("out of memory");
+    memcpy(views, ds->views, sizeof(float) * n);
+    const double t0 = omp_get_wtime();
+    slfm_predao *pd = NULL;
+    slfm_rl *rl = NULL;
+    int rc = -1;
+    if (predao) {
+        slfm_predao_options po;
+        slfm_predao_options_default(&po);
+        po.threads = mc->threads;
+        if (slfm_predao_create(mc->psf->views, mc->psf->nviews, ds->mh, ds->mw, &po, &pd) != 0 ||
+            slfm_predao_run(pd, views, views) != 0)
+            goto out;
+    }
+    slfm_rl_options o;
+    slfm_rl_options_default(&o);
+    o.iterations = counts[ncounts - 1];
+    o.mheight = ds->mh;
+    o.mwidth = ds->mw;
+    o.background = ds->background;
+    o.saturation = 65535;
+    o.dao = dao;
+    o.threads = mc->threads;
+    *work = 1;
+    if (skip) {
+        float *shift = malloc(sizeof(float) * 2 * (size_t)mc->psf->nviews * mc->psf->ndepths);
+        if (!shift) {
+            slfm_fail("out of memory");
+            goto out;
+        }
+        for (size_t i = 0; i < 2 * (size_t)mc->psf->nviews * mc->psf->ndepths; i++)
+            shift[i] = mc->psf->centroid[i] * (float)mc->psf->optics.scan / (float)mc->psf->optics.nnum;
+        slfm_depth_extent e;
+        const int erc = slfm_depth_extent_estimate(views, mc->psf->views, mc->psf->nviews, ds->mh, ds->mw, shift,
+                                                   mc->psf->ndepths, NULL, &e, NULL);
+        free(shift);
+        if (erc != 0)
+            goto out;
+        if (e.count == 0) { /* nothing to model: background */
+            for (int k = 0; k < ncounts; k++) {
+                memset(vols[k], 0, sizeof(float) * (size_t)ds->D * ds->H * ds->W);
+                seconds[k] = omp_get_wtime() - t0;
+            }
+            *work = 0;
+            rc = 0;
+            goto out;
+        }
+        o.depth_first = e.first;
+        o.depth_count = e.count;
+        *work = (double)e.count / ds->D;
+    }
+    rl_snap snap = {.counts = counts, .ncounts = ncounts, .vols = vols, .D = ds->D, .H = ds->H, .W = ds->W,
+                    .first = o.depth_first};
+    o.on_iteration = rl_snapshot;
+    o.on_iteration_ctx = &snap;
+    for (int k = 0; k < ncounts; k++)
+        memset(vols[k], 0, sizeof(float) * (size_t)ds->D * ds->H * ds->W);
+    if (slfm_rl_create(mc->psf, &o, &rl) != 0)
+        goto out;
+    const double t_pre = omp_get_wtime() - t0;
+    float *last = vols[ncounts - 1] + (size_t)o.depth_first * ds->H * ds->W;
+    slfm_rl_report rep;
+    if (slfm_rl_run(rl, views, NULL, last, false, NULL, &rep) != 0)
+        goto out;
+    /* create's setup and preDAO, then RL's own clock after each iteration (the snapshots are not timed). */
+    for (int k = 0; k < ncounts; k++) {
+        const int it = counts[k] <= rep.iterations ? counts[k] : rep.iterations;
+        seconds[k] = t_pre + (it > 0 ? rep.seconds[it - 1] : rep.setup_seconds);
+    }
+    rc = 0;
+out:
+    if (rc)
+        slfm_error_prefix("rl");
+    slfm_rl_free(rl);
+    slfm_predao_free(pd);
+    free(views);
+    return rc;
+}
+
+static int run_serenet(const mode_ctx *mc, const dataset *ds, bool predao, bool skip, int patch, int overlap,
+                       float **vol, double *seconds, double *work)
+{
+    const slfm_serenet *net = mc->net;
+    const int V = net->nviews, D = mc->psf->ndepths;
+    const size_t plane = (size_t)ds->mh * ds->mw;
+    float *views = malloc(sizeof(float) * plane * V), *shift = malloc(sizeof(float) * 2 * (size_t)V * D);
+    slfm_predao *pd = NULL;
+    int rc = -1;
+    *vol = NULL;
+    if (!views || !shift) {
+        slfm_fail("out of memory");
+        goto out;
+    }
+    /* The model's channels from the psf's views (by page index), and their centroid shifts. */
+    for (int k = 0; k < V; k++) {
+        int a = net->view_index[0] >= 0 ? -1 : k;
+        for (int j = 0; a < 0 && j < mc->psf->nviews; j++)
+            if (mc->psf->views[j].index == net->view_index[k])
+                a = j;
+        if (a < 0 || a >= mc->psf->nviews) {
+            slfm_fail("serenet: the psf has no view %d (channel %d of the model)", net->view_index[k], k);
+            goto out;
+        }
+        memcpy(views + plane * k, ds->views + plane * a, sizeof(float) * plane);
+        for (int d = 0; d < D; d++)
+            for (int i = 0; i < 2; i++)
+                shift[((size_t)k * D + d) * 2 + i] = mc->psf->centroid[((size_t)a * D + d) * 2 + i] *
+                                                     (float)mc->psf->optics.scan / (float)mc->psf->optics.nnum;
+    }
+    const double t0 = omp_get_wtime();
+    if (predao) {
+        slfm_view angles[SLFM_SERENET_MAX_VIEWS];
+        for (int k = 0; k < V; k++) {
+            const int idx = net->view_index[0] >= 0 ? net->view_index[k] : mc->psf->views[k].index;
+            angles[k] = (slfm_view){.u = idx / net->nnum - net->nnum / 2, .v = idx % net->nnum - net->nnum / 2,
+                                    .index = idx};
+        }
+        slfm_predao_options po;
+        slfm_predao_options_default(&po);
+        po.threads = mc->threads;
+        if (slfm_predao_create(angles, V, ds->mh, ds->mw, &po, &pd) != 0 || slfm_predao_run(pd, views, views) != 0)
+            goto out;
+    }
+    slfm_serenet_options so;
+    slfm_serenet_options_default(&so);
+    so.patch = patch;
+    so.overlap = overlap;
+    slfm_serenet_work wk;
+    so.work = &wk;
+    slfm_depth_extent e;
+    slfm_depth_extent_full(D, &e);
+    if (skip) {
+        slfm_view angles[SLFM_SERENET_MAX_VIEWS];
+        for (int k = 0; k < V; k++) {
+            const int idx = net->view_index[0] >= 0 ? net->view_index[k] : mc->psf->views[k].index;
+            angles[k] = (slfm_view){.u = idx / net->nnum - net->nnum / 2, .v = idx % net->nnum - net->nnum / 2,
+                                    .index = idx};
+        }
+        if (slfm_depth_extent_estimate(views, angles, V, ds->mh, ds->mw, shift, D, NULL, &e, NULL) != 0)
+            goto out;
+        so.empty_level = slfm_serenet_noise_floor(views, V, ds->mh, ds->mw, 0);
+    }
+    int oh, ow;
+    if (slfm_serenet_reconstruct_depths(net, views, ds->mh, ds->mw, shift, D, e.first, e.count, &so, NULL, vol, &oh,
+                                        &ow, NULL, NULL) != 0)
+        goto out;
+    *seconds = omp_get_wtime() - t0;
+    *work = wk.macs_full > 0 ? wk.macs_done / wk.macs_full : 1;
+    if (oh != ds->H || ow != ds->W) {
+        slfm_fail("serenet: output %d x %d, the truth is %d x %d", oh, ow, ds->H, ds->W);
+        goto out;
+    }
+    rc = 0;
+out:
+    if (rc) {
+        free(*vol);
+        *vol = NULL;
+    }
+    slfm_predao_free(pd);
+    free(views);
+    free(shift);
+    return rc;
+}
+
+/* ---- outputs --------------------------------------------------------------------------------------- */
+
+static int parse_list(const char *text, double *v, int max, const char *option)
+{
+    int n = 0;
+    const char *p = text;
+    while (*p) {
+        char *end;
+        const double x = strtod(p, &end);
+        if (end == p || !(x > 0) || n == max)
+            return slfm_fail("--%s '%s': expected up to %d positive numbers separated by commas", option, text, max);
+        v[n++] = x;
+        p = *end == ',' ? end + 1 : end;
+        if (*end && *end != ',')
+            return slfm_fail("--%s '%s': expected numbers separated by commas", option, text);
+    }
+    return n ? n : slfm_fail("--%s: empty list", option);
+}
+
+static int write_text(const char *dir, const char *name, const char *text)
+{
+    char path[4200];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    return slfm_write_file_atomic(path, text, strlen(text)) ? slfm_error_prefix("%s", path) : 0;
+}
+
+/* Marks the Pareto-optimal summary rows: no other row is at least as fast and at least as good, and
+ * strictly better in one. */
+static void pareto(json_t *modes)
+{
+    const size_t n = json_array_size(modes);
+    for (size_t i = 0; i < n; i++) {
+        json_t *a = json_array_get(modes, i);
+        const double ta = json_real_value(json_object_get(a, "seconds")), qa = json_real_value(json_object_get(a, "ms_ssim"));
+        bool dominated = false;
+        for (size_t j = 0; j < n && !dominated; j++) {
+            json_t *b = json_array_get(modes, j);
+            const double tb = json_real_value(json_object_get(b, "seconds")), qb = json_real_value(json_object_get(b, "ms_ssim"));
+            dominated = j != i && tb <= ta && qb >= qa && (tb < ta || qb > qa);
+        }
+        json_object_set_new(a, "pareto", json_boolean(!dominated));
+    }
+}
+
+static const char *family_colour(const char *f)
+{
+    static const char *fam[] = {"rl", "rl+dao", "predao+rl", "rl+skip", "serenet", "serenet+patch", "predao+serenet",
+                                "serenet+skip"};
+    static const char *col[] = {"#1f77b4", "#ff7f0e", "#2ca02c", "#17becf", "#d62728", "#9467bd", "#8c564b", "#e377c2"};
+    for (size_t i = 0; i < sizeof fam / sizeof *fam; i++)
+        if (strcmp(f, fam[i]) == 0)
+            return col[i];
+    return "#7f7f7f";
+}
+
+static char *svg_plot(json_t *modes)
+{
+    const size_t n = json_array_size(modes);
+    double tmin = INFINITY, tmax = -INFINITY, qmin = 1, qmax = 0;
+    for (size_t i = 0; i < n; i++) {
+        json_t *m = json_array_get(modes, i);
+        const double t = log10(fmax(json_real_value(json_object_get(m, "seconds")), 1e-6));
+        const double q = json_real_value(json_object_get(m, "ms_ssim"));
+        tmin = fmin(tmin, t);
+        tmax = fmax(tmax, t);
+        qmin = fmin(qmin, q);
+        qmax = fmax(qmax, q);
+    }
+    if (!(tmax > tmin)) {
+        tmin -= 0.5;
+        tmax += 0.5;
+    }
+    tmin = floor(tmin);
+    tmax = ceil(tmax);
+    if (!(qmax > qmin)) {
+        qmin -= 0.05;
+        qmax += 0.05;
+    }
+    const double L = 70, R = 760, T = 30, B = 430;
+#define X(t) (L + ((t) - tmin) / (tmax - tmin) * (R - L))
+#define Y(q) (B - ((q) - qmin) / (qmax - qmin) * (B - T))
+    size_t cap = 65536, len = 0;
+    char *s = malloc(cap);
+    if (!s)
+        return NULL;
+#define OUT(...) do { int k_ = snprintf(s + len, cap - len, __VA_ARGS__); if (k_ > 0) len += (size_t)k_ < cap - len ? (size_t)k_ : cap - len - 1; } while (0)
+    OUT("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"960\" height=\"480\" font-family=\"sans-serif\" font-size=\"11\">\n");
+    OUT("<rect width=\"960\" height=\"480\" fill=\"white\"/>\n");
+    OUT("<line x1=\"%g\" y1=\"%g\" x2=\"%g\" y2=\"%g\" stroke=\"black\"/><line x1=\"%g\" y1=\"%g\" x2=\"%g\" y2=\"%g\" stroke=\"black\"/>\n",
+        L, B, R, B, L, B, L, T);
+    for (int e = (int)tmin; e <= (int)tmax; e++)
+        OUT("<text x=\"%g\" y=\"%g\" text-anchor=\"middle\">1e%d s</text>\n", X(e), B + 15, e);
+    for (int k = 0; k <= 4; k++) {
+        const double q = qmin + (qmax - qmin) * k / 4;
+        OUT("<text x=\"%g\" y=\"%g\" text-anchor=\"end\">%.3f</text>\n", L - 4, Y(q) + 4, q);
+    }
+    OUT("<text x=\"%g\" y=\"%g\" text-anchor=\"middle\">wall time per volume (log)</text>\n", (L + R) / 2, B + 35.0);
+    OUT("<text x=\"15\" y=\"%g\" transform=\"rotate(-90 15 %g)\" text-anchor=\"middle\">MS-SSIM vs ground truth</text>\n",
+        (T + B) / 2, (T + B) / 2);
+    /* One curve per family, points in time order. */
+    const char *seen[32];
+    int nseen = 0;
+    for (size_t i = 0; i < n; i++) {
+        const char *f = json_string_value(json_object_get(json_array_get(modes, i), "family"));
+        bool dup = false;
+        for (int k = 0; k < nseen; k++)
+            dup = dup || strcmp(seen[k], f) == 0;
+        if (dup || nseen == 32)
+            continue;
+        seen[nseen++] = f;
+        double pt[64][2];
+        int np = 0;
+        for (size_t j = 0; j < n && np < 64; j++) {
+            json_t *m = json_array_get(modes, j);
+            if (strcmp(json_string_value(json_object_get(m, "family")), f) != 0)
+                continue;
+            pt[np][0] = log10(fmax(json_real_value(json_object_get(m, "seconds")), 1e-6));
+            pt[np][1] = json_real_value(json_object_get(m, "ms_ssim"));
+            np++;
+        }
+        for (int a = 1; a < np; a++)
+            for (int b = a; b > 0 && pt[b][0] < pt[b - 1][0]; b--) {
+                double t0 = pt[b][0], t1 = pt[b][1];
+                pt[b][0] = pt[b - 1][0];
+                pt[b][1] = pt[b - 1][1];
+                pt[b - 1][0] = t0;
+                pt[b - 1][1] = t1;
+            }
+        OUT("<polyline fill=\"none\" stroke=\"%s\" stroke-width=\"1.5\" points=\"", family_colour(f));
+        for (int k = 0; k < np; k++)
+            OUT("%.1f,%.1f ", X(pt[k][0]), Y(pt[k][1]));
+        OUT("\"/>\n");
+        OUT("<text x=\"780\" y=\"%d\" fill=\"%s\">&#9632; %s</text>\n", 40 + 16 * (nseen - 1), family_colour(f), f);
+    }
+    /* Points, labels, and the Pareto front (dashed, points circled). */
+    double front[64][2];
+    int nf = 0;
+    for (size_t i = 0; i < n; i++) {
+        json_t *m = json_array_get(modes, i);
+        const double t = log10(fmax(json_real_value(json_object_get(m, "seconds")), 1e-6));
+        const double q = json_real_value(json_object_get(m, "ms_ssim"));
+        const char *f = json_string_value(json_object_get(m, "family"));
+        OUT("<circle cx=\"%.1f\" cy=\"%.1f\" r=\"3\" fill=\"%s\"/>\n", X(t), Y(q), family_colour(f));
+        OUT("<text x=\"%.1f\" y=\"%.1f\">%s</text>\n", X(t) + 5, Y(q) - 5, json_string_value(json_object_get(m, "mode")));
+        if (json_is_true(json_object_get(m, "pareto")) && nf < 64) {
+            OUT("<circle class=\"pareto\" cx=\"%.1f\" cy=\"%.1f\" r=\"7\" fill=\"none\" stroke=\"black\"/>\n", X(t), Y(q));
+            front[nf][0] = t;
+            front[nf][1] = q;
+            nf++;
+        }
+    }
+    for (int a = 1; a < nf; a++)
+        for (int b = a; b > 0 && front[b][0] < front[b - 1][0]; b--) {
+            double t0 = front[b][0], t1 = front[b][1];
+            front[b][0] = front[b - 1][0];
+            front[b][1] = front[b - 1][1];
+            front[b - 1][0] = t0;
+            front[b - 1][1] = t1;
+        }
+    OUT("<polyline id=\"pareto-front\" fill=\"none\" stroke=\"black\" stroke-dasharray=\"4 3\" points=\"");
+    for (int k = 0; k < nf; k++)
+        OUT("%.1f,%.1f ", X(front[k][0]), Y(front[k][1]));
+    OUT("\"/>\n<text x=\"780\" y=\"%d\">- - Pareto front</text>\n</svg>\n", 40 + 16 * nseen);
+#undef OUT
+#undef X
+#undef Y
+    return s;
+}
+
+static char *markdown(json_t *root)
+{
+    size_t cap = 65536, len = 0;
+    char *s = malloc(cap);
+    if (!s)
+        return NULL;
+#define OUT(...) do { int k_ = snprintf(s + len, cap - len, __VA_ARGS__); if (k_ > 0) len += (size_t)k_ < cap - len ? (size_t)k_ : cap - len - 1; } while (0)
+    OUT("# Speed/accuracy trade: %s\n\n", json_string_value(json_object_get(root, "preset")));
+    OUT("%s\n\n", json_string_value(json_object_get(root, "conditions")));
+    OUT("| mode | family | seconds (median) | peak MB | MS-SSIM | PSNR dB | FWHM xy µm | FWHM z µm | info/s | work | Pareto |\n");
+    OUT("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    json_t *modes = json_object_get(root, "modes"), *m;
+    size_t i;
+    json_array_foreach(modes, i, m) {
+        OUT("| %s | %s | %.3f | %.0f | %.4f | %.2f | %.3f | %.3f | %.3g | %.2f | %s |\n",
+            json_string_value(json_object_get(m, "mode")), json_string_value(json_object_get(m, "family")),
+            json_real_value(json_object_get(m, "seconds")), json_real_value(json_object_get(m, "peak_mb")),
+            json_real_value(json_object_get(m, "ms_ssim")), json_real_value(json_object_get(m, "psnr_db")),
+            json_real_value(json_object_get(m, "fwhm_xy_um")), json_real_value(json_object_get(m, "fwhm_z_um")),
+            json_real_value(json_object_get(m, "info_per_s")), json_real_value(json_object_get(m, "work_fraction")),
+            json_is_true(json_object_get(m, "pareto")) ? "yes" : "");
+    }
+    json_t *u = json_object_get(root, "unavailable");
+    if (json_array_size(u)) {
+        OUT("\nNot measured on this build:\n\n");
+        json_array_foreach(u, i, m)
+            OUT("- %s: %s\n", json_string_value(json_object_get(m, "mode")), json_string_value(json_object_get(m, "reason")));
+    }
+    OUT("\nFWHM and information throughput are medians/means over the bead samples where beads were found "
+        "(0: none measured). MS-SSIM and PSNR are against the ground truth after a least-squares intensity "
+        "scale. `work` is the fraction of full modelling's work done (skipping modes).\n");
+#undef OUT
+    return s;
+}
+
+/* ---- the command ----------------------------------------------------------------------------------- */
+
+typedef struct {
+    char mode[48], family[24];
+    int n;
+    double *seconds;        /* [n] for the median */
+    double peak_mb, ms_ssim, psnr, fwhm_xy, fwhm_z, info, work;
+    int nbeads_runs;
+} summary;
+
+static void summary_add(summary *s, const run_result *r)
+{
+    s->seconds[s->n++] = r->seconds;
+    s->peak_mb = fmax(s->peak_mb, r->peak_mb);
+    s->ms_ssim += r->ms_ssim;
+    s->psnr += r->psnr;
+    s->work += r->work_fraction;
+    if (r->beads > 0) {
+        s->fwhm_xy += r->fwhm_xy;
+        s->fwhm_z += r->fwhm_z;
+        s->info += r->info_per_s;
+        s->nbeads_runs++;
+    }
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    const double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+int cmd_bench_trade(int argc, char **argv)
+{
+    const char *preset = NULL, *samples = "beads,bubbles,tubes", *photons_text = "20,200,2000", *model = NULL,
+               *fmodel = NULL, *out_dir = NULL, *cache = NULL;
+    const char *rl_iters_text = "1,3,10,30";
+    int size = 0, threads = 0, seed = 9001;
+    bool allow_untrained = false, quiet = false;
+    cli_option options[] = {
+        {"preset", 0, CLI_STRING, &preset, "optics preset (63x-1.4, test, ...)", false},
+        {"samples", 0, CLI_STRING, &samples, "sample kinds, comma-separated (default beads,bubbles,tubes)", false},
+        {"photons", 0, CLI_STRING, &photons_text, "photon levels at the bright quantile (default 20,200,2000)", false},
+        {"model", 0, CLI_STRING, &model, "SeReNet model (safetensors); without it the SeReNet modes are skipped", false},
+        {"fmodel", 0, CLI_STRING, &fmodel, "F-SeReNet model (hook: measured once recon/fserenet.h is on main)", false},
+        {"allow-untrained", 0, CLI_FLAG, &allow_untrained, "accept a model not marked trained (tests)", false},
+        {"rl-iters", 0, CLI_STRING, &rl_iters_text, "RL iteration counts measured (default 1,3,10,30)", false},
+        {"size", 0, CLI_INT, &size, "measurement pixels per view side (multiple of the scan; default 33)", false},
+        {"seed", 0, CLI_INT, &seed, "first sample seed (held out from training seeds; default 9001)", false},
+        {"threads", 0, CLI_INT, &threads, "threads (0: all)", false},
+        {"psf-cache", 0, CLI_STRING, &cache, "PSF cache directory (default: the user cache)", false},
+        {"quiet", 'q', CLI_FLAG, &quiet, "no per-run lines", false},
+        {"output", 'o', CLI_STRING, &out_dir, "output directory (trade.json, trade.md, trade.svg)", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "bench trade",
+                     .usage = "--preset P [--samples beads,bubbles,tubes] [--photons 20,200,2000] [--model M] "
+                              "[--fmodel F] -o DIR",
+                     .options = options, .min_positional = 0, .max_positional = 0};
+    int prc = cli_parse(&spec, argc, argv);
+    if (prc)
+        return prc == 1 ? 0 : prc;
+    if (!preset || !out_dir) {
+        fprintf(stderr, "slfm bench trade: --preset and -o are required\nusage: slfm bench trade %s\n", spec.usage);
+        return 2;
+    }
+    slfm_optics op;
+    if (slfm_optics_preset(preset, &op) != 0)
+        return cli_fail("bench trade", NULL);
+    if (size == 0)
+        size = 11 * op.scan;
+    if (size < 3 * op.scan || size % op.scan || size > 600 || threads < 0) {
+        fprintf(stderr, "slfm bench trade: --size %d: a multiple of the scan (%d), at least %d; --threads >= 0\n", size,
+                op.scan, 3 * op.scan);
+        return 2;
+    }
+    if (threads > 0)
+        omp_set_num_threads(threads);
+    double photons[MAX_LIST];
+    const int nphot = parse_list(photons_text, photons, MAX_LIST, "photons");
+    if (nphot < 0)
+        return cli_fail("bench trade", NULL);
+    double rl_list[RL_COUNTS];
+    const int nrl = parse_list(rl_iters_text, rl_list, RL_COUNTS, "rl-iters");
+    if (nrl < 0)
+        return cli_fail("bench trade", NULL);
+    int rl_counts[RL_COUNTS], rl_main = 0;
+    for (int k = 0; k < nrl; k++) {
+        rl_counts[k] = (int)rl_list[k];
+        if (rl_counts[k] < 1 || rl_counts[k] > 1000 || rl_counts[k] != rl_list[k] || (k && rl_counts[k] <= rl_counts[k - 1])) {
+            fprintf(stderr, "slfm bench trade: --rl-iters '%s': increasing whole counts 1..1000\n", rl_iters_text);
+            return 2;
+        }
+        if (rl_counts[k] == 10 || !rl_main)
+            rl_main = rl_counts[k];
+    }
+    if (rl_main != 10)
+        rl_main = rl_counts[nrl - 1];
+    char name_dao[32], name_predao[32], name_skip[32];
+    snprintf(name_dao, sizeof name_dao, "rl-%d+dao", rl_main);
+    snprintf(name_predao, sizeof name_predao, "predao+rl-%d", rl_main);
+    snprintf(name_skip, sizeof name_skip, "rl-%d+skip", rl_main);
+    slfm_sample_kind kinds[MAX_LIST];
+    int nkinds = 0;
+    {
+        char buf[256];
+        snprintf(buf, sizeof buf, "%s", samples);
+        for (char *tok = strtok(buf, ","); tok; tok = strtok(NULL, ","))
+            if (nkinds == MAX_LIST || slfm_sample_kind_parse(tok, &kinds[nkinds++]) != 0)
+                return cli_fail("bench trade", "--samples");
+    }
+    int rc = 1;
+    slfm_psf *sim_psf = NULL, *rec_psf = NULL;
+    slfm_serenet net;
+    bool have_net = false;
+    json_t *root = json_object(), *runs = json_array(), *unavailable = json_array();
+    summary sums[32];
+    int nsums = 0;
+    memset(sums, 0, sizeof sums);
+    const int ndata = nkinds * nphot;
+    for (int i = 0; i < 32; i++)
+        sums[i].seconds = calloc((size_t)ndata, sizeof(double));
+
+    if (model) {
+        if (slfm_serenet_load(model, &net) != 0)
+            goto done;
+        have_net = true;
+        if (!net.trained && !allow_untrained) {
+            slfm_fail("%s: the model is not marked as trained; --allow-untrained measures it anyway (tests)", model);
+            goto done;
+        }
+    } else {
+        json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "serenet", "reason", "no --model given"));
+    }
+    json_array_append_new(unavailable,
+                          json_pack("{s:s,s:s}", "mode", "fserenet", "reason",
+                                    fmodel ? "F-SeReNet (recon/fserenet.h) is not on this build yet"
+                                           : "no --fmodel given, and recon/fserenet.h is not on this build yet"));
+    json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "twnet", "reason",
+                                                 "TW-Net motion correction is not on this build yet (moving samples)"));
+    {
+        slfm_psf_options po;
+        slfm_psf_options_default(&po);
+        bool cached;
+        po.view_radius = op.nnum;
+        if (psf_cache_get(&op, &po, cache, true, NULL, &sim_psf, &cached, NULL, 0) != 0)
+            goto done;
+        slfm_psf_options_default(&po);
+        if (psf_cache_get(&op, &po, cache, true, NULL, &rec_psf, &cached, NULL, 0) != 0)
+            goto done;
+    }
+    if (have_net && (net.nnum != op.nnum || net.scan != op.scan)) {
+        slfm_fail("%s: model made for nnum %d / scan %d, the preset has %d / %d", model, net.nnum, net.scan, op.nnum,
+                  op.scan);
+        goto done;
+    }
+    const mode_ctx mc = {.psf = rec_psf, .net = have_net ? &net : NULL, .threads = threads};
+    const bool can_reset = reset_peak();
+    for (int ki = 0; ki < nkinds; ki++)
+        for (int pi = 0; pi < nphot; pi++) {
+            dataset ds;
+            if (make_dataset(&op, sim_psf, rec_psf, kinds[ki], photons[pi], size, (uint64_t)seed + ki * 1000 + pi, &ds) != 0) {
+                free_dataset(&ds);
+                goto done;
+            }
+            /* Every mode: name, family, and how to run it. */
+            typedef struct {
+                const char *mode, *family;
+                int kind; /* 0 rl (all counts), 1 serenet */
+                bool predao, dao, skip;
+                int patch, overlap;
+            } spec_t;
+            const int half = (size / 2 / op.scan) * op.scan;
+            const int ov1 = half / 6 > 1 ? half / 6 : 1, ov2 = half / 3 > ov1 ? half / 3 : ov1 + 1;
+            const spec_t specs[] = {
+                {"rl", "rl", 0, false, false, false, 0, 0},
+                {name_dao, "rl+dao", 0, false, true, false, 0, 0},
+                {name_predao, "predao+rl", 0, true, false, false, 0, 0},
+                {name_skip, "rl+skip", 0, false, false, true, 0, 0},
+                {"serenet", "serenet", 1, false, false, false, 0, 0},
+                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov1},
+                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov2},
+                {"predao+serenet", "predao+serenet", 1, true, false, false, 0, 0},
+                {"serenet+skip", "serenet+skip", 1, false, false, true, 0, 0},
+            };
+            for (size_t si = 0; si < sizeof specs / sizeof *specs; si++) {
+                const spec_t *sp = &specs[si];
+                if (sp->kind == 1 && !have_net)
+                    continue;
+                float *vols[RL_COUNTS] = {0};
+                double secs[RL_COUNTS] = {0}, work = 1;
+                int nres = 0;
+                const char *names[RL_COUNTS] = {sp->mode};
+                char namebuf[RL_COUNTS][48];
+                if (can_reset)
+                    reset_peak();
+                int r;
+                if (sp->kind == 0) {
+                    const bool all_counts = strcmp(sp->mode, "rl") == 0;
+                    const int *counts = all_counts ? rl_counts : &rl_main;
+                    nres = all_counts ? nrl : 1;
+                    for (int k = 0; k < nres; k++) {
+                        vols[k] = malloc(sizeof(float) * (size_t)ds.D * ds.H * ds.W);
+                        if (!vols[k]) {
+                            slfm_fail("out of memory");
+                            goto fail_mode;
+                        }
+                        if (all_counts) {
+                            snprintf(namebuf[k], sizeof namebuf[k], "rl-%d", counts[k]);
+                            names[k] = namebuf[k];
+                        } else {
+                            names[k] = sp->mode;
+                        }
+                    }
+                    r = run_rl(&mc, &ds, sp->predao, sp->dao, sp->skip, counts, nres, vols, secs, &work);
+                } else {
+                    nres = 1;
+                    if (sp->patch) {
+                        snprintf(namebuf[0], sizeof namebuf[0], sp->mode, sp->patch, sp->overlap);
+                        names[0] = namebuf[0];
+                    } else {
+                        names[0] = sp->mode;
+                    }
+                    r = run_serenet(&mc, &ds, sp->predao, sp->skip, sp->patch, sp->overlap, &vols[0], &secs[0], &work);
+                }
+                if (r != 0)
+                    goto fail_mode;
+                const double mem = peak_mb();
+                for (int k = 0; k < nres; k++) {
+                    run_result res = {.seconds = secs[k], .peak_mb = mem, .work_fraction = work};
+                    if (assess(&ds, &op, vols[k], &res) != 0)
+                        goto fail_mode;
+                    json_array_append_new(
+                        runs, json_pack("{s:s,s:s,s:s,s:f,s:f,s:f,s:f,s:f,s:i,s:f,s:f,s:f,s:f}", "mode", names[k], "family",
+                                        sp->family, "sample", ds.sample, "photons", ds.photons, "seconds", res.seconds,
+                                        "peak_mb", res.peak_mb, "ms_ssim", res.ms_ssim, "psnr_db", res.psnr, "beads",
+                                        res.beads, "fwhm_xy_um", res.fwhm_xy, "fwhm_z_um", res.fwhm_z, "info_per_s",
+                                        res.info_per_s, "work_fraction", res.work_fraction));
+                    if (!quiet)
+                        fprintf(stderr, "slfm bench trade: %-8s %6g photons %-16s %8.3f s %6.0f MB MS-SSIM %.4f PSNR %.2f dB\n",
+                                ds.sample, ds.photons, names[k], res.seconds, res.peak_mb, res.ms_ssim, res.psnr);
+                    int at = -1;
+                    for (int k2 = 0; k2 < nsums; k2++)
+                        if (strcmp(sums[k2].mode, names[k]) == 0)
+                            at = k2;
+                    if (at < 0 && nsums < 32) {
+                        at = nsums++;
+                        snprintf(sums[at].mode, sizeof sums[at].mode, "%s", names[k]);
+                        snprintf(sums[at].family, sizeof sums[at].family, "%s", sp->family);
+                    }
+                    if (at >= 0)
+                        summary_add(&sums[at], &res);
+                }
+                for (int k = 0; k < nres; k++)
+                    free(vols[k]);
+                continue;
+            fail_mode:
+                for (int k = 0; k < nres; k++)
+                    free(vols[k]);
+                slfm_error_prefix("%s, %g photons, %s", ds.sample, ds.photons, names[0]);
+                free_dataset(&ds);
+                goto done;
+            }
+            free_dataset(&ds);
+        }
+    json_t *modes = json_array();
+    for (int k = 0; k < nsums; k++) {
+        summary *s = &sums[k];
+        qsort(s->seconds, (size_t)s->n, sizeof(double), cmp_double);
+        const double med = s->n % 2 ? s->seconds[s->n / 2] : 0.5 * (s->seconds[s->n / 2 - 1] + s->seconds[s->n / 2]);
+        const int nb = s->nbeads_runs ? s->nbeads_runs : 1;
+        json_array_append_new(modes, json_pack("{s:s,s:s,s:i,s:f,s:f,s:f,s:f,s:f,s:f,s:f,s:f}", "mode", s->mode, "family",
+                                               s->family, "runs", s->n, "seconds", med, "peak_mb", s->peak_mb, "ms_ssim",
+                                               s->ms_ssim / s->n, "psnr_db", s->psnr / s->n, "fwhm_xy_um", s->fwhm_xy / nb,
+                                               "fwhm_z_um", s->fwhm_z / nb, "info_per_s", s->info / nb, "work_fraction",
+                                               s->work / s->n));
+    }
+    pareto(modes);
+    char cond[512];
+    snprintf(cond, sizeof cond,
+             "Preset %s, %d x %d measurement pixels per view (volume %d planes of %d x %d), samples %s, photons %s, "
+             "seeds from %d, %d threads, peak memory %s. Timings come from a shared machine: figures, not pass/fail.",
+             preset, size, size, rec_psf->ndepths, size / op.scan * op.nnum, size / op.scan * op.nnum, samples,
+             photons_text, seed, omp_get_max_threads(),
+             can_reset ? "per run (VmHWM reset before each)" : "process-wide (VmHWM reset unavailable)");
+    json_object_set_new(root, "format", json_string("slfm-trade"));
+    json_object_set_new(root, "version", json_integer(1));
+    json_object_set_new(root, "preset", json_string(preset));
+    json_object_set_new(root, "conditions", json_string(cond));
+    json_object_set_new(root, "model", model ? json_string(model) : json_null());
+    json_object_set_new(root, "model_trained", json_boolean(have_net && net.trained));
+    json_object_set_new(root, "modes", modes);
+    json_object_set_new(root, "runs", runs);
+    runs = NULL;
+    json_object_set_new(root, "unavailable", unavailable);
+    unavailable = NULL;
+    if (slfm_mkdir_p(out_dir) != 0)
+        goto done;
+    char *text = json_dumps(root, JSON_INDENT(1) | JSON_REAL_PRECISION(6));
+    char *md = markdown(root), *svg = svg_plot(modes);
+    const int wrc = (!text || !md || !svg) ? slfm_fail("out of memory")
+                    : (write_text(out_dir, "trade.json", text) || write_text(out_dir, "trade.md", md) ||
+                       write_text(out_dir, "trade.svg", svg)) ? -1 : 0;
+    free(text);
+    free(md);
+    free(svg);
+    if (wrc != 0)
+        goto done;
+    fprintf(stderr, "slfm bench trade: %zu modes measured -> %s/trade.{json,md,svg}\n", json_array_size(modes), out_dir);
+    rc = 0;
+done:
+    if (rc)
+        cli_fail("bench trade", NULL);
+    for (int i = 0; i < 32; i++)
+        free(sums[i].seconds);
+    json_decref(root);
+    json_decref(runs);
+    json_decref(unavailable);
+    if (have_net)
+        slfm_serenet_free(&net);
+    slfm_psf_free(sim_psf);
+    slfm_psf_free(rec_psf);
+    return rc;
+}

@@ -1,0 +1,142 @@
+"""`slfm bench trade` at a tiny size on the `test` preset: the JSON, Markdown and SVG outputs have the
+structure issue 9 asks for and sane values (never timings as pass/fail: only that they are positive and
+finite). SeReNet runs with random weights (PyTorch's initialisation, converted; no trained model exists
+yet), so its quality numbers mean nothing here: the test checks the structure. Also `slfm recon`'s
+skipping flags: the metadata records what was modelled, and --full-depth / --no-skip-tiles turn it off."""
+import json
+import math
+import os
+import subprocess
+import xml.etree.ElementTree as ET
+
+import pytest
+import tifffile
+import torch
+
+import serenet_torch_ref as ref
+
+SLFM = os.environ["SLFM_BIN"]
+
+
+def run(*args):
+    return subprocess.run([SLFM, *map(str, args)], capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def trade(tmp_path_factory):
+    d = tmp_path_factory.mktemp("trade")
+    torch.manual_seed(5)
+    net = ref.SeReNet(49).eval()
+    ref.save_checkpoint(net, d / "ck.pth", True)
+    ref.convert(str(d / "ck.pth"), str(d / "random.safetensors"), "no")
+    r = run("bench", "trade", "--preset", "test", "--samples", "beads,tubes", "--photons", "2000", "--size", 12, "--rl-iters", "1,3,10",
+            "--model", d / "random.safetensors", "--allow-untrained", "--fmodel", d / "none.safetensors",
+            "--psf-cache", d / "cache", "-q", "-o", d / "out")
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+def test_json_structure(trade):
+    t = json.loads((trade / "out" / "trade.json").read_text())
+    assert t["format"] == "slfm-trade" and t["version"] == 1 and t["preset"] == "test"
+    assert t["model_trained"] is False
+    names = [m["mode"] for m in t["modes"]]
+    for want in ["rl-1", "rl-3", "rl-10", "rl-10+dao", "predao+rl-10", "rl-10+skip", "serenet",
+                 "predao+serenet", "serenet+skip"]:
+        assert want in names, names
+    assert any(n.startswith("serenet-p") for n in names)
+    assert len(set(names)) == len(names)
+    # 2 samples x 1 photon level: every mode ran on every data set.
+    assert len(t["runs"]) == 2 * len(names)
+    for m in t["modes"]:
+        assert m["runs"] == 2
+        assert m["seconds"] > 0 and math.isfinite(m["seconds"])
+        assert m["peak_mb"] > 1
+        assert -1 <= m["ms_ssim"] <= 1 and math.isfinite(m["psnr_db"])
+        assert 0 <= m["work_fraction"] <= 1
+        assert isinstance(m["pareto"], bool)
+    # RL's quality against the truth: more iterations are not worse than one at 2000 photons (RL 1 is a
+    # blurred back projection).
+    runs = {(r["mode"], r["sample"], r["photons"]): r for r in t["runs"]}
+    assert runs[("rl-10", "beads", 2000)]["psnr_db"] >= runs[("rl-1", "beads", 2000)]["psnr_db"] - 0.5
+    # Skipping RL modelled no more than all depths and gives the full run's quality within 0.01.
+    for s in ("beads", "tubes"):
+        for p in (2000,):
+            full, skip = runs[("rl-10", s, p)], runs[("rl-10+skip", s, p)]
+            assert skip["work_fraction"] <= 1
+            assert abs(skip["ms_ssim"] - full["ms_ssim"]) <= 0.01
+    # The Pareto front: the fastest mode is on it; every mode off it is dominated by one on it.
+    front = [m for m in t["modes"] if m["pareto"]]
+    assert min(t["modes"], key=lambda m: m["seconds"]) in front
+    for m in t["modes"]:
+        if not m["pareto"]:
+            assert any(f["seconds"] <= m["seconds"] and f["ms_ssim"] >= m["ms_ssim"] for f in front)
+    un = {u["mode"]: u["reason"] for u in t["unavailable"]}
+    assert "fserenet" in un and "twnet" in un and "serenet" not in un
+
+
+def test_markdown_and_svg(trade):
+    t = json.loads((trade / "out" / "trade.json").read_text())
+    md = (trade / "out" / "trade.md").read_text()
+    rows = [l for l in md.splitlines() if l.startswith("| ") and not l.startswith("| mode") and "---" not in l]
+    assert len(rows) == len(t["modes"])
+    assert "fserenet" in md and "Preset test" in md
+    svg = ET.parse(trade / "out" / "trade.svg").getroot()
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    lines = svg.findall("s:polyline", ns)
+    families = {m["family"] for m in t["modes"]}
+    assert len(lines) == len(families) + 1  # a curve per family and the Pareto front
+    front = [l for l in lines if l.get("id") == "pareto-front"][0]
+    assert len(front.get("points").split()) == sum(m["pareto"] for m in t["modes"])
+    assert len([c for c in svg.findall("s:circle", ns) if c.get("class") == "pareto"]) == sum(
+        m["pareto"] for m in t["modes"])
+
+
+def test_bad_arguments(tmp_path):
+    r = run("bench", "trade", "--preset", "nope", "-o", tmp_path / "o")
+    assert r.returncode == 1 and "nope" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run("bench", "trade", "--preset", "test", "--photons", "20,x", "-o", tmp_path / "o")
+    assert r.returncode == 1 and "--photons" in r.stderr
+    r = run("bench", "trade", "--preset", "test")
+    assert r.returncode == 2
+    r = run("bench", "trade", "--preset", "test", "--rl-iters", "3,1", "-o", tmp_path / "o")
+    assert r.returncode == 2 and "--rl-iters" in r.stderr
+
+
+def meta_of(path):
+    with tifffile.TiffFile(path) as tf:
+        return json.loads(tf.pages[0].description)
+
+
+def test_recon_skips_recorded(trade, tmp_path):
+    """A bead sample on the test preset: slfm recon records the modelled depths and tiles; the flags turn
+    the skipping off (every plane and patch modelled)."""
+    d = tmp_path
+    r = run("sim", "--preset", "test", "--sample", "beads", "--seed", 3, "--size", 12, "--psf-cache", trade / "cache",
+            "-o", d / "sim")
+    assert r.returncode == 0, r.stderr
+    r = run("psf", "--preset", "test", "-o", d / "psf.tif", "-q")
+    assert r.returncode == 0, r.stderr
+    model = trade / "random.safetensors"
+    base = ["recon", "--method", "serenet", "--model", model, "--allow-untrained", "--psf", d / "psf.tif", "-q",
+            "--patch", 6, "--overlap", 2, d / "sim" / "views.tif"]
+    assert run(*base, "-o", d / "a.tif").returncode == 0
+    assert run(*base, "--full-depth", "--no-skip-tiles", "-o", d / "b.tif").returncode == 0
+    a, b = meta_of(d / "a.tif")["skipped"], meta_of(d / "b.tif")["skipped"]
+    assert a["depths"]["enabled"] is True and b["depths"]["enabled"] is False and b["tiles"]["enabled"] is False
+    assert b["tiles"]["skipped"] == 0 and b["macs_done"] == b["macs_full"] and b["depths"]["modelled_planes"] == 9
+    assert 0 <= a["macs_done"] <= a["macs_full"] == b["macs_full"]
+    assert a["tiles"]["patches"] == b["tiles"]["patches"] and a["tiles"]["level"] > 0
+    # RL: the skip block and the convergence stop are recorded.
+    r = run("recon", "--method", "rl", "--iters", 3, "--psf", d / "psf.tif", d / "sim" / "views.tif", "-o",
+            d / "rl.ome.tif", "-q", "--report", d / "rep.json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((d / "rep.json").read_text())
+    sk = rep["skipped"]
+    assert sk["depths"]["enabled"] is True and sk["iterations_max"] == 3 and sk["tolerance"] == 1e-3
+    assert len(rep["z_um"]) == 9
+    r = run("recon", "--method", "rl", "--iters", 3, "--full-depth", "--tolerance", 0, "--psf", d / "psf.tif",
+            d / "sim" / "views.tif", "-o", d / "rl2.ome.tif", "-q", "--report", d / "rep2.json")
+    assert r.returncode == 0, r.stderr
+    sk2 = json.loads((d / "rep2.json").read_text())["skipped"]
+    assert sk2["depths"]["enabled"] is False and sk2["iterations_done"] == 3 and sk2["converged"] is False
