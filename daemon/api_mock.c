@@ -70,6 +70,8 @@ struct slfmd_mock {
 
     slfmd_histogram stage[NSTAGES];
     pthread_t rig, worker;
+    const slfmd_mode_table *modes;  /* borrowed; NULL: not measured */
+    double auto_target;
 };
 
 static double mono_s(void)
@@ -222,8 +224,14 @@ static void run_cycle(slfmd_mock *m)
         m->ring_max_fill = m->ring_fill;
     pthread_mutex_unlock(&m->lock);
 
-    bool want_serenet = mode == SLFMD_MODE_SERENET || mode == SLFMD_MODE_BOTH || mode == SLFMD_MODE_AUTO;
-    bool want_rl = mode == SLFMD_MODE_RL || mode == SLFMD_MODE_BOTH;
+    /* auto: the measured table's pick (the fastest mode meeting the target), SeReNet without a table. */
+    bool auto_rl = false;
+    if (mode == SLFMD_MODE_AUTO && m->modes) {
+        const int pick = slfmd_modes_pick(m->modes, m->auto_target, NULL, NULL, NULL);
+        auto_rl = pick >= 0 && strncmp(m->modes->entries[pick].name, "rl", 2) == 0;
+    }
+    bool want_serenet = mode == SLFMD_MODE_SERENET || mode == SLFMD_MODE_BOTH || (mode == SLFMD_MODE_AUTO && !auto_rl);
+    bool want_rl = mode == SLFMD_MODE_RL || mode == SLFMD_MODE_BOTH || (mode == SLFMD_MODE_AUTO && auto_rl);
     for (int k = 0; k < 2; k++) {
         bool rl = k == 1;
         if ((rl && !want_rl) || (!rl && !want_serenet))
@@ -736,6 +744,8 @@ static void mock_metrics(void *ctx, slfmd_metrics_sink *sink)
 static json_t *mock_modes(void *ctx)
 {
     slfmd_mock *m = ctx;
+    if (m->modes)
+        return slfmd_modes_json(m->modes, m->auto_target);
     return json_pack("{s:[{s:s, s:s, s:f, s:n}, {s:s, s:s, s:f, s:n}, {s:s, s:s, s:n, s:n}], s:b, s:s}", "modes",
                      "name", "serenet", "label", "fast SeReNet", "latency_ms",
                      slfmd_hist_quantile(&m->stage[STAGE_SERENET], 0.5) * 1e3, "quality", "name", "rl", "label",
@@ -758,6 +768,8 @@ slfmd_mock *slfmd_mock_new(const slfmd_mock_options *opt)
         return NULL;
     }
     m->seed = opt ? opt->seed : 1;
+    m->modes = opt ? opt->modes : NULL;
+    m->auto_target = opt && opt->auto_target > 0 ? opt->auto_target : 0.9;
     snprintf(m->version, sizeof m->version, "%s", opt && opt->version ? opt->version : "mock");
     m->started_s = mono_s();
     m->cfg = (mock_config){.rate_hz = 2.0, .rl_iterations = 3, .nz = 16, .ny = 64, .nx = 64, .frame_h = 117,

@@ -15,6 +15,7 @@
 #define SLFM_DAEMON_API_MOCK_H
 
 #include "daemon/api.h"
+#include "daemon/modes.h"
 
 typedef struct slfmd_mock slfmd_mock;
 
@@ -22,6 +23,11 @@ typedef struct {
     uint64_t seed;          /* the bead fields and noise derive from it (and the cycle number) */
     const char *version;    /* reported in status; NULL = "mock" */
     size_t retain;          /* volumes kept for download; 0 = 32 */
+    /* The measured mode table (slfm bench trade's trade.json; borrowed, must outlive the mock), or NULL:
+     * GET /api/v1/modes then serves it with the auto pick for auto_target (MS-SSIM; 0 = 0.9), and an
+     * acquisition in mode "auto" publishes the picked mode's kind (an "rl..." pick: rl, else serenet). */
+    const slfmd_mode_table *modes;
+    double auto_target;
 } slfmd_mock_options;
 
 slfmd_mock *slfmd_mock_new(const slfmd_mock_options *opt);

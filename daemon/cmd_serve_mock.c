@@ -32,7 +32,8 @@ static void split_list(char *buf, const char **out, int cap)
 int cmd_serve_mock(int argc, char **argv)
 {
     const char *listen = "127.0.0.1", *state_dir = "slfm-mock-state", *hosts = NULL, *origins = NULL;
-    const char *config = NULL, *port_file = NULL;
+    const char *config = NULL, *port_file = NULL, *modes_path = NULL;
+    double auto_target = 0.9;
     int port = 8080, seed = 1, max_upload_mb = 512, max_body_kb = 64, per_ip = 64, max_conn = 256, max_sse = 32;
     int heartbeat_ms = 15000, threads = 2, timeout_s = 30, retain = 32;
     bool routes = false, token_for_reads = false;
@@ -55,6 +56,8 @@ int cmd_serve_mock(int argc, char **argv)
         {"threads", 0, CLI_INT, &threads, "HTTP worker threads (default 2)", false},
         {"timeout-s", 0, CLI_INT, &timeout_s, "idle connection timeout (default 30)", false},
         {"token-for-reads", 0, CLI_FLAG, &token_for_reads, "require the token for every /api request", false},
+        {"modes", 0, CLI_STRING, &modes_path, "the measured mode table (slfm bench trade's trade.json) to serve", false},
+        {"auto-target", 0, CLI_DOUBLE, &auto_target, "MS-SSIM the auto mode must meet (default 0.9)", false},
         {"routes", 0, CLI_FLAG, &routes, "print the route table and exit", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -71,9 +74,18 @@ int cmd_serve_mock(int argc, char **argv)
         fprintf(stderr, "slfm serve-mock: a numeric option is out of range (see --help)\n");
         return 2;
     }
+    if (!(auto_target > 0 && auto_target <= 1)) {
+        fprintf(stderr, "slfm serve-mock: --auto-target %g: expected an MS-SSIM in (0, 1]\n", auto_target);
+        return 2;
+    }
+    slfmd_mode_table modes = {0};
+    if (modes_path && slfmd_modes_load(modes_path, &modes) != 0)
+        return cli_fail("serve-mock", NULL);
     char token[HTTP_TOKEN_HEX + 1];
-    if (slfmd_token_load_or_create(state_dir, token) < 0)
+    if (slfmd_token_load_or_create(state_dir, token) < 0) {
+        slfmd_modes_free(&modes);
         return cli_fail("serve-mock", "token");
+    }
 
     /* Signals go to sigwait() below: block them before any thread starts so every thread inherits the mask. */
     sigset_t sigs;
@@ -83,10 +95,11 @@ int cmd_serve_mock(int argc, char **argv)
     pthread_sigmask(SIG_BLOCK, &sigs, NULL);
     signal(SIGPIPE, SIG_IGN);
 
-    slfmd_mock_options mo = {(uint64_t)seed, SLFM_VERSION, (size_t)retain};
+    slfmd_mock_options mo = {(uint64_t)seed, SLFM_VERSION, (size_t)retain, modes_path ? &modes : NULL, auto_target};
     slfmd_mock *mock = slfmd_mock_new(&mo);
     if (!mock) {
         fprintf(stderr, "slfm serve-mock: cannot create the mock rig\n");
+        slfmd_modes_free(&modes);
         return 1;
     }
     const slfmd_api *api = slfmd_mock_api(mock);
@@ -97,6 +110,7 @@ int cmd_serve_mock(int argc, char **argv)
             api->config_put(api->ctx, patch, NULL, &err) < 0) {
             fprintf(stderr, "slfm serve-mock: --config: %s\n", err.message);
             slfmd_mock_free(mock);
+            slfmd_modes_free(&modes);
             return 1;
         }
         json_decref(patch);
@@ -127,6 +141,7 @@ int cmd_serve_mock(int argc, char **argv)
     slfmd_http *http = slfmd_http_start(&hc, api);
     if (!http) {
         slfmd_mock_free(mock);
+        slfmd_modes_free(&modes);
         return cli_fail("serve-mock", "http");
     }
     unsigned bound = slfmd_http_port(http);
@@ -136,6 +151,7 @@ int cmd_serve_mock(int argc, char **argv)
         if (slfm_write_file_atomic(port_file, text, (size_t)n) < 0) {
             slfmd_http_stop(http);
             slfmd_mock_free(mock);
+            slfmd_modes_free(&modes);
             return cli_fail("serve-mock", "port file");
         }
     }
@@ -148,5 +164,6 @@ int cmd_serve_mock(int argc, char **argv)
     fprintf(stderr, "slfm serve-mock: signal %d, stopping\n", sig);
     slfmd_http_stop(http);
     slfmd_mock_free(mock);
+    slfmd_modes_free(&modes);
     return 0;
 }

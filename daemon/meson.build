@@ -13,6 +13,7 @@ web_assets_c = custom_target('web_assets',
 # The HTTP layer and the api.h objects the daemon core shares with it.
 http_sources = files(
   'api.c',
+  'modes.c',
   'event_bus.c',
   'histogram.c',
   'volume_store.c',

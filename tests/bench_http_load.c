@@ -314,7 +314,7 @@ int main(int argc, char **argv)
             token[strcspn(token, "\r\n")] = '\0';
         }
     } else {
-        slfmd_mock_options mo = {1, "bench", 16};
+        slfmd_mock_options mo = {.seed = 1, .version = "bench", .retain = 16};
         mock = slfmd_mock_new(&mo);
         const slfmd_api *api = slfmd_mock_api(mock);
         json_t *patch = json_pack("{s:{s:f}, s:{s:i, s:i, s:i}, s:{s:i, s:i}}", "acquisition", "rate_hz", 10.0, "volume",

@@ -104,6 +104,9 @@ endif
 test_http_units = executable('test_http_units', 'test_http_units.c',
   include_directories : inc_root, dependencies : [http_dep])
 test('http_units', test_http_units, suite : 'unit', timeout : 120)
+test_modes = executable('test_modes', 'test_modes.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('modes', test_modes, suite : 'unit', timeout : 60)
 test_http_sse = executable('test_http_sse', 'test_http_sse.c',
   include_directories : inc_root, dependencies : [http_dep])
 test('http_sse', test_http_sse, suite : 'unit', timeout : 120)
@@ -167,6 +170,7 @@ py_tests = {
   'devices_cli' : 'py/test_devices_cli.py',
   'http_api' : 'py/test_http_api.py',
   'http_openapi' : 'py/test_http_openapi.py',
+  'http_modes' : 'py/test_http_modes.py',
   'http_client_readme' : 'py/test_http_client_readme.py',
   'web_chromium' : 'py/test_web_chromium.py',
   'serenet_torch' : 'py/test_serenet_torch.py',

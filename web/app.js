@@ -254,6 +254,28 @@ async function eventStream() {
   }
 }
 
+// ---- the measured speed/accuracy table (GET /modes, issue 9) ----
+async function loadModes() {
+  let t;
+  try { t = await getJSON("/modes"); } catch (e) { $("modes-caption").textContent = "not measured"; return; }
+  const body = $("modes-table").tBodies[0];
+  body.textContent = "";
+  const pick = t.auto ? t.auto.pick : null;
+  for (const m of t.modes || []) {
+    const tr = body.insertRow();
+    tr.className = "trade-row" + (m.name === pick ? " auto-pick" : "");
+    const q = m.quality || {};
+    for (const v of [m.name, m.family || "", m.latency_ms === null || m.latency_ms === undefined ? "–" : fmt(m.latency_ms),
+                     q.ms_ssim === undefined ? "–" : q.ms_ssim.toFixed(4), q.psnr_db === undefined ? "–" : fmt(q.psnr_db),
+                     m.pareto ? "yes" : ""]) tr.insertCell().textContent = v;
+  }
+  $("modes-caption").textContent = t.measured ? (t.preset || "") + (t.model_trained === false ? " · untrained model" : "") : "not measured";
+  $("modes-auto").textContent = t.auto ? "auto: " + (pick || "none") + " for MS-SSIM ≥ " + t.auto.target_ms_ssim +
+    (t.auto.met ? "" : " (no mode meets it: the best one)") : "";
+}
+
+loadModes();
+setInterval(loadModes, 30000);
 pollStatus();
 setInterval(pollStatus, 1000);
 setInterval(refreshFrame, 2000);

@@ -12,7 +12,7 @@ static slfmd_mock *mock;
 int LLVMFuzzerTestOneInput(const unsigned char *data, size_t size)
 {
     if (!mock) {
-        slfmd_mock_options o = {1, "fuzz", 4};
+        slfmd_mock_options o = {.seed = 1, .version = "fuzz", .retain = 4};
         mock = slfmd_mock_new(&o);
     }
     const slfmd_api *api = slfmd_mock_api(mock);

@@ -79,6 +79,10 @@ def test_live_view(srv, browser):
     rows = browser.evaluate("[...document.querySelectorAll('#latency tr.mode-row')].map(r => r.cells[0].textContent)")
     assert any("serenet" in r for r in rows) and any("rl" in r for r in rows), rows
     assert browser.evaluate("document.getElementById('ring-text').textContent").count("/") == 1
+    # The speed/accuracy table (GET /modes): one row per mode the server lists.
+    listed = [m["name"] for m in srv.get("/api/v1/modes").json()["modes"]]
+    browser.wait_for(f"document.querySelectorAll('#modes-table tr.trade-row').length === {len(listed)}", what="modes table")
+    assert browser.evaluate("[...document.querySelectorAll('#modes-table tr.trade-row')].map(r => r.cells[0].textContent)") == listed
     time.sleep(0.3)
     browser.screenshot(os.path.join(artifact_dir(), "live-view.png"))
 
