@@ -41,6 +41,7 @@
 enum { ND = 7, MH = 12 };
 
 static int warnings;
+static double rl_saturation; /* the saturation level run_rl gives RL (0: none) */
 static void count_warning(void *ctx, const char *msg)
 {
     (void)ctx;
@@ -199,6 +200,7 @@ static float *run_rl(const slfm_psf *psf, const float *views, slfm_rl_variant va
     o.depth_first = first;
     o.depth_count = count;
     o.threads = threads;
+    o.saturation = rl_saturation;
     slfm_rl *rl = NULL;
     *rc = slfm_rl_create(psf, &o, &rl);
     if (*rc)
@@ -390,8 +392,21 @@ static void test_matrix(void)
                 slfm_minmax(vol, nvox, &mn, &mx);
                 CHECK(mx == 0);
             }
-            if (c == CASE_SATURATED)
-                CHECK(rep.saturated_samples == 0); /* no saturation level given: the samples are trusted */
+            if (c == CASE_SATURATED) {
+                /* Without a saturation level the clipped samples are trusted; with 65535 they are not. */
+                CHECK(rep.saturated_samples == 0);
+                long long clipped = 0;
+                for (size_t i = 0; i < nin; i++)
+                    clipped += v[i] >= 65535;
+                rl_saturation = 65535;
+                slfm_rl_report rs;
+                float *vs = run_rl(b.psf, v, SLFM_RL_STANDARD, 3, 0, 0, 2, &rs, &rc);
+                rl_saturation = 0;
+                CHECK(rc == 0 && vs && all_finite_nonneg(vs, nvox));
+                CHECK_MSG(clipped > 0 && rs.saturated_samples == clipped, "saturated %lld of %lld clipped",
+                          rs.saturated_samples, clipped);
+                free(vs);
+            }
             if (c <= CASE_PHOTONS_65535 || c == CASE_DENORMAL) {
                 /* Standard ML-EM keeps the predicted flux equal to the measured one. */
                 double f, m;
