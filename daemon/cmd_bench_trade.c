@@ -12,7 +12,7 @@
  * Modes on this build: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count,
  * time from the run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10, RL 10 modelling only the
  * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image), SeReNet in patches (two sizes/overlaps), preDAO +
- * SeReNet, SeReNet with depth and tile skipping. Hooks: F-SeReNet (--fmodel) and TW-Net (moving
+ * SeReNet, SeReNet in patches with depth and tile skipping (compare with the same patches without). Hooks: F-SeReNet (--fmodel) and TW-Net (moving
  * samples) are listed as unavailable, with the reason, until recon/fserenet.h and the motion module
  * are on main; their entries in the mode table below are where they plug in.
  */
@@ -161,6 +161,7 @@ typedef struct {
     double seconds, peak_mb, ms_ssim, psnr, fwhm_xy, fwhm_z, info_per_s;
     int beads;
     double work_fraction; /* MACs or plane-iterations done / those of full modelling; 1 without skipping */
+    bool all_zero;        /* the result was all background (its scores are the zero baseline's) */
 } run_result;
 
 static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_result *r)
@@ -173,6 +174,7 @@ static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_resu
         yy += (double)vol[i] * vol[i];
     }
     const double s = yy > 0 ? xy / yy : 0;
+    r->all_zero = !(yy > 0);
     for (size_t i = 0; i < n; i++)
         vol[i] = (float)(vol[i] * s);
     slfm_ms_ssim_result ms;
@@ -414,6 +416,21 @@ static int parse_list(const char *text, double *v, int max, const char *option)
     return n ? n : slfm_fail("--%s: empty list", option);
 }
 
+/* Whether `family` is in the comma-separated list. */
+static bool selected(const char *list, const char *mode, const char *family)
+{
+    (void)mode;
+    const size_t n = strlen(family);
+    for (const char *p = list; p && *p;) {
+        const char *e = strchr(p, ',');
+        const size_t len = e ? (size_t)(e - p) : strlen(p);
+        if (len == n && strncmp(p, family, n) == 0)
+            return true;
+        p = e ? e + 1 : NULL;
+    }
+    return false;
+}
+
 static int write_text(const char *dir, const char *name, const char *text)
 {
     char path[4200];
@@ -586,6 +603,14 @@ static char *markdown(json_t *root)
             json_real_value(json_object_get(m, "info_per_s")), json_real_value(json_object_get(m, "work_fraction")),
             json_is_true(json_object_get(m, "pareto")) ? "yes" : "");
     }
+    json_t *zb = json_object_get(root, "zero_baseline");
+    if (json_array_size(zb)) {
+        OUT("\nAn all-background volume scores (the floor a result must beat; sparse samples score high):\n\n");
+        json_array_foreach(zb, i, m)
+            OUT("- %s, %g photons: MS-SSIM %.4f, PSNR %.2f dB\n", json_string_value(json_object_get(m, "sample")),
+                json_real_value(json_object_get(m, "photons")), json_real_value(json_object_get(m, "ms_ssim")),
+                json_real_value(json_object_get(m, "psnr_db")));
+    }
     json_t *u = json_object_get(root, "unavailable");
     if (json_array_size(u)) {
         OUT("\nNot measured on this build:\n\n");
@@ -634,7 +659,7 @@ int cmd_bench_trade(int argc, char **argv)
 {
     const char *preset = NULL, *samples = "beads,bubbles,tubes", *photons_text = "20,200,2000", *model = NULL,
                *fmodel = NULL, *out_dir = NULL, *cache = NULL;
-    const char *rl_iters_text = "1,3,10,30";
+    const char *rl_iters_text = "1,3,10,30", *only = NULL;
     int size = 0, threads = 0, seed = 9001;
     bool allow_untrained = false, quiet = false;
     cli_option options[] = {
@@ -644,6 +669,7 @@ int cmd_bench_trade(int argc, char **argv)
         {"model", 0, CLI_STRING, &model, "SeReNet model (safetensors); without it the SeReNet modes are skipped", false},
         {"fmodel", 0, CLI_STRING, &fmodel, "F-SeReNet model (hook: measured once recon/fserenet.h is on main)", false},
         {"allow-untrained", 0, CLI_FLAG, &allow_untrained, "accept a model not marked trained (tests)", false},
+        {"only", 0, CLI_STRING, &only, "measure only these families (comma-separated: rl, rl+dao, serenet, ...)", false},
         {"rl-iters", 0, CLI_STRING, &rl_iters_text, "RL iteration counts measured (default 1,3,10,30)", false},
         {"size", 0, CLI_INT, &size, "measurement pixels per view side (multiple of the scan; default 33)", false},
         {"seed", 0, CLI_INT, &seed, "first sample seed (held out from training seeds; default 9001)", false},
@@ -713,7 +739,7 @@ int cmd_bench_trade(int argc, char **argv)
     slfm_psf *sim_psf = NULL, *rec_psf = NULL;
     slfm_serenet net;
     bool have_net = false;
-    json_t *root = json_object(), *runs = json_array(), *unavailable = json_array();
+    json_t *root = json_object(), *runs = json_array(), *unavailable = json_array(), *baselines = json_array();
     summary sums[32];
     int nsums = 0;
     memset(sums, 0, sizeof sums);
@@ -763,6 +789,19 @@ int cmd_bench_trade(int argc, char **argv)
                 free_dataset(&ds);
                 goto done;
             }
+            /* The scores of an all-background volume: what a result must beat (sparse samples score high). */
+            {
+                float *zero = calloc((size_t)ds.D * ds.H * ds.W, sizeof(float));
+                run_result z = {.seconds = 1};
+                if (!zero || assess(&ds, &op, zero, &z) != 0) {
+                    free(zero);
+                    free_dataset(&ds);
+                    goto done;
+                }
+                free(zero);
+                json_array_append_new(baselines, json_pack("{s:s,s:f,s:f,s:f}", "sample", ds.sample, "photons",
+                                                           ds.photons, "ms_ssim", z.ms_ssim, "psnr_db", z.psnr));
+            }
             /* Every mode: name, family, and how to run it. */
             typedef struct {
                 const char *mode, *family;
@@ -781,11 +820,13 @@ int cmd_bench_trade(int argc, char **argv)
                 {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov1},
                 {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov2},
                 {"predao+serenet", "predao+serenet", 1, true, false, false, 0, 0},
-                {"serenet+skip", "serenet+skip", 1, false, false, true, 0, 0},
+                {"serenet-p%d-o%d+skip", "serenet+skip", 1, false, false, true, half, ov1}, /* tiles need patches */
             };
             for (size_t si = 0; si < sizeof specs / sizeof *specs; si++) {
                 const spec_t *sp = &specs[si];
                 if (sp->kind == 1 && !have_net)
+                    continue;
+                if (only && !selected(only, sp->mode, sp->family))
                     continue;
                 float *vols[RL_COUNTS] = {0};
                 double secs[RL_COUNTS] = {0}, work = 1;
@@ -831,11 +872,11 @@ int cmd_bench_trade(int argc, char **argv)
                     if (assess(&ds, &op, vols[k], &res) != 0)
                         goto fail_mode;
                     json_array_append_new(
-                        runs, json_pack("{s:s,s:s,s:s,s:f,s:f,s:f,s:f,s:f,s:i,s:f,s:f,s:f,s:f}", "mode", names[k], "family",
+                        runs, json_pack("{s:s,s:s,s:s,s:f,s:f,s:f,s:f,s:f,s:i,s:f,s:f,s:f,s:f,s:b}", "mode", names[k], "family",
                                         sp->family, "sample", ds.sample, "photons", ds.photons, "seconds", res.seconds,
                                         "peak_mb", res.peak_mb, "ms_ssim", res.ms_ssim, "psnr_db", res.psnr, "beads",
                                         res.beads, "fwhm_xy_um", res.fwhm_xy, "fwhm_z_um", res.fwhm_z, "info_per_s",
-                                        res.info_per_s, "work_fraction", res.work_fraction));
+                                        res.info_per_s, "work_fraction", res.work_fraction, "all_zero", res.all_zero));
                     if (!quiet)
                         fprintf(stderr, "slfm bench trade: %-8s %6g photons %-16s %8.3f s %6.0f MB MS-SSIM %.4f PSNR %.2f dB\n",
                                 ds.sample, ds.photons, names[k], res.seconds, res.peak_mb, res.ms_ssim, res.psnr);
@@ -894,6 +935,8 @@ int cmd_bench_trade(int argc, char **argv)
     runs = NULL;
     json_object_set_new(root, "unavailable", unavailable);
     unavailable = NULL;
+    json_object_set_new(root, "zero_baseline", baselines);
+    baselines = NULL;
     if (slfm_mkdir_p(out_dir) != 0)
         goto done;
     char *text = json_dumps(root, JSON_INDENT(1) | JSON_REAL_PRECISION(6));
@@ -916,6 +959,7 @@ done:
     json_decref(root);
     json_decref(runs);
     json_decref(unavailable);
+    json_decref(baselines);
     if (have_net)
         slfm_serenet_free(&net);
     slfm_psf_free(sim_psf);

@@ -13,7 +13,6 @@
 #include "recon/psf.h"
 #include "recon/rl.h"
 #include "recon/scene_extent.h"
-#include "recon/array_util.h"
 
 #include <jansson.h>
 #include <math.h>
@@ -237,7 +236,7 @@ int cmd_recon_rl(int argc, char **argv)
         for (size_t i = 0; i < 2 * (size_t)psf->nviews * psf->ndepths; i++)
             shift[i] = psf->centroid[i] * to_measure;
         memcpy(clean, in.views, sizeof(float) * nin);
-        slfm_sanitize(clean, nin, 0, (float)(o.saturation > 0 ? o.saturation : 3.4e38)); /* RL distrusts them */
+        slfm_views_fill_nonfinite(clean, psf->nviews, (size_t)in.height * in.width); /* RL distrusts them */
         const int erc = slfm_depth_extent_estimate(clean, psf->views, psf->nviews, in.height, in.width, shift,
                                                    psf->ndepths, NULL, &extent, NULL);
         free(shift);

@@ -29,6 +29,30 @@ void slfm_depth_extent_full(int ndepths, slfm_depth_extent *out)
     out->count = ndepths;
 }
 
+long long slfm_views_fill_nonfinite(float *views, int nviews, size_t plane)
+{
+    long long replaced = 0;
+    for (int a = 0; a < nviews; a++) {
+        float *v = views + (size_t)a * plane;
+        double sum = 0;
+        size_t n = 0;
+        for (size_t i = 0; i < plane; i++)
+            if (isfinite(v[i])) {
+                sum += v[i];
+                n++;
+            }
+        if (n == plane)
+            continue;
+        const float m = n ? (float)(sum / (double)n) : 0.0f;
+        for (size_t i = 0; i < plane; i++)
+            if (!isfinite(v[i])) {
+                v[i] = m;
+                replaced++;
+            }
+    }
+    return replaced;
+}
+
 static int cmp_float(const void *a, const void *b)
 {
     const float x = *(const float *)a, y = *(const float *)b;

@@ -70,6 +70,11 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
                                const float *shift, int ndepths, const slfm_depth_extent_options *opt,
                                slfm_depth_extent *out, double *histogram);
 
+/* For callers that distrust non-finite samples (RL): replaces each NaN/Inf of views [nviews][plane] by the
+ * mean of its view's finite samples (0 when none), which the estimate's mean removal makes neutral (a
+ * clipped value would be a spike that outweighs the scene). Returns how many were replaced. */
+long long slfm_views_fill_nonfinite(float *views, int nviews, size_t plane);
+
 /* The whole range (depth skipping off): first 0, count ndepths. */
 void slfm_depth_extent_full(int ndepths, slfm_depth_extent *out);
 

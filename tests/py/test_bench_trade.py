@@ -42,9 +42,10 @@ def test_json_structure(trade):
     assert t["model_trained"] is False
     names = [m["mode"] for m in t["modes"]]
     for want in ["rl-1", "rl-3", "rl-10", "rl-10+dao", "predao+rl-10", "rl-10+skip", "serenet",
-                 "predao+serenet", "serenet+skip"]:
+                 "predao+serenet"]:
         assert want in names, names
-    assert any(n.startswith("serenet-p") for n in names)
+    assert sum(n.startswith("serenet-p") and not n.endswith("+skip") for n in names) == 2
+    assert sum(n.startswith("serenet-p") and n.endswith("+skip") for n in names) == 1
     assert len(set(names)) == len(names)
     # 2 samples x 1 photon level: every mode ran on every data set.
     assert len(t["runs"]) == 2 * len(names)
