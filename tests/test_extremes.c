@@ -328,6 +328,14 @@ static void test_matrix(void)
             const int rc = slfm_depth_extent_estimate(v, b.psf->views, b.nv, MH, MH, shift, ND, NULL, &e, h2);
             if (nonfinite) {
                 CHECK(rc != 0 && strstr(slfm_error(), "view 3") != NULL);
+                /* RL's path: the non-finite samples filled with their view's mean, the beads still found. */
+                float *filled = malloc(sizeof(float) * nin);
+                memcpy(filled, v, sizeof(float) * nin);
+                CHECK(slfm_views_fill_nonfinite(filled, b.nv, (size_t)MH * MH) == 2);
+                CHECK(slfm_depth_extent_estimate(filled, b.psf->views, b.nv, MH, MH, shift, ND, NULL, &e, h2) == 0);
+                CHECK_MSG(e.count > 0 && e.first <= 1 && e.first + e.count > 5, "filled NaN/Inf: extent %d + %d",
+                          e.first, e.count);
+                free(filled);
             } else {
                 CHECK(rc == 0);
                 if (c == CASE_ZERO || c == CASE_CONSTANT)
