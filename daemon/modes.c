@@ -55,8 +55,9 @@ int slfmd_modes_from_json(const json_t *root, const char *source, slfmd_mode_tab
             return -1;
         }
         if (e->ms_ssim < -1 || e->ms_ssim > 1) {
+            const double q = e->ms_ssim;
             slfmd_modes_free(t);
-            return slfm_fail("%s: modes[%d].ms_ssim: %g is outside [-1, 1]", source, i, e->ms_ssim);
+            return slfm_fail("%s: modes[%d].ms_ssim: %g is outside [-1, 1]", source, i, q);
         }
         e->pareto = json_is_true(json_object_get(row, "pareto"));
         for (int j = 0; j < i; j++)
