@@ -26,7 +26,7 @@ libs=($(pkg-config --libs jansson) -lm -lpthread)
 common=("$src/daemon/api.c" "$src/recon/error.c")
 declare -A sources=(
     [router]="$src/daemon/http_routes.c $src/daemon/http_security.c $src/recon/fileio.c"
-    [json]="$src/daemon/http_json.c $src/daemon/api_mock.c $src/daemon/event_bus.c $src/daemon/volume_store.c $src/daemon/http_metrics.c $src/daemon/http_buf.c $src/recon/fileio.c
+    [json]="$src/daemon/http_json.c $src/daemon/api_mock.c $src/daemon/modes.c $src/daemon/event_bus.c $src/daemon/volume_store.c $src/daemon/http_metrics.c $src/daemon/http_buf.c $src/recon/fileio.c
             $src/daemon/histogram.c $src/recon/optics.c $src/recon/json_util.c $src/recon/rng.c"
     [tiff_upload]="$src/daemon/http_upload.c $src/daemon/http_json.c"
 )
