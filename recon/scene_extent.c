@@ -13,7 +13,7 @@
 
 void slfm_depth_extent_options_default(slfm_depth_extent_options *opt)
 {
-    opt->noise_sigmas = 20;
+    opt->noise_sigmas = 12;
     opt->min_pixels = 3;
     opt->local_fraction = 0.25;
     opt->margin = 2;

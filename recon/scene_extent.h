@@ -39,10 +39,12 @@
 #include <stdbool.h>
 
 typedef struct {
-    double noise_sigmas;  /* a pixel votes above this many coherence noise deviations; 0: 20 (the
+    double noise_sigmas;  /* a pixel votes above this many coherence noise deviations; 0: 12. The
                              products' heavy tails, the correlation that interpolation and the box mean
-                             bring and the maximum over depths put pure-noise peaks at up to ~13 of
-                             the Gaussian estimate's deviations in the tests) */
+                             bring and the maximum over depths put pure-noise peaks at up to ~13 of the
+                             Gaussian estimate's deviations (test scenes, after excluding the border);
+                             at 10 a few stray votes passed, at 20 planes of dim single-voxel beads got
+                             none (tests/bench_scene_extent.c): 12 keeps the misses within the margin */
     long long min_pixels; /* votes that make a depth occupied (stray single pixels do not); 0: 3 */
     int margin;           /* planes added on each side of the occupied range; < 0: 2 */
     double local_fraction;/* a pixel whose peak is below this fraction of the largest within +-2 pixels

@@ -196,6 +196,9 @@ foreach name, script : py_tests
 endforeach
 
 # Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
+bench_scene_extent = executable('bench_scene_extent', 'bench_scene_extent.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('scene_extent', bench_scene_extent, args : ['3'], suite : 'bench', timeout : 600, env : c_test_env)
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
