@@ -13,6 +13,7 @@ web_assets_c = custom_target('web_assets',
 # The HTTP layer and the api.h objects the daemon core shares with it.
 http_sources = files(
   'api.c',
+  'modes.c',
   'event_bus.c',
   'histogram.c',
   'volume_store.c',
@@ -55,6 +56,7 @@ cli_sources = files(
   'cmd_train_twnet.c',
   'motion_sim.c',
   'cmd_eval_motion.c',
+  'cmd_bench_trade.c',
   'cmd_psf.c',
   'cmd_predao.c',
   'cmd_recon_rl.c',
