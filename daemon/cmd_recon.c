@@ -1,24 +1,31 @@
 /* slfm recon: reconstruct a realigned light field (the views as TIFF pages) into a volume.
- * A dispatcher on --method; SeReNet's runner is below, Richardson-Lucy's is daemon/cmd_recon_rl.c. */
+ * A dispatcher on --method; SeReNet's runner is below, Richardson-Lucy's is daemon/cmd_recon_rl.c.
+ * Both write the volume as OME-TIFF (or an ImageJ hyperstack) with the method's metadata
+ * (recon/ome_tiff.h). */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
 #include "daemon/progress.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
+#include "recon/fileio.h"
+#include "recon/json_util.h"
+#include "recon/ome_tiff.h"
+#include "recon/predao.h"
 #include "recon/psf.h"
 #include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "recon/tiff_io.h"
 
 #include <jansson.h>
+#include <math.h>
 #include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 typedef struct {
-    const char *method, *model, *psf, *centroids, *output, *input;
-    bool predao, allow_untrained, quiet, full_depth, no_skip_tiles;
+    const char *method, *model, *psf, *centroids, *output, *input, *predao_shifts, *format;
+    bool predao, allow_untrained, quiet, full_depth, no_skip_tiles, uint16;
     int patch, overlap, threads;
 } recon_args;
 
@@ -122,8 +129,9 @@ static json_t *skips_json(const recon_args *a, const recon_skips *k, const slfm_
     return j;
 }
 
-static char *volume_description(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c,
-                                const recon_skips *k)
+/* The method's metadata, recorded in the volume file (the OME MapAnnotation or ImageJ's slfm= line). */
+static json_t *volume_metadata(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c,
+                               const recon_skips *k, const slfm_predao *pd)
 {
     json_t *root = json_object(), *z = json_array();
     for (int d = 0; d < c->ndepths; d++)
@@ -138,15 +146,74 @@ static char *volume_description(const recon_args *a, const slfm_serenet *net, co
     json_object_set_new(root, "pixel_um", json_real(c->volume_pixel_um));
     json_object_set_new(root, "z_um", z);
     json_object_set_new(root, "skipped", skips_json(a, k, c));
-    char *s = json_dumps(root, JSON_COMPACT | JSON_REAL_PRECISION(9));
-    json_decref(root);
-    return s;
+    json_object_set_new(root, a->psf ? "psf" : "centroids", json_string(a->psf ? a->psf : a->centroids));
+    json_object_set_new(root, "patch", json_integer(a->patch));
+    json_object_set_new(root, "overlap", json_integer(a->overlap));
+    json_object_set_new(root, "predao", json_boolean(pd != NULL));
+    if (pd)
+        json_object_set_new(root, "predao_defocus_per_u", json_real(slfm_predao_defocus(pd)));
+    return root;
+}
+
+/* The (u, v) of the model's channels: from the model's view list (page indices), else the table's views
+ * in order (match_shifts has checked that the counts agree). */
+static int channel_views(const slfm_serenet *net, const slfm_centroids *c, slfm_view **out)
+{
+    slfm_view *v = malloc(sizeof *v * (size_t)net->nviews);
+    if (!v)
+        return slfm_fail("out of memory");
+    const int half = net->nnum / 2;
+    for (int k = 0; k < net->nviews; k++) {
+        if (net->view_index[0] >= 0)
+            v[k] = (slfm_view){net->view_index[k] / net->nnum - half, net->view_index[k] % net->nnum - half,
+                               net->view_index[k]};
+        else
+            v[k] = c->views[k];
+    }
+    *out = v;
+    return 0;
+}
+
+/* preDAO on the model's channels, in place (recon/predao.h: one shift per view against the centre view,
+ * defocus removed, cubic resampling); *out keeps the shifts for the metadata. */
+static int apply_predao(const recon_args *a, const slfm_serenet *net, const slfm_centroids *c, float *views,
+                        int vh, int vw, slfm_predao **out)
+{
+    slfm_view *v = NULL;
+    slfm_predao *pd = NULL;
+    *out = NULL;
+    if (channel_views(net, c, &v) != 0)
+        return -1;
+    slfm_predao_options po;
+    slfm_predao_options_default(&po);
+    po.threads = a->threads;
+    int rc = slfm_predao_create(v, net->nviews, vh, vw, &po, &pd);
+    free(v);
+    if (rc == 0)
+        rc = slfm_predao_run(pd, views, views);
+    if (rc != 0) {
+        slfm_error_prefix("%s: predao", a->input);
+        slfm_predao_free(pd);
+        return -1;
+    }
+    if (a->predao_shifts) {
+        json_t *s = slfm_predao_shifts_json(pd, (double)c->nnum / c->scan);
+        char *text = s ? json_dumps(s, JSON_INDENT(1) | JSON_REAL_PRECISION(6)) : NULL;
+        json_decref(s);
+        rc = text ? slfm_write_file_atomic(a->predao_shifts, text, strlen(text)) : slfm_fail("out of memory");
+        free(text);
+        if (rc != 0) {
+            slfm_error_prefix("%s", a->predao_shifts);
+            slfm_predao_free(pd);
+            return -1;
+        }
+    }
+    *out = pd;
+    return 0;
 }
 
 static int run_serenet(const recon_args *a)
 {
-    if (a->predao)
-        return slfm_fail("--predao is not available yet (its issue has not landed)");
     if (!a->model)
         return slfm_fail("--method serenet needs --model M.safetensors");
     if (!!a->psf == !!a->centroids)
@@ -157,7 +224,8 @@ static int run_serenet(const recon_args *a)
     int rc = -1;
     slfm_centroids *c = NULL;
     float *views = NULL, *shift = NULL, *vol = NULL;
-    char *desc = NULL;
+    char *meta_text = NULL;
+    slfm_predao *pd = NULL;
     if (!net.trained && !a->allow_untrained) {
         slfm_fail("%s: the model is not marked as trained (metadata 'trained' is not 'true'), so its output "
                   "is not a reconstruction; --allow-untrained runs it anyway (tests)", a->model);
@@ -185,6 +253,9 @@ static int run_serenet(const recon_args *a)
         goto done;
     int vh, vw;
     if (read_views(a->input, &net, &views, &vh, &vw) != 0)
+        goto done;
+    /* preDAO first: the depth extent and the network see the corrected views. */
+    if (a->predao && apply_predao(a, &net, c, views, vh, vw, &pd) != 0)
         goto done;
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
@@ -229,10 +300,20 @@ static int run_serenet(const recon_args *a)
     }
     if (!a->quiet)
         cli_progress_finish(&prog);
-    desc = volume_description(a, &net, c, &skips);
-    slfm_tiff_write_options wo = {.type = SLFM_PIXEL_F32, .description = desc, .pixel_um = c->volume_pixel_um};
-    if (slfm_tiff_write(a->output, vol, c->ndepths, oh, ow, &wo) != 0)
+    json_t *meta = volume_metadata(a, &net, c, &skips, pd);
+    meta_text = slfm_json_dump(meta);
+    json_decref(meta);
+    const double z_step = c->ndepths > 1 ? fabs(c->z_um[1] - c->z_um[0]) : 0;
+    const slfm_volume_write_options wo = {
+        .format = strcmp(a->format, "imagej") == 0 ? SLFM_VOLUME_IMAGEJ : SLFM_VOLUME_OME_TIFF,
+        .type = a->uint16 ? SLFM_PIXEL_U16 : SLFM_PIXEL_F32,
+        .voxel_um = {c->volume_pixel_um, c->volume_pixel_um, z_step},
+        .metadata_json = meta_text,
+        .name = "slfm serenet"};
+    if (!meta_text || slfm_volume_write(a->output, vol, c->ndepths, oh, ow, &wo) != 0) {
+        slfm_error_prefix("%s", a->output);
         goto done;
+    }
     if (!a->quiet)
         fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet; modelled %d planes, network over %d, %d of %d "
                 "tiles skipped, %.0f%% of the full work)\n", a->output, c->ndepths, oh, ow, skips.extent.count,
@@ -240,7 +321,8 @@ static int run_serenet(const recon_args *a)
                 skips.work.macs_full > 0 ? 100.0 * skips.work.macs_done / skips.work.macs_full : 0.0);
     rc = 0;
 done:
-    free(desc);
+    free(meta_text);
+    slfm_predao_free(pd);
     free(vol);
     free(views);
     free(shift);
@@ -257,14 +339,15 @@ int cmd_recon(int argc, char **argv)
              strcmp(argv[i + 1], "rl") == 0) ||
             strcmp(argv[i], "--method=rl") == 0)
             return cmd_recon_rl(argc, argv);
-    recon_args a = {.method = NULL};
+    recon_args a = {.method = NULL, .format = "ome"};
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, or rl (slfm recon --method rl --help)",
          false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
         {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
         {"centroids", 0, CLI_STRING, &a.centroids, "serenet: centroid table c.json", false},
-        {"predao", 0, CLI_FLAG, &a.predao, "serenet: pre-reconstruction DAO (NOT available yet: rejected)", false},
+        {"predao", 0, CLI_FLAG, &a.predao, "serenet: preDAO on the views before the network (recon/predao.h)", false},
+        {"predao-shifts", 0, CLI_STRING, &a.predao_shifts, "serenet: write the preDAO shifts as JSON", false},
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
         {"overlap", 0, CLI_INT, &a.overlap, "serenet: patch overlap in measurement pixels (0: automatic)", false},
         {"full-depth", 0, CLI_FLAG, &a.full_depth,
@@ -274,12 +357,15 @@ int cmd_recon(int argc, char **argv)
         {"allow-untrained", 0, CLI_FLAG, &a.allow_untrained, "run a model not marked trained (tests only)", false},
         {"threads", 0, CLI_INT, &a.threads, "worker threads (0: all cores)", false},
         {"quiet", 'q', CLI_FLAG, &a.quiet, "no progress output", false},
-        {"output", 'o', CLI_STRING, &a.output, "output volume: float32 TIFF, ZYX, JSON metadata", false},
+        {"format", 0, CLI_STRING, &a.format, "ome (default) or imagej", false},
+        {"uint16", 0, CLI_FLAG, &a.uint16, "store uint16 (scaled, calibration in the metadata) instead of float32", false},
+        {"output", 'o', CLI_STRING, &a.output, "output volume: OME-TIFF (ZYX, voxel sizes, the method's metadata)", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "recon",
                      .usage = "--method serenet --model M.safetensors --psf psf.tif|--centroids c.json [--predao] "
-                              "[--patch N --overlap K] [--full-depth] [--no-skip-tiles] views.tif -o vol.tif",
+                              "[--patch N --overlap K] [--full-depth] [--no-skip-tiles] [--format ome|imagej] [--uint16] views.tif "
+                              "-o vol.ome.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -291,6 +377,14 @@ int cmd_recon(int argc, char **argv)
     }
     if (!a.method) {
         fprintf(stderr, "slfm recon: missing --method (serenet)\n");
+        return 2;
+    }
+    if (strcmp(a.format, "ome") != 0 && strcmp(a.format, "imagej") != 0) {
+        fprintf(stderr, "slfm recon: --format '%s': expected ome or imagej\n", a.format);
+        return 2;
+    }
+    if (a.predao_shifts && !a.predao) {
+        fprintf(stderr, "slfm recon: --predao-shifts needs --predao\n");
         return 2;
     }
     if (a.patch < 0 || a.overlap < 0 || a.threads < 0) {

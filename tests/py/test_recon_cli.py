@@ -1,6 +1,8 @@
 """`slfm recon --method serenet` end to end: views TIFF (all nnum^2 pages or the 49 selected), c.json,
 a PyTorch-made model converted by tools/convert_checkpoint.py; the volume equals the PyTorch reference
-pipeline; untrained models are refused unless --allow-untrained; clear errors for bad input."""
+pipeline; the volume is an OME-TIFF with voxel sizes and the method's metadata (as for RL); --predao equals
+slfm predao followed by the network; untrained models are refused unless --allow-untrained; clear errors for
+bad input."""
 import json
 import os
 import subprocess
@@ -63,6 +65,19 @@ def setup():
 FULL = ["--full-depth", "--no-skip-tiles"]
 
 
+def ome_metadata(path):
+    """(volume, OME Pixels attributes, the slfm/reconstruction MapAnnotation's JSON) of an OME-TIFF."""
+    with tifffile.TiffFile(path) as tf:
+        assert tf.is_ome
+        vol = tf.asarray()
+        o = tifffile.xml2dict(tf.ome_metadata)["OME"]
+    mapann = o["StructuredAnnotations"]["MapAnnotation"]
+    assert mapann["Namespace"] == "slfm/reconstruction"
+    m = mapann["Value"]["M"]
+    ann = {e["K"]: e["value"] for e in (m if isinstance(m, list) else [m])}
+    return vol, o["Image"]["Pixels"], json.loads(ann["json"])
+
+
 def recon(d, *extra, check=True):
     return subprocess.run([SLFM, "recon", "--method", "serenet", "--centroids", os.path.join(d, "c.json"), "-q"] + FULL +
                           list(extra), capture_output=True, text=True, check=check)
@@ -71,15 +86,28 @@ def recon(d, *extra, check=True):
 @pytest.mark.parametrize("views_file", ["all.tif", "sel.tif"])
 def test_recon_matches_torch(setup, views_file):
     d, want = setup
-    out = os.path.join(d, "vol_" + views_file)
+    out = os.path.join(d, "vol_" + views_file + ".ome.tif")
     recon(d, "--model", os.path.join(d, "trained.safetensors"), os.path.join(d, views_file), "-o", out)
-    with tifffile.TiffFile(out) as t:
-        got = t.asarray()
-        meta = json.loads(t.pages[0].description)
+    got, pixels, meta = ome_metadata(out)
     assert got.dtype == np.float32 and got.shape == want.shape == (7, 52, 43)
     assert ref.rel_max_err(got, want) < 1e-4
+    assert pixels["DimensionOrder"] == "XYZCT" and pixels["SizeZ"] == 7
+    assert pixels["PhysicalSizeX"] == pytest.approx(0.1221) and pixels["PhysicalSizeZ"] == pytest.approx(0.4 * 5)
     assert meta["axes"] == "ZYX" and meta["method"] == "serenet" and meta["model_trained"] is True
-    assert len(meta["z_um"]) == 7
+    assert len(meta["z_um"]) == 7 and meta["predao"] is False
+
+
+def test_imagej_and_uint16_outputs(setup):
+    d, want = setup
+    model, sel = os.path.join(d, "trained.safetensors"), os.path.join(d, "sel.tif")
+    ij, u16 = os.path.join(d, "ij.tif"), os.path.join(d, "u16.ome.tif")
+    recon(d, "--model", model, "--format", "imagej", sel, "-o", ij)
+    with tifffile.TiffFile(ij) as tf:
+        assert tf.is_imagej and tf.imagej_metadata["slices"] == 7
+        assert ref.rel_max_err(tf.asarray(), want) < 1e-4
+    recon(d, "--model", model, "--uint16", sel, "-o", u16)
+    with tifffile.TiffFile(u16) as tf:
+        assert tf.is_ome and tf.pages[0].dtype == np.uint16
 
 
 def test_untrained_model_is_refused(setup):
@@ -102,8 +130,9 @@ def test_patched_cli_equals_whole(setup):
 
 
 @pytest.mark.parametrize("extra,needle", [
-    (["--predao"], "--predao is not available yet"),
     (["--psf", "x.tif"], "give exactly one of"),
+    (["--predao-shifts", "s.json"], "--predao-shifts needs --predao"),
+    (["--format", "png"], "--format 'png'"),
 ])
 def test_cli_errors(setup, extra, needle):
     d, _ = setup
@@ -155,3 +184,47 @@ def test_psf_and_its_centroid_table_give_the_same_volume(setup):
     with torch.no_grad():
         want = ref.reconstruct(net, torch.from_numpy(tifffile.imread(sel)), torch.from_numpy(shift)).numpy()
     assert ref.rel_max_err(va, want) < 1e-4
+
+
+def test_predao_equals_predao_then_network(setup):
+    """--predao corrects the model's channels exactly as `slfm predao` does (the same recon/predao.h stage),
+    then runs the network: both paths give the same volume, and it differs from the uncorrected one.
+    (Same volume to float rounding, not bitwise: preDAO's FFTW_MEASURE plans may differ between processes.)"""
+    d, _ = setup
+    psf, model, sel = os.path.join(d, "psf_pd.tif"), os.path.join(d, "trained.safetensors"), os.path.join(d, "sel.tif")
+    subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "-q"], check=True, capture_output=True)
+    # A smooth texture with a per-view shift, so that preDAO has something to correct.
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:24, 0:21]
+    views = np.empty((49, 24, 21), np.float32)
+    for k in range(49):
+        dy, dx = rng.uniform(-0.8, 0.8, 2)
+        views[k] = 500 + 300 * np.sin((yy - dy) / 2.3) * np.cos((xx - dx) / 1.9) + 200 * np.sin((xx + yy - dx) / 3.1)
+    lf = os.path.join(d, "pd_views.tif")
+    tifffile.imwrite(lf, views, photometric="minisblack")
+    corrected, shifts = os.path.join(d, "pd_corrected.tif"), os.path.join(d, "pd_shifts.json")
+    r = subprocess.run([SLFM, "predao", "--psf", psf, lf, "-o", corrected], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b, c = (os.path.join(d, n) for n in ("pd_a.ome.tif", "pd_b.ome.tif", "pd_c.ome.tif"))
+    for args, out in (([corrected], a), (["--predao", "--predao-shifts", shifts, lf], b), ([lf], c)):
+        r = subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, "--psf", psf, "-q", *FULL, *args,
+                            "-o", out], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    va, _, _ = ome_metadata(a)
+    vb, _, mb = ome_metadata(b)
+    vc, _, _ = ome_metadata(c)
+    np.testing.assert_allclose(vb, va, rtol=0, atol=1e-5 * np.abs(va).max())
+    assert mb["predao"] is True and "predao_defocus_per_u" in mb
+    assert np.abs(vb - vc).max() > 1e-3 * np.abs(vc).max()
+    s = json.load(open(shifts))
+    assert len(s["views"]) == 49 and s["views"][0]["u"] == 0 and s["views"][0]["v"] == 0
+    assert max(abs(x) for v in s["views"] for x in v["applied"]) > 0.05
+    # --centroids c.json carries the views' (u, v) too: the same correction.
+    cj = os.path.join(d, "pd_c.json")
+    subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "--centroids", cj, "-q"], check=True,
+                   capture_output=True)
+    e = os.path.join(d, "pd_e.ome.tif")
+    r = subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, "--centroids", cj, "--predao", "-q", *FULL,
+                        lf, "-o", e], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(ome_metadata(e)[0], vb, rtol=0, atol=1e-5 * np.abs(vb).max())
