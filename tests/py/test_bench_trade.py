@@ -105,8 +105,14 @@ def test_bad_arguments(tmp_path):
 
 
 def meta_of(path):
+    """The method's metadata: the slfm/reconstruction MapAnnotation of an OME-TIFF, else the JSON description."""
     with tifffile.TiffFile(path) as tf:
-        return json.loads(tf.pages[0].description)
+        if not tf.is_ome:
+            return json.loads(tf.pages[0].description)
+        o = tifffile.xml2dict(tf.ome_metadata)["OME"]
+    m = o["StructuredAnnotations"]["MapAnnotation"]["Value"]["M"]
+    ann = {e["K"]: e["value"] for e in (m if isinstance(m, list) else [m])}
+    return json.loads(ann["json"])
 
 
 def test_recon_skips_recorded(trade, tmp_path):

@@ -5,6 +5,7 @@ slfm predao followed by the network; untrained models are refused unless --allow
 bad input."""
 import json
 import os
+import shutil
 import subprocess
 import tempfile
 
@@ -57,7 +58,8 @@ def setup():
     tifffile.imwrite(os.path.join(d, "sel.tif"), sel, photometric="minisblack")
     with torch.no_grad():
         want = ref.reconstruct(net, torch.from_numpy(sel), torch.from_numpy((shift_vol * 3 / 13).astype(np.float32))).numpy()
-    return d, want
+    yield d, want
+    shutil.rmtree(d, ignore_errors=True)
 
 
 # The views here are uniform noise, a scene with nothing in it, which depth and tile skipping (issue 9)
