@@ -60,6 +60,8 @@ cli_sources = files(
   'psf_cache.c',
   'sim_run.c',
   'cmd_project.c',
+  'cmd_train.c',
+  'loss_plot.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

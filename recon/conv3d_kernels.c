@@ -51,6 +51,14 @@ void slfm_conv3d_plane_avx2(const slfm_conv3d_layer *L, const slfm_plane_geom *g
 {
     slfm_conv3d_plane_generic(L, g, in, out);
 }
+void slfm_conv3d_wgrad_avx512(int mb, const float *dz, size_t cs, const float *x, int wp, long nvec, double *out)
+{
+    slfm_conv3d_wgrad_generic(mb, dz, cs, x, wp, nvec, out);
+}
+void slfm_conv3d_wgrad_avx2(int mb, const float *dz, size_t cs, const float *x, int wp, long nvec, double *out)
+{
+    slfm_conv3d_wgrad_generic(mb, dz, cs, x, wp, nvec, out);
+}
 #endif
 
 /* Portable: 4-float vectors (SSE2 on x86-64, NEON elsewhere), no FMA assumed. */

@@ -54,6 +54,29 @@ void CAT(slfm_conv3d_plane_, SUFFIX)(const slfm_conv3d_layer *L, const slfm_plan
     }
 }
 
+/* Weight-gradient tiles (recon/conv3d_wgrad.inc) for 1, 2 and 3 output channels. */
+#define WG_FN(mb) CAT(CAT(wgrad_, SUFFIX), CAT(_, mb))
+#define WG_NAME WG_FN(1)
+#define WG_MB 1
+#include "recon/conv3d_wgrad.inc"
+#define WG_NAME WG_FN(2)
+#define WG_MB 2
+#include "recon/conv3d_wgrad.inc"
+#define WG_NAME WG_FN(3)
+#define WG_MB 3
+#include "recon/conv3d_wgrad.inc"
+
+void CAT(slfm_conv3d_wgrad_, SUFFIX)(int mb, const float *dz, size_t cs, const float *x, int wp, long nvec,
+                                     double *out)
+{
+    switch (mb) {
+    case 3: WG_FN(3)(dz, cs, x, wp, nvec, out); break;
+    case 2: WG_FN(2)(dz, cs, x, wp, nvec, out); break;
+    default: WG_FN(1)(dz, cs, x, wp, nvec, out); break;
+    }
+}
+#undef WG_FN
+
 #undef TILE_FN
 #undef VF
 #undef VI

@@ -5,6 +5,7 @@ sim_sources = files(
   'measure.c',
   'motion.c',
   'sample.c',
+  'train_source.c',
 )
 
 sim_lib = static_library('slfmsim', sim_sources,

@@ -8,8 +8,10 @@ c_tests = {
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
   'conv3d' : 'test_conv3d.c',
+  'conv3d_backward' : 'test_conv3d_backward.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
+  'serenet_train' : 'test_serenet_train.c',
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
@@ -136,6 +138,9 @@ test_exe_list += serenet_tool
 projector_tool = executable('projector_tool', 'projector_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += projector_tool
+train_tool = executable('train_tool', 'train_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += train_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -146,6 +151,7 @@ pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
+pytest_env.set('SLFM_TEST_TRAIN_TOOL', train_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
@@ -172,6 +178,7 @@ py_tests = {
   'cli_sim' : 'py/test_cli_sim.py',
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
+  'train_torch' : 'py/test_train_torch.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

@@ -1,0 +1,229 @@
+/* The SeReNet trainer on a tiny synthetic problem: the parameter gradient of the whole loss (network,
+ * projection, NLL-MPG / MSE, non-negativity penalty) against central finite differences, per tensor;
+ * determinism (same seed -> same weights bit for bit, for 1 and 2 threads); checkpoint + resume equal to
+ * the uninterrupted run bit for bit; a fixed patch that the trainer overfits. (PyTorch autograd checks
+ * the same gradient to 1e-3 in tests/py/test_train_torch.py.) */
+#include "recon/error.h"
+#include "recon/serenet_train.h"
+#include "tests/check.h"
+#include "tests/train_test_util.h"
+
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+enum { V = 5, D = 5, P = 6 };
+static const int RADIUS[D] = {2, 3, 4, 3, 2};
+
+typedef struct {
+    float input[V * P * P], meas[V * P * P];
+} patch_data;
+
+static void make_patch(patch_data *p, uint64_t seed, double mu)
+{
+    slfm_rng r;
+    slfm_rng_seed(&r, seed);
+    for (int i = 0; i < V * P * P; i++) {
+        p->input[i] = (float)slfm_rng_range(&r, 0, 60);
+        p->meas[i] = (float)(mu + slfm_rng_poisson(&r, 30 + 20 * slfm_rng_uniform(&r)));
+    }
+}
+
+/* Toy data source: a different fixed patch per draw of the generator. */
+static int toy_next(void *ctx, slfm_rng *rng, float *input, float *meas, float *expected)
+{
+    (void)ctx;
+    (void)expected;
+    patch_data p;
+    make_patch(&p, slfm_rng_u64(rng), 100);
+    memcpy(input, p.input, sizeof p.input);
+    memcpy(meas, p.meas, sizeof p.meas);
+    return 0;
+}
+
+static slfm_serenet_trainer *make_trainer(const slfm_psf *psf, slfm_loss_kind loss, double lr, uint64_t seed)
+{
+    slfm_train_config c;
+    slfm_train_config_default(&c);
+    c.patch = P;
+    c.views_per_step = 3;
+    c.loss.kind = loss;
+    c.loss.mu = 100;
+    c.loss.sigma = 2;
+    c.lr = lr;
+    c.seed = seed;
+    c.total_steps = 100;
+    slfm_serenet_trainer *t = NULL;
+    if (slfm_trainer_create(&c, psf, NULL, &t) != 0)
+        fprintf(stderr, "trainer: %s\n", slfm_error());
+    CHECK(t != NULL);
+    return t;
+}
+
+/* Scales the initial weights up so that the activations (and the projection) are of order of the data. */
+static void boost_weights(slfm_serenet_trainer *t, float factor)
+{
+    slfm_serenet *net = slfm_trainer_net_mut(t);
+    for (size_t i = 0; i < net->num_params; i++)
+        net->params[i] *= factor;
+}
+
+/* final_bias moves conv 9's output b away from 0, the penalty's kink: b > 0 everywhere (the projection
+ * then stays away from the loss's clamp at 0 too), or b < 0 everywhere (the penalty's linear side, the
+ * clamp's flat side). Finite differences hold away from those kinks, as for any subgradient. */
+static void check_finite_differences(const slfm_psf *psf, slfm_loss_kind kind, float final_bias)
+{
+    slfm_serenet_trainer *t = make_trainer(psf, kind, 1e-4, 3);
+    if (!t)
+        return;
+    boost_weights(t, 2.0f);
+    slfm_serenet *nb = slfm_trainer_net_mut(t);
+    nb->params[nb->offset[SLFM_SERENET_TENSORS - 1]] = final_bias;
+    patch_data p;
+    make_patch(&p, 9, 100);
+    const int views[3] = {4, 0, 2};
+    slfm_serenet *net = slfm_trainer_net_mut(t);
+    const size_t n = net->num_params;
+    float *g = malloc(sizeof(float) * n), *g2 = malloc(sizeof(float) * n);
+    double loss;
+    CHECK(slfm_trainer_loss_grad(t, p.input, p.meas, views, 3, &loss, g) == 0);
+    int agree = 0;
+    for (int tsr = 0; tsr < SLFM_SERENET_TENSORS; tsr++) {
+        /* The tensor's element with the largest gradient, stepped by a relative 1e-2 (at least 1e-3):
+         * large enough for float rounding of the forward pass, small enough to cross few kinks. */
+        const size_t off = net->offset[tsr];
+        const size_t len = (tsr + 1 < SLFM_SERENET_TENSORS ? net->offset[tsr + 1] : n) - off;
+        size_t best = off;
+        for (size_t i = off; i < off + len; i++)
+            if (fabs(g[i]) > fabs(g[best]))
+                best = i;
+        const float saved = net->params[best];
+        const double h = fmax(1e-2 * fabs(saved), 1e-3);
+        double lp, lm;
+        net->params[best] = (float)(saved + h);
+        const double hp = (double)net->params[best] - saved;
+        CHECK(slfm_trainer_loss_grad(t, p.input, p.meas, views, 3, &lp, g2) == 0);
+        net->params[best] = (float)(saved - h);
+        const double hm = saved - (double)net->params[best];
+        CHECK(slfm_trainer_loss_grad(t, p.input, p.meas, views, 3, &lm, g2) == 0);
+        net->params[best] = saved;
+        const double fd = (lp - lm) / (hp + hm);
+        const bool ok = fabs(fd - g[best]) <= 2e-2 * fabs(fd) + 1e-7 * fabs(loss);
+        agree += ok;
+        if (!ok)
+            fprintf(stderr, "%s (final bias %g) %s[%zu]: finite difference %.8g, gradient %.8g\n",
+                    slfm_loss_kind_name(kind), final_bias, slfm_serenet_tensor_name(tsr), best - off, fd, g[best]);
+    }
+    /* A LeakyReLU kink crossed by a step can spoil a difference; never more than one. */
+    CHECK_MSG(agree >= SLFM_SERENET_TENSORS - 1, "%s: %d of %d tensors agree with finite differences",
+              slfm_loss_kind_name(kind), agree, SLFM_SERENET_TENSORS);
+    free(g);
+    free(g2);
+    slfm_trainer_free(t);
+}
+
+static void run_steps(slfm_serenet_trainer *t, int steps)
+{
+    slfm_train_source src = {.ctx = NULL, .next = toy_next};
+    for (int s = 0; s < steps; s++)
+        CHECK(slfm_trainer_step_source(t, &src, NULL) == 0);
+}
+
+static bool same_weights(const slfm_serenet_trainer *a, const slfm_serenet_trainer *b)
+{
+    const slfm_serenet *x = slfm_trainer_net(a), *y = slfm_trainer_net(b);
+    return x->num_params == y->num_params && memcmp(x->params, y->params, sizeof(float) * x->num_params) == 0;
+}
+
+static void check_determinism_and_resume(const slfm_psf *psf)
+{
+    const int saved_threads = omp_get_max_threads();
+    slfm_serenet_trainer *a = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-3, 5), *b = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-3, 5);
+    if (!a || !b)
+        return;
+    omp_set_num_threads(2);
+    run_steps(a, 4);
+    omp_set_num_threads(1);
+    run_steps(b, 4);
+    omp_set_num_threads(saved_threads);
+    CHECK_MSG(same_weights(a, b), "the same seed on 1 and 2 threads gave different weights");
+    const slfm_serenet *na = slfm_trainer_net(a);
+    bool changed = false;
+    slfm_serenet_trainer *fresh = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-3, 5);
+    changed = !same_weights(a, fresh);
+    CHECK_MSG(changed, "four steps left the weights unchanged");
+    (void)na;
+
+    /* Resume: 2 steps, checkpoint, a new trainer loads it and takes 2 more. */
+    char path[] = "/tmp/slfm-train-test-XXXXXX";
+    const int fd = mkstemp(path);
+    CHECK(fd >= 0);
+    close(fd);
+    slfm_serenet_trainer *c = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-3, 5);
+    run_steps(c, 2);
+    CHECK(slfm_trainer_save_checkpoint(c, path, "{\"note\":\"test\"}") == 0);
+    slfm_serenet_trainer *d = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-3, 5);
+    char *extra = NULL;
+    CHECK(slfm_trainer_load_checkpoint(d, path, &extra) == 0);
+    CHECK(extra && strcmp(extra, "{\"note\":\"test\"}") == 0);
+    free(extra);
+    CHECK_INT(slfm_trainer_steps_done(d), 2);
+    CHECK(same_weights(c, d));
+    run_steps(d, 2);
+    CHECK_MSG(same_weights(a, d), "resumed run differs from the uninterrupted one");
+    /* The configuration is checked on resume. */
+    slfm_serenet_trainer *e = make_trainer(psf, SLFM_LOSS_NLL_MPG, 2e-3, 5);
+    CHECK(slfm_trainer_load_checkpoint(e, path, NULL) == -1);
+    CHECK(strstr(slfm_error(), "different lr") != NULL);
+    slfm_train_config cfg;
+    CHECK(slfm_checkpoint_read_config(path, &cfg, NULL) == 0);
+    CHECK_INT(cfg.patch, P);
+    /* Not a checkpoint. */
+    CHECK(slfm_trainer_load_checkpoint(e, "/nonexistent/ckpt", NULL) == -1);
+    unlink(path);
+    slfm_trainer_free(a);
+    slfm_trainer_free(b);
+    slfm_trainer_free(c);
+    slfm_trainer_free(d);
+    slfm_trainer_free(e);
+    slfm_trainer_free(fresh);
+}
+
+static void check_overfit(const slfm_psf *psf)
+{
+    slfm_serenet_trainer *t = make_trainer(psf, SLFM_LOSS_NLL_MPG, 3e-3, 8);
+    if (!t)
+        return;
+    patch_data p;
+    make_patch(&p, 21, 100);
+    slfm_train_stats st;
+    double first = 0, last = 0;
+    for (int s = 0; s < 150; s++) {
+        CHECK(slfm_trainer_step(t, p.input, p.meas, NULL, &st) == 0);
+        if (s == 0)
+            first = st.data_loss;
+        last = st.data_loss;
+    }
+    /* The Poisson-Gaussian NLL of the data under its own mean is about 0.5 log(2 pi e lambda) ~ 3.2 nats
+     * per pixel here; at the start the volume is ~0 and the NLL is ~x log(1/eps) ~ hundreds. */
+    printf("overfit: data loss %.4g -> %.4g after 150 steps\n", first, last);
+    CHECK_MSG(last < 0.05 * first && last < 8, "overfit: %.4g -> %.4g", first, last);
+    slfm_trainer_free(t);
+}
+
+int main(void)
+{
+    slfm_psf *psf = train_test_psf(V, D, RADIUS, 42);
+    CHECK(psf != NULL);
+    if (!psf)
+        return check_exit();
+    check_finite_differences(psf, SLFM_LOSS_NLL_MPG, 3.0f);
+    check_finite_differences(psf, SLFM_LOSS_MSE, 3.0f);
+    check_finite_differences(psf, SLFM_LOSS_NLL_MPG, -3.0f);
+    check_determinism_and_resume(psf);
+    check_overfit(psf);
+    slfm_psf_free(psf);
+    return check_exit();
+}
