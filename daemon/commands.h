@@ -21,6 +21,7 @@ int cmd_sim(int argc, char **argv);
 int cmd_demo(int argc, char **argv);
 int cmd_project(int argc, char **argv);
 int cmd_train(int argc, char **argv);
+int cmd_noise_estimate(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

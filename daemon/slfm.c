@@ -22,6 +22,7 @@ const slfm_command slfm_commands[] = {
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},
     {"demo", cmd_demo, "the optics demo: PSF, a simulated bead sample, its views and a MIP picture"},
     {"train", cmd_train, "train SeReNet self-supervised on simulated or stored light fields (checkpoints, resume, loss log)"},
+    {"noise-estimate", cmd_noise_estimate, "camera offset and read noise (dark frames or corner views) into a training config"},
     {"project", cmd_project, "forward-project a volume through a PSF file onto the measurement grid (views.tif)"},
     {NULL, NULL, NULL},
 };

@@ -34,6 +34,7 @@ recon_sources = files(
   'serenet.c',
   'serenet_io.c',
   'nll_mpg.c',
+  'noise_estimate.c',
   'serenet_backward.c',
   'serenet_train.c',
   'serenet_train_data.c',

@@ -30,25 +30,26 @@ const char *slfm_loss_kind_name(slfm_loss_kind kind)
     }
 }
 
-/* Stirling's series for log Gamma(z + 1), used at z >= 7: the first omitted term, 1/(1680 z^7), bounds
- * the error (< 1e-9 there). */
+/* Stirling's series for log Gamma(z + 1), used at z >= 8: the first omitted term, 1/(1188 z^9), bounds
+ * the error (< 1e-11 there). */
 static double stirling(double z)
 {
     const double iz = 1.0 / z, iz2 = iz * iz;
-    return z * log(z) - z + 0.5 * log(2.0 * M_PI * z) + iz * (1.0 / 12 - iz2 * (1.0 / 360 - iz2 / 1260));
+    return z * log(z) - z + 0.5 * log(2.0 * M_PI * z) +
+           iz * (1.0 / 12 - iz2 * (1.0 / 360 - iz2 * (1.0 / 1260 - iz2 / 1680)));
 }
 
 double slfm_log_factorial(double x)
 {
     if (!(x > 0))
         return 0.0; /* 0! = 1 (and the clamp's x = max(., 0) never goes below) */
-    if (x >= 7)
+    if (x >= 8)
         return stirling(x);
-    /* log Gamma(x + 1) = log Gamma(x + 8) - log((x + 1)(x + 2) ... (x + 7)). */
+    /* log Gamma(x + 1) = log Gamma(x + 9) - log((x + 1)(x + 2) ... (x + 8)). */
     double prod = 1;
-    for (int i = 1; i <= 7; i++)
+    for (int i = 1; i <= 8; i++)
         prod *= x + i;
-    return stirling(x + 7) - log(prod);
+    return stirling(x + 8) - log(prod);
 }
 
 /* The renormalised Gaussian weights of the 19 offsets (independent of sigma: t_k / sigma = -3 + k/3). */

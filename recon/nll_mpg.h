@@ -13,8 +13,8 @@
  *   L1       |lambda - (y - mu)|,   MSE  (lambda - (y - mu))^2.
  *
  * log Gamma(x + 1) is Stirling's series for real x, x log x - x + log(2 pi x) / 2 + 1/(12x) - 1/(360x^3)
- * + 1/(1260x^5), evaluated at x + 7 and brought back by the recurrence below 7 (absolute error
- * below 1e-9 for every x >= 0), and exactly 0 at x = 0: Poisson(0 | lambda) = exp(-lambda) with no epsilon term.
+ * + 1/(1260x^5) - 1/(1680x^7), evaluated at x + 8 and brought back by the recurrence below 8 (absolute
+ * error below 1e-10 for every x >= 0), and exactly 0 at x = 0: Poisson(0 | lambda) = exp(-lambda) with no epsilon term.
  * (The reference's plain Stirling term with an epsilon inside the log adds a constant at x = 0 and is
  * off by 0.08 at x = 1; these corrections make the real-x extension of log x! exact.)
  *

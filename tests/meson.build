@@ -12,6 +12,7 @@ c_tests = {
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
   'serenet_train' : 'test_serenet_train.c',
+  'nll_mpg' : 'test_nll_mpg.c',
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
@@ -179,6 +180,7 @@ py_tests = {
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
   'train_torch' : 'py/test_train_torch.py',
+  'train_cli' : 'py/test_train_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
