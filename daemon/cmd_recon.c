@@ -1,6 +1,5 @@
 /* slfm recon: reconstruct a realigned light field (the views as TIFF pages) into a volume.
- * A dispatcher on --method; each method has its own runner below (SeReNet now; Richardson-Lucy comes
- * with its issue). */
+ * A dispatcher on --method; SeReNet's runner is below, Richardson-Lucy's is daemon/cmd_recon_rl.c. */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
 #include "daemon/progress.h"
@@ -195,9 +194,16 @@ done:
 
 int cmd_recon(int argc, char **argv)
 {
+    /* --method rl has its own options and runner (daemon/cmd_recon_rl.c). */
+    for (int i = 1; i < argc; i++)
+        if (((strcmp(argv[i], "--method") == 0 || strcmp(argv[i], "-m") == 0) && i + 1 < argc &&
+             strcmp(argv[i + 1], "rl") == 0) ||
+            strcmp(argv[i], "--method=rl") == 0)
+            return cmd_recon_rl(argc, argv);
     recon_args a = {.method = NULL};
     cli_option options[] = {
-        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet (rl comes with its issue)", false},
+        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, or rl (slfm recon --method rl --help)",
+         false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
         {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
         {"centroids", 0, CLI_STRING, &a.centroids, "serenet: centroid table c.json", false},
@@ -237,10 +243,10 @@ int cmd_recon(int argc, char **argv)
             return cli_fail("recon", NULL);
         return 0;
     }
-    if (strcmp(a.method, "rl") == 0 || strcmp(a.method, "fserenet") == 0) {
+    if (strcmp(a.method, "fserenet") == 0) {
         fprintf(stderr, "slfm recon: --method %s is not available yet (its issue has not landed)\n", a.method);
         return 1;
     }
-    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet)\n", a.method);
+    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, rl)\n", a.method);
     return 2;
 }

@@ -15,7 +15,7 @@ const slfm_command slfm_commands[] = {
     {"optics", cmd_optics, "print a preset's optical configuration (or a validated config file) as JSON"},
     {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
     {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
-    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet)"},
+    {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet | rl)"},
     {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
@@ -24,6 +24,7 @@ const slfm_command slfm_commands[] = {
     {"train", cmd_train, "train SeReNet self-supervised on simulated or stored light fields (checkpoints, resume, loss log)"},
     {"noise-estimate", cmd_noise_estimate, "camera offset and read noise (dark frames or corner views) into a training config"},
     {"project", cmd_project, "forward-project a volume through a PSF file onto the measurement grid (views.tif)"},
+    {"predao", cmd_predao, "one-shot digital adaptive optics: per-view shifts against the centre view, views resampled"},
     {NULL, NULL, NULL},
 };
 

@@ -13,10 +13,14 @@ c_tests = {
   'serenet' : 'test_serenet.c',
   'serenet_train' : 'test_serenet_train.c',
   'nll_mpg' : 'test_nll_mpg.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
+  'predao' : 'test_predao.c',
+  'dao' : 'test_dao.c',
+  'rl' : 'test_rl.c',
+  'rl_dao' : 'test_rl_dao.c',
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
-  'projector' : ['test_projector.c', 'projector_direct.c'],
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
   'sample' : 'test_sample.c',
@@ -181,6 +185,7 @@ py_tests = {
   'project_cli' : 'py/test_project_cli.py',
   'train_torch' : 'py/test_train_torch.py',
   'train_cli' : 'py/test_train_cli.py',
+  'cli_rl' : 'py/test_cli_rl.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -219,3 +224,13 @@ bench_realign = executable('bench_realign', 'bench_realign.c',
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
 # Benchmarks: programs that print figures against a baseline measured in the same run
 # (`meson test -C build --benchmark`).
+bench_predao = executable('bench_predao', 'bench_predao.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
+bench_rl = executable('bench_rl', 'bench_rl.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
+# RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
+# bead FWHM, DAO / preDAO shifts against the truth.
+rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
+  include_directories : inc_root, dependencies : [recon_dep])
