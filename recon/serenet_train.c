@@ -27,7 +27,7 @@ struct slfm_serenet_trainer {
     float *grad;           /* [num_params] */
     float *scratch[2];     /* backward */
     float *lam, *dlam, *sel; /* [k][h][w]: projection, its gradient, the selected measurements */
-    float *dvol;           /* [D][oh][ow] */
+    float *vol, *dvol;     /* [D][oh][ow]: gain * network output, and the loss's gradient wrt the output */
     float *db;             /* [D][4h][4w] penalty gradient */
     float *in_buf, *meas_buf, *exp_buf; /* [V][h][w] for step_source */
     float *exp_sel;        /* [k][h][w] */
@@ -43,6 +43,7 @@ void slfm_train_config_default(slfm_train_config *c)
     c->loss.mu = 100;
     c->loss.sigma = 2;
     c->nonneg_weight = 1000;
+    c->output_gain = 100;
     c->lr = 1e-4;
     c->beta1 = 0.9;
     c->beta2 = 0.999;
@@ -61,6 +62,8 @@ int slfm_train_config_validate(const slfm_train_config *c, int nviews)
         return slfm_fail("training config: views_per_step %d must be in 1..%d", c->views_per_step, nviews);
     if (!(c->loss.sigma >= 0) || !isfinite(c->loss.sigma) || !isfinite(c->loss.mu))
         return slfm_fail("training config: mu %g and sigma %g must be finite, sigma >= 0", c->loss.mu, c->loss.sigma);
+    if (!(c->output_gain > 0) || !isfinite(c->output_gain))
+        return slfm_fail("training config: output_gain %g must be positive and finite", c->output_gain);
     if (!(c->nonneg_weight >= 0) || !isfinite(c->nonneg_weight))
         return slfm_fail("training config: nonneg_weight %g must be finite and >= 0", c->nonneg_weight);
     if (!(c->lr > 0) || !isfinite(c->lr) || !(c->lr_final >= 0) || !isfinite(c->lr_final))
@@ -84,6 +87,7 @@ char *slfm_train_config_to_json(const slfm_train_config *c)
     json_object_set_new(o, "mu", json_real(c->loss.mu));
     json_object_set_new(o, "sigma", json_real(c->loss.sigma));
     json_object_set_new(o, "nonneg_weight", json_real(c->nonneg_weight));
+    json_object_set_new(o, "output_gain", json_real(c->output_gain));
     json_object_set_new(o, "lr", json_real(c->lr));
     json_object_set_new(o, "beta1", json_real(c->beta1));
     json_object_set_new(o, "beta2", json_real(c->beta2));
@@ -103,7 +107,7 @@ int slfm_train_config_from_json(slfm_train_config *c, const char *text, const ch
     json_t *o;
     if (slfm_json_parse_object(text, strlen(text), source, &o) != 0)
         return -1;
-    static const char *const known[] = {"patch", "views_per_step", "loss", "mu", "sigma", "nonneg_weight", "lr",
+    static const char *const known[] = {"patch", "views_per_step", "loss", "mu", "sigma", "nonneg_weight", "output_gain", "lr",
                                         "beta1", "beta2", "eps", "schedule", "lr_final", "total_steps", "seed",
                                         "otf_cache_bytes", NULL};
     slfm_train_config n = *c;
@@ -122,6 +126,8 @@ int slfm_train_config_from_json(slfm_train_config *c, const char *text, const ch
         rc = slfm_json_number(o, "sigma", false, source, &n.loss.sigma);
     if (rc >= 0)
         rc = slfm_json_number(o, "nonneg_weight", false, source, &n.nonneg_weight);
+    if (rc >= 0)
+        rc = slfm_json_number(o, "output_gain", false, source, &n.output_gain);
     if (rc >= 0)
         rc = slfm_json_number(o, "lr", false, source, &n.lr);
     if (rc >= 0)
@@ -174,6 +180,7 @@ void slfm_trainer_free(slfm_serenet_trainer *t)
     free(t->lam);
     free(t->dlam);
     free(t->sel);
+    free(t->vol);
     free(t->dvol);
     free(t->db);
     free(t->in_buf);
@@ -251,6 +258,7 @@ int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const
     t->lam = malloc(sizeof(float) * kmax);
     t->dlam = malloc(sizeof(float) * kmax);
     t->sel = malloc(sizeof(float) * kmax);
+    t->vol = malloc(sizeof(float) * nvol);
     t->dvol = malloc(sizeof(float) * nvol);
     t->db = malloc(sizeof(float) * nb);
     t->in_buf = malloc(sizeof(float) * kmax);
@@ -258,7 +266,7 @@ int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const
     t->exp_buf = malloc(sizeof(float) * kmax);
     t->exp_sel = malloc(sizeof(float) * kmax);
     t->views = malloc(sizeof(int) * (size_t)t->V);
-    if (!t->grad || !t->scratch[0] || !t->scratch[1] || !t->lam || !t->dlam || !t->sel || !t->dvol || !t->db ||
+    if (!t->grad || !t->scratch[0] || !t->scratch[1] || !t->lam || !t->dlam || !t->sel || !t->vol || !t->dvol || !t->db ||
         !t->in_buf || !t->meas_buf || !t->exp_buf || !t->exp_sel || !t->views)
         goto oom;
     *out = t;
@@ -287,8 +295,16 @@ static int loss_and_grad(slfm_serenet_trainer *t, const float *input, const floa
     double t0 = now_s();
     if (slfm_serenet_forward_plain(&t->net, &t->acts, input, t->shift) != 0)
         return -1;
-    const float *vol = t->acts.mem + t->acts.offset[SLFM_SERENET_STAGE_OUTPUT];
+    /* The volume the loss projects: the network's output times the output gain (what inference's
+     * reference scaling multiplies by). */
+    const float *out = t->acts.mem + t->acts.offset[SLFM_SERENET_STAGE_OUTPUT];
     const float *b = t->acts.mem + t->acts.offset[SLFM_SERENET_STAGE_CONV1 + 8];
+    const size_t nvol = (size_t)t->D * t->oh * t->ow;
+    const float gain = (float)t->cfg.output_gain;
+    float *vol = t->vol;
+#pragma omp parallel for schedule(static)
+    for (size_t i = 0; i < nvol; i++)
+        vol[i] = gain * out[i];
     double t1 = now_s();
     if (slfm_projector_forward(t->proj, vol, views, k, t->lam) != 0)
         return slfm_error_prefix("trainer: projection of the network's volume");
@@ -311,6 +327,9 @@ static int loss_and_grad(slfm_serenet_trainer *t, const float *input, const floa
     double t2 = now_s();
     if (slfm_projector_backward(t->proj, t->dlam, views, k, t->dvol) != 0)
         return slfm_error_prefix("trainer: back projection of the loss gradient");
+#pragma omp parallel for schedule(static)
+    for (size_t i = 0; i < nvol; i++)
+        t->dvol[i] *= gain;
     double t3 = now_s();
     memset(t->grad, 0, sizeof(float) * t->net.num_params);
     if (slfm_serenet_backward(&t->net, &t->acts, t->dvol, t->cfg.nonneg_weight > 0 ? t->db : NULL, t->grad,
@@ -532,6 +551,7 @@ static int config_compatible(const slfm_train_config *a, const slfm_train_config
     SAME(loss.mu, "mu");
     SAME(loss.sigma, "sigma");
     SAME(nonneg_weight, "nonneg_weight");
+    SAME(output_gain, "output_gain");
     SAME(lr, "lr");
     SAME(beta1, "beta1");
     SAME(beta2, "beta2");

@@ -4,7 +4,11 @@
  *
  * One step, on one patch of h x w measurement pixels (batch 1, as the reference):
  *   1. forward: input views [V][h][w] -> depth decomposition -> network -> b (conv 9, [D][4h][4w])
- *      -> bilinear resize -> volume [D][OH][OW], OH = round(h * nnum / scan) (recon/serenet.h);
+ *      -> bilinear resize -> output [D][OH][OW], OH = round(h * nnum / scan) (recon/serenet.h); the
+ *      volume is output_gain (100) times the output: the factor the reference scaling of inference
+ *      multiplies by, so that `slfm recon` gives the volume in the forward model's units (expected
+ *      photo-electrons per unit of projection), and an initial network (outputs ~0.01) starts within
+ *      a decade or two of the data's scale instead of four;
  *   2. k of the V views, drawn without replacement from the trainer's generator;
  *   3. lambda = projector forward of the volume through those views (convolution with H_{a,d} summed
  *      over depths, bilinear resize OH -> h, align_corners=False: recon/projector.h);
@@ -42,6 +46,7 @@ typedef struct {
     int views_per_step;        /* k views compared per step (reference code 13, paper 21); 1..V */
     slfm_loss_params loss;     /* NLL-MPG with the camera's (mu, sigma), or L1 / MSE */
     double nonneg_weight;      /* weight of mean(|b| - b) on conv 9's output (reference 1000) */
+    double output_gain;        /* volume = output_gain * network output (100, as inference's scaling) */
     double lr, beta1, beta2, eps; /* Adam (1e-4, 0.9, 0.999, 1e-8) */
     slfm_lr_schedule schedule; /* constant, or cosine from lr to lr_final over total_steps */
     double lr_final;
@@ -51,7 +56,7 @@ typedef struct {
 } slfm_train_config;
 
 /* The defaults above: patch 32, k 13, NLL-MPG with mu 100, sigma 2, nonneg 1000, Adam 1e-4, constant,
- * total 1000 steps, seed 1. */
+ * output gain 100, total 1000 steps, seed 1. */
 void slfm_train_config_default(slfm_train_config *c);
 int slfm_train_config_validate(const slfm_train_config *c, int nviews);
 /* JSON object of every field (the caller frees); and back (absent fields keep their value). */

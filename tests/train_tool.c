@@ -1,9 +1,10 @@
 /* Test helper for tests/py/test_train_torch.py: the SeReNet trainer's loss and parameter gradient on a
  * small synthetic PSF (tests/train_test_util.h), for PyTorch autograd to check.
- *   train_tool grad NV ND R0,R1,.. PSFSEED PARAMS.f32 INPUT.f32 MEAS.f32 PATCH LOSS MU SIGMA NONNEG V0,V1,.. OUTDIR
+ *   train_tool grad NV ND R0,R1,.. PSFSEED PARAMS.f32 INPUT.f32 MEAS.f32 PATCH LOSS MU SIGMA NONNEG GAIN V0,V1,.. OUTDIR
  * PARAMS.f32: the flat parameter buffer (PyTorch state-dict order); INPUT/MEAS [NV][PATCH][PATCH].
  * Writes OUTDIR/kernels.f32 (kernel (a, d) after (a, d-1), each (2r+1)^2), shift.f32 [NV][ND][2]
- * (measurement pixels), loss.txt, grad.f32, vol.f32 [ND][OH][OW], lam.f32 [k][PATCH][PATCH]. */
+ * (measurement pixels), loss.txt, grad.f32, vol.f32 [ND][OH][OW] (the network's output, before the gain),
+ * lam.f32 [k][PATCH][PATCH]. */
 #include "recon/error.h"
 #include "recon/projector.h"
 #include "recon/serenet_train.h"
@@ -49,7 +50,7 @@ static int parse_list(const char *s, int *out, int max)
 
 int main(int argc, char **argv)
 {
-    if (argc != 16 || strcmp(argv[1], "grad") != 0) {
+    if (argc != 17 || strcmp(argv[1], "grad") != 0) {
         fprintf(stderr, "usage: see tests/train_tool.c\n");
         return 2;
     }
@@ -59,8 +60,8 @@ int main(int argc, char **argv)
         return 2;
     const unsigned long long seed = strtoull(argv[5], NULL, 10);
     const int patch = atoi(argv[9]);
-    const int k = parse_list(argv[14], views, 64);
-    const char *dir = argv[15];
+    const int k = parse_list(argv[15], views, 64);
+    const char *dir = argv[16];
     slfm_psf *psf = train_test_psf(nv, nd, radius, seed);
     if (!psf)
         return 1;
@@ -73,6 +74,7 @@ int main(int argc, char **argv)
     c.loss.mu = atof(argv[11]);
     c.loss.sigma = atof(argv[12]);
     c.nonneg_weight = atof(argv[13]);
+    c.output_gain = atof(argv[14]);
     slfm_serenet_trainer *t;
     if (slfm_trainer_create(&c, psf, NULL, &t) != 0) {
         fprintf(stderr, "%s\n", slfm_error());
@@ -106,8 +108,12 @@ int main(int argc, char **argv)
         slfm_serenet_forward_plain(net, &acts, input, slfm_trainer_shift(t)) != 0)
         return 1;
     memcpy(vol, acts.mem + acts.offset[SLFM_SERENET_STAGE_OUTPUT], sizeof(float) * (size_t)nd * oh * oh);
-    if (slfm_projector_forward(slfm_trainer_projector(t), vol, views, k, lam) != 0)
+    float *scaled = malloc(sizeof(float) * (size_t)nd * oh * oh);
+    for (size_t i = 0; i < (size_t)nd * oh * oh; i++)
+        scaled[i] = (float)c.output_gain * vol[i];
+    if (slfm_projector_forward(slfm_trainer_projector(t), scaled, views, k, lam) != 0)
         return 1;
+    free(scaled);
     write_raw(dir, "vol.f32", vol, (size_t)nd * oh * oh);
     write_raw(dir, "lam.f32", lam, (size_t)k * patch * patch);
     slfm_serenet_acts_free(&acts);

@@ -18,7 +18,7 @@ RADIUS = [2, 3, 4, 3, 2]
 VIEWS = [4, 0, 2]
 
 
-def run_case(loss, sigma, nonneg, final_bias, seed):
+def run_case(loss, sigma, nonneg, final_bias, gain, seed):
     torch.manual_seed(seed)
     net = ref.SeReNet(NV).double()
     with torch.no_grad():
@@ -38,7 +38,7 @@ def run_case(loss, sigma, nonneg, final_bias, seed):
         ref.write_f32(paths["meas"], meas)
         subprocess.run([TOOL, "grad", str(NV), str(ND), ",".join(map(str, RADIUS)), "42", paths["params"],
                         paths["input"], paths["meas"], str(P), loss, str(mu), str(sigma), str(nonneg),
-                        ",".join(map(str, VIEWS)), d], check=True)
+                        str(gain), ",".join(map(str, VIEWS)), d], check=True)
         kernels = tref.read_kernels(os.path.join(d, "kernels.f32"), NV, RADIUS)
         shift = torch.from_numpy(np.fromfile(os.path.join(d, "shift.f32"), "<f4").reshape(NV, ND, 2).astype(np.float64))
         c_loss = float(open(os.path.join(d, "loss.txt")).read())
@@ -47,7 +47,7 @@ def run_case(loss, sigma, nonneg, final_bias, seed):
         c_lam = np.fromfile(os.path.join(d, "lam.f32"), "<f4")
     total, vol, lam = tref.serenet_loss(net, torch.from_numpy(inp.astype(np.float64)),
                                         torch.from_numpy(meas.astype(np.float64)), shift, kernels, RADIUS, VIEWS,
-                                        loss, mu, sigma, nonneg)
+                                        loss, mu, sigma, nonneg, gain)
     net.zero_grad()
     total.backward()
     assert ref.rel_max_err(c_vol, vol.detach().numpy().ravel()) < 1e-4
@@ -58,19 +58,19 @@ def run_case(loss, sigma, nonneg, final_bias, seed):
     for name, p in net.named_parameters():
         n = p.numel()
         e = ref.rel_max_err(c_grad[pos:pos + n], g[pos:pos + n])
-        print(f"{name}: {e:.2g}")
         assert e < 1e-3, f"{loss} sigma {sigma} nonneg {nonneg}: {name}: relative max error {e:.3g}"
         pos += n
     return total
 
 
-@pytest.mark.parametrize("loss,sigma,nonneg,final_bias,seed", [
-    ("nll-mpg", 2.0, 1000.0, 0.5, 1),
-    ("nll-mpg", 0.0, 1000.0, 0.5, 2),   # the Poisson limit
-    ("nll-mpg", 7.5, 0.0, 0.5, 3),      # non-integer offsets t_k
-    ("nll-mpg", 2.0, 1000.0, -0.2, 4),  # much of b negative: the penalty and the clamp act
-    ("l1", 2.0, 1000.0, 0.5, 5),
-    ("mse", 2.0, 10.0, 0.5, 6),
+@pytest.mark.parametrize("loss,sigma,nonneg,final_bias,gain,seed", [
+    ("nll-mpg", 2.0, 1000.0, 0.5, 1.0, 1),
+    ("nll-mpg", 2.0, 1000.0, 0.005, 100.0, 7),  # the default output gain
+    ("nll-mpg", 0.0, 1000.0, 0.5, 1.0, 2),      # the Poisson limit
+    ("nll-mpg", 7.5, 0.0, 0.5, 1.0, 3),         # non-integer offsets t_k
+    ("nll-mpg", 2.0, 1000.0, -0.2, 1.0, 4),     # much of b negative: the penalty and the clamp act
+    ("l1", 2.0, 1000.0, 0.5, 1.0, 5),
+    ("mse", 2.0, 10.0, 0.5, 1.0, 6),
 ])
-def test_trainer_gradient_matches_torch_autograd(loss, sigma, nonneg, final_bias, seed):
-    run_case(loss, sigma, nonneg, final_bias, seed)
+def test_trainer_gradient_matches_torch_autograd(loss, sigma, nonneg, final_bias, gain, seed):
+    run_case(loss, sigma, nonneg, final_bias, gain, seed)

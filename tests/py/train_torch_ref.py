@@ -74,13 +74,14 @@ def flat_grad(net):
     return np.concatenate([p.grad.detach().numpy().ravel() for _, p in net.named_parameters()])
 
 
-def serenet_loss(net, inp_views, meas, shift, kernels, radius, views, loss, mu, sigma, nonneg, nnum=13, scan=3):
-    """The trainer's step-4 loss for one patch; inputs are float64 tensors."""
+def serenet_loss(net, inp_views, meas, shift, kernels, radius, views, loss, mu, sigma, nonneg, gain=100.0, nnum=13,
+                 scan=3):
+    """The trainer's step-4 loss for one patch (volume = gain * network output); float64 tensors."""
     V, P, _ = inp_views.shape
     oh = ref.out_size(P, nnum, scan)
     stages = net.stages(ref.decompose(inp_views, shift)[None], (oh, oh))
     b, vol = stages[9], stages[-1][0]
-    lam = project(vol, kernels, radius, views, P, P)
+    lam = project(gain * vol, kernels, radius, views, P, P)
     data = pixel_loss(loss, meas[views], lam, mu, sigma).mean()
     pen = nonneg * (torch.abs(b) - b).mean()
     return data + pen, vol, lam
