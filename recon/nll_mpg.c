@@ -92,7 +92,7 @@ double slfm_loss_pixel(const slfm_loss_params *p, double y, double lambda, doubl
         /* Poisson NLL of x = max(y - mu, 0). */
         const double x = r > 0 ? r : 0.0;
         if (dlambda)
-            *dlambda = lambda > 0 ? 1.0 - x * inv : 0.0;
+            *dlambda = 1.0 - x * inv;
         return lc - (x > 0 ? x * ll : 0.0) + slfm_log_factorial(x);
     }
     const double *lw = mpg_log_weights();
@@ -113,7 +113,7 @@ double slfm_loss_pixel(const slfm_loss_params *p, double y, double lambda, doubl
     }
     /* s >= 1 (the maximum term contributes exp(0)), so the logarithm and the division are safe. */
     if (dlambda)
-        *dlambda = lambda > 0 ? 1.0 - (sx / s) * inv : 0.0;
+        *dlambda = 1.0 - (sx / s) * inv;
     return -(m + log(s));
 }
 

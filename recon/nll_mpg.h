@@ -18,8 +18,12 @@
  * (The reference's plain Stirling term with an epsilon inside the log adds a constant at x = 0 and is
  * off by 0.08 at x = 1; these corrections make the real-x extension of log x! exact.)
  *
- * Derivative: dL/dlambda = -sum_k p_k (x_k / (lambda_c + eps) - 1) for lambda > 0 (p_k the normalised
- * posterior weights of the log-sum-exp) and 0 for lambda < 0 (the clamp). Finite for every finite input:
+ * Derivative: dL/dlambda = -sum_k p_k (x_k / (lambda_c + eps) - 1) (p_k the normalised posterior weights
+ * of the log-sum-exp). Below 0, where the clamp makes the loss flat, the derivative at 0+ is returned
+ * (a straight-through gradient): a negative projection, which a zero gradient would freeze (at the start
+ * of training about half the network's output is negative), is pushed back towards the data, while a
+ * dark pixel (all posterior weight on x = 0) gets +1, the same push down as at lambda = 0+. Away from
+ * the clamp it is the exact derivative. Finite for every finite input:
  * y = 0, lambda = 0, lambda >> y, y >> lambda, y below the offset (all x_k = 0: L = lambda_c), values up
  * to 65535 and beyond.
  */

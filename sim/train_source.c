@@ -49,6 +49,14 @@ void slfm_sim_train_source_free(slfm_sim_train_source *s)
     free(s);
 }
 
+void slfm_sim_train_set_photons(slfm_sim_train_source *s, double lo, double hi, double scale_lo, double scale_hi)
+{
+    s->opt.photons_lo = lo;
+    s->opt.photons_hi = hi;
+    s->opt.scale_lo = scale_lo;
+    s->opt.scale_hi = scale_hi;
+}
+
 static void extract_crop(const slfm_sim_train_source *s, int i, int y0, int x0, float *crop)
 {
     const size_t plane = (size_t)s->size * s->size;

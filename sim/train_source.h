@@ -48,6 +48,9 @@ typedef struct slfm_sim_train_source slfm_sim_train_source;
 int slfm_sim_train_source_create(const slfm_sim_train_options *o, const slfm_psf *psf, slfm_projector *proj,
                                  int patch, slfm_sim_train_source **out);
 void slfm_sim_train_source_free(slfm_sim_train_source *s);
+/* Changes the peak photon range and the intensity scaling of the following patches (benchmarks draw one
+ * sample at several photon levels). */
+void slfm_sim_train_set_photons(slfm_sim_train_source *s, double lo, double hi, double scale_lo, double scale_hi);
 slfm_train_source slfm_sim_train_source_iface(slfm_sim_train_source *s);
 
 /* One patch with its truths (each may be NULL): expected [V][patch][patch], the noise-free expected

@@ -86,18 +86,30 @@ static void check_extremes(void)
     /* y below the offset by more than 3 sigma: every x_k is 0, L = lambda, dL/dlambda = 1. */
     CHECK_CLOSE(slfm_loss_pixel(&p, 50, 7.25, &g), 7.25, 1e-12);
     CHECK_CLOSE(g, 1.0, 1e-12);
-    /* lambda = 0 and y = mu exactly: the x = 0 terms have Poisson(0 | 0) = 1, the others ~0. */
-    CHECK(isfinite(slfm_loss_pixel(&p, 100, 0, &g)));
-    CHECK(g == 0); /* the clamp's flat side */
+    /* lambda = 0 and y = mu exactly: the x = 0 terms have Poisson(0 | 0) = 1, the others e^(x log eps):
+     * a small posterior mean of x (about eps) and a gradient of order 1; the one-sided difference at 0+
+     * agrees. Far below the offset the posterior is all x = 0 and the gradient exactly 1. */
+    CHECK(isfinite(slfm_loss_pixel(&p, 100, 0, &g)) && fabs(g) < 2);
+    const double h0 = 1e-7;
+    const double one_sided = (slfm_loss_pixel(&p, 100, h0, NULL) - slfm_loss_pixel(&p, 100, 0, NULL)) / h0;
+    CHECK_MSG(fabs(one_sided - g) < 1e-3, "gradient at 0+ %.9g, one-sided difference %.9g", g, one_sided);
+    slfm_loss_pixel(&p, 90, 0, &g);
+    CHECK(g == 1.0);
     /* lambda >> y: L ~ lambda, gradient ~ 1. */
     slfm_loss_pixel(&p, 110, 1e6, &g);
     CHECK_CLOSE(g, 1.0, 1e-4);
     /* y >> lambda: gradient ~ -x / lambda, large and finite. */
     slfm_loss_pixel(&p, 65535, 1e-3, &g);
     CHECK(isfinite(g) && g < -1e7);
-    /* Negative predictions: clamped (L = the loss at 0, gradient 0). */
+    /* Negative predictions: clamped (L = the loss at 0), the gradient is the one at 0+ (straight
+     * through), strongly negative for a bright pixel: it pulls the prediction up. */
+    double g0;
+    CHECK_CLOSE(slfm_loss_pixel(&p, 130, -5, &g), slfm_loss_pixel(&p, 130, 0, &g0), 1e-15);
+    CHECK(g == g0 && g < -1e4);
+    p.sigma = 0;
     CHECK_CLOSE(slfm_loss_pixel(&p, 130, -5, &g), slfm_loss_pixel(&p, 130, 0, NULL), 1e-15);
-    CHECK(g == 0);
+    CHECK_CLOSE(g, 1 - 30 / SLFM_NLL_LAMBDA_EPS, 1e-12);
+    p.sigma = 2;
     /* Against the mixture written out directly. */
     const double cases[][3] = {{130, 29.7, 2}, {101, 0.5, 3}, {100, 3, 0.5}, {2000, 1850, 7.5}, {105, 4.2, 2}};
     for (size_t c = 0; c < sizeof cases / sizeof *cases; c++) {

@@ -12,8 +12,9 @@ EPS = 1e-3  # slfm's SLFM_NLL_LAMBDA_EPS
 
 
 def nll_mpg(y, lam, mu, sigma):
-    """Per-pixel NLL of the mixed Poisson-Gaussian camera (recon/nll_mpg.h)."""
-    lc = torch.clamp(lam, min=0)
+    """Per-pixel NLL of the mixed Poisson-Gaussian camera (recon/nll_mpg.h): the value at max(lambda, 0),
+    the gradient passed straight through the clamp (the derivative at 0+ below 0)."""
+    lc = lam + (torch.clamp(lam, min=0) - lam).detach()
     r = y - mu
     if sigma == 0:
         x = torch.clamp(r, min=0)
