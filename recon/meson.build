@@ -59,7 +59,7 @@ recon_sources = files(
 
 recon_sources += files('conv3d_dnnl.c')
 
-recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, jansson_dep]
+recon_deps = [m_dep, openmp_dep, threads_dep, fftw_dep, fftw_omp_dep, tiff_dep, deflate_dep, jansson_dep]
 # oneDNN: the alternative conv3d backend `slfm bench conv3d` compares against (no pkg-config file).
 dnnl_dep = cc.find_library('dnnl', required : false)
 recon_c_args = []

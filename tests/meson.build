@@ -186,6 +186,7 @@ py_tests = {
   'train_torch' : 'py/test_train_torch.py',
   'train_cli' : 'py/test_train_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
+  'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -234,3 +235,6 @@ benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
 # bead FWHM, DAO / preDAO shifts against the truth.
 rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
   include_directories : inc_root, dependencies : [recon_dep])
+bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf_io', bench_psf_io, args : ['--loads', '2'], timeout : 1800)
