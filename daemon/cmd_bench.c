@@ -284,13 +284,15 @@ static int bench_conv3d(int argc, char **argv)
 int cmd_bench(int argc, char **argv)
 {
     if (argc < 2 || strcmp(argv[1], "--help") == 0 || strcmp(argv[1], "-h") == 0) {
-        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet|conv3d [options]   (slfm bench serenet --help)\n");
+        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet|conv3d|trained [options]   (slfm bench serenet --help)\n");
         return argc < 2 ? 2 : 0;
     }
     if (strcmp(argv[1], "serenet") == 0)
         return bench_serenet(argc - 1, argv + 1);
     if (strcmp(argv[1], "conv3d") == 0)
         return bench_conv3d(argc - 1, argv + 1);
-    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet, conv3d)\n", argv[1]);
+    if (strcmp(argv[1], "trained") == 0)
+        return cmd_bench_trained(argc - 1, argv + 1);
+    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet, conv3d, trained)\n", argv[1]);
     return 2;
 }

@@ -51,6 +51,7 @@ cli_sources = files(
   'cmd_serve_mock.c',
   'cmd_recon.c',
   'cmd_bench.c',
+  'cmd_bench_trained.c',
   'cmd_psf.c',
   'cmd_predao.c',
   'cmd_recon_rl.c',

@@ -16,7 +16,7 @@ const slfm_command slfm_commands[] = {
     {"devices", cmd_devices, "open the camera, galvo and trigger lines by address, exercise them, report as JSON"},
     {"serve-mock", cmd_serve_mock, "serve the HTTP API and live view over a simulated rig (for tests and trials)"},
     {"recon", cmd_recon, "reconstruct a light field into a volume (--method serenet | rl)"},
-    {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet)"},
+    {"bench", cmd_bench, "benchmarks with baselines measured in the same run (serenet, conv3d, trained)"},
     {"psf", cmd_psf, "compute the wave-optics angular PSFs (psf.tif) and their centroid table (c.json)"},
     {"realign", cmd_realign, "realign raw sLFM frames into spatial-angular views (optionally calibrating the lenslet grid)"},
     {"sim", cmd_sim, "simulate an sLFM acquisition of a synthetic sample (gt.tif, raw.tif, views.tif)"},

@@ -71,6 +71,15 @@ static const double *mpg_log_weights(void)
     return lw;
 }
 
+/* Below the clamp the loss is flat; the gradient passed instead is the one at 0+ bounded below by -1
+ * (SLFM_NLL_STRAIGHT_THROUGH_MIN): a unit push up for a negative projection of a bright pixel, as
+ * strong as the push down where lambda >> y. Unbounded (about -x / eps = -3e4 for 30 photons) the few
+ * negative pixels outweighed every other pixel's gradient and training diverged. */
+static double straight_through(double lambda, double g0)
+{
+    return lambda > 0 ? g0 : g0 > SLFM_NLL_STRAIGHT_THROUGH_MIN ? g0 : SLFM_NLL_STRAIGHT_THROUGH_MIN;
+}
+
 double slfm_loss_pixel(const slfm_loss_params *p, double y, double lambda, double *dlambda)
 {
     const double r = y - p->mu;
@@ -92,7 +101,7 @@ double slfm_loss_pixel(const slfm_loss_params *p, double y, double lambda, doubl
         /* Poisson NLL of x = max(y - mu, 0). */
         const double x = r > 0 ? r : 0.0;
         if (dlambda)
-            *dlambda = 1.0 - x * inv;
+            *dlambda = straight_through(lambda, 1.0 - x * inv);
         return lc - (x > 0 ? x * ll : 0.0) + slfm_log_factorial(x);
     }
     const double *lw = mpg_log_weights();
@@ -113,7 +122,7 @@ double slfm_loss_pixel(const slfm_loss_params *p, double y, double lambda, doubl
     }
     /* s >= 1 (the maximum term contributes exp(0)), so the logarithm and the division are safe. */
     if (dlambda)
-        *dlambda = 1.0 - (sx / s) * inv;
+        *dlambda = straight_through(lambda, 1.0 - (sx / s) * inv);
     return -(m + log(s));
 }
 

@@ -19,11 +19,13 @@
  * off by 0.08 at x = 1; these corrections make the real-x extension of log x! exact.)
  *
  * Derivative: dL/dlambda = -sum_k p_k (x_k / (lambda_c + eps) - 1) (p_k the normalised posterior weights
- * of the log-sum-exp). Below 0, where the clamp makes the loss flat, the derivative at 0+ is returned
- * (a straight-through gradient): a negative projection, which a zero gradient would freeze (at the start
- * of training about half the network's output is negative), is pushed back towards the data, while a
- * dark pixel (all posterior weight on x = 0) gets +1, the same push down as at lambda = 0+. Away from
- * the clamp it is the exact derivative. Finite for every finite input:
+ * of the log-sum-exp) for lambda > 0. At and below 0, where the clamp makes the loss flat, a
+ * straight-through gradient: the derivative at 0+ bounded below by SLFM_NLL_STRAIGHT_THROUGH_MIN (-1).
+ * A negative projection of a bright pixel, which a zero gradient would freeze (at the start of training
+ * about half the network's output is negative), gets a unit push up, as strong as the push down where
+ * lambda >> y; a dark pixel keeps its +1. (Unbounded, about -x / eps, those few pixels outweighed all
+ * others and training diverged.) Away from the clamp it is the exact derivative. Finite for every finite
+ * input:
  * y = 0, lambda = 0, lambda >> y, y >> lambda, y below the offset (all x_k = 0: L = lambda_c), values up
  * to 65535 and beyond.
  */
@@ -35,6 +37,7 @@
 /* Added to lambda inside the logarithm (expected photo-electrons): keeps log lambda finite at
  * lambda = 0, where dL/dlambda is -x / eps + 1. */
 #define SLFM_NLL_LAMBDA_EPS 1e-3
+#define SLFM_NLL_STRAIGHT_THROUGH_MIN (-1.0) /* lower bound of the gradient below the clamp */
 
 typedef enum {
     SLFM_LOSS_NLL_MPG = 0, /* the default; sigma = 0: Poisson NLL */

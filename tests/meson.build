@@ -185,6 +185,7 @@ py_tests = {
   'project_cli' : 'py/test_project_cli.py',
   'train_torch' : 'py/test_train_torch.py',
   'train_cli' : 'py/test_train_cli.py',
+  'bench_trained_cli' : 'py/test_bench_trained_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }

@@ -101,14 +101,20 @@ static void check_extremes(void)
     /* y >> lambda: gradient ~ -x / lambda, large and finite. */
     slfm_loss_pixel(&p, 65535, 1e-3, &g);
     CHECK(isfinite(g) && g < -1e7);
-    /* Negative predictions: clamped (L = the loss at 0), the gradient is the one at 0+ (straight
-     * through), strongly negative for a bright pixel: it pulls the prediction up. */
+    /* Negative predictions: clamped (L = the loss at 0); the gradient is the one at 0+ (straight
+     * through) bounded below by -1: a bright pixel (derivative at 0+ about -3e4) gets exactly -1, a
+     * unit pull up; a pixel whose derivative at 0+ is above -1 keeps it (a dark pixel: +1). */
     double g0;
-    CHECK_CLOSE(slfm_loss_pixel(&p, 130, -5, &g), slfm_loss_pixel(&p, 130, 0, &g0), 1e-15);
-    CHECK(g == g0 && g < -1e4);
+    CHECK_CLOSE(slfm_loss_pixel(&p, 130, -5, &g), slfm_loss_pixel(&p, 130, 0, NULL), 1e-15);
+    slfm_loss_pixel(&p, 130, 1e-12, &g0);
+    CHECK(g0 < -1e4 && g == SLFM_NLL_STRAIGHT_THROUGH_MIN);
+    slfm_loss_pixel(&p, 90, -5, &g);
+    CHECK(g == 1.0);
     p.sigma = 0;
     CHECK_CLOSE(slfm_loss_pixel(&p, 130, -5, &g), slfm_loss_pixel(&p, 130, 0, NULL), 1e-15);
-    CHECK_CLOSE(g, 1 - 30 / SLFM_NLL_LAMBDA_EPS, 1e-12);
+    CHECK(g == SLFM_NLL_STRAIGHT_THROUGH_MIN);
+    slfm_loss_pixel(&p, 100.0005, -5, &g); /* x = 5e-4: derivative at 0+ = 1 - 0.5, inside the bound */
+    CHECK_CLOSE(g, 0.5, 1e-9);
     p.sigma = 2;
     /* Against the mixture written out directly. */
     const double cases[][3] = {{130, 29.7, 2}, {101, 0.5, 3}, {100, 3, 0.5}, {2000, 1850, 7.5}, {105, 4.2, 2}};

@@ -71,8 +71,7 @@ static void boost_weights(slfm_serenet_trainer *t, float factor)
 }
 
 /* final_bias moves conv 9's output b away from 0, the penalty's kink: b > 0 everywhere (the projection
- * then stays away from the loss's clamp at 0 too), or b < 0 everywhere (the penalty's linear side, the
- * clamp's flat side). Finite differences hold away from those kinks, as for any subgradient. */
+ * then stays away from the loss's clamp at 0 too), or b < 0 everywhere (the penalty's linear side). Finite differences hold away from those kinks, as for any subgradient. */
 static void check_finite_differences(const slfm_psf *psf, slfm_loss_kind kind, float final_bias)
 {
     slfm_serenet_trainer *t = make_trainer(psf, kind, 1e-4, 3);
@@ -221,7 +220,10 @@ int main(void)
         return check_exit();
     check_finite_differences(psf, SLFM_LOSS_NLL_MPG, 3.0f);
     check_finite_differences(psf, SLFM_LOSS_MSE, 3.0f);
-    check_finite_differences(psf, SLFM_LOSS_NLL_MPG, -3.0f);
+    /* b < 0 everywhere: the penalty's linear side and negative projections. NLL-MPG is flat there and
+     * passes a straight-through gradient instead (checked per pixel in test_nll_mpg, through the whole
+     * network against torch in test_train_torch.py), so this case uses L1, which has no clamp. */
+    check_finite_differences(psf, SLFM_LOSS_L1, -3.0f);
     check_determinism_and_resume(psf);
     check_overfit(psf);
     slfm_psf_free(psf);

@@ -11,10 +11,11 @@ import serenet_torch_ref as ref
 EPS = 1e-3  # slfm's SLFM_NLL_LAMBDA_EPS
 
 
-def nll_mpg(y, lam, mu, sigma):
-    """Per-pixel NLL of the mixed Poisson-Gaussian camera (recon/nll_mpg.h): the value at max(lambda, 0),
-    the gradient passed straight through the clamp (the derivative at 0+ below 0)."""
-    lc = lam + (torch.clamp(lam, min=0) - lam).detach()
+ST_MIN = -1.0  # slfm's SLFM_NLL_STRAIGHT_THROUGH_MIN
+
+
+def nll_mpg_clamped(y, lc, mu, sigma):
+    """Per-pixel NLL of the mixed Poisson-Gaussian camera at lc >= 0 (recon/nll_mpg.h)."""
     r = y - mu
     if sigma == 0:
         x = torch.clamp(r, min=0)
@@ -24,6 +25,30 @@ def nll_mpg(y, lam, mu, sigma):
     x = torch.clamp(r[..., None] + sigma * u, min=0)
     a = lw + x * torch.log(lc[..., None] + EPS) - lc[..., None] - torch.lgamma(x + 1)
     return -torch.logsumexp(a, dim=-1)
+
+
+class _NllStraightThrough(torch.autograd.Function):
+    """The value at max(lambda, 0); the gradient: exact for lambda > 0, below that the derivative at 0+
+    bounded below by ST_MIN (a straight-through gradient of at most unit push)."""
+
+    @staticmethod
+    def forward(ctx, lam, y, mu, sigma):
+        with torch.enable_grad():
+            lc = torch.clamp(lam.detach(), min=0).requires_grad_()
+            loss = nll_mpg_clamped(y, lc, mu, sigma)
+            (g,) = torch.autograd.grad(loss.sum(), lc)
+        g = torch.where(lam > 0, g, torch.clamp(g, min=ST_MIN))
+        ctx.save_for_backward(g)
+        return loss.detach()
+
+    @staticmethod
+    def backward(ctx, go):
+        (g,) = ctx.saved_tensors
+        return go * g, None, None, None
+
+
+def nll_mpg(y, lam, mu, sigma):
+    return _NllStraightThrough.apply(lam, y, mu, sigma)
 
 
 def pixel_loss(kind, y, lam, mu, sigma):

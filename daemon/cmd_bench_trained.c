@@ -1,0 +1,349 @@
+/* slfm bench trained: the shipped SeReNet (and optionally F-SeReNet) against Richardson-Lucy with 1, 3
+ * and 10 iterations on held-out simulated data: beads, bubbles and tubes (seeds never used in training)
+ * at several photon levels. For every case: MS-SSIM and PSNR against the ground truth (after the
+ * least-squares intensity scale s* = <gt, x> / <x, x>, data range max(gt), as RL's quality runs do),
+ * wall time, and for beads the median lateral / axial FWHM. All methods run in the same process on the
+ * same measurement; the speed ratio RL-10 / SeReNet is measured there too.
+ *
+ * The measurement: the sample (sim/sample.h) on the 63x-1.4 volume grid, projected through the 49 views
+ * (recon/projector.h), its 99.9th-percentile clean value mapped to P photons, Poisson shot noise plus
+ * N(100, 2^2) ADU read noise, rounded and clipped to 16 bits (sim/train_source.h without the training
+ * augmentation). */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/progress.h"
+#include "recon/error.h"
+#include "recon/fileio.h"
+#include "recon/metrics.h"
+#include "recon/psf.h"
+#include "recon/rl.h"
+#include "recon/serenet.h"
+#include "sim/train_source.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <omp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { MAX_LEVELS = 8, MAX_KINDS = 4, MAX_METHODS = 6 };
+
+typedef struct {
+    const char *name;
+    double ms_ssim, psnr, seconds;
+    double fwhm_lat, fwhm_ax;
+    int beads;
+} method_result;
+
+typedef struct {
+    const float *gt;
+    int d, h, w;
+    float *scaled;
+    bool beads;
+    double voxel_xy_um, voxel_z_um; /* for the bead fits */
+} scorer;
+
+static int score(scorer *sc, const float *x, method_result *r)
+{
+    const size_t n = (size_t)sc->d * sc->h * sc->w;
+    double xy = 0, xx = 0;
+    for (size_t i = 0; i < n; i++) {
+        xy += (double)sc->gt[i] * x[i];
+        xx += (double)x[i] * x[i];
+    }
+    const double s = xx > 0 ? xy / xx : 1.0;
+    for (size_t i = 0; i < n; i++)
+        sc->scaled[i] = (float)(s * x[i]);
+    slfm_ms_ssim_result ms;
+    if (slfm_ms_ssim(sc->gt, sc->scaled, sc->d, sc->h, sc->w, NULL, &ms) != 0 ||
+        slfm_psnr(sc->gt, sc->scaled, n, 0, &r->psnr) != 0)
+        return -1;
+    r->ms_ssim = ms.ms_ssim;
+    r->fwhm_lat = r->fwhm_ax = 0;
+    r->beads = 0;
+    if (sc->beads) {
+        slfm_bead_options bo = {.voxel_um = {sc->voxel_xy_um, sc->voxel_xy_um, sc->voxel_z_um}};
+        slfm_bead_result br;
+        if (slfm_bead_fwhm(x, sc->d, sc->h, sc->w, &bo, &br) == 0) {
+            r->fwhm_lat = br.fwhm_lateral_um;
+            r->fwhm_ax = br.fwhm_axial_um;
+            r->beads = br.beads_used;
+            slfm_bead_result_free(&br);
+        }
+    }
+    return 0;
+}
+
+typedef struct {
+    float *vol[11];
+    double seconds[11];
+    const slfm_rl *rl;
+    int d, h, w;
+} rl_capture;
+
+static int on_rl_iteration(void *ctx, const slfm_rl *rl, int iteration)
+{
+    rl_capture *c = ctx;
+    (void)rl;
+    if (iteration == 1 || iteration == 3 || iteration == 10)
+        slfm_rl_current_volume(rl, c->vol[iteration]);
+    return 0;
+}
+
+static int parse_doubles(const char *s, double *out, int max)
+{
+    int n = 0;
+    for (char *end; *s && n < max; s = *end ? end + 1 : end) {
+        out[n++] = strtod(s, &end);
+        if (end == s || !(out[n - 1] > 0))
+            return -1;
+    }
+    return n;
+}
+
+int cmd_bench_trained(int argc, char **argv)
+{
+    const char *model = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
+    const char *json_out = NULL;
+    int size = 48, seed = 700000000, threads = 0;
+    cli_option options[] = {
+        {"model", 0, CLI_STRING, &model, "SeReNet model (models/serenet-63x-1.4.safetensors)", false},
+        {"psf", 0, CLI_STRING, &psf_path, "the 49-view PSF the model was trained with (slfm psf --preset 63x-1.4)", false},
+        {"samples", 0, CLI_STRING, &samples, "comma-separated sample kinds (beads,bubbles,tubes)", false},
+        {"photons", 0, CLI_STRING, &photons, "comma-separated peak photon levels (20,200,2000)", false},
+        {"size", 0, CLI_INT, &size, "measurement pixels per side (48: a 208 x 208 x 101 volume)", false},
+        {"seed", 0, CLI_INT, &seed, "first held-out sample seed (700000000; training uses ~1e6)", false},
+        {"threads", 't', CLI_INT, &threads, "threads (0: all cores)", false},
+        {"json", 0, CLI_STRING, &json_out, "also write the results as JSON", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "bench trained",
+                     .usage = "--model M.safetensors --psf psf.tif [--samples beads,bubbles,tubes] "
+                              "[--photons 20,200,2000] [--size N]",
+                     .options = options};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (!model || !psf_path) {
+        fprintf(stderr, "slfm bench trained: need --model and --psf\nusage: slfm bench trained %s\n", spec.usage);
+        return 2;
+    }
+    if (threads > 0)
+        omp_set_num_threads(threads);
+    double levels[MAX_LEVELS];
+    const int nlevels = parse_doubles(photons, levels, MAX_LEVELS);
+    if (nlevels < 1) {
+        fprintf(stderr, "slfm bench trained: --photons '%s': comma-separated positive numbers\n", photons);
+        return 2;
+    }
+    slfm_sample_kind kinds[MAX_KINDS];
+    int nkinds = 0;
+    char kbuf[256];
+    snprintf(kbuf, sizeof kbuf, "%s", samples);
+    for (char *tok = strtok(kbuf, ","); tok && nkinds < MAX_KINDS; tok = strtok(NULL, ","))
+        if (slfm_sample_kind_parse(tok, &kinds[nkinds++]) != 0)
+            return cli_fail("bench trained", "--samples");
+
+    slfm_psf *psf = NULL;
+    slfm_serenet net;
+    memset(&net, 0, sizeof net);
+    const double t_load = cli_now_s();
+    if (slfm_psf_load(psf_path, &psf) != 0 || slfm_serenet_load(model, &net) != 0)
+        return cli_fail("bench trained", NULL);
+    if (!net.trained)
+        fprintf(stderr, "slfm bench trained: warning: %s is not marked trained\n", model);
+    if (net.nviews != psf->nviews) {
+        slfm_fail("%s: %d views, the PSF %d", model, net.nviews, psf->nviews);
+        return cli_fail("bench trained", NULL);
+    }
+    if (size < 1 || size % psf->optics.scan != 0) {
+        fprintf(stderr, "slfm bench trained: --size %d: must be a positive multiple of the scan (%d)\n", size,
+                psf->optics.scan);
+        return 2;
+    }
+    const int D = psf->ndepths, S = (int)nearbyint((double)size * psf->optics.nnum / psf->optics.scan), V = psf->nviews;
+    fprintf(stderr, "slfm bench trained: PSF and models loaded in %.1f s; %d x %d x %d volumes, %d views of %d x %d\n",
+            cli_now_s() - t_load, D, S, S, V, size, size);
+    float *shift = malloc(sizeof(float) * (size_t)V * D * 2);
+    for (size_t i = 0; i < (size_t)V * D * 2; i++)
+        shift[i] = psf->centroid[i] * (float)psf->optics.scan / (float)psf->optics.nnum;
+    slfm_projector_options po = {.depth_count = D, .height = S, .width = S, .mheight = size, .mwidth = size,
+                                 .otf_cache_bytes = (size_t)1 << 30};
+    slfm_projector *proj = NULL;
+    if (slfm_projector_create(psf, &po, &proj) != 0)
+        return cli_fail("bench trained", NULL);
+    slfm_rl_options ro;
+    slfm_rl_options_default(&ro);
+    ro.iterations = 10;
+    ro.mheight = ro.mwidth = size;
+    ro.background = 100;
+    rl_capture cap = {.d = D, .h = S, .w = S};
+    const size_t nvol = (size_t)D * S * S, nmeas = (size_t)V * size * size;
+    for (int k = 0; k < 11; k++)
+        cap.vol[k] = (k == 1 || k == 3 || k == 10) ? malloc(sizeof(float) * nvol) : NULL;
+    ro.on_iteration = on_rl_iteration;
+    ro.on_iteration_ctx = &cap;
+    slfm_rl *rl = NULL;
+    if (slfm_rl_create(psf, &ro, &rl) != 0)
+        return cli_fail("bench trained", NULL);
+    float *meas = malloc(sizeof(float) * nmeas), *input = malloc(sizeof(float) * nmeas);
+    float *gt = malloc(sizeof(float) * nvol), *rlvol = malloc(sizeof(float) * nvol);
+    scorer sc = {.gt = gt, .d = D, .h = S, .w = S, .scaled = malloc(sizeof(float) * nvol),
+                 .voxel_xy_um = slfm_optics_volume_pixel_um(&psf->optics), .voxel_z_um = psf->optics.z_step_um};
+    json_t *all = json_array();
+    double sum_ms[MAX_METHODS] = {0}, sum_t[MAX_METHODS] = {0};
+    double level_ms[MAX_LEVELS][MAX_METHODS] = {{0}};
+    /* The ground truth itself is scored for beads: the FWHM floor of the 100 nm beads on this grid. */
+    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "truth"};
+    const int nmethods = 4;
+    int ncases = 0;
+    printf("| sample | photons | method | MS-SSIM | PSNR dB | seconds | bead FWHM lat / ax um |\n");
+    printf("|---|---|---|---|---|---|---|\n");
+    for (int ki = 0; ki < nkinds; ki++) {
+        slfm_sim_train_options so;
+        slfm_sim_train_options_default(&so);
+        so.kind = kinds[ki];
+        so.bead_radius_um = 0.05; /* 100 nm beads, as the paper's resolution measurements */
+        so.count = 1;
+        so.size = S;
+        so.seed = (uint64_t)seed + (uint64_t)ki;
+        so.input_noise_sigma = 0;
+        slfm_sim_train_source *src;
+        if (slfm_sim_train_source_create(&so, psf, proj, size, &src) != 0)
+            return cli_fail("bench trained", NULL);
+        sc.beads = kinds[ki] == SLFM_SAMPLE_BEADS;
+        for (int li = 0; li < nlevels; li++) {
+            slfm_sim_train_set_photons(src, levels[li], levels[li], 1, 1);
+            slfm_rng r;
+            slfm_rng_seed(&r, (uint64_t)seed * 31 + (uint64_t)ki * 7 + (uint64_t)li);
+            if (slfm_sim_train_next(src, &r, input, meas, NULL, gt) != 0)
+                return cli_fail("bench trained", NULL);
+            method_result res[MAX_METHODS];
+            memset(res, 0, sizeof res);
+            /* SeReNet (the reference scaling: raw counts in, clamped x100 out). */
+            float *vol = NULL;
+            int oh, ow;
+            double t0 = cli_now_s();
+            if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                return cli_fail("bench trained", NULL);
+            res[0].seconds = cli_now_s() - t0;
+            if (score(&sc, vol, &res[0]) != 0)
+                return cli_fail("bench trained", NULL);
+            free(vol);
+            /* RL: one 10-iteration run, volumes captured after 1, 3 and 10 (capturing is not timed). */
+            slfm_rl_report rep;
+            if (slfm_rl_run(rl, meas, NULL, rlvol, false, NULL, &rep) != 0)
+                return cli_fail("bench trained", NULL);
+            const int its[3] = {1, 3, 10};
+            for (int j = 0; j < 3; j++) {
+                res[1 + j].seconds = rep.seconds[its[j] - 1];
+                if (score(&sc, cap.vol[its[j]], &res[1 + j]) != 0)
+                    return cli_fail("bench trained", NULL);
+            }
+            if (sc.beads && score(&sc, gt, &res[4]) != 0)
+                return cli_fail("bench trained", NULL);
+            for (int m = 0; m < (sc.beads ? nmethods + 1 : nmethods); m++) {
+                res[m].name = names[m];
+                char fw[64] = "";
+                if (sc.beads)
+                    snprintf(fw, sizeof fw, "%.3f / %.3f (%d)", res[m].fwhm_lat, res[m].fwhm_ax, res[m].beads);
+                printf("| %s | %g | %s | %.4f | %.2f | %.2f | %s |\n", slfm_sample_kind_name(kinds[ki]), levels[li],
+                       names[m], res[m].ms_ssim, res[m].psnr, res[m].seconds, fw);
+                json_t *o = json_object();
+                json_object_set_new(o, "sample", json_string(slfm_sample_kind_name(kinds[ki])));
+                json_object_set_new(o, "photons", json_real(levels[li]));
+                json_object_set_new(o, "method", json_string(names[m]));
+                json_object_set_new(o, "ms_ssim", json_real(res[m].ms_ssim));
+                json_object_set_new(o, "psnr_db", json_real(res[m].psnr));
+                json_object_set_new(o, "seconds", json_real(res[m].seconds));
+                if (sc.beads) {
+                    json_object_set_new(o, "fwhm_lateral_um", json_real(res[m].fwhm_lat));
+                    json_object_set_new(o, "fwhm_axial_um", json_real(res[m].fwhm_ax));
+                    json_object_set_new(o, "beads", json_integer(res[m].beads));
+                }
+                json_array_append_new(all, o);
+                if (m < nmethods) {
+                    sum_ms[m] += res[m].ms_ssim;
+                    sum_t[m] += res[m].seconds;
+                    level_ms[li][m] += res[m].ms_ssim;
+                }
+            }
+            fflush(stdout);
+            ncases++;
+        }
+        slfm_sim_train_source_free(src);
+    }
+    /* The targets. */
+    printf("\nmean over %d cases:", ncases);
+    for (int m = 0; m < nmethods; m++)
+        printf(" %s MS-SSIM %.4f (%.2f s)", names[m], sum_ms[m] / ncases, sum_t[m] / ncases);
+    printf("\n");
+    bool ge_rl1 = true;
+    for (int li = 0; li < nlevels; li++) {
+        const bool ok = level_ms[li][0] >= level_ms[li][1];
+        ge_rl1 &= ok;
+        printf("photons %g: SeReNet mean MS-SSIM %.4f vs RL-1 %.4f (%s)\n", levels[li], level_ms[li][0] / nkinds,
+               level_ms[li][1] / nkinds, ok ? ">=" : "below");
+    }
+    const double gap = (sum_ms[3] - sum_ms[0]) / ncases, speed = sum_t[3] / sum_t[0];
+    printf("target SeReNet >= RL-1 at every photon level: %s\n", ge_rl1 ? "met" : "missed");
+    printf("target within 0.05 MS-SSIM of RL-10 on average: RL-10 - SeReNet = %.4f (%s)\n", gap, gap <= 0.05 ? "met" : "missed");
+    printf("target >= 50x faster than RL-10: %.1fx (%s; same process, same inputs)\n", speed, speed >= 50 ? "met" : "missed");
+    int exit_code = 0;
+    if (json_out) {
+        json_t *root = json_object();
+        json_object_set_new(root, "model", json_string(model));
+        json_object_set_new(root, "size", json_integer(size));
+        json_object_set_new(root, "seed", json_integer(seed));
+        json_object_set_new(root, "cases", json_integer(ncases));
+        json_object_set_new(root, "results", all);
+        json_t *means = json_object(), *lv = json_array();
+        for (int m = 0; m < nmethods; m++) {
+            json_t *o = json_object();
+            json_object_set_new(o, "ms_ssim", json_real(sum_ms[m] / ncases));
+            json_object_set_new(o, "seconds", json_real(sum_t[m] / ncases));
+            json_object_set_new(means, names[m], o);
+        }
+        for (int li = 0; li < nlevels; li++) {
+            json_t *o = json_object();
+            json_object_set_new(o, "photons", json_real(levels[li]));
+            for (int m = 0; m < nmethods; m++)
+                json_object_set_new(o, names[m], json_real(level_ms[li][m] / nkinds));
+            json_array_append_new(lv, o);
+        }
+        json_object_set_new(root, "mean", means);
+        json_object_set_new(root, "levels", lv);
+        json_object_set_new(root, "speed_rl10_over_serenet", json_real(speed));
+        json_object_set_new(root, "ms_ssim_gap_rl10_minus_serenet", json_real(gap));
+        json_t *targets = json_object();
+        json_object_set_new(targets, "serenet_ge_rl1_every_level", json_boolean(ge_rl1));
+        json_object_set_new(targets, "within_0.05_of_rl10", json_boolean(gap <= 0.05));
+        json_object_set_new(targets, "50x_faster_than_rl10", json_boolean(speed >= 50));
+        json_object_set_new(root, "targets", targets);
+        char *text = json_dumps(root, JSON_INDENT(1) | JSON_REAL_PRECISION(6));
+        json_decref(root);
+        if (!text || slfm_write_file_atomic(json_out, text, strlen(text)) != 0) {
+            if (!text)
+                slfm_fail("%s: out of memory", json_out);
+            cli_fail("bench trained", NULL);
+            exit_code = 1;
+        }
+        free(text);
+    } else {
+        json_decref(all);
+    }
+    for (int k = 0; k < 11; k++)
+        free(cap.vol[k]);
+    free(meas);
+    free(input);
+    free(gt);
+    free(rlvol);
+    free(sc.scaled);
+    free(shift);
+    slfm_rl_free(rl);
+    slfm_projector_free(proj);
+    slfm_serenet_free(&net);
+    slfm_psf_free(psf);
+    return exit_code;
+}

@@ -1,0 +1,92 @@
+"""`slfm bench trained` end to end at a tiny size (the `test` preset, a 3-step model): the table and the
+JSON report have every case and field, the values are in range, the ground truth scores as perfect,
+and the summary figures (means, per-level means, speed ratio, MS-SSIM gap, targets) agree with the
+per-case rows. Timings are only checked to be positive, never compared."""
+import json
+import math
+import os
+import subprocess
+
+import pytest
+
+SLFM = os.environ["SLFM_BIN"]
+
+
+def run(*args, check=True):
+    r = subprocess.run([SLFM, *map(str, args)], capture_output=True, text=True, timeout=600)
+    if check:
+        assert r.returncode == 0, r.stderr
+    return r
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bench")
+    psf = d / "psf.tif"
+    run("psf", "--preset", "test", "-o", psf, "-q")
+    model = d / "m.safetensors"
+    run("train", "--psf", psf, "--simulate", "bubtub:1", "--sim-size", 48, "--patch", 8, "--views-per-step", 5,
+        "--steps", 3, "--seed", 3, "-q", "-o", model)
+    return d, psf, model
+
+
+def test_bench_trained_json(setup):
+    d, psf, model = setup
+    out = d / "bench.json"
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--size", 9, "--samples", "beads,tubes",
+            "--photons", "20,2000", "--seed", 123, "--json", out)
+    rep = json.load(open(out))
+    assert rep["size"] == 9 and rep["seed"] == 123 and rep["cases"] == 4
+    methods = ["serenet", "rl-1", "rl-3", "rl-10"]
+    rows = rep["results"]
+    # Every (sample, photons) case has the four methods; beads also the ground truth scored against itself.
+    for sample in ("beads", "tubes"):
+        for photons in (20, 2000):
+            got = sorted(x["method"] for x in rows if x["sample"] == sample and x["photons"] == photons)
+            assert got == sorted(methods + (["truth"] if sample == "beads" else [])), (sample, photons, got)
+    for x in rows:
+        assert -1 <= x["ms_ssim"] <= 1 and math.isfinite(x["psnr_db"]), x
+        if x["method"] == "truth":
+            assert x["ms_ssim"] == pytest.approx(1, abs=1e-6) and x["psnr_db"] > 100
+        else:
+            assert x["seconds"] > 0
+        if x["sample"] == "beads":
+            assert x["beads"] >= 0 and x["fwhm_lateral_um"] >= 0 and x["fwhm_axial_um"] >= 0
+        else:
+            assert "fwhm_lateral_um" not in x
+    # The summaries are the rows' means.
+    def mean(m, key, photons=None):
+        v = [x[key] for x in rows if x["method"] == m and (photons is None or x["photons"] == photons)]
+        return sum(v) / len(v)
+    for m in methods:
+        assert rep["mean"][m]["ms_ssim"] == pytest.approx(mean(m, "ms_ssim"), rel=1e-5)
+        assert rep["mean"][m]["seconds"] == pytest.approx(mean(m, "seconds"), rel=1e-5)
+    assert [lv["photons"] for lv in rep["levels"]] == [20, 2000]
+    for lv in rep["levels"]:
+        for m in methods:
+            assert lv[m] == pytest.approx(mean(m, "ms_ssim", lv["photons"]), rel=1e-5)
+    speed = mean("rl-10", "seconds") / mean("serenet", "seconds")
+    gap = mean("rl-10", "ms_ssim") - mean("serenet", "ms_ssim")
+    assert rep["speed_rl10_over_serenet"] == pytest.approx(speed, rel=1e-5)
+    assert rep["ms_ssim_gap_rl10_minus_serenet"] == pytest.approx(gap, rel=1e-5, abs=1e-6)
+    t = rep["targets"]
+    assert t["50x_faster_than_rl10"] == (speed >= 50)
+    assert t["within_0.05_of_rl10"] == (gap <= 0.05)
+    assert t["serenet_ge_rl1_every_level"] == all(lv["serenet"] >= lv["rl-1"] for lv in rep["levels"])
+    # The markdown table has one row per JSON row.
+    table = [l for l in r.stdout.splitlines() if l.startswith("| ") and not l.startswith("| sample")]
+    assert len(table) == len(rows)
+
+
+def test_bench_trained_errors(setup, tmp_path):
+    d, psf, model = setup
+    r = run("bench", "trained", "--psf", psf, check=False)
+    assert r.returncode == 2 and "need --model and --psf" in r.stderr
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--photons", "20,-3", check=False)
+    assert r.returncode == 2 and "--photons" in r.stderr
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--samples", "beads,nonsense", check=False)
+    assert r.returncode != 0 and "nonsense" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--size", 10, check=False)
+    assert r.returncode == 2 and "--size 10" in r.stderr and "multiple" in r.stderr
+    r = run("bench", "trained", "--model", tmp_path / "missing.safetensors", "--psf", psf, check=False)
+    assert r.returncode != 0 and "missing.safetensors" in r.stderr
