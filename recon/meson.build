@@ -43,6 +43,7 @@ recon_sources = files(
   'noise_estimate.c',
   'serenet_backward.c',
   'serenet_train.c',
+  'fserenet.c',
   'serenet_train_data.c',
   'debye.c',
   'fft_util.c',

@@ -146,6 +146,9 @@ test_exe_list += projector_tool
 train_tool = executable('train_tool', 'train_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += train_tool
+fserenet_tool = executable('fserenet_tool', 'fserenet_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += fserenet_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -157,6 +160,7 @@ pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_TEST_TRAIN_TOOL', train_tool.full_path())
+pytest_env.set('SLFM_TEST_FSERENET_TOOL', fserenet_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
@@ -186,6 +190,7 @@ py_tests = {
   'train_torch' : 'py/test_train_torch.py',
   'train_cli' : 'py/test_train_cli.py',
   'bench_trained_cli' : 'py/test_bench_trained_cli.py',
+  'fserenet_torch' : 'py/test_fserenet_torch.py',
   'cli_rl' : 'py/test_cli_rl.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
