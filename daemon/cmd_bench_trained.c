@@ -14,6 +14,7 @@
 #include "daemon/progress.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
+#include "recon/fserenet.h"
 #include "recon/metrics.h"
 #include "recon/psf.h"
 #include "recon/rl.h"
@@ -104,11 +105,12 @@ static int parse_doubles(const char *s, double *out, int max)
 
 int cmd_bench_trained(int argc, char **argv)
 {
-    const char *model = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
+    const char *model = NULL, *fmodel = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
     const char *json_out = NULL;
     int size = 48, seed = 700000000, threads = 0;
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "SeReNet model (models/serenet-63x-1.4.safetensors)", false},
+        {"fserenet", 0, CLI_STRING, &fmodel, "also an F-SeReNet model (models/fserenet-63x-1.4.safetensors)", false},
         {"psf", 0, CLI_STRING, &psf_path, "the 49-view PSF the model was trained with (slfm psf --preset 63x-1.4)", false},
         {"samples", 0, CLI_STRING, &samples, "comma-separated sample kinds (beads,bubbles,tubes)", false},
         {"photons", 0, CLI_STRING, &photons, "comma-separated peak photon levels (20,200,2000)", false},
@@ -119,7 +121,7 @@ int cmd_bench_trained(int argc, char **argv)
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "bench trained",
-                     .usage = "--model M.safetensors --psf psf.tif [--samples beads,bubbles,tubes] "
+                     .usage = "--model M.safetensors --psf psf.tif [--fserenet F.safetensors] [--samples beads,bubbles,tubes] "
                               "[--photons 20,200,2000] [--size N]",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
@@ -147,12 +149,20 @@ int cmd_bench_trained(int argc, char **argv)
 
     slfm_psf *psf = NULL;
     slfm_serenet net;
+    slfm_fserenet fnet;
     memset(&net, 0, sizeof net);
+    memset(&fnet, 0, sizeof fnet);
     const double t_load = cli_now_s();
     if (slfm_psf_load(psf_path, &psf) != 0 || slfm_serenet_load(model, &net) != 0)
         return cli_fail("bench trained", NULL);
     if (!net.trained)
         fprintf(stderr, "slfm bench trained: warning: %s is not marked trained\n", model);
+    if (fmodel && slfm_fserenet_load(fmodel, &fnet) != 0)
+        return cli_fail("bench trained", NULL);
+    if (fmodel && fnet.base.nviews != psf->nviews) {
+        slfm_fail("%s: %d views, the PSF %d", fmodel, fnet.base.nviews, psf->nviews);
+        return cli_fail("bench trained", NULL);
+    }
     if (net.nviews != psf->nviews) {
         slfm_fail("%s: %d views, the PSF %d", model, net.nviews, psf->nviews);
         return cli_fail("bench trained", NULL);
@@ -195,8 +205,8 @@ int cmd_bench_trained(int argc, char **argv)
     double sum_ms[MAX_METHODS] = {0}, sum_t[MAX_METHODS] = {0};
     double level_ms[MAX_LEVELS][MAX_METHODS] = {{0}};
     /* The ground truth itself is scored for beads: the FWHM floor of the 100 nm beads on this grid. */
-    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "truth"};
-    const int nmethods = 4;
+    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "fserenet", "truth"};
+    const int nmethods = fmodel ? 5 : 4, truth = 5;
     int ncases = 0;
     printf("| sample | photons | method | MS-SSIM | PSNR dB | seconds | bead FWHM lat / ax um |\n");
     printf("|---|---|---|---|---|---|---|\n");
@@ -241,9 +251,20 @@ int cmd_bench_trained(int argc, char **argv)
                 if (score(&sc, cap.vol[its[j]], &res[1 + j]) != 0)
                     return cli_fail("bench trained", NULL);
             }
-            if (sc.beads && score(&sc, gt, &res[4]) != 0)
+            if (fmodel) {
+                t0 = cli_now_s();
+                if (slfm_fserenet_reconstruct(&fnet, meas, size, size, shift, D, &vol, &oh, &ow) != 0)
+                    return cli_fail("bench trained", NULL);
+                res[4].seconds = cli_now_s() - t0;
+                if (score(&sc, vol, &res[4]) != 0)
+                    return cli_fail("bench trained", NULL);
+                free(vol);
+            }
+            if (sc.beads && score(&sc, gt, &res[truth]) != 0)
                 return cli_fail("bench trained", NULL);
-            for (int m = 0; m < (sc.beads ? nmethods + 1 : nmethods); m++) {
+            for (int m = 0; m <= truth; m++) {
+                if (m >= nmethods && !(m == truth && sc.beads))
+                    continue;
                 res[m].name = names[m];
                 char fw[64] = "";
                 if (sc.beads)
@@ -344,6 +365,8 @@ int cmd_bench_trained(int argc, char **argv)
     slfm_rl_free(rl);
     slfm_projector_free(proj);
     slfm_serenet_free(&net);
+    if (fmodel)
+        slfm_fserenet_free(&fnet);
     slfm_psf_free(psf);
     return exit_code;
 }

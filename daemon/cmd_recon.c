@@ -5,6 +5,7 @@
 #include "daemon/progress.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
+#include "recon/fserenet.h"
 #include "recon/psf.h"
 #include "recon/serenet.h"
 #include "recon/tiff_io.h"
@@ -105,7 +106,7 @@ static char *volume_description(const recon_args *a, const slfm_serenet *net, co
     for (int d = 0; d < c->ndepths; d++)
         json_array_append_new(z, json_real(c->z_um[d]));
     json_object_set_new(root, "axes", json_string("ZYX"));
-    json_object_set_new(root, "method", json_string("serenet"));
+    json_object_set_new(root, "method", json_string(a->method));
     json_object_set_new(root, "model", json_string(a->model));
     json_object_set_new(root, "model_trained", json_boolean(net->trained));
     json_object_set_new(root, "preset", json_string(net->preset));
@@ -118,17 +119,28 @@ static char *volume_description(const recon_args *a, const slfm_serenet *net, co
     return s;
 }
 
+/* --method serenet, and fserenet (the same input handling; F-SeReNet runs as one whole-volume pass). */
 static int run_serenet(const recon_args *a)
 {
+    const bool axial = strcmp(a->method, "fserenet") == 0;
     if (a->predao)
         return slfm_fail("--predao is not available yet (its issue has not landed)");
     if (!a->model)
-        return slfm_fail("--method serenet needs --model M.safetensors");
+        return slfm_fail("--method %s needs --model M.safetensors", a->method);
     if (!!a->psf == !!a->centroids)
         return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
+    if (axial && (a->patch || a->overlap))
+        return slfm_fail("--method fserenet runs the whole volume in one pass: --patch and --overlap do not apply");
+    slfm_fserenet fnet;
+    memset(&fnet, 0, sizeof fnet);
     slfm_serenet net;
-    if (slfm_serenet_load(a->model, &net) != 0)
+    if (axial) {
+        if (slfm_fserenet_load(a->model, &fnet) != 0)
+            return -1;
+        net = fnet.base; /* the metadata and views; fnet owns the memory */
+    } else if (slfm_serenet_load(a->model, &net) != 0) {
         return -1;
+    }
     int rc = -1;
     slfm_centroids *c = NULL;
     float *views = NULL, *shift = NULL, *vol = NULL;
@@ -169,7 +181,8 @@ static int run_serenet(const recon_args *a)
     cli_progress_init(&prog, "serenet");
     slfm_progress hook = {a->quiet ? NULL : cli_progress_hook, &prog};
     int oh, ow;
-    if (slfm_serenet_reconstruct(&net, views, vh, vw, shift, c->ndepths, &opt, &hook, &vol, &oh, &ow) != 0) {
+    if (axial ? slfm_fserenet_reconstruct(&fnet, views, vh, vw, shift, c->ndepths, &vol, &oh, &ow)
+              : slfm_serenet_reconstruct(&net, views, vh, vw, shift, c->ndepths, &opt, &hook, &vol, &oh, &ow)) {
         slfm_error_prefix("%s", a->input);
         goto done;
     }
@@ -180,7 +193,7 @@ static int run_serenet(const recon_args *a)
     if (slfm_tiff_write(a->output, vol, c->ndepths, oh, ow, &wo) != 0)
         goto done;
     if (!a->quiet)
-        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet)\n", a->output, c->ndepths, oh, ow);
+        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (%s)\n", a->output, c->ndepths, oh, ow, a->method);
     rc = 0;
 done:
     free(desc);
@@ -188,7 +201,10 @@ done:
     free(views);
     free(shift);
     slfm_centroids_free(c);
-    slfm_serenet_free(&net);
+    if (axial)
+        slfm_fserenet_free(&fnet);
+    else
+        slfm_serenet_free(&net);
     return rc;
 }
 
@@ -202,7 +218,7 @@ int cmd_recon(int argc, char **argv)
             return cmd_recon_rl(argc, argv);
     recon_args a = {.method = NULL};
     cli_option options[] = {
-        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, or rl (slfm recon --method rl --help)",
+        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, fserenet, or rl (slfm recon --method rl --help)",
          false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
         {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
@@ -238,15 +254,11 @@ int cmd_recon(int argc, char **argv)
     }
     if (a.threads > 0)
         omp_set_num_threads(a.threads);
-    if (strcmp(a.method, "serenet") == 0) {
+    if (strcmp(a.method, "serenet") == 0 || strcmp(a.method, "fserenet") == 0) {
         if (run_serenet(&a) != 0)
             return cli_fail("recon", NULL);
         return 0;
     }
-    if (strcmp(a.method, "fserenet") == 0) {
-        fprintf(stderr, "slfm recon: --method %s is not available yet (its issue has not landed)\n", a.method);
-        return 1;
-    }
-    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, rl)\n", a.method);
+    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, fserenet, rl)\n", a.method);
     return 2;
 }

@@ -200,6 +200,9 @@ typedef struct {
 
 int cmd_train(int argc, char **argv)
 {
+    for (int i = 1; i < argc; i++)
+        if (strcmp(argv[i], "--finetune-axial") == 0)
+            return cmd_train_axial(argc, argv);
     const char *preset = "63x-1.4", *psf_path = NULL, *data_dir = NULL, *simulate = NULL, *resume = NULL;
     const char *output = NULL, *ckpt_path = NULL, *log_path = NULL, *plot_path = NULL, *config_path = NULL;
     const char *loss_name = NULL, *schedule = NULL, *photons = NULL, *cache_dir = NULL;

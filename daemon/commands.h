@@ -17,6 +17,8 @@ int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
 /* slfm bench trained (daemon/cmd_bench_trained.c), reached through cmd_bench. */
 int cmd_bench_trained(int argc, char **argv);
+/* slfm train --finetune-axial (daemon/cmd_train_axial.c), reached through cmd_train. */
+int cmd_train_axial(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
 int cmd_predao(int argc, char **argv);
 int cmd_recon_rl(int argc, char **argv); /* --method rl of cmd_recon */

@@ -65,6 +65,7 @@ cli_sources = files(
   'sim_run.c',
   'cmd_project.c',
   'cmd_train.c',
+  'cmd_train_axial.c',
   'cmd_noise_estimate.c',
   'loss_plot.c',
 )

@@ -23,8 +23,10 @@
 #ifndef SLFM_RECON_FSERENET_H
 #define SLFM_RECON_FSERENET_H
 
+#include "recon/adam.h"
 #include "recon/serenet.h"
 
+#include <stdbool.h>
 #include <stddef.h>
 
 enum {
@@ -75,3 +77,39 @@ int slfm_fserenet_backward(const slfm_fserenet_head *head, const slfm_fserenet_a
                            float *grad);
 
 #endif
+
+/* ---- The model: a trained SeReNet base and the head --------------------------------------------- */
+
+typedef struct {
+    slfm_serenet base;        /* all nine convolutions loaded (the base model file), six used */
+    slfm_fserenet_head head;
+    bool trained;
+} slfm_fserenet;
+
+/* Model files: safetensors with the base SeReNet's 18 tensors (recon/serenet.h's names and checks) and
+ * the head's 12, metadata as a SeReNet model file's with "format": "slfm-fserenet" and "base" (the base
+ * model's file name, informative). The loader rejects, naming the file and the field: another format,
+ * a missing or extra tensor, a wrong shape or dtype, non-finite values, and everything the SeReNet
+ * loader rejects. */
+int slfm_fserenet_load(const char *path, slfm_fserenet *f);
+int slfm_fserenet_save(const slfm_serenet *base, const slfm_fserenet_head *head, bool trained, const char *base_name,
+                       const char *path);
+void slfm_fserenet_free(slfm_fserenet *f);
+
+/* Inference with SeReNet's reference scaling: views [V][vh][vw] raw (their 1 % quantile is subtracted),
+ * shift [V][ndepths][2] (measurement pixels). *out (malloc'd, the caller frees) [ndepths][oh][ow] =
+ * 100 * max(network output, 0). One whole-volume pass, no patches: about 150 floats per input voxel of
+ * the base plus 40 per padded head voxel (some 1.3 GB for 49 x 101 x 99 x 99 views). */
+int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh, int vw, const float *shift,
+                              int ndepths, float **out, int *oh, int *ow);
+
+/* ---- Supervised fine-tuning of the head ---------------------------------------------------------- */
+
+/* One Adam step on one patch: input [V][h][w] (scaled as at inference), shift, gt [D][oh][ow] (the
+ * volume in the forward model's units: the simulator's truth). Loss = mean over voxels of the Poisson
+ * NLL of gt under lambda = gain * out (recon/nll_mpg.h with sigma 0, mu 0; gain 100 as inference), its
+ * gradient through the head only. acts: allocated for this patch size; grad [head->num_params] scratch;
+ * dout [D][oh][ow] scratch. */
+int slfm_fserenet_train_step(const slfm_serenet *base, slfm_fserenet_head *head, slfm_adam *adam,
+                             slfm_fserenet_acts *acts, const float *input, const float *shift, const float *gt,
+                             double gain, float *grad, float *dout, double *loss);

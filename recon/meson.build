@@ -44,6 +44,7 @@ recon_sources = files(
   'serenet_backward.c',
   'serenet_train.c',
   'fserenet.c',
+  'fserenet_io.c',
   'serenet_train_data.c',
   'debye.c',
   'fft_util.c',

@@ -191,6 +191,7 @@ py_tests = {
   'train_cli' : 'py/test_train_cli.py',
   'bench_trained_cli' : 'py/test_bench_trained_cli.py',
   'fserenet_torch' : 'py/test_fserenet_torch.py',
+  'fserenet_cli' : 'py/test_fserenet_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }

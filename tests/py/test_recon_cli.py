@@ -120,11 +120,19 @@ def test_wrong_page_count_and_nan(setup):
     assert r.returncode == 1 and "non-finite" in r.stderr and "(1, 2)" in r.stderr
 
 
-def test_other_methods_are_not_available_yet(setup):
+def test_fserenet_needs_a_model_and_unknown_methods_are_refused(setup):
     d, _ = setup
     r = subprocess.run([SLFM, "recon", "--method", "fserenet", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
                        capture_output=True, text=True)
-    assert r.returncode == 1 and "not available yet" in r.stderr
+    assert r.returncode == 1 and "--method fserenet needs --model" in r.stderr
+    # A SeReNet model is not an F-SeReNet model.
+    r = subprocess.run([SLFM, "recon", "--method", "fserenet", "--model", os.path.join(d, "trained.safetensors"), "--psf",
+                        os.path.join(d, "psf.tif"), os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "not 'slfm-fserenet'" in r.stderr
+    r = subprocess.run([SLFM, "recon", "--method", "nonsense", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "unknown --method" in r.stderr
 
 
 def test_psf_and_its_centroid_table_give_the_same_volume(setup):
