@@ -147,61 +147,79 @@ int cmd_bench_trained(int argc, char **argv)
         if (slfm_sample_kind_parse(tok, &kinds[nkinds++]) != 0)
             return cli_fail("bench trained", "--samples");
 
+    /* Everything the cleanup at the end frees, so that every failure can jump there. */
     slfm_psf *psf = NULL;
     slfm_serenet net;
     slfm_fserenet fnet;
     memset(&net, 0, sizeof net);
     memset(&fnet, 0, sizeof fnet);
+    float *shift = NULL, *meas = NULL, *input = NULL, *gt = NULL, *rlvol = NULL, *vol = NULL;
+    slfm_projector *proj = NULL;
+    slfm_rl *rl = NULL;
+    slfm_sim_train_source *src = NULL;
+    json_t *all = NULL;
+    rl_capture cap;
+    memset(&cap, 0, sizeof cap);
+    scorer sc;
+    memset(&sc, 0, sizeof sc);
+    int exit_code = 1;
     const double t_load = cli_now_s();
     if (slfm_psf_load(psf_path, &psf) != 0 || slfm_serenet_load(model, &net) != 0)
-        return cli_fail("bench trained", NULL);
+        goto fail;
     if (!net.trained)
         fprintf(stderr, "slfm bench trained: warning: %s is not marked trained\n", model);
     if (fmodel && slfm_fserenet_load(fmodel, &fnet) != 0)
-        return cli_fail("bench trained", NULL);
+        goto fail;
     if (fmodel && fnet.base.nviews != psf->nviews) {
         slfm_fail("%s: %d views, the PSF %d", fmodel, fnet.base.nviews, psf->nviews);
-        return cli_fail("bench trained", NULL);
+        goto fail;
     }
     if (net.nviews != psf->nviews) {
         slfm_fail("%s: %d views, the PSF %d", model, net.nviews, psf->nviews);
-        return cli_fail("bench trained", NULL);
+        goto fail;
     }
     if (size < 1 || size % psf->optics.scan != 0) {
         fprintf(stderr, "slfm bench trained: --size %d: must be a positive multiple of the scan (%d)\n", size,
                 psf->optics.scan);
-        return 2;
+        exit_code = 2;
+        goto done;
     }
     const int D = psf->ndepths, S = (int)nearbyint((double)size * psf->optics.nnum / psf->optics.scan), V = psf->nviews;
     fprintf(stderr, "slfm bench trained: PSF and models loaded in %.1f s; %d x %d x %d volumes, %d views of %d x %d\n",
             cli_now_s() - t_load, D, S, S, V, size, size);
-    float *shift = malloc(sizeof(float) * (size_t)V * D * 2);
+    shift = malloc(sizeof(float) * (size_t)V * D * 2);
+    if (!shift) {
+        slfm_fail("out of memory");
+        goto fail;
+    }
     for (size_t i = 0; i < (size_t)V * D * 2; i++)
         shift[i] = psf->centroid[i] * (float)psf->optics.scan / (float)psf->optics.nnum;
     slfm_projector_options po = {.depth_count = D, .height = S, .width = S, .mheight = size, .mwidth = size,
                                  .otf_cache_bytes = (size_t)1 << 30};
-    slfm_projector *proj = NULL;
     if (slfm_projector_create(psf, &po, &proj) != 0)
-        return cli_fail("bench trained", NULL);
+        goto fail;
     slfm_rl_options ro;
     slfm_rl_options_default(&ro);
     ro.iterations = 10;
     ro.mheight = ro.mwidth = size;
     ro.background = 100;
-    rl_capture cap = {.d = D, .h = S, .w = S};
+    cap.d = D, cap.h = S, cap.w = S;
     const size_t nvol = (size_t)D * S * S, nmeas = (size_t)V * size * size;
     for (int k = 0; k < 11; k++)
         cap.vol[k] = (k == 1 || k == 3 || k == 10) ? malloc(sizeof(float) * nvol) : NULL;
     ro.on_iteration = on_rl_iteration;
     ro.on_iteration_ctx = &cap;
-    slfm_rl *rl = NULL;
     if (slfm_rl_create(psf, &ro, &rl) != 0)
-        return cli_fail("bench trained", NULL);
-    float *meas = malloc(sizeof(float) * nmeas), *input = malloc(sizeof(float) * nmeas);
-    float *gt = malloc(sizeof(float) * nvol), *rlvol = malloc(sizeof(float) * nvol);
-    scorer sc = {.gt = gt, .d = D, .h = S, .w = S, .scaled = malloc(sizeof(float) * nvol),
-                 .voxel_xy_um = slfm_optics_volume_pixel_um(&psf->optics), .voxel_z_um = psf->optics.z_step_um};
-    json_t *all = json_array();
+        goto fail;
+    meas = malloc(sizeof(float) * nmeas), input = malloc(sizeof(float) * nmeas);
+    gt = malloc(sizeof(float) * nvol), rlvol = malloc(sizeof(float) * nvol);
+    sc = (scorer){.gt = gt, .d = D, .h = S, .w = S, .scaled = malloc(sizeof(float) * nvol),
+                  .voxel_xy_um = slfm_optics_volume_pixel_um(&psf->optics), .voxel_z_um = psf->optics.z_step_um};
+    all = json_array();
+    if (!meas || !input || !gt || !rlvol || !sc.scaled || !all || !cap.vol[1] || !cap.vol[3] || !cap.vol[10]) {
+        slfm_fail("out of memory for %d x %d x %d volumes", D, S, S);
+        goto fail;
+    }
     double sum_ms[MAX_METHODS] = {0}, sum_t[MAX_METHODS] = {0};
     double level_ms[MAX_LEVELS][MAX_METHODS] = {{0}};
     /* The ground truth itself is scored for beads: the FWHM floor of the 100 nm beads on this grid. */
@@ -219,49 +237,49 @@ int cmd_bench_trained(int argc, char **argv)
         so.size = S;
         so.seed = (uint64_t)seed + (uint64_t)ki;
         so.input_noise_sigma = 0;
-        slfm_sim_train_source *src;
         if (slfm_sim_train_source_create(&so, psf, proj, size, &src) != 0)
-            return cli_fail("bench trained", NULL);
+            goto fail;
         sc.beads = kinds[ki] == SLFM_SAMPLE_BEADS;
         for (int li = 0; li < nlevels; li++) {
             slfm_sim_train_set_photons(src, levels[li], levels[li], 1, 1);
             slfm_rng r;
             slfm_rng_seed(&r, (uint64_t)seed * 31 + (uint64_t)ki * 7 + (uint64_t)li);
             if (slfm_sim_train_next(src, &r, input, meas, NULL, gt) != 0)
-                return cli_fail("bench trained", NULL);
+                goto fail;
             method_result res[MAX_METHODS];
             memset(res, 0, sizeof res);
             /* SeReNet (the reference scaling: raw counts in, clamped x100 out). */
-            float *vol = NULL;
             int oh, ow;
             double t0 = cli_now_s();
             if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
-                return cli_fail("bench trained", NULL);
+                goto fail;
             res[0].seconds = cli_now_s() - t0;
             if (score(&sc, vol, &res[0]) != 0)
-                return cli_fail("bench trained", NULL);
+                goto fail;
             free(vol);
+            vol = NULL;
             /* RL: one 10-iteration run, volumes captured after 1, 3 and 10 (capturing is not timed). */
             slfm_rl_report rep;
             if (slfm_rl_run(rl, meas, NULL, rlvol, false, NULL, &rep) != 0)
-                return cli_fail("bench trained", NULL);
+                goto fail;
             const int its[3] = {1, 3, 10};
             for (int j = 0; j < 3; j++) {
                 res[1 + j].seconds = rep.seconds[its[j] - 1];
                 if (score(&sc, cap.vol[its[j]], &res[1 + j]) != 0)
-                    return cli_fail("bench trained", NULL);
+                    goto fail;
             }
             if (fmodel) {
                 t0 = cli_now_s();
                 if (slfm_fserenet_reconstruct(&fnet, meas, size, size, shift, D, &vol, &oh, &ow) != 0)
-                    return cli_fail("bench trained", NULL);
+                    goto fail;
                 res[4].seconds = cli_now_s() - t0;
                 if (score(&sc, vol, &res[4]) != 0)
-                    return cli_fail("bench trained", NULL);
+                    goto fail;
                 free(vol);
+            vol = NULL;
             }
             if (sc.beads && score(&sc, gt, &res[truth]) != 0)
-                return cli_fail("bench trained", NULL);
+                goto fail;
             for (int m = 0; m <= truth; m++) {
                 if (m >= nmethods && !(m == truth && sc.beads))
                     continue;
@@ -294,6 +312,7 @@ int cmd_bench_trained(int argc, char **argv)
             ncases++;
         }
         slfm_sim_train_source_free(src);
+        src = NULL;
     }
     /* The targets. */
     printf("\nmean over %d cases:", ncases);
@@ -311,7 +330,7 @@ int cmd_bench_trained(int argc, char **argv)
     printf("target SeReNet >= RL-1 at every photon level: %s\n", ge_rl1 ? "met" : "missed");
     printf("target within 0.05 MS-SSIM of RL-10 on average: RL-10 - SeReNet = %.4f (%s)\n", gap, gap <= 0.05 ? "met" : "missed");
     printf("target >= 50x faster than RL-10: %.1fx (%s; same process, same inputs)\n", speed, speed >= 50 ? "met" : "missed");
-    int exit_code = 0;
+    exit_code = 0;
     if (json_out) {
         json_t *root = json_object();
         json_object_set_new(root, "model", json_string(model));
@@ -319,6 +338,7 @@ int cmd_bench_trained(int argc, char **argv)
         json_object_set_new(root, "seed", json_integer(seed));
         json_object_set_new(root, "cases", json_integer(ncases));
         json_object_set_new(root, "results", all);
+        all = NULL;
         json_t *means = json_object(), *lv = json_array();
         for (int m = 0; m < nmethods; m++) {
             json_t *o = json_object();
@@ -351,9 +371,15 @@ int cmd_bench_trained(int argc, char **argv)
             exit_code = 1;
         }
         free(text);
-    } else {
-        json_decref(all);
     }
+    goto done;
+fail:
+    cli_fail("bench trained", NULL);
+    exit_code = 1;
+done:
+    json_decref(all);
+    free(vol);
+    slfm_sim_train_source_free(src);
     for (int k = 0; k < 11; k++)
         free(cap.vol[k]);
     free(meas);

@@ -375,7 +375,7 @@ static double lr_at(const slfm_train_config *c, long long step)
 int slfm_trainer_step(slfm_serenet_trainer *t, const float *input, const float *meas, const float *expected,
                       slfm_train_stats *st)
 {
-    slfm_train_stats local;
+    slfm_train_stats local = {0}; /* seconds_data is read below */
     if (!st)
         st = &local;
     const double data_s = st->seconds_data;
