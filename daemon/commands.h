@@ -19,6 +19,9 @@ int cmd_bench(int argc, char **argv);
 int cmd_bench_trained(int argc, char **argv);
 /* slfm train --finetune-axial (daemon/cmd_train_axial.c), reached through cmd_train. */
 int cmd_train_axial(int argc, char **argv);
+int cmd_motion(int argc, char **argv);
+int cmd_train_twnet(int argc, char **argv);
+int cmd_eval_motion(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
 int cmd_predao(int argc, char **argv);
 int cmd_recon_rl(int argc, char **argv); /* --method rl of cmd_recon */

@@ -5,6 +5,10 @@ c_tests = {
   'optics' : 'test_optics.c',
   'tiff' : 'test_tiff.c',
   'resample' : 'test_resample.c',
+  'conv2d' : 'test_conv2d.c',
+  'motion_tw' : 'test_motion_tw.c',
+  'twnet' : 'test_twnet.c',
+  'twnet_model' : 'test_twnet_model.c',
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
   'conv3d' : 'test_conv3d.c',
@@ -33,6 +37,7 @@ test_exe_list = []
 # Spinning OpenMP threads make short parallel loops crawl on a busy 2-core machine (see daemon/slfm.c).
 c_test_env = environment()
 c_test_env.set('OMP_WAIT_POLICY', 'passive')
+c_test_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 foreach name, src : c_tests
   exe = executable('test_' + name, src,
     include_directories : inc_root,
@@ -149,6 +154,9 @@ test_exe_list += train_tool
 fserenet_tool = executable('fserenet_tool', 'fserenet_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += fserenet_tool
+twnet_tool = executable('twnet_tool', 'twnet_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += twnet_tool
 
 pytest_env = environment()
 pytest_env.set('SLFM_BIN', slfm_exe.full_path())
@@ -161,6 +169,7 @@ pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
 pytest_env.set('SLFM_TEST_TRAIN_TOOL', train_tool.full_path())
 pytest_env.set('SLFM_TEST_FSERENET_TOOL', fserenet_tool.full_path())
+pytest_env.set('SLFM_TEST_TWNET_TOOL', twnet_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
 pytest_env.set('SLFM_ARTIFACT_DIR', meson.project_build_root() / 'test-artifacts')
@@ -170,6 +179,8 @@ pytest_env.set('OMP_WAIT_POLICY', 'passive')
 py_tests = {
   'tiff_tifffile' : 'py/test_tiff_tifffile.py',
   'resample_torch' : 'py/test_resample_torch.py',
+  'twnet_torch' : 'py/test_twnet_torch.py',
+  'cli_motion' : 'py/test_cli_motion.py',
   'metrics_skimage' : 'py/test_metrics_skimage.py',
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',
@@ -208,6 +219,12 @@ endforeach
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
+# TW-Net speed against torch (tests/py/bench_twnet_torch.py) on one light field (`meson test -C build --benchmark twnet`).
+bench_env = environment()
+bench_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
+bench_twnet = executable('bench_twnet', 'bench_twnet.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('twnet', bench_twnet, env : bench_env, suite : 'bench', timeout : 1200)
 # A bounded libFuzzer run of the safetensors parser (clang; skipped where clang lacks libFuzzer).
 fuzz_script = find_program('../tools/fuzz_safetensors.sh')
 test('fuzz_safetensors', fuzz_script,
