@@ -107,8 +107,9 @@ int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh
 
 /* One Adam step on one patch: input [V][h][w] (scaled as at inference), shift, gt [D][oh][ow] (the
  * volume in the forward model's units: the simulator's truth). Loss = mean over voxels of the Poisson
- * NLL of gt under lambda = gain * out (recon/nll_mpg.h with sigma 0, mu 0; gain 100 as inference), its
- * gradient through the head only. acts: allocated for this patch size; grad [head->num_params] scratch;
+ * NLL of gt under lambda = gain * out clamped at 0 (gain 100 as inference), its gradient through the
+ * head only: exact for lambda > 0, at and below 0 the derivative at lambda = 1 (1 - gt / (1 + eps)), a
+ * push up as strong as the truth is bright. acts: allocated for this patch size; grad [head->num_params] scratch;
  * dout [D][oh][ow] scratch. */
 int slfm_fserenet_train_step(const slfm_serenet *base, slfm_fserenet_head *head, slfm_adam *adam,
                              slfm_fserenet_acts *acts, const float *input, const float *shift, const float *gt,

@@ -184,19 +184,25 @@ int slfm_fserenet_train_step(const slfm_serenet *base, slfm_fserenet_head *head,
 {
     if (slfm_fserenet_forward(base, head, acts, input, shift) != 0)
         return -1;
+    /* Poisson NLL of x = gt under lambda = gain * out, clamped at 0: L = lambda_c - x log(lambda_c + eps)
+     * + log x!. Gradient: exact for lambda > 0; at and below 0 (where L is flat) the derivative at
+     * lambda = 1 (one photo-electron), 1 - x / (1 + eps): a push up proportional to the truth's
+     * brightness. (The self-supervised loss's straight-through bound of -1 lets the many empty voxels'
+     * +1 outweigh the few bright ones: a first fine-tune with it collapsed to an all-zero output.) The
+     * sum in double, in a fixed order. */
     const size_t n = (size_t)acts->D * acts->oh * acts->ow;
-    float *lam = malloc(sizeof(float) * n);
-    if (!lam)
-        return slfm_fail("fserenet: out of memory");
-    for (size_t i = 0; i < n; i++)
-        lam[i] = (float)(gain * acts->out[i]);
-    const slfm_loss_params lp = {.kind = SLFM_LOSS_NLL_MPG, .mu = 0, .sigma = 0};
-    const int rc = slfm_loss_mean(&lp, lam, gt, n, loss, dout);
-    free(lam);
-    if (rc != 0)
-        return slfm_error_prefix("fserenet fine-tuning");
-    for (size_t i = 0; i < n; i++)
-        dout[i] = (float)(gain * dout[i]);
+    const double eps = SLFM_NLL_LAMBDA_EPS, inv_n = 1.0 / (double)n;
+    double total = 0;
+    for (size_t i = 0; i < n; i++) {
+        const double lam = gain * acts->out[i], x = gt[i] > 0 ? gt[i] : 0.0;
+        if (!isfinite(lam) || !isfinite(gt[i]))
+            return slfm_fail("fserenet fine-tuning: voxel %zu: non-finite %s", i, isfinite(lam) ? "truth" : "output");
+        const double lc = lam > 0 ? lam : 0.0;
+        total += lc - (x > 0 ? x * log(lc + eps) : 0.0) + slfm_log_factorial(x);
+        const double d = lam > 0 ? 1.0 - x / (lam + eps) : 1.0 - x / (1.0 + eps);
+        dout[i] = (float)(gain * d * inv_n);
+    }
+    *loss = total * inv_n;
     memset(grad, 0, sizeof(float) * head->num_params);
     if (slfm_fserenet_backward(head, acts, dout, grad) != 0)
         return -1;
