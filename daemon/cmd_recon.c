@@ -8,6 +8,7 @@
 #include "recon/centroids.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
+#include "recon/fserenet.h"
 #include "recon/json_util.h"
 #include "recon/ome_tiff.h"
 #include "recon/predao.h"
@@ -137,7 +138,7 @@ static json_t *volume_metadata(const recon_args *a, const slfm_serenet *net, con
     for (int d = 0; d < c->ndepths; d++)
         json_array_append_new(z, json_real(c->z_um[d]));
     json_object_set_new(root, "axes", json_string("ZYX"));
-    json_object_set_new(root, "method", json_string("serenet"));
+    json_object_set_new(root, "method", json_string(a->method));
     json_object_set_new(root, "model", json_string(a->model));
     json_object_set_new(root, "model_trained", json_boolean(net->trained));
     json_object_set_new(root, "preset", json_string(net->preset));
@@ -212,15 +213,26 @@ static int apply_predao(const recon_args *a, const slfm_serenet *net, const slfm
     return 0;
 }
 
+/* --method serenet, and fserenet (the same input handling; F-SeReNet runs as one whole-volume pass). */
 static int run_serenet(const recon_args *a)
 {
+    const bool axial = strcmp(a->method, "fserenet") == 0;
     if (!a->model)
-        return slfm_fail("--method serenet needs --model M.safetensors");
+        return slfm_fail("--method %s needs --model M.safetensors", a->method);
     if (!!a->psf == !!a->centroids)
         return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
+    if (axial && (a->patch || a->overlap))
+        return slfm_fail("--method fserenet runs the whole volume in one pass: --patch and --overlap do not apply");
+    slfm_fserenet fnet;
+    memset(&fnet, 0, sizeof fnet);
     slfm_serenet net;
-    if (slfm_serenet_load(a->model, &net) != 0)
+    if (axial) {
+        if (slfm_fserenet_load(a->model, &fnet) != 0)
+            return -1;
+        net = fnet.base; /* the metadata and views; fnet owns the memory */
+    } else if (slfm_serenet_load(a->model, &net) != 0) {
         return -1;
+    }
     int rc = -1;
     slfm_centroids *c = NULL;
     float *views = NULL, *shift = NULL, *vol = NULL;
@@ -262,9 +274,10 @@ static int run_serenet(const recon_args *a)
     opt.patch = a->patch;
     opt.overlap = a->overlap;
     /* Model only what the scene needs: its occupied depths (plus the receptive field) and its non-empty
-     * tiles; --full-depth and --no-skip-tiles turn either off. */
-    recon_skips skips = {.depth_skip = !a->full_depth};
-    if (a->full_depth) {
+     * tiles; --full-depth and --no-skip-tiles turn either off. F-SeReNet's U-Net sees the whole volume in
+     * one pass, so it models everything. */
+    recon_skips skips = {.depth_skip = !a->full_depth && !axial};
+    if (a->full_depth || axial) {
         slfm_depth_extent_full(c->ndepths, &skips.extent);
     } else {
         slfm_view *angles = malloc(sizeof(slfm_view) * (size_t)net.nviews);
@@ -285,7 +298,7 @@ static int run_serenet(const recon_args *a)
             goto done;
         }
     }
-    if (!a->no_skip_tiles)
+    if (!a->no_skip_tiles && !axial)
         skips.empty_level = slfm_serenet_noise_floor(views, net.nviews, vh, vw, 0);
     opt.empty_level = skips.empty_level;
     opt.work = &skips.work;
@@ -293,8 +306,17 @@ static int run_serenet(const recon_args *a)
     cli_progress_init(&prog, "serenet");
     slfm_progress hook = {a->quiet ? NULL : cli_progress_hook, &prog};
     int oh, ow;
-    if (slfm_serenet_reconstruct_depths(&net, views, vh, vw, shift, c->ndepths, skips.extent.first, skips.extent.count,
-                                        &opt, &hook, &vol, &oh, &ow, &skips.net_first, &skips.net_count) != 0) {
+    int rrc;
+    if (axial) {
+        rrc = slfm_fserenet_reconstruct(&fnet, views, vh, vw, shift, c->ndepths, &vol, &oh, &ow);
+        skips.net_first = 0;
+        skips.net_count = c->ndepths;
+    } else {
+        rrc = slfm_serenet_reconstruct_depths(&net, views, vh, vw, shift, c->ndepths, skips.extent.first,
+                                              skips.extent.count, &opt, &hook, &vol, &oh, &ow, &skips.net_first,
+                                              &skips.net_count);
+    }
+    if (rrc != 0) {
         slfm_error_prefix("%s", a->input);
         goto done;
     }
@@ -314,11 +336,16 @@ static int run_serenet(const recon_args *a)
         slfm_error_prefix("%s", a->output);
         goto done;
     }
-    if (!a->quiet)
-        fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet; modelled %d planes, network over %d, %d of %d "
-                "tiles skipped, %.0f%% of the full work)\n", a->output, c->ndepths, oh, ow, skips.extent.count,
-                skips.net_count, skips.work.patches_skipped, skips.work.patches,
-                skips.work.macs_full > 0 ? 100.0 * skips.work.macs_done / skips.work.macs_full : 0.0);
+    if (!a->quiet) {
+        if (axial)
+            fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (fserenet, every plane modelled)\n", a->output,
+                    c->ndepths, oh, ow);
+        else
+            fprintf(stderr, "slfm recon: %s: %d x %d x %d volume (serenet; modelled %d planes, network over %d, %d of %d "
+                    "tiles skipped, %.0f%% of the full work)\n", a->output, c->ndepths, oh, ow, skips.extent.count,
+                    skips.net_count, skips.work.patches_skipped, skips.work.patches,
+                    skips.work.macs_full > 0 ? 100.0 * skips.work.macs_done / skips.work.macs_full : 0.0);
+    }
     rc = 0;
 done:
     free(meta_text);
@@ -327,7 +354,10 @@ done:
     free(views);
     free(shift);
     slfm_centroids_free(c);
-    slfm_serenet_free(&net);
+    if (axial)
+        slfm_fserenet_free(&fnet);
+    else
+        slfm_serenet_free(&net);
     return rc;
 }
 
@@ -341,7 +371,7 @@ int cmd_recon(int argc, char **argv)
             return cmd_recon_rl(argc, argv);
     recon_args a = {.method = NULL, .format = "ome"};
     cli_option options[] = {
-        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, or rl (slfm recon --method rl --help)",
+        {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, fserenet, or rl (slfm recon --method rl --help)",
          false},
         {"model", 0, CLI_STRING, &a.model, "serenet: model file (safetensors, see docs/serenet.md)", false},
         {"psf", 0, CLI_STRING, &a.psf, "serenet: PSF file (psf.tif) whose centroid table to use", false},
@@ -393,15 +423,11 @@ int cmd_recon(int argc, char **argv)
     }
     if (a.threads > 0)
         omp_set_num_threads(a.threads);
-    if (strcmp(a.method, "serenet") == 0) {
+    if (strcmp(a.method, "serenet") == 0 || strcmp(a.method, "fserenet") == 0) {
         if (run_serenet(&a) != 0)
             return cli_fail("recon", NULL);
         return 0;
     }
-    if (strcmp(a.method, "fserenet") == 0) {
-        fprintf(stderr, "slfm recon: --method %s is not available yet (its issue has not landed)\n", a.method);
-        return 1;
-    }
-    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, rl)\n", a.method);
+    fprintf(stderr, "slfm recon: unknown --method '%s' (serenet, fserenet, rl)\n", a.method);
     return 2;
 }

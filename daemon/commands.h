@@ -15,6 +15,10 @@ int cmd_devices(int argc, char **argv);
 int cmd_serve_mock(int argc, char **argv);
 int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
+/* slfm bench trained (daemon/cmd_bench_trained.c), reached through cmd_bench. */
+int cmd_bench_trained(int argc, char **argv);
+/* slfm train --finetune-axial (daemon/cmd_train_axial.c), reached through cmd_train. */
+int cmd_train_axial(int argc, char **argv);
 int cmd_motion(int argc, char **argv);
 int cmd_train_twnet(int argc, char **argv);
 int cmd_eval_motion(int argc, char **argv);
@@ -26,6 +30,8 @@ int cmd_realign(int argc, char **argv);
 int cmd_sim(int argc, char **argv);
 int cmd_demo(int argc, char **argv);
 int cmd_project(int argc, char **argv);
+int cmd_train(int argc, char **argv);
+int cmd_noise_estimate(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];
