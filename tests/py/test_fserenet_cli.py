@@ -80,8 +80,12 @@ def test_recon_fserenet(setup, tmp_path):
     run("recon", "--method", "fserenet", "--model", f, "--psf", psf, tmp_path / "views.tif", "-o", tmp_path / "v.tif", "-q")
     vol = tifffile.imread(tmp_path / "v.tif")
     assert vol.shape == (9, 39, 39) and np.isfinite(vol).all() and (vol >= 0).all()
-    with tifffile.TiffFile(tmp_path / "v.tif") as t:
-        assert json.loads(t.pages[0].description)["method"] == "fserenet"
+    with tifffile.TiffFile(tmp_path / "v.tif") as t:  # OME-TIFF: the method's JSON in a MapAnnotation
+        assert t.is_ome
+        m = tifffile.xml2dict(t.ome_metadata)["OME"]["StructuredAnnotations"]["MapAnnotation"]["Value"]["M"]
+    ann = {e["K"]: e["value"] for e in (m if isinstance(m, list) else [m])}
+    meta = json.loads(ann["json"])
+    assert meta["method"] == "fserenet" and meta["skipped"]["depths"]["enabled"] is False
     r = run("recon", "--method", "fserenet", "--model", f, "--psf", psf, "--patch", 5, tmp_path / "views.tif", "-o",
             tmp_path / "w.tif", check=False)
     assert r.returncode == 1 and "--patch" in r.stderr
