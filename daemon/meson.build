@@ -56,3 +56,18 @@ slfm_exe = executable('slfm', cli_sources,
   c_args : ['-DSLFM_VERSION="' + meson.project_version() + '"'],
   dependencies : [recon_dep, sim_dep, drivers_dep, png_dep, mock_dep],
   install : true)
+
+# slfmd's core: devices, scan synchronisation, ring, recorder, pipeline, status (docs/slfmd.md).
+systemd_dep = dependency('libsystemd')
+core_sources = files(
+  'log.c',
+  'notify.c',
+  'heartbeat.c',
+  'ring.c',
+  'scan_sync.c',
+)
+core_lib = static_library('slfmdcore', core_sources,
+  include_directories : inc_root,
+  dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
+core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root,
+  dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])

@@ -143,3 +143,16 @@ endforeach
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
+
+# slfmd's core (daemon/): ring, scan synchronisation, recorder, pipeline, faults, systemd.
+daemon_tests = {
+  'ring' : 'test_ring.c',
+  'scan_sync' : 'test_scan_sync.c',
+}
+foreach name, src : daemon_tests
+  exe = executable('test_' + name, src,
+    include_directories : inc_root,
+    dependencies : [core_dep])
+  test_exes += {name : exe}
+  test(name, exe, suite : 'daemon', timeout : 120)
+endforeach
