@@ -65,6 +65,8 @@ core_sources = files(
   'heartbeat.c',
   'ring.c',
   'scan_sync.c',
+  'config.c',
+  'raw_tiff.c',
 )
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,

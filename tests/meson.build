@@ -148,11 +148,13 @@ benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
 daemon_tests = {
   'ring' : 'test_ring.c',
   'scan_sync' : 'test_scan_sync.c',
+  'config' : 'test_config.c',
+  'raw_tiff' : 'test_raw_tiff.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,
     include_directories : inc_root,
-    dependencies : [core_dep])
+    dependencies : [core_dep, tiff_dep])
   test_exes += {name : exe}
   test(name, exe, suite : 'daemon', timeout : 120)
 endforeach
