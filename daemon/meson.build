@@ -67,9 +67,24 @@ core_sources = files(
   'scan_sync.c',
   'config.c',
   'raw_tiff.c',
+  'counters.c',
+  'rig.c',
+  'galvo_monitor.c',
+  'acquisition.c',
+  'recorder.c',
+  'stages.c',
+  'pipeline.c',
+  'core.c',
 )
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,
   dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
 core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root,
   dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
+
+slfmd_exe = executable('slfmd', 'slfmd.c',
+  include_directories : inc_root,
+  c_args : ['-DSLFM_VERSION="' + meson.project_version() + '"'],
+  dependencies : [core_dep],
+  install : true,
+  install_dir : get_option('sbindir'))

@@ -61,6 +61,7 @@ enum {
 typedef struct {
     uint64_t seq;                  /* ring publication number (0, 1, ...; continues across acquisitions) */
     uint64_t acquisition;          /* acquisition number (1, 2, ...) */
+    uint32_t galvo_epoch;          /* galvo homing epoch (daemon/galvo_monitor.h) */
     uint64_t frame_id;             /* camera id, unwrapped to 64 bits (SLFM_FRAME_ID_UNKNOWN if none) */
     uint64_t raw_id;               /* as sent by the camera */
     uint64_t ids_skipped;          /* camera ids missing just before this frame */

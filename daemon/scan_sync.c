@@ -234,14 +234,31 @@ void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, sc
         if (!timed) {
             dk = did;
         } else if (s->cfg.master == SCAN_MASTER_EXTERNAL) {
-            /* Trigger periods between the two exposure starts. */
-            uint64_t m = (dts + s->cfg.period_ns / 2) / s->cfg.period_ns;
-            if (m == 0 || absdiff(dts, m * s->cfg.period_ns) > s->jitter || m < did) {
+            /* The trigger whose time after the previous frame's trigger matches the time between
+             * the two exposure starts; without the previous trigger, whole trigger periods. */
+            uint64_t prev_e;
+            int64_t found = -1;
+            if (edge_for(s, s->prev_k, &prev_e)) {
+                for (int64_t j = s->prev_k + 1; j <= s->prev_k + SCAN_EDGE_BUFFER / 2; j++) {
+                    uint64_t ej;
+                    if (!edge_for(s, j, &ej))
+                        break;
+                    if (absdiff(ej > prev_e ? ej - prev_e : 0, dts) <= s->jitter) {
+                        found = j - s->prev_k;
+                        break;
+                    }
+                }
+            } else {
+                uint64_t m = (dts + s->cfg.period_ns / 2) / s->cfg.period_ns;
+                if (m > 0 && absdiff(dts, m * s->cfg.period_ns) <= s->jitter)
+                    found = (int64_t)m;
+            }
+            if (found < 1 || (uint64_t)found < did) {
                 L->flags |= RING_FRAME_DESYNC;
                 lose_sync(s, out);
                 return;
             }
-            dk = m;
+            dk = (uint64_t)found;
         } else {
             /* Camera master: ids count exposures. Time may show more grid periods than ids: either
              * the camera stalled (no exposure, the galvo did not step: the ids are right, the frame

@@ -6,12 +6,13 @@
  *                   end (and reaches slfmd's exposure input, whose rising edges are fed here as edges).
  *                   Every exposure issues a camera id, delivered or not, so a frame's exposure ordinal
  *                   k is its id relative to the anchor: k = k_anchor + (id - id_anchor).
- *   external master slfmd pulses the trigger line on a fixed period (its trigger times are the edges);
- *                   the camera exposes on the rising edge, the galvo steps on the falling edge. A
- *                   trigger the camera ignores (or a stalled exposure) still steps the galvo, so k
- *                   advances by the number of trigger periods between the frames' exposure starts,
- *                   measured on the camera clock: k = k_prev + round(dts / period); the ids must agree
- *                   (at most one exposure per period), else the scan position is unknown (desync).
+ *   external master slfmd pulses the trigger line (its trigger times are the edges); the camera
+ *                   exposes on the rising edge, the galvo steps on the falling edge. A trigger the
+ *                   camera ignores (or a stalled exposure) still steps the galvo, so k is the trigger
+ *                   whose time after the previous frame's trigger matches, within jitter, the time
+ *                   between the two exposure starts on the camera clock (whole trigger periods when the
+ *                   previous trigger is not known); the ids must agree (at most one exposure per
+ *                   trigger), else the scan position is unknown (desync).
  * scan index = k mod phases (the galvo table entry), cycle = k div phases. The anchor is the first
  * frame of an acquisition (the galvo is homed to entry 0 and every slot is queued before the camera
  * starts) or the first frame after a re-synchronisation (slfmd re-homes the galvo, see acquisition.c).
