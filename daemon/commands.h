@@ -13,6 +13,7 @@ int cmd_metrics(int argc, char **argv);
 int cmd_optics(int argc, char **argv);
 int cmd_devices(int argc, char **argv);
 int cmd_serve_mock(int argc, char **argv);
+int cmd_psf(int argc, char **argv);
 
 /* The table, NULL-terminated (daemon/slfm.c). */
 extern const slfm_command slfm_commands[];

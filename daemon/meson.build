@@ -49,6 +49,7 @@ cli_sources = files(
   'cmd_optics.c',
   'cmd_devices.c',
   'cmd_serve_mock.c',
+  'cmd_psf.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,
