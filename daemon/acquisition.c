@@ -109,6 +109,10 @@ static void drain_edges(acquisition *a, bool feed)
 
 /* ---- trigger thread ---- */
 
+/* One trigger pulse. The camera exposes from the rising edge and the galvo steps on the falling
+ * one, so the pulse must outlast the exposure: with the camera's exposure-active output wired, the
+ * trigger is released trigger_margin_us after the exposure's end edge (or when that edge is overdue:
+ * the camera ignored the trigger); without it, after exposure + margin. */
 static void pulse(acquisition *a)
 {
     uint64_t t;
@@ -118,8 +122,26 @@ static void pulse(acquisition *a)
     }
     push_trigger_edge(a, t);
     counter_add(&a->p.counters->trigger_pulses, 1);
-    uint64_t hold = (uint64_t)llround((a->p.cfg.camera.exposure_us + a->p.cfg.sync.trigger_margin_us) * 1e3);
-    slfm_sleep_until_ns(t + hold);
+    uint64_t exposure = (uint64_t)llround(a->p.cfg.camera.exposure_us * 1e3);
+    uint64_t margin = (uint64_t)llround(a->p.cfg.sync.trigger_margin_us * 1e3);
+    uint64_t release = t + exposure + margin;
+    if (slfm_gpio_event_fd(a->gpio) >= 0) {
+        uint64_t deadline = t + 2 * exposure + margin + 100000000ull;
+        bool rose = false, fell = false;
+        while (!fell && slfm_monotonic_ns() < deadline) {
+            slfm_gpio_event ev[8];
+            int n = slfm_gpio_read_events(a->gpio, ev, 8, 2);
+            for (int i = 0; i < n; i++) {
+                if (ev[i].active && ev[i].timestamp_ns >= t)
+                    rose = true;
+                else if (!ev[i].active && rose) {
+                    fell = true;
+                    release = ev[i].timestamp_ns + margin;
+                }
+            }
+        }
+    }
+    slfm_sleep_until_ns(release);
     slfm_gpio_set_trigger(a->gpio, false, NULL);
 }
 
@@ -171,7 +193,7 @@ static void *trigger_main(void *arg)
         last = slfm_monotonic_ns();
         pulse(a);
     }
-    slfm_gpio_set_trigger(a->gpio, false, NULL);
+    /* Every pulse ended low: no further write (a redundant one would be a spurious edge on some lines). */
     slfmd_heartbeat_unregister(hb);
     return NULL;
 }

@@ -13,8 +13,9 @@
  * re-synchronises: triggers paused, camera stopped and drained, galvo re-homed, sync re-anchored,
  * camera restarted. Stopping drains the camera completely, so every slot comes back.
  *
- * Trigger thread (external master): one pulse per period on the trigger line, held for the exposure
- * plus trigger_margin_us (the galvo steps on the falling edge, after the exposure); the rise times are
+ * Trigger thread (external master): one pulse per period on the trigger line, held until
+ * trigger_margin_us after the camera's exposure-active output fell (exposure + margin when that line is
+ * not wired), so the galvo, stepping on the falling edge, moves between exposures; the rise times are
  * the scan sync's edges. After a start or re-homing it sends one trigger and waits for its frame (the
  * anchor) before pulsing on, so the first frame is known to be entry 0.
  */

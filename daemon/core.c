@@ -816,6 +816,7 @@ const slfmd_api *slfmd_core_api(slfmd_core *c) { return &c->api; }
 slfmd_heartbeats *slfmd_core_heartbeats(slfmd_core *c) { return c->hb; }
 int slfmd_core_state_fd(slfmd_core *c) { return c->state_efd; }
 rig *slfmd_core_rig(slfmd_core *c) { return c->rig; }
+recorder *slfmd_core_recorder(slfmd_core *c) { return c->rec; }
 
 const char *slfmd_core_state(slfmd_core *c)
 {

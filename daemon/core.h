@@ -60,7 +60,10 @@ void slfmd_core_status_line(slfmd_core *c, char *buf, size_t cap);
 /* The state name ("idle", "acquiring", ...). */
 const char *slfmd_core_state(slfmd_core *c);
 
-/* For tests: the rig (fault injection on the simulated devices). */
+/* For tests and the benchmark: the rig (fault injection on the simulated devices) and the recorder
+ * (recorder_inject_delay). */
 rig *slfmd_core_rig(slfmd_core *c);
+struct recorder;
+struct recorder *slfmd_core_recorder(slfmd_core *c);
 
 #endif

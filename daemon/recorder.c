@@ -31,6 +31,7 @@ struct recorder {
     int efd;
     pthread_t thread;
     atomic_bool quit;
+    atomic_uint delay_us;
 
     pthread_mutex_t lock;      /* everything below */
     pthread_cond_t drained;
@@ -174,6 +175,11 @@ static void write_frame(recorder *rec, size_t slot, slfmd_heartbeat *hb)
         return;
     }
     ring_frame_meta m = *ring_meta(rec->ring, slot);
+    unsigned delay = atomic_load(&rec->delay_us);
+    if (delay) {
+        struct timespec ts = {(time_t)(delay / 1000000u), (long)(delay % 1000000u) * 1000L};
+        nanosleep(&ts, NULL);
+    }
     /* Only a scan position the galvo confirmed is written as such. */
     galvo_verdict v;
     while ((v = galvo_monitor_check(rec->gm, m.galvo_epoch, m.host_monotonic_ns)) == GALVO_PENDING &&
@@ -208,15 +214,17 @@ static void write_frame(recorder *rec, size_t slot, slfmd_heartbeat *hb)
     }
     if (rc == 0 && raw_tiff_append(rec->w, ring_slot_data(rec->ring, slot), bytes, json) < 0) {
         int e = errno;
-        char msg[4096], path[1300];
-        pthread_mutex_lock(&rec->lock);
-        snprintf(path, sizeof path, "%s", rec->current);
-        uint64_t frames = rec->frames;
-        size_t files = json_array_size(rec->files) + 1;
-        pthread_mutex_unlock(&rec->lock);
-        snprintf(msg, sizeof msg, "%s%s; recording stopped: %llu frames are safe in %zu file(s), the last one %s",
-                 e == ENOSPC ? "disk full: " : "", slfm_error(), (unsigned long long)frames, files, path);
+        char why[2048];
+        snprintf(why, sizeof why, "%s", slfm_error());
         close_file(rec); /* keeps every page written so far */
+        char msg[4096];
+        pthread_mutex_lock(&rec->lock);
+        size_t files = json_array_size(rec->files);
+        const char *last = files ? json_string_value(json_object_get(json_array_get(rec->files, files - 1), "file")) : NULL;
+        snprintf(msg, sizeof msg, "%s%s; recording stopped: %llu frames are safe in %zu complete file(s)%s%s",
+                 e == ENOSPC ? "disk full: " : "", why, (unsigned long long)rec->frames, files, last ? ", the last " : "",
+                 last ? last : "");
+        pthread_mutex_unlock(&rec->lock);
         set_error(rec, msg);
         rc = -1;
     }
@@ -236,8 +244,9 @@ static void finish_acquisition(recorder *rec)
 {
     close_file(rec);
     pthread_mutex_lock(&rec->lock);
-    json_t *summary = json_pack("{s:I, s:O, s:O, s:I, s:I, s:I, s:s, s:s}", "acquisition", (json_int_t)rec->number,
-                                "metadata", rec->metadata ? rec->metadata : json_null(), "files", rec->files,
+    json_t *summary = json_pack("{s:I, s:O, s:O, s:I, s:I, s:I, s:I, s:s, s:s}", "acquisition",
+                                (json_int_t)rec->number, "metadata", rec->metadata ? rec->metadata : json_null(), "files",
+                                rec->files, "frames_queued", (json_int_t)(rec->frames + rec->frames_lost),
                                 "frames_recorded", (json_int_t)rec->frames, "frames_not_recorded",
                                 (json_int_t)rec->frames_lost, "bytes", (json_int_t)rec->bytes, "state",
                                 rec->state == REC_ERROR ? "error" : "complete", "error", rec->error);
@@ -310,6 +319,7 @@ int recorder_create(ring *r, slfmd_counters *counters, slfmd_heartbeats *hb, gal
     pthread_mutex_init(&rec->lock, NULL);
     pthread_cond_init(&rec->drained, NULL);
     atomic_init(&rec->quit, false);
+    atomic_init(&rec->delay_us, 0);
     int rc = pthread_create(&rec->thread, NULL, recorder_main, rec);
     if (rc != 0) {
         close(rec->efd);
@@ -467,6 +477,8 @@ fail:;
     log_err("recorder: %s", msg);
     return -1;
 }
+
+void recorder_inject_delay(recorder *rec, uint32_t us_per_frame) { atomic_store(&rec->delay_us, us_per_frame); }
 
 bool recorder_active(recorder *rec)
 {

@@ -55,6 +55,10 @@ void recorder_end(recorder *rec, void (*beat)(void *ctx), void *beat_ctx);
  * Returns 0 if written or not wanted, -1 on failure (logged, counted). */
 int recorder_write_volume(recorder *rec, const slfmd_volume *v);
 
+/* Fault injection (tests, the benchmark): sleep this long before each frame is written, as a slow disk
+ * would. 0: off. */
+void recorder_inject_delay(recorder *rec, uint32_t us_per_frame);
+
 bool recorder_active(recorder *rec);
 bool recorder_failed(recorder *rec);
 /* {"state": "idle"|"recording"|"draining"|"error", "dir", "files", "bytes", "frames", "current_file",

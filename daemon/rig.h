@@ -4,8 +4,9 @@
  *   camera master   camera exposure-active output -> GPIO exposure input (slfmd sees the edges)
  *                                                 -> galvo trigger input (steps on the falling edge)
  *   external master GPIO trigger output -> camera line trigger (rising edge) and galvo trigger input
- *                   (steps on the falling edge, after the exposure: slfmd holds the pulse for the
- *                   exposure plus a margin); the exposure output still reaches the GPIO input.
+ *                   (steps on the falling edge, after the exposure: slfmd holds the pulse until the
+ *                   exposure-active output fell, plus a margin); the exposure output reaches the GPIO
+ *                   input.
  * The simulated camera's frame source is the drivers' test pattern with the scan index set to the
  * galvo table entry the simulated galvo actually held when the exposure started, so every simulated
  * frame carries its true scan position in its pixels (tests compare it with slfmd's label). The

@@ -166,6 +166,13 @@ foreach name, src : daemon_tests
   test_exes += {name : exe}
   test(name, exe, suite : 'daemon', timeout : 120)
 endforeach
+# The core on the simulated rig with injected faults, one test per fault (test_core_faults.c).
+test_core_faults = executable('test_core_faults', 'test_core_faults.c',
+  include_directories : inc_root, dependencies : [core_dep, tiff_dep])
+foreach fault : ['clean', 'stall', 'bad_status', 'drop_dup', 'galvo_unplug', 'overflow_stop', 'overflow_drop',
+                 'external', 'disk_full']
+  test('core_' + fault, test_core_faults, args : [fault], suite : 'daemon', timeout : 120)
+endforeach
 # Benchmarks (programs that print figures; `meson test -C build --benchmark`).
 bench_psf = executable('bench_psf', 'bench_psf.c',
   include_directories : inc_root, dependencies : [recon_dep])
