@@ -162,7 +162,7 @@ typedef struct {
     long long first_id, last_id;
 } recorded;
 
-static inline int test_scan_dir(const char *dir, char names[][512], int max)
+static inline int test_scan_dir(const char *dir, char names[][1400], int max)
 {
     DIR *d = opendir(dir);
     int n = 0;
@@ -171,15 +171,15 @@ static inline int test_scan_dir(const char *dir, char names[][512], int max)
     struct dirent *e;
     while ((e = readdir(d)) && n < max)
         if (strncmp(e->d_name, "raw-", 4) == 0 && strstr(e->d_name, ".ome.tif") && !strstr(e->d_name, ".tmp-"))
-            snprintf(names[n++], 512, "%s/%s", dir, e->d_name);
+            snprintf(names[n++], 1400, "%s/%s", dir, e->d_name);
     closedir(d);
     /* Sorted by name = by file index. */
     for (int i = 1; i < n; i++)
         for (int j = i; j > 0 && strcmp(names[j - 1], names[j]) > 0; j--) {
-            char t[512];
-            memcpy(t, names[j], 512);
-            memcpy(names[j], names[j - 1], 512);
-            memcpy(names[j - 1], t, 512);
+            char t[1400];
+            memcpy(t, names[j], 1400);
+            memcpy(names[j], names[j - 1], 1400);
+            memcpy(names[j - 1], t, 1400);
         }
     return n;
 }
@@ -209,7 +209,7 @@ static inline void test_read_recording(const char *acq_dir, recorded *r)
 {
     memset(r, 0, sizeof *r);
     r->first_id = -1;
-    static char names[256][512];
+    static char names[256][1400];
     r->files = test_scan_dir(acq_dir, names, 256);
     long long last_seq = -1;
     TIFFSetWarningHandler(NULL);

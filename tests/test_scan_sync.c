@@ -204,6 +204,7 @@ static void test_interrupt_and_reanchor(void)
     CHECK_INT(res.dropped[0].reason, CYCLE_DROP_INTERRUPTED);
     CHECK_INT(res.dropped[0].first_cycle, 1);
     CHECK_INT(r.ncompleted, 1);
+    scan_sync_free(r.s);
 
     /* A counter restart mid-cycle: desync, nothing labelled until re-anchored. */
     rig_init(&r, SCAN_MASTER_CAMERA, 100);
