@@ -49,7 +49,16 @@ cli_sources = files(
   'cmd_optics.c',
   'cmd_devices.c',
   'cmd_serve_mock.c',
+  'cmd_recon.c',
+  'cmd_bench.c',
   'cmd_psf.c',
+  'cmd_demo.c',
+  'cmd_realign.c',
+  'cmd_sim.c',
+  'mip.c',
+  'png_image.c',
+  'psf_cache.c',
+  'sim_run.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -1,0 +1,31 @@
+# slfmd's core (daemon/): ring, scan synchronisation, config, recorder, faults on the simulated rig,
+# the program under systemd's protocols, and the systemd/ files. Suite 'daemon'.
+daemon_tests = {
+  'ring' : '../test_ring.c',
+  'scan_sync' : '../test_scan_sync.c',
+  'config' : '../test_config.c',
+  'raw_tiff' : '../test_raw_tiff.c',
+}
+foreach name, src : daemon_tests
+  exe = executable('test_' + name, src,
+    include_directories : inc_root,
+    dependencies : [core_dep, tiff_dep])
+  test_exes += {name : exe}
+  test(name, exe, suite : 'daemon', timeout : 120)
+endforeach
+# The core on the simulated rig with injected faults, one test per fault (test_core_faults.c).
+test_core_faults = executable('test_core_faults', '../test_core_faults.c',
+  include_directories : inc_root, dependencies : [core_dep, tiff_dep])
+foreach fault : ['clean', 'stall', 'bad_status', 'drop_dup', 'galvo_unplug', 'overflow_stop', 'overflow_drop',
+                 'external', 'disk_full']
+  test('core_' + fault, test_core_faults, args : [fault], suite : 'daemon', timeout : 120)
+endforeach
+# slfmd the program, as systemd runs it: READY=1, periodic WATCHDOG=1, SIGHUP reloads, SIGTERM drains.
+test_slfmd_notify = executable('test_slfmd_notify', '../test_slfmd_notify.c',
+  include_directories : inc_root, dependencies : [core_dep, tiff_dep])
+test('slfmd_notify', test_slfmd_notify, args : [slfmd_exe.full_path()], depends : [slfmd_exe],
+  suite : 'daemon', timeout : 120)
+# systemd/: systemd-analyze verify and security (exposure <= 3.0), sysusers, tmpfiles, udev rules.
+test('systemd_units', find_program('../test_systemd_units.sh'),
+  args : [meson.project_source_root(), slfmd_exe.full_path()], depends : [slfmd_exe],
+  suite : 'daemon', timeout : 120)
