@@ -298,8 +298,8 @@ static const char *const k_sync[] = {"master", "order", "jitter_us", "max_latenc
 static const char *const k_ring[] = {"bytes", NULL};
 static const char *const k_recorder[] = {"enabled", "policy", "rotate_bytes", "volumes", NULL};
 static const char *const k_acq[] = {"default_mode", "rl_iterations", NULL};
-static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model", "items",
-                                         "retain_volumes", NULL};
+static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
+                                         "serenet_allow_untrained", "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
                                     "galvo_settle_us", NULL};
 static const char *const k_watchdog[] = {"stall_ms", NULL};
@@ -478,9 +478,18 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
         str_field(p, s, "pipeline", "twnet_model", c->pipeline.twnet_model, sizeof c->pipeline.twnet_model) < 0 ||
         bool_field(p, s, "pipeline", "predao", &c->pipeline.predao) < 0 ||
         str_field(p, s, "pipeline", "serenet_model", c->pipeline.serenet_model, sizeof c->pipeline.serenet_model) < 0 ||
+        bool_field(p, s, "pipeline", "serenet_allow_untrained", &c->pipeline.serenet_allow_untrained) < 0 ||
         U32(p, s, "pipeline", "items", 1, 64, c->pipeline.items) < 0 ||
         U32(p, s, "pipeline", "retain_volumes", 1, 4096, c->pipeline.retain_volumes) < 0)
         return -1;
+    const json_t *grid = s ? json_object_get(s, "lenslet_grid") : NULL;
+    if (grid && json_is_null(grid)) {
+        c->pipeline.have_lenslet_grid = false;
+    } else if (grid) {
+        if (slfm_lenslet_grid_from_json(grid, "pipeline.lenslet_grid", &c->pipeline.lenslet_grid) < 0)
+            return fail(p, "pipeline.lenslet_grid", "%s", slfm_error());
+        c->pipeline.have_lenslet_grid = true;
+    }
     static const char *const motions[] = {"auto", "off", "tw", "twnet", NULL};
     bool known = false;
     for (const char *const *m = motions; *m; m++)
@@ -707,7 +716,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:I},"
         " s:{s:b, s:s, s:I, s:b},"
         " s:{s:s, s:i},"
-        " s:{s:s, s:s, s:b, s:s, s:I, s:I},"
+        " s:{s:s, s:s, s:b, s:s, s:b, s:I, s:I},"
         " s:o,"
         " s:{s:I, s:I, s:I, s:I, s:s, s:f},"
         " s:{s:I}}",
@@ -728,13 +737,17 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         "acquisition", "default_mode", slfmd_mode_name(c->acquisition.default_mode), "rl_iterations",
         c->acquisition.rl_iterations,
         "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "predao",
-        c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "items", (json_int_t)c->pipeline.items,
+        c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "serenet_allow_untrained",
+        c->pipeline.serenet_allow_untrained, "items", (json_int_t)c->pipeline.items,
         "retain_volumes", (json_int_t)c->pipeline.retain_volumes,
         "optics", optics ? optics : json_object(),
         "sim", "sensor_width", (json_int_t)c->sim.sensor_width, "sensor_height", (json_int_t)c->sim.sensor_height,
         "raw_id_bits", (json_int_t)c->sim.raw_id_bits, "first_raw_id", (json_int_t)c->sim.first_raw_id, "source",
         c->sim.source, "galvo_settle_us", c->sim.galvo_settle_us,
         "watchdog", "stall_ms", (json_int_t)c->watchdog.stall_ms);
+    if (o && c->pipeline.have_lenslet_grid)
+        json_object_set_new(json_object_get(o, "pipeline"), "lenslet_grid",
+                            slfm_lenslet_grid_to_json(&c->pipeline.lenslet_grid));
     if (o && c->galvo.table_explicit)
         json_object_set(json_object_get(o, "galvo"), "table_volts", table);
     json_decref(table);

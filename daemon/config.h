@@ -12,6 +12,7 @@
 #include "daemon/scan_sync.h"
 #include "drivers/camera.h"
 #include "drivers/galvo.h"
+#include "recon/lenslet_grid.h"
 #include "recon/optics.h"
 
 #include <jansson.h>
@@ -84,6 +85,9 @@ typedef struct {
         char twnet_model[SLFMD_PATH_MAX];
         bool predao;
         char serenet_model[SLFMD_PATH_MAX];
+        bool serenet_allow_untrained; /* run a model not marked trained (its volumes say so): tests */
+        bool have_lenslet_grid;     /* a calibrated grid (else the integer grid of the frame) */
+        slfm_lenslet_grid lenslet_grid;
         uint32_t items;             /* cycles in flight through the pipeline (its back-pressure) */
         uint32_t retain_volumes;    /* volumes kept for the HTTP API */
     } pipeline;

@@ -408,8 +408,9 @@ static void do_stop(slfmd_core *c, const command *cmd)
     acquisition_join(a);
     beat_control(c);
     json_t *summary = NULL;
-    recorder_end(c->rec, beat_control, c);
+    /* The pipeline first: the volumes of the last cycles still go to the recorder. */
     pipeline_drain(c->pl, beat_control, c);
+    recorder_end(c->rec, beat_control, c);
     summary = json_pack("{s:s, s:o}", "ended", cmd->reason, "counters", slfmd_counters_json(&c->counters));
     pthread_mutex_lock(&c->lock);
     c->acq = NULL;

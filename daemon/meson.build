@@ -85,12 +85,13 @@ core_sources = files(
   'stages.c',
   'pipeline.c',
   'core.c',
+  'psf_cache.c',
 )
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,
-  dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
+  dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
 core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root,
-  dependencies : [recon_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
+  dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
 
 slfmd_exe = executable('slfmd', 'slfmd.c',
   include_directories : inc_root,

@@ -46,6 +46,13 @@ typedef struct stage_rt {
     uint64_t times[THROUGHPUT_WINDOW]; /* completion times, under pl->lock */
     unsigned ntimes;
     slfmd_heartbeat *hb;
+    /* Preparation (under pl->lock): the stage thread prepares when want_gen != have_gen. */
+    unsigned want_gen, have_gen;
+    bool preparing;
+    double progress;
+    char progress_what[64];
+    uint64_t progress_logged_ns;
+    double progress_logged;
 } stage_rt;
 
 typedef struct {
@@ -80,6 +87,7 @@ struct pipeline {
     slfmd_config cfg;
     bool configured;
     int frame_h, frame_w;
+    char state_dir[SLFMD_PATH_MAX];
     job_rec jobs[JOBS];
     uint64_t job_queue[JOB_QUEUE];
     int njobs_queued;
@@ -173,7 +181,7 @@ static int next_stage(pipeline *pl, pipeline_item *it, int from)
             return i;
         atomic_fetch_add(&s->skipped, 1);
         char note[300];
-        snprintf(note, sizeof note, "not applied: %s", s->reason);
+        snprintf(note, sizeof note, "not applied: %.250s", s->reason);
         json_object_set_new(it->notes, s->name, json_string(note));
     }
     return last;
@@ -225,15 +233,69 @@ typedef struct {
 
 static int stage_progress(void *ctx, double done, double total, const char *what)
 {
-    (void)done;
-    (void)total;
-    (void)what;
     stage_rt *s = ctx;
     slfmd_heartbeat_beat(s->hb);
     pthread_mutex_lock(&s->pl->lock);
     bool quit = s->pl->quit;
+    if (s->preparing && total > 0) {
+        double f = done / total;
+        s->progress = f;
+        snprintf(s->progress_what, sizeof s->progress_what, "%s", what ? what : "");
+        uint64_t now = slfm_monotonic_ns();
+        if (f - s->progress_logged >= 0.1 || now - s->progress_logged_ns > 10000000000ull) {
+            s->progress_logged = f;
+            s->progress_logged_ns = now;
+            log_info("pipeline: %s: preparing: %s %.0f%%", s->name, s->progress_what, 100 * f);
+        }
+    }
     pthread_mutex_unlock(&s->pl->lock);
     return quit ? 1 : 0;
+}
+
+/* Prepares the stage for the newest configuration; on its own thread, with nothing in its queue. */
+static void prepare_stage(stage_rt *s, const slfm_progress *progress)
+{
+    pipeline *pl = s->pl;
+    slfmd_config *cfg = malloc(sizeof *cfg);
+    if (!cfg)
+        return;
+    pthread_mutex_lock(&pl->lock);
+    unsigned gen = s->want_gen;
+    *cfg = pl->cfg;
+    char dir[SLFMD_PATH_MAX];
+    snprintf(dir, sizeof dir, "%s", pl->state_dir);
+    stage_setup su = {cfg, dir, pl->frame_h, pl->frame_w};
+    s->preparing = true;
+    s->available = false;
+    s->progress = 0;
+    s->progress_logged = 0;
+    s->progress_logged_ns = slfm_monotonic_ns();
+    snprintf(s->reason, sizeof s->reason, "preparing");
+    pthread_mutex_unlock(&pl->lock);
+    if (s->state && s->ops->release)
+        s->ops->release(s->state);
+    s->state = NULL;
+    char why[256] = "";
+    bool ok = false;
+    double t0 = (double)slfm_monotonic_ns() / 1e9;
+    if (s->ops->not_built)
+        snprintf(why, sizeof why, "%s", s->ops->not_built);
+    else if (!s->ops->prepare || s->ops->prepare(&s->state, &su, progress, why, sizeof why) == 0)
+        ok = true;
+    else if (!why[0])
+        snprintf(why, sizeof why, "%s", slfm_error());
+    pthread_mutex_lock(&pl->lock);
+    s->have_gen = gen;
+    s->preparing = false;
+    s->available = ok;
+    snprintf(s->reason, sizeof s->reason, "%s", ok ? "" : why);
+    pthread_cond_broadcast(&pl->cond);
+    pthread_mutex_unlock(&pl->lock);
+    if (!ok && !s->ops->not_built)
+        log_warn("pipeline: stage %s unavailable: %s", s->name, why);
+    else if (ok && s->ops->prepare)
+        log_info("pipeline: stage %s ready (%.1f s)", s->name, (double)slfm_monotonic_ns() / 1e9 - t0);
+    free(cfg);
 }
 
 static void *stage_main(void *arg)
@@ -251,12 +313,30 @@ static void *stage_main(void *arg)
         slfmd_heartbeat_beat(s->hb);
         pthread_mutex_lock(&pl->lock);
         bool quit = pl->quit;
+        bool reprepare = s->want_gen != s->have_gen && s->q.len == 0;
         pthread_mutex_unlock(&pl->lock);
         if (quit)
             break;
+        if (reprepare) {
+            prepare_stage(s, &progress);
+            continue;
+        }
         pipeline_item *it = pop(pl, s->index);
         if (!it)
             continue;
+        pthread_mutex_lock(&pl->lock);
+        bool available = s->available;
+        pthread_mutex_unlock(&pl->lock);
+        if (!available) {
+            /* It became unavailable after the item was routed here (a re-configuration). */
+            atomic_fetch_add(&s->skipped, 1);
+            if (!s->ops->optional) {
+                it->failed = true;
+                snprintf(it->error, sizeof it->error, "%s: %s", s->name, s->reason);
+            }
+            push(pl, next_stage(pl, it, s->index), it);
+            continue;
+        }
         uint64_t t0 = slfm_monotonic_ns();
         int rc = s->ops->run(s->state, it, &progress);
         double dt = (double)(slfm_monotonic_ns() - t0) / 1e9;
@@ -285,7 +365,7 @@ static void finish_job(pipeline *pl, pipeline_item *it, const uint64_t ids[2])
     if (j->info.id == it->job) {
         if (it->failed || (!ids[0] && !ids[1])) {
             j->info.state = SLFMD_JOB_FAILED;
-            snprintf(j->info.message, sizeof j->info.message, "%s",
+            snprintf(j->info.message, sizeof j->info.message, "%.250s",
                      it->failed ? it->error : "no reconstruction stage was available for the requested mode");
         } else {
             j->info.state = SLFMD_JOB_DONE;
@@ -801,32 +881,18 @@ void pipeline_free(pipeline *pl)
 
 void pipeline_configure(pipeline *pl, const slfmd_config *cfg, const char *state_dir, int frame_h, int frame_w)
 {
-    stage_setup su = {cfg, state_dir, frame_h, frame_w};
-    for (int i = 1; i < pl->nstages - 1; i++) {
-        stage_rt *s = &pl->st[i];
-        if (s->state && s->ops->release)
-            s->ops->release(s->state);
-        s->state = NULL;
-        char why[256] = "";
-        bool ok = false;
-        if (s->ops->not_built)
-            snprintf(why, sizeof why, "%s", s->ops->not_built);
-        else if (!s->ops->prepare || s->ops->prepare(&s->state, &su, why, sizeof why) == 0)
-            ok = true;
-        else if (!why[0])
-            snprintf(why, sizeof why, "%s", slfm_error());
-        pthread_mutex_lock(&pl->lock);
-        s->available = ok;
-        snprintf(s->reason, sizeof s->reason, "%s", ok ? "" : why);
-        pthread_mutex_unlock(&pl->lock);
-        if (!ok && !s->ops->not_built)
-            log_warn("pipeline: stage %s unavailable: %s", s->name, why);
-    }
     pthread_mutex_lock(&pl->lock);
     pl->cfg = *cfg;
     pl->configured = true;
     pl->frame_h = frame_h;
     pl->frame_w = frame_w;
+    snprintf(pl->state_dir, sizeof pl->state_dir, "%s", state_dir);
+    for (int i = 1; i < pl->nstages - 1; i++) {
+        pl->st[i].want_gen++;
+        pl->st[i].available = false;
+        pl->st[i].preparing = true;
+        snprintf(pl->st[i].reason, sizeof pl->st[i].reason, "preparing");
+    }
     /* Items: the pool size follows the configuration (only while every item is home). */
     int want = (int)cfg->pipeline.items;
     if (want > MAX_ITEMS)
@@ -839,6 +905,23 @@ void pipeline_configure(pipeline *pl, const slfmd_config *cfg, const char *state
     }
     pl->mode = cfg->acquisition.default_mode;
     pl->rl_iterations = cfg->acquisition.rl_iterations;
+    pthread_cond_broadcast(&pl->cond);
+    pthread_mutex_unlock(&pl->lock);
+}
+
+void pipeline_wait_prepared(pipeline *pl, double timeout_s)
+{
+    uint64_t deadline = slfm_monotonic_ns() + (uint64_t)(timeout_s * 1e9);
+    pthread_mutex_lock(&pl->lock);
+    for (;;) {
+        bool pending = false;
+        for (int i = 1; i < pl->nstages - 1; i++)
+            pending |= pl->st[i].want_gen != pl->st[i].have_gen || pl->st[i].preparing;
+        if (!pending || pl->quit || slfm_monotonic_ns() > deadline)
+            break;
+        struct timespec ts = slfm_ns_to_timespec(slfm_monotonic_ns() + 50000000u);
+        pthread_cond_timedwait(&pl->cond, &pl->lock, &ts);
+    }
     pthread_mutex_unlock(&pl->lock);
 }
 
@@ -954,12 +1037,15 @@ json_t *pipeline_json(pipeline *pl)
     pthread_mutex_lock(&pl->lock);
     for (int i = 0; i < pl->nstages; i++) {
         stage_rt *s = &pl->st[i];
-        json_t *o = json_pack("{s:s, s:I, s:I, s:I, s:i, s:f, s:o}", "state", s->available ? "ok" : "unavailable",
+        json_t *o = json_pack("{s:s, s:I, s:I, s:I, s:i, s:f, s:o}", "state",
+                              s->available ? "ok" : s->preparing ? "preparing" : "unavailable",
                               "processed", (json_int_t)atomic_load(&s->processed), "failed",
                               (json_int_t)atomic_load(&s->failed), "skipped", (json_int_t)atomic_load(&s->skipped),
                               "queue", (int)s->q.len, "throughput_hz", throughput_locked(s), "latency_ms",
                               slfmd_hist_summary_json(&s->hist));
-        if (!s->available)
+        if (s->preparing)
+            json_object_set_new(o, "progress", json_pack("{s:s, s:f}", "what", s->progress_what, "fraction", s->progress));
+        else if (!s->available)
             json_object_set_new(o, "reason", json_string(s->reason));
         if (s->ops)
             json_object_set_new(o, "optional", json_boolean(s->ops->optional));

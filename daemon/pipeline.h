@@ -64,7 +64,7 @@ typedef struct pipeline_item {
     /* Notes for the volume metadata (stages add what they did or skipped). */
     json_t *notes;
     bool failed;
-    char error[256];
+    char error[1024];
 } pipeline_item;
 
 /* Grows *buf to hold n floats (keeps the contents). */
@@ -91,9 +91,10 @@ typedef struct {
     /* NULL when the stage's code is part of this build; else why it is not ("recon/realign.h is not
      * built into this slfmd yet"). */
     const char *not_built;
-    /* Per configuration: build plans, load models. -1 with `why` filled: the stage is unavailable.
-     * *state is the stage's own. */
-    int (*prepare)(void **state, const stage_setup *s, char *why, size_t cap);
+    /* Per configuration, on the stage's own thread (so a slow one, a PSF generated on first use, holds
+     * nothing else up): build plans, load models. -1 with `why` filled: the stage is unavailable.
+     * *state is the stage's own. `progress` reports long work (logged, shown in the status). */
+    int (*prepare)(void **state, const stage_setup *s, const slfm_progress *progress, char *why, size_t cap);
     /* Works on the item; -1 with item->error set fails the item (counted; no volume). `progress`
      * reports long work (it also keeps the watchdog fed). */
     int (*run)(void *state, pipeline_item *item, const slfm_progress *progress);
@@ -120,8 +121,9 @@ typedef struct {
 int pipeline_create(const pipeline_params *p, pipeline **out);
 void pipeline_free(pipeline *pl); /* stops the threads */
 
-/* (Re)prepares every stage for a configuration and frame size (idle only). Stages that fail become
- * unavailable with the reason; this never fails as a whole. */
+/* (Re)prepares every stage for a configuration and frame size (idle only). Each stage prepares on its
+ * own thread ("preparing" in the status, with progress); one that fails becomes unavailable with the
+ * reason. Returns at once. */
 void pipeline_configure(pipeline *pl, const slfmd_config *cfg, const char *state_dir, int frame_h, int frame_w);
 /* The ring was replaced (idle only). */
 void pipeline_set_ring(pipeline *pl, ring *r);
@@ -132,6 +134,9 @@ void pipeline_set_mode(pipeline *pl, slfmd_mode mode, int rl_iterations);
 /* From the acquisition thread: a complete cycle (newest wins) / the newest frame. Never block. */
 void pipeline_offer_cycle(pipeline *pl, const cycle_desc *c);
 void pipeline_offer_frame(pipeline *pl, uint64_t seq);
+
+/* Waits until every stage has finished preparing (tests, benchmarks). */
+void pipeline_wait_prepared(pipeline *pl, double timeout_s);
 
 /* Waits until no live item is in flight (after the acquisition stopped). */
 void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx);

@@ -51,7 +51,7 @@ static inline void test_config(slfmd_config *c, const char *state_dir)
     c->recorder.enabled = true;
     c->recorder.rotate_bytes = 256u << 10;
     c->listen_port = 0;
-    c->log_level = SLFMD_LOG_WARNING;
+    c->log_level = SLFMD_LOG_INFO; /* quiet by slfmd_log_set_quiet; hooks see info */
     c->galvo.poll_ms = 10;
     /* Sanitizer builds on a busy machine deliver late; lateness is tested through camera stalls. */
     c->sync.max_latency_ms = 5000;
@@ -187,7 +187,7 @@ static inline int test_scan_dir(const char *dir, char names[][1400], int max)
 /* The acquisition directory of acquisition `number` under state_dir/recordings. */
 static inline bool test_acq_dir(const char *state_dir, int number, char *out, size_t cap)
 {
-    char rec[400];
+    char rec[700];
     snprintf(rec, sizeof rec, "%s/recordings", state_dir);
     DIR *d = opendir(rec);
     if (!d)

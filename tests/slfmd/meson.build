@@ -5,6 +5,7 @@ daemon_tests = {
   'scan_sync' : '../test_scan_sync.c',
   'config' : '../test_config.c',
   'raw_tiff' : '../test_raw_tiff.c',
+  'pipeline' : '../test_pipeline.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,

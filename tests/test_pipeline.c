@@ -1,0 +1,324 @@
+/* The live pipeline end to end on the simulated rig (optics preset "test", 5 x 4 lenslets): complete
+ * cycles are realigned and reconstructed by SeReNet (a random, untrained model: the arithmetic is the
+ * real one, and the volumes say they are not reconstructions), published with volume-ready events, and
+ * recorded. Independent check: the 9 raw frames of a published volume's cycle, read back from the
+ * recorder's files, realigned and reconstructed offline through the library, give exactly the
+ * published volume. An upload of the same frames gives it too. The PSF is generated once into the
+ * state directory's cache and loaded from there by the next daemon. Unavailable stages say why. */
+#include "daemon/event_bus.h"
+#include "daemon/pipeline.h"
+#include "recon/centroids.h"
+#include "recon/psf.h"
+#include "recon/realign.h"
+#include "recon/serenet.h"
+#include "recon/views.h"
+#include "tests/core_test_util.h"
+
+#include <dirent.h>
+#include <pthread.h>
+#include <stdatomic.h>
+
+#define LW 5
+#define LH 4
+
+static atomic_int volume_events;
+static atomic_int psf_loaded, psf_generated;
+
+static void on_log(void *ctx, slfmd_log_level level, const char *line)
+{
+    (void)ctx;
+    (void)level;
+    if (strstr(line, "serenet: PSF loaded from"))
+        atomic_fetch_add(&psf_loaded, 1);
+    if (strstr(line, "serenet: PSF generated and cached as"))
+        atomic_fetch_add(&psf_generated, 1);
+}
+
+static void on_event(void *user, slfmd_event_type type, const json_t *data)
+{
+    (void)user;
+    (void)data;
+    if (type == SLFMD_EVENT_VOLUME_READY)
+        atomic_fetch_add(&volume_events, 1);
+}
+
+static void make_model(const char *path)
+{
+    slfm_serenet net;
+    slfm_view views[64];
+    int n = slfm_views_select(13, 4, views, 64);
+    CHECK(n == 49);
+    CHECK(slfm_serenet_init(&net, n) == 0);
+    slfm_serenet_init_random(&net, 7);
+    net.nnum = 13;
+    net.scan = 3;
+    snprintf(net.preset, sizeof net.preset, "test");
+    for (int k = 0; k < n; k++)
+        net.view_index[k] = views[k].index;
+    CHECK(slfm_serenet_save(&net, path) == 0);
+    slfm_serenet_free(&net);
+}
+
+static void config(slfmd_config *c, const char *state, const char *model)
+{
+    test_config(c, state);
+    slfm_optics_preset("test", &c->optics);
+    c->sim.sensor_width = 13 * LW;
+    c->sim.sensor_height = 13 * LH;
+    c->camera.frame_rate_hz = 60;
+    c->camera.exposure_us = 3000;
+    snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "%s", model);
+    c->pipeline.serenet_allow_untrained = true;
+}
+
+/* Reads the 9 recorded frames of (acquisition, cycle) in table-entry order into frames. */
+static bool recorded_cycle(const char *adir, long long cycle, float *frames)
+{
+    static char names[256][1400];
+    int nf = test_scan_dir(adir, names, 256), found = 0;
+    for (int f = 0; f < nf; f++) {
+        TIFF *t = TIFFOpen(names[f], "r");
+        if (!t)
+            continue;
+        do {
+            char *name = NULL;
+            TIFFGetField(t, TIFFTAG_PAGENAME, &name);
+            json_t *m = name ? json_loads(name, 0, NULL) : NULL;
+            if (m && json_integer_value(json_object_get(m, "cycle")) == cycle) {
+                int e = (int)json_integer_value(json_object_get(m, "scan_index"));
+                tsize_t n = TIFFStripSize(t);
+                uint16_t *px = malloc((size_t)n);
+                TIFFReadEncodedStrip(t, 0, px, n);
+                for (size_t i = 0; i < (size_t)n / 2; i++)
+                    frames[(size_t)e * (size_t)(n / 2) + i] = px[i];
+                free(px);
+                found++;
+            }
+            json_decref(m);
+        } while (TIFFReadDirectory(t));
+        TIFFClose(t);
+    }
+    return found == 9;
+}
+
+/* The same reconstruction offline: realign + SeReNet with the cached PSF's centroids. */
+static float *offline(const slfmd_config *c, const char *model, const char *psf_file, const float *frames, int *oh, int *ow,
+                      int *nd)
+{
+    slfm_realign_config rc;
+    CHECK(slfm_realign_config_default(&c->optics, 13 * LH, 13 * LW, &rc) == 0);
+    float *views = malloc(sizeof(float) * slfm_realign_views_len(&rc));
+    CHECK(slfm_realign_frames(&rc, frames, 13 * LH, 13 * LW, views) == 0);
+    int vh = slfm_realign_view_height(&rc), vw = slfm_realign_view_width(&rc);
+    slfm_serenet net;
+    CHECK(slfm_serenet_load(model, &net) == 0);
+    slfm_psf *psf;
+    CHECK(slfm_psf_load(psf_file, &psf) == 0);
+    slfm_centroids *cent;
+    CHECK(slfm_centroids_from_psf(psf, &cent) == 0);
+    size_t plane = (size_t)vh * vw;
+    float *sel = malloc(sizeof(float) * plane * (size_t)net.nviews);
+    float *shift = malloc(sizeof(float) * 2 * (size_t)net.nviews * (size_t)cent->ndepths);
+    for (int k = 0; k < net.nviews; k++) {
+        memcpy(sel + plane * (size_t)k, views + plane * (size_t)net.view_index[k], sizeof(float) * plane);
+        int a = -1;
+        for (int j = 0; j < cent->nviews; j++)
+            if (cent->views[j].index == net.view_index[k])
+                a = j;
+        CHECK(a >= 0);
+        for (int d = 0; d < cent->ndepths; d++)
+            for (int i = 0; i < 2; i++)
+                shift[((size_t)k * cent->ndepths + d) * 2 + i] =
+                    cent->shift[((size_t)a * cent->ndepths + d) * 2 + i] * ((float)3 / (float)13);
+    }
+    slfm_serenet_options opt;
+    slfm_serenet_options_default(&opt);
+    float *vol = NULL;
+    CHECK(slfm_serenet_reconstruct(&net, sel, vh, vw, shift, cent->ndepths, &opt, NULL, &vol, oh, ow) == 0);
+    *nd = cent->ndepths;
+    free(sel);
+    free(shift);
+    free(views);
+    slfm_centroids_free(cent);
+    slfm_psf_free(psf);
+    slfm_serenet_free(&net);
+    return vol;
+}
+
+static void find_psf(const char *state, char *out, size_t cap)
+{
+    char dir[600];
+    snprintf(dir, sizeof dir, "%s/psf", state);
+    DIR *d = opendir(dir);
+    out[0] = '\0';
+    struct dirent *e;
+    while (d && (e = readdir(d)))
+        if (strncmp(e->d_name, "psf-", 4) == 0 && strstr(e->d_name, ".tif") && !strstr(e->d_name, ".tmp-"))
+            snprintf(out, cap, "%s/%s", dir, e->d_name);
+    if (d)
+        closedir(d);
+}
+
+int main(void)
+{
+    slfmd_log_set_quiet(getenv("SLFM_TEST_VERBOSE") == NULL);
+    slfmd_log_set_hook(on_log, NULL);
+    char *dir = test_tmpdir("pipeline");
+    char model[600], state[600];
+    snprintf(model, sizeof model, "%s/model.safetensors", dir);
+    snprintf(state, sizeof state, "%s/state", dir);
+    make_model(model);
+    slfmd_config c;
+    config(&c, state, model);
+    slfmd_core *core = test_core(&c);
+    const slfmd_api *api = slfmd_core_api(core);
+    int sub = api->subscribe(api->ctx, on_event, NULL);
+    /* The stages prepare on their own threads; SeReNet generates the PSF into the cache first. */
+    double t0 = test_now();
+    while (test_now() - t0 < 300) {
+        json_t *st = test_status(core);
+        const char *s = json_string_value(json_object_get(json_object_get(json_object_get(json_object_get(st, "pipeline"),
+                                                                                          "stages"),
+                                                                          "reconstruct_serenet"),
+                                                          "state"));
+        bool done = s && strcmp(s, "preparing") != 0;
+        json_decref(st);
+        if (done)
+            break;
+        test_sleep_ms(50);
+    }
+    json_t *st = test_status(core);
+    json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "realign"), "state")), "ok") == 0);
+    CHECK_MSG(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "state")), "ok") == 0,
+              "serenet: %s", json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "reason")));
+    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "unavailable") == 0);
+    CHECK(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "reason")) != NULL);
+    json_decref(st);
+    char psf_file[1300];
+    find_psf(state, psf_file, sizeof psf_file);
+    CHECK_MSG(psf_file[0], "no PSF in the cache");
+    CHECK_INT(atomic_load(&psf_generated), 1);
+    CHECK_INT(atomic_load(&psf_loaded), 0);
+
+    CHECK(test_start(core, 9 * 6, true) == 0);
+    CHECK(test_wait_state(core, "acquiring", 10));
+    CHECK(test_wait_state(core, "idle", 120));
+    long long vols = test_counter(core, "volumes_serenet");
+    CHECK(vols >= 1);
+    CHECK_INT(atomic_load(&volume_events), vols);
+    CHECK(test_counter(core, "cycles_live") >= vols);
+    CHECK_INT(test_counter(core, "cycles_assembled"), 6);
+
+    /* The newest volume against the offline reconstruction of its recorded frames. */
+    slfmd_volume *v = api->volume_latest(api->ctx);
+    CHECK(v != NULL);
+    if (v) {
+        CHECK(strcmp(v->mode, "serenet") == 0);
+        CHECK(json_is_false(json_object_get(v->metadata, "model_trained")));
+        CHECK(json_object_get(v->metadata, "warning") != NULL);
+        CHECK(json_is_string(json_object_get(json_object_get(v->metadata, "stages"), "motion")));
+        CHECK(v->latency_ms > 0);
+        long long cycle = json_integer_value(json_object_get(v->metadata, "cycle"));
+        char adir[1024];
+        CHECK(test_acq_dir(state, 1, adir, sizeof adir));
+        float *frames = malloc(sizeof(float) * 9 * 13 * LH * 13 * LW);
+        CHECK(recorded_cycle(adir, cycle, frames));
+        int oh, ow, nd;
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd);
+        CHECK_INT(v->nz, nd);
+        CHECK_INT(v->ny, oh);
+        CHECK_INT(v->nx, ow);
+        size_t n = (size_t)nd * oh * ow, diff = 0;
+        double energy = 0;
+        double maxd = 0;
+        for (size_t i = 0; ref && i < n && v->nz == nd; i++) {
+            diff += v->data[i] != ref[i];
+            energy += ref[i];
+            double dd = fabs((double)v->data[i] - ref[i]);
+            if (dd > maxd)
+                maxd = dd;
+        }
+        fprintf(stderr, "live vs offline: %zu of %zu voxels differ, max |diff| %g, sum %g\n", diff, n, maxd, energy);
+        CHECK_MSG(diff == 0, "%zu of %zu voxels differ from the offline reconstruction", diff, n);
+        CHECK(energy > 0);
+        /* The recorder wrote the volume too. */
+        char vdir[1100];
+        snprintf(vdir, sizeof vdir, "%s/volumes", adir);
+        DIR *d = opendir(vdir);
+        int nvol = 0;
+        struct dirent *e;
+        while (d && (e = readdir(d)))
+            nvol += strstr(e->d_name, "-serenet.ome.tif") != NULL;
+        if (d)
+            closedir(d);
+        CHECK_INT(nvol, vols);
+
+        /* An upload of the same frames through the same stages. */
+        size_t flen = (size_t)9 * 13 * LH * 13 * LW;
+        float *upload = malloc(sizeof(float) * flen);
+        memcpy(upload, frames, sizeof(float) * flen);
+        slfmd_stack stack = {.kind = SLFMD_STACK_FRAMES, .pages = 9, .height = 13 * LH, .width = 13 * LW,
+                             .data = upload}; /* the core owns it once accepted */
+        slfmd_reconstruct_request req = {.mode = SLFMD_MODE_SERENET};
+        uint64_t job;
+        slfmd_api_error err;
+        CHECK_MSG(api->reconstruct_submit(api->ctx, &stack, &req, &job, &err) == 0, "%s", err.message);
+        slfmd_job_info ji = {0};
+        t0 = test_now();
+        while (test_now() - t0 < 60 && api->job_get(api->ctx, job, &ji, &err) == 0 &&
+               (ji.state == SLFMD_JOB_QUEUED || ji.state == SLFMD_JOB_RUNNING))
+            test_sleep_ms(20);
+        CHECK_INT(ji.state, SLFMD_JOB_DONE);
+        slfmd_volume *u = api->volume_get(api->ctx, ji.volume_ids[0]);
+        CHECK(u != NULL);
+        if (u && ref) {
+            size_t d2 = 0;
+            for (size_t i = 0; i < n; i++)
+                d2 += u->data[i] != ref[i];
+            CHECK_INT(d2, 0);
+        }
+        slfmd_volume_unref(u);
+        /* Uploads that do not fit are refused with the reason. */
+        float dummy[4] = {0};
+        slfmd_stack bad = {.kind = SLFMD_STACK_FRAMES, .pages = 4, .height = 1, .width = 1, .data = dummy};
+        CHECK(api->reconstruct_submit(api->ctx, &bad, &req, &job, &err) < 0 && err.kind == SLFMD_ERR_INVALID);
+        slfmd_reconstruct_request rl = {.mode = SLFMD_MODE_RL};
+        float *copy = malloc(sizeof(float) * 9 * 13 * LH * 13 * LW);
+        memcpy(copy, frames, sizeof(float) * 9 * 13 * LH * 13 * LW);
+        slfmd_stack st2 = {.kind = SLFMD_STACK_FRAMES, .pages = 9, .height = 13 * LH, .width = 13 * LW, .data = copy};
+        CHECK(api->reconstruct_submit(api->ctx, &st2, &rl, &job, &err) < 0 && err.kind == SLFMD_ERR_UNAVAILABLE);
+        CHECK(strstr(err.message, "Richardson-Lucy") != NULL);
+        free(copy);
+        free(ref);
+        free(frames);
+    }
+    slfmd_volume_unref(v);
+    api->unsubscribe(api->ctx, sub);
+    slfmd_core_free(core);
+
+    /* A second daemon loads the PSF from the cache instead of generating it. */
+    core = test_core(&c);
+    t0 = test_now();
+    while (test_now() - t0 < 120) {
+        json_t *s2 = test_status(core);
+        const char *s = json_string_value(json_object_get(json_object_get(json_object_get(json_object_get(s2, "pipeline"),
+                                                                                          "stages"),
+                                                                          "reconstruct_serenet"),
+                                                          "state"));
+        bool ok = s && strcmp(s, "ok") == 0;
+        json_decref(s2);
+        if (ok)
+            break;
+        test_sleep_ms(20);
+    }
+    char psf2[1300];
+    find_psf(state, psf2, sizeof psf2);
+    CHECK(strcmp(psf2, psf_file) == 0);
+    CHECK_INT(atomic_load(&psf_generated), 1);
+    CHECK_INT(atomic_load(&psf_loaded), 1);
+    slfmd_core_free(core);
+    test_rm_rf(dir);
+    free(dir);
+    return check_exit();
+}
