@@ -77,6 +77,12 @@ void slfmd_config_default(slfmd_config *c)
     c->sim.first_raw_id = 1;
     snprintf(c->sim.source, sizeof c->sim.source, "pattern");
     c->sim.galvo_settle_us = 200;
+    snprintf(c->sim.sample, sizeof c->sim.sample, "beads");
+    c->sim.seed = 1;
+    c->sim.lenslets = 21;
+    c->sim.photons = 1000;
+    c->sim.motion_px = 1.0;
+    c->sim.cycles = 3;
 
     c->watchdog.stall_ms = 10000;
     c->galvo.step_volts = 0.05;
@@ -89,13 +95,16 @@ void slfmd_config_default_sim(slfmd_config *c)
     snprintf(c->camera.address, sizeof c->camera.address, "sim");
     snprintf(c->galvo.address, sizeof c->galvo.address, "sim");
     snprintf(c->gpio.chip, sizeof c->gpio.chip, "fake");
-    /* A modest simulated sensor: 1 MPixel at 20 fps (40 MB/s), 9 frames = one volume every 0.45 s. */
-    c->sim.sensor_width = 1024;
-    c->sim.sensor_height = 1024;
+    /* The simulator's light field of a moving bead sample through the 63x/1.4 optics over a thin slab
+     * (preset "test": 9 planes; the full 63x-1.4 PSF of all 169 views takes minutes and gigabytes the
+     * first time), 21 x 21 lenslets (273 x 273 px frames) at 20 fps: one volume's cycle every 0.45 s. */
+    slfm_optics_preset("test", &c->optics);
+    snprintf(c->sim.source, sizeof c->sim.source, "lightfield");
     c->camera.exposure_us = 20000;
     c->camera.frame_rate_hz = 20;
-    c->ring.bytes = 256ull << 20;
+    c->ring.bytes = 64ull << 20;
     c->recorder.rotate_bytes = 256ull << 20;
+    default_table(c, c->galvo.step_volts);
 }
 
 /* ---- parsing ---- */
@@ -301,7 +310,8 @@ static const char *const k_acq[] = {"default_mode", "rl_iterations", NULL};
 static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
                                          "serenet_allow_untrained", "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
-                                    "galvo_settle_us", NULL};
+                                    "galvo_settle_us", "sample", "seed", "lenslets", "photons", "motion_px", "cycles",
+                                    NULL};
 static const char *const k_watchdog[] = {"stall_ms", NULL};
 
 static int parse_top(pctx *p, const json_t *obj, slfmd_config *c)
@@ -504,8 +514,20 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
         U32(p, s, "sim", "raw_id_bits", 16, 64, c->sim.raw_id_bits) < 0 ||
         uint_field(p, s, "sim", "first_raw_id", 1, UINT64_MAX >> 1, &c->sim.first_raw_id) < 0 ||
         str_field(p, s, "sim", "source", c->sim.source, sizeof c->sim.source) < 0 ||
-        num(p, s, "sim", "galvo_settle_us", 0, 1e6, &c->sim.galvo_settle_us) < 0)
+        num(p, s, "sim", "galvo_settle_us", 0, 1e6, &c->sim.galvo_settle_us) < 0 ||
+        str_field(p, s, "sim", "sample", c->sim.sample, sizeof c->sim.sample) < 0 ||
+        uint_field(p, s, "sim", "seed", 0, UINT64_MAX >> 1, &c->sim.seed) < 0 ||
+        U32(p, s, "sim", "lenslets", 1, 300, c->sim.lenslets) < 0 ||
+        num(p, s, "sim", "photons", 1e-3, 1e9, &c->sim.photons) < 0 ||
+        num(p, s, "sim", "motion_px", 0, 100, &c->sim.motion_px) < 0 ||
+        U32(p, s, "sim", "cycles", 1, 64, c->sim.cycles) < 0)
         return -1;
+    static const char *const samples[] = {"beads", "bubbles", "tubes", "bubtub", NULL};
+    bool sample_known = false;
+    for (const char *const *k = samples; *k; k++)
+        sample_known |= strcmp(*k, c->sim.sample) == 0;
+    if (!sample_known)
+        return fail(p, "sim.sample", "'%s': expected beads, bubbles, tubes or bubtub", c->sim.sample);
     if (c->sim.raw_id_bits != 16 && c->sim.raw_id_bits != 64)
         return fail(p, "sim.raw_id_bits", "%u: expected 16 or 64", c->sim.raw_id_bits);
     if (strcmp(c->sim.source, "pattern") != 0 && strcmp(c->sim.source, "lightfield") != 0)
@@ -718,7 +740,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:s, s:i},"
         " s:{s:s, s:s, s:b, s:s, s:b, s:I, s:I},"
         " s:o,"
-        " s:{s:I, s:I, s:I, s:I, s:s, s:f},"
+        " s:{s:I, s:I, s:I, s:I, s:s, s:f, s:s, s:I, s:I, s:f, s:f, s:I},"
         " s:{s:I}}",
         "state_dir", c->state_dir, "listen", listen, "log_level", slfmd_log_level_name(c->log_level),
         "camera", "address", c->camera.address, "x", (json_int_t)c->camera.x, "y", (json_int_t)c->camera.y, "width",
@@ -743,7 +765,9 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         "optics", optics ? optics : json_object(),
         "sim", "sensor_width", (json_int_t)c->sim.sensor_width, "sensor_height", (json_int_t)c->sim.sensor_height,
         "raw_id_bits", (json_int_t)c->sim.raw_id_bits, "first_raw_id", (json_int_t)c->sim.first_raw_id, "source",
-        c->sim.source, "galvo_settle_us", c->sim.galvo_settle_us,
+        c->sim.source, "galvo_settle_us", c->sim.galvo_settle_us, "sample", c->sim.sample, "seed",
+        (json_int_t)c->sim.seed, "lenslets", (json_int_t)c->sim.lenslets, "photons", c->sim.photons, "motion_px",
+        c->sim.motion_px, "cycles", (json_int_t)c->sim.cycles,
         "watchdog", "stall_ms", (json_int_t)c->watchdog.stall_ms);
     if (o && c->pipeline.have_lenslet_grid)
         json_object_set_new(json_object_get(o, "pipeline"), "lenslet_grid",

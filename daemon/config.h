@@ -100,6 +100,13 @@ typedef struct {
         uint64_t first_raw_id;
         char source[16];            /* "pattern" (drivers/test_pattern.h) or "lightfield" (sim/) */
         double galvo_settle_us;
+        /* lightfield: */
+        char sample[16];            /* beads, bubbles, tubes, bubtub */
+        uint64_t seed;
+        uint32_t lenslets;          /* field of lenslets x lenslets; the sensor is lenslets * nnum square */
+        double photons;             /* expected photo-electrons at the bright quantile */
+        double motion_px;           /* peak sample displacement during a scan cycle, volume pixels */
+        uint32_t cycles;            /* measured scan cycles the camera cycles through */
     } sim;
 
     struct {

@@ -86,6 +86,7 @@ core_sources = files(
   'pipeline.c',
   'core.c',
   'psf_cache.c',
+  'sim_source.c',
 )
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,

@@ -1,6 +1,7 @@
 /* The rig's devices and the simulated rig's wiring (see rig.h). */
 #include "daemon/rig.h"
 
+#include "daemon/sim_source.h"
 #include "drivers/camera_sim.h"
 #include "drivers/test_pattern.h"
 #include "recon/error.h"
@@ -20,6 +21,7 @@ struct rig {
 
     /* Simulated wiring. */
     slfm_test_pattern_source pattern;
+    sim_source *lightfield;     /* sim.source "lightfield", else NULL (the test pattern) */
     atomic_int exposure_entry;  /* galvo entry at the current exposure's start */
     atomic_int last_entry;      /* last entry the galvo reported (it keeps it when unplugged) */
 };
@@ -65,13 +67,19 @@ static uint32_t sim_scan_index(void *ctx, const slfm_frame_request *req)
     return e < 0 ? 0xFFFFu : (uint32_t)e;
 }
 
+/* The light-field source as the simulated camera's frame source: the frame of the galvo entry held when
+ * the exposure started. */
+static int lightfield_fill(void *ctx, const slfm_frame_request *req, void *dst, size_t dst_size)
+{
+    rig *r = ctx;
+    return sim_source_fill(r->lightfield, atomic_load(&r->exposure_entry), req->x, req->y, req->width, req->height,
+                           req->format, dst, dst_size);
+}
+
 static int open_camera(rig *r, const slfmd_config *c)
 {
     const char *a = c->camera.address;
     if (strcmp(a, "sim") == 0 || strncmp(a, "sim:", 4) == 0) {
-        if (strcmp(c->sim.source, "lightfield") == 0)
-            return slfm_fail("camera %s: sim.source 'lightfield': the light-field simulator (sim/) is not "
-                             "part of this slfmd yet; use 'pattern'", a);
         slfm_camera_sim_options o;
         slfm_camera_sim_options_default(&o);
         if (a[3] == ':')
@@ -84,6 +92,16 @@ static int open_camera(rig *r, const slfmd_config *c)
         r->pattern.scan_ctx = r;
         o.source = slfm_test_pattern_source_fill;
         o.source_ctx = &r->pattern;
+        if (strcmp(c->sim.source, "lightfield") == 0) {
+            if (sim_source_create(c, &r->lightfield) < 0)
+                return slfm_error_prefix("camera %s", a);
+            int h, w;
+            sim_source_frame_size(r->lightfield, &h, &w);
+            o.sensor_width = (uint32_t)w;
+            o.sensor_height = (uint32_t)h;
+            o.source = lightfield_fill;
+            o.source_ctx = r;
+        }
         o.exposure_hook = sim_exposure_hook;
         o.exposure_ctx = r;
         r->sim_camera = true;
@@ -159,6 +177,7 @@ void rig_close(rig *r)
     slfm_camera_close(r->camera);
     slfm_galvo_close(r->galvo);
     slfm_gpio_close(r->gpio);
+    sim_source_free(r->lightfield);
     free(r);
 }
 
@@ -283,5 +302,9 @@ static json_t *gpio_json(rig *r)
 
 json_t *rig_status_json(rig *r)
 {
-    return json_pack("{s:o, s:o, s:o}", "camera", camera_json(r), "galvo", galvo_json(r), "gpio", gpio_json(r));
+    json_t *o = json_pack("{s:o, s:o, s:o}", "camera", camera_json(r), "galvo", galvo_json(r), "gpio", gpio_json(r));
+    if (r->sim_camera)
+        json_object_set_new(json_object_get(o, "camera"), "frame_source",
+                            r->lightfield ? sim_source_json(r->lightfield) : json_string("test pattern"));
+    return o;
 }
