@@ -6,6 +6,9 @@
 #ifndef SLFM_TESTS_CORE_TEST_UTIL_H
 #define SLFM_TESTS_CORE_TEST_UTIL_H
 
+/* Temporary paths here are short; truncation warnings about their bounded buffers are noise. */
+#pragma GCC diagnostic ignored "-Wformat-truncation"
+
 #include "daemon/core.h"
 #include "daemon/log.h"
 #include "drivers/test_pattern.h"
@@ -42,6 +45,7 @@ static inline void test_config(slfmd_config *c, const char *state_dir)
 {
     slfmd_config_default_sim(c);
     snprintf(c->state_dir, sizeof c->state_dir, "%s", state_dir);
+    snprintf(c->sim.source, sizeof c->sim.source, "pattern"); /* every pixel known: labels are checked */
     c->sim.sensor_width = TEST_W;
     c->sim.sensor_height = TEST_H;
     c->camera.exposure_us = 2000;

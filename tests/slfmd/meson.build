@@ -30,3 +30,17 @@ test('slfmd_notify', test_slfmd_notify, args : [slfmd_exe.full_path()], depends 
 test('systemd_units', find_program('../test_systemd_units.sh'),
   args : [meson.project_source_root(), slfmd_exe.full_path()], depends : [slfmd_exe],
   suite : 'daemon', timeout : 120)
+# The light-field simulator as the simulated camera's frame source (the PSF of all views is generated
+# once per build tree into psf-cache/).
+test_sim_lightfield = executable('test_sim_lightfield', '../test_sim_lightfield.c',
+  include_directories : inc_root, dependencies : [core_dep, tiff_dep])
+lightfield_env = environment()
+lightfield_env.set('SLFM_TEST_PSF_CACHE', meson.current_build_dir() / 'psf-cache')
+test('sim_lightfield', test_sim_lightfield, env : lightfield_env, suite : 'daemon', timeout : 300)
+# Figures, not pass/fail (meson test -C build --benchmark --suite slfmd-bench, or build/tests/slfmd/bench_slfmd).
+bench_slfmd = executable('bench_slfmd', '../bench_slfmd.c',
+  include_directories : inc_root, dependencies : [core_dep, tiff_dep])
+benchmark('slfmd_stream', bench_slfmd, args : ['stream', '60'], suite : 'slfmd-bench', timeout : 600)
+benchmark('slfmd_fake', bench_slfmd, args : ['fake', '20'], suite : 'slfmd-bench', timeout : 600)
+benchmark('slfmd_latency', bench_slfmd, args : ['latency', '5'], suite : 'slfmd-bench', timeout : 3600,
+  env : ['SLFM_BENCH_CACHE=' + meson.current_build_dir() / 'bench-cache'])
