@@ -143,7 +143,7 @@ static int run(const cli_args *a)
     slfmd_log_set_level(cfg.log_level);
     if (a->check) {
         json_t *j = slfmd_config_to_json(&cfg);
-        char *text = json_dumps(j, JSON_INDENT(2) | JSON_SORT_KEYS);
+        char *text = json_dumps(j, JSON_INDENT(2) | JSON_SORT_KEYS | JSON_REAL_PRECISION(12));
         printf("%s\n", text);
         free(text);
         json_decref(j);

@@ -227,6 +227,7 @@ static void run_latency(int n)
     const int L = 21, H = 13 * L;
     c.sim.sensor_width = H;
     c.sim.sensor_height = H;
+    c.ring.bytes = 64u << 20;
     snprintf(c.pipeline.serenet_model, sizeof c.pipeline.serenet_model, "%s", model);
     c.pipeline.serenet_allow_untrained = true;
     slfmd_log_set_quiet(false);
