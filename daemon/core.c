@@ -62,6 +62,7 @@ struct slfmd_core {
     slfm_camera_info camera;
     bool pipeline_configured;
     slfmd_config pipeline_cfg;
+    int pipeline_h, pipeline_w;
 
     pthread_t control;
     bool control_started;
@@ -250,7 +251,7 @@ static int open_devices(slfmd_core *c, const slfmd_config *cfg)
     c->rig = NULL;
     memset(&c->rig_cfg, 0, sizeof c->rig_cfg);
     rig *r;
-    if (rig_open(cfg, &r) < 0)
+    if (rig_open(cfg, beat_control, c, &r) < 0)
         return -1;
     if (!c->monitor) {
         if (galvo_monitor_create(rig_galvo(r), cfg->galvo.poll_ms, c->hb, on_galvo_problem, c, &c->monitor) < 0) {
@@ -308,6 +309,15 @@ static int prepare_devices(slfmd_core *c, const slfmd_config *cfg)
     return 0;
 }
 
+/* What the stages are prepared from: a change re-prepares them (a PSF may be loaded again). */
+static bool pipeline_config_differs(const slfmd_config *a, const slfmd_config *b)
+{
+    return !slfm_optics_equal(&a->optics, &b->optics) || memcmp(&a->pipeline, &b->pipeline, sizeof a->pipeline) != 0 ||
+           memcmp(a->sync.order, b->sync.order, sizeof a->sync.order) != 0 || strcmp(a->state_dir, b->state_dir) != 0 ||
+           a->acquisition.default_mode != b->acquisition.default_mode ||
+           a->acquisition.rl_iterations != b->acquisition.rl_iterations || a->watchdog.stall_ms != b->watchdog.stall_ms;
+}
+
 static json_t *acquisition_metadata(slfmd_core *c, const slfmd_config *cfg, const slfmd_acquisition_request *req,
                                     uint64_t number)
 {
@@ -340,9 +350,12 @@ static void do_start(slfmd_core *c, const slfmd_acquisition_request *req)
     if (prepare_devices(c, &cfg) < 0) {
         snprintf(err, sizeof err, "%s", slfm_error());
     } else {
-        if (!c->pipeline_configured || memcmp(&cfg, &c->pipeline_cfg, sizeof cfg) != 0) {
+        if (!c->pipeline_configured || pipeline_config_differs(&cfg, &c->pipeline_cfg) ||
+            (int)c->camera.applied.height != c->pipeline_h || (int)c->camera.applied.width != c->pipeline_w) {
             pipeline_configure(c->pl, &cfg, cfg.state_dir, (int)c->camera.applied.height, (int)c->camera.applied.width);
             c->pipeline_cfg = cfg;
+            c->pipeline_h = (int)c->camera.applied.height;
+            c->pipeline_w = (int)c->camera.applied.width;
             c->pipeline_configured = true;
         }
         int iters = req->rl_iterations ? req->rl_iterations : cfg.acquisition.rl_iterations;
@@ -729,6 +742,8 @@ int slfmd_core_create(const slfmd_core_options *o, slfmd_core **out)
     }
     pipeline_configure(c->pl, &o->cfg, o->cfg.state_dir, (int)c->camera.applied.height, (int)c->camera.applied.width);
     c->pipeline_cfg = o->cfg;
+    c->pipeline_h = (int)c->camera.applied.height;
+    c->pipeline_w = (int)c->camera.applied.width;
     c->pipeline_configured = true;
     refresh_devices(c);
     c->api = (slfmd_api){.ctx = c,

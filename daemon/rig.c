@@ -76,7 +76,7 @@ static int lightfield_fill(void *ctx, const slfm_frame_request *req, void *dst, 
                            req->format, dst, dst_size);
 }
 
-static int open_camera(rig *r, const slfmd_config *c)
+static int open_camera(rig *r, const slfmd_config *c, void (*beat)(void *), void *beat_ctx)
 {
     const char *a = c->camera.address;
     if (strcmp(a, "sim") == 0 || strncmp(a, "sim:", 4) == 0) {
@@ -93,7 +93,7 @@ static int open_camera(rig *r, const slfmd_config *c)
         o.source = slfm_test_pattern_source_fill;
         o.source_ctx = &r->pattern;
         if (strcmp(c->sim.source, "lightfield") == 0) {
-            if (sim_source_create(c, &r->lightfield) < 0)
+            if (sim_source_create(c, beat, beat_ctx, &r->lightfield) < 0)
                 return slfm_error_prefix("camera %s", a);
             int h, w;
             sim_source_frame_size(r->lightfield, &h, &w);
@@ -146,7 +146,7 @@ static int open_gpio(rig *r, const slfmd_config *c)
     return slfm_gpio_open(&g, &r->gpio);
 }
 
-int rig_open(const slfmd_config *c, rig **out)
+int rig_open(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, rig **out)
 {
     *out = NULL;
     rig *r = calloc(1, sizeof *r);
@@ -155,7 +155,7 @@ int rig_open(const slfmd_config *c, rig **out)
     atomic_init(&r->exposure_entry, -1);
     atomic_init(&r->last_entry, 0);
     r->master = c->sync.master;
-    if (open_gpio(r, c) < 0 || open_galvo(r, c) < 0 || open_camera(r, c) < 0) {
+    if (open_gpio(r, c) < 0 || open_galvo(r, c) < 0 || open_camera(r, c, beat, beat_ctx) < 0) {
         char msg[512];
         snprintf(msg, sizeof msg, "%s", slfm_error());
         rig_close(r);

@@ -27,8 +27,9 @@
 
 typedef struct rig rig;
 
-/* Opens every device named by the configuration (errors name the device). */
-int rig_open(const slfmd_config *c, rig **out);
+/* Opens every device named by the configuration (errors name the device). beat (may be NULL) is
+ * called now and then during long preparation (the simulated light field: PSF, measurements). */
+int rig_open(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, rig **out);
 void rig_close(rig *r); /* NULL is fine */
 
 slfm_camera *rig_camera(rig *r);

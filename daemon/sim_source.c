@@ -25,18 +25,26 @@ struct sim_source {
     json_t *meta;
 };
 
+typedef struct {
+    double last;
+    void (*beat)(void *ctx);
+    void *beat_ctx;
+} progress_state;
+
 static int progress_log(void *ctx, double done, double total, const char *what)
 {
-    double *last = ctx;
+    progress_state *p = ctx;
+    if (p->beat)
+        p->beat(p->beat_ctx);
     double f = total > 0 ? done / total : 0;
-    if (f - *last >= 0.1 || f >= 1) {
-        *last = f;
+    if (f - p->last >= 0.1 || f >= 1) {
+        p->last = f;
         log_info("sim: PSF: %s %.0f%%", what ? what : "", 100 * f);
     }
     return 0;
 }
 
-int sim_source_create(const slfmd_config *c, sim_source **out)
+int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, sim_source **out)
 {
     *out = NULL;
     const slfm_optics *o = &c->optics;
@@ -61,8 +69,8 @@ int sim_source_create(const slfmd_config *c, sim_source **out)
     po.view_radius = o->nnum;
     char dir[SLFMD_PATH_MAX + 8], psf_path[SLFMD_PATH_MAX + 64];
     snprintf(dir, sizeof dir, "%s/psf", c->state_dir);
-    double last = 0;
-    slfm_progress prog = {progress_log, &last};
+    progress_state ps = {0, beat, beat_ctx};
+    slfm_progress prog = {progress_log, &ps};
     bool cached;
     log_info("sim: preparing the simulated sample: PSF of all %d views for optics %s", o->nnum * o->nnum,
              o->preset[0] ? o->preset : "custom");
@@ -102,6 +110,8 @@ int sim_source_create(const slfmd_config *c, sim_source **out)
         mo.order = c->sync.order; /* frame t of the cycle = galvo table entry t */
         slfm_measurement m;
         uint64_t t0 = slfm_monotonic_ns();
+        if (beat)
+            beat(beat_ctx);
         if (slfm_measure(o, &fwd, volume, &mo, &m) < 0)
             goto out;
         memcpy(s->raw + (size_t)k * s->phases * H * H, m.raw, sizeof(uint16_t) * (size_t)s->phases * H * H);

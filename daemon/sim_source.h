@@ -26,7 +26,8 @@
 
 typedef struct sim_source sim_source;
 
-int sim_source_create(const slfmd_config *c, sim_source **out);
+/* beat (may be NULL) is called during the long preparation (keeps the caller's watchdog fed). */
+int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, sim_source **out);
 void sim_source_free(sim_source *s);
 
 /* The sensor the frames fill (lenslets * nnum square). */

@@ -63,7 +63,7 @@ static void write_config(const char *path, const char *state, const char *extra)
     FILE *f = fopen(path, "w");
     fprintf(f,
             "{\"state_dir\": \"%s\", \"listen\": \"127.0.0.1:0\", %s"
-            " \"sim\": {\"sensor_width\": %d, \"sensor_height\": %d},"
+            " \"sim\": {\"source\": \"pattern\", \"sensor_width\": %d, \"sensor_height\": %d},"
             " \"camera\": {\"exposure_us\": 2000, \"frame_rate_hz\": 100},"
             " \"ring\": {\"bytes\": 1048576}, \"recorder\": {\"enabled\": true, \"rotate_bytes\": 262144}}\n",
             state, extra, TEST_W, TEST_H);
@@ -143,11 +143,13 @@ int main(int argc, char **argv)
     CHECK_MSG(WIFEXITED(status) && WEXITSTATUS(status) == 0, "slfmd exited with status %d", status);
     CHECK(log_has(logp, "signal 15 (Terminated): stopping"));
 
-    char adir[1024];
+    char adir[1024] = "";
     CHECK(test_acq_dir(state, 1, adir, sizeof adir));
     recorded r;
     test_read_recording(adir, &r);
     json_t *sum = test_acq_json(adir);
+    if (!sum)
+        sum = json_object();
     long long rec = json_integer_value(json_object_get(sum, "frames_recorded"));
     fprintf(stderr, "recorded before SIGTERM: %d frames in %d files\n", r.pages, r.files);
     CHECK(r.pages > 20);
