@@ -31,7 +31,7 @@
 
 #include "recon/error.h"
 #include "recon/fft2r.h"
-#include "recon/fft_size.h"
+#include "recon/fft_util.h"
 #include "recon/huge_alloc.h"
 #include "recon/otf_cache.h"
 #include "recon/psf_symmetry.h"
@@ -40,7 +40,6 @@
 #include <fftw3.h>
 #include <math.h>
 #include <omp.h>
-#include <pthread.h>
 #include <stdbool.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -48,8 +47,9 @@
 
 enum { MAX_GRID = 1 << 16 };
 static const size_t DEFAULT_CACHE_BYTES = (size_t)1 << 30;
-/* Kernels within this fraction of the representative's peak count as mirror images. */
-static const double MIRROR_TOLERANCE = 1e-6;
+/* Kernels within this fraction of the representative's peak count as mirror images: the wave-optics
+ * PSF's mirror pairs agree to ~1e-6 (float rounding), an aberration breaks them by orders more. */
+static const double MIRROR_TOLERANCE = 1e-5;
 
 typedef struct {
     int cls, depth;      /* OTF class, local depth index */
@@ -91,15 +91,10 @@ struct slfm_projector {
     int *class_head, *class_order, *class_seen;
     const float **slot_meas;
     work_item *items;              /* [nclasses * nd] */
+    int *mac_order;                /* [nclasses * nd] a batch's items in depth order */
+    int *depth_start;              /* [nd + 1] counting-sort bins */
     size_t work_bytes;
 };
-
-static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
-static void fftw_init_once(void)
-{
-    fftwf_init_threads();
-    fftwf_make_planner_thread_safe();
-}
 
 static inline float *pad_in(const slfm_projector *p, int t) { return p->real_arena + (size_t)(3 * t) * p->real_len; }
 static inline float *pad_out(const slfm_projector *p, int t) { return p->real_arena + (size_t)(3 * t + 1) * p->real_len; }
@@ -160,6 +155,8 @@ void slfm_projector_free(slfm_projector *p)
     free(p->class_seen);
     free(p->slot_meas);
     free(p->items);
+    free(p->mac_order);
+    free(p->depth_start);
     free(p);
 }
 
@@ -201,8 +198,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     if (opt->depth_count < 0 || opt->depth_count > psf->ndepths - opt->depth_first)
         return slfm_fail("projector: depth_count %d from depth_first %d exceeds the psf's %d depths",
                          opt->depth_count, opt->depth_first, psf->ndepths);
-    if (opt->threads < 0)
-        return slfm_fail("projector: threads %d must be >= 0", opt->threads);
+    if (opt->threads < 0 || opt->threads > 1024)
+        return slfm_fail("projector: threads %d must be within 0..1024 (0: OpenMP's default)", opt->threads);
 
     slfm_projector *p = calloc(1, sizeof *p);
     if (!p)
@@ -223,8 +220,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     int rmax = 0;
     for (int d = p->d0; d < p->d0 + p->nd; d++)
         rmax = psf->radius[d] > rmax ? psf->radius[d] : rmax;
-    p->nh = slfm_fft_size(p->h + (rmax < p->h - 1 ? rmax : p->h - 1));
-    p->nw = slfm_fft_size(p->w + (rmax < p->w - 1 ? rmax : p->w - 1));
+    p->nh = slfm_fft_fast_size(p->h + (rmax < p->h - 1 ? rmax : p->h - 1));
+    p->nw = slfm_fft_fast_size(p->w + (rmax < p->w - 1 ? rmax : p->w - 1));
     if (p->nh < 0 || p->nw < 0) {
         slfm_fail("projector: no FFT size for %d x %d with kernel radius %d", p->h, p->w, rmax);
         goto fail;
@@ -304,10 +301,12 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     p->class_order = malloc(sizeof(int) * (size_t)p->nclasses);
     p->class_seen = malloc(sizeof(int) * (size_t)p->nclasses);
     p->items = malloc(sizeof *p->items * (size_t)p->nclasses * p->nd);
+    p->mac_order = malloc(sizeof(int) * (size_t)p->nclasses * p->nd);
+    p->depth_start = malloc(sizeof(int) * (size_t)(p->nd + 1));
     if (!p->real_arena || !p->tmp_arena || !p->depth_spec || !p->view_spec || !p->view_meas || (p->resize && !p->view_full) ||
         !p->scratch_arena || !p->scratch || !p->miss || !p->slot_of_view || !p->slot_view || !p->slot_next ||
         !p->slot_first_pos || !p->slot_count || !p->slot_meas || !p->class_head || !p->class_order ||
-        !p->class_seen || !p->items) {
+        !p->class_seen || !p->items || !p->mac_order || !p->depth_start) {
         slfm_fail("projector: out of memory for %zu MB of FFT buffers", total >> 20);
         goto fail;
     }
@@ -325,8 +324,9 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     if (slfm_otf_cache_init(&p->cache, p->nclasses * p->nd, p->spec_len, budget, p->nd) != 0)
         goto fail;
 
-    /* Plans: single-threaded (the projector runs independent transforms in parallel), measured once;
-     * FFTW keeps the wisdom, so later projectors of the same size plan at once. */
+    /* Plans: single-threaded (the projector runs independent transforms in parallel), measured once
+     * under the process-wide planner lock; FFTW keeps the wisdom, so later projectors of the same size
+     * plan at once. */
     int *sparse_rows = malloc(sizeof(int) * (size_t)p->nd);
     if (!sparse_rows) {
         slfm_fail("projector: out of memory");
@@ -336,12 +336,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
         const int r = psf->radius[p->d0 + d];
         sparse_rows[d] = 2 * (r < p->h - 1 ? r : p->h - 1) + 1;
     }
-    pthread_once(&fftw_once, fftw_init_once);
-    const int saved_threads = fftwf_planner_nthreads();
-    fftwf_plan_with_nthreads(1);
     rc = slfm_fft2r_init(&p->fft, p->nh, p->nw, p->h, sparse_rows, p->nd, pad_out(p, 0), p->depth_spec,
                          p->tmp_arena);
-    fftwf_plan_with_nthreads(saved_threads);
     free(sparse_rows);
     if (rc != 0 || p->fft.ld != p->ld) {
         if (rc == 0)
@@ -459,13 +455,29 @@ static int gather_batch(slfm_projector *p, int i, int nitems, int *nmiss_out)
     return i;
 }
 
+/* mac_order[i0..i1) = the batch's items sorted by depth, stably. Depth-major, a row block's plane
+ * spectrum (forward) or depth accumulator (backward) is loaded once for all classes, while the blocks of
+ * the views (~50 x 8 KB) stay in L2. Each accumulator still sums in the item list's order, so batching
+ * does not change a bit of the result. */
+static void order_by_depth(slfm_projector *p, int i0, int i1)
+{
+    int *start = p->depth_start;
+    memset(start, 0, sizeof(int) * (size_t)(p->nd + 1));
+    for (int j = i0; j < i1; j++)
+        start[p->items[j].depth + 1]++;
+    for (int d = 0; d < p->nd; d++)
+        start[d + 1] += start[d];
+    for (int j = i0; j < i1; j++)
+        p->mac_order[i0 + start[p->items[j].depth]++] = j;
+}
+
 /* The multiply-accumulates of items [i0, i1) on spectrum rows [y0, y1). backward:
  * depth_spec[d] += conj(O_a) view_spec[a]; else view_spec[a] += O_a depth_spec[d]. */
 static void mac_rows(const slfm_projector *p, int i0, int i1, int y0, int y1, bool backward)
 {
     const int nh = p->nh, nwc = p->nwc, ld = p->ld;
     for (int j = i0; j < i1; j++) {
-        const work_item *it = &p->items[j];
+        const work_item *it = &p->items[p->mac_order[j]];
         const float *o = (const float *)it->otf;
         float *dspec = (float *)(p->depth_spec + (size_t)it->depth * p->spec_len);
         for (int s = p->class_head[it->cls]; s >= 0; s = p->slot_next[s]) {
@@ -490,6 +502,7 @@ static void run_items(slfm_projector *p, int nitems, bool backward)
     const int rb = p->row_block, nblocks = (p->nh + rb - 1) / rb;
     for (int i0 = 0, i1, nmiss; i0 < nitems; i0 = i1) {
         i1 = gather_batch(p, i0, nitems, &nmiss);
+        order_by_depth(p, i0, i1);
 #pragma omp parallel num_threads(p->threads)
         {
 #pragma omp for schedule(dynamic, 1)

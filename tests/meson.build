@@ -171,6 +171,7 @@ py_tests = {
   'cli_realign' : 'py/test_cli_realign.py',
   'cli_sim' : 'py/test_cli_sim.py',
   'projector_torch' : 'py/test_projector_torch.py',
+  'project_cli' : 'py/test_project_cli.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -207,6 +208,8 @@ benchmark('projector', bench_projector, suite : 'bench', timeout : 3600)
 bench_realign = executable('bench_realign', 'bench_realign.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
+# Benchmarks: programs that print figures against a baseline measured in the same run
+# (`meson test -C build --benchmark`).
 
 # slfmd's core (daemon/): ring, scan synchronisation, recorder, pipeline, faults, systemd.
 subdir('slfmd')
