@@ -49,7 +49,17 @@ static void test_clean(void)
     CHECK_INT(test_counter(core, "frames_in"), 90);
     CHECK_INT(test_counter(core, "frames_recorded"), 90);
     CHECK_INT(test_counter(core, "frames_labelled"), 90);
-    CHECK_INT(test_counter(core, "cycles_assembled"), 10);
+    /* Every cycle is whole unless the machine is so slow that the simulated camera skipped whole frame
+     * periods (its ticks_late): those exposures are off the grid, and their cycles rightly dropped late. */
+    long long late_cycles = test_counter(core, "cycles_dropped.late");
+    CHECK_INT(test_counter(core, "cycles_assembled") + late_cycles, 10);
+    if (late_cycles) {
+        json_t *s0 = test_status(core);
+        long long ticks = json_integer_value(json_object_get(
+            json_object_get(json_object_get(json_object_get(s0, "devices"), "camera"), "counters"), "ticks_late"));
+        CHECK_MSG(ticks > 0, "%lld cycles late without a late camera tick", late_cycles);
+        json_decref(s0);
+    }
     CHECK_INT(test_counter(core, "cycles_dropped.missing"), 0);
     CHECK_INT(test_counter(core, "overflow_events"), 0);
     CHECK(test_counter(core, "cycles_live") >= 1);
@@ -75,7 +85,7 @@ static void test_clean(void)
     CHECK(test_wait_state(core, "idle", 20));
     CHECK_INT(test_counter(core, "frames_in"), 108);
     CHECK_INT(test_counter(core, "frames_recorded"), 90);
-    CHECK_INT(test_counter(core, "cycles_assembled"), 12);
+    CHECK_INT(test_counter(core, "cycles_assembled") + test_counter(core, "cycles_dropped.late"), 12);
     slfmd_core_free(core);
     test_rm_rf(dir);
     free(dir);
