@@ -742,6 +742,17 @@ static void *assembler_main(void *arg)
             return_item(pl, it);
             continue;
         }
+        /* Without a stage that can make a volume, converting the frames would only cost memory
+         * bandwidth the recorder needs: count the cycle and let it go. */
+        pthread_mutex_lock(&pl->lock);
+        bool possible = can_reconstruct_locked(pl, mode, false, NULL);
+        pthread_mutex_unlock(&pl->lock);
+        if (!possible) {
+            counter_add(&pl->p.counters->cycles_live, 1);
+            atomic_fetch_add(&pl->no_volume, 1);
+            return_item(pl, it);
+            continue;
+        }
         uint64_t t0 = slfm_monotonic_ns();
         int rc = assemble(pl, &c, it);
         if (rc == -1) {
@@ -761,14 +772,6 @@ static void *assembler_main(void *arg)
         it->mode = mode;
         it->rl_iterations = iters;
         it->t0_ns = c.last_arrival_ns;
-        pthread_mutex_lock(&pl->lock);
-        bool possible = can_reconstruct_locked(pl, mode, false, NULL);
-        pthread_mutex_unlock(&pl->lock);
-        if (!possible) {
-            atomic_fetch_add(&pl->no_volume, 1);
-            return_item(pl, it);
-            continue;
-        }
         push(pl, next_stage(pl, it, 0), it);
     }
     slfmd_heartbeat_unregister(s->hb);
