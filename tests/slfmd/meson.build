@@ -6,6 +6,7 @@ daemon_tests = {
   'config' : '../test_config.c',
   'raw_tiff' : '../test_raw_tiff.c',
   'pipeline' : '../test_pipeline.c',
+  'heartbeat' : '../test_heartbeat.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,
