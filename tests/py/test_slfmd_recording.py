@@ -91,8 +91,9 @@ def test_recording_read_back(tmp_path):
         with tifffile.TiffFile(f) as t:
             assert t.is_ome
             s = t.series[0]
-            assert s.axes == "TYX" and s.dtype == np.uint16 and s.shape[1:] == (H, W)
-            data = s.asarray()
+            # tifffile squeezes a file of one frame to YX.
+            assert s.axes == ("TYX" if len(t.pages) > 1 else "YX") and s.dtype == np.uint16 and s.shape[-2:] == (H, W)
+            data = s.asarray().reshape(-1, H, W)
             assert data.shape[0] == len(t.pages)
             for i in range(len(t.pages)):
                 page = t.pages[i]
