@@ -70,7 +70,9 @@ typedef struct {
 
 struct pipeline {
     pipeline_params p;
-    ring *ring;
+    ring *ring;                 /* the assembler's; replaced through next_ring between acquisitions */
+    ring *next_ring;
+    bool ring_swap;
     int nstages;                /* including assemble (0) and publish (nstages - 1) */
     stage_rt st[MAX_STAGES];
     int efd;                    /* wakes the assembler */
@@ -703,6 +705,11 @@ static void *assembler_main(void *arg)
             pthread_mutex_unlock(&pl->lock);
             break;
         }
+        if (pl->ring_swap) {
+            pl->ring = pl->next_ring;
+            pl->ring_swap = false;
+            pthread_cond_broadcast(&pl->cond);
+        }
         dispatch_job(pl);
         pthread_mutex_unlock(&pl->lock);
         make_preview(pl);
@@ -928,7 +935,20 @@ void pipeline_wait_prepared(pipeline *pl, double timeout_s)
     pthread_mutex_unlock(&pl->lock);
 }
 
-void pipeline_set_ring(pipeline *pl, ring *r) { pl->ring = r; }
+void pipeline_set_ring(pipeline *pl, ring *r)
+{
+    /* The assembler takes it between two loop turns, so it never holds the old ring afterwards. */
+    pthread_mutex_lock(&pl->lock);
+    pl->next_ring = r;
+    pl->ring_swap = true;
+    atomic_store(&pl->have_frame, false);
+    pthread_mutex_unlock(&pl->lock);
+    wake_assembler(pl);
+    pthread_mutex_lock(&pl->lock);
+    while (pl->ring_swap && !pl->quit)
+        pthread_cond_wait(&pl->cond, &pl->lock);
+    pthread_mutex_unlock(&pl->lock);
+}
 
 void pipeline_set_mode(pipeline *pl, slfmd_mode mode, int rl_iterations)
 {

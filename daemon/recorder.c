@@ -37,6 +37,8 @@ struct recorder {
     pthread_cond_t drained;
     int state;
     bool open;                 /* an acquisition is being recorded (begin .. end) */
+    ring *next_ring;           /* recorder_set_ring: applied by the thread between frames */
+    bool ring_swap;
     bool end_requested;
     char dir[1200];
     uint64_t number;
@@ -269,6 +271,13 @@ static void *recorder_main(void *arg)
     slfmd_heartbeat *hb = slfmd_heartbeat_register(rec->hbs, "recorder", 10000);
     while (!atomic_load(&rec->quit)) {
         slfmd_heartbeat_beat(hb);
+        pthread_mutex_lock(&rec->lock);
+        if (rec->ring_swap) {
+            rec->ring = rec->next_ring;
+            rec->ring_swap = false;
+            pthread_cond_broadcast(&rec->drained);
+        }
+        pthread_mutex_unlock(&rec->lock);
         size_t slot;
         if (ring_rec_pop(rec->ring, &slot)) {
             write_frame(rec, slot, hb);
@@ -352,8 +361,17 @@ void recorder_free(recorder *rec)
 
 void recorder_set_ring(recorder *rec, ring *r)
 {
-    /* Only between acquisitions: the thread pops nothing from an empty queue. */
-    rec->ring = r;
+    /* Between acquisitions: the thread takes the new ring between two loop turns, so it never holds
+     * the old one when the caller frees it. */
+    pthread_mutex_lock(&rec->lock);
+    rec->next_ring = r;
+    rec->ring_swap = true;
+    pthread_mutex_unlock(&rec->lock);
+    recorder_notify(rec);
+    pthread_mutex_lock(&rec->lock);
+    while (rec->ring_swap && !atomic_load(&rec->quit))
+        pthread_cond_wait(&rec->drained, &rec->lock);
+    pthread_mutex_unlock(&rec->lock);
 }
 
 int recorder_begin(recorder *rec, const char *state_dir, uint64_t number, const json_t *metadata, double pixel_um,

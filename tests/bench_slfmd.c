@@ -1,10 +1,10 @@
 /* slfmd's benchmark (figures, never pass/fail):
  *
- *   bench_slfmd stream [SECONDS]   the simulated camera at 2048 x 2048 Mono16, 100 fps (800 MB/s) through
+ *   bench_slfmd stream [SECONDS [RING_GIB]]   the simulated camera at 2048 x 2048 Mono16, 100 fps (800 MB/s) through
  *                                  the ring, the live assembler and the recorder on tmpfs (/dev/shm):
  *                                  frames dropped (target 0), CPU use, ring max fill, recorder rate
  *                                  against a plain write() of the same bytes to the same tmpfs measured
- *                                  in the same run. Completed raw files are deleted as they appear (as a
+ *                                  in the same run (ring 4 GiB: 5 s of frames). Completed raw files are deleted as they appear (as a
  *                                  copy to storage would), since 60 s at 800 MB/s is 48 GB.
  *   bench_slfmd fake [SECONDS]     Aravis's in-process Fake camera at its highest frame rate through the
  *                                  same path (recorder on tmpfs).
@@ -103,7 +103,8 @@ static long long field(json_t *st, const char *sec, const char *key)
     return (long long)json_integer_value(json_object_get(json_object_get(st, sec), key));
 }
 
-static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t h, slfm_pixel_format fmt, double fps)
+static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t h, slfm_pixel_format fmt, double fps,
+                       double ring_gib)
 {
     char *dir = test_tmpdir("bench");
     /* On tmpfs. */
@@ -126,7 +127,7 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
     c.camera.queue_slots = 16;
     c.sim.sensor_width = w;
     c.sim.sensor_height = h;
-    c.ring.bytes = 1ull << 30;
+    c.ring.bytes = (uint64_t)(ring_gib * (1ull << 30));
     c.recorder.rotate_bytes = 1ull << 30;
     c.galvo.poll_ms = 20;
     if (strcmp(camera, "sim") != 0) {
@@ -153,8 +154,12 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
     while (test_now() - t0 < seconds && strcmp(slfmd_core_state(core), "acquiring") == 0)
         test_sleep_ms(100);
     json_t *mid = test_status(core);
+    double t_end = test_now() - t0;
+    bool failed = strcmp(slfmd_core_state(core), "acquiring") != 0;
     test_stop(core);
-    test_wait_state(core, "idle", 60);
+    while (test_now() - t0 < seconds + 120 && strcmp(slfmd_core_state(core), "idle") != 0 &&
+           strcmp(slfmd_core_state(core), "error") != 0)
+        test_sleep_ms(50);
     double wall = test_now() - t0, cpu = cpu_s() - cpu0;
     atomic_store(&cl.quit, true);
     pthread_join(ct, NULL);
@@ -170,6 +175,8 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
     printf("  frames: %lld in (%.0f at the nominal rate), %lld recorded; dropped: %lld ids missing, %lld camera "
            "underruns, %lld not recorded; simulator late ticks %lld\n",
            in, expected, rec, missing, underruns, not_rec, late_ticks);
+    if (failed)
+        printf("  STOPPED after %.1f s: %s\n", t_end, json_string_value(json_object_get(st, "reason")));
     printf("  cycles: %lld assembled, %lld taken live, %lld superseded\n", field(st, "counters", "cycles_assembled"),
            field(st, "counters", "cycles_live"), field(st, "counters", "cycles_superseded"));
     printf("  ring: %lld slots of %lld bytes, max fill %lld, overflow events %lld\n", field(st, "ring", "slots"),
@@ -317,9 +324,9 @@ int main(int argc, char **argv)
     double seconds = argc > 2 ? atof(argv[2]) : 60;
     setvbuf(stdout, NULL, _IOLBF, 0);
     if (strcmp(what, "stream") == 0)
-        run_stream("sim", seconds, 2048, 2048, SLFM_PIXEL_MONO16, 100);
+        run_stream("sim", seconds, 2048, 2048, SLFM_PIXEL_MONO16, 100, argc > 3 ? atof(argv[3]) : 4);
     else if (strcmp(what, "fake") == 0)
-        run_stream("fake:1", seconds, 512, 512, SLFM_PIXEL_MONO8, 1000);
+        run_stream("fake:1", seconds, 512, 512, SLFM_PIXEL_MONO8, 1000, argc > 3 ? atof(argv[3]) : 1);
     else if (strcmp(what, "latency") == 0)
         run_latency(argc > 2 ? atoi(argv[2]) : 5);
     else {
