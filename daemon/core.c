@@ -7,6 +7,7 @@
 #include "daemon/galvo_monitor.h"
 #include "daemon/histogram.h"
 #include "daemon/log.h"
+#include "daemon/psf_shared.h"
 #include "daemon/recorder.h"
 #include "daemon/ring.h"
 #include "daemon/volume_store.h"
@@ -821,6 +822,7 @@ void slfmd_core_free(slfmd_core *c)
     json_decref(c->devices_snapshot);
     json_decref(c->last_acquisition);
     slfmd_heartbeats_free(c->hb);
+    slfmd_psf_shared_clear();
     if (c->state_efd >= 0)
         close(c->state_efd);
     pthread_mutex_destroy(&c->lock);

@@ -87,12 +87,24 @@ core_sources = files(
   'pipeline.c',
   'core.c',
   'psf_cache.c',
+  'psf_shared.c',
   'sim_source.c',
 )
+# Stages over modules that land on main separately: built once recon/ has them.
+fs = import('fs')
+core_args = []
+foreach stage : [['motion', 'SLFMD_HAVE_MOTION'], ['predao', 'SLFMD_HAVE_PREDAO'], ['rl', 'SLFMD_HAVE_RL']]
+  if fs.exists(meson.project_source_root() / 'recon' / (stage[0] + '.h'))
+    core_sources += files('stage_' + stage[0] + '.c')
+    core_args += '-D' + stage[1]
+  endif
+endforeach
+core_sources += files('stage_views.c')
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,
+  c_args : core_args,
   dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
-core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root,
+core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root, compile_args : core_args,
   dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
 
 slfmd_exe = executable('slfmd', 'slfmd.c',

@@ -2,7 +2,7 @@
 #include "daemon/sim_source.h"
 
 #include "daemon/log.h"
-#include "daemon/psf_cache.h"
+#include "daemon/psf_shared.h"
 #include "drivers/clock.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
@@ -58,7 +58,7 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
     s->cycles = (int)c->sim.cycles;
     s->last_entry = -1;
     int rc = -1;
-    slfm_psf *psf = NULL;
+    const slfm_psf *psf = NULL;
     slfm_sim_forward fwd = {0};
     float *volume = NULL;
     json_t *gt_files = json_array(), *sample_meta = NULL;
@@ -74,7 +74,7 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
     bool cached;
     log_info("sim: preparing the simulated sample: PSF of all %d views for optics %s", o->nnum * o->nnum,
              o->preset[0] ? o->preset : "custom");
-    if (psf_cache_get(o, &po, dir, true, &prog, &psf, &cached, psf_path, sizeof psf_path) < 0) {
+    if (slfmd_psf_acquire(o, &po, dir, &prog, &psf, &cached, psf_path, sizeof psf_path) < 0) {
         slfm_error_prefix("sim: PSF");
         goto out;
     }
@@ -145,7 +145,7 @@ out:
     json_decref(gt_files);
     json_decref(sample_meta);
     slfm_sim_forward_free(&fwd);
-    slfm_psf_free(psf);
+    slfmd_psf_release(psf);
     free(volume);
     if (rc < 0)
         sim_source_free(s);

@@ -4,14 +4,15 @@
  *   reconstruct_serenet  recon/serenet.h: the model's views -> a volume; the PSF centroid table for
  *                        the configured optics comes from the PSF cache under the state directory
  *                        (daemon/psf_cache.h: generated on first use, keyed by a hash of the optics)
- * Modules not in this build yet are listed with the reason, so the status reports them unavailable
- * instead of pretending: motion correction (recon/motion.h), preDAO (recon/predao.h) and RL
- * (recon/rl.h) get their stages here when they land on main.
+ *   motion, predao, reconstruct_rl: stage_motion.c, stage_predao.c, stage_rl.c, built when recon/ has
+ *                        motion.h, predao.h, rl.h (they land on main separately); until then they are
+ *                        listed here with the reason, so the status reports them unavailable instead
+ *                        of pretending.
  */
 #include "daemon/pipeline.h"
 
 #include "daemon/log.h"
-#include "daemon/psf_cache.h"
+#include "daemon/psf_shared.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
 #include "recon/realign.h"
@@ -186,21 +187,18 @@ static int serenet_prepare(void **state, const stage_setup *su, const slfm_progr
     slfm_psf_options_default(&po);
     char dir[SLFMD_PATH_MAX + 8];
     snprintf(dir, sizeof dir, "%s/psf", su->state_dir);
-    slfm_psf *psf = NULL;
+    const slfm_psf *psf = NULL;
     bool cached = false;
     log_info("serenet: PSF for optics %s (%d depths): from the cache in %s or generated now",
              c->optics.preset[0] ? c->optics.preset : "custom", slfm_optics_num_depths(&c->optics), dir);
-    if (psf_cache_get(&c->optics, &po, dir, true, progress, &psf, &cached, st->psf_file, sizeof st->psf_file) < 0) {
+    if (slfmd_psf_acquire(&c->optics, &po, dir, progress, &psf, &cached, st->psf_file, sizeof st->psf_file) < 0) {
         snprintf(why, cap, "PSF: %s", slfm_error());
         goto out;
     }
     log_info("serenet: PSF %s %s", cached ? "loaded from" : "generated and cached as", st->psf_file);
-    /* The centroids exactly as a load of the cached file computes them (from the stored kernels), so a
-     * daemon that generated the PSF and one that loaded it reconstruct identically. */
-    slfm_psf_update_centroids(psf);
     slfm_centroids *cent = NULL;
     int crc = slfm_centroids_from_psf(psf, &cent);
-    slfm_psf_free(psf);
+    slfmd_psf_release(psf);
     if (crc < 0 || match_shifts(st, cent) < 0) {
         snprintf(why, cap, "centroids: %s", slfm_error());
         slfm_centroids_free(cent);
@@ -283,28 +281,47 @@ static const stage_ops serenet_stage = {
     .release = serenet_release,
 };
 
-/* ---- not in this build yet ---- */
+/* ---- stages whose modules may not be in this build yet (daemon/meson.build defines SLFMD_HAVE_*
+ * when recon/ has them) ---- */
 
+#ifdef SLFMD_HAVE_MOTION
+extern const stage_ops slfmd_motion_stage;
+#define MOTION_STAGE (&slfmd_motion_stage)
+#else
 static const stage_ops motion_stage = {
     .name = "motion",
     .role = STAGE_CORRECT,
     .optional = true,
     .not_built = "motion correction (recon/motion.h: TW / TW-Net) is not part of this build yet",
 };
+#define MOTION_STAGE (&motion_stage)
+#endif
 
+#ifdef SLFMD_HAVE_PREDAO
+extern const stage_ops slfmd_predao_stage;
+#define PREDAO_STAGE (&slfmd_predao_stage)
+#else
 static const stage_ops predao_stage = {
     .name = "predao",
     .role = STAGE_CORRECT,
     .optional = true,
     .not_built = "preDAO (recon/predao.h) is not part of this build yet",
 };
+#define PREDAO_STAGE (&predao_stage)
+#endif
 
+#ifdef SLFMD_HAVE_RL
+extern const stage_ops slfmd_rl_stage;
+#define RL_STAGE (&slfmd_rl_stage)
+#else
 static const stage_ops rl_stage = {
     .name = "reconstruct_rl",
     .role = STAGE_RECON_RL,
     .optional = false,
     .not_built = "Richardson-Lucy reconstruction (recon/rl.h) is not part of this build yet",
 };
+#define RL_STAGE (&rl_stage)
+#endif
 
-const stage_ops *const pipeline_default_stages[] = {&realign_stage, &motion_stage, &predao_stage, &serenet_stage,
-                                                    &rl_stage, NULL};
+const stage_ops *const pipeline_default_stages[] = {&realign_stage, MOTION_STAGE, PREDAO_STAGE, &serenet_stage,
+                                                    RL_STAGE, NULL};

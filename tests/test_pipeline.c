@@ -13,6 +13,15 @@
 #include "recon/serenet.h"
 #include "recon/views.h"
 #include "tests/core_test_util.h"
+#ifdef SLFMD_HAVE_RL
+#include "recon/rl.h"
+#endif
+#ifdef SLFMD_HAVE_MOTION
+#include "recon/motion.h"
+#endif
+#ifdef SLFMD_HAVE_PREDAO
+#include "recon/predao.h"
+#endif
 
 #include <dirent.h>
 #include <pthread.h>
@@ -69,6 +78,10 @@ static void config(slfmd_config *c, const char *state, const char *model)
     c->camera.exposure_us = 3000;
     snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "%s", model);
     c->pipeline.serenet_allow_untrained = true;
+    /* Corrections off here (they have their own check below); RL with few iterations. */
+    snprintf(c->pipeline.motion, sizeof c->pipeline.motion, "off");
+    c->pipeline.predao = false;
+    c->acquisition.rl_iterations = 3;
 }
 
 /* Reads the 9 recorded frames of (acquisition, cycle) in table-entry order into frames. */
@@ -101,15 +114,51 @@ static bool recorded_cycle(const char *adir, long long cycle, float *frames)
     return found == 9;
 }
 
-/* The same reconstruction offline: realign + SeReNet with the cached PSF's centroids. */
-static float *offline(const slfmd_config *c, const char *model, const char *psf_file, const float *frames, int *oh, int *ow,
-                      int *nd)
+/* The views offline: realign, then (if asked) motion correction and preDAO on the selected views. */
+static float *offline_views(const slfmd_config *c, const float *frames, bool corrections, int *vh, int *vw)
 {
     slfm_realign_config rc;
     CHECK(slfm_realign_config_default(&c->optics, 13 * LH, 13 * LW, &rc) == 0);
     float *views = malloc(sizeof(float) * slfm_realign_views_len(&rc));
     CHECK(slfm_realign_frames(&rc, frames, 13 * LH, 13 * LW, views) == 0);
-    int vh = slfm_realign_view_height(&rc), vw = slfm_realign_view_width(&rc);
+    *vh = slfm_realign_view_height(&rc);
+    *vw = slfm_realign_view_width(&rc);
+#if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+    if (corrections) {
+        slfm_view sel[64];
+        int n = slfm_views_select(13, c->optics.view_radius, sel, 64);
+        size_t plane = (size_t)*vh * *vw;
+        float *buf = malloc(sizeof(float) * plane * (size_t)n);
+        for (int k = 0; k < n; k++)
+            memcpy(buf + plane * (size_t)k, views + plane * (size_t)sel[k].index, sizeof(float) * plane);
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        slfm_motion_corrector *m;
+        CHECK(slfm_motion_corrector_create(&mc, &m) == 0);
+        CHECK(slfm_motion_correct(m, buf, n, *vh, *vw, buf, NULL) == 0);
+        slfm_motion_corrector_free(m);
+        slfm_predao_options po;
+        slfm_predao_options_default(&po);
+        slfm_predao *p;
+        CHECK(slfm_predao_create(sel, n, *vh, *vw, &po, &p) == 0);
+        CHECK(slfm_predao_run(p, buf, buf) == 0);
+        slfm_predao_free(p);
+        for (int k = 0; k < n; k++)
+            memcpy(views + plane * (size_t)sel[k].index, buf + plane * (size_t)k, sizeof(float) * plane);
+        free(buf);
+    }
+#else
+    (void)corrections;
+#endif
+    return views;
+}
+
+/* The same reconstruction offline: the views as above + SeReNet with the cached PSF's centroids. */
+static float *offline(const slfmd_config *c, const char *model, const char *psf_file, const float *frames, int *oh, int *ow,
+                      int *nd, bool corrections)
+{
+    int vh, vw;
+    float *views = offline_views(c, frames, corrections, &vh, &vw);
     slfm_serenet net;
     CHECK(slfm_serenet_load(model, &net) == 0);
     slfm_psf *psf;
@@ -159,6 +208,131 @@ static void find_psf(const char *state, char *out, size_t cap)
         closedir(d);
 }
 
+/* Uploads 9 frames with `mode`; returns the first volume made (new reference) or NULL. */
+__attribute__((unused)) static slfmd_volume *upload(slfmd_core *core, const float *frames, slfmd_mode mode, int rl_iterations)
+{
+    const slfmd_api *api = slfmd_core_api(core);
+    size_t flen = (size_t)9 * 13 * LH * 13 * LW;
+    float *copy = malloc(sizeof(float) * flen);
+    memcpy(copy, frames, sizeof(float) * flen);
+    slfmd_stack stack = {.kind = SLFMD_STACK_FRAMES, .pages = 9, .height = 13 * LH, .width = 13 * LW, .data = copy};
+    slfmd_reconstruct_request req = {.mode = mode, .rl_iterations = rl_iterations};
+    uint64_t job;
+    slfmd_api_error err;
+    if (api->reconstruct_submit(api->ctx, &stack, &req, &job, &err) < 0) {
+        free(copy);
+        CHECK_MSG(0, "upload: %s", err.message);
+        return NULL;
+    }
+    slfmd_job_info ji = {0};
+    double t0 = test_now();
+    while (test_now() - t0 < 120 && api->job_get(api->ctx, job, &ji, &err) == 0 &&
+           (ji.state == SLFMD_JOB_QUEUED || ji.state == SLFMD_JOB_RUNNING))
+        test_sleep_ms(20);
+    CHECK_MSG(ji.state == SLFMD_JOB_DONE, "job: %s", ji.message);
+    return ji.state == SLFMD_JOB_DONE ? api->volume_get(api->ctx, ji.volume_ids[0]) : NULL;
+}
+
+__attribute__((unused)) static size_t count_diff(const float *a, const float *b, size_t n)
+{
+    size_t d = 0;
+    for (size_t i = 0; i < n; i++)
+        d += a[i] != b[i];
+    return d;
+}
+
+#ifdef SLFMD_HAVE_RL
+/* The accurate mode: an upload through realign and RL (4 iterations, another count than the
+ * configured 3) equals RL run offline on the same views with the cached PSF. */
+static void check_rl(const slfmd_config *c, slfmd_core *core, const char *psf_file, const float *frames)
+{
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_RL, 4);
+    CHECK(v != NULL);
+    if (!v)
+        return;
+    CHECK(strcmp(v->mode, "rl") == 0);
+    CHECK_INT(json_integer_value(json_object_get(v->metadata, "rl_iterations")), 4);
+    int vh, vw;
+    float *views = offline_views(c, frames, false, &vh, &vw);
+    slfm_psf *psf;
+    CHECK(slfm_psf_load(psf_file, &psf) == 0);
+    slfm_rl_options o;
+    slfm_rl_options_default(&o);
+    o.iterations = 4;
+    o.mheight = vh;
+    o.mwidth = vw;
+    slfm_rl *rl;
+    CHECK(slfm_rl_create(psf, &o, &rl) == 0);
+    size_t plane = (size_t)vh * vw;
+    float *m = malloc(sizeof(float) * plane * (size_t)psf->nviews);
+    for (int a = 0; a < psf->nviews; a++)
+        memcpy(m + plane * (size_t)a, views + plane * (size_t)psf->views[a].index, sizeof(float) * plane);
+    int D, H, W;
+    slfm_rl_geometry(rl, &D, &H, &W);
+    CHECK(v->nz == D && v->ny == H && v->nx == W);
+    float *ref = malloc(sizeof(float) * (size_t)D * H * W);
+    CHECK(slfm_rl_run(rl, m, NULL, ref, false, NULL, NULL) == 0);
+    if (v->nz == D && v->ny == H && v->nx == W)
+        CHECK_INT(count_diff(v->data, ref, (size_t)D * H * W), 0);
+    double sum = 0;
+    for (size_t i = 0; i < (size_t)D * H * W; i++)
+        sum += ref[i];
+    CHECK(sum > 0);
+    fprintf(stderr, "rl upload: %dx%dx%d volume equals the offline RL (sum %g)\n", D, H, W, sum);
+    free(ref);
+    free(m);
+    free(views);
+    slfm_rl_free(rl);
+    slfm_psf_free(psf);
+    slfmd_volume_unref(v);
+}
+#endif
+
+#if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+/* With motion correction (classic TW) and preDAO on: an upload equals realign -> TW -> preDAO ->
+ * SeReNet offline, and the volume's metadata says what was applied. */
+static void check_corrections(const slfmd_config *base, const char *model, const char *psf_file, const float *frames)
+{
+    slfmd_config c = *base;
+    snprintf(c.pipeline.motion, sizeof c.pipeline.motion, "tw");
+    c.pipeline.predao = true;
+    slfmd_core *core = test_core(&c);
+    double t0 = test_now();
+    while (test_now() - t0 < 120) {
+        json_t *st = test_status(core);
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        bool ready = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
+        json_decref(st);
+        if (ready)
+            break;
+        test_sleep_ms(20);
+    }
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
+    CHECK(v != NULL);
+    if (v) {
+        json_t *st = json_object_get(v->metadata, "stages");
+        CHECK(json_is_string(json_object_get(st, "motion")) &&
+              strcmp(json_string_value(json_object_get(st, "motion")), "tw") == 0);
+        CHECK(json_is_object(json_object_get(st, "predao")));
+        int oh, ow, nd;
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, true);
+        float *plain = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
+        size_t n = (size_t)nd * oh * ow;
+        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
+        if (v->nz == nd && v->ny == oh && v->nx == ow)
+            CHECK_INT(count_diff(v->data, ref, n), 0);
+        CHECK(count_diff(ref, plain, n) > 0); /* the corrections changed something */
+        free(ref);
+        free(plain);
+    }
+    slfmd_volume_unref(v);
+    slfmd_core_free(core);
+}
+#endif
+
 int main(void)
 {
     slfmd_log_set_quiet(getenv("SLFM_TEST_VERBOSE") == NULL);
@@ -192,8 +366,14 @@ int main(void)
     CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "realign"), "state")), "ok") == 0);
     CHECK_MSG(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "state")), "ok") == 0,
               "serenet: %s", json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "reason")));
+#ifndef SLFMD_HAVE_RL
     CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "unavailable") == 0);
     CHECK(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "reason")) != NULL);
+#else
+    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "ok") == 0);
+#endif
+    /* Corrections switched off in this configuration say so. */
+    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "motion"), "state")), "unavailable") == 0);
     json_decref(st);
     char psf_file[1300];
     find_psf(state, psf_file, sizeof psf_file);
@@ -225,7 +405,7 @@ int main(void)
         float *frames = malloc(sizeof(float) * 9 * 13 * LH * 13 * LW);
         CHECK(recorded_cycle(adir, cycle, frames));
         int oh, ow, nd;
-        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd);
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
         CHECK_INT(v->nz, nd);
         CHECK_INT(v->ny, oh);
         CHECK_INT(v->nx, ow);
@@ -287,9 +467,19 @@ int main(void)
         float *copy = malloc(sizeof(float) * 9 * 13 * LH * 13 * LW);
         memcpy(copy, frames, sizeof(float) * 9 * 13 * LH * 13 * LW);
         slfmd_stack st2 = {.kind = SLFMD_STACK_FRAMES, .pages = 9, .height = 13 * LH, .width = 13 * LW, .data = copy};
+#ifndef SLFMD_HAVE_RL
         CHECK(api->reconstruct_submit(api->ctx, &st2, &rl, &job, &err) < 0 && err.kind == SLFMD_ERR_UNAVAILABLE);
         CHECK(strstr(err.message, "Richardson-Lucy") != NULL);
+#endif
+        (void)rl;
+        (void)st2;
         free(copy);
+#ifdef SLFMD_HAVE_RL
+        check_rl(&c, core, psf_file, frames);
+#endif
+#if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+        check_corrections(&c, model, psf_file, frames);
+#endif
         free(ref);
         free(frames);
     }
@@ -298,6 +488,7 @@ int main(void)
     slfmd_core_free(core);
 
     /* A second daemon loads the PSF from the cache instead of generating it. */
+    int loaded_before = atomic_load(&psf_loaded);
     core = test_core(&c);
     t0 = test_now();
     while (test_now() - t0 < 120) {
@@ -316,7 +507,7 @@ int main(void)
     find_psf(state, psf2, sizeof psf2);
     CHECK(strcmp(psf2, psf_file) == 0);
     CHECK_INT(atomic_load(&psf_generated), 1);
-    CHECK_INT(atomic_load(&psf_loaded), 1);
+    CHECK_INT(atomic_load(&psf_loaded), loaded_before + 1);
     slfmd_core_free(core);
     test_rm_rf(dir);
     free(dir);
