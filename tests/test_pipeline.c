@@ -37,9 +37,10 @@ static void on_log(void *ctx, slfmd_log_level level, const char *line)
 {
     (void)ctx;
     (void)level;
-    if (strstr(line, "serenet: PSF loaded from"))
+    /* Either stage may be the one that makes the PSF (they share it: daemon/psf_shared.h). */
+    if (strstr(line, ": PSF loaded from"))
         atomic_fetch_add(&psf_loaded, 1);
-    if (strstr(line, "serenet: PSF generated and cached as"))
+    if (strstr(line, ": PSF generated and cached as"))
         atomic_fetch_add(&psf_generated, 1);
 }
 
@@ -347,15 +348,15 @@ int main(void)
     slfmd_core *core = test_core(&c);
     const slfmd_api *api = slfmd_core_api(core);
     int sub = api->subscribe(api->ctx, on_event, NULL);
-    /* The stages prepare on their own threads; SeReNet generates the PSF into the cache first. */
+    /* The stages prepare on their own threads; the first to ask generates the PSF into the cache. */
     double t0 = test_now();
     while (test_now() - t0 < 300) {
         json_t *st = test_status(core);
-        const char *s = json_string_value(json_object_get(json_object_get(json_object_get(json_object_get(st, "pipeline"),
-                                                                                          "stages"),
-                                                                          "reconstruct_serenet"),
-                                                          "state"));
-        bool done = s && strcmp(s, "preparing") != 0;
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        bool done = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) done &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
         json_decref(st);
         if (done)
             break;
@@ -378,8 +379,7 @@ int main(void)
     char psf_file[1300];
     find_psf(state, psf_file, sizeof psf_file);
     CHECK_MSG(psf_file[0], "no PSF in the cache");
-    CHECK_INT(atomic_load(&psf_generated), 1);
-    CHECK_INT(atomic_load(&psf_loaded), 0);
+    CHECK_INT(atomic_load(&psf_generated), 1); /* once, whichever stage asked first */
 
     CHECK(test_start(core, 9 * 6, true) == 0);
     CHECK(test_wait_state(core, "acquiring", 10));
@@ -493,13 +493,13 @@ int main(void)
     t0 = test_now();
     while (test_now() - t0 < 120) {
         json_t *s2 = test_status(core);
-        const char *s = json_string_value(json_object_get(json_object_get(json_object_get(json_object_get(s2, "pipeline"),
-                                                                                          "stages"),
-                                                                          "reconstruct_serenet"),
-                                                          "state"));
-        bool ok = s && strcmp(s, "ok") == 0;
+        json_t *stages = json_object_get(json_object_get(s2, "pipeline"), "stages");
+        bool done = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) done &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
         json_decref(s2);
-        if (ok)
+        if (done)
             break;
         test_sleep_ms(20);
     }
@@ -507,7 +507,7 @@ int main(void)
     find_psf(state, psf2, sizeof psf2);
     CHECK(strcmp(psf2, psf_file) == 0);
     CHECK_INT(atomic_load(&psf_generated), 1);
-    CHECK_INT(atomic_load(&psf_loaded), loaded_before + 1);
+    CHECK(atomic_load(&psf_loaded) > loaded_before);
     slfmd_core_free(core);
     test_rm_rf(dir);
     free(dir);
