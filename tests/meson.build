@@ -10,10 +10,14 @@ c_tests = {
   'conv3d' : 'test_conv3d.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
+  'projector' : ['test_projector.c', 'projector_direct.c'],
+  'predao' : 'test_predao.c',
+  'dao' : 'test_dao.c',
+  'rl' : 'test_rl.c',
+  'rl_dao' : 'test_rl_dao.c',
   'debye' : 'test_debye.c',
   'psf' : 'test_psf.c',
   'psf_io' : 'test_psf_io.c',
-  'projector' : ['test_projector.c', 'projector_direct.c'],
   'realign' : 'test_realign.c',
   'calibration' : 'test_calibration.c',
   'sample' : 'test_sample.c',
@@ -172,6 +176,8 @@ py_tests = {
   'cli_sim' : 'py/test_cli_sim.py',
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
+  'cli_rl' : 'py/test_cli_rl.py',
+  'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
@@ -210,6 +216,19 @@ bench_realign = executable('bench_realign', 'bench_realign.c',
 benchmark('realign', bench_realign, suite : 'bench', timeout : 600)
 # Benchmarks: programs that print figures against a baseline measured in the same run
 # (`meson test -C build --benchmark`).
+bench_predao = executable('bench_predao', 'bench_predao.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
+bench_rl = executable('bench_rl', 'bench_rl.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
+# RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
+# bead FWHM, DAO / preDAO shifts against the truth.
+rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('psf_io', bench_psf_io, args : ['--loads', '2'], timeout : 1800)
 
 # slfmd's core (daemon/): ring, scan synchronisation, recorder, pipeline, faults, systemd.
 subdir('slfmd')

@@ -122,7 +122,7 @@ def test_wrong_page_count_and_nan(setup):
 
 def test_other_methods_are_not_available_yet(setup):
     d, _ = setup
-    r = subprocess.run([SLFM, "recon", "--method", "rl", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
+    r = subprocess.run([SLFM, "recon", "--method", "fserenet", os.path.join(d, "sel.tif"), "-o", os.path.join(d, "e.tif")],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "not available yet" in r.stderr
 
