@@ -102,9 +102,8 @@ int slfmd_psf_acquire(const slfm_optics *o, const slfm_psf_options *opt, const c
     if (rc < 0) {
         memset(e, 0, sizeof *e);
     } else {
-        /* The centroids exactly as a load of the cached file computes them (from the stored kernels),
-         * so a daemon that generated the PSF and one that loaded it reconstruct identically. */
-        slfm_psf_update_centroids(psf);
+        /* The centroid table stays the generated one (the light's, recon/psf.h): the file stores it and
+         * a load returns it as is, so a daemon that generated the PSF and one that loaded it agree. */
         e->busy = false;
         e->psf = psf;
         e->refs = 1;
