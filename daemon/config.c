@@ -65,6 +65,9 @@ void slfmd_config_default(slfmd_config *c)
     c->acquisition.rl_iterations = 10;
 
     snprintf(c->pipeline.motion, sizeof c->pipeline.motion, "auto");
+    /* The shipped models for the optics preset when there are (daemon/model_files.h). */
+    snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "auto");
+    snprintf(c->pipeline.twnet_model, sizeof c->pipeline.twnet_model, "auto");
     c->pipeline.predao = true;
     c->pipeline.items = 3;
     c->pipeline.retain_volumes = 16;
@@ -95,10 +98,16 @@ void slfmd_config_default_sim(slfmd_config *c)
     snprintf(c->camera.address, sizeof c->camera.address, "sim");
     snprintf(c->galvo.address, sizeof c->galvo.address, "sim");
     snprintf(c->gpio.chip, sizeof c->gpio.chip, "fake");
-    /* The simulator's light field of a moving bead sample through the 63x/1.4 optics over a thin slab
-     * (preset "test": 9 planes; the full 63x-1.4 PSF of all 169 views takes minutes and gigabytes the
-     * first time), 21 x 21 lenslets (273 x 273 px frames) at 20 fps: one volume's cycle every 0.45 s. */
-    slfm_optics_preset("test", &c->optics);
+    /* The simulator's light field of a moving bead sample through the 63x-1.4 optics over a 4 um slab
+     * at the preset's own 0.2 um planes (21 of its 101: the shipped 63x-1.4 models apply unchanged, and
+     * the PSF of all 169 views is generated in seconds the first time instead of minutes and
+     * gigabytes), 21 x 21 lenslets (273 x 273 px frames) at 20 fps: one volume's cycle every 0.45 s.
+     * Mode auto: SeReNet with the shipped model, Richardson-Lucy while none is installed. */
+    slfm_optics_preset("63x-1.4", &c->optics);
+    c->optics.z_min_um = -2;
+    c->optics.z_max_um = 2;
+    c->optics.preset[0] = '\0'; /* no longer the preset itself (daemon/model_files.h finds its models) */
+    c->acquisition.default_mode = SLFMD_MODE_AUTO;
     snprintf(c->sim.source, sizeof c->sim.source, "lightfield");
     c->camera.exposure_us = 20000;
     c->camera.frame_rate_hz = 20;

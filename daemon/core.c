@@ -7,6 +7,7 @@
 #include "daemon/galvo_monitor.h"
 #include "daemon/histogram.h"
 #include "daemon/log.h"
+#include "daemon/model_files.h"
 #include "daemon/psf_shared.h"
 #include "daemon/recorder.h"
 #include "daemon/ring.h"
@@ -423,7 +424,9 @@ static void do_stop(slfmd_core *c, const command *cmd)
     beat_control(c);
     json_t *summary = NULL;
     /* The pipeline first: the volumes of the last cycles still go to the recorder. */
-    pipeline_drain(c->pl, beat_control, c);
+    /* At shutdown the reconstructions still running after 2 s are cancelled (an RL volume can take
+     * minutes); an ordinary stop lets them finish. */
+    pipeline_drain(c->pl, beat_control, c, cmd->kind == CMD_SHUTDOWN ? 2.0 : -1.0);
     recorder_end(c->rec, beat_control, c);
     summary = json_pack("{s:s, s:o}", "ended", cmd->reason, "counters", slfmd_counters_json(&c->counters));
     pthread_mutex_lock(&c->lock);
@@ -600,8 +603,7 @@ static int op_start(void *ctx, const slfmd_acquisition_request *req, slfmd_api_e
                               "an acquisition is still running (in error: %s); stop it first", c->reason);
     }
     command cmd = {.kind = CMD_START, .req = *req};
-    if (cmd.req.mode == SLFMD_MODE_AUTO)
-        cmd.req.mode = SLFMD_MODE_SERENET; /* until the speed/accuracy table exists (issue 9) */
+    cmd.req.mode = slfmd_mode_resolve_auto(&c->cfg, cmd.req.mode); /* until issue 9's table decides */
     c->req = cmd.req;
     set_state(c, ST_STARTING, "start requested");
     post(c, &cmd);

@@ -91,11 +91,15 @@ core_sources = files(
   'core.c',
   'psf_cache.c',
   'psf_shared.c',
+  'model_files.c',
   'sim_source.c',
 )
 # Stages over modules that land on main separately: built once recon/ has them.
 fs = import('fs')
 core_args = []
+# Where "auto" model settings look (daemon/model_files.h): the source tree's models/ and the installed ones.
+model_dir_args = ['-DSLFM_SOURCE_MODELS_DIR="' + meson.project_source_root() / 'models' + '"',
+                  '-DSLFM_INSTALLED_MODELS_DIR="' + get_option('prefix') / get_option('datadir') / 'slfm' / 'models' + '"']
 foreach stage : [['motion', 'SLFMD_HAVE_MOTION'], ['predao', 'SLFMD_HAVE_PREDAO'], ['rl', 'SLFMD_HAVE_RL']]
   if fs.exists(meson.project_source_root() / 'recon' / (stage[0] + '.h'))
     core_sources += files('stage_' + stage[0] + '.c')
@@ -105,7 +109,7 @@ endforeach
 core_sources += files('stage_views.c')
 core_lib = static_library('slfmdcore', core_sources,
   include_directories : inc_root,
-  c_args : core_args,
+  c_args : core_args + model_dir_args,
   dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])
 core_dep = declare_dependency(link_with : core_lib, include_directories : inc_root, compile_args : core_args,
   dependencies : [recon_dep, sim_dep, drivers_dep, http_dep, systemd_dep, jansson_dep, threads_dep, m_dep])

@@ -3,6 +3,7 @@
 
 #include "daemon/histogram.h"
 #include "daemon/log.h"
+#include "daemon/model_files.h"
 #include "drivers/clock.h"
 #include "recon/error.h"
 
@@ -80,6 +81,7 @@ struct pipeline {
     pthread_mutex_t lock;       /* queues, pool, jobs, mode, preview */
     pthread_cond_t cond;
     bool quit;
+    bool cancel; /* pipeline_drain's deadline passed: running stages are asked to stop */
     pipeline_item items[MAX_ITEMS];
     int nitems;
     pipeline_item *pool[MAX_ITEMS];
@@ -238,7 +240,7 @@ static int stage_progress(void *ctx, double done, double total, const char *what
     stage_rt *s = ctx;
     slfmd_heartbeat_beat(s->hb);
     pthread_mutex_lock(&s->pl->lock);
-    bool quit = s->pl->quit;
+    bool quit = s->pl->quit || (s->pl->cancel && !s->preparing);
     if (s->preparing && total > 0) {
         double f = done / total;
         s->progress = f;
@@ -913,7 +915,7 @@ void pipeline_configure(pipeline *pl, const slfmd_config *cfg, const char *state
         for (int i = 0; i < want; i++)
             pl->pool[pl->nfree++] = &pl->items[i];
     }
-    pl->mode = cfg->acquisition.default_mode;
+    pl->mode = slfmd_mode_resolve_auto(cfg, cfg->acquisition.default_mode);
     pl->rl_iterations = cfg->acquisition.rl_iterations;
     pthread_cond_broadcast(&pl->cond);
     pthread_mutex_unlock(&pl->lock);
@@ -958,10 +960,15 @@ void pipeline_set_mode(pipeline *pl, slfmd_mode mode, int rl_iterations)
     pthread_mutex_unlock(&pl->lock);
 }
 
-void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx)
+void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx, double cancel_after_s)
 {
+    uint64_t deadline = slfm_monotonic_ns() + (uint64_t)(cancel_after_s * 1e9);
     pthread_mutex_lock(&pl->lock);
     while (pl->nfree < pl->nitems && !pl->quit) {
+        if (cancel_after_s >= 0 && !pl->cancel && slfm_monotonic_ns() >= deadline) {
+            pl->cancel = true;
+            log_info("pipeline: cancelling the %d reconstruction(s) still in flight", pl->nitems - pl->nfree);
+        }
         struct timespec ts = slfm_ns_to_timespec(slfm_monotonic_ns() + 200000000u);
         pthread_cond_timedwait(&pl->cond, &pl->lock, &ts);
         if (beat) {
@@ -970,6 +977,7 @@ void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx)
             pthread_mutex_lock(&pl->lock);
         }
     }
+    pl->cancel = false;
     pthread_mutex_unlock(&pl->lock);
 }
 

@@ -138,8 +138,11 @@ void pipeline_offer_frame(pipeline *pl, uint64_t seq);
 /* Waits until every stage has finished preparing (tests, benchmarks). */
 void pipeline_wait_prepared(pipeline *pl, double timeout_s);
 
-/* Waits until no live item is in flight (after the acquisition stopped). */
-void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx);
+/* Waits until no live item is in flight (after the acquisition stopped). cancel_after_s >= 0: once that
+ * long has passed, the reconstructions still running are cancelled through their progress hooks (their
+ * items fail "cancelled", counted as failed, and are not published), so a shutdown does not wait
+ * for long RL runs; < 0: every item finishes. */
+void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx, double cancel_after_s);
 
 /* Uploads: kind FRAMES (the 9 raw frames) or VIEWS. Takes the stack on success. */
 int pipeline_submit(pipeline *pl, slfmd_stack *stack, const slfmd_reconstruct_request *req, uint64_t *job_id,

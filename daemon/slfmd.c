@@ -32,7 +32,7 @@
 
 typedef struct {
     const char *config_path;
-    bool sim, start, check;
+    bool sim, start, no_start, check;
     const char *state_dir;
     const char *listen;
     const char *log_level;
@@ -42,13 +42,14 @@ static void usage(FILE *out)
 {
     fprintf(out,
             "usage: slfmd [--config FILE] [--sim] [--state-dir DIR] [--listen ADDR:PORT] [--log-level LEVEL]\n"
-            "             [--start] [--check-config] [--version]\n"
+            "             [--start | --no-start] [--check-config] [--version]\n"
             "  --config FILE       JSON configuration (default: built-in defaults; docs/slfmd.md)\n"
-            "  --sim               the simulated rig with shipped defaults (camera, galvo and lines)\n"
+            "  --sim               the simulated rig with shipped defaults (camera, galvo and lines); acquires at once\n"
             "  --state-dir DIR     recordings, caches, the --sim token (default: $STATE_DIRECTORY or /var/lib/slfmd)\n"
             "  --listen ADDR:PORT  HTTP listener (default 127.0.0.1:8080; [::1]:PORT for IPv6; port 0: any)\n"
             "  --log-level LEVEL   error, warning, info (default) or debug\n"
-            "  --start             start an acquisition at once (the configured default mode)\n"
+            "  --start             start an acquisition at once (the configured default mode; default with --sim)\n"
+            "  --no-start          stay idle until an acquisition is started through the API\n"
             "  --check-config      validate the configuration, print it as JSON and exit\n");
 }
 
@@ -221,7 +222,7 @@ static int run(const cli_args *a)
     slfmd_notify_ready(line);
     if (wd_usec)
         log_info("watchdog: pinging every %llu ms while every thread reports progress", (unsigned long long)tick_ms);
-    if (a->start) {
+    if (a->start || (a->sim && !a->no_start)) {
         slfmd_acquisition_request req = {.mode = cfg.acquisition.default_mode, .record = cfg.recorder.enabled};
         slfmd_api_error err;
         const slfmd_api *api = slfmd_core_api(core);
@@ -316,6 +317,7 @@ int main(int argc, char **argv)
         {"config", required_argument, NULL, 'c'}, {"sim", no_argument, NULL, 's'},
         {"state-dir", required_argument, NULL, 'd'}, {"listen", required_argument, NULL, 'l'},
         {"log-level", required_argument, NULL, 'v'}, {"start", no_argument, NULL, 'S'},
+        {"no-start", no_argument, NULL, 'N'},
         {"check-config", no_argument, NULL, 'C'}, {"version", no_argument, NULL, 'V'},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
@@ -328,6 +330,7 @@ int main(int argc, char **argv)
         case 'l': a.listen = optarg; break;
         case 'v': a.log_level = optarg; break;
         case 'S': a.start = true; break;
+        case 'N': a.no_start = true; break;
         case 'C': a.check = true; break;
         case 'V': printf("slfmd %s\n", SLFM_VERSION); return 0;
         case 'h': usage(stdout); return 0;

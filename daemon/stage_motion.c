@@ -2,6 +2,7 @@
  * selection): time-weighted fusion of the 9 scan phases, r from TW-Net when a model is configured
  * ("auto" with pipeline.twnet_model, or "twnet"), the classic global r otherwise. */
 #include "daemon/log.h"
+#include "daemon/model_files.h"
 #include "daemon/pipeline.h"
 #include "daemon/stage_views.h"
 #include "recon/error.h"
@@ -42,21 +43,23 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
         snprintf(why, cap, "time-weighted motion correction needs a 3x3 scan (optics.scan %d)", c->optics.scan);
         return -1;
     }
-    bool twnet = strcmp(c->pipeline.motion, "twnet") == 0 ||
-                 (strcmp(c->pipeline.motion, "auto") == 0 && c->pipeline.twnet_model[0]);
+    char model[SLFMD_PATH_MAX];
+    bool have_model =
+        slfmd_model_resolve(c->pipeline.twnet_model, "twnet", &c->optics, model, sizeof model, NULL, 0);
+    bool twnet = strcmp(c->pipeline.motion, "twnet") == 0 || (strcmp(c->pipeline.motion, "auto") == 0 && have_model);
     motion_state *m = calloc(1, sizeof *m);
     if (!m)
         return slfm_fail("out of memory");
     slfm_motion_config mc;
-    slfm_motion_config_default(&mc, twnet ? c->pipeline.twnet_model : NULL);
+    slfm_motion_config_default(&mc, twnet ? model : NULL);
     memcpy(mc.order, c->sync.order, sizeof mc.order); /* the galvo table's acquisition order */
     if (slfm_motion_corrector_create(&mc, &m->mc) < 0 || (m->nviews = stage_selected_views(c, &m->views)) < 0) {
         snprintf(why, cap, "%s", slfm_error());
         motion_release(m);
         return -1;
     }
-    log_info("motion: %s over the %d selected views", twnet ? "TW-Net" : "classic time-weighted (global r)",
-             m->nviews);
+    log_info("motion: %s%s over the %d selected views", twnet ? "TW-Net " : "classic time-weighted (global r)",
+             twnet ? model : "", m->nviews);
     *state = m;
     return 0;
 }

@@ -12,6 +12,7 @@
 #include "daemon/pipeline.h"
 
 #include "daemon/log.h"
+#include "daemon/model_files.h"
 #include "daemon/psf_shared.h"
 #include "recon/centroids.h"
 #include "recon/error.h"
@@ -152,14 +153,20 @@ static int match_shifts(serenet_state *st, const slfm_centroids *c)
 static int serenet_prepare(void **state, const stage_setup *su, const slfm_progress *progress, char *why, size_t cap)
 {
     const slfmd_config *c = su->cfg;
-    if (!c->pipeline.serenet_model[0]) {
-        snprintf(why, cap, "no SeReNet model is configured (pipeline.serenet_model; no trained model ships yet)");
+    char model[SLFMD_PATH_MAX], searched[1000];
+    if (!slfmd_model_resolve(c->pipeline.serenet_model, "serenet", &c->optics, model, sizeof model, searched,
+                             sizeof searched)) {
+        if (c->pipeline.serenet_model[0])
+            snprintf(why, cap, "no SeReNet model (pipeline.serenet_model auto: %s)", searched);
+        else
+            snprintf(why, cap, "no SeReNet model is configured (pipeline.serenet_model)");
         return -1;
     }
     serenet_state *st = calloc(1, sizeof *st);
     if (!st)
         return slfm_fail("out of memory");
-    snprintf(st->model, sizeof st->model, "%s", c->pipeline.serenet_model);
+    snprintf(st->model, sizeof st->model, "%s", model);
+    log_info("serenet: model %s", st->model);
     if (slfm_serenet_load(st->model, &st->net) < 0) {
         snprintf(why, cap, "%s", slfm_error());
         free(st);
@@ -179,9 +186,10 @@ static int serenet_prepare(void **state, const stage_setup *su, const slfm_progr
                  st->net.nnum, st->net.scan, c->optics.nnum, c->optics.scan);
         goto out;
     }
-    if (st->net.preset[0] && c->optics.preset[0] && strcmp(st->net.preset, c->optics.preset) != 0)
-        log_warn("serenet: %s was trained for preset %s, the optics are %s", st->model, st->net.preset,
-                 c->optics.preset);
+    const char *optics_preset = slfmd_model_preset(&c->optics);
+    if (st->net.preset[0] && optics_preset && strcmp(st->net.preset, optics_preset) != 0)
+        log_warn("serenet: %s was trained for preset %s, the optics are %s's", st->model, st->net.preset,
+                 optics_preset);
     /* The centroid table of the configured optics: from the PSF cache, generated on first use. */
     slfm_psf_options po;
     slfm_psf_options_default(&po);

@@ -46,6 +46,11 @@ static inline void test_config(slfmd_config *c, const char *state_dir)
     slfmd_config_default_sim(c);
     snprintf(c->state_dir, sizeof c->state_dir, "%s", state_dir);
     snprintf(c->sim.source, sizeof c->sim.source, "pattern"); /* every pixel known: labels are checked */
+    /* Hermetic: small optics and no shipped models, whatever the source tree holds. */
+    slfm_optics_preset("test", &c->optics);
+    c->pipeline.serenet_model[0] = '\0';
+    c->pipeline.twnet_model[0] = '\0';
+    c->acquisition.default_mode = SLFMD_MODE_SERENET;
     c->sim.sensor_width = TEST_W;
     c->sim.sensor_height = TEST_H;
     c->camera.exposure_us = 2000;

@@ -53,3 +53,7 @@ slfmd_py_env.set('PYTHONDONTWRITEBYTECODE', '1')
 test('py_slfmd_recording', python3,
   args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', files('../py/test_slfmd_recording.py')],
   env : slfmd_py_env, depends : [slfmd_exe], suite : 'python', timeout : 120)
+# The README's first command: slfmd --sim with its shipped defaults (a smaller field), volumes flowing.
+test('py_slfmd_sim', python3,
+  args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-s', files('../py/test_slfmd_sim.py')],
+  env : slfmd_py_env, depends : [slfmd_exe], suite : 'python', timeout : 180)

@@ -1,0 +1,92 @@
+"""`slfmd --sim` as the README's first command runs it (shipped defaults, a smaller field to keep the test
+short): it acquires at once, in mode auto (SeReNet when the shipped model is installed, else
+Richardson-Lucy), the PSFs are generated into the state directory with progress in the log, volumes
+flow and update, a fetched volume (read by tifffile) is finite, its xy projection follows the
+simulator's ground truth, and SIGTERM stops it cleanly (exit 0)."""
+import json
+import os
+import signal
+import stat
+import subprocess
+import time
+import urllib.request
+
+import numpy as np
+import tifffile
+
+SLFMD = os.environ["SLFMD_BIN"]
+SRC = os.environ["SLFM_SOURCE_ROOT"]
+LENSLETS = 7
+
+
+def get(port, path, token, raw=False):
+    req = urllib.request.Request(f"http://127.0.0.1:{port}/api/v1{path}",
+                                 headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(req, timeout=20) as r:
+        return r.read() if raw else json.load(r)
+
+
+def test_sim_defaults_volumes_flow(tmp_path):
+    state = str(tmp_path / "state")
+    cfg = {"state_dir": state, "listen": "127.0.0.1:0", "sim": {"lenslets": LENSLETS, "cycles": 2},
+           "acquisition": {"rl_iterations": 3}}
+    path = str(tmp_path / "slfmd.json")
+    with open(path, "w") as f:
+        json.dump(cfg, f)
+    logpath = str(tmp_path / "log.txt")
+    env = dict(os.environ)
+    env.pop("SLFM_MODELS_DIR", None)
+    log = open(logpath, "w")
+    p = subprocess.Popen([SLFMD, "--sim", "--config", path], stderr=log, stdout=log, env=env)
+    try:
+        port = None
+        t0 = time.time()
+        while time.time() - t0 < 120 and not port and p.poll() is None:
+            time.sleep(0.1)
+            for line in open(logpath):
+                if "listening on http://127.0.0.1:" in line:
+                    port = int(line.split("127.0.0.1:")[1].split("/")[0])
+        assert port, open(logpath).read()
+        token = open(os.path.join(state, "token")).read().strip()
+        assert stat.S_IMODE(os.stat(os.path.join(state, "token")).st_mode) == 0o600
+        shipped = os.path.exists(os.path.join(SRC, "models", "serenet-63x-1.4.safetensors"))
+        want = "serenet" if shipped else "rl"
+        st = get(port, "/status", token)
+        assert st["simulated"] and st["state"] in ("starting", "acquiring"), st["state"]
+        ids = []
+        t0 = time.time()
+        while time.time() - t0 < 120 and len(set(ids)) < 2:
+            st = get(port, "/status", token)
+            assert st["state"] == "acquiring", (st["state"], st["reason"])
+            if st["last_volume_id"]:
+                ids.append(st["last_volume_id"])
+            time.sleep(0.2)
+        assert len(set(ids)) >= 2, (st["pipeline"], open(logpath).read())
+        assert st["mode"] == want
+        stages = st["pipeline"]["stages"]
+        if not shipped:
+            assert stages["reconstruct_serenet"]["state"] == "unavailable"
+            assert "serenet-63x-1.4.safetensors" in stages["reconstruct_serenet"]["reason"]
+        vid = ids[-1]
+        index = get(port, f"/volumes?since={vid - 1}", token)
+        meta = [v for v in index["volumes"] if v["id"] == vid][0]["metadata"]
+        assert meta["mode"] == want
+        assert meta["psf"].startswith(os.path.join(state, "psf") + "/")
+        vol = tifffile.imread(__import__("io").BytesIO(get(port, f"/volumes/{vid}", token, raw=True)))
+        n = LENSLETS * 13
+        assert vol.shape == (21, n, n), vol.shape
+        assert np.isfinite(vol).all() and vol.max() > 0
+        gt = tifffile.imread(os.path.join(state, "sim", "gt.tif"))
+        assert gt.shape == vol.shape
+        r = np.corrcoef(vol.max(0).ravel(), gt.max(0).ravel())[0, 1]
+        print(f"mode {want}: xy-MIP correlation with the ground truth {r:.3f}")
+        if want == "rl":
+            assert r > 0.5, r
+        text = open(logpath).read()
+        assert "sim: PSF: light field" in text and "PSF generated" in text
+    finally:
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(timeout=60)
+        log.close()
+    assert rc == 0, open(logpath).read()
+    assert "stopped" in open(logpath).read().splitlines()[-1]
