@@ -349,8 +349,15 @@ static void *stage_main(void *arg)
             if (!it->error[0])
                 snprintf(it->error, sizeof it->error, "%s: %s", s->name, slfm_error());
             atomic_fetch_add(&s->failed, 1);
-            log_warn("pipeline: %s failed on %s %llu: %s", s->name, it->job ? "job" : "cycle",
-                     (unsigned long long)(it->job ? it->job : it->cycle), it->error);
+            pthread_mutex_lock(&pl->lock);
+            bool cancelled = pl->cancel;
+            pthread_mutex_unlock(&pl->lock);
+            if (cancelled)
+                log_info("pipeline: %s cancelled on %s %llu (shutting down)", s->name, it->job ? "job" : "cycle",
+                         (unsigned long long)(it->job ? it->job : it->cycle));
+            else
+                log_warn("pipeline: %s failed on %s %llu: %s", s->name, it->job ? "job" : "cycle",
+                         (unsigned long long)(it->job ? it->job : it->cycle), it->error);
         } else {
             record_done(pl, s, dt);
         }

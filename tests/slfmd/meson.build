@@ -7,6 +7,7 @@ daemon_tests = {
   'raw_tiff' : '../test_raw_tiff.c',
   'pipeline' : '../test_pipeline.c',
   'heartbeat' : '../test_heartbeat.c',
+  'model_files' : '../test_model_files.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,
