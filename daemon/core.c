@@ -336,6 +336,25 @@ static json_t *acquisition_metadata(slfmd_core *c, const slfmd_config *cfg, cons
                      "version", c->version, "simulated", c->rig && rig_simulated(c->rig));
 }
 
+static bool start_cancelled(void *ctx)
+{
+    slfmd_core *c = ctx;
+    pthread_mutex_lock(&c->lock);
+    bool stop = c->stop_pending || c->shutdown_requested;
+    pthread_mutex_unlock(&c->lock);
+    return stop;
+}
+
+static void start_progress(void *ctx, const char *what)
+{
+    slfmd_core *c = ctx;
+    pthread_mutex_lock(&c->lock);
+    char why[sizeof c->reason];
+    snprintf(why, sizeof why, "preparing the simulated sample: %s", what);
+    set_state(c, ST_STARTING, why);
+    pthread_mutex_unlock(&c->lock);
+}
+
 static void do_start(slfmd_core *c, const slfmd_acquisition_request *req)
 {
     pthread_mutex_lock(&c->lock);
@@ -351,6 +370,15 @@ static void do_start(slfmd_core *c, const slfmd_acquisition_request *req)
     acquisition *a = NULL;
     if (prepare_devices(c, &cfg) < 0) {
         snprintf(err, sizeof err, "%s", slfm_error());
+    } else if (rig_wait_ready(c->rig, beat_control, start_cancelled, c, start_progress) < 0) {
+        snprintf(err, sizeof err, "%s", slfm_error());
+        if (start_cancelled(c)) {
+            /* A stop or shutdown while the devices got ready: back to idle, nothing started. */
+            pthread_mutex_lock(&c->lock);
+            set_state(c, ST_IDLE, err);
+            pthread_mutex_unlock(&c->lock);
+            return;
+        }
     } else {
         if (!c->pipeline_configured || pipeline_config_differs(&cfg, &c->pipeline_cfg) ||
             (int)c->camera.applied.height != c->pipeline_h || (int)c->camera.applied.width != c->pipeline_w) {

@@ -78,6 +78,8 @@ static int lightfield_fill(void *ctx, const slfm_frame_request *req, void *dst, 
 
 static int open_camera(rig *r, const slfmd_config *c, void (*beat)(void *), void *beat_ctx)
 {
+    (void)beat; /* the light-field source prepares on its own thread */
+    (void)beat_ctx;
     const char *a = c->camera.address;
     if (strcmp(a, "sim") == 0 || strncmp(a, "sim:", 4) == 0) {
         slfm_camera_sim_options o;
@@ -93,7 +95,7 @@ static int open_camera(rig *r, const slfmd_config *c, void (*beat)(void *), void
         o.source = slfm_test_pattern_source_fill;
         o.source_ctx = &r->pattern;
         if (strcmp(c->sim.source, "lightfield") == 0) {
-            if (sim_source_create(c, beat, beat_ctx, &r->lightfield) < 0)
+            if (sim_source_create(c, &r->lightfield) < 0)
                 return slfm_error_prefix("camera %s", a);
             int h, w;
             sim_source_frame_size(r->lightfield, &h, &w);
@@ -186,6 +188,12 @@ slfm_galvo *rig_galvo(rig *r) { return r->galvo; }
 slfm_gpio *rig_gpio(rig *r) { return r->gpio; }
 bool rig_simulated(const rig *r) { return r->sim_camera && r->sim_galvo && (!r->gpio || r->fake_gpio); }
 int rig_sim_last_exposure_entry(rig *r) { return atomic_load(&r->exposure_entry); }
+
+int rig_wait_ready(rig *r, void (*beat)(void *ctx), bool (*cancelled)(void *ctx), void *ctx,
+                   void (*progress)(void *ctx, const char *what))
+{
+    return r->lightfield ? sim_source_wait(r->lightfield, beat, cancelled, ctx, progress) : 0;
+}
 
 int rig_home_galvo(rig *r)
 {

@@ -46,6 +46,12 @@ int rig_home_galvo(rig *r);
 /* {"camera": {...}, "galvo": {...}, "gpio": {...}} with state, backend, identity and counters. */
 json_t *rig_status_json(rig *r);
 
+/* Waits until every device can deliver: the simulated camera's light-field source prepares its sample
+ * on its own thread (daemon/sim_source.h); real devices are ready once open. 0, or -1 (slfm_error) when
+ * the preparation failed or cancelled(ctx) became true. */
+int rig_wait_ready(rig *r, void (*beat)(void *ctx), bool (*cancelled)(void *ctx), void *ctx,
+                   void (*progress)(void *ctx, const char *what));
+
 /* ---- simulated rig only (tests and `slfmd --sim`) ---- */
 /* The galvo table entry held at the start of the most recent simulated exposure (-1 none). */
 int rig_sim_last_exposure_entry(rig *r);

@@ -14,37 +14,79 @@
 #include "sim/sample.h"
 
 #include <math.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 struct sim_source {
     int nnum, phases, lenslets, h, w, cycles;
-    uint16_t *raw;          /* [cycles][phases][h][w] */
+    uint16_t *raw;          /* [cycles][phases][h][w], complete once ready */
     int cur, last_entry;    /* fill() state (camera thread) */
-    json_t *meta;
+    json_t *meta;           /* set by the preparation, read once ready */
+    slfmd_config cfg;
+    /* The preparation's thread and its state (lock). */
+    pthread_t thread;
+    bool thread_started;
+    pthread_mutex_t lock;
+    pthread_cond_t cond;
+    int state;              /* 0 preparing, 1 ready, -1 failed */
+    char progress[160];     /* what the preparation is doing */
+    char error[512];
+    atomic_bool quit;
 };
 
 typedef struct {
     double last;
-    void (*beat)(void *ctx);
-    void *beat_ctx;
+    sim_source *s;
 } progress_state;
+
+static void set_progress(sim_source *s, const char *fmt, ...) SLFM_PRINTF(2, 3);
+static void set_progress(sim_source *s, const char *fmt, ...)
+{
+    char text[sizeof s->progress];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    pthread_mutex_lock(&s->lock);
+    memcpy(s->progress, text, sizeof text);
+    pthread_mutex_unlock(&s->lock);
+}
 
 static int progress_log(void *ctx, double done, double total, const char *what)
 {
     progress_state *p = ctx;
-    if (p->beat)
-        p->beat(p->beat_ctx);
     double f = total > 0 ? done / total : 0;
+    set_progress(p->s, "PSF of all %d views: %s %.0f%%", p->s->nnum * p->s->nnum, what ? what : "", 100 * f);
     if (f - p->last >= 0.1 || f >= 1) {
         p->last = f;
         log_info("sim: PSF: %s %.0f%%", what ? what : "", 100 * f);
     }
-    return 0;
+    return atomic_load(&p->s->quit) ? 1 : 0;
 }
 
-int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, sim_source **out)
+static int prepare(sim_source *s);
+
+static void *prepare_main(void *arg)
+{
+    sim_source *s = arg;
+    int rc = prepare(s);
+    pthread_mutex_lock(&s->lock);
+    s->state = rc < 0 ? -1 : 1;
+    if (rc < 0)
+        snprintf(s->error, sizeof s->error, "%s", atomic_load(&s->quit) ? "cancelled" : slfm_error());
+    snprintf(s->progress, sizeof s->progress, "%s", rc < 0 ? "failed" : "ready");
+    pthread_cond_broadcast(&s->cond);
+    pthread_mutex_unlock(&s->lock);
+    if (rc < 0 && !atomic_load(&s->quit))
+        log_err("sim: the simulated sample could not be prepared: %s", s->error);
+    return NULL;
+}
+
+int sim_source_create(const slfmd_config *c, sim_source **out)
 {
     *out = NULL;
     const slfm_optics *o = &c->optics;
@@ -57,7 +99,60 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
     s->h = s->w = s->lenslets * o->nnum;
     s->cycles = (int)c->sim.cycles;
     s->last_entry = -1;
+    s->cfg = *c;
+    pthread_mutex_init(&s->lock, NULL);
+    pthread_condattr_t ca;
+    pthread_condattr_init(&ca);
+    pthread_condattr_setclock(&ca, CLOCK_MONOTONIC);
+    pthread_cond_init(&s->cond, &ca);
+    pthread_condattr_destroy(&ca);
+    snprintf(s->progress, sizeof s->progress, "starting");
+    if (pthread_create(&s->thread, NULL, prepare_main, s) != 0) {
+        sim_source_free(s);
+        return slfm_fail("sim: cannot start the preparation thread");
+    }
+    s->thread_started = true;
+    *out = s;
+    return 0;
+}
+
+int sim_source_wait(sim_source *s, void (*beat)(void *ctx), bool (*cancelled)(void *ctx), void *ctx,
+                    void (*progress)(void *ctx, const char *what))
+{
+    char last[sizeof s->progress] = "";
+    pthread_mutex_lock(&s->lock);
+    while (s->state == 0) {
+        if (progress && strcmp(last, s->progress) != 0) {
+            memcpy(last, s->progress, sizeof last);
+            pthread_mutex_unlock(&s->lock);
+            progress(ctx, last);
+            pthread_mutex_lock(&s->lock);
+            continue;
+        }
+        struct timespec ts = slfm_ns_to_timespec(slfm_monotonic_ns() + 200000000u);
+        pthread_cond_timedwait(&s->cond, &s->lock, &ts);
+        pthread_mutex_unlock(&s->lock);
+        if (beat)
+            beat(ctx);
+        bool stop = cancelled && cancelled(ctx);
+        pthread_mutex_lock(&s->lock);
+        if (stop && s->state == 0) {
+            pthread_mutex_unlock(&s->lock);
+            return slfm_fail("stopped while the simulated sample was being prepared (%s)", last);
+        }
+    }
+    int state = s->state;
+    pthread_mutex_unlock(&s->lock);
+    return state > 0 ? 0 : slfm_fail("sim: the simulated sample could not be prepared: %s", s->error);
+}
+
+/* The PSF, the sample, the measured cycles and the ground truth (on the preparation thread). */
+static int prepare(sim_source *s)
+{
+    const slfmd_config *c = &s->cfg;
+    const slfm_optics *o = &c->optics;
     int rc = -1;
+    uint16_t *raw = NULL;
     const slfm_psf *psf = NULL;
     slfm_sim_forward fwd = {0};
     float *volume = NULL;
@@ -69,7 +164,7 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
     po.view_radius = o->nnum;
     char dir[SLFMD_PATH_MAX + 8], psf_path[SLFMD_PATH_MAX + 64];
     snprintf(dir, sizeof dir, "%s/psf", c->state_dir);
-    progress_state ps = {0, beat, beat_ctx};
+    progress_state ps = {0, s};
     slfm_progress prog = {progress_log, &ps};
     bool cached;
     log_info("sim: preparing the simulated sample: PSF of all %d views for optics %s", o->nnum * o->nnum,
@@ -84,8 +179,8 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
                               .pixel_um = slfm_optics_volume_pixel_um(o), .z_step_um = o->z_step_um};
     size_t vlen = (size_t)g.depth * H * H;
     volume = malloc(sizeof(float) * vlen);
-    s->raw = malloc(sizeof(uint16_t) * (size_t)s->cycles * s->phases * H * H);
-    if (!volume || !s->raw) {
+    raw = malloc(sizeof(uint16_t) * (size_t)s->cycles * s->phases * H * H);
+    if (!volume || !raw) {
         slfm_fail("sim: out of memory for a %dx%dx%d sample", g.depth, H, H);
         goto out;
     }
@@ -101,6 +196,11 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
     if (slfm_mkdir_p(sim_dir) < 0)
         goto out;
     for (int k = 0; k < s->cycles; k++) {
+        if (atomic_load(&s->quit)) {
+            slfm_fail("cancelled");
+            goto out;
+        }
+        set_progress(s, "measuring scan cycle %d of %d", k + 1, s->cycles);
         slfm_measure_options mo;
         slfm_measure_options_default(&mo);
         mo.photons = c->sim.photons;
@@ -110,11 +210,9 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
         mo.order = c->sync.order; /* frame t of the cycle = galvo table entry t */
         slfm_measurement m;
         uint64_t t0 = slfm_monotonic_ns();
-        if (beat)
-            beat(beat_ctx);
         if (slfm_measure(o, &fwd, volume, &mo, &m) < 0)
             goto out;
-        memcpy(s->raw + (size_t)k * s->phases * H * H, m.raw, sizeof(uint16_t) * (size_t)s->phases * H * H);
+        memcpy(raw + (size_t)k * s->phases * H * H, m.raw, sizeof(uint16_t) * (size_t)s->phases * H * H);
         log_info("sim: measured cycle %d of %d (%dx%d frames, %.1f s, %lld saturated pixels)", k + 1, s->cycles, H, H,
                  (double)(slfm_monotonic_ns() - t0) / 1e9, m.saturated);
         slfm_measurement_free(&m);
@@ -140,6 +238,7 @@ int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat
                         s->cycles, "lenslets", s->lenslets, "frame_size", H, "ground_truth", gt_files, "psf", psf_path,
                         "sample_meta", sample_meta);
     gt_files = NULL;
+    s->raw = raw; /* published to fill() by the state change under the lock */
     rc = 0;
 out:
     json_decref(gt_files);
@@ -148,9 +247,7 @@ out:
     slfmd_psf_release(psf);
     free(volume);
     if (rc < 0)
-        sim_source_free(s);
-    else
-        *out = s;
+        free(raw);
     return rc;
 }
 
@@ -158,6 +255,12 @@ void sim_source_free(sim_source *s)
 {
     if (!s)
         return;
+    if (s->thread_started) {
+        atomic_store(&s->quit, true); /* the PSF stops at its next progress report, the cycles at the next */
+        pthread_join(s->thread, NULL);
+    }
+    pthread_mutex_destroy(&s->lock);
+    pthread_cond_destroy(&s->cond);
     free(s->raw);
     json_decref(s->meta);
     free(s);
@@ -174,6 +277,11 @@ int sim_source_fill(sim_source *s, int entry, uint32_t x, uint32_t y, uint32_t w
 {
     if (format == SLFM_PIXEL_MONO8)
         return slfm_fail("sim: the light-field frames are 16-bit (Mono16 or Mono12)");
+    pthread_mutex_lock(&s->lock);
+    bool ready = s->state > 0;
+    pthread_mutex_unlock(&s->lock);
+    if (!ready)
+        return slfm_fail("sim: the simulated sample is not ready");
     if (entry < 0 || entry >= s->phases)
         entry = 0;
     if (s->last_entry >= 0 && entry < s->last_entry)
@@ -192,4 +300,14 @@ int sim_source_fill(sim_source *s, int entry, uint32_t x, uint32_t y, uint32_t w
     return 0;
 }
 
-json_t *sim_source_json(const sim_source *s) { return json_incref(s->meta); }
+json_t *sim_source_json(sim_source *s)
+{
+    pthread_mutex_lock(&s->lock);
+    json_t *j = s->state > 0 ? json_deep_copy(s->meta) : json_object();
+    json_object_set_new(j, "state", json_string(s->state > 0 ? "ready" : s->state < 0 ? "failed" : "preparing"));
+    json_object_set_new(j, "progress", json_string(s->progress));
+    if (s->state < 0)
+        json_object_set_new(j, "error", json_string(s->error));
+    pthread_mutex_unlock(&s->lock);
+    return j;
+}

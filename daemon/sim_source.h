@@ -13,7 +13,12 @@
  * Ground truth: <state_dir>/sim/gt.tif, the sample (float32 ZYX on the volume grid, JSON metadata); each
  * cycle's motion displaces it around the scan's centre time, which sees it as it is.
  *
- * Threads: create/free from the control thread; fill() from the camera's simulator thread only.
+ * The preparation (PSF, sample, measurements: seconds to minutes) runs on its own thread, started by
+ * create, so slfmd listens and reports its progress meanwhile; an acquisition waits for it
+ * (sim_source_wait). Until it is ready fill() fails and the JSON says "preparing" with the progress.
+ *
+ * Threads: create/wait/free from the control thread; fill() from the camera's simulator thread only;
+ * json from any thread.
  */
 #ifndef SLFM_DAEMON_SIM_SOURCE_H
 #define SLFM_DAEMON_SIM_SOURCE_H
@@ -22,13 +27,21 @@
 #include "drivers/camera.h"
 
 #include <jansson.h>
+#include <stdbool.h>
 #include <stddef.h>
 
 typedef struct sim_source sim_source;
 
-/* beat (may be NULL) is called during the long preparation (keeps the caller's watchdog fed). */
-int sim_source_create(const slfmd_config *c, void (*beat)(void *ctx), void *beat_ctx, sim_source **out);
+/* Starts the preparation of c's simulated sample (the geometry is known at once). */
+int sim_source_create(const slfmd_config *c, sim_source **out);
+/* Stops a preparation still running (at its next progress report or cycle) and frees everything. */
 void sim_source_free(sim_source *s);
+
+/* Waits until the preparation is done: 0 when ready, -1 (slfm_error) when it failed or when
+ * cancelled(ctx) became true. beat(ctx) runs every 200 ms, progress(ctx, what) at every change of what
+ * the preparation is doing (each may be NULL). */
+int sim_source_wait(sim_source *s, void (*beat)(void *ctx), bool (*cancelled)(void *ctx), void *ctx,
+                    void (*progress)(void *ctx, const char *what));
 
 /* The sensor the frames fill (lenslets * nnum square). */
 void sim_source_frame_size(const sim_source *s, int *height, int *width);
@@ -38,7 +51,8 @@ void sim_source_frame_size(const sim_source *s, int *height, int *width);
 int sim_source_fill(sim_source *s, int entry, uint32_t x, uint32_t y, uint32_t width, uint32_t height,
                     slfm_pixel_format format, void *dst, size_t dst_size);
 
-/* {"sample", "photons", "motion_px", "cycles", "lenslets", "ground_truth": [...files], "psf"} */
-json_t *sim_source_json(const sim_source *s);
+/* {"state": "preparing"|"ready"|"failed", "progress", and once ready "sample", "photons", "motion_px",
+ * "cycles", "lenslets", "ground_truth": [...files], "psf"; "error" when it failed} */
+json_t *sim_source_json(sim_source *s);
 
 #endif

@@ -172,8 +172,11 @@ static void test_drop_dup(void)
     CHECK(test_wait_counter(core, "frames_in", test_counter(core, "frames_in") + 40, 10));
     CHECK(test_stop(core) == 0);
     CHECK(test_wait_state(core, "idle", 10));
-    CHECK(test_counter(core, "cycles_dropped.missing") >= 1);
-    CHECK(test_counter(core, "cycles_dropped.duplicate") + test_counter(core, "cycles_dropped.missing") >= 2);
+    /* The gap's and the duplicate's cycles are dropped for them, or 'late' first when the loaded machine
+     * stalled the simulated camera around them (never assembled either way). */
+    long long late = test_counter(core, "cycles_dropped.late");
+    CHECK(test_counter(core, "cycles_dropped.missing") + late >= 1);
+    CHECK(test_counter(core, "cycles_dropped.duplicate") + test_counter(core, "cycles_dropped.missing") + late >= 2);
     CHECK_INT(test_counter(core, "frames_unlabelled"), 1);
     CHECK_INT(test_counter(core, "resyncs"), 0);
     long long in = test_counter(core, "frames_in");

@@ -39,15 +39,17 @@ int main(void)
     c.camera.frame_rate_hz = 50;
     c.camera.exposure_us = 4000;
     slfmd_core *core = test_core(&c);
+    /* The sample is prepared on its own thread; the start waits for it. */
+    CHECK(test_start(core, 9 * 5, true) == 0);
+    CHECK(test_wait_state(core, "acquiring", 60));
+    CHECK(test_wait_state(core, "idle", 60));
+    CHECK_INT(test_counter(core, "cycles_assembled"), 5);
     json_t *st = test_status(core);
     json_t *src = json_object_get(json_object_get(json_object_get(st, "devices"), "camera"), "frame_source");
     CHECK(json_is_object(src));
+    CHECK(strcmp(json_string_value(json_object_get(src, "state")), "ready") == 0);
     CHECK_INT(json_integer_value(json_object_get(src, "frame_size")), 13 * L);
     json_decref(st);
-    CHECK(test_start(core, 9 * 5, true) == 0);
-    CHECK(test_wait_state(core, "acquiring", 10));
-    CHECK(test_wait_state(core, "idle", 60));
-    CHECK_INT(test_counter(core, "cycles_assembled"), 5);
     slfmd_core_free(core);
 
     /* The simulator, directly. */

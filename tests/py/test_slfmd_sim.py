@@ -53,15 +53,23 @@ def test_sim_defaults_volumes_flow(tmp_path):
         want = "serenet" if shipped else "rl"
         st = get(port, "/status", token)
         assert st["simulated"] and st["state"] in ("starting", "acquiring"), st["state"]
-        ids = []
+        ids, preparing = [], []
         t0 = time.time()
         while time.time() - t0 < 120 and len(set(ids)) < 2:
             st = get(port, "/status", token)
-            assert st["state"] == "acquiring", (st["state"], st["reason"])
+            assert st["state"] in ("starting", "acquiring"), (st["state"], st["reason"])
+            if st["state"] == "starting" and "preparing the simulated sample" in st["reason"]:
+                preparing.append(st["reason"])
+            for name, s in st["pipeline"]["stages"].items():
+                if s["state"] == "preparing":
+                    preparing.append(f"{name}: {s['progress']}")
             if st["last_volume_id"]:
                 ids.append(st["last_volume_id"])
             time.sleep(0.2)
         assert len(set(ids)) >= 2, (st["pipeline"], open(logpath).read())
+        # The first run's cost is visible in the status while it lasts (the sample's PSF and cycles).
+        assert any("PSF of all 169 views" in p for p in preparing), preparing
+        assert st["state"] == "acquiring"
         assert st["mode"] == want
         stages = st["pipeline"]["stages"]
         if not shipped:
