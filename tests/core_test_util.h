@@ -11,6 +11,7 @@
 
 #include "daemon/core.h"
 #include "daemon/log.h"
+#include "daemon/pipeline.h"
 #include "drivers/test_pattern.h"
 #include "tests/check.h"
 
@@ -85,9 +86,22 @@ static inline void test_rm_rf(const char *path)
         fprintf(stderr, "could not remove %s\n", path);
 }
 
+/* The stages test_core's cores get: NULL = the built-in ones. */
+static const stage_ops *const *test_core_stages;
+
+/* Only realign: for tests of acquisition and recording, which need no reconstruction (the others would
+ * generate PSFs on every core, taking the CPU the simulated camera's timing needs). */
+static inline void test_core_use_realign_only(void)
+{
+    static const stage_ops *realign_only[2];
+    realign_only[0] = pipeline_default_stages[0];
+    realign_only[1] = NULL;
+    test_core_stages = realign_only;
+}
+
 static inline slfmd_core *test_core(const slfmd_config *c)
 {
-    slfmd_core_options o = {.cfg = *c, .simulated = true, .version = "test"};
+    slfmd_core_options o = {.cfg = *c, .simulated = true, .version = "test", .stages = test_core_stages};
     slfmd_core *core;
     if (slfmd_core_create(&o, &core) < 0) {
         fprintf(stderr, "core: %s\n", slfm_error());
