@@ -8,7 +8,8 @@
  *                                  copy to storage would), since 60 s at 800 MB/s is 48 GB.
  *   bench_slfmd fake [SECONDS]     Aravis's in-process Fake camera at its highest frame rate through the
  *                                  same path (recorder on tmpfs).
- *   bench_slfmd latency [N]        live reconstruction latency per mode on the 63x-1.4 preset: N uploads of
+ *   bench_slfmd latency [N [sim]]  live reconstruction latency per mode on the 63x-1.4 preset (with
+ *                                  "sim": on slfmd --sim's optics, 21 of its planes): N uploads of
  *                                  9 frames (21 x 21 lenslets) through realign and each available
  *                                  reconstruction stage. SeReNet runs a random, untrained model (the
  *                                  arithmetic and so the time are a trained model's; the output is not a
@@ -197,7 +198,7 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
     test_rm_rf(shm);
 }
 
-static void run_latency(int n)
+static void run_latency(int n, bool sim_optics)
 {
     const char *cache = getenv("SLFM_BENCH_CACHE");
     char cdir[1024];
@@ -231,6 +232,11 @@ static void run_latency(int n)
     test_config(&c, state);
     c.log_level = SLFMD_LOG_INFO;
     slfm_optics_preset("63x-1.4", &c.optics);
+    if (sim_optics) {
+        slfmd_config s;
+        slfmd_config_default_sim(&s);
+        c.optics = s.optics;
+    }
     const int L = 21, H = 13 * L;
     c.sim.sensor_width = H;
     c.sim.sensor_height = H;
@@ -238,9 +244,10 @@ static void run_latency(int n)
     snprintf(c.pipeline.serenet_model, sizeof c.pipeline.serenet_model, "%s", model);
     c.pipeline.serenet_allow_untrained = true;
     slfmd_log_set_quiet(false);
-    printf("latency on 63x-1.4 (%d depths), %dx%d lenslets (%dx%d frames, 63x63 views): PSF from %s (generated "
+    printf("latency on %s (%d depths), %dx%d lenslets (%dx%d frames, 63x63 views): PSF from %s (generated "
            "once: minutes)\n",
-           slfm_optics_num_depths(&c.optics), L, L, H, H, abs);
+           sim_optics ? "slfmd --sim's optics (63x-1.4 over z -2..2 um)" : "63x-1.4", slfm_optics_num_depths(&c.optics),
+           L, L, H, H, abs);
     fflush(stdout);
     slfmd_core *core = test_core(&c);
     const slfmd_api *api = slfmd_core_api(core);
@@ -328,9 +335,9 @@ int main(int argc, char **argv)
     else if (strcmp(what, "fake") == 0)
         run_stream("fake:1", seconds, 512, 512, SLFM_PIXEL_MONO8, 1000, argc > 3 ? atof(argv[3]) : 1);
     else if (strcmp(what, "latency") == 0)
-        run_latency(argc > 2 ? atoi(argv[2]) : 5);
+        run_latency(argc > 2 ? atoi(argv[2]) : 5, argc > 3 && strcmp(argv[3], "sim") == 0);
     else {
-        fprintf(stderr, "usage: bench_slfmd stream|fake [SECONDS] | latency [N]\n");
+        fprintf(stderr, "usage: bench_slfmd stream|fake [SECONDS] | latency [N [sim]]\n");
         return 2;
     }
     return 0;
