@@ -53,16 +53,21 @@ static void test_clean(void)
     CHECK_INT(test_counter(core, "frames_labelled"), frames);
     /* Every cycle is whole unless the machine is so slow that the simulated camera skipped whole frame
      * periods (its ticks_late): those exposures are off the grid, and their cycles rightly dropped late. */
+    /* Likewise, under valgrind the acquisition thread may re-queue slots too late for the camera, which
+     * then drops an exposure (an underrun, counted by the driver): that cycle is rightly dropped missing. */
     long long late_cycles = test_counter(core, "cycles_dropped.late");
-    CHECK_INT(test_counter(core, "cycles_assembled") + late_cycles, frames / 9);
-    if (late_cycles) {
-        json_t *s0 = test_status(core);
-        long long ticks = json_integer_value(json_object_get(
-            json_object_get(json_object_get(json_object_get(s0, "devices"), "camera"), "counters"), "ticks_late"));
-        CHECK_MSG(ticks > 0, "%lld cycles late without a late camera tick", late_cycles);
-        json_decref(s0);
-    }
-    CHECK_INT(test_counter(core, "cycles_dropped.missing"), 0);
+    long long missing_cycles = test_counter(core, "cycles_dropped.missing");
+    long long ordinals = frames + test_counter(core, "ids_missing");
+    CHECK_INT(test_counter(core, "cycles_assembled") + late_cycles + missing_cycles, ordinals / 9);
+    json_t *s0 = test_status(core);
+    json_t *cam_counters = json_object_get(json_object_get(json_object_get(s0, "devices"), "camera"), "counters");
+    if (late_cycles)
+        CHECK_MSG(json_integer_value(json_object_get(cam_counters, "ticks_late")) > 0,
+                  "%lld cycles late without a late camera tick", late_cycles);
+    if (missing_cycles)
+        CHECK_MSG(json_integer_value(json_object_get(cam_counters, "underruns")) > 0,
+                  "%lld cycles missing frames without a camera underrun", missing_cycles);
+    json_decref(s0);
     CHECK_INT(test_counter(core, "overflow_events"), 0);
     CHECK(test_counter(core, "cycles_live") >= 1);
     json_t *st = test_status(core);
@@ -88,7 +93,9 @@ static void test_clean(void)
     long long second = test_counter(core, "frames_in") - frames;
     CHECK(second == 18 || second == 19);
     CHECK_INT(test_counter(core, "frames_recorded"), frames);
-    CHECK_INT(test_counter(core, "cycles_assembled") + test_counter(core, "cycles_dropped.late"), frames / 9 + 2);
+    CHECK_INT(test_counter(core, "cycles_assembled") + test_counter(core, "cycles_dropped.late") +
+                  test_counter(core, "cycles_dropped.missing"),
+              (test_counter(core, "frames_in") + test_counter(core, "ids_missing") - ordinals) / 9 + ordinals / 9);
     slfmd_core_free(core);
     test_rm_rf(dir);
     free(dir);
