@@ -140,7 +140,9 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
     double base = write_baseline(shm, frame, 3);
     slfmd_log_set_quiet(false);
     slfmd_core *core;
-    slfmd_core_options o = {.cfg = c, .simulated = true, .version = "bench"};
+    /* Realign only: the stream is about the ring and the recorder (no PSF generation at its start). */
+    test_core_use_realign_only();
+    slfmd_core_options o = {.cfg = c, .simulated = true, .version = "bench", .stages = test_core_stages};
     if (slfmd_core_create(&o, &core) < 0) {
         fprintf(stderr, "bench: %s\n", slfm_error());
         return;
