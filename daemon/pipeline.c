@@ -974,7 +974,7 @@ void pipeline_drain(pipeline *pl, void (*beat)(void *ctx), void *beat_ctx, doubl
     while (pl->nfree < pl->nitems && !pl->quit) {
         if (cancel_after_s >= 0 && !pl->cancel && slfm_monotonic_ns() >= deadline) {
             pl->cancel = true;
-            log_info("pipeline: cancelling the %d reconstruction(s) still in flight", pl->nitems - pl->nfree);
+            log_info("pipeline: cancelling the reconstructions still in flight (%d items)", pl->nitems - pl->nfree);
         }
         struct timespec ts = slfm_ns_to_timespec(slfm_monotonic_ns() + 200000000u);
         pthread_cond_timedwait(&pl->cond, &pl->lock, &ts);
