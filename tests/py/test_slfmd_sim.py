@@ -1,8 +1,9 @@
 """`slfmd --sim` as the README's first command runs it (shipped defaults, a smaller field to keep the test
 short): it acquires at once, in mode auto (SeReNet when the shipped model is installed, else
-Richardson-Lucy), the PSFs are generated into the state directory with progress in the log, volumes
-flow and update, a fetched volume (read by tifffile) is finite, its xy projection follows the
-simulator's ground truth, and SIGTERM stops it cleanly (exit 0)."""
+Richardson-Lucy), the PSFs are generated into the state directory with progress in the status and the
+log, volumes flow and update, the status (also while preparing) validates against proto/openapi.json,
+a fetched volume (read by tifffile) is finite, its xy projection follows the simulator's ground truth,
+and SIGTERM stops it cleanly (exit 0)."""
 import json
 import os
 import signal
@@ -11,6 +12,7 @@ import subprocess
 import time
 import urllib.request
 
+import jsonschema
 import numpy as np
 import tifffile
 
@@ -53,11 +55,16 @@ def test_sim_defaults_volumes_flow(tmp_path):
         want = "serenet" if shipped else "rl"
         st = get(port, "/status", token)
         assert st["simulated"] and st["state"] in ("starting", "acquiring"), st["state"]
+        spec = json.load(open(os.path.join(SRC, "proto", "openapi.json")))
+        schema = dict(spec["components"]["schemas"]["Status"])
+        schema["components"] = spec["components"]
         ids, preparing = [], []
         t0 = time.time()
         while time.time() - t0 < 120 and len(set(ids)) < 2:
             st = get(port, "/status", token)
             assert st["state"] in ("starting", "acquiring"), (st["state"], st["reason"])
+            if not ids or st["state"] == "starting":
+                jsonschema.validate(st, schema)  # while preparing, and once acquiring
             if st["state"] == "starting" and "preparing the simulated sample" in st["reason"]:
                 preparing.append(st["reason"])
             for name, s in st["pipeline"]["stages"].items():
