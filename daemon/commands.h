@@ -15,6 +15,9 @@ int cmd_devices(int argc, char **argv);
 int cmd_serve_mock(int argc, char **argv);
 int cmd_recon(int argc, char **argv);
 int cmd_bench(int argc, char **argv);
+int cmd_motion(int argc, char **argv);
+int cmd_train_twnet(int argc, char **argv);
+int cmd_eval_motion(int argc, char **argv);
 int cmd_psf(int argc, char **argv);
 int cmd_predao(int argc, char **argv);
 int cmd_recon_rl(int argc, char **argv); /* --method rl of cmd_recon */

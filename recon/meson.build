@@ -48,6 +48,12 @@ recon_sources = files(
   'zernike.c',
   'tiff_io.c',
   'views.c',
+  'motion_tw.c',
+  'conv2d.c',
+  'nn2d.c',
+  'twnet.c',
+  'twnet_train.c',
+  'motion.c',
   'volume_read.c',
 )
 

@@ -1,0 +1,332 @@
+/* slfm eval-motion: how well motion correction restores the views of moving samples, on simulated data
+ * with known motion (daemon/motion_sim.h), against the same samples held still.
+ *
+ * For each held-out sample and each condition (static, rigid drift, non-rigid field) the selected views
+ * are measured (noise included), corrected by no correction, the classic time-weighted algorithm at
+ * every global r of a sweep, and TW-Net; PSNR and MS-SSIM (recon/metrics.h) of each view against the
+ * noise-free static views, offset removed, data range the reference view's maximum. The table reports
+ * the means over views and samples, the classic algorithm at its best global r per condition (an oracle
+ * choice, the most favourable to it).
+ *
+ * Volume-level comparison needs a reconstruction of all the used views of every condition; it is not
+ * done here yet: the hook is eval_volumes() below, which reports that no reconstruction is wired in. */
+#include "daemon/cli_util.h"
+#include "daemon/commands.h"
+#include "daemon/motion_sim.h"
+#include "daemon/progress.h"
+#include "recon/error.h"
+#include "recon/json_util.h"
+#include "recon/metrics.h"
+#include "recon/motion.h"
+#include "recon/fileio.h"
+#include "recon/tiff_io.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { N_R = 11, N_COND = 3, MAX_MODELS = 4 };
+static const char *const cond_names[N_COND] = {"static", "rigid", "non-rigid"};
+
+typedef struct {
+    double psnr, msssim;
+} quality;
+
+/* Mean quality of nviews corrected views against the clean static ones (offset removed from both). */
+static int view_quality(const float *ref, const float *test, int nviews, int h, int w, double offset, float *a,
+                        float *b, quality *q)
+{
+    q->psnr = q->msssim = 0;
+    const size_t plane = (size_t)h * w;
+    for (int v = 0; v < nviews; v++) {
+        for (size_t i = 0; i < plane; i++) {
+            a[i] = (float)(ref[v * plane + i] - offset);
+            b[i] = (float)(test[v * plane + i] - offset);
+        }
+        double p;
+        slfm_ms_ssim_result ms;
+        slfm_ssim_options so = {.window = SLFM_SSIM_WINDOW_2D};
+        if (slfm_psnr(a, b, plane, 0, &p) != 0 || slfm_ms_ssim(a, b, 1, h, w, &so, &ms) != 0)
+            return -1;
+        q->psnr += p / nviews;
+        q->msssim += ms.ms_ssim / nviews;
+    }
+    return 0;
+}
+
+/* Hook for the volume-level comparison (reconstruct every condition's views and compare volumes with
+ * slfm_psnr / slfm_ms_ssim against the static reconstruction): needs all the used views simulated and a
+ * reconstruction method; reports that it is not available yet. */
+static const char *eval_volumes(void) { return "not measured: needs all 49 views and a reconstruction method"; }
+
+int cmd_eval_motion(int argc, char **argv)
+{
+    const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
+    const char *save_dir = NULL;
+    int lenslets = 51, samples = 2, seed = 5000;
+    double photons = 1000, rigid = 6, nonrigid = 5;
+    cli_option options[] = {
+        {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
+                                         "algorithm only)", false},
+        {"preset", 'p', CLI_STRING, &preset, "optics preset (default 63x-1.4)", false},
+        {"psf", 0, CLI_STRING, &psf_path, "PSF of every view (default: the PSF cache)", false},
+        {"lenslets", 0, CLI_INT, &lenslets, "view side in lenslets (default 51: 153 pixels)", false},
+        {"samples", 0, CLI_INT, &samples, "samples per condition (kinds cycle bubtub, beads, tubes, bubbles; default 2)", false},
+        {"seed", 0, CLI_INT, &seed, "first sample seed (default 5000: never used in training)", false},
+        {"photons", 0, CLI_DOUBLE, &photons, "photons at the bright quantile (default 1000)", false},
+        {"rigid", 0, CLI_DOUBLE, &rigid, "peak rigid drift, volume pixels (default 6)", false},
+        {"nonrigid", 0, CLI_DOUBLE, &nonrigid, "peak non-rigid displacement, volume pixels (default 5)", false},
+        {"views", 0, CLI_STRING, &views_name, "centre (view (0,0)) or ring (the centre and (+-2, +-2); default)", false},
+        {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
+        {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
+                                          "DIR/s<sample>-<condition>-{measured,clean}.tif", false},
+        {NULL, 0, CLI_FLAG, NULL, NULL, false},
+    };
+    cli_spec spec = {.command = "eval-motion", .usage = "[--model M] [--samples N] [--seed S] [--json F]",
+                     .options = options, .max_positional = 0};
+    int rc = cli_parse(&spec, argc, argv);
+    if (rc)
+        return rc == 1 ? 0 : rc;
+    if (samples < 1 || lenslets < 4 || seed < 0 || !(photons > 0) || rigid < 0 || nonrigid < 0) {
+        fprintf(stderr, "slfm eval-motion: --samples >= 1, --lenslets >= 4, --seed >= 0, --photons > 0, motions >= 0\n");
+        return 2;
+    }
+    const bool ring = strcmp(views_name, "ring") == 0;
+    if (!ring && strcmp(views_name, "centre") != 0) {
+        fprintf(stderr, "slfm eval-motion: --views must be centre or ring\n");
+        return 2;
+    }
+    slfm_optics o;
+    if (slfm_optics_preset(preset, &o) != 0)
+        return cli_fail("eval-motion", NULL);
+    /* The models: a comma-separated list. */
+    char models_buf[4096] = "";
+    char *model_names[MAX_MODELS];
+    int nmodels = 0;
+    slfm_motion_corrector *nets[MAX_MODELS] = {0};
+    if (model) {
+        snprintf(models_buf, sizeof models_buf, "%s", model);
+        for (char *tok = strtok(models_buf, ","); tok; tok = strtok(NULL, ",")) {
+            if (nmodels == MAX_MODELS) {
+                fprintf(stderr, "slfm eval-motion: at most %d models\n", MAX_MODELS);
+                return 2;
+            }
+            model_names[nmodels] = tok;
+            slfm_motion_config mc;
+            slfm_motion_config_default(&mc, tok);
+            if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+                return cli_fail("eval-motion", NULL);
+            nmodels++;
+        }
+    }
+    slfm_psf *psf;
+    if (motion_sim_psf(&o, psf_path, &psf) != 0)
+        return cli_fail("eval-motion", NULL);
+    static const int ring_uv[5][2] = {{0, 0}, {-2, -2}, {-2, 2}, {2, -2}, {2, 2}};
+    const int nviews = ring ? 5 : 1;
+    int views[5];
+    for (int i = 0; i < nviews; i++)
+        if ((views[i] = motion_sim_view_index(psf, ring_uv[i][0], ring_uv[i][1])) < 0) {
+            slfm_psf_free(psf);
+            fprintf(stderr, "slfm eval-motion: the PSF lacks view (%d, %d)\n", ring_uv[i][0], ring_uv[i][1]);
+            return 1;
+        }
+    motion_sim *ms;
+    if (motion_sim_create(&o, psf, lenslets, views, nviews, &ms) != 0) {
+        slfm_psf_free(psf);
+        return cli_fail("eval-motion", NULL);
+    }
+    slfm_motion_corrector *tw[N_R];
+    for (int k = 0; k < N_R; k++) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        mc.r = k / (double)(N_R - 1);
+        if (slfm_motion_corrector_create(&mc, &tw[k]) != 0)
+            return cli_fail("eval-motion", NULL);
+    }
+    /* Sums over samples: [condition][method], method 0 none, 1..N_R classic r = 0..1, N_R + 1 + m model m. */
+    quality sum[N_COND][N_R + 1 + MAX_MODELS];
+    double mean_r[N_COND][MAX_MODELS];
+    memset(mean_r, 0, sizeof mean_r);
+    memset(sum, 0, sizeof sum);
+    const int mh = lenslets * o.scan;
+    const size_t plane = (size_t)mh * mh, n = plane * nviews;
+    float *work = malloc(sizeof(float) * n), *rmap = malloc(sizeof(float) * n);
+    float *a = malloc(sizeof(float) * plane), *b = malloc(sizeof(float) * plane);
+    static const slfm_sample_kind kinds[4] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS, SLFM_SAMPLE_TUBES,
+                                              SLFM_SAMPLE_BUBBLES};
+    const double t0 = cli_now_s();
+    rc = 0;
+    for (int s = 0; s < samples && rc == 0; s++)
+        for (int c = 0; c < N_COND && rc == 0; c++) {
+            motion_sim_options so;
+            motion_sim_options_default(&so);
+            so.lenslets = lenslets;
+            so.sample.kind = kinds[s % 4];
+            so.sample.seed = (uint64_t)seed + (uint64_t)s;
+            so.noise_seed = (uint64_t)seed + (uint64_t)s;
+            so.photons = photons;
+            so.motion.seed = (uint64_t)seed + (uint64_t)s;
+            so.motion.rigid_px = c == 1 ? rigid : 0;
+            so.motion.nonrigid_px = c == 2 ? nonrigid : 0;
+            motion_sim_result res;
+            if (motion_sim_run(ms, &so, &res) != 0) {
+                rc = -1;
+                break;
+            }
+            const float *input = c == 0 ? res.static_noisy : res.moving;
+            if (save_dir && rc == 0) {
+                rc = slfm_mkdir_p(save_dir);
+                for (int which = 0; which < 2 && rc == 0; which++) {
+                    char path[4200];
+                    snprintf(path, sizeof path, "%s/s%d-%s-%s.tif", save_dir, s, c == 2 ? "nonrigid" : cond_names[c],
+                             which ? "clean" : "measured");
+                    const float *src = which ? res.static_clean : input;
+                    uint16_t *u16 = malloc(sizeof(uint16_t) * n);
+                    if (!u16) {
+                        rc = slfm_fail("out of memory");
+                        break;
+                    }
+                    for (size_t i = 0; i < n; i++)
+                        u16[i] = (uint16_t)lrintf(src[i] < 0 ? 0 : src[i] > 65535 ? 65535 : src[i]);
+                    json_object_set_new(res.meta, "shape", json_pack("[i, i, i]", nviews, mh, mh));
+                    char *desc = slfm_json_dump(res.meta);
+                    slfm_tiff_write_options wo = {.type = SLFM_PIXEL_U16, .description = desc};
+                    rc = slfm_tiff_write(path, u16, nviews, mh, mh, &wo);
+                    free(desc);
+                    free(u16);
+                }
+            }
+            const double off = so.read_offset_adu;
+            quality q;
+            char line[512];
+            int used = 0;
+            rc = view_quality(res.static_clean, input, nviews, mh, mh, off, a, b, &q);
+            if (rc == 0) {
+                sum[c][0].psnr += q.psnr / samples;
+                sum[c][0].msssim += q.msssim / samples;
+                used = snprintf(line, sizeof line, "none %.2f", q.psnr);
+            }
+            for (int k = 0; k < N_R && rc == 0; k++) {
+                rc = slfm_motion_correct(tw[k], input, nviews, mh, mh, work, NULL);
+                if (rc == 0)
+                    rc = view_quality(res.static_clean, work, nviews, mh, mh, off, a, b, &q);
+                if (rc == 0) {
+                    sum[c][1 + k].psnr += q.psnr / samples;
+                    sum[c][1 + k].msssim += q.msssim / samples;
+                    if (k == 5 && used < (int)sizeof line)
+                        used += snprintf(line + used, sizeof line - (size_t)used, ", TW r=0.5 %.2f", q.psnr);
+                }
+            }
+            for (int mi = 0; mi < nmodels && rc == 0; mi++) {
+                rc = slfm_motion_correct(nets[mi], input, nviews, mh, mh, work, rmap);
+                if (rc == 0)
+                    rc = view_quality(res.static_clean, work, nviews, mh, mh, off, a, b, &q);
+                if (rc == 0) {
+                    sum[c][N_R + 1 + mi].psnr += q.psnr / samples;
+                    sum[c][N_R + 1 + mi].msssim += q.msssim / samples;
+                    double rs = 0;
+                    for (size_t i = 0; i < n; i++)
+                        rs += rmap[i];
+                    mean_r[c][mi] += rs / (double)n / samples;
+                    if (used < (int)sizeof line)
+                        used += snprintf(line + used, sizeof line - (size_t)used, ", TW-Net%d %.2f", mi + 1, q.psnr);
+                }
+            }
+            if (rc == 0)
+                fprintf(stderr, "slfm eval-motion: sample %d (%s) %s: PSNR %s (%.0f s)\n", s + 1,
+                        slfm_sample_kind_name(so.sample.kind), cond_names[c], line, cli_now_s() - t0);
+            motion_sim_result_free(&res);
+        }
+    if (rc != 0)
+        rc = cli_fail("eval-motion", NULL);
+    if (rc == 0) {
+        printf("Motion correction on simulated %s (%d views of %dx%d, %d sample(s) per condition, seeds %d.., "
+               "%.0f photons; rigid %.1f px, non-rigid %.1f px peak, volume pixels of %.4f um)\n",
+               preset, nviews, mh, mh, samples, seed, photons, rigid, nonrigid, slfm_optics_volume_pixel_um(&o));
+        printf("views against the same samples held still, noise-free; classic TW at its best global r (sweep 0..1 by 0.1)\n\n");
+        for (int mi = 0; mi < nmodels; mi++)
+            printf("TW-Net model %d: %s\n", mi + 1, model_names[mi]);
+        printf("\n%-10s | %-7s %-13s", "condition", "", "");
+        for (int mi = 0; mi < nmodels; mi++)
+            printf(" %-8s", "");
+        printf("\n");
+        json_t *jr = json_array();
+        for (int metric = 0; metric < 2; metric++) {
+            printf("%-10s | %7s %13s", metric ? "MS-SSIM" : "PSNR (dB)", "none", "TW (best r)");
+            for (int mi = 0; mi < nmodels; mi++)
+                printf("  TW-Net%d", mi + 1);
+            printf("\n");
+            for (int c = 0; c < N_COND; c++) {
+                int best = 0;
+                for (int k = 1; k < N_R; k++)
+                    if (sum[c][1 + k].psnr > sum[c][1 + best].psnr)
+                        best = k;
+                const quality *none = &sum[c][0], *twq = &sum[c][1 + best];
+                if (metric == 0)
+                    printf("%-10s | %7.2f %7.2f r=%.1f", cond_names[c], none->psnr, twq->psnr, best / (double)(N_R - 1));
+                else
+                    printf("%-10s | %7.4f %7.4f r=%.1f", cond_names[c], none->msssim, twq->msssim, best / (double)(N_R - 1));
+                for (int mi = 0; mi < nmodels; mi++)
+                    printf(metric == 0 ? " %8.2f" : " %8.4f",
+                           metric == 0 ? sum[c][N_R + 1 + mi].psnr : sum[c][N_R + 1 + mi].msssim);
+                printf("\n");
+                if (metric == 1)
+                    continue;
+                json_t *row = json_pack("{s:s, s:f, s:f, s:f, s:f, s:f}", "condition", cond_names[c], "psnr_none",
+                                        none->psnr, "msssim_none", none->msssim, "psnr_tw_best", twq->psnr,
+                                        "msssim_tw_best", twq->msssim, "best_r", best / (double)(N_R - 1));
+                json_t *sweep = json_array();
+                for (int k = 0; k < N_R; k++)
+                    json_array_append_new(sweep, json_pack("{s:f, s:f, s:f}", "r", k / (double)(N_R - 1), "psnr",
+                                                           sum[c][1 + k].psnr, "msssim", sum[c][1 + k].msssim));
+                json_object_set_new(row, "tw_sweep", sweep);
+                json_t *jm = json_array();
+                for (int mi = 0; mi < nmodels; mi++)
+                    json_array_append_new(jm, json_pack("{s:s, s:f, s:f, s:f}", "model", model_names[mi], "psnr",
+                                                        sum[c][N_R + 1 + mi].psnr, "msssim",
+                                                        sum[c][N_R + 1 + mi].msssim, "mean_r", mean_r[c][mi]));
+                json_object_set_new(row, "twnet", jm);
+                json_array_append_new(jr, row);
+            }
+        }
+        if (nmodels) {
+            printf("TW-Net mean r:");
+            for (int c = 0; c < N_COND; c++) {
+                printf("  %s", cond_names[c]);
+                for (int mi = 0; mi < nmodels; mi++)
+                    printf(" %.3f", mean_r[c][mi]);
+            }
+            printf("\n");
+        }
+        printf("\nvolume-level: %s\n", eval_volumes());
+        printf("wall time %.0f s\n", cli_now_s() - t0);
+        if (json_path) {
+            json_t *root = json_pack("{s:s, s:i, s:i, s:i, s:i, s:f, s:f, s:f, s:o}", "preset", preset, "views",
+                                     nviews, "size", mh, "samples", samples, "seed", seed, "photons", photons,
+                                     "rigid_px", rigid, "nonrigid_px", nonrigid, "results", jr);
+            if (model)
+                json_object_set_new(root, "model", json_string(model));
+            char *text = slfm_json_dump(root);
+            json_decref(root);
+            if (!text || slfm_write_file_atomic(json_path, text, strlen(text)) != 0)
+                rc = cli_fail("eval-motion", json_path);
+            free(text);
+        } else {
+            json_decref(jr);
+        }
+    }
+    for (int k = 0; k < N_R; k++)
+        slfm_motion_corrector_free(tw[k]);
+    for (int mi = 0; mi < nmodels; mi++)
+        slfm_motion_corrector_free(nets[mi]);
+    motion_sim_free(ms);
+    slfm_psf_free(psf);
+    free(work);
+    free(rmap);
+    free(a);
+    free(b);
+    return rc;
+}
