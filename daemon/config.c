@@ -108,6 +108,10 @@ void slfmd_config_default_sim(slfmd_config *c)
     c->optics.z_max_um = 2;
     c->optics.preset[0] = '\0'; /* no longer the preset itself (daemon/model_files.h finds its models) */
     c->acquisition.default_mode = SLFMD_MODE_AUTO;
+    /* Motion correction off: on this sample it lowers the reconstruction's agreement with the ground
+     * truth (xy projections, RL: r 0.85 without, 0.70 classic TW, 0.13 TW-Net with the shipped model;
+     * docs/slfmd.md). pipeline.motion "tw" / "twnet" / "auto" switch it on, also while acquiring. */
+    snprintf(c->pipeline.motion, sizeof c->pipeline.motion, "off");
     snprintf(c->sim.source, sizeof c->sim.source, "lightfield");
     c->camera.exposure_us = 20000;
     c->camera.frame_rate_hz = 20;

@@ -320,6 +320,26 @@ static bool pipeline_config_differs(const slfmd_config *a, const slfmd_config *b
            a->acquisition.rl_iterations != b->acquisition.rl_iterations || a->watchdog.stall_ms != b->watchdog.stall_ms;
 }
 
+/* Control thread: pipeline settings from PUT /config or SIGHUP take effect at once, also during an
+ * acquisition (whose mode stays); settings that change the devices (optics, sim, ...) wait for the next
+ * start, which prepares the devices first. */
+static void reconfigure_pipeline(slfmd_core *c)
+{
+    pthread_mutex_lock(&c->lock);
+    slfmd_config cfg = c->cfg;
+    bool running = c->acq != NULL;
+    slfmd_acquisition_request req = c->req;
+    pthread_mutex_unlock(&c->lock);
+    if (!c->pipeline_configured || !pipeline_config_differs(&cfg, &c->pipeline_cfg) ||
+        slfmd_config_devices_differ(&cfg, &c->pipeline_cfg))
+        return;
+    pipeline_configure(c->pl, &cfg, cfg.state_dir, c->pipeline_h, c->pipeline_w);
+    c->pipeline_cfg = cfg;
+    if (running)
+        pipeline_set_mode(c->pl, req.mode, req.rl_iterations ? req.rl_iterations : cfg.acquisition.rl_iterations);
+    log_info("pipeline: new configuration applied%s", running ? " to the running acquisition" : "");
+}
+
 static json_t *acquisition_metadata(slfmd_core *c, const slfmd_config *cfg, const slfmd_acquisition_request *req,
                                     uint64_t number)
 {
@@ -480,6 +500,7 @@ static void *control_main(void *arg)
         uint64_t now = slfm_monotonic_ns();
         if (now - last_refresh > 250000000u) {
             refresh_devices(c);
+            reconfigure_pipeline(c);
             last_refresh = now;
         }
         pthread_mutex_lock(&c->lock);

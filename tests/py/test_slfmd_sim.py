@@ -21,9 +21,11 @@ SRC = os.environ["SLFM_SOURCE_ROOT"]
 LENSLETS = 7
 
 
-def get(port, path, token, raw=False):
+def get(port, path, token, raw=False, put=None):
     req = urllib.request.Request(f"http://127.0.0.1:{port}/api/v1{path}",
-                                 headers={"Authorization": f"Bearer {token}"})
+                                 data=json.dumps(put).encode() if put is not None else None,
+                                 method="PUT" if put is not None else "GET",
+                                 headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=20) as r:
         return r.read() if raw else json.load(r)
 
@@ -97,8 +99,19 @@ def test_sim_defaults_volumes_flow(tmp_path):
         print(f"mode {want}: xy-MIP correlation with the ground truth {r:.3f}")
         if want == "rl":
             assert r > 0.5, r
+        assert meta["stages"]["motion"].startswith("not applied: off")  # --sim's default
         text = open(logpath).read()
         assert "sim: PSF: light field" in text and "PSF generated" in text
+        # Pipeline settings apply to the running acquisition: classic motion correction on.
+        assert get(port, "/config", token, put={"pipeline": {"motion": "tw"}})["pipeline"]["motion"] == "tw"
+        since, motion = vid, None
+        t0 = time.time()
+        while time.time() - t0 < 90 and motion != "tw":
+            for v in get(port, f"/volumes?since={since}", token)["volumes"]:
+                since = max(since, v["id"])
+                motion = v["metadata"]["stages"]["motion"]
+            time.sleep(0.2)
+        assert motion == "tw", motion
     finally:
         p.send_signal(signal.SIGTERM)
         rc = p.wait(timeout=60)
