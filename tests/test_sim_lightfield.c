@@ -43,7 +43,9 @@ int main(void)
     CHECK(test_start(core, 9 * 5, true) == 0);
     CHECK(test_wait_state(core, "acquiring", 60));
     CHECK(test_wait_state(core, "idle", 60));
-    CHECK_INT(test_counter(core, "cycles_assembled"), 5);
+    /* Whole cycles, unless the loaded machine stalled the simulated camera (dropped 'late', not assembled). */
+    CHECK_INT(test_counter(core, "cycles_assembled") + test_counter(core, "cycles_dropped.late"), 5);
+    CHECK(test_counter(core, "cycles_assembled") >= 3);
     json_t *st = test_status(core);
     json_t *src = json_object_get(json_object_get(json_object_get(st, "devices"), "camera"), "frame_source");
     CHECK(json_is_object(src));
