@@ -22,6 +22,7 @@ struct scan_sync {
     uint64_t prev_id, prev_ts;
     int64_t prev_k;
     bool dup_pending;           /* duplicated ids were skipped since the previous placed frame */
+    uint64_t dups_pending;      /* how many: each accounts for at most one exposure */
 
     /* Cycles. */
     bool have_open;
@@ -161,6 +162,7 @@ static void lose_sync(scan_sync *s, scan_result *out)
     s->anchored = false;
     s->have_prev = false;
     s->dup_pending = false;
+    s->dups_pending = 0;
     /* Until re-anchored the frames have no ordinal; the open cycle stays open (broken) so that
      * reanchor() reports it once. */
 }
@@ -198,6 +200,7 @@ void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, sc
         L->flags |= RING_FRAME_DUPLICATE;
         s->c.duplicates++;
         s->dup_pending = true;
+        s->dups_pending++;
         break_open(s, CYCLE_DROP_DUPLICATE);
         return;
     }
@@ -267,10 +270,15 @@ void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, sc
             uint64_t m = (dts + s->cfg.period_ns / 2) / s->cfg.period_ns;
             bool whole = absdiff(dts, m * s->cfg.period_ns) <= s->jitter;
             dk = did;
-            if (whole && m > did && s->dup_pending)
-                dk = m;
-            else if (!whole || m != did)
+            if (whole && m > did && s->dup_pending) {
+                /* Each duplicated id hides at most one exposure; periods beyond those are a stall
+                 * (no exposure, no galvo step), e.g. a camera that also fell behind its grid. */
+                uint64_t extra = m - did < s->dups_pending ? m - did : s->dups_pending;
+                dk = did + extra;
+                late = dk != m;
+            } else if (!whole || m != did) {
                 late = true;
+            }
         }
         k = s->prev_k + (int64_t)dk;
     }
@@ -334,6 +342,7 @@ void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, sc
     }
 
     s->dup_pending = false;
+    s->dups_pending = 0;
     s->have_prev = true;
     s->prev_id = in->id;
     s->prev_ts = in->camera_timestamp_ns;

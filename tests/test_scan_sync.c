@@ -192,6 +192,35 @@ static void test_faults_camera_master(void)
     scan_sync_free(r.s);
 }
 
+/* A duplicated id followed by a camera stall before the next exposure (a starved host: the camera fell
+ * behind its grid right after repeating an id). Time then shows more periods than ids, but the
+ * duplicate hides one exposure only: the rest is the stall, which moved no galvo. Labels must stay
+ * right (this once shifted every later label by the stall's length). Also two duplicates in a row. */
+static void test_duplicate_then_stall(void)
+{
+    rig r;
+    rig_init(&r, SCAN_MASTER_CAMERA, 65500);
+    for (int i = 0; i < 9 * 2; i++)
+        expose(&r, (frame_fault){0});
+    expose(&r, (frame_fault){.dup = true});
+    stall(&r, 3);
+    for (int i = 0; i < 9 * 4; i++)
+        expose(&r, (frame_fault){0});
+    expose(&r, (frame_fault){.dup = true});
+    expose(&r, (frame_fault){.dup = true});
+    stall(&r, 5);
+    for (int i = 0; i < 9 * 4; i++)
+        expose(&r, (frame_fault){0});
+    CHECK_INT(r.mislabelled, 0);
+    CHECK_INT(r.unknown, 3); /* the duplicates */
+    CHECK(r.ncompleted >= 5);
+    scan_sync_counters sc;
+    scan_sync_counters_get(r.s, &sc);
+    CHECK_INT(sc.duplicates, 3);
+    CHECK(sc.late >= 2); /* the frames after the stalls */
+    scan_sync_free(r.s);
+}
+
 static void test_interrupt_and_reanchor(void)
 {
     rig r;
@@ -352,6 +381,7 @@ int main(void)
 {
     test_clean_run_with_wraps();
     test_faults_camera_master();
+    test_duplicate_then_stall();
     test_interrupt_and_reanchor();
     test_external_master();
     test_edges_mismatch();
