@@ -27,6 +27,8 @@ c_tests = {
   'sample' : 'test_sample.c',
   'measure' : 'test_measure.c',
   'sim_forward' : 'test_sim_forward.c',
+  'scene_extent' : 'test_scene_extent.c',
+  'extremes' : 'test_extremes.c',
 }
 
 test_exes = {}
@@ -107,6 +109,9 @@ endif
 test_http_units = executable('test_http_units', 'test_http_units.c',
   include_directories : inc_root, dependencies : [http_dep])
 test('http_units', test_http_units, suite : 'unit', timeout : 120)
+test_modes = executable('test_modes', 'test_modes.c',
+  include_directories : inc_root, dependencies : [http_dep])
+test('modes', test_modes, suite : 'unit', timeout : 60)
 test_http_sse = executable('test_http_sse', 'test_http_sse.c',
   include_directories : inc_root, dependencies : [http_dep])
 test('http_sse', test_http_sse, suite : 'unit', timeout : 120)
@@ -176,6 +181,7 @@ py_tests = {
   'devices_cli' : 'py/test_devices_cli.py',
   'http_api' : 'py/test_http_api.py',
   'http_openapi' : 'py/test_http_openapi.py',
+  'http_modes' : 'py/test_http_modes.py',
   'http_client_readme' : 'py/test_http_client_readme.py',
   'web_chromium' : 'py/test_web_chromium.py',
   'serenet_torch' : 'py/test_serenet_torch.py',
@@ -188,6 +194,7 @@ py_tests = {
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
+  'bench_trade' : 'py/test_bench_trade.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
 }
 foreach name, script : py_tests
@@ -200,6 +207,9 @@ foreach name, script : py_tests
 endforeach
 
 # Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
+bench_scene_extent = executable('bench_scene_extent', 'bench_scene_extent.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+benchmark('scene_extent', bench_scene_extent, args : ['3'], suite : 'bench', timeout : 600, env : c_test_env)
 bench_metrics = executable('bench_metrics', 'bench_metrics.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('metrics', bench_metrics, suite : 'bench', timeout : 600)
