@@ -333,6 +333,19 @@ static void reconfigure_pipeline(slfmd_core *c)
     if (!c->pipeline_configured || !pipeline_config_differs(&cfg, &c->pipeline_cfg) ||
         slfmd_config_devices_differ(&cfg, &c->pipeline_cfg))
         return;
+    /* Compare values, not bytes (a reloaded configuration's strings may differ after their NUL): only a
+     * real change re-prepares the stages. */
+    json_t *a = slfmd_config_to_json(&cfg), *b = slfmd_config_to_json(&c->pipeline_cfg);
+    bool same = true;
+    static const char *const keys[] = {"pipeline", "acquisition", "optics", "watchdog", "sync"};
+    for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++)
+        same &= json_equal(json_object_get(a, keys[i]), json_object_get(b, keys[i])) != 0;
+    json_decref(a);
+    json_decref(b);
+    if (same) {
+        c->pipeline_cfg = cfg;
+        return;
+    }
     pipeline_configure(c->pl, &cfg, cfg.state_dir, c->pipeline_h, c->pipeline_w);
     c->pipeline_cfg = cfg;
     if (running)

@@ -240,7 +240,7 @@ static int stage_progress(void *ctx, double done, double total, const char *what
     stage_rt *s = ctx;
     slfmd_heartbeat_beat(s->hb);
     pthread_mutex_lock(&s->pl->lock);
-    bool quit = s->pl->quit || (s->pl->cancel && !s->preparing);
+    bool quit = s->pl->quit || s->pl->cancel; /* a shutdown's drain also stops a preparation (a PSF) */
     if (s->preparing && total > 0) {
         double f = done / total;
         s->progress = f;
