@@ -52,6 +52,7 @@ cli_sources = files(
   'cmd_serve_mock.c',
   'cmd_recon.c',
   'cmd_bench.c',
+  'cmd_bench_trained.c',
   'cmd_motion.c',
   'cmd_train_twnet.c',
   'motion_sim.c',
@@ -69,6 +70,10 @@ cli_sources = files(
   'psf_cache.c',
   'sim_run.c',
   'cmd_project.c',
+  'cmd_train.c',
+  'cmd_train_axial.c',
+  'cmd_noise_estimate.c',
+  'loss_plot.c',
 )
 
 slfm_exe = executable('slfm', cli_sources,

@@ -12,8 +12,11 @@ c_tests = {
   'metrics' : 'test_metrics.c',
   'ome_tiff' : 'test_ome_tiff.c',
   'conv3d' : 'test_conv3d.c',
+  'conv3d_backward' : 'test_conv3d_backward.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
+  'serenet_train' : 'test_serenet_train.c',
+  'nll_mpg' : 'test_nll_mpg.c',
   'projector' : ['test_projector.c', 'projector_direct.c'],
   'predao' : 'test_predao.c',
   'dao' : 'test_dao.c',
@@ -150,6 +153,12 @@ test_exe_list += serenet_tool
 projector_tool = executable('projector_tool', 'projector_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += projector_tool
+train_tool = executable('train_tool', 'train_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += train_tool
+fserenet_tool = executable('fserenet_tool', 'fserenet_tool.c',
+  include_directories : inc_root, dependencies : [recon_dep])
+test_exe_list += fserenet_tool
 twnet_tool = executable('twnet_tool', 'twnet_tool.c',
   include_directories : inc_root, dependencies : [recon_dep])
 test_exe_list += twnet_tool
@@ -163,6 +172,8 @@ pytest_env.set('SLFM_TEST_SERENET_TOOL', serenet_tool.full_path())
 pytest_env.set('SLFM_TEST_PSF_IO', test_exes['psf_io'].full_path())
 pytest_env.set('SLFM_TEST_DEBYE', test_exes['debye'].full_path())
 pytest_env.set('SLFM_TEST_PROJECTOR_TOOL', projector_tool.full_path())
+pytest_env.set('SLFM_TEST_TRAIN_TOOL', train_tool.full_path())
+pytest_env.set('SLFM_TEST_FSERENET_TOOL', fserenet_tool.full_path())
 pytest_env.set('SLFM_TEST_TWNET_TOOL', twnet_tool.full_path())
 pytest_env.set('SLFM_SOURCE_ROOT', meson.project_source_root())
 pytest_env.set('PYTHONDONTWRITEBYTECODE', '1')
@@ -193,6 +204,11 @@ py_tests = {
   'cli_sim' : 'py/test_cli_sim.py',
   'projector_torch' : 'py/test_projector_torch.py',
   'project_cli' : 'py/test_project_cli.py',
+  'train_torch' : 'py/test_train_torch.py',
+  'train_cli' : 'py/test_train_cli.py',
+  'bench_trained_cli' : 'py/test_bench_trained_cli.py',
+  'fserenet_torch' : 'py/test_fserenet_torch.py',
+  'fserenet_cli' : 'py/test_fserenet_cli.py',
   'cli_rl' : 'py/test_cli_rl.py',
   'bench_trade' : 'py/test_bench_trade.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
