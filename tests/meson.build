@@ -272,3 +272,6 @@ rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
 bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('psf_io', bench_psf_io, args : ['--loads', '2'], timeout : 1800)
+
+# slfmd's core (daemon/): ring, scan synchronisation, recorder, pipeline, faults, systemd.
+subdir('slfmd')
