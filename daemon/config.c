@@ -63,6 +63,8 @@ void slfmd_config_default(slfmd_config *c)
 
     c->acquisition.default_mode = SLFMD_MODE_SERENET;
     c->acquisition.rl_iterations = 10;
+    snprintf(c->acquisition.modes_table, sizeof c->acquisition.modes_table, "auto");
+    c->acquisition.auto_target_ms_ssim = 0.99; /* sparse samples: an all-background volume scores 0.977-0.996 */
 
     snprintf(c->pipeline.motion, sizeof c->pipeline.motion, "auto");
     /* The shipped models for the optics preset when there are (daemon/model_files.h). */
@@ -319,7 +321,7 @@ static const char *const k_gpio[] = {"chip", "trigger_line", "exposure_line", "t
 static const char *const k_sync[] = {"master", "order", "jitter_us", "max_latency_ms", "trigger_margin_us", NULL};
 static const char *const k_ring[] = {"bytes", NULL};
 static const char *const k_recorder[] = {"enabled", "policy", "rotate_bytes", "volumes", NULL};
-static const char *const k_acq[] = {"default_mode", "rl_iterations", NULL};
+static const char *const k_acq[] = {"default_mode", "rl_iterations", "modes_table", "auto_target_ms_ssim", NULL};
 static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
                                          "serenet_allow_untrained", "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
@@ -492,7 +494,9 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
     char mode[16] = "";
     if (section(p, obj, "acquisition", k_acq, &s) < 0 ||
         str_field(p, s, "acquisition", "default_mode", mode, sizeof mode) < 0 ||
-        int_field(p, s, "acquisition", "rl_iterations", 1, 1000, &c->acquisition.rl_iterations) < 0)
+        int_field(p, s, "acquisition", "rl_iterations", 1, 1000, &c->acquisition.rl_iterations) < 0 ||
+        str_field(p, s, "acquisition", "modes_table", c->acquisition.modes_table, sizeof c->acquisition.modes_table) < 0 ||
+        num(p, s, "acquisition", "auto_target_ms_ssim", 0, 1, &c->acquisition.auto_target_ms_ssim) < 0)
         return -1;
     if (mode[0] && slfmd_mode_parse(mode, &c->acquisition.default_mode) < 0)
         return fail(p, "acquisition.default_mode", "'%s': expected serenet, rl, both or auto", mode);
@@ -750,7 +754,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:s, s:o, s:f, s:f, s:f},"
         " s:{s:I},"
         " s:{s:b, s:s, s:I, s:b},"
-        " s:{s:s, s:i},"
+        " s:{s:s, s:i, s:s, s:f},"
         " s:{s:s, s:s, s:b, s:s, s:b, s:I, s:I},"
         " s:o,"
         " s:{s:I, s:I, s:I, s:I, s:s, s:f, s:s, s:I, s:I, s:f, s:f, s:I},"
@@ -770,7 +774,8 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         "recorder", "enabled", c->recorder.enabled, "policy", recorder_policy_name(c->recorder.policy),
         "rotate_bytes", (json_int_t)c->recorder.rotate_bytes, "volumes", c->recorder.volumes,
         "acquisition", "default_mode", slfmd_mode_name(c->acquisition.default_mode), "rl_iterations",
-        c->acquisition.rl_iterations,
+        c->acquisition.rl_iterations, "modes_table", c->acquisition.modes_table, "auto_target_ms_ssim",
+        c->acquisition.auto_target_ms_ssim,
         "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "predao",
         c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "serenet_allow_untrained",
         c->pipeline.serenet_allow_untrained, "items", (json_int_t)c->pipeline.items,

@@ -78,6 +78,8 @@ typedef struct {
     struct {
         slfmd_mode default_mode;
         int rl_iterations;
+        char modes_table[SLFMD_PATH_MAX]; /* speed/accuracy table for "auto" (daemon/model_files.h) */
+        double auto_target_ms_ssim;       /* the quality "auto" must meet (MS-SSIM against ground truth) */
     } acquisition;
 
     struct {

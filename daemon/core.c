@@ -665,7 +665,7 @@ static int op_start(void *ctx, const slfmd_acquisition_request *req, slfmd_api_e
                               "an acquisition is still running (in error: %s); stop it first", c->reason);
     }
     command cmd = {.kind = CMD_START, .req = *req};
-    cmd.req.mode = slfmd_mode_resolve_auto(&c->cfg, cmd.req.mode); /* until issue 9's table decides */
+    cmd.req.mode = slfmd_mode_resolve_auto(&c->cfg, cmd.req.mode); /* the speed/accuracy table's pick */
     c->req = cmd.req;
     set_state(c, ST_STARTING, "start requested");
     post(c, &cmd);
@@ -718,6 +718,47 @@ static int op_subscribe(void *ctx, slfmd_event_fn fn, void *user)
 }
 
 static void op_unsubscribe(void *ctx, int id) { slfmd_event_bus_unsubscribe(((slfmd_core *)ctx)->bus, id); }
+
+/* GET /api/v1/modes: the measured speed/accuracy table for this configuration (daemon/model_files.h) with
+ * the pick "auto" makes among the modes slfmd can run; without a table, the modes and that they are not
+ * measured. */
+static json_t *op_modes(void *ctx)
+{
+    slfmd_core *c = ctx;
+    pthread_mutex_lock(&c->lock);
+    slfmd_config *cfg = malloc(sizeof *cfg);
+    if (cfg)
+        *cfg = c->cfg;
+    pthread_mutex_unlock(&c->lock);
+    if (!cfg)
+        return NULL;
+    char path[SLFMD_PATH_MAX];
+    slfmd_mode_table t;
+    const int have = slfmd_modes_table_load(cfg, &t, path, sizeof path);
+    json_t *out = NULL;
+    if (have > 0) {
+        bool met = false;
+        int row = -1;
+        slfmd_mode_pick_from_table(cfg, &t, &met, &row);
+        out = slfmd_modes_json(&t, cfg->acquisition.auto_target_ms_ssim);
+        if (out)
+            json_object_set_new(out, "auto",
+                                json_pack("{s:f, s:s?, s:b, s:s}", "target_ms_ssim", cfg->acquisition.auto_target_ms_ssim,
+                                          "pick", row >= 0 ? t.entries[row].name : NULL, "met", met, "runs",
+                                          slfmd_mode_name(slfmd_mode_resolve_auto(cfg, SLFMD_MODE_AUTO))));
+        slfmd_modes_free(&t);
+    } else {
+        char why[300];
+        snprintf(why, sizeof why, "%s", have < 0 ? slfm_error() : "no speed/accuracy table for these optics");
+        out = json_pack("{s:[{s:s, s:s, s:n, s:n}, {s:s, s:s, s:n, s:n}], s:{s:f, s:n, s:b, s:s}, s:b, s:s}", "modes",
+                        "name", "serenet", "label", "fast SeReNet", "latency_ms", "quality", "name", "rl", "label",
+                        "accurate RL", "latency_ms", "quality", "auto", "target_ms_ssim",
+                        cfg->acquisition.auto_target_ms_ssim, "pick", "met", 0, "runs",
+                        slfmd_mode_name(slfmd_mode_resolve_auto(cfg, SLFMD_MODE_AUTO)), "measured", 0, "source", why);
+    }
+    free(cfg);
+    return out;
+}
 
 static void op_metrics(void *ctx, slfmd_metrics_sink *sink)
 {
@@ -826,7 +867,7 @@ int slfmd_core_create(const slfmd_core_options *o, slfmd_core **out)
                          .subscribe = op_subscribe,
                          .unsubscribe = op_unsubscribe,
                          .metrics = op_metrics,
-                         .modes = NULL};
+                         .modes = op_modes};
     int rc = pthread_create(&c->control, NULL, control_main, c);
     if (rc != 0) {
         slfmd_core_free(c);

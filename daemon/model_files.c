@@ -1,5 +1,7 @@
 #include "daemon/model_files.h"
 
+#include "recon/error.h"
+
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -36,8 +38,8 @@ const char *slfmd_model_preset(const slfm_optics *o)
     return NULL;
 }
 
-bool slfmd_model_resolve(const char *setting, const char *kind, const slfm_optics *o, char *out, size_t cap,
-                         char *searched, size_t scap)
+static bool resolve_file(const char *setting, const char *kind, const char *ext, const slfm_optics *o, char *out,
+                         size_t cap, char *searched, size_t scap)
 {
     out[0] = '\0';
     if (searched && scap)
@@ -59,7 +61,7 @@ bool slfmd_model_resolve(const char *setting, const char *kind, const slfm_optic
         if (!dirs[i] || !dirs[i][0])
             continue;
         char path[SLFMD_PATH_MAX + 96];
-        snprintf(path, sizeof path, "%s/%s-%s.safetensors", dirs[i], kind, preset);
+        snprintf(path, sizeof path, "%s/%s-%s.%s", dirs[i], kind, preset, ext);
         if (access(path, R_OK) == 0) {
             snprintf(out, cap, "%s", path);
             return true;
@@ -68,8 +70,60 @@ bool slfmd_model_resolve(const char *setting, const char *kind, const slfm_optic
         snprintf(list + n, sizeof list - n, "%s%s", n ? ", " : "", dirs[i]);
     }
     if (searched)
-        snprintf(searched, scap, "no %s-%s.safetensors in %s", kind, preset, list[0] ? list : "any models directory");
+        snprintf(searched, scap, "no %s-%s.%s in %s", kind, preset, ext, list[0] ? list : "any models directory");
     return false;
+}
+
+bool slfmd_model_resolve(const char *setting, const char *kind, const slfm_optics *o, char *out, size_t cap,
+                         char *searched, size_t scap)
+{
+    return resolve_file(setting, kind, "safetensors", o, out, cap, searched, scap);
+}
+
+bool slfmd_modes_table_resolve(const slfmd_config *c, char *out, size_t cap)
+{
+    return resolve_file(c->acquisition.modes_table, "trade", "json", &c->optics, out, cap, NULL, 0);
+}
+
+int slfmd_modes_table_load(const slfmd_config *c, slfmd_mode_table *t, char *path, size_t cap)
+{
+    memset(t, 0, sizeof *t);
+    if (!slfmd_modes_table_resolve(c, path, cap))
+        return 0;
+    return slfmd_modes_load(path, t) == 0 ? 1 : -1;
+}
+
+/* The table's rows slfmd can run: its modes are whole SeReNet (when a model resolves) and plain RL at the
+ * configured iteration count; patch settings, DAO and preDAO variants are other products of the bench. */
+typedef struct {
+    const slfmd_config *cfg;
+    bool have_serenet;
+} runnable_ctx;
+
+static bool runnable(void *ctx, const char *name)
+{
+    const runnable_ctx *r = ctx;
+    if (strcmp(name, "serenet") == 0)
+        return r->have_serenet;
+    char rl[24];
+    snprintf(rl, sizeof rl, "rl-%d", r->cfg->acquisition.rl_iterations);
+    return strcmp(name, rl) == 0;
+}
+
+slfmd_mode slfmd_mode_pick_from_table(const slfmd_config *c, const slfmd_mode_table *t, bool *met, int *row)
+{
+    char path[SLFMD_PATH_MAX];
+    runnable_ctx r = {c, slfmd_model_resolve(c->pipeline.serenet_model, "serenet", &c->optics, path, sizeof path,
+                                             NULL, 0)};
+    bool m = false;
+    const int pick = slfmd_modes_pick(t, c->acquisition.auto_target_ms_ssim, runnable, &r, &m);
+    if (met)
+        *met = m;
+    if (row)
+        *row = pick;
+    if (pick < 0)
+        return SLFMD_MODE_AUTO;
+    return strcmp(t->entries[pick].name, "serenet") == 0 ? SLFMD_MODE_SERENET : SLFMD_MODE_RL;
 }
 
 slfmd_mode slfmd_mode_resolve_auto(const slfmd_config *c, slfmd_mode mode)
@@ -77,6 +131,16 @@ slfmd_mode slfmd_mode_resolve_auto(const slfmd_config *c, slfmd_mode mode)
     if (mode != SLFMD_MODE_AUTO)
         return mode;
     char path[SLFMD_PATH_MAX];
+    slfmd_mode_table t;
+    const int have = slfmd_modes_table_load(c, &t, path, sizeof path);
+    if (have < 0)
+        fprintf(stderr, "slfmd: mode auto: %s (the table is ignored)\n", slfm_error());
+    if (have > 0) {
+        const slfmd_mode picked = slfmd_mode_pick_from_table(c, &t, NULL, NULL);
+        slfmd_modes_free(&t);
+        if (picked != SLFMD_MODE_AUTO)
+            return picked;
+    }
     return slfmd_model_resolve(c->pipeline.serenet_model, "serenet", &c->optics, path, sizeof path, NULL, 0)
                ? SLFMD_MODE_SERENET
                : SLFMD_MODE_RL;

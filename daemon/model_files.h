@@ -13,6 +13,7 @@
 
 #include "daemon/api.h"
 #include "daemon/config.h"
+#include "daemon/modes.h"
 #include "recon/optics.h"
 
 #include <stdbool.h>
@@ -28,8 +29,22 @@ const char *slfmd_model_preset(const slfm_optics *o);
 bool slfmd_model_resolve(const char *setting, const char *kind, const slfm_optics *o, char *out, size_t cap,
                          char *searched, size_t scap);
 
-/* What mode "auto" runs until the speed/accuracy table (issue 9) decides: SeReNet when a SeReNet model
- * resolves, else Richardson-Lucy (the accurate mode, which needs no weights). Other modes unchanged. */
+/* The speed/accuracy table (daemon/modes.h) for the configuration: acquisition.modes_table, where "auto"
+ * means trade-<preset>.json in the models directories above, "" none, anything else a path.
+ * slfmd_modes_table_load returns 1 with *t loaded (free with slfmd_modes_free) and its path in path,
+ * 0 when there is none (*t empty), -1 when the file is bad (slfm_error() names the file, row and field). */
+bool slfmd_modes_table_resolve(const slfmd_config *c, char *out, size_t cap);
+int slfmd_modes_table_load(const slfmd_config *c, slfmd_mode_table *t, char *path, size_t cap);
+
+/* The table's pick for "auto": the fastest row slfmd can run (whole SeReNet when a SeReNet model resolves;
+ * RL at acquisition.rl_iterations) whose measured MS-SSIM meets acquisition.auto_target_ms_ssim, else the
+ * best such row (*met false); *row (if not NULL) the row's index, -1 for none. SLFMD_MODE_AUTO when the
+ * table has no runnable row. */
+slfmd_mode slfmd_mode_pick_from_table(const slfmd_config *c, const slfmd_mode_table *t, bool *met, int *row);
+
+/* What mode "auto" runs: the table's pick when a table resolves and loads (a bad table is reported on
+ * stderr and ignored); otherwise SeReNet when a SeReNet model resolves, else Richardson-Lucy (the
+ * accurate mode, which needs no weights). Other modes unchanged. */
 slfmd_mode slfmd_mode_resolve_auto(const slfmd_config *c, slfmd_mode mode);
 
 #endif

@@ -3,6 +3,7 @@
  * so the source tree's own models/ cannot change the outcome. */
 #include "daemon/config.h"
 #include "daemon/model_files.h"
+#include "recon/error.h"
 #include "recon/optics.h"
 #include "tests/check.h"
 #include "tests/core_test_util.h"
@@ -61,8 +62,10 @@ int main(void)
           strcmp(out, "/x/y.safetensors") == 0);
     CHECK(!slfmd_model_resolve("", "probe", &o, out, sizeof out, NULL, 0) && out[0] == '\0');
 
-    /* Mode auto: SeReNet when its model resolves, else RL; other modes unchanged. */
+    /* Mode auto without a speed/accuracy table: SeReNet when its model resolves, else RL; other modes
+     * unchanged. */
     slfmd_config c = sim;
+    c.acquisition.modes_table[0] = '\0';
     snprintf(c.pipeline.serenet_model, sizeof c.pipeline.serenet_model, "%s", file);
     CHECK_INT(slfmd_mode_resolve_auto(&c, SLFMD_MODE_AUTO), SLFMD_MODE_SERENET);
     c.pipeline.serenet_model[0] = '\0';
@@ -74,6 +77,53 @@ int main(void)
     snprintf(sfile, sizeof sfile, "%s/serenet-63x-1.4.safetensors", dir);
     touch(sfile);
     CHECK_INT(slfmd_mode_resolve_auto(&c, SLFMD_MODE_AUTO), SLFMD_MODE_SERENET);
+
+    /* With the table (trade-<preset>.json, found like the models): the fastest mode slfmd can run whose
+     * measured MS-SSIM meets the target; RL only at the configured iteration count; SeReNet only with a
+     * model; a bad table is ignored (the rule above). */
+    snprintf(c.acquisition.modes_table, sizeof c.acquisition.modes_table, "auto");
+    char tfile[300], got[SLFMD_PATH_MAX];
+    snprintf(tfile, sizeof tfile, "%s/trade-63x-1.4.json", dir);
+    FILE *f = fopen(tfile, "w");
+    CHECK(f != NULL);
+    if (f) {
+        fputs("{\"format\":\"slfm-trade\",\"version\":1,\"preset\":\"63x-1.4\",\"model_trained\":true,"
+              "\"conditions\":\"c\",\"modes\":["
+              "{\"mode\":\"serenet\",\"family\":\"serenet\",\"seconds\":0.2,\"ms_ssim\":0.95,\"psnr_db\":30,\"peak_mb\":1},"
+              "{\"mode\":\"rl-3\",\"family\":\"rl\",\"seconds\":4,\"ms_ssim\":0.99,\"psnr_db\":31,\"peak_mb\":1},"
+              "{\"mode\":\"rl-10\",\"family\":\"rl\",\"seconds\":11,\"ms_ssim\":0.995,\"psnr_db\":33,\"peak_mb\":1}]}",
+              f);
+        fclose(f);
+    }
+    CHECK(slfmd_modes_table_resolve(&c, got, sizeof got) && strcmp(got, tfile) == 0);
+    c.acquisition.auto_target_ms_ssim = 0.9;
+    CHECK_INT(slfmd_mode_resolve_auto(&c, SLFMD_MODE_AUTO), SLFMD_MODE_SERENET);
+    c.acquisition.auto_target_ms_ssim = 0.99; /* SeReNet misses it; rl-3 is not what slfmd runs (10) */
+    CHECK_INT(slfmd_mode_resolve_auto(&c, SLFMD_MODE_AUTO), SLFMD_MODE_RL);
+    slfmd_mode_table t;
+    bool met = false;
+    int row = -1;
+    CHECK_INT(slfmd_modes_table_load(&c, &t, got, sizeof got), 1);
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_RL);
+    CHECK(met && row == 2);
+    c.acquisition.rl_iterations = 3;
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_RL);
+    CHECK(met && row == 1);
+    c.acquisition.auto_target_ms_ssim = 0.999; /* none meets it: the best runnable row */
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_RL);
+    CHECK(!met && row == 1);
+    c.pipeline.serenet_model[0] = '\0'; /* no model: SeReNet is not runnable even where it would win */
+    c.acquisition.auto_target_ms_ssim = 0.9;
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_RL);
+    slfmd_modes_free(&t);
+    f = fopen(tfile, "w");
+    if (f) {
+        fputs("{\"format\":\"slfm-trade\",\"version\":1,\"modes\":[]}", f);
+        fclose(f);
+    }
+    CHECK_INT(slfmd_modes_table_load(&c, &t, got, sizeof got), -1);
+    CHECK_MSG(strstr(slfm_error(), "trade-63x-1.4.json"), "%s", slfm_error());
+    CHECK_INT(slfmd_mode_resolve_auto(&c, SLFMD_MODE_AUTO), SLFMD_MODE_RL); /* ignored: the rule without one */
 
     test_rm_rf(dir);
     free(dir);

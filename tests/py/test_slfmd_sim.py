@@ -30,6 +30,20 @@ def get(port, path, token, raw=False, put=None):
         return r.read() if raw else json.load(r)
 
 
+def expected_auto(shipped_model, target, rl_iters):
+    """Mode auto's pick, computed here from the shipped speed/accuracy table (daemon/model_files.h): the
+    fastest mode slfmd can run (SeReNet with a model, RL at its iteration count) meeting the MS-SSIM
+    target, else the best of them; without a table SeReNet when a model ships, else RL."""
+    tp = os.path.join(SRC, "models", "trade-63x-1.4.json")
+    if not os.path.exists(tp):
+        return "serenet" if shipped_model else "rl", None
+    rows = [m for m in json.load(open(tp))["modes"]
+            if (m["mode"] == "serenet" and shipped_model) or m["mode"] == f"rl-{rl_iters}"]
+    ok = [m for m in rows if m["ms_ssim"] >= target]
+    pick = min(ok, key=lambda m: (m["seconds"], -m["ms_ssim"])) if ok else max(rows, key=lambda m: m["ms_ssim"])
+    return ("serenet" if pick["mode"] == "serenet" else "rl"), pick["mode"]
+
+
 def test_sim_defaults_volumes_flow(tmp_path):
     state = str(tmp_path / "state")
     cfg = {"state_dir": state, "listen": "127.0.0.1:0", "sim": {"lenslets": LENSLETS, "cycles": 2},
@@ -54,7 +68,15 @@ def test_sim_defaults_volumes_flow(tmp_path):
         token = open(os.path.join(state, "token")).read().strip()
         assert stat.S_IMODE(os.stat(os.path.join(state, "token")).st_mode) == 0o600
         shipped = os.path.exists(os.path.join(SRC, "models", "serenet-63x-1.4.safetensors"))
-        want = "serenet" if shipped else "rl"
+        target = get(port, "/config", token)["acquisition"]["auto_target_ms_ssim"]
+        want, want_row = expected_auto(shipped, target, 3)
+        spec = json.load(open(os.path.join(SRC, "proto", "openapi.json")))
+        modes = get(port, "/modes", token)
+        mschema = dict(spec["components"]["schemas"]["Modes"])
+        mschema["components"] = spec["components"]
+        jsonschema.validate(modes, mschema)
+        assert modes["auto"]["runs"] == want and modes["auto"]["pick"] == want_row, modes["auto"]
+        assert modes["measured"] is (want_row is not None)
         st = get(port, "/status", token)
         assert st["simulated"] and st["state"] in ("starting", "acquiring"), st["state"]
         spec = json.load(open(os.path.join(SRC, "proto", "openapi.json")))
