@@ -346,10 +346,18 @@ def test_error_event_and_recovery(srv, client):
     client.wait_state("idle", timeout=10)
 
 
+def upload_frames(srv, rng):
+    """9 raw frames the target accepts: the mock takes any size; slfmd its camera's frame size."""
+    if srv.is_mock:
+        return rng.integers(0, 4000, size=(9, 24, 20), dtype=np.uint16)
+    size = srv.get("/api/v1/status").json()["devices"]["camera"]["frame_source"]["frame_size"]
+    return rng.integers(90, 400, size=(9, size, size), dtype=np.uint16)
+
+
 def test_reconstruct_upload(srv, client):
     ensure_idle(client)
     rng = np.random.default_rng(3)
-    frames = rng.integers(0, 4000, size=(9, 24, 20), dtype=np.uint16)
+    frames = upload_frames(srv, rng)
     buf = io.BytesIO()
     tifffile.imwrite(buf, frames, description=json.dumps({"sample": "beads"}), photometric="minisblack")
     r = srv.request("POST", "/api/v1/reconstruct?mode=both&kind=frames", body=buf.getvalue(),
@@ -357,7 +365,7 @@ def test_reconstruct_upload(srv, client):
     assert r.status == 202, r.body
     job = r.json()
     assert r.headers["location"] == job["status_url"]
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + (15 if srv.is_mock else 240)  # slfmd: RL and SeReNet (first: prepare)
     while True:
         j = srv.get(job["status_url"]).json()
         if j["state"] in ("done", "failed") or time.monotonic() > deadline:
@@ -368,9 +376,16 @@ def test_reconstruct_upload(srv, client):
         v = client.volume(j["volume_ids"][0])
         np.testing.assert_allclose(v.data[0], frames.astype(np.float64).mean(0), rtol=1e-6)
         assert v.metadata["upload_metadata"] == {"sample": "beads"}
-    # Through the client, from float32 views.
-    vols = client.reconstruct(rng.random((5, 8, 8), dtype=np.float32), kind="views")
-    assert len(vols) == 1 and vols[0].data.shape[1:] == (8, 8)
+        # Through the client, from float32 views.
+        vols = client.reconstruct(rng.random((5, 8, 8), dtype=np.float32), kind="views")
+        assert len(vols) == 1 and vols[0].data.shape[1:] == (8, 8)
+    else:  # slfmd: the pipeline's volumes of the upload, one per mode, on the light field's grid
+        modes = set()
+        for vid in j["volume_ids"]:
+            v = client.volume(vid)
+            assert v.data.shape[1:] == frames.shape[1:] and np.isfinite(v.data).all(), v.data.shape
+            modes.add(v.metadata["mode"])
+        assert modes == {"serenet", "rl"}, modes
 
 
 @pytest.mark.parametrize("make,code", [
@@ -604,7 +619,10 @@ def test_world_readable_token_is_refused(tmp_path):
 
 
 def test_zz_every_operation_was_exercised():
-    """Every operation in the spec got at least one documented success response in this run."""
+    """Every operation in the spec got at least one documented success response in this run (against the
+    mock: slfmd as the target skips the tests that need the mock's controls, which reach some of them)."""
+    if hs.EXTERNAL:
+        pytest.skip("the mock-only tests did not run against the external target")
     missing = []
     for path, item in hs.SPEC["paths"].items():
         for method in item:

@@ -58,3 +58,9 @@ test('py_slfmd_recording', python3,
 test('py_slfmd_sim', python3,
   args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-s', files('../py/test_slfmd_sim.py')],
   env : slfmd_py_env, depends : [slfmd_exe], suite : 'python', timeout : 180)
+# The HTTP API suite (tests/py/test_http_api.py) against a running slfmd --sim rather than the mock.
+slfmd_api_env = slfmd_py_env
+slfmd_api_env.set('SLFM_BIN', slfm_exe.full_path())
+test('py_http_api_slfmd', python3,
+  args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-s', files('../py/test_http_api_slfmd.py')],
+  env : slfmd_api_env, depends : [slfmd_exe, slfm_exe], suite : 'python', timeout : 300)
