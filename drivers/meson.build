@@ -10,6 +10,7 @@ libusb_dep = dependency('libusb-1.0')
 drivers_sources = files(
   'frame_id.c',
   'camera.c',
+  'pixel_format.c',
   'camera_sim.c',
   'camera_aravis.c',
   'test_pattern.c',

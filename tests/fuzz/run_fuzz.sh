@@ -9,7 +9,7 @@ set -uo pipefail
 src=$1
 work=$2
 shift 2
-targets=${*:-"router json tiff_upload"}
+targets=${*:-"router json tiff_upload config"}
 seconds=${SLFM_FUZZ_SECONDS:-15}
 if [ -n "${SLFM_SANITIZED:-}" ]; then
     echo "SKIP: the fuzzers run in the main suite (they are sanitized builds themselves)"
@@ -29,6 +29,8 @@ declare -A sources=(
     [json]="$src/daemon/http_json.c $src/daemon/api_mock.c $src/daemon/modes.c $src/daemon/event_bus.c $src/daemon/volume_store.c $src/daemon/http_metrics.c $src/daemon/http_buf.c $src/recon/fileio.c
             $src/daemon/histogram.c $src/recon/optics.c $src/recon/json_util.c $src/recon/rng.c"
     [tiff_upload]="$src/daemon/http_upload.c $src/daemon/http_json.c"
+    [config]="$src/daemon/config.c $src/daemon/log.c $src/daemon/scan_sync.c $src/drivers/pixel_format.c
+              $src/recon/lenslet_grid.c $src/recon/fileio.c $src/recon/json_util.c $src/recon/optics.c"
 )
 status=0
 for t in $targets; do
