@@ -213,8 +213,18 @@ int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const
         goto fail;
     if (init)
         memcpy(t->net.params, init->params, sizeof(float) * t->net.num_params);
-    else
+    else {
+        /* PyTorch's default weights, biases zero. With zero biases the LeakyReLU network is positively
+         * homogeneous: its initial output scales with the input's brightness, and the default weight
+         * bound happens to give about the right gain (an initial projection within ~2x of the measured
+         * counts on the 63x preset). With random biases the initial output is an input-independent
+         * constant that dominates the 1e-4-ish signal path: on the 63x preset a projection of about -58
+         * photo-electrons for every patch, dim or bright, everything below the clamp, and 814 steps did
+         * not recover from it (models/serenet-63x-1.4.md). */
         slfm_serenet_init_random(&t->net, cfg->seed);
+        for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+            memset(t->net.params + t->net.offset[2 * i + 1], 0, sizeof(float) * (size_t)t->net.cout[i]);
+    }
     snprintf(t->net.preset, sizeof t->net.preset, "%s", psf->optics.preset);
     t->net.nnum = nnum;
     t->net.scan = scan;

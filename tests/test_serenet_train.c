@@ -1,13 +1,15 @@
 /* The SeReNet trainer on a tiny synthetic problem: the parameter gradient of the whole loss (network,
  * projection, NLL-MPG / MSE, non-negativity penalty) against central finite differences, per tensor;
  * determinism (same seed -> same weights bit for bit, for 1 and 2 threads); checkpoint + resume equal to
- * the uninterrupted run bit for bit; a fixed patch that the trainer overfits. (PyTorch autograd checks
+ * the uninterrupted run bit for bit; a fresh trainer's zero biases and the resulting homogeneity of its
+ * output in the input; a fixed patch that the trainer overfits. (PyTorch autograd checks
  * the same gradient to 1e-3 in tests/py/test_train_torch.py.) */
 #include "recon/error.h"
 #include "recon/serenet_train.h"
 #include "tests/check.h"
 #include "tests/train_test_util.h"
 
+#include <math.h>
 #include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -77,8 +79,9 @@ static void check_finite_differences(const slfm_psf *psf, slfm_loss_kind kind, f
     slfm_serenet_trainer *t = make_trainer(psf, kind, 1e-4, 3);
     if (!t)
         return;
-    boost_weights(t, 2.0f);
     slfm_serenet *nb = slfm_trainer_net_mut(t);
+    slfm_serenet_init_random(nb, 3); /* random biases too (a fresh trainer zeroes them): every term active */
+    boost_weights(t, 2.0f);
     nb->params[nb->offset[SLFM_SERENET_TENSORS - 1]] = final_bias;
     patch_data p;
     make_patch(&p, 9, 100);
@@ -190,6 +193,70 @@ static void check_determinism_and_resume(const slfm_psf *psf)
     slfm_trainer_free(fresh);
 }
 
+/* max |a - scale * b| / max |scale * b| over the network's output (stage OUTPUT) for inputs x and x / scale. */
+static double homogeneity_error(const slfm_serenet *net, const float *shift, const float *x, float scale)
+{
+    slfm_serenet_acts acts;
+    if (slfm_serenet_acts_alloc(&acts, net, D, P, P) != 0)
+        return INFINITY;
+    const size_t nout = (size_t)D * acts.height[SLFM_SERENET_STAGE_OUTPUT] * acts.width[SLFM_SERENET_STAGE_OUTPUT];
+    float *a = malloc(sizeof(float) * nout), *xs = malloc(sizeof(float) * V * P * P);
+    double err = INFINITY;
+    if (a && xs && slfm_serenet_forward_plain(net, &acts, x, shift) == 0) {
+        memcpy(a, acts.mem + acts.offset[SLFM_SERENET_STAGE_OUTPUT], sizeof(float) * nout);
+        for (int i = 0; i < V * P * P; i++)
+            xs[i] = x[i] / scale;
+        if (slfm_serenet_forward_plain(net, &acts, xs, shift) == 0) {
+            const float *b = acts.mem + acts.offset[SLFM_SERENET_STAGE_OUTPUT];
+            double num = 0, den = 0;
+            for (size_t i = 0; i < nout; i++) {
+                num = fmax(num, fabs(a[i] - scale * b[i]));
+                den = fmax(den, fabs(scale * b[i]));
+            }
+            err = den > 0 ? num / den : INFINITY;
+        }
+    }
+    free(a);
+    free(xs);
+    slfm_serenet_acts_free(&acts);
+    return err;
+}
+
+/* A fresh trainer starts from PyTorch's default weights with zero biases, so its initial output is
+ * positively homogeneous in the input (10x brighter in, 10x brighter out) rather than dominated by an
+ * input-independent constant (the random-bias start froze the 63x run below the clamp). */
+static void check_fresh_init(const slfm_psf *psf)
+{
+    slfm_serenet_trainer *t = make_trainer(psf, SLFM_LOSS_NLL_MPG, 1e-4, 5);
+    if (!t)
+        return;
+    const slfm_serenet *net = slfm_trainer_net(t);
+    int nonzero_bias = 0, zero_weight = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        for (int k = 0; k < net->cout[i]; k++)
+            nonzero_bias += net->params[net->offset[2 * i + 1] + (size_t)k] != 0;
+        const double bound = 1.0 / sqrt(27.0 * net->cin[i]);
+        for (size_t k = 0; k < (size_t)net->cout[i] * net->cin[i] * 27; k++) {
+            const float w = net->params[net->offset[2 * i] + k];
+            zero_weight += w == 0 || fabs(w) > bound;
+        }
+    }
+    CHECK_MSG(nonzero_bias == 0 && zero_weight == 0, "fresh trainer: %d nonzero biases, %d weights 0 or out of bound",
+              nonzero_bias, zero_weight);
+    patch_data p;
+    make_patch(&p, 33, 100);
+    const double e = homogeneity_error(net, slfm_trainer_shift(t), p.input, 10.0f);
+    CHECK_MSG(e < 1e-5, "fresh trainer: output(x) vs 10 * output(x / 10): relative error %.3g", e);
+    /* The check can fail: with PyTorch's random biases the same network is far from homogeneous. */
+    slfm_serenet rnd;
+    CHECK(slfm_serenet_init(&rnd, V) == 0);
+    slfm_serenet_init_random(&rnd, 5);
+    const double er = homogeneity_error(&rnd, slfm_trainer_shift(t), p.input, 10.0f);
+    CHECK_MSG(er > 1e-2, "random biases: homogeneity error %.3g, expected large", er);
+    slfm_serenet_free(&rnd);
+    slfm_trainer_free(t);
+}
+
 static void check_overfit(const slfm_psf *psf)
 {
     slfm_serenet_trainer *t = make_trainer(psf, SLFM_LOSS_NLL_MPG, 3e-3, 8);
@@ -225,6 +292,7 @@ int main(void)
      * network against torch in test_train_torch.py), so this case uses L1, which has no clamp. */
     check_finite_differences(psf, SLFM_LOSS_L1, -3.0f);
     check_determinism_and_resume(psf);
+    check_fresh_init(psf);
     check_overfit(psf);
     slfm_psf_free(psf);
     return check_exit();
