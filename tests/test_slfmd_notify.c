@@ -138,9 +138,12 @@ int main(int argc, char **argv)
     CHECK_MSG(expect("STOPPING=1", 10, NULL), "no STOPPING=1");
     int status = -1;
     double t0 = test_now();
-    while (waitpid(pid, &status, WNOHANG) == 0 && test_now() - t0 < 30)
+    /* 90 s: a starved CI host once took over 30 s here (reconstructions in flight are cancelled after
+     * 2 s, but the threads they run on must still reach a cancellation point). */
+    while (waitpid(pid, &status, WNOHANG) == 0 && test_now() - t0 < 90)
         test_sleep_ms(20);
-    CHECK_MSG(WIFEXITED(status) && WEXITSTATUS(status) == 0, "slfmd exited with status %d", status);
+    CHECK_MSG(WIFEXITED(status) && WEXITSTATUS(status) == 0, "slfmd exited with status %d after %.1f s", status,
+              test_now() - t0);
     CHECK(log_has(logp, "signal 15 (Terminated): stopping"));
 
     char adir[1024] = "";
