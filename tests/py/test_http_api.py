@@ -18,6 +18,9 @@ from PIL import Image
 import slfm_http_support as hs
 from slfm_http_support import SEEN, start_mock
 
+# Waits for the rig: a real slfmd prepares its stages (PSFs, models) on first use and reconstructs for
+# real, more slowly still in the sanitizer build; the mock answers at once.
+SLOW = 1 if hs.EXTERNAL is None else (12 if os.environ.get("SLFM_SANITIZED") else 4)
 needs_mock = pytest.mark.skipif(hs.EXTERNAL is not None, reason="needs the mock's controls")
 
 
@@ -37,7 +40,7 @@ def ensure_idle(client):
     s = client.status()
     if s["state"] in ("starting", "acquiring"):
         client.stop()
-    return client.wait_state(("idle", "error"), timeout=10)
+    return client.wait_state(("idle", "error"), timeout=10 * SLOW)
 
 
 def test_status(srv):
@@ -206,7 +209,7 @@ def test_acquisition_volumes_match_ground_truth(srv, client):
     r = srv.request("POST", "/api/v1/acquisition/start", body={}, token=True)
     assert r.status == 409 and r.code == "already_acquiring"
     got = {}
-    for ev in client.events(timeout=20):
+    for ev in client.events(timeout=20 * SLOW):
         if ev.type == "volume-ready" and ev.data["id"] > since:
             got.setdefault(ev.data["mode"], ev.data["id"])
             if len(got) == 2:
@@ -275,7 +278,7 @@ def test_acquisition_volumes_match_ground_truth(srv, client):
 
     r = srv.request("POST", "/api/v1/acquisition/stop", body={}, token=True)
     assert r.status == 202
-    client.wait_state("idle", timeout=10)
+    client.wait_state("idle", timeout=10 * SLOW)
     r = srv.request("POST", "/api/v1/acquisition/stop", token=True)
     assert r.status == 409 and r.code == "not_acquiring"
 
@@ -285,7 +288,7 @@ def test_frame_limit_ends_the_acquisition(srv, client):
     f0 = client.status()["counters"]["frames_in"]
     client.start(mode="serenet", frames=18)
     states = []
-    for ev in client.events(timeout=15):
+    for ev in client.events(timeout=15 * SLOW):
         if ev.type == "state-change":
             states.append(ev.data["to"])
             if ev.data["to"] == "idle":
@@ -298,7 +301,7 @@ def test_events_replay_and_heartbeat(srv, client):
     ensure_idle(client)
     client.start(mode="serenet", frames=9)
     seen = []
-    for ev in client.events(timeout=15):
+    for ev in client.events(timeout=15 * SLOW):
         seen.append(ev)
         if ev.type == "state-change" and ev.data["to"] == "idle":
             break
@@ -331,7 +334,7 @@ def test_error_event_and_recovery(srv, client):
     try:
         client.start(mode="serenet")
         errors, states = [], []
-        for ev in client.events(timeout=15):
+        for ev in client.events(timeout=15 * SLOW):
             if ev.type == "error":
                 errors.append(ev.data)
             if ev.type == "state-change":
@@ -343,7 +346,7 @@ def test_error_event_and_recovery(srv, client):
     finally:
         client.put_config({"simulate": {"fail_after_cycles": 0}})
     client.start(mode="serenet", frames=9)
-    client.wait_state("idle", timeout=10)
+    client.wait_state("idle", timeout=10 * SLOW)
 
 
 def upload_frames(srv, rng):
@@ -481,7 +484,7 @@ def test_keeps_acquiring_through_hostile_requests(srv, client):
     """Garbage, floods of bad requests and abrupt disconnects while acquiring: the rig keeps going."""
     ensure_idle(client)
     client.start(mode="serenet")
-    client.wait_state("acquiring", timeout=10)
+    client.wait_state("acquiring", timeout=10 * SLOW)
     f0 = client.status()["counters"]["frames_in"]
     junk = [b"\x00\x01\x02garbage\r\n\r\n", b"GET / HTTP/9.9\r\nHost: x\r\n\r\n",
             b"GET /" + b"a" * 100000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
@@ -500,7 +503,7 @@ def test_keeps_acquiring_through_hostile_requests(srv, client):
     s = client.status()
     assert s["state"] == "acquiring" and s["counters"]["frames_in"] > f0
     client.stop()
-    client.wait_state("idle", timeout=10)
+    client.wait_state("idle", timeout=10 * SLOW)
 
 
 @needs_mock
