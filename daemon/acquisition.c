@@ -631,10 +631,17 @@ void acquisition_request_resync(acquisition *a, const char *why)
 
 void acquisition_join(acquisition *a)
 {
+    if (a && a->thread_started) {
+        pthread_join(a->thread, NULL);
+        a->thread_started = false;
+    }
+}
+
+void acquisition_free(acquisition *a)
+{
     if (!a)
         return;
-    if (a->thread_started)
-        pthread_join(a->thread, NULL);
+    acquisition_join(a);
     scan_sync_free(a->sync);
     pthread_mutex_destroy(&a->why_lock);
     pthread_mutex_destroy(&a->snap_lock);

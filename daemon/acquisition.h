@@ -84,8 +84,11 @@ int acquisition_start(const acq_params *p, acquisition **out);
 void acquisition_request_stop(acquisition *a);   /* returns at once; FINISHED follows */
 /* Asks for a re-synchronisation (from the galvo monitor). */
 void acquisition_request_resync(acquisition *a, const char *why);
-/* Waits for the thread to finish and frees. */
+/* Waits for the thread to finish; the acquisition stays readable (acquisition_json) until freed. */
 void acquisition_join(acquisition *a);
+/* Joins (if not yet) and frees. The owner first unpublishes it (slfmd's core clears c->acq under its
+ * lock), since the HTTP status reads it from other threads. */
+void acquisition_free(acquisition *a);
 
 /* {"number", "frames", "frame_limit", "duration_s", "elapsed_s", "record", "sync": {...}} */
 json_t *acquisition_json(acquisition *a);

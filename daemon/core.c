@@ -493,6 +493,8 @@ static void do_stop(slfmd_core *c, const command *cmd)
     pthread_mutex_lock(&c->lock);
     c->acq = NULL;
     c->stop_pending = false;
+    /* Freed only now that no reader (the HTTP status, under c->lock) can still reach it. */
+    acquisition_free(a);
     json_decref(c->last_acquisition);
     c->last_acquisition = summary;
     if (c->fatal)
