@@ -27,7 +27,7 @@ endforeach
 test_slfmd_notify = executable('test_slfmd_notify', '../test_slfmd_notify.c',
   include_directories : inc_root, dependencies : [core_dep, tiff_dep])
 test('slfmd_notify', test_slfmd_notify, args : [slfmd_exe.full_path()], depends : [slfmd_exe],
-  suite : 'daemon', timeout : 180)
+  suite : 'daemon', timeout : 180, is_parallel : false)
 # systemd/: systemd-analyze verify and security (exposure <= 3.0), sysusers, tmpfiles, udev rules.
 test('systemd_units', find_program('../test_systemd_units.sh'),
   args : [meson.project_source_root(), slfmd_exe.full_path()], depends : [slfmd_exe],
