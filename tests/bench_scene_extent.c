@@ -9,61 +9,12 @@
 #include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "tests/check.h"
-#include "tests/rl_test_util.h"
+#include "tests/scene_test_util.h"
 
 #include <omp.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-
-typedef struct {
-    slfm_psf *psf;
-    int nd, h, w, mh;
-    float *truth, *meas, *shift;
-} scene;
-
-static void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, int x1, int beads)
-{
-    const synth_psf_spec sp = {.scan = 3, .ndepths = nd, .radius = 26, .slope = 0.3, .sigma0 = 1.2, .sigma_per_depth = 0.1};
-    s->psf = synth_psf(&sp);
-    s->nd = nd;
-    s->mh = mh;
-    s->h = s->w = mh * 13 / 3;
-    s->truth = calloc((size_t)nd * s->h * s->w, sizeof(float));
-    slfm_rng r;
-    slfm_rng_seed(&r, 7);
-    for (int b = 0; b < beads; b++) {
-        const int z = z0 + (int)slfm_rng_below(&r, (uint32_t)(z1 - z0 + 1));
-        const int y = 4 + (int)slfm_rng_below(&r, (uint32_t)(s->h - 8)), x = x0 + (int)slfm_rng_below(&r, (uint32_t)(x1 - x0));
-        s->truth[((size_t)z * s->h + y) * s->w + x] += (float)slfm_rng_range(&r, 0.5, 1.0);
-    }
-    const int nv = s->psf->nviews;
-    s->meas = malloc(sizeof(float) * (size_t)nv * mh * mh);
-    slfm_projector *pr;
-    const slfm_projector_options po = {.height = s->h, .width = s->w, .mheight = mh, .mwidth = mh};
-    CHECK(slfm_projector_create(s->psf, &po, &pr) == 0);
-    int views[64];
-    for (int a = 0; a < nv; a++)
-        views[a] = a;
-    CHECK(slfm_projector_forward(pr, s->truth, views, nv, s->meas) == 0);
-    slfm_projector_free(pr);
-    for (size_t i = 0; i < (size_t)nv * mh * mh; i++) {
-        slfm_rng g = slfm_rng_fork(&r, i);
-        const float v = (s->meas[i] > 0 ? s->meas[i] : 0) * 20000.0f + 20.0f + 2.0f * (float)slfm_rng_normal(&g);
-        s->meas[i] = v > 0 ? v : 0;
-    }
-    s->shift = malloc(sizeof(float) * 2 * (size_t)nv * nd);
-    for (size_t i = 0; i < 2 * (size_t)nv * nd; i++)
-        s->shift[i] = s->psf->centroid[i] * 3.0f / 13.0f;
-}
-
-static void free_scene(scene *s)
-{
-    slfm_psf_free(s->psf);
-    free(s->truth);
-    free(s->meas);
-    free(s->shift);
-}
 
 static double serenet_time(const slfm_serenet *net, const scene *s, int first, int count, float level, int patch,
                            int repeats, slfm_serenet_work *work)
@@ -130,7 +81,7 @@ int main(int argc, char **argv)
     CHECK(slfm_serenet_prepare(&net) == 0);
 
     scene s;
-    make_scene(&s, 31, 24, 4, 8, 4, 24 * 13 / 3 - 4, 40);
+    make_scene(&s, 31, 24, 4, 8, 4, 24 * 13 / 3 - 4, 40, 7, false);
     slfm_depth_extent e;
     double t0 = omp_get_wtime();
     CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mh, s.shift, s.nd, NULL, &e, NULL) == 0);
@@ -146,7 +97,7 @@ int main(int argc, char **argv)
            (double)e.count / s.nd);
     free_scene(&s);
 
-    make_scene(&s, 7, 48, 0, 6, 6, 34, 30);
+    make_scene(&s, 7, 48, 0, 6, 6, 34, 30, 7, false);
     const float level = slfm_serenet_noise_floor(s.meas, 49, s.mh, s.mh, 0);
     const double pf = serenet_time(&net, &s, 0, s.nd, 0, 12, repeats, &wf);
     const double ps = serenet_time(&net, &s, 0, s.nd, level, 12, repeats, &ws);

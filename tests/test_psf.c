@@ -9,32 +9,11 @@
 #include "recon/psf.h"
 #include "recon/psf_model.h"
 #include "tests/check.h"
+#include "tests/psf_test_optics.h"
 
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-
-/* A small air objective behind a 7x7-pixel MLA: image-side NA 0.025 matches the MLA's 50 / (2 1000). */
-static slfm_optics small_optics(void)
-{
-    slfm_optics o;
-    slfm_optics_preset("test", &o);
-    o.preset[0] = '\0';
-    o.na = 0.5;
-    o.n = 1.0;
-    o.wavelength_um = 0.5;
-    o.magnification = 20;
-    o.mla_pitch_um = 50;
-    o.mla_focal_um = 1000;
-    o.nnum = 7;
-    o.scan = 1;
-    o.z_min_um = -2;
-    o.z_max_um = 2;
-    o.z_step_um = 1;
-    o.view_radius = 2;
-    o.oversampling = 3;
-    return o;
-}
 
 /* Tests plan with FFTW_ESTIMATE: planning time would dominate these small transforms. */
 static slfm_psf_tuning quick_tuning(void)

@@ -9,6 +9,7 @@
 #include "recon/psf_model.h"
 #include "recon/tiff_io.h"
 #include "tests/check.h"
+#include "tests/psf_test_optics.h"
 
 #include <jansson.h>
 #include <math.h>
@@ -16,30 +17,20 @@
 #include <string.h>
 #include <unistd.h>
 
-static slfm_optics small_optics(void)
+/* The PSF tests' small optics over z -1..1.5 um (6 planes) and 5 views. */
+static slfm_optics io_optics(void)
 {
-    slfm_optics o;
-    slfm_optics_preset("test", &o);
-    o.preset[0] = '\0';
-    o.na = 0.5;
-    o.n = 1.0;
-    o.wavelength_um = 0.5;
-    o.magnification = 20;
-    o.mla_pitch_um = 50;
-    o.mla_focal_um = 1000;
-    o.nnum = 7;
-    o.scan = 1;
+    slfm_optics o = small_optics();
     o.z_min_um = -1;
     o.z_max_um = 1.5;
     o.z_step_um = 0.5;
     o.view_radius = 1;
-    o.oversampling = 3;
     return o;
 }
 
 static slfm_psf *make_psf(void)
 {
-    slfm_optics o = small_optics();
+    slfm_optics o = io_optics();
     slfm_psf_options opt;
     slfm_psf_options_default(&opt);
     opt.zernike_waves[7] = 0.05; /* a pupil to round-trip */

@@ -14,7 +14,7 @@
 #include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "tests/check.h"
-#include "tests/rl_test_util.h"
+#include "tests/scene_test_util.h"
 
 #include <math.h>
 #include <omp.h>
@@ -22,68 +22,6 @@
 #include <string.h>
 
 enum { ND = 31 };
-
-typedef struct {
-    slfm_psf *psf;
-    int nd, h, w, mh, mw;
-    float *truth;      /* [nd][h][w] */
-    float *meas;       /* [49][mh][mw], counts with background and noise */
-    float *shift;      /* [49][nd][2] measurement pixels */
-} scene;
-
-/* Beads (3x3x1 crosses) in planes [z0, z1] and columns [x0, x1) of the volume grid. */
-static void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, int x1, int beads, uint64_t seed)
-{
-    const synth_psf_spec sp = {.scan = 3, .ndepths = nd, .radius = 26, .slope = 0.3, .sigma0 = 1.2,
-                               .sigma_per_depth = 0.1};
-    s->psf = synth_psf(&sp);
-    s->mh = s->mw = mh;
-    s->h = s->w = mh * 13 / 3;
-    s->nd = nd;
-    const size_t nvox = (size_t)nd * s->h * s->w;
-    s->truth = calloc(nvox, sizeof(float));
-    slfm_rng r;
-    slfm_rng_seed(&r, seed);
-    for (int b = 0; b < beads; b++) {
-        const int z = z0 + (int)slfm_rng_below(&r, (uint32_t)(z1 - z0 + 1));
-        const int y = 4 + (int)slfm_rng_below(&r, (uint32_t)(s->h - 8));
-        const int x = x0 + (int)slfm_rng_below(&r, (uint32_t)(x1 - x0));
-        const float amp = (float)slfm_rng_range(&r, 0.5, 1.0);
-        float *p = s->truth + ((size_t)z * s->h + y) * s->w + x;
-        p[0] += amp;
-        p[-1] += amp / 2;
-        p[1] += amp / 2;
-        p[-s->w] += amp / 2;
-        p[s->w] += amp / 2;
-    }
-    const int nv = s->psf->nviews;
-    s->meas = malloc(sizeof(float) * (size_t)nv * mh * mh);
-    slfm_projector *pr;
-    const slfm_projector_options po = {.height = s->h, .width = s->w, .mheight = mh, .mwidth = mh};
-    CHECK(slfm_projector_create(s->psf, &po, &pr) == 0);
-    int views[64];
-    for (int a = 0; a < nv; a++)
-        views[a] = a;
-    CHECK(slfm_projector_forward(pr, s->truth, views, nv, s->meas) == 0);
-    slfm_projector_free(pr);
-    /* Counts: signal scaled to ~1000 at the brightest, background 20, Gaussian noise sigma 2. */
-    for (size_t i = 0; i < (size_t)nv * mh * mh; i++) {
-        slfm_rng g = slfm_rng_fork(&r, i);
-        const float v = (s->meas[i] > 0 ? s->meas[i] : 0) * 20000.0f + 20.0f + 2.0f * (float)slfm_rng_normal(&g);
-        s->meas[i] = v > 0 ? v : 0;
-    }
-    s->shift = malloc(sizeof(float) * 2 * (size_t)nv * nd);
-    for (size_t i = 0; i < 2 * (size_t)nv * nd; i++)
-        s->shift[i] = s->psf->centroid[i] * 3.0f / 13.0f;
-}
-
-static void free_scene(scene *s)
-{
-    slfm_psf_free(s->psf);
-    free(s->truth);
-    free(s->meas);
-    free(s->shift);
-}
 
 /* Conv 1: channel 0 = mean of the views minus `level`; convs 2-9 pass channel 0 on. */
 static void refocus_model(slfm_serenet *net, float level)
@@ -115,7 +53,7 @@ static void test_depth_extent(void)
 {
     /* Beads in planes 4..8 of 31 over the whole field. */
     scene s;
-    make_scene(&s, ND, 24, 4, 8, 4, 24 * 13 / 3 - 4, 40, 7);
+    make_scene(&s, ND, 24, 4, 8, 4, 24 * 13 / 3 - 4, 40, 7, true);
     double energy[ND];
     slfm_depth_extent e;
     CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mw, s.shift, ND, NULL, &e, energy) == 0);
@@ -263,7 +201,7 @@ static void test_empty_tiles(void)
     /* Beads over every depth but only in the left sixth of the field (columns < 34 of 208), 7 depths. */
     scene s;
     const int nd = 7;
-    make_scene(&s, nd, 48, 0, nd - 1, 6, 34, 30, 9);
+    make_scene(&s, nd, 48, 0, nd - 1, 6, 34, 30, 9, true);
     const float level = slfm_serenet_noise_floor(s.meas, 49, s.mh, s.mw, 0);
     fprintf(stderr, "noise floor %.3f (sigma %.3f)\n", level, slfm_views_noise_sigma(s.meas, 49, s.mh, s.mw));
     CHECK(level > 10 && level < 40); /* 10 sigma, sigma 2 */
