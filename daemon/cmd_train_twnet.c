@@ -13,6 +13,8 @@
 #include "recon/twnet_train.h"
 
 #include <dirent.h>
+#include <jansson.h>
+#include <stdbool.h>
 #include <math.h>
 #include <signal.h>
 #include <stdio.h>
@@ -26,6 +28,30 @@ static void on_signal(int sig)
 {
     (void)sig;
     stop_requested = 1;
+}
+
+/* Whether a stored view is known to be motion-free: its description (the simulator's metadata) has a
+ * "motion" record whose every frame has zero rigid and zero peak non-rigid displacement. A view without
+ * that record (a real recording) is not assumed still. */
+static bool description_says_still(const char *description)
+{
+    if (!description)
+        return false;
+    json_error_t err;
+    json_t *o = json_loads(description, 0, &err);
+    if (!o)
+        return false;
+    json_t *frames = json_object_get(json_object_get(o, "motion"), "frames");
+    bool still = json_is_array(frames) && json_array_size(frames) > 0;
+    for (size_t i = 0; still && i < json_array_size(frames); i++) {
+        json_t *f = json_array_get(frames, i), *rigid = json_object_get(f, "rigid_px");
+        const double peak = json_number_value(json_object_get(f, "peak_px"));
+        still = json_is_number(json_object_get(f, "peak_px")) && peak == 0 && json_is_array(rigid);
+        for (size_t k = 0; still && k < json_array_size(rigid); k++)
+            still = json_number_value(json_array_get(rigid, k)) == 0;
+    }
+    json_decref(o);
+    return still;
 }
 
 /* The centre view of a light-field TIFF (nnum^2 pages, nnum odd: page (c, c)), or the only page of a
@@ -55,7 +81,7 @@ static int load_centre_view(const char *path, slfm_twnet_dataset *d, int *count)
         return slfm_fail("%s: out of memory", path);
     }
     if (slfm_tiff_read_pages_f32(path, page, 1, view, &info) != 0 ||
-        slfm_twnet_dataset_add(d, view, info.height, info.width) != 0) {
+        slfm_twnet_dataset_add(d, view, info.height, info.width, description_says_still(info.description)) != 0) {
         free(view);
         slfm_tiff_info_free(&info);
         return slfm_error_prefix("%s", path);
@@ -197,7 +223,8 @@ static int simulate_views(const sim_request *rq, slfm_twnet_dataset *d, int *cou
             free(desc);
         }
         if (rc == 0)
-            rc = slfm_twnet_dataset_add(d, view, res.height, res.width);
+            rc = slfm_twnet_dataset_add(d, view, res.height, res.width,
+                                        so.motion.rigid_px == 0 && so.motion.nonrigid_px == 0);
         else
             free(view);
         if (rc == 0)
@@ -230,7 +257,9 @@ int cmd_train_twnet(int argc, char **argv)
     const char *output = NULL, *resume = NULL, *ckpt_path = NULL, *log_path = NULL;
     int steps = (int)c.steps, crop = c.crop, batch = c.batch, seed = (int)c.seed, every = 500, print_every = 10;
     sim_request sim = {.count = 0, .lenslets = 51, .seed = 1000, .preset = "63x-1.4"};
-    double lr = c.lr, reg = c.reg_weight, thr = c.outlier_threshold, tail = c.tail_bias;
+    double lr = c.lr, reg = c.reg_weight, thr = c.outlier_threshold, tail = c.tail_bias, sub_r = c.substitute_r;
+    double still_fraction = c.still_fraction;
+    const char *still_views = "input";
     cli_option options[] = {
         {"steps", 0, CLI_INT, &steps, "train until this many steps in total (default 2000)", false},
         {"crop", 0, CLI_INT, &crop, "crop side in lenslets, a multiple of 16 (default 48: 144 x 144 pixels)", false},
@@ -239,6 +268,13 @@ int cmd_train_twnet(int argc, char **argv)
         {"reg", 0, CLI_DOUBLE, &reg, "weight of the -log r regulariser (default 1e-3)", false},
         {"outlier-threshold", 0, CLI_DOUBLE, &thr, "relative deviation from the 8-neighbour mean that marks an "
                                                     "outlier in the target (default 0.2)", false},
+        {"substitute-r", 0, CLI_DOUBLE, &sub_r, "outliers of the target take the classic TW(R) (R in 0..1) instead of "
+                                                "the central frame X_4 (default -1: X_4)", false},
+        {"still-views", 0, CLI_STRING, &still_views, "target of views known to be motion-free (simulator metadata): "
+                                                     "input (the raw view, default) or outliers (the outlier rule, "
+                                                     "as the first shipped model)", false},
+        {"still-fraction", 0, CLI_DOUBLE, &still_fraction, "draw a crop from a still view with this probability "
+                                                           "(default 0: uniformly over all views)", false},
         {"init-r-logit", 0, CLI_DOUBLE, &tail, "initial tail bias, logit of the starting r (default 2)", false},
         {"seed", 0, CLI_INT, &seed, "random seed for the initial weights and the crops (default 1)", false},
         {"resume", 0, CLI_STRING, &resume, "continue from this checkpoint (its configuration wins; --steps may extend it)", false},
@@ -263,6 +299,10 @@ int cmd_train_twnet(int argc, char **argv)
         return rc == 1 ? 0 : rc;
     if (!output) {
         fprintf(stderr, "slfm train-twnet: -o model.safetensors is required\n");
+        return 2;
+    }
+    if (strcmp(still_views, "input") != 0 && strcmp(still_views, "outliers") != 0) {
+        fprintf(stderr, "slfm train-twnet: --still-views must be input or outliers, not '%s'\n", still_views);
         return 2;
     }
     if (every < 1 || print_every < 1 || steps < 0 || seed < 0) {
@@ -308,7 +348,8 @@ int cmd_train_twnet(int argc, char **argv)
         const bool conflicting = cli_option_seen(&spec, "crop") || cli_option_seen(&spec, "batch") ||
                                  cli_option_seen(&spec, "lr") || cli_option_seen(&spec, "reg") ||
                                  cli_option_seen(&spec, "seed") || cli_option_seen(&spec, "outlier-threshold") ||
-                                 cli_option_seen(&spec, "init-r-logit");
+                                 cli_option_seen(&spec, "init-r-logit") || cli_option_seen(&spec, "substitute-r") ||
+                                 cli_option_seen(&spec, "still-views") || cli_option_seen(&spec, "still-fraction");
         if (conflicting) {
             fprintf(stderr, "slfm train-twnet: --resume continues the checkpoint's run; only --steps may change\n");
             slfm_twnet_dataset_free(&data);
@@ -328,6 +369,9 @@ int cmd_train_twnet(int argc, char **argv)
         c.reg_weight = reg;
         c.outlier_threshold = (float)thr;
         c.tail_bias = (float)tail;
+        c.substitute_r = (float)sub_r;
+        c.still_target_input = strcmp(still_views, "input") == 0;
+        c.still_fraction = still_fraction;
         c.seed = (uint64_t)seed;
         if (slfm_twnet_trainer_init(&t, &c) != 0) {
             slfm_twnet_dataset_free(&data);
@@ -345,7 +389,10 @@ int cmd_train_twnet(int argc, char **argv)
     if (!resume)
         fprintf(log, "step,loss,mse,reg,mean_r,seconds\n");
     char *cfg_json = slfm_twnet_train_config_json(&t.config);
-    fprintf(stderr, "slfm train-twnet: %d views, %d threads, from step %lld to %lld, config %s\n", nviews, t.threads,
+    int nstill = 0;
+    for (int i = 0; i < data.count; i++)
+        nstill += data.still[i];
+    fprintf(stderr, "slfm train-twnet: %d views (%d known still), %d threads, from step %lld to %lld, config %s\n", nviews, nstill, t.threads,
             t.step, t.config.steps, cfg_json ? cfg_json : "?");
     free(cfg_json);
 

@@ -46,7 +46,7 @@ void slfm_twnet_sample_free(slfm_twnet_sample *s)
 }
 
 int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, float hi, const int *order,
-                           float outlier_threshold)
+                           const slfm_twnet_target_rule *rule)
 {
     const int h = s->h, w = s->w;
     const size_t n = (size_t)9 * h * w;
@@ -58,8 +58,26 @@ int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, fl
         s->phases[i] = s->phases[i] > 0 ? s->phases[i] : 0.0f;
     if (slfm_tw_shift_cubic_all(s->x1, h, w, order, s->x) != 0)
         return -1;
-    s->outliers = slfm_tw_outlier_target(crop, s->x1, s->x + (size_t)SLFM_TW_CENTRE_TIME * n, 3 * h, 3 * w,
-                                         outlier_threshold, s->mask, s->target);
+    if (rule->still) {
+        /* Nothing moved: the raw view is the motion-free view. */
+        memcpy(s->target, s->x1, sizeof(float) * n);
+        memset(s->mask, 0, n);
+        s->outliers = 0;
+        return 0;
+    }
+    const float *x_centre = s->x + (size_t)SLFM_TW_CENTRE_TIME * n;
+    if (rule->substitute_r < 0) {
+        s->outliers = slfm_tw_outlier_target(crop, s->x1, x_centre, 3 * h, 3 * w, rule->outlier_threshold, s->mask,
+                                             s->target);
+        return 0;
+    }
+    /* The classic estimate TW(substitute_r) as the substitute, formed in target and then overwritten by x1
+     * wherever the pixel is not an outlier. */
+    slfm_tw_fuse(s->x1, s->x, n, rule->substitute_r, s->target);
+    s->outliers = slfm_tw_outlier_mask(crop, 3 * h, 3 * w, rule->outlier_threshold, s->mask);
+    for (size_t i = 0; i < n; i++)
+        if (!s->mask[i])
+            s->target[i] = s->x1[i];
     return 0;
 }
 
@@ -94,7 +112,7 @@ void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z,
 
 /* ---- Dataset ---- */
 
-int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width)
+int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width, bool still)
 {
     if (height % 3 || width % 3 || height < 3 || width < 3)
         return slfm_fail("twnet dataset: view %dx%d is not made of whole 3x3 lenslets", height, width);
@@ -120,13 +138,17 @@ int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int w
     float *his = realloc(d->hi, sizeof *his * (size_t)n);
     if (his)
         d->hi = his;
-    if (!views || !hs || !ws || !los || !his)
+    bool *stills = realloc(d->still, sizeof *stills * (size_t)n);
+    if (stills)
+        d->still = stills;
+    if (!views || !hs || !ws || !los || !his || !stills)
         return slfm_fail("twnet dataset: out of memory");
     d->views[d->count] = view;
     d->heights[d->count] = height;
     d->widths[d->count] = width;
     d->lo[d->count] = lo;
     d->hi[d->count] = hi;
+    d->still[d->count] = still;
     d->count = n;
     return 0;
 }
@@ -140,6 +162,7 @@ void slfm_twnet_dataset_free(slfm_twnet_dataset *d)
     free(d->widths);
     free(d->lo);
     free(d->hi);
+    free(d->still);
     memset(d, 0, sizeof *d);
 }
 
@@ -157,6 +180,9 @@ void slfm_twnet_train_defaults(slfm_twnet_train_config *c)
     c->eps = 1e-8;
     c->reg_weight = 1e-3;
     c->outlier_threshold = 0.2f;
+    c->substitute_r = -1.0f;
+    c->still_target_input = true;
+    c->still_fraction = 0;
     c->tail_bias = 2.0f;
     c->seed = 1;
     memcpy(c->order, slfm_tw_default_order, sizeof c->order);
@@ -175,6 +201,11 @@ int slfm_twnet_train_config_validate(const slfm_twnet_train_config *c)
         return slfm_fail("twnet training: regulariser weight %g must be >= 0", c->reg_weight);
     if (!(c->outlier_threshold > 0) || !isfinite(c->outlier_threshold))
         return slfm_fail("twnet training: outlier threshold %g must be > 0", (double)c->outlier_threshold);
+    if (!(c->substitute_r <= 1) || !isfinite(c->substitute_r))
+        return slfm_fail("twnet training: substitute r %g must be <= 1 (negative: the central frame)",
+                         (double)c->substitute_r);
+    if (!(c->still_fraction >= 0 && c->still_fraction < 1))
+        return slfm_fail("twnet training: still fraction %g must be in [0, 1)", c->still_fraction);
     if (!isfinite(c->tail_bias))
         return slfm_fail("twnet training: tail bias must be finite");
     if (slfm_tw_order_validate(c->order) != 0)
@@ -202,6 +233,9 @@ char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c)
     json_object_set_new(o, "eps", json_real(c->eps));
     json_object_set_new(o, "reg_weight", json_real(c->reg_weight));
     json_object_set_new(o, "outlier_threshold", json_real(c->outlier_threshold));
+    json_object_set_new(o, "substitute_r", json_real(c->substitute_r));
+    json_object_set_new(o, "still_target_input", json_boolean(c->still_target_input));
+    json_object_set_new(o, "still_fraction", json_real(c->still_fraction));
     json_object_set_new(o, "tail_bias", json_real(c->tail_bias));
     json_object_set_new(o, "seed", json_string(seed));
     json_object_set_new(o, "order", order);
@@ -217,9 +251,12 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         return -1;
     slfm_twnet_train_defaults(c);
     long long crop = 0, batch = 0, steps = 0;
-    double thr = 0, tail = 0;
+    double thr = 0, tail = 0, sub = -1;
     const char *seed = NULL;
     int rc = 0;
+    /* Fields added after the first shipped model: a checkpoint without them was trained with the outlier
+     * rule on every view and X_4 as the substitute. */
+    c->still_target_input = false;
     if (slfm_json_int(o, "crop", true, source, &crop) < 0 || slfm_json_int(o, "batch", true, source, &batch) < 0 ||
         slfm_json_int(o, "steps", true, source, &steps) < 0 || slfm_json_number(o, "lr", true, source, &c->lr) < 0 ||
         slfm_json_number(o, "beta1", true, source, &c->beta1) < 0 ||
@@ -228,6 +265,9 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         slfm_json_number(o, "reg_weight", true, source, &c->reg_weight) < 0 ||
         slfm_json_number(o, "outlier_threshold", true, source, &thr) < 0 ||
         slfm_json_number(o, "tail_bias", true, source, &tail) < 0 ||
+        slfm_json_number(o, "substitute_r", false, source, &sub) < 0 ||
+        slfm_json_bool(o, "still_target_input", false, source, &c->still_target_input) < 0 ||
+        slfm_json_number(o, "still_fraction", false, source, &c->still_fraction) < 0 ||
         slfm_json_string(o, "seed", true, source, &seed) < 0)
         rc = -1;
     json_t *order = json_object_get(o, "order");
@@ -249,6 +289,7 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         c->batch = (int)batch;
         c->steps = steps;
         c->outlier_threshold = (float)thr;
+        c->substitute_r = (float)sub;
         c->tail_bias = (float)tail;
     }
     json_decref(o);
@@ -331,7 +372,7 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
     const slfm_twnet_train_config *c = &t->config;
     const int crop = c->crop, full = 3 * crop, B = c->batch;
     /* Views large enough for a crop. */
-    int *eligible = malloc(sizeof(int) * (size_t)(d->count ? d->count : 1));
+    int *eligible = malloc(sizeof(int) * 2 * (size_t)(d->count ? d->count : 1));
     slfm_twnet_loss_terms *item_terms = calloc((size_t)B, sizeof *item_terms);
     int ne = 0;
     if (!eligible || !item_terms) {
@@ -342,6 +383,15 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
     for (int i = 0; i < d->count; i++)
         if (d->heights[i] >= full && d->widths[i] >= full)
             eligible[ne++] = i;
+    /* With a still fraction: the eligible views split into still ones (first) and moving ones. */
+    int *split = eligible + (d->count ? d->count : 1), nstill = 0;
+    for (int k = 0; k < ne; k++)
+        if (d->still[eligible[k]])
+            split[nstill++] = eligible[k];
+    for (int k = 0, m = nstill; k < ne; k++)
+        if (!d->still[eligible[k]])
+            split[m++] = eligible[k];
+    const bool by_fraction = c->still_fraction > 0 && nstill > 0 && nstill < ne;
     if (ne == 0) {
         free(eligible);
         free(item_terms);
@@ -355,7 +405,13 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
     for (int i = 0; i < B; i++) {
         const int tid = omp_get_thread_num();
         slfm_rng r = slfm_rng_fork(&root, (uint64_t)t->step * (uint64_t)B + (uint64_t)i);
-        const int v = eligible[slfm_rng_below(&r, (uint32_t)ne)];
+        int v;
+        if (!by_fraction)
+            v = eligible[slfm_rng_below(&r, (uint32_t)ne)];
+        else if (slfm_rng_uniform(&r) < c->still_fraction)
+            v = split[slfm_rng_below(&r, (uint32_t)nstill)];
+        else
+            v = split[nstill + (int)slfm_rng_below(&r, (uint32_t)(ne - nstill))];
         const int H = d->heights[v], W = d->widths[v];
         const int y0 = 3 * (int)slfm_rng_below(&r, (uint32_t)(H / 3 - crop + 1));
         const int x0 = 3 * (int)slfm_rng_below(&r, (uint32_t)(W / 3 - crop + 1));
@@ -363,7 +419,10 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
         float *cropbuf = t->buffers + (size_t)tid * 4 * n, *rr = cropbuf + n, *z = rr + n, *dz = z + n;
         for (int y = 0; y < full; y++)
             memcpy(cropbuf + (size_t)y * full, d->views[v] + (size_t)(y0 + y) * W + x0, sizeof(float) * (size_t)full);
-        if (slfm_twnet_sample_make(s, cropbuf, d->lo[v], d->hi[v], c->order, c->outlier_threshold) != 0) {
+        const slfm_twnet_target_rule rule = {.outlier_threshold = c->outlier_threshold,
+                                             .substitute_r = c->substitute_r,
+                                             .still = c->still_target_input && d->still[v]};
+        if (slfm_twnet_sample_make(s, cropbuf, d->lo[v], d->hi[v], c->order, &rule) != 0) {
 #pragma omp atomic write
             failed = 1;
             continue;

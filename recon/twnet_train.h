@@ -5,11 +5,19 @@
  * quantiles (slfm_twnet_normalise): x1 = (crop - lo) / (hi - lo). From it:
  *   phases  [9][h][w]       the network input, max(phase sub-images of x1, 0)
  *   x       [9][3h][3w]     ShiftCubic of every time point (recon/motion_tw.h)
- *   target  [3h][3w]        x1 with its outliers replaced by x[4], the central frame's interpolation;
- *                           an outlier is a pixel of the crop as measured (camera units, offset included)
- *                           that differs from the mean m8 of its 8 neighbours by more than 0.2 m8. (On
- *                           offset-subtracted values the relative test is meaningless near a zero
- *                           background: it marks about 70 % of the pixels of static simulated views.)
+ *   target  [3h][3w]        x1 with its outliers replaced by a motion-free estimate: x[4], the central
+ *                           frame's interpolation (the issue's rule), or the classic TW(r_sub) of the
+ *                           crop when substitute_r is in [0, 1]; an outlier is a pixel of the crop as
+ *                           measured (camera units, offset included) that differs from the mean m8 of its
+ *                           8 neighbours by more than threshold * m8. (On offset-subtracted values the
+ *                           relative test is meaningless near a zero background: it marks about 70 % of
+ *                           the pixels of static simulated views.)
+ *                           A view known to be still (every exposure of the same motion-free scene: a
+ *                           fixed sample, or a simulation without motion) has target = x1 exactly: the
+ *                           outlier test cannot tell a sharp static feature (a bead, a thin tube) from a
+ *                           motion artifact, and on static beads it marks 12 % of the pixels, whose
+ *                           substitute is 23 dB worse than the raw view (docs/motion.md, "Why the first
+ *                           model failed"). This is still no ground truth: the target is the raw view.
  * Loss, with r = sigmoid(z) the network output and n = 9 h w:
  *   L = (1/n) sum (TW(r) - target)^2 + lambda (1/n) sum -log r
  * The second term keeps r high (trust the raw view) where the data give no reason to lower it; -log r is
@@ -41,9 +49,16 @@ typedef struct {
 int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w);
 void slfm_twnet_sample_free(slfm_twnet_sample *s);
 
+/* How the self-supervised target is made (see the top of this file). */
+typedef struct {
+    float outlier_threshold;  /* relative deviation from the 8-neighbour mean that marks an outlier (0.2) */
+    float substitute_r;       /* < 0: outliers take X_4 (the issue's rule); in [0, 1]: TW(substitute_r) */
+    bool still;               /* the view is known to be motion-free: target = x1, no outliers */
+} slfm_twnet_target_rule;
+
 /* Fills s from crop [3h][3w] (raw values) with the view's normalisation lo, hi. */
 int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, float hi, const int *order,
-                           float outlier_threshold);
+                           const slfm_twnet_target_rule *rule);
 
 typedef struct {
     double loss, mse, reg;  /* L, its MSE term and the mean of -log r */
@@ -60,10 +75,12 @@ typedef struct {
     float **views;        /* [count] views, owned: view i is heights[i] x widths[i] (multiples of 3) */
     int *heights, *widths;
     float *lo, *hi;       /* per view, from slfm_twnet_normalise */
+    bool *still;          /* per view: known to be motion-free (its target is the raw view) */
 } slfm_twnet_dataset;
 
-/* Takes ownership of view (malloc'd) and computes its normalisation. */
-int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width);
+/* Takes ownership of view (malloc'd) and computes its normalisation. still: the view is known to be
+ * motion-free (a fixed sample; a simulation without motion). */
+int slfm_twnet_dataset_add(slfm_twnet_dataset *d, float *view, int height, int width, bool still);
 void slfm_twnet_dataset_free(slfm_twnet_dataset *d);
 
 /* ---- The trainer ---- */
@@ -74,6 +91,12 @@ typedef struct {
     double lr, beta1, beta2, eps;
     double reg_weight;        /* lambda */
     float outlier_threshold;  /* 0.2 */
+    float substitute_r;       /* < 0 (default -1): outliers take X_4; in [0, 1]: the classic TW(substitute_r) */
+    bool still_target_input;  /* still views: target = the raw view (default true; false: the outlier rule
+                               * for every view, as the first shipped model was trained) */
+    double still_fraction;    /* 0 (default): crops drawn uniformly over the views; in (0, 1): a crop comes
+                               * from a still view with this probability (when there are still and moving
+                               * views) */
     float tail_bias;          /* initial logit of r (fresh runs) */
     uint64_t seed;
     int order[SLFM_TW_PHASES];

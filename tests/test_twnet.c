@@ -156,6 +156,65 @@ static void test_extremes(void)
     slfm_twnet_free(&n);
 }
 
+/* A still view of sharp beads (one-pixel-wide Gaussians on a background of 100 ADU, as the simulator's
+ * offset): the outlier rule marks the beads, though nothing moved. The fixed target of a view known to be
+ * still is the raw view itself; the classic substitute puts TW(r) exactly at the outliers. */
+static void test_still_target(void)
+{
+    const int h = 16, w = 16, H = 3 * h, W = 3 * w;
+    const size_t n = (size_t)H * W;
+    float *view = malloc(sizeof(float) * n), *tw = malloc(sizeof(float) * n);
+    slfm_rng g;
+    slfm_rng_seed(&g, 77);
+    double by[6], bx[6];
+    for (int b = 0; b < 6; b++) {
+        by[b] = slfm_rng_range(&g, 4, H - 4);
+        bx[b] = slfm_rng_range(&g, 4, W - 4);
+    }
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            double s = 100;
+            for (int b = 0; b < 6; b++)
+                s += 400 * exp(-((y - by[b]) * (y - by[b]) + (x - bx[b]) * (x - bx[b])) / 2.0);
+            view[(size_t)y * W + x] = (float)s;
+        }
+    float lo, hi;
+    slfm_twnet_sample s;
+    CHECK(slfm_twnet_view_range(view, h, w, &lo, &hi) == 0 && slfm_twnet_sample_alloc(&s, h, w) == 0);
+    /* The rule: the static beads are outliers, and their target is X_4, not the raw view. */
+    slfm_twnet_target_rule rule = {.outlier_threshold = 0.2f, .substitute_r = -1, .still = false};
+    CHECK(slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, &rule) == 0);
+    CHECK_MSG(s.outliers > 20, "the bead view has %zu outliers", s.outliers);
+    size_t changed = 0;
+    for (size_t i = 0; i < n; i++) {
+        changed += s.target[i] != s.x1[i];
+        if (s.mask[i])
+            CHECK(s.target[i] == s.x[(size_t)SLFM_TW_CENTRE_TIME * n + i]);
+    }
+    CHECK(changed > 0);
+    /* Known still: the target is the raw view, bit for bit, with no outliers. */
+    rule.still = true;
+    CHECK(slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, &rule) == 0);
+    CHECK_INT(s.outliers, 0);
+    CHECK(memcmp(s.target, s.x1, sizeof(float) * n) == 0);
+    /* The classic substitute: TW(0.3) at the outliers, the raw view elsewhere. */
+    rule.still = false;
+    rule.substitute_r = 0.3f;
+    rule.outlier_threshold = 0.05f;
+    CHECK(slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, &rule) == 0);
+    slfm_tw_fuse(s.x1, s.x, n, rule.substitute_r, tw);
+    size_t bad = 0, marked = 0;
+    for (size_t i = 0; i < n; i++) {
+        marked += s.mask[i];
+        bad += s.target[i] != (s.mask[i] ? tw[i] : s.x1[i]);
+    }
+    CHECK_INT(bad, 0);
+    CHECK(marked == s.outliers && marked > 0 && marked < n);
+    slfm_twnet_sample_free(&s);
+    free(view);
+    free(tw);
+}
+
 /* A view [3h][3w] of blobs that drift between the exposures. */
 static float *moving_view(int h, int w, uint64_t seed)
 {
@@ -188,7 +247,7 @@ static int train(int threads, long long steps, const char *save_at, long long sa
 {
     slfm_twnet_dataset d = {0};
     for (int i = 0; i < 3; i++)
-        if (slfm_twnet_dataset_add(&d, moving_view(20, 24, (uint64_t)i), 60, 72) != 0)
+        if (slfm_twnet_dataset_add(&d, moving_view(20, 24, (uint64_t)i), 60, 72, i == 0) != 0)
             return -1;
     omp_set_num_threads(threads);
     slfm_twnet_train_config c;
@@ -197,6 +256,7 @@ static int train(int threads, long long steps, const char *save_at, long long sa
     c.batch = 3;
     c.steps = steps;
     c.seed = 9;
+    c.still_fraction = 0.5; /* view 0 is marked still: both view draws and both targets are exercised */
     slfm_twnet_trainer t;
     if (resume_from ? slfm_twnet_trainer_resume(&t, resume_from, NULL) : slfm_twnet_trainer_init(&t, &c))
         return -1;
@@ -235,10 +295,15 @@ static void test_training_determinism_and_resume(void)
     slfm_twnet_init_random(&fresh, 9, 2.0f);
     CHECK(memcmp(fresh.params, p1, bytes) != 0);
     slfm_twnet_free(&fresh);
+    /* The checkpoint keeps the target rule. */
+    slfm_twnet_trainer t;
+    slfm_twnet_train_config rc;
+    CHECK(slfm_twnet_trainer_resume(&t, ck, &rc) == 0);
+    CHECK(rc.still_fraction == 0.5 && rc.still_target_input && rc.substitute_r == -1.0f);
+    slfm_twnet_trainer_free(&t);
     /* A file that is not a checkpoint is refused. */
     char mp[512];
     path(mp, sizeof mp, "m.safetensors");
-    slfm_twnet_trainer t;
     CHECK(slfm_twnet_trainer_resume(&t, mp, NULL) != 0 && strstr(slfm_error(), "checkpoint"));
     free(p1);
     free(p2);
@@ -256,6 +321,7 @@ int main(void)
     test_save_load();
     test_infer_matches_forward();
     test_extremes();
+    test_still_target();
     test_training_determinism_and_resume();
     const char *files[] = {"m.safetensors", "missing.safetensors", "shape.safetensors", "nan.safetensors",
                            "other.safetensors", "extreme.safetensors", "run.ckpt"};

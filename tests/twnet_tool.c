@@ -147,8 +147,9 @@ static int cmd_loss(int argc, char **argv)
     const size_t n = (size_t)9 * h * w;
     float lo, hi;
     slfm_twnet_sample s;
+    const slfm_twnet_target_rule rule = {.outlier_threshold = 0.2f, .substitute_r = -1, .still = false};
     if (slfm_twnet_view_range(view, h, w, &lo, &hi) != 0 || slfm_twnet_sample_alloc(&s, h, w) != 0 ||
-        slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, 0.2f) != 0)
+        slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, &rule) != 0)
         return die("sample");
     slfm_twnet_work *wk;
     if (slfm_twnet_work_create(h, w, SLFM_TWNET_TRAIN, &wk) != 0)

@@ -126,3 +126,27 @@ def test_train_twnet_and_resume(tmp_path):
     p = slfm("train-twnet", "--resume", tmp_path / "b.safetensors.ckpt", "--crop", "32", data, "-o",
              tmp_path / "c.safetensors", check=False)
     assert p.returncode == 2
+
+
+def test_train_twnet_still_views(tmp_path):
+    """A stored view whose simulator metadata records no motion is known still (its target is the raw
+    view); one with motion, or without metadata, is not. The rule is recorded in the model."""
+    data = tmp_path / "data"
+    data.mkdir()
+    still = {"motion": {"frames": [{"t": t, "peak_px": 0.0, "rigid_px": [0.0, -0.0]} for t in range(9)]}}
+    moved = {"motion": {"frames": [{"t": t, "peak_px": 0.0, "rigid_px": [0.5 * (t - 4), 0.0]} for t in range(9)]}}
+    for i, meta in enumerate([still, moved, None]):
+        tifffile.imwrite(data / f"v{i}.tif", moving_views(1, 16, 16, seed=20 + i)[0],
+                         description=json.dumps(meta) if meta else None)
+    p = slfm("train-twnet", "--steps", "2", "--crop", "16", "--batch", "2", "--still-fraction", "0.5", data,
+             "-o", tmp_path / "m.safetensors")
+    assert "3 views (1 known still)" in p.stderr
+    _, meta = tt.st_load(tmp_path / "m.safetensors")
+    cfg = json.loads(meta["training_config"])
+    assert cfg["still_target_input"] is True and cfg["still_fraction"] == 0.5 and cfg["substitute_r"] == -1
+    p = slfm("train-twnet", "--steps", "1", "--crop", "16", "--still-views", "never", data, "-o",
+             tmp_path / "x.safetensors", check=False)
+    assert p.returncode == 2 and "--still-views" in p.stderr
+    p = slfm("train-twnet", "--steps", "1", "--crop", "16", "--substitute-r", "1.5", data, "-o",
+             tmp_path / "x.safetensors", check=False)
+    assert p.returncode != 0 and "substitute r" in p.stderr
