@@ -1,8 +1,11 @@
 /* The shipped TW-Net model (models/twnet-63x-1.4.safetensors) on held-out simulated data
- * (tests/data/twnet-bubtub-*.tif: the centre view of a bubtub sample, seed 5000, 1000 photons, written by
- * `slfm eval-motion --samples 1 --views centre --save DIR`): held still, its r stays near 1; drifting
- * (rigid, 6 volume pixels peak), r drops and the corrected view is closer to the still sample than the
- * raw one. Skips (77) if the model is absent. */
+ * (tests/data/twnet-{bubtub,beads}-*.tif: the centre view of a bubtub sample, seed 5000, and of a bead
+ * sample, seed 5001, 1000 photons, written by `slfm eval-motion --samples 2 --views centre --save DIR`):
+ * bubtub held still, its r stays near 1; drifting (rigid, 6 volume pixels peak), r drops and the corrected
+ * view is closer to the still sample than the raw one. Static beads are the case the first model broke
+ * (its training target marked sharp static beads as motion: raw 47.35 -> 28.95 dB); the bound below is the
+ * regression guard for the fixed target, not the issue's 0.2 dB, which no model meets yet
+ * (models/twnet-63x-1.4.md). Skips (77) if the model is absent. */
 #include "recon/error.h"
 #include "recon/metrics.h"
 #include "recon/motion.h"
@@ -12,6 +15,9 @@
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
+
+/* The shipped model loses 9.3 dB on the static bead view (the first model 18.4 dB). */
+#define BEADS_STILL_MAX_LOSS_DB 10.0
 
 static float *load(const char *root, const char *name, slfm_tiff_info *info)
 {
@@ -81,6 +87,29 @@ int main(void)
     CHECK_MSG(md < ms, "r should drop under motion (%.3f vs %.3f still)", md, ms);
     CHECK_MSG(p_drift_net > p_drift_raw + 1.0, "TW-Net should repair the drift (%.2f -> %.2f dB)", p_drift_raw,
               p_drift_net);
+    /* Static and drifting beads. */
+    slfm_tiff_info bsi, bri, bci;
+    float *bstill = load(root, "twnet-beads-static.tif", &bsi), *bdrift = load(root, "twnet-beads-rigid.tif", &bri);
+    float *bclean = load(root, "twnet-beads-clean.tif", &bci);
+    CHECK(bstill && bdrift && bclean);
+    if (bstill && bdrift && bclean) {
+        CHECK(slfm_motion_correct(mc, bstill, 1, H, W, out, r_still) == 0);
+        const double b_still_raw = psnr_offset(bclean, bstill, n, 100), b_still_net = psnr_offset(bclean, out, n, 100);
+        CHECK(slfm_motion_correct(mc, bdrift, 1, H, W, out, r_drift) == 0);
+        const double b_drift_raw = psnr_offset(bclean, bdrift, n, 100), b_drift_net = psnr_offset(bclean, out, n, 100);
+        printf("beads still: PSNR raw %.2f -> TW-Net %.2f dB; drift: raw %.2f -> TW-Net %.2f dB\n", b_still_raw,
+               b_still_net, b_drift_raw, b_drift_net);
+        CHECK_MSG(b_still_net > b_still_raw - BEADS_STILL_MAX_LOSS_DB, "static beads lose %.2f dB (at most %.0f)",
+                  b_still_raw - b_still_net, BEADS_STILL_MAX_LOSS_DB);
+        CHECK_MSG(b_drift_net > b_drift_raw, "drifting beads: TW-Net %.2f dB is not above the raw %.2f dB", b_drift_net,
+                  b_drift_raw);
+        slfm_tiff_info_free(&bsi);
+        slfm_tiff_info_free(&bri);
+        slfm_tiff_info_free(&bci);
+    }
+    free(bstill);
+    free(bdrift);
+    free(bclean);
     slfm_motion_corrector_free(mc);
     free(still);
     free(drift);
