@@ -1,5 +1,6 @@
 /* slfm bench: benchmarks that print figures and ratios against baselines measured in the same run.
- *   slfm bench serenet   seconds per 49 x D x H x W patch, GFLOP/s, the measured FMA peak, per-layer split */
+ *   slfm bench serenet   seconds per 49 x D x H x W patch, GFLOP/s, the measured FMA peak, per-layer split
+ *   slfm bench rl        time against MS-SSIM over RL iterations, with and without DAO/preDAO (cmd_bench_rl.c) */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
 #include "recon/conv3d.h"
@@ -284,7 +285,7 @@ static int bench_conv3d(int argc, char **argv)
 int cmd_bench(int argc, char **argv)
 {
     if (argc < 2 || strcmp(argv[1], "--help") == 0 || strcmp(argv[1], "-h") == 0) {
-        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet|conv3d|trade|trained [options]   (slfm bench serenet --help)\n");
+        fprintf(argc < 2 ? stderr : stdout, "usage: slfm bench serenet|conv3d|trade|trained|rl [options]   (slfm bench serenet --help)\n");
         return argc < 2 ? 2 : 0;
     }
     if (strcmp(argv[1], "serenet") == 0)
@@ -295,6 +296,8 @@ int cmd_bench(int argc, char **argv)
         return cmd_bench_trade(argc - 1, argv + 1);
     if (strcmp(argv[1], "trained") == 0)
         return cmd_bench_trained(argc - 1, argv + 1);
-    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet, conv3d, trade, trained)\n", argv[1]);
+    if (strcmp(argv[1], "rl") == 0)
+        return cmd_bench_rl(argc - 1, argv + 1);
+    fprintf(stderr, "slfm bench: unknown benchmark '%s' (serenet, conv3d, trade, trained, rl)\n", argv[1]);
     return 2;
 }

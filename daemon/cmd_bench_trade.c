@@ -20,6 +20,7 @@
 #include "daemon/commands.h"
 #include "daemon/progress.h"
 #include "daemon/psf_cache.h"
+#include "daemon/sim_dataset.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
 #include "recon/metrics.h"
@@ -73,88 +74,6 @@ static double peak_mb(void)
     return kb / 1024.0;
 }
 
-/* ---- one data set ---------------------------------------------------------------------------------- */
-
-typedef struct {
-    const char *sample;
-    double photons;
-    float *truth;      /* [D][H][W] */
-    float *views;      /* [rec psf nviews][mh][mw] */
-    int D, H, W, mh, mw;
-    double background; /* the camera offset (ADU) */
-} dataset;
-
-static int make_dataset(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_psf *rec_psf, slfm_sample_kind kind,
-                        double photons, int size, uint64_t seed, dataset *ds)
-{
-    memset(ds, 0, sizeof *ds);
-    ds->photons = photons;
-    ds->sample = slfm_sample_kind_name(kind);
-    const int H = size / op->scan * op->nnum, W = H;
-    ds->D = sim_psf->ndepths;
-    ds->H = H;
-    ds->W = W;
-    const slfm_volume_geometry g = {.depth = ds->D, .height = H, .width = W,
-                                    .pixel_um = slfm_optics_volume_pixel_um(op), .z_step_um = op->z_step_um};
-    slfm_sample_options so;
-    slfm_sample_options_default(&so);
-    so.kind = kind;
-    so.seed = seed;
-    ds->truth = malloc(sizeof(float) * (size_t)ds->D * H * W);
-    if (!ds->truth)
-        return slfm_fail("out of memory");
-    if (slfm_sample_generate(&so, &g, ds->truth, NULL) != 0)
-        return -1;
-    slfm_sim_forward fwd = {0};
-    slfm_measurement m = {0};
-    slfm_measure_options mo;
-    slfm_measure_options_default(&mo);
-    mo.photons = photons;
-    mo.seed = seed ^ 0x9e3779b97f4a7c15ull;
-    ds->background = mo.read_offset_adu;
-    int rc = -1;
-    float *rawf = NULL, *all = NULL;
-    if (slfm_sim_forward_from_psf(sim_psf, H, W, 0, &fwd) != 0 || slfm_measure(op, &fwd, ds->truth, &mo, &m) != 0)
-        goto out;
-    slfm_realign_config cfg;
-    if (slfm_realign_config_default(op, m.frame_height, m.frame_width, &cfg) != 0)
-        goto out;
-    const size_t flen = (size_t)m.frame_height * m.frame_width;
-    rawf = malloc(sizeof(float) * flen * m.frames);
-    all = malloc(sizeof(float) * slfm_realign_views_len(&cfg));
-    if (!rawf || !all) {
-        slfm_fail("out of memory");
-        goto out;
-    }
-    for (size_t i = 0; i < flen * m.frames; i++)
-        rawf[i] = m.raw[i];
-    if (slfm_realign_frames(&cfg, rawf, m.frame_height, m.frame_width, all) != 0)
-        goto out;
-    ds->mh = slfm_realign_view_height(&cfg);
-    ds->mw = slfm_realign_view_width(&cfg);
-    const size_t plane = (size_t)ds->mh * ds->mw;
-    ds->views = malloc(sizeof(float) * plane * rec_psf->nviews);
-    if (!ds->views) {
-        slfm_fail("out of memory");
-        goto out;
-    }
-    for (int a = 0; a < rec_psf->nviews; a++)
-        memcpy(ds->views + plane * a, all + plane * rec_psf->views[a].index, sizeof(float) * plane);
-    rc = 0;
-out:
-    free(rawf);
-    free(all);
-    slfm_measurement_free(&m);
-    slfm_sim_forward_free(&fwd);
-    return rc;
-}
-
-static void free_dataset(dataset *ds)
-{
-    free(ds->truth);
-    free(ds->views);
-}
-
 /* ---- quality of one result ------------------------------------------------------------------------- */
 
 typedef struct {
@@ -164,7 +83,7 @@ typedef struct {
     bool all_zero;        /* the result was all background (its scores are the zero baseline's) */
 } run_result;
 
-static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_result *r)
+static int assess(const sim_dataset *ds, const slfm_optics *op, float *vol, run_result *r)
 {
     const size_t n = (size_t)ds->D * ds->H * ds->W;
     /* Least-squares intensity scale of the result onto the truth. */
@@ -227,7 +146,7 @@ static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
 }
 
 /* Runs RL (opt. preDAO, DAO, depth skipping) and fills one result per count. */
-static int run_rl(const mode_ctx *mc, const dataset *ds, bool predao, bool dao, bool skip, const int *counts,
+static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool dao, bool skip, const int *counts,
                   int ncounts, float **vols, double *seconds, double *work)
 {
     const size_t n = (size_t)ds->mh * ds->mw * mc->psf->nviews;
@@ -312,7 +231,7 @@ out:
     return rc;
 }
 
-static int run_serenet(const mode_ctx *mc, const dataset *ds, bool predao, bool skip, int patch, int overlap,
+static int run_serenet(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool skip, int patch, int overlap,
                        float **vol, double *seconds, double *work)
 {
     const slfm_serenet *net = mc->net;
@@ -784,9 +703,9 @@ int cmd_bench_trade(int argc, char **argv)
     const bool can_reset = reset_peak();
     for (int ki = 0; ki < nkinds; ki++)
         for (int pi = 0; pi < nphot; pi++) {
-            dataset ds;
-            if (make_dataset(&op, sim_psf, rec_psf, kinds[ki], photons[pi], size, (uint64_t)seed + ki * 1000 + pi, &ds) != 0) {
-                free_dataset(&ds);
+            sim_dataset ds;
+            if (sim_dataset_make(&op, sim_psf, rec_psf, kinds[ki], photons[pi], size, (uint64_t)seed + ki * 1000 + pi, &ds) != 0) {
+                sim_dataset_free(&ds);
                 goto done;
             }
             /* The scores of an all-background volume: what a result must beat (sparse samples score high). */
@@ -795,7 +714,7 @@ int cmd_bench_trade(int argc, char **argv)
                 run_result z = {.seconds = 1};
                 if (!zero || assess(&ds, &op, zero, &z) != 0) {
                     free(zero);
-                    free_dataset(&ds);
+                    sim_dataset_free(&ds);
                     goto done;
                 }
                 free(zero);
@@ -899,10 +818,10 @@ int cmd_bench_trade(int argc, char **argv)
                 for (int k = 0; k < nres; k++)
                     free(vols[k]);
                 slfm_error_prefix("%s, %g photons, %s", ds.sample, ds.photons, names[0]);
-                free_dataset(&ds);
+                sim_dataset_free(&ds);
                 goto done;
             }
-            free_dataset(&ds);
+            sim_dataset_free(&ds);
         }
     json_t *modes = json_array();
     for (int k = 0; k < nsums; k++) {

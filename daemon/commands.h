@@ -23,6 +23,7 @@ int cmd_motion(int argc, char **argv);
 int cmd_train_twnet(int argc, char **argv);
 int cmd_eval_motion(int argc, char **argv);
 int cmd_bench_trade(int argc, char **argv); /* slfm bench trade (daemon/cmd_bench_trade.c) */
+int cmd_bench_rl(int argc, char **argv);    /* slfm bench rl (daemon/cmd_bench_rl.c) */
 int cmd_psf(int argc, char **argv);
 int cmd_predao(int argc, char **argv);
 int cmd_recon_rl(int argc, char **argv); /* --method rl of cmd_recon */

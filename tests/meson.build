@@ -265,9 +265,12 @@ benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
 bench_rl = executable('bench_rl', 'bench_rl.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
+# Time against MS-SSIM over RL iterations, with and without DAO / preDAO, on one simulated aberrated
+# acquisition (daemon/cmd_bench_rl.c; the PSFs are generated into the user cache on first use).
+benchmark('rl_quality', slfm_exe, args : ['bench', 'rl'], suite : 'bench', timeout : 3600)
 # RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
 # bead FWHM, DAO / preDAO shifts against the truth.
-rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
+rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c', '../daemon/rl_assess.c',
   include_directories : inc_root, dependencies : [recon_dep])
 bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
   include_directories : inc_root, dependencies : [recon_dep])

@@ -11,24 +11,20 @@
  * view's shift and the defocus component removed like the estimators do; DAO maps are averaged over
  * tiles (and added to preDAO's when both run: DAO then measures what preDAO left). Correlation is
  * Pearson's over the (dy, dx) pairs of the used views. MS-SSIM is also given after a rigid translation of
- * the volume onto the truth (register_to).
+ * the volume onto the truth (daemon/rl_assess.h).
  *
  * usage: rl_quality --psf ideal.tif --views views.tif --gt gt.tif [--iters 10] [--at 1,3,10] [--dao]
  *        [--predao] [--psf-true aberrated.tif] [--beads] [--variant sequential|simultaneous|standard]
  *        [--threads T] [--label NAME]
  */
+#include "daemon/rl_assess.h"
 #include "daemon/views_input.h"
 #include "recon/error.h"
-#include "recon/fft_util.h"
 #include "recon/metrics.h"
 #include "recon/predao.h"
 #include "recon/psf.h"
 #include "recon/rl.h"
-#include "recon/shift_field.h"
 #include "recon/tiff_io.h"
-#include "recon/xcorr.h"
-
-#include <fftw3.h>
 
 #include <jansson.h>
 #include <math.h>
@@ -54,104 +50,6 @@ typedef struct {
     double last_ms_ssim, last_ms_ssim_reg;
 } ctx;
 
-/* Rigid translation of x onto the ground truth: the peak of their circular cross-correlation (mean
- * removed) within +-8 voxels laterally and +-4 axially, refined by a parabola per axis, applied by
- * trilinear interpolation with clamped edges into out. An aberration's mean tilt and defocus move the
- * whole image, and neither RL nor DAO can know where the sample "really" is, so quality is also compared
- * after this registration. */
-static void register_to(const ctx *c, const float *x, float *out, double shift[3])
-{
-    const int d = c->d, h = c->h, w = c->w, wc = w / 2 + 1;
-    const size_t n = (size_t)d * h * w, nc = (size_t)d * h * wc;
-    float *a = fftwf_malloc(sizeof(float) * n), *b = fftwf_malloc(sizeof(float) * n);
-    fftwf_complex *fa = fftwf_malloc(sizeof(fftwf_complex) * nc), *fb = fftwf_malloc(sizeof(fftwf_complex) * nc);
-    double ma = 0, mb = 0;
-    for (size_t i = 0; i < n; i++) {
-        ma += c->gt[i];
-        mb += x[i];
-    }
-    for (size_t i = 0; i < n; i++) {
-        a[i] = (float)(c->gt[i] - ma / n);
-        b[i] = (float)(x[i] - mb / n);
-    }
-    slfm_fftw_lock();
-    fftwf_plan p1 = fftwf_plan_dft_r2c_3d(d, h, w, a, fa, FFTW_ESTIMATE);
-    fftwf_plan p2 = fftwf_plan_dft_c2r_3d(d, h, w, fb, a, FFTW_ESTIMATE);
-    slfm_fftw_unlock();
-    fftwf_execute_dft_r2c(p1, a, fa);
-    fftwf_execute_dft_r2c(p1, b, fb);
-    for (size_t k = 0; k < nc; k++) {
-        const float ar = fa[k][0], ai = fa[k][1], br = fb[k][0], bi = fb[k][1];
-        fb[k][0] = ar * br + ai * bi;
-        fb[k][1] = ar * bi - ai * br;
-    }
-    fftwf_execute(p2);
-#define AT(z, y, xx) a[((size_t)(((z) + d) % d) * h + ((y) + h) % h) * w + ((xx) + w) % w]
-    int bz = 0, by = 0, bx = 0;
-    float best = -INFINITY;
-    const int lz = d / 2 < 4 ? d / 2 : 4, ll = 8;
-    for (int z = -lz; z <= lz; z++)
-        for (int y = -ll; y <= ll; y++)
-            for (int xx = -ll; xx <= ll; xx++)
-                if (AT(z, y, xx) > best) {
-                    best = AT(z, y, xx);
-                    bz = z;
-                    by = y;
-                    bx = xx;
-                }
-    const double fz = slfm_parabolic_peak(AT(bz - 1, by, bx), best, AT(bz + 1, by, bx));
-    const double fy = slfm_parabolic_peak(AT(bz, by - 1, bx), best, AT(bz, by + 1, bx));
-    const double fx = slfm_parabolic_peak(AT(bz, by, bx - 1), best, AT(bz, by, bx + 1));
-#undef AT
-    /* x displaced by s relative to the truth: out(p) = x(p + s) */
-    shift[0] = bz + fz;
-    shift[1] = by + fy;
-    shift[2] = bx + fx;
-    for (int z = 0; z < d; z++)
-        for (int y = 0; y < h; y++)
-            for (int xx = 0; xx < w; xx++) {
-                const double pz = z + shift[0], py = y + shift[1], px = xx + shift[2];
-                const int z0 = (int)floor(pz), y0 = (int)floor(py), x0 = (int)floor(px);
-                const double tz = pz - z0, ty = py - y0, tx = px - x0;
-                double v = 0;
-                for (int k = 0; k < 8; k++) {
-                    const int zz = z0 + (k >> 2), yy = y0 + ((k >> 1) & 1), xk = x0 + (k & 1);
-                    const double wt = ((k >> 2) ? tz : 1 - tz) * (((k >> 1) & 1) ? ty : 1 - ty) * ((k & 1) ? tx : 1 - tx);
-                    const int cz = zz < 0 ? 0 : zz >= d ? d - 1 : zz, cy = yy < 0 ? 0 : yy >= h ? h - 1 : yy;
-                    const int cx = xk < 0 ? 0 : xk >= w ? w - 1 : xk;
-                    v += wt * x[((size_t)cz * h + cy) * w + cx];
-                }
-                out[((size_t)z * h + y) * w + xx] = (float)v;
-            }
-    slfm_fftw_lock();
-    fftwf_destroy_plan(p1);
-    fftwf_destroy_plan(p2);
-    slfm_fftw_unlock();
-    fftwf_free(a);
-    fftwf_free(b);
-    fftwf_free(fa);
-    fftwf_free(fb);
-}
-
-static int score(const ctx *c, const float *x, double *ms, double *psnr)
-{
-    const size_t n = (size_t)c->d * c->h * c->w;
-    double gx = 0, xx = 0;
-    for (size_t i = 0; i < n; i++) {
-        gx += (double)c->gt[i] * x[i];
-        xx += (double)x[i] * x[i];
-    }
-    const double s = xx > 0 ? gx / xx : 0;
-    for (size_t i = 0; i < n; i++)
-        c->scaled[i] = (float)(s * x[i]);
-    slfm_ms_ssim_result r;
-    if (slfm_ms_ssim(c->gt, c->scaled, c->d, c->h, c->w, NULL, &r) != 0 ||
-        slfm_psnr(c->gt, c->scaled, n, 0, psnr) != 0)
-        return -1;
-    *ms = r.ms_ssim;
-    return 0;
-}
-
 static int hook(void *vctx, const slfm_rl *rl, int iteration)
 {
     ctx *c = vctx;
@@ -162,13 +60,13 @@ static int hook(void *vctx, const slfm_rl *rl, int iteration)
     if (report) {
         slfm_rl_current_volume(rl, c->vol);
         double ms = 0, psnr = 0;
-        if (score(c, c->vol, &ms, &psnr) != 0) {
+        if (rl_assess_score(c->gt, c->vol, c->d, c->h, c->w, c->scaled, &ms, &psnr) != 0) {
             fprintf(stderr, "rl_quality: %s\n", slfm_error());
             return 1;
         }
         double shift[3], ms_reg = 0, psnr_reg = 0;
-        register_to(c, c->vol, c->reg, shift);
-        if (score(c, c->reg, &ms_reg, &psnr_reg) != 0) {
+        if (rl_assess_register(c->gt, c->vol, c->d, c->h, c->w, c->reg, shift) != 0 ||
+            rl_assess_score(c->gt, c->reg, c->d, c->h, c->w, c->scaled, &ms_reg, &psnr_reg) != 0) {
             fprintf(stderr, "rl_quality: %s\n", slfm_error());
             return 1;
         }
@@ -180,66 +78,6 @@ static int hook(void *vctx, const slfm_rl *rl, int iteration)
         fflush(stdout);
     }
     c->excluded += now() - t;
-    return 0;
-}
-
-static double pearson(const float *a, const float *b, int n)
-{
-    double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0;
-    for (int i = 0; i < n; i++) {
-        ma += a[i];
-        mb += b[i];
-    }
-    ma /= n;
-    mb /= n;
-    for (int i = 0; i < n; i++) {
-        sab += (a[i] - ma) * (b[i] - mb);
-        saa += (a[i] - ma) * (a[i] - ma);
-        sbb += (b[i] - mb) * (b[i] - mb);
-    }
-    return saa > 0 && sbb > 0 ? sab / sqrt(saa * sbb) : 0;
-}
-
-static double rms_diff(const float *a, const float *b, int n)
-{
-    double s = 0;
-    for (int i = 0; i < n; i++)
-        s += (a[i] - b[i]) * (a[i] - b[i]);
-    return sqrt(s / n);
-}
-
-/* True per-view shifts of the used views (samples), or -1 when a view is missing from psf_true. */
-static int true_shifts(const slfm_psf *ideal, const slfm_psf *ab, const slfm_rl *rl, bool mean_ref, float *out,
-                       slfm_view *views)
-{
-    const int n = slfm_rl_views_used(rl);
-    if (ideal->ndepths != ab->ndepths)
-        return slfm_fail("--psf-true has %d depths, --psf %d", ab->ndepths, ideal->ndepths);
-    const double to_samples = (double)ideal->optics.scan / ideal->optics.nnum;
-    int ref = -1;
-    for (int k = 0; k < n; k++) {
-        const int a = slfm_rl_view(rl, k, NULL);
-        int b = -1;
-        for (int j = 0; j < ab->nviews; j++)
-            if (ab->views[j].index == ideal->views[a].index)
-                b = j;
-        if (b < 0)
-            return slfm_fail("--psf-true lacks view (%d, %d)", ideal->views[a].u, ideal->views[a].v);
-        double sy = 0, sx = 0;
-        for (int d = 0; d < ideal->ndepths; d++) {
-            sy += ab->centroid[((size_t)b * ab->ndepths + d) * 2] - ideal->centroid[((size_t)a * ideal->ndepths + d) * 2];
-            sx += ab->centroid[((size_t)b * ab->ndepths + d) * 2 + 1] -
-                  ideal->centroid[((size_t)a * ideal->ndepths + d) * 2 + 1];
-        }
-        out[2 * k] = (float)(sy / ideal->ndepths * to_samples);
-        out[2 * k + 1] = (float)(sx / ideal->ndepths * to_samples);
-        views[k] = ideal->views[a];
-        if (views[k].u == 0 && views[k].v == 0)
-            ref = k;
-    }
-    if (ref < 0)
-        return slfm_fail("the used views lack the centre view");
-    slfm_shift_remove_defocus(views, n, mean_ref ? -1 : ref, NULL, true, out, 2);
     return 0;
 }
 
@@ -408,7 +246,10 @@ int main(int argc, char **argv)
         const int nu = slfm_rl_views_used(rl);
         float *truth = malloc(sizeof(float) * 2 * nu), *est = malloc(sizeof(float) * 2 * nu);
         slfm_view *views = malloc(sizeof *views * nu);
-        if (true_shifts(psf, ab, rl, mean_ref, truth, views) != 0) {
+        int *used = malloc(sizeof(int) * nu);
+        for (int k = 0; k < nu; k++)
+            used[k] = slfm_rl_view(rl, k, NULL);
+        if (rl_assess_true_shifts(psf, ab, used, nu, mean_ref, truth, views) != 0) {
             fprintf(stderr, "rl_quality: %s\n", slfm_error());
             return 1;
         }
@@ -422,8 +263,8 @@ int main(int argc, char **argv)
                 est[2 * k] = slfm_predao_shifts(pd)[a].applied[0];
                 est[2 * k + 1] = slfm_predao_shifts(pd)[a].applied[1];
             }
-            json_object_set_new(sum, "predao_correlation", json_real(pearson(est, truth, 2 * nu)));
-            json_object_set_new(sum, "predao_rms_error", json_real(rms_diff(est, truth, 2 * nu)));
+            json_object_set_new(sum, "predao_correlation", json_real(rl_assess_pearson(est, truth, 2 * nu)));
+            json_object_set_new(sum, "predao_rms_error", json_real(rl_assess_rms_diff(est, truth, 2 * nu)));
         } else {
             memset(est, 0, sizeof(float) * 2 * nu);
         }
@@ -440,12 +281,13 @@ int main(int argc, char **argv)
                 est[2 * k] += (float)(sy / nt);
                 est[2 * k + 1] += (float)(sx / nt);
             }
-            json_object_set_new(sum, "dao_correlation", json_real(pearson(est, truth, 2 * nu)));
-            json_object_set_new(sum, "dao_rms_error", json_real(rms_diff(est, truth, 2 * nu)));
+            json_object_set_new(sum, "dao_correlation", json_real(rl_assess_pearson(est, truth, 2 * nu)));
+            json_object_set_new(sum, "dao_rms_error", json_real(rl_assess_rms_diff(est, truth, 2 * nu)));
         }
         free(truth);
         free(est);
         free(views);
+        free(used);
     }
     char *text = json_dumps(sum, JSON_COMPACT | JSON_REAL_PRECISION(5));
     printf("%s\n", text);
