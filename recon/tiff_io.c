@@ -6,6 +6,7 @@
 #include "recon/error.h"
 #include "recon/fileio.h"
 
+#include <errno.h>
 #include <math.h>
 #include <omp.h>
 #include <pthread.h>
@@ -270,14 +271,22 @@ static int write_impl(const char *path, int pages, const int *heights, const int
         batch_free(&batch);
         return slfm_error_prefix("%s: cannot create", path);
     }
+    errno = 0;
     int rc = opt->deflate ? write_deflated(tif, path, pages, heights, widths, height, width, opt, fill, ctx, &batch)
                           : write_plain(tif, path, pages, heights, widths, height, width, opt, fill, ctx, page);
+    /* libtiff's messages do not say why a write failed, and closing after a failure reports more errors
+     * that would replace the one naming the file and page: keep it, with the system's reason. */
+    char why[1024] = "";
+    const int err = errno;
+    const bool io_reason = err == EFBIG || err == ENOSPC || err == EIO || err == EDQUOT;
+    if (rc != 0)
+        snprintf(why, sizeof why, "%s%s%s", slfm_error(), io_reason ? ": " : "", io_reason ? strerror(err) : "");
     free(page);
     batch_free(&batch);
     TIFFClose(tif);
     if (rc != 0) {
         slfm_atomic_abort(tmp);
-        return -1;
+        return slfm_fail("%s", why);
     }
     /* A full disk can surface only at close; re-open to be sure the file is complete. */
     slfm_tiff_layout check;

@@ -222,6 +222,20 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
+# A volume past 4 GiB through the OME-TIFF writer, crossing its automatic BigTIFF switch, read back by
+# tifffile (tests/py/test_bigtiff_threshold.py). It needs ~4.3 GB of memory and writes ~5 GiB to disk
+# (SLFM_BIG_TMPDIR, default /var/tmp), so it runs alone, and not in the sanitizer build (whose shadow
+# memory would add gigabytes and whose slowdown would take minutes).
+if get_option('b_sanitize') == 'none'
+  test('py_bigtiff_threshold', python3,
+    args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', files('py/test_bigtiff_threshold.py')],
+    env : pytest_env,
+    depends : [metrics_tool],
+    suite : 'python',
+    is_parallel : false,
+    timeout : 300)
+endif
+
 # Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
 bench_scene_extent = executable('bench_scene_extent', 'bench_scene_extent.c',
   include_directories : inc_root, dependencies : [recon_dep])

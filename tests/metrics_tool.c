@@ -4,6 +4,10 @@
  *   metrics_tool write-volume IN.tif OUT ome|imagej f32|u16 VX VY VZ BIGTIFF META_JSON|-
  *   metrics_tool read-volume IN OUT.tif                       -> JSON: shape, voxel sizes, metadata;
  *                                                                OUT.tif gets the float32 pixels
+ *   metrics_tool write-pattern OUT DEPTH HEIGHT WIDTH          an OME-TIFF float32 volume (defaults: no
+ *                                                                forced BigTIFF, no compression) whose
+ *                                                                voxel (z, y, x) is (7z + 3y + x) mod 65521
+ *                                                                (exact in float32), for the BigTIFF test
  * Errors print slfm_error() and exit 1. */
 #include "recon/error.h"
 #include "recon/metrics.h"
@@ -132,8 +136,36 @@ static int cmd_read_volume(char **argv)
     return 0;
 }
 
+static int cmd_write_pattern(char **argv)
+{
+    const int d = atoi(argv[1]), h = atoi(argv[2]), w = atoi(argv[3]);
+    if (d < 1 || h < 1 || w < 1) {
+        fprintf(stderr, "error: write-pattern: DEPTH, HEIGHT and WIDTH must be positive\n");
+        return 2;
+    }
+    const size_t plane = (size_t)h * w;
+    float *v = malloc(sizeof(float) * plane * d);
+    if (!v) {
+        fprintf(stderr, "error: write-pattern: out of memory for %d x %d x %d floats\n", d, h, w);
+        return 1;
+    }
+#pragma omp parallel for schedule(static)
+    for (int z = 0; z < d; z++)
+        for (int y = 0; y < h; y++)
+            for (int x = 0; x < w; x++)
+                v[(size_t)z * plane + (size_t)y * w + x] = (float)(((long long)7 * z + 3LL * y + x) % 65521);
+    const slfm_volume_write_options opt = {.format = SLFM_VOLUME_OME_TIFF, .type = SLFM_PIXEL_F32,
+                                           .voxel_um = {0.1221, 0.1221, 0.2}, .metadata_json = "{\"method\":\"test\"}",
+                                           .name = "bigtiff test volume"};
+    const int rc = slfm_volume_write(argv[0], v, d, h, w, &opt);
+    free(v);
+    return rc ? fail() : 0;
+}
+
 int main(int argc, char **argv)
 {
+    if (argc >= 6 && strcmp(argv[1], "write-pattern") == 0)
+        return cmd_write_pattern(argv + 2);
     if (argc >= 6 && strcmp(argv[1], "metrics") == 0)
         return cmd_metrics(argv + 2);
     if (argc >= 6 && strcmp(argv[1], "beads") == 0)
@@ -142,6 +174,6 @@ int main(int argc, char **argv)
         return cmd_write_volume(argv + 2);
     if (argc >= 4 && strcmp(argv[1], "read-volume") == 0)
         return cmd_read_volume(argv + 2);
-    fprintf(stderr, "usage: %s metrics|beads|write-volume|read-volume ... (see the source)\n", argv[0]);
+    fprintf(stderr, "usage: %s metrics|beads|write-volume|read-volume|write-pattern ... (see the source)\n", argv[0]);
     return 2;
 }
