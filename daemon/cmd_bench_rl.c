@@ -120,7 +120,7 @@ out:
 }
 
 static int run_mode(int mode, const slfm_psf *rec, const slfm_psf *sim, const sim_dataset *ds, int iters, int threads,
-                    const snapshots *snap, float *reg, float *scratch, mode_result *m)
+                    int refocus, const snapshots *snap, float *reg, float *scratch, mode_result *m)
 {
     const bool predao = mode == MODE_PREDAO_RL || mode == MODE_PREDAO_RL_DAO;
     const bool dao = mode == MODE_RL_DAO || mode == MODE_PREDAO_RL_DAO;
@@ -139,6 +139,9 @@ static int run_mode(int mode, const slfm_psf *rec, const slfm_psf *sim, const si
         slfm_predao_options po;
         slfm_predao_options_default(&po);
         po.threads = threads;
+        po.refocus_planes = refocus;
+        if (refocus && slfm_predao_parallax_range(rec, &po.parallax_min, &po.parallax_max) != 0)
+            goto out;
         if (slfm_predao_create(rec->views, rec->nviews, ds->mh, ds->mw, &po, &pd) != 0 ||
             slfm_predao_run(pd, views, views) != 0)
             goto out;
@@ -188,6 +191,31 @@ out:
     slfm_predao_free(pd);
     free(views);
     return rc;
+}
+
+/* FFTW plans its transforms once per process (measured plans, then remembered): the first mode would pay
+ * for every mode's planning. Creating RL with DAO and preDAO once, untimed, puts all modes on equal terms. */
+static int warm_up(const slfm_psf *rec, const sim_dataset *ds, int threads, int refocus)
+{
+    slfm_rl_options o;
+    slfm_rl_options_default(&o);
+    o.iterations = 1;
+    o.mheight = ds->mh;
+    o.mwidth = ds->mw;
+    o.dao = true;
+    o.threads = threads;
+    slfm_predao_options po;
+    slfm_predao_options_default(&po);
+    po.threads = threads;
+    po.refocus_planes = refocus;
+    if (refocus && slfm_predao_parallax_range(rec, &po.parallax_min, &po.parallax_max) != 0)
+        return -1;
+    slfm_rl *rl = NULL;
+    slfm_predao *pd = NULL;
+    const int rc = slfm_rl_create(rec, &o, &rl) != 0 || slfm_predao_create(rec->views, rec->nviews, ds->mh, ds->mw, &po, &pd) != 0;
+    slfm_rl_free(rl);
+    slfm_predao_free(pd);
+    return rc ? slfm_error_prefix("warm-up") : 0;
 }
 
 static int parse_modes(const char *text, bool run[NMODES])
@@ -257,7 +285,7 @@ int cmd_bench_rl(int argc, char **argv)
 {
     const char *preset = "63x-1.4", *sample = "tubes", *z_text = "-3,3", *modes_text = "rl,rl+dao,predao+rl,predao+rl+dao",
                *cache = NULL;
-    int size = 33, iters = 10, seed = 2, threads = 0;
+    int size = 33, iters = 10, seed = 2, threads = 0, refocus = 0;
     double aberration = 0.5, photons = 1000, z_step = 0.2;
     cli_option options[] = {
         {"preset", 0, CLI_STRING, &preset, "optics preset (default 63x-1.4)", false},
@@ -271,6 +299,7 @@ int cmd_bench_rl(int argc, char **argv)
         {"iters", 0, CLI_INT, &iters, "RL iterations, each reported (default 10)", false},
         {"modes", 0, CLI_STRING, &modes_text, "comma-separated subset of rl,rl+dao,predao+rl,predao+rl+dao (default all; rl required)", false},
         {"threads", 0, CLI_INT, &threads, "threads (0: all)", false},
+        {"predao-refocus", 0, CLI_INT, &refocus, "preDAO's refocused reference over N parallax planes (0: centre view)", false},
         {"psf-cache", 0, CLI_STRING, &cache, "PSF cache directory (default: the user cache)", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -355,6 +384,10 @@ int cmd_bench_rl(int argc, char **argv)
            sample, preset, ds.D, ds.H, ds.W, op.z_min_um, op.z_max_um, op.z_step_um, ds.mh, ds.mw, aberration, seed,
            photons, omp_get_max_threads(), load0);
     fflush(stdout);
+    const double t_warm = omp_get_wtime();
+    if (warm_up(rec, &ds, threads, refocus) != 0)
+        goto done;
+    printf("warm-up (FFTW planning for every mode, not timed below): %.1f s\n", omp_get_wtime() - t_warm);
     for (int k = 0; k < NMODES; k++) {
         if (!run[k])
             continue;
@@ -367,7 +400,7 @@ int cmd_bench_rl(int argc, char **argv)
             goto done;
         }
         fprintf(stderr, "slfm bench rl: %s ...\n", mode_names[k]);
-        if (run_mode(k, rec, sim_psf, &ds, iters, threads, &snap, reg, scratch, &m[k]) != 0)
+        if (run_mode(k, rec, sim_psf, &ds, iters, threads, refocus, &snap, reg, scratch, &m[k]) != 0)
             goto done;
         m[k].run = true;
     }

@@ -20,7 +20,7 @@
 int cmd_predao(int argc, char **argv)
 {
     const char *psf_path = NULL, *out = NULL, *shifts_path = NULL, *peak = "fourier", *shift_ref = "centre";
-    int max_shift = 0, threads = 0, passes = 0;
+    int max_shift = 0, threads = 0, passes = 0, refocus = 0;
     double max_correction = 0, min_conf = -1, whitening = 0;
     bool keep_defocus = false;
     cli_option options[] = {
@@ -36,6 +36,9 @@ int cmd_predao(int argc, char **argv)
         {"shift-reference", 0, CLI_STRING, &shift_ref, "keep the centre view (centre, default) or the mean in place",
          false},
         {"whitening", 0, CLI_DOUBLE, &whitening, "spectral whitening of the correlation, 0 (default) .. 1", false},
+        {"refocus", 0, CLI_INT, &refocus,
+         "thick samples: compare each view with the light field refocused over N parallax planes of the PSF's depths "
+         "(0: the centre view, default)", false},
         {"threads", 0, CLI_INT, &threads, "threads (default: all)", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -83,6 +86,11 @@ int cmd_predao(int argc, char **argv)
     rc = 1;
     if (slfm_psf_load(psf_path, &psf) != 0 || views_input_read(in_path, psf, &in) != 0)
         goto done;
+    po.refocus_planes = refocus;
+    if (refocus && slfm_predao_parallax_range(psf, &po.parallax_min, &po.parallax_max) != 0) {
+        slfm_error_prefix("%s", psf_path);
+        goto done;
+    }
     if (slfm_predao_create(psf->views, psf->nviews, in.height, in.width, &po, &pd) != 0 ||
         slfm_predao_run(pd, in.views, in.views) != 0) {
         slfm_error_prefix("%s", in_path);

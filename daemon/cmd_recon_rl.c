@@ -80,7 +80,8 @@ int cmd_recon_rl(int argc, char **argv)
     const char *method = "rl", *psf_path = NULL, *out = NULL, *variant = "sequential", *z_range = NULL, *roi = NULL,
                *background = "auto", *saturation = "auto", *dao_maps = NULL, *predao_shifts = NULL, *report_path = NULL,
                *format = "ome", *shift_ref = "centre";
-    int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0;
+    int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0,
+        predao_refocus = 0;
     double tolerance = 1e-3, relaxation = 1;
     bool dao = false, predao = false, quiet = false, uint16 = false, full_depth = false;
     cli_option options[] = {
@@ -110,6 +111,8 @@ int cmd_recon_rl(int argc, char **argv)
          "DAO/preDAO keep the centre view in place (centre, default) or the views' mean position (mean)", false},
         {"predao", 0, CLI_FLAG, &predao, "preDAO on the views before RL", false},
         {"predao-shifts", 0, CLI_STRING, &predao_shifts, "write the preDAO shifts as JSON", false},
+        {"predao-refocus", 0, CLI_INT, &predao_refocus,
+         "thick samples: preDAO against the light field refocused over N parallax planes (0: the centre view)", false},
         {"report", 0, CLI_STRING, &report_path, "write the reconstruction report (options, convergence) as JSON", false},
         {"format", 0, CLI_STRING, &format, "ome (default) or imagej", false},
         {"uint16", 0, CLI_FLAG, &uint16, "store uint16 (scaled, calibration in the metadata) instead of float32", false},
@@ -203,6 +206,9 @@ int cmd_recon_rl(int argc, char **argv)
         slfm_predao_options_default(&po);
         po.threads = threads;
         po.mean_reference = mean_ref;
+        po.refocus_planes = predao_refocus;
+        if (predao_refocus && slfm_predao_parallax_range(psf, &po.parallax_min, &po.parallax_max) != 0)
+            goto done;
         if (slfm_predao_create(psf->views, psf->nviews, in.height, in.width, &po, &pd) != 0 ||
             slfm_predao_run(pd, in.views, in.views) != 0) {
             slfm_error_prefix("%s: predao", in_path);

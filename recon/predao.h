@@ -15,6 +15,15 @@
  * Shifts are in measurement-grid samples (the views' own pixels); multiply by nnum / scan for volume-grid
  * pixels.
  *
+ * Thick samples. A thick sample's views are not one displaced image: structure at depth z moves by
+ * kappa_z (u, v), so against the centre view the correlation is a ridge along (u, v) whose peak mixes
+ * parallax with the aberration. With refocus_planes > 0 each view a is instead compared with a reference
+ * that has its own parallax: the light field refocused to each parallax kappa_j (the mean over views b
+ * of view b moved back by kappa_j (u_b, v_b)), moved out again by kappa_j (u_a, v_a) and summed over j,
+ * with view a's own contribution left out. Every view's depth structure then lines up with its
+ * reference, and what remains is its aberration shift (less the views' mean, removed with the centre
+ * view's and the defocus part as above).
+ *
  * Input policy: views must be finite; a NaN or Inf fails naming the view and pixel (preDAO does not
  * invent data; upstream stages sanitise). All-flat views (zero energy) get confidence 0 and no
  * correction.
@@ -26,6 +35,7 @@
 #ifndef SLFM_RECON_PREDAO_H
 #define SLFM_RECON_PREDAO_H
 
+#include "recon/psf.h"
 #include "recon/views.h"
 #include "recon/xcorr.h"
 
@@ -44,6 +54,11 @@ typedef struct {
     bool mean_reference;     /* remove the views' mean shift instead of the centre view's (shift_field.h) */
     bool keep_defocus;       /* true: do not remove kappa (u, v) */
     int threads;             /* 0: OpenMP default */
+    /* Reference of each view (see "Thick samples" above). refocus_planes 0: the centre view. >= 2: the
+     * leave-one-out refocused reprojection over refocus_planes parallaxes evenly spaced in
+     * [parallax_min, parallax_max] (samples per unit of u; slfm_predao_parallax_range gives the PSF's). */
+    int refocus_planes;
+    double parallax_min, parallax_max;
 } slfm_predao_options;
 
 typedef struct {
@@ -64,6 +79,11 @@ void slfm_predao_free(slfm_predao *p);
 
 /* in, out: [nviews][height][width]; out may equal in. */
 int slfm_predao_run(slfm_predao *p, const float *in, float *out);
+
+/* The parallax range of a PSF's depths: per depth, kappa_d = the least-squares slope of its views'
+ * centroids against (u, v), in measurement samples per unit of u; *lo, *hi the extremes over the depths.
+ * Fails when no view is off-centre. */
+int slfm_predao_parallax_range(const slfm_psf *psf, double *lo, double *hi);
 
 /* Shifts of the last run: [nviews], valid until the next run or free. */
 const slfm_predao_shift *slfm_predao_shifts(const slfm_predao *p);

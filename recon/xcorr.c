@@ -237,6 +237,63 @@ double slfm_xcorr_spectrum(slfm_xcorr *x, int t, const float *img, int stride, f
     return energy;
 }
 
+void slfm_xcorr_padded(const slfm_xcorr *x, int *py, int *pxc)
+{
+    *py = x->py;
+    *pxc = x->pxc;
+}
+
+void slfm_xcorr_ramps(const slfm_xcorr *x, double sy, double sx, fftwf_complex *ry, fftwf_complex *rx)
+{
+    for (int j = 0; j < x->py; j++) {
+        const double om = x->omega_y[j];
+        ry[j][0] = isnan(om) ? 0.0f : (float)cos(om * sy);
+        ry[j][1] = isnan(om) ? 0.0f : (float)sin(om * sy);
+    }
+    for (int k = 0; k < x->pxc; k++) {
+        const double om = x->omega_x[k];
+        rx[k][0] = isnan(om) ? 0.0f : (float)cos(om * sx);
+        rx[k][1] = isnan(om) ? 0.0f : (float)sin(om * sx);
+    }
+}
+
+void slfm_xcorr_spectrum_add_shifted(const slfm_xcorr *x, const fftwf_complex *in, const fftwf_complex *ry,
+                                     const fftwf_complex *rx, bool conjugate, float weight, fftwf_complex *acc)
+{
+    const float sgn = conjugate ? -1.0f : 1.0f;
+    for (int j = 0; j < x->py; j++) {
+        const float yr = weight * ry[j][0], yi = weight * sgn * ry[j][1];
+        const fftwf_complex *a = in + (size_t)j * x->pxc;
+        fftwf_complex *o = acc + (size_t)j * x->pxc;
+        for (int k = 0; k < x->pxc; k++) {
+            const float xr = rx[k][0], xi = sgn * rx[k][1];
+            const float er = yr * xr - yi * xi, ei = yr * xi + yi * xr;
+            o[k][0] += a[k][0] * er - a[k][1] * ei;
+            o[k][1] += a[k][0] * ei + a[k][1] * er;
+        }
+    }
+}
+
+double slfm_xcorr_spectrum_normalize(const slfm_xcorr *x, fftwf_complex *spec)
+{
+    double e = 0;
+    for (int j = 0; j < x->py; j++)
+        for (int k = 0; k < x->pxc; k++) {
+            const fftwf_complex *c = spec + (size_t)j * x->pxc + k;
+            const double wt = k == 0 || 2 * k == x->px ? 1.0 : 2.0;
+            e += wt * ((double)(*c)[0] * (*c)[0] + (double)(*c)[1] * (*c)[1]);
+        }
+    e /= (double)x->py * x->px;
+    if (e > 0 && isfinite(e)) {
+        const float s = (float)(1 / sqrt(e));
+        for (size_t i = 0; i < x->spec_len; i++) {
+            spec[i][0] *= s;
+            spec[i][1] *= s;
+        }
+    }
+    return e;
+}
+
 double slfm_parabolic_peak(double cm, double c0, double cp)
 {
     const double den = cm - 2 * c0 + cp;

@@ -89,6 +89,20 @@ void slfm_xcorr_match(slfm_xcorr *x, int t, const fftwf_complex *spec_a, double 
 void slfm_xcorr_estimate(slfm_xcorr *x, int t, const fftwf_complex *spec_a, double energy_a, const float *b, int bh,
                          int bw, int stride, int y0, int x0, int passes, slfm_xcorr_result *res);
 
+/* ---- translating prepared spectra (preDAO's refocused reference) ----
+ * A spectrum is py x pxc complex values (r2c of the padded py x px image; slfm_xcorr_padded). The
+ * translation out(p) = in(p + s) multiplies bin k by exp(i w(k) . s), w = 2 pi k / P signed, Nyquist bins
+ * zeroed; it is exact for the padded, windowed image as long as |s| stays within the zero padding. */
+void slfm_xcorr_padded(const slfm_xcorr *x, int *py, int *pxc);
+/* ry[py], rx[pxc] <- the separable phase ramps of the translation (sy, sx). */
+void slfm_xcorr_ramps(const slfm_xcorr *x, double sy, double sx, fftwf_complex *ry, fftwf_complex *rx);
+/* acc += weight * in translated by the ramps (their conjugate, i.e. by -s, when `conjugate`). */
+void slfm_xcorr_spectrum_add_shifted(const slfm_xcorr *x, const fftwf_complex *in, const fftwf_complex *ry,
+                                     const fftwf_complex *rx, bool conjugate, float weight, fftwf_complex *acc);
+/* Energy of the image whose spectrum this is (Parseval, the r2c half counted twice); spec is scaled to
+ * unit energy when the energy is > 0. Returns the energy before scaling. */
+double slfm_xcorr_spectrum_normalize(const slfm_xcorr *x, fftwf_complex *spec);
+
 /* Vertex of the parabola through (-1, cm), (0, c0), (1, cp), clamped to [-0.5, 0.5]; 0 when the three
  * points do not make a maximum. */
 double slfm_parabolic_peak(double cm, double c0, double cp);

@@ -236,6 +236,31 @@ int main(int argc, char **argv)
         for (int c = 0; c < 2; c++)
             err_ours1 = fmax(err_ours1, fabs(slfm_predao_shifts(p1)[a].applied[c] - expected[2 * a + c]));
 
+    /* the refocused reference for thick samples (predao.h), 9 planes over the parallax of z = +-3 um at 63x */
+    slfm_predao *pr;
+    o.passes = 0;
+    o.refocus_planes = 9;
+    o.parallax_min = -1.2;
+    o.parallax_max = 1.2;
+    if (slfm_predao_create(views, nv, n, n, &o, &pr) != 0) {
+        fprintf(stderr, "bench_predao: %s\n", slfm_error());
+        return 1;
+    }
+    c0 = cpu_now();
+    for (int k = 0; k < runs; k++) {
+        t0 = now();
+        slfm_predao_run(pr, lf, out);
+        times[k] = now() - t0;
+    }
+    const double cpu_ref = (cpu_now() - c0) / runs;
+    qsort(times, (size_t)runs, sizeof(double), cmp_double);
+    const double ours_ref = times[runs / 2], ours_ref_min = times[0];
+    double err_ref = 0;
+    for (int a = 0; a < nv; a++)
+        for (int c = 0; c < 2; c++)
+            err_ref = fmax(err_ref, fabs(slfm_predao_shifts(pr)[a].applied[c] - expected[2 * a + c]));
+    slfm_predao_free(pr);
+
     /* baseline */
     baseline b = {.n = n, .big = (int)lround(n * 13.0 / 3), .nviews = nv, .ref = 0, .views = views};
     const int big = b.big, bc = big / 2 + 1;
@@ -270,6 +295,8 @@ int main(int argc, char **argv)
            1e3 * ours_min, 1e3 * cpu_ours, err_ours);
     printf("  %-50s %9.2f %7.2f %12.2f %8.4f smp\n", "slfm predao, 1 pass", 1e3 * ours1, 1e3 * ours1_min,
            1e3 * cpu_ours1, err_ours1);
+    printf("  %-50s %9.2f %7.2f %12.2f %8.4f smp\n", "slfm predao, refocused reference (9 planes)", 1e3 * ours_ref,
+           1e3 * ours_ref_min, 1e3 * cpu_ref, err_ref);
     printf("  %-50s %9.2f %7.2f %12.2f %8.4f smp\n", "baseline: 13/3x bicubic upsampling, integer peak", 1e3 * base,
            1e3 * base_min, 1e3 * cpu_base, err_base);
     printf("  speed-up over the baseline: %.1fx; accuracy %.1fx better; plan creation %.1f ms (once)\n", base / ours,

@@ -7,7 +7,13 @@
  * - defocus removal is exact on a pure defocus field plus a constant;
  * - preDAO on a synthetic 49-view light field (texture displaced by defocus + aberration per view)
  *   recovers the aberration shifts (minus their own defocus part) within 0.03 samples, results do not
- *   depend on the thread count, an all-zero frame passes unchanged, NaN input fails naming the view. */
+ *   depend on the thread count, an all-zero frame passes unchanged, NaN input fails naming the view;
+ * - on a thick synthetic light field (spots at random depths, parallaxes -0.8..0.8 samples per u; each
+ *   view displaced as a whole by an aberration shift) the centre-view reference mixes parallax into
+ *   the estimates (correlation < 0.96), and the refocused reference recovers the aberration shifts at least
+ *   twice as well (correlation > 0.98), thread-count independent; on the thin field it is less exact
+ *   than the centre view (worst error < 0.2 samples against < 0.03: its reference spans every depth);
+ *   the parallax range of a PSF is the extreme slopes of its centroids. */
 #include "recon/error.h"
 #include "recon/predao.h"
 #include "recon/shift_field.h"
@@ -305,11 +311,157 @@ static void test_predao(void)
     free(out2);
 }
 
+/* Light field of a thick sample through an aberrated pupil: Gaussian spots at random depths, spot i at
+ * parallax kappa_i (u, v) with kappa_i uniform in [-kmax, kmax], so the views are not one displaced
+ * image; each view is displaced as a whole by aberr; Gaussian noise sigma `noise`. */
+static void make_thick_light_field(int n, const slfm_view *views, int h, int w, double kmax, const float *aberr,
+                                   float *lf, double noise)
+{
+    spot_texture tex;
+    texture_init(&tex, 200, h, w, 100);
+    double kappa[400];
+    slfm_rng r;
+    slfm_rng_seed(&r, 23);
+    for (int i = 0; i < tex.n; i++)
+        kappa[i] = slfm_rng_range(&r, -kmax, kmax);
+    for (int a = 0; a < n; a++)
+        for (int y = 0; y < h; y++)
+            for (int x = 0; x < w; x++) {
+                double v = 0.01;
+                for (int i = 0; i < tex.n; i++) {
+                    const double ey = y - tex.y[i] - kappa[i] * views[a].u - aberr[2 * a];
+                    const double ex = x - tex.x[i] - kappa[i] * views[a].v - aberr[2 * a + 1];
+                    const double d2 = (ey * ey + ex * ex) / (2 * tex.s[i] * tex.s[i]);
+                    if (d2 < 30)
+                        v += tex.amp[i] * exp(-d2);
+                }
+                lf[((size_t)a * h + y) * w + x] = (float)(v + noise * slfm_rng_normal(&r));
+            }
+}
+
+static double shift_correlation(const slfm_predao_shift *s, const float *truth, int n, double *rms)
+{
+    double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0, e = 0;
+    for (int i = 0; i < 2 * n; i++) {
+        ma += s[i / 2].applied[i % 2];
+        mb += truth[i];
+    }
+    ma /= 2 * n;
+    mb /= 2 * n;
+    for (int i = 0; i < 2 * n; i++) {
+        const double a = s[i / 2].applied[i % 2] - ma, b = truth[i] - mb;
+        sab += a * b;
+        saa += a * a;
+        sbb += b * b;
+        e += (s[i / 2].applied[i % 2] - truth[i]) * (s[i / 2].applied[i % 2] - truth[i]);
+    }
+    *rms = sqrt(e / (2 * n));
+    return sab / sqrt(saa * sbb);
+}
+
+static void test_thick_sample(void)
+{
+    enum { H = 64, W = 64 };
+    slfm_view views[49];
+    const int n = light_field_views(views);
+    float aberr[49 * 2], expected[49 * 2];
+    slfm_rng r;
+    slfm_rng_seed(&r, 9);
+    for (int a = 0; a < n; a++) {
+        aberr[2 * a] = (float)slfm_rng_range(&r, -1.0, 1.0);
+        aberr[2 * a + 1] = (float)slfm_rng_range(&r, -1.0, 1.0);
+    }
+    memcpy(expected, aberr, sizeof aberr);
+    slfm_shift_remove_defocus(views, n, 0, NULL, true, expected, 2);
+    const size_t plane = (size_t)H * W;
+    float *lf = malloc(sizeof(float) * plane * n), *out1 = malloc(sizeof(float) * plane * n);
+    float *out2 = malloc(sizeof(float) * plane * n);
+    const double kmax = 1.5; /* outer views (|u| = 3): depths up to 9 samples apart */
+    make_thick_light_field(n, views, H, W, kmax, aberr, lf, 0.002);
+
+    slfm_predao_options o;
+    slfm_predao_options_default(&o);
+    o.max_shift = 7;
+    o.threads = 2;
+    slfm_predao *p;
+    CHECK(slfm_predao_create(views, n, H, W, &o, &p) == 0);
+    CHECK(slfm_predao_run(p, lf, out1) == 0);
+    double rms_centre, rms_refocus;
+    const double r_centre = shift_correlation(slfm_predao_shifts(p), expected, n, &rms_centre);
+    slfm_predao_free(p);
+
+    o.refocus_planes = 9;
+    o.parallax_min = -kmax;
+    o.parallax_max = kmax;
+    CHECK(slfm_predao_create(views, n, H, W, &o, &p) == 0);
+    CHECK(slfm_predao_run(p, lf, out1) == 0);
+    const double r_refocus = shift_correlation(slfm_predao_shifts(p), expected, n, &rms_refocus);
+    fprintf(stderr, "predao, thick light field: centre-view reference r = %.3f, RMS error %.3f samples; refocused "
+                    "reference r = %.3f, RMS error %.3f (true RMS ~0.58)\n", r_centre, rms_centre, r_refocus, rms_refocus);
+    CHECK_MSG(r_centre < 0.96, "the centre-view reference was expected to suffer here: correlation %g", r_centre);
+    CHECK_MSG(r_refocus > 0.98, "refocused reference: correlation %g", r_refocus);
+    CHECK_MSG(rms_refocus < rms_centre / 2, "refocused RMS error %g, centre-view %g", rms_refocus, rms_centre);
+    slfm_predao_free(p);
+    /* one thread, in place: the same bytes */
+    o.threads = 1;
+    CHECK(slfm_predao_create(views, n, H, W, &o, &p) == 0);
+    memcpy(out2, lf, sizeof(float) * plane * n);
+    CHECK(slfm_predao_run(p, out2, out2) == 0);
+    CHECK(memcmp(out1, out2, sizeof(float) * plane * n) == 0);
+    /* the thin field (one layer at parallax 0.3) stays as accurate as with the centre view */
+    float thin_expected[49 * 2];
+    slfm_rng_seed(&r, 5);
+    for (int a = 0; a < n; a++) {
+        aberr[2 * a] = a == 0 ? 0.0f : (float)slfm_rng_range(&r, -1.5, 1.5);
+        aberr[2 * a + 1] = a == 0 ? 0.0f : (float)slfm_rng_range(&r, -1.5, 1.5);
+    }
+    memcpy(thin_expected, aberr, sizeof aberr);
+    slfm_shift_remove_defocus(views, n, 0, NULL, true, thin_expected, 2);
+    make_light_field(n, views, H, W, 0.3, aberr, lf, 11, 0.002);
+    CHECK(slfm_predao_run(p, lf, out1) == 0);
+    double worst = 0;
+    for (int a = 0; a < n; a++)
+        for (int c = 0; c < 2; c++)
+            worst = fmax(worst, fabs(slfm_predao_shifts(p)[a].applied[c] - thin_expected[2 * a + c]));
+    fprintf(stderr, "predao, thin light field with the refocused reference: worst error %.4f samples\n", worst);
+    CHECK_MSG(worst < 0.2, "refocused reference on a thin field: worst error %g", worst);
+    slfm_predao_free(p);
+    /* options */
+    o.refocus_planes = 1;
+    CHECK(slfm_predao_create(views, n, H, W, &o, &p) != 0 && strstr(slfm_error(), "refocus_planes"));
+    o.refocus_planes = 4;
+    o.parallax_min = o.parallax_max = 0.2;
+    CHECK(slfm_predao_create(views, n, H, W, &o, &p) != 0 && strstr(slfm_error(), "parallax"));
+
+    /* a PSF's parallax range: centroids kappa_d (u, v) in samples, stored in volume pixels */
+    slfm_optics op;
+    CHECK(slfm_optics_preset("63x-1.4", &op) == 0);
+    const double z[3] = {-1, 0, 2};
+    const int radius[3] = {2, 2, 2};
+    slfm_psf *psf = NULL;
+    CHECK(slfm_psf_alloc(&op, n, views, 3, z, radius, &psf) == 0);
+    const double kd[3] = {-0.45, 0.0, 0.9};
+    for (int a = 0; a < n; a++)
+        for (int d = 0; d < 3; d++) {
+            psf->centroid[((size_t)a * 3 + d) * 2] = (float)(kd[d] * views[a].u * op.nnum / op.scan);
+            psf->centroid[((size_t)a * 3 + d) * 2 + 1] = (float)(kd[d] * views[a].v * op.nnum / op.scan);
+        }
+    double lo = 0, hi = 0;
+    CHECK(slfm_predao_parallax_range(psf, &lo, &hi) == 0);
+    CHECK_CLOSE(lo, -0.45, 1e-5);
+    CHECK_CLOSE(hi, 0.9, 1e-5);
+    slfm_psf_free(psf);
+    free(lf);
+    free(out1);
+    free(out2);
+}
+
 int main(void)
 {
     test_warps();
     test_xcorr();
     test_defocus_removal();
     test_predao();
+    test_thick_sample();
     return check_exit();
 }
