@@ -110,6 +110,30 @@ def test_predao_cli(data):
     np.testing.assert_allclose(tifffile.imread(a), tifffile.imread(b), rtol=1e-5, atol=1e-6)
 
 
+def test_predao_refocus_cli(data):
+    """--refocus N: each view against the refocused light field over the PSF's parallax range; the shifts
+    JSON says so, and RL with --predao --predao-refocus N in one go equals preDAO --refocus N then RL."""
+    out, shifts = data / "corrected_rf.tif", data / "shifts_rf.json"
+    r = run("predao", "--refocus", 5, "--psf", data / "psf49.tif", data / "sim" / "views.tif", "-o", out,
+            "--shifts", shifts)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(shifts.read_text())
+    assert s["view_reference"] == "refocused light field" and s["refocus_planes"] == 5
+    lo, hi = s["parallax_per_u"]
+    assert lo < hi
+    assert all(np.isfinite(v["applied"]).all() for v in s["views"])
+    assert np.isfinite(tifffile.imread(out)).all()
+    a, b = data / "rfa.ome.tif", data / "rfb.ome.tif"
+    r = run("recon", "--method", "rl", "--iters", 1, "--psf", data / "psf49.tif", out, "-o", a, "-q")
+    assert r.returncode == 0, r.stderr
+    r = run("recon", "--method", "rl", "--iters", 1, "--predao", "--predao-refocus", 5, "--psf", data / "psf49.tif",
+            data / "sim" / "views.tif", "-o", b, "-q")
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(tifffile.imread(a), tifffile.imread(b), rtol=1e-5, atol=1e-6)
+    r = run("predao", "--refocus", 1, "--psf", data / "psf49.tif", data / "sim" / "views.tif", "-o", out)
+    assert r.returncode == 1 and "refocus_planes" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
 def test_nan_input_sanitised(data):
     views = tifffile.imread(data / "sim" / "views.tif")
     views[84, 3, 4] = np.nan
