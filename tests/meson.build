@@ -222,6 +222,20 @@ foreach name, script : py_tests
     timeout : 300)
 endforeach
 
+# A volume past 4 GiB through the OME-TIFF writer, crossing its automatic BigTIFF switch, read back by
+# tifffile (tests/py/test_bigtiff_threshold.py). It needs ~4.3 GB of memory and writes ~5 GiB to disk
+# (SLFM_BIG_TMPDIR, default /var/tmp), so it runs alone, and not in the sanitizer build (whose shadow
+# memory would add gigabytes and whose slowdown would take minutes).
+if get_option('b_sanitize') == 'none'
+  test('py_bigtiff_threshold', python3,
+    args : ['-m', 'pytest', '-q', '-p', 'no:cacheprovider', files('py/test_bigtiff_threshold.py')],
+    env : pytest_env,
+    depends : [metrics_tool],
+    suite : 'python',
+    is_parallel : false,
+    timeout : 300)
+endif
+
 # Benchmarks (meson test --benchmark / ninja benchmark; never pass/fail on timings).
 bench_scene_extent = executable('bench_scene_extent', 'bench_scene_extent.c',
   include_directories : inc_root, dependencies : [recon_dep])
@@ -265,9 +279,12 @@ benchmark('predao', bench_predao, suite : 'bench', timeout : 600)
 bench_rl = executable('bench_rl', 'bench_rl.c',
   include_directories : inc_root, dependencies : [recon_dep])
 benchmark('rl', bench_rl, suite : 'bench', timeout : 3600)
+# Time against MS-SSIM over RL iterations, with and without DAO / preDAO, on one simulated aberrated
+# acquisition (daemon/cmd_bench_rl.c; the PSFs are generated into the user cache on first use).
+benchmark('rl_quality', slfm_exe, args : ['bench', 'rl'], suite : 'bench', timeout : 3600)
 # RL's quality on simulated acquisitions (tools/rl_showcase.sh drives it): MS-SSIM over iterations,
 # bead FWHM, DAO / preDAO shifts against the truth.
-rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c',
+rl_quality = executable('rl_quality', 'rl_quality.c', '../daemon/views_input.c', '../daemon/rl_assess.c',
   include_directories : inc_root, dependencies : [recon_dep])
 bench_psf_io = executable('bench_psf_io', 'bench_psf_io.c',
   include_directories : inc_root, dependencies : [recon_dep])
