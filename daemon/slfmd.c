@@ -210,6 +210,9 @@ static int run(const cli_args *a)
     int efd = epoll_create1(EPOLL_CLOEXEC);
     int state_fd = slfmd_core_state_fd(core);
     struct epoll_event ev = {.events = EPOLLIN};
+    slfmd_notify_open();
+    const int nfd = slfmd_notify_fd();
+    bool watching_nfd = false; /* EPOLLOUT on the notify socket while messages wait for room */
     ev.data.fd = sfd;
     epoll_ctl(efd, EPOLL_CTL_ADD, sfd, &ev);
     ev.data.fd = tfd;
@@ -273,6 +276,7 @@ static int run(const cli_args *a)
                 ssize_t r = read(tfd, &exp, sizeof exp);
                 (void)r;
                 ticks++;
+                slfmd_notify_flush(); /* held messages go at the latest with the next tick, EPOLLOUT or not */
                 const char *stale = NULL;
                 bool healthy = slfmd_heartbeats_healthy(slfmd_core_heartbeats(core), &stale);
                 if (healthy) {
@@ -289,6 +293,8 @@ static int run(const cli_args *a)
                     slfmd_core_status_line(core, line, sizeof line);
                     slfmd_notify_status(line);
                 }
+            } else if (fd == nfd) {
+                slfmd_notify_flush();
             } else if (fd == state_fd) {
                 uint64_t cnt;
                 ssize_t r = read(state_fd, &cnt, sizeof cnt);
@@ -296,6 +302,11 @@ static int run(const cli_args *a)
                 slfmd_core_status_line(core, line, sizeof line);
                 slfmd_notify_status(line);
             }
+        }
+        if (nfd >= 0 && slfmd_notify_pending() != watching_nfd) {
+            struct epoll_event out = {.events = EPOLLOUT, .data.fd = nfd};
+            watching_nfd = !watching_nfd;
+            epoll_ctl(efd, watching_nfd ? EPOLL_CTL_ADD : EPOLL_CTL_DEL, nfd, &out);
         }
         if (stopping && slfmd_core_stopped(core))
             break;
@@ -305,6 +316,7 @@ static int run(const cli_args *a)
     close(efd);
     close(tfd);
     close(sfd);
+    slfmd_notify_close();
     log_info("stopped");
     return exit_code;
 }

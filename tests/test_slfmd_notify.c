@@ -6,7 +6,12 @@
  *     SIGHUP with a good one: reloaded;
  *   - SIGTERM mid-acquisition: STOPPING=1, exit status 0, and the recording complete and readable,
  *     every frame intact and correctly labelled, nothing queued left unwritten.
- * usage: test_slfmd_notify SLFMD_BINARY */
+ * With "full-queue": the service manager stops reading. The test fills its own socket's queue (the
+ * kernel then refuses further datagrams, as when systemd is slow), and checks that slfmd still handles
+ * SIGHUP and delivers the held RELOADING=1 / READY=1 once the test reads again, and that a SIGTERM while
+ * the queue is full still ends slfmd with status 0: a notification must never block its event loop
+ * (libsystemd's sd_notify did, and slfmd hung after "acquisition finished" until the test gave up).
+ * usage: test_slfmd_notify SLFMD_BINARY [full-queue] */
 #include "tests/core_test_util.h"
 
 #include <errno.h>
@@ -70,12 +75,93 @@ static void write_config(const char *path, const char *state, const char *extra)
     fclose(f);
 }
 
+/* Fills the test's own notify socket from another socket until the kernel refuses; returns how many. */
+static int fill_queue(const struct sockaddr_un *sa)
+{
+    int s = socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
+    int n = 0;
+    while (n < 100000 && sendto(s, "FILLER=1", 8, 0, (const struct sockaddr *)sa, sizeof *sa) == 8)
+        n++;
+    CHECK_MSG(errno == EAGAIN || errno == EWOULDBLOCK, "filling stopped with %s", strerror(errno));
+    close(s);
+    return n;
+}
+
+static void dump_log(const char *logp)
+{
+    FILE *l = fopen(logp, "r");
+    char line[4096];
+    while (l && fgets(line, sizeof line, l))
+        fputs(line, stderr);
+    if (l)
+        fclose(l);
+}
+
+/* Waits up to timeout_s for pid to exit without reading the notify socket; returns its status or -1. */
+static int wait_exit(pid_t pid, double timeout_s, double *took)
+{
+    int status = -1;
+    double t0 = test_now();
+    pid_t w = 0;
+    while ((w = waitpid(pid, &status, WNOHANG)) == 0 && test_now() - t0 < timeout_s)
+        test_sleep_ms(20);
+    *took = test_now() - t0;
+    return w == pid ? status : -1;
+}
+
+static int full_queue(pid_t pid, const struct sockaddr_un *sa, const char *cfg, const char *state, const char *logp)
+{
+    CHECK_MSG(expect("READY=1", 30, NULL), "no READY=1");
+    int filled = fill_queue(sa);
+    fprintf(stderr, "the notify queue took %d more datagrams\n", filled);
+    write_config(cfg, state, "\"log_level\": \"info\",");
+    kill(pid, SIGHUP);
+    double t0 = test_now();
+    while (!log_has(logp, "reloaded: applied") && test_now() - t0 < 20)
+        test_sleep_ms(50);
+    CHECK_MSG(log_has(logp, "reloaded: applied"), "SIGHUP not handled while the notify queue was full");
+    CHECK(log_has(logp, "notify: the service manager is not reading"));
+    CHECK(waitpid(pid, NULL, WNOHANG) == 0);
+    /* Reading again: the held messages come, in order, then pings again. */
+    CHECK_MSG(expect("RELOADING=1", 10, NULL), "the held RELOADING=1 never came");
+    CHECK_MSG(expect("READY=1", 10, NULL), "the held READY=1 never came");
+    CHECK_MSG(expect("WATCHDOG=1", 10, NULL), "no watchdog pings after the queue drained");
+
+    /* SIGTERM with the queue full again, and nobody reading until slfmd has exited. */
+    test_sleep_ms(300);
+    fill_queue(sa);
+    kill(pid, SIGTERM);
+    double took;
+    int status = wait_exit(pid, 60, &took);
+    CHECK_MSG(status != -1, "slfmd did not exit within %.0f s of SIGTERM while the notify queue was full", took);
+    if (status == -1) {
+        char buf[4096];
+        while (recv(sock, buf, sizeof buf, MSG_DONTWAIT) >= 0) /* unblock it, to see whether it was the queue */
+            ;
+        status = wait_exit(pid, 30, &took);
+        fprintf(stderr, "after the test read its socket: %s in %.1f s\n", status == -1 ? "still running" : "exited",
+                took);
+        if (status == -1) {
+            kill(pid, SIGKILL);
+            waitpid(pid, NULL, 0);
+        }
+    } else {
+        fprintf(stderr, "exit %.1f s after SIGTERM with the notify queue full\n", took);
+    }
+    CHECK_MSG(status != -1 && WIFEXITED(status) && WEXITSTATUS(status) == 0, "slfmd ended with status %d", status);
+    CHECK(log_has(logp, "signal 15 (Terminated): stopping"));
+    CHECK(log_has(logp, "never delivered"));
+    CHECK(log_has(logp, "<6>stopped"));
+    return check_failures;
+}
+
 int main(int argc, char **argv)
 {
     if (argc < 2) {
-        fprintf(stderr, "usage: test_slfmd_notify SLFMD\n");
+        fprintf(stderr, "usage: test_slfmd_notify SLFMD [full-queue]\n");
         return 2;
     }
+    bool full = argc > 2 && strcmp(argv[2], "full-queue") == 0;
     char *dir = test_tmpdir("notify");
     char sock_path[256], cfg[256], state[256], logp[256];
     snprintf(sock_path, sizeof sock_path, "%s/notify.sock", dir);
@@ -105,6 +191,14 @@ int main(int argc, char **argv)
         dup2(fd, 2);
         execl(argv[1], argv[1], "--sim", "--config", cfg, "--start", (char *)NULL);
         _exit(127);
+    }
+    if (full) {
+        if (full_queue(pid, &sa, cfg, state, logp))
+            dump_log(logp);
+        close(sock);
+        test_rm_rf(dir);
+        free(dir);
+        return check_exit();
     }
     CHECK_MSG(expect("READY=1", 30, NULL), "no READY=1");
     int pings = 0;
@@ -163,14 +257,8 @@ int main(int argc, char **argv)
     CHECK_INT(r.mislabelled, 0);
     CHECK_INT(r.id_mismatch, 0);
     json_decref(sum);
-    if (check_failures) {
-        FILE *l = fopen(logp, "r");
-        char line[4096];
-        while (l && fgets(line, sizeof line, l))
-            fputs(line, stderr);
-        if (l)
-            fclose(l);
-    }
+    if (check_failures)
+        dump_log(logp);
     close(sock);
     test_rm_rf(dir);
     free(dir);

@@ -8,6 +8,7 @@ daemon_tests = {
   'pipeline' : '../test_pipeline.c',
   'heartbeat' : '../test_heartbeat.c',
   'model_files' : '../test_model_files.c',
+  'notify' : '../test_notify.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,
@@ -28,6 +29,9 @@ test_slfmd_notify = executable('test_slfmd_notify', '../test_slfmd_notify.c',
   include_directories : inc_root, dependencies : [core_dep, tiff_dep])
 test('slfmd_notify', test_slfmd_notify, args : [slfmd_exe.full_path()], depends : [slfmd_exe],
   suite : 'daemon', timeout : 180, is_parallel : false)
+# The same with a service manager that stops reading (its queue full): slfmd must still reload and exit.
+test('slfmd_notify_full_queue', test_slfmd_notify, args : [slfmd_exe.full_path(), 'full-queue'],
+  depends : [slfmd_exe], suite : 'daemon', timeout : 180, is_parallel : false)
 # systemd/: systemd-analyze verify and security (exposure <= 3.0), sysusers, tmpfiles, udev rules.
 test('systemd_units', find_program('../test_systemd_units.sh'),
   args : [meson.project_source_root(), slfmd_exe.full_path()], depends : [slfmd_exe],
