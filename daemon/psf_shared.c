@@ -70,7 +70,10 @@ int slfmd_psf_acquire(const slfm_optics *o, const slfm_psf_options *opt, const c
         }
         pthread_cond_timedwait(&cond, &lock, &ts);
         pthread_mutex_unlock(&lock);
-        slfm_progress_report(progress, 0, 1, "waiting for the PSF another stage is making");
+        /* Our caller may be cancelled meanwhile (a shutdown): it must not wait for the other stage's
+         * PSF, nor make its own once that one was cancelled too. */
+        if (slfm_progress_report(progress, 0, 1, "waiting for the PSF another stage is making"))
+            return slfm_fail("psf: cancelled while waiting for the PSF another stage is making");
         pthread_mutex_lock(&lock);
     }
     if (e) {

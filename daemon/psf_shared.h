@@ -1,7 +1,7 @@
 /* The PSFs the daemon's stages and simulator use, shared: each PSF (keyed like daemon/psf_cache.h: a
  * hash of the optics, view radius, threshold and pupil) is loaded from the state directory's cache or
  * generated once, even when several stages ask at the same moment (the later ones wait, beating their
- * progress callback, and get the same object), and stays in memory while anyone holds it (plus the most
+ * progress callback, and get the same object; a waiter whose callback asks to cancel returns -1 at once), and stays in memory while anyone holds it (plus the most
  * recently released one if it is under 512 MB, for the next configuration). Read-only once returned. */
 #ifndef SLFM_DAEMON_PSF_SHARED_H
 #define SLFM_DAEMON_PSF_SHARED_H

@@ -9,6 +9,7 @@ daemon_tests = {
   'heartbeat' : '../test_heartbeat.c',
   'model_files' : '../test_model_files.c',
   'notify' : '../test_notify.c',
+  'psf_shared' : '../test_psf_shared.c',
 }
 foreach name, src : daemon_tests
   exe = executable('test_' + name, src,
