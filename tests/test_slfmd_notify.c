@@ -225,8 +225,13 @@ int main(int argc, char **argv)
     test_sleep_ms(100);
     CHECK(log_has(logp, "reloaded: applied"));
 
-    /* Let it record a while, then SIGTERM mid-acquisition. */
-    test_sleep_ms(700);
+    /* Let it record a while (a starved host can take seconds to start acquiring: wait for its first
+     * complete raw file, 37 frames), then SIGTERM mid-acquisition. */
+    double t_rec = test_now();
+    while (!log_has(logp, "raw-000001.ome.tif complete") && test_now() - t_rec < 60)
+        test_sleep_ms(50);
+    CHECK_MSG(log_has(logp, "raw-000001.ome.tif complete"), "nothing recorded after %.0f s", test_now() - t_rec);
+    test_sleep_ms(200);
     CHECK(waitpid(pid, NULL, WNOHANG) == 0);
     kill(pid, SIGTERM);
     CHECK_MSG(expect("STOPPING=1", 10, NULL), "no STOPPING=1");
