@@ -181,6 +181,24 @@ static bool edge_for(const scan_sync *s, int64_t k, uint64_t *t)
 
 static uint64_t absdiff(uint64_t a, uint64_t b) { return a > b ? a - b : b - a; }
 
+/* Camera master: the frame placed at ordinal k by its id exposed at camera time ts. True if the edge
+ * of ordinal k does not fit that time (relative to the last matched edge) but a later edge does: the
+ * edges counted more exposures than the ids. (Edges lost from the line's FIFO make the edges lag
+ * instead, which only marks EDGE_MISMATCH.) */
+static bool hidden_exposure(const scan_sync *s, int64_t k, uint64_t ts)
+{
+    uint64_t e;
+    if (!s->have_matched_edge || !ts || !s->matched_edge_ts || ts <= s->matched_edge_ts || !edge_for(s, k, &e))
+        return false;
+    uint64_t dc = ts - s->matched_edge_ts;
+    if (absdiff(e > s->matched_edge_t ? e - s->matched_edge_t : 0, dc) <= s->jitter)
+        return false;
+    for (int64_t j = k + 1; j <= k + SCAN_EDGE_BUFFER / 2 && edge_for(s, j, &e); j++)
+        if (absdiff(e > s->matched_edge_t ? e - s->matched_edge_t : 0, dc) <= s->jitter)
+            return true;
+    return false;
+}
+
 void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, scan_result *out)
 {
     memset(out, 0, sizeof *out);
@@ -281,6 +299,16 @@ void scan_sync_frame(scan_sync *s, const scan_frame_in *in, scan_token token, sc
             }
         }
         k = s->prev_k + (int64_t)dk;
+        if (s->cfg.master == SCAN_MASTER_CAMERA && hidden_exposure(s, k, in->camera_timestamp_ns)) {
+            /* The exposure edges (one per exposure, the edge the galvo steps on) are ahead of the ids:
+             * an exposure whose id the camera did not advance (a repeated id) was lost before it
+             * arrived. Neither ids nor time show it; its cycle is broken and the position of this
+             * frame is unknown: re-synchronise. */
+            L->flags |= RING_FRAME_DESYNC;
+            s->c.hidden_exposures++;
+            lose_sync(s, out);
+            return;
+        }
     }
     if (dk > 1) {
         L->flags |= RING_FRAME_GAP_BEFORE;

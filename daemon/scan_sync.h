@@ -28,7 +28,10 @@
  *   - a bad transfer status breaks the cycle;
  *   - exposure edges: the edge of ordinal k gives the frame's trigger timestamp; one whose spacing to
  *     the previous matched edge disagrees with the camera timestamps by more than jitter is not
- *     used (EDGE_MISMATCH; the label stands, it comes from the ids).
+ *     used (EDGE_MISMATCH; the label stands, it comes from the ids);
+ *   - camera master: an exposure lost with a repeated id (a duplicate that never arrived) leaves the
+ *     ids consecutive and the time like a stall, but the exposure edges (one per exposure, what the
+ *     galvo steps on) count it: when the frame's time fits a later edge than its id's, it is a desync.
  * A cycle is complete when all its ordinals arrived with status ok and on time; it is reported at its
  * last frame. A broken cycle is reported dropped (once, with the first reason) as soon as it is known
  * to be broken and its last ordinal has passed; whole cycles inside a gap are reported as a range.
@@ -118,6 +121,7 @@ typedef struct {
 
 typedef struct {
     uint64_t frames, labelled, late, duplicates, gaps, ids_missing, desyncs, edge_mismatches, edges, edges_matched;
+    uint64_t hidden_exposures;  /* camera master: desyncs because the edges counted an exposure the ids did not */
     uint64_t cycles_started, cycles_completed;
     uint64_t cycles_dropped[CYCLE_DROP_REASONS];
     uint64_t anchors;           /* times the sync (re)anchored */

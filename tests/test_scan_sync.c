@@ -221,6 +221,42 @@ static void test_duplicate_then_stall(void)
     scan_sync_free(r.s);
 }
 
+/* The double fault of a starved host: the camera repeats an id and that very exposure is lost (no
+ * free slot), so the ids stay consecutive and the time looks like a stall, but the galvo stepped. The
+ * exposure edges count it: the broken cycle is never completed, the sync is lost (not a single frame
+ * labelled one entry ahead), and after re-anchoring the next cycles are labelled right. */
+static void test_lost_duplicate(void)
+{
+    rig r;
+    rig_init(&r, SCAN_MASTER_CAMERA, 65530); /* across the 16-bit wrap */
+    for (int i = 0; i < 9 * 2 + 4; i++)
+        expose(&r, (frame_fault){0});
+    expose(&r, (frame_fault){.dup = true, .drop = true}); /* cycle 2, entry 4 */
+    for (int i = 0; i < 9 * 2; i++)
+        expose(&r, (frame_fault){0});
+    CHECK_INT(r.mislabelled, 0);
+    CHECK(r.desync_seen);
+    CHECK_INT(r.labelled, 9 * 2 + 4);
+    CHECK_INT(r.ncompleted, 2);
+    CHECK(!completed_has(&r, 2));
+    scan_sync_counters sc;
+    scan_sync_counters_get(r.s, &sc);
+    CHECK_INT(sc.hidden_exposures, 1);
+    /* The daemon re-homes the galvo and re-anchors: the next cycle is labelled right. */
+    scan_result res;
+    scan_sync_reanchor(r.s, &res);
+    CHECK_INT(res.ndropped, 1);
+    CHECK_INT(res.dropped[0].reason, CYCLE_DROP_DESYNC);
+    CHECK_INT(res.dropped[0].first_cycle, 2);
+    r.galvo = 3 * 9; /* truth: the anchor is the first ordinal of the next cycle after the last seen */
+    for (int i = 0; i < 9 * 2; i++)
+        expose(&r, (frame_fault){0});
+    CHECK_INT(r.mislabelled, 0);
+    CHECK_INT(r.ncompleted, 4);
+    CHECK(completed_has(&r, 3) && completed_has(&r, 4));
+    scan_sync_free(r.s);
+}
+
 static void test_interrupt_and_reanchor(void)
 {
     rig r;
@@ -382,6 +418,7 @@ int main(void)
     test_clean_run_with_wraps();
     test_faults_camera_master();
     test_duplicate_then_stall();
+    test_lost_duplicate();
     test_interrupt_and_reanchor();
     test_external_master();
     test_edges_mismatch();
