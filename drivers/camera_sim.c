@@ -557,6 +557,10 @@ int slfm_camera_sim_inject(slfm_camera *cam, slfm_sim_fault fault, uint32_t coun
     case SLFM_SIM_FAULT_DUPLICATE_ID:
         s->dup_left += count;
         break;
+    case SLFM_SIM_FAULT_LOST_DUPLICATE: /* the same exposures: the id is issued before the drop */
+        s->dup_left += count;
+        s->drop_left += count;
+        break;
     default:
         pthread_mutex_unlock(&s->lock);
         return slfm_fail("camera %s: unknown fault %d", s->device_id, (int)fault);

@@ -74,6 +74,9 @@ typedef enum {
     SLFM_SIM_FAULT_BAD_STATUS,   /* the next `count` frames arrive with `status` (content intact) */
     SLFM_SIM_FAULT_DROP,         /* the next `count` frames are exposed and numbered, never delivered */
     SLFM_SIM_FAULT_DUPLICATE_ID, /* the next `count` frames repeat the raw id of the frame before */
+    SLFM_SIM_FAULT_LOST_DUPLICATE, /* both on the same frames: the next `count` frames repeat the raw id
+                                    * of the frame before and are never delivered (the exposure happened:
+                                    * a starved host's lost duplicate, invisible in the ids) */
 } slfm_sim_fault;
 
 /* Arms a fault; faults of different kinds combine. status: for BAD_STATUS (not OK, not UNUSED). */

@@ -6,6 +6,7 @@
  *   stall         the camera stops delivering: timeout -> error state; frames return -> acquiring
  *   bad_status    damaged frames are recorded with their status, their cycles not assembled
  *   drop_dup      lost frames and a repeated camera id: gaps counted, the duplicate unlabelled
+ *   lost_dup      a repeated camera id on a frame that is lost too: re-synchronised, nothing mislabelled
  *   galvo_unplug  the galvo leaves the bus: the acquisition stops in error; frames it cannot vouch for
  *                 are recorded unlabelled
  *   overflow_stop a slow recorder fills the ring: the acquisition stops before losing a frame
@@ -206,6 +207,37 @@ static void test_drop_dup(void)
     free(dir);
 }
 
+/* A lost duplicate: the camera repeats an id on an exposure that is never delivered (a starved host's
+ * underrun on that very frame). The ids stay consecutive and the time looks like a stall, but the
+ * galvo stepped; the exposure edges show it: the acquisition re-synchronises, the broken cycle is never
+ * assembled, no recorded frame is mislabelled (this once labelled every later frame one entry ahead),
+ * and complete cycles are assembled again afterwards. */
+static void test_lost_dup(void)
+{
+    char *dir = test_tmpdir("core-lostdup");
+    slfmd_config c;
+    test_config(&c, dir);
+    slfmd_core *core = test_core(&c);
+    CHECK(test_start(core, 0, true) == 0);
+    CHECK(test_wait_counter(core, "frames_in", 15, 10));
+    CHECK(slfm_camera_sim_inject(cam_of(core), SLFM_SIM_FAULT_LOST_DUPLICATE, 1, SLFM_FRAME_OK) == 0);
+    CHECK(test_wait_counter(core, "resyncs", 1, 10));
+    long long assembled = test_counter(core, "cycles_assembled");
+    CHECK(test_wait_counter(core, "cycles_assembled", assembled + 3, 15));
+    CHECK(test_stop(core) == 0);
+    CHECK(test_wait_state(core, "idle", 10));
+    CHECK(test_counter(core, "cycles_dropped.desync") >= 1);
+    long long in = test_counter(core, "frames_in");
+    recorded r;
+    json_t *sum;
+    check_recording(dir, 1, &r, &sum);
+    CHECK_INT(r.pages, in);
+    json_decref(sum);
+    slfmd_core_free(core);
+    test_rm_rf(dir);
+    free(dir);
+}
+
 static void test_galvo_unplug(void)
 {
     char *dir = test_tmpdir("core-unplug");
@@ -389,6 +421,7 @@ int main(int argc, char **argv)
     RUN("stall", test_stall());
     RUN("bad_status", test_bad_status());
     RUN("drop_dup", test_drop_dup());
+    RUN("lost_dup", test_lost_dup());
     RUN("galvo_unplug", test_galvo_unplug());
     RUN("overflow_stop", test_overflow(false));
     RUN("overflow_drop", test_overflow(true));

@@ -21,7 +21,7 @@ endforeach
 # The core on the simulated rig with injected faults, one test per fault (test_core_faults.c).
 test_core_faults = executable('test_core_faults', '../test_core_faults.c',
   include_directories : inc_root, dependencies : [core_dep, tiff_dep])
-foreach fault : ['clean', 'stall', 'bad_status', 'drop_dup', 'galvo_unplug', 'overflow_stop', 'overflow_drop',
+foreach fault : ['clean', 'stall', 'bad_status', 'drop_dup', 'lost_dup', 'galvo_unplug', 'overflow_stop', 'overflow_drop',
                  'external', 'disk_full']
   test('core_' + fault, test_core_faults, args : [fault], suite : 'daemon', timeout : 120)
 endforeach
