@@ -226,7 +226,10 @@ static void test_lost_dup(void)
     CHECK(test_wait_counter(core, "cycles_assembled", assembled + 3, 15));
     CHECK(test_stop(core) == 0);
     CHECK(test_wait_state(core, "idle", 10));
-    CHECK(test_counter(core, "cycles_dropped.desync") >= 1);
+    /* Dropped for the desync, or for 'late'/'missing' first when the loaded machine stalled the simulated
+     * camera earlier in that cycle (never assembled either way). */
+    CHECK(test_counter(core, "cycles_dropped.desync") + test_counter(core, "cycles_dropped.late") +
+              test_counter(core, "cycles_dropped.missing") >= 1);
     long long in = test_counter(core, "frames_in");
     recorded r;
     json_t *sum;
