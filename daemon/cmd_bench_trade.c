@@ -9,12 +9,17 @@
  * quality), DIR/trade.md (the summary table) and DIR/trade.svg (log time against MS-SSIM, one curve
  * per family, the Pareto front marked). Timings are figures, never pass/fail.
  *
- * Modes on this build: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count,
- * time from the run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10, RL 10 modelling only the
- * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image), SeReNet in patches (two sizes/overlaps), preDAO +
- * SeReNet, SeReNet in patches with depth and tile skipping (compare with the same patches without). Hooks: F-SeReNet (--fmodel) and TW-Net (moving
- * samples) are listed as unavailable, with the reason, until recon/fserenet.h and the motion module
- * are on main; their entries in the mode table below are where they plug in.
+ * Modes: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count, time from the
+ * run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10 (preDAO on/off), RL 10 modelling only the
+ * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image),
+ * SeReNet in patches (three patch sizes/overlaps), preDAO + SeReNet, SeReNet in patches with depth and
+ * tile skipping (compare with the same patches without); with --fmodel: F-SeReNet (recon/fserenet.h,
+ * one whole-volume pass). With --twnet: a second, moving data set per sample and photon level (the same
+ * sample, noise seeds and ground truth, sim/motion.h's drift and deformation during the scan cycle) on
+ * which RL 10 (and SeReNet with --model) run without motion correction and after TW-Net's
+ * (recon/motion.h, its time counted). Rows on moving data carry "moving": true, have their own Pareto
+ * front and are never an auto pick (daemon/modes.h): they measure the correction, not a mode choice.
+ * A mode whose model is not given is listed under "unavailable" with the reason.
  */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
@@ -22,7 +27,9 @@
 #include "daemon/psf_cache.h"
 #include "recon/error.h"
 #include "recon/fileio.h"
+#include "recon/fserenet.h"
 #include "recon/metrics.h"
+#include "recon/motion.h"
 #include "recon/predao.h"
 #include "recon/psf.h"
 #include "recon/realign.h"
@@ -40,6 +47,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/resource.h>
+#include <unistd.h>
 
 enum { MAX_LIST = 16, RL_COUNTS = 4 };
 
@@ -82,12 +90,16 @@ typedef struct {
     float *views;      /* [rec psf nviews][mh][mw] */
     int D, H, W, mh, mw;
     double background; /* the camera offset (ADU) */
+    bool moving;       /* measured with sample motion during the scan cycle (the truth: its central time) */
 } dataset;
 
+/* motion_px > 0: the sample drifts by up to motion_px volume pixels (rigid) and deforms by up to half that
+ * (non-rigid) during the scan cycle, as `slfm sim --motion PX` does. */
 static int make_dataset(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_psf *rec_psf, slfm_sample_kind kind,
-                        double photons, int size, uint64_t seed, dataset *ds)
+                        double photons, int size, uint64_t seed, double motion_px, dataset *ds)
 {
     memset(ds, 0, sizeof *ds);
+    ds->moving = motion_px > 0;
     ds->photons = photons;
     ds->sample = slfm_sample_kind_name(kind);
     const int H = size / op->scan * op->nnum, W = H;
@@ -111,6 +123,9 @@ static int make_dataset(const slfm_optics *op, const slfm_psf *sim_psf, const sl
     slfm_measure_options_default(&mo);
     mo.photons = photons;
     mo.seed = seed ^ 0x9e3779b97f4a7c15ull;
+    mo.motion.seed = seed;
+    mo.motion.rigid_px = motion_px;
+    mo.motion.nonrigid_px = 0.5 * motion_px;
     ds->background = mo.read_offset_adu;
     int rc = -1;
     float *rawf = NULL, *all = NULL;
@@ -206,8 +221,35 @@ static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_resu
 typedef struct {
     const slfm_psf *psf;
     const slfm_serenet *net;
+    const slfm_fserenet *fnet;
+    slfm_motion_corrector *twnet; /* applied first on moving data when a mode asks for it */
     int threads;
 } mode_ctx;
+
+/* The views a mode starts from: a copy of the data set's, TW-Net-corrected when asked (time in *seconds). */
+static float *input_views(const mode_ctx *mc, const dataset *ds, const float *src, int nviews, bool twnet,
+                          double *seconds)
+{
+    const size_t n = (size_t)ds->mh * ds->mw * nviews;
+    float *views = malloc(sizeof(float) * n);
+    *seconds = 0;
+    if (!views) {
+        slfm_fail("out of memory");
+        return NULL;
+    }
+    const double t0 = omp_get_wtime();
+    if (twnet) {
+        if (slfm_motion_correct(mc->twnet, src, nviews, ds->mh, ds->mw, views, NULL) != 0) {
+            slfm_error_prefix("twnet");
+            free(views);
+            return NULL;
+        }
+    } else {
+        memcpy(views, src, sizeof(float) * n);
+    }
+    *seconds = twnet ? omp_get_wtime() - t0 : 0;
+    return views;
+}
 
 /* RL with snapshots after the given iteration counts. vols[k]: [D][H][W] each (the psf's depths). */
 typedef struct {
@@ -227,15 +269,14 @@ static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
 }
 
 /* Runs RL (opt. preDAO, DAO, depth skipping) and fills one result per count. */
-static int run_rl(const mode_ctx *mc, const dataset *ds, bool predao, bool dao, bool skip, const int *counts,
-                  int ncounts, float **vols, double *seconds, double *work)
+static int run_rl(const mode_ctx *mc, const dataset *ds, bool predao, bool dao, bool skip, bool twnet,
+                  const int *counts, int ncounts, float **vols, double *seconds, double *work)
 {
-    const size_t n = (size_t)ds->mh * ds->mw * mc->psf->nviews;
-    float *views = malloc(sizeof(float) * n);
+    double t_motion;
+    float *views = input_views(mc, ds, ds->views, mc->psf->nviews, twnet, &t_motion);
     if (!views)
-        return slfm_fail("out of memory");
-    memcpy(views, ds->views, sizeof(float) * n);
-    const double t0 = omp_get_wtime();
+        return -1;
+    const double t0 = omp_get_wtime() - t_motion;
     slfm_predao *pd = NULL;
     slfm_rl *rl = NULL;
     int rc = -1;
@@ -312,17 +353,19 @@ out:
     return rc;
 }
 
-static int run_serenet(const mode_ctx *mc, const dataset *ds, bool predao, bool skip, int patch, int overlap,
-                       float **vol, double *seconds, double *work)
+/* SeReNet, or F-SeReNet (axial: mc->fnet, one whole-volume pass: no patches, preDAO or skipping). */
+static int run_serenet(const mode_ctx *mc, const dataset *ds, bool axial, bool predao, bool skip, bool twnet, int patch,
+                       int overlap, float **vol, double *seconds, double *work)
 {
-    const slfm_serenet *net = mc->net;
+    const slfm_serenet *net = axial ? &mc->fnet->base : mc->net;
     const int V = net->nviews, D = mc->psf->ndepths;
     const size_t plane = (size_t)ds->mh * ds->mw;
-    float *views = malloc(sizeof(float) * plane * V), *shift = malloc(sizeof(float) * 2 * (size_t)V * D);
+    float *chans = malloc(sizeof(float) * plane * V), *shift = malloc(sizeof(float) * 2 * (size_t)V * D);
+    float *views = NULL;
     slfm_predao *pd = NULL;
     int rc = -1;
     *vol = NULL;
-    if (!views || !shift) {
+    if (!chans || !shift) {
         slfm_fail("out of memory");
         goto out;
     }
@@ -336,13 +379,30 @@ static int run_serenet(const mode_ctx *mc, const dataset *ds, bool predao, bool 
             slfm_fail("serenet: the psf has no view %d (channel %d of the model)", net->view_index[k], k);
             goto out;
         }
-        memcpy(views + plane * k, ds->views + plane * a, sizeof(float) * plane);
+        memcpy(chans + plane * k, ds->views + plane * a, sizeof(float) * plane);
         for (int d = 0; d < D; d++)
             for (int i = 0; i < 2; i++)
                 shift[((size_t)k * D + d) * 2 + i] = mc->psf->centroid[((size_t)a * D + d) * 2 + i] *
                                                      (float)mc->psf->optics.scan / (float)mc->psf->optics.nnum;
     }
-    const double t0 = omp_get_wtime();
+    double t_motion;
+    views = input_views(mc, ds, chans, V, twnet, &t_motion);
+    if (!views)
+        goto out;
+    const double t0 = omp_get_wtime() - t_motion;
+    if (axial) {
+        int oh, ow;
+        if (slfm_fserenet_reconstruct(mc->fnet, views, ds->mh, ds->mw, shift, D, vol, &oh, &ow) != 0)
+            goto out;
+        *seconds = omp_get_wtime() - t0;
+        *work = 1;
+        if (oh != ds->H || ow != ds->W) {
+            slfm_fail("fserenet: output %d x %d, the truth is %d x %d", oh, ow, ds->H, ds->W);
+            goto out;
+        }
+        rc = 0;
+        goto out;
+    }
     if (predao) {
         slfm_view angles[SLFM_SERENET_MAX_VIEWS];
         for (int k = 0; k < V; k++) {
@@ -392,6 +452,7 @@ out:
         *vol = NULL;
     }
     slfm_predao_free(pd);
+    free(chans);
     free(views);
     free(shift);
     return rc;
@@ -438,8 +499,8 @@ static int write_text(const char *dir, const char *name, const char *text)
     return slfm_write_file_atomic(path, text, strlen(text)) ? slfm_error_prefix("%s", path) : 0;
 }
 
-/* Marks the Pareto-optimal summary rows: no other row is at least as fast and at least as good, and
- * strictly better in one. */
+/* Marks the Pareto-optimal summary rows: no other row on the same data (static, or moving) is at least as
+ * fast and at least as good, and strictly better in one. */
 static void pareto(json_t *modes)
 {
     const size_t n = json_array_size(modes);
@@ -450,7 +511,8 @@ static void pareto(json_t *modes)
         for (size_t j = 0; j < n && !dominated; j++) {
             json_t *b = json_array_get(modes, j);
             const double tb = json_real_value(json_object_get(b, "seconds")), qb = json_real_value(json_object_get(b, "ms_ssim"));
-            dominated = j != i && tb <= ta && qb >= qa && (tb < ta || qb > qa);
+            const bool same_data = json_is_true(json_object_get(a, "moving")) == json_is_true(json_object_get(b, "moving"));
+            dominated = j != i && same_data && tb <= ta && qb >= qa && (tb < ta || qb > qa);
         }
         json_object_set_new(a, "pareto", json_boolean(!dominated));
     }
@@ -458,9 +520,12 @@ static void pareto(json_t *modes)
 
 static const char *family_colour(const char *f)
 {
-    static const char *fam[] = {"rl", "rl+dao", "predao+rl", "rl+skip", "serenet", "serenet+patch", "predao+serenet",
-                                "serenet+skip"};
-    static const char *col[] = {"#1f77b4", "#ff7f0e", "#2ca02c", "#17becf", "#d62728", "#9467bd", "#8c564b", "#e377c2"};
+    static const char *fam[] = {"rl",           "rl+dao",         "predao+rl",     "rl+skip",
+                                "serenet",      "serenet+patch",  "predao+serenet", "serenet+skip",
+                                "fserenet",     "moving+rl",      "twnet+rl",       "moving+serenet",
+                                "twnet+serenet"};
+    static const char *col[] = {"#1f77b4", "#ff7f0e", "#2ca02c", "#17becf", "#d62728", "#9467bd", "#8c564b",
+                                "#e377c2", "#bcbd22", "#aec7e8", "#0b3d91", "#ff9896", "#8b0000"};
     for (size_t i = 0; i < sizeof fam / sizeof *fam; i++)
         if (strcmp(f, fam[i]) == 0)
             return col[i];
@@ -546,9 +611,8 @@ static char *svg_plot(json_t *modes)
         OUT("\"/>\n");
         OUT("<text x=\"780\" y=\"%d\" fill=\"%s\">&#9632; %s</text>\n", 40 + 16 * (nseen - 1), family_colour(f), f);
     }
-    /* Points, labels, and the Pareto front (dashed, points circled). */
-    double front[64][2];
-    int nf = 0;
+    /* Points, labels, and the Pareto fronts (dashed, points circled): one over the static data set, one
+     * over the moving one (rows measured on different data are not compared). */
     for (size_t i = 0; i < n; i++) {
         json_t *m = json_array_get(modes, i);
         const double t = log10(fmax(json_real_value(json_object_get(m, "seconds")), 1e-6));
@@ -556,25 +620,40 @@ static char *svg_plot(json_t *modes)
         const char *f = json_string_value(json_object_get(m, "family"));
         OUT("<circle cx=\"%.1f\" cy=\"%.1f\" r=\"3\" fill=\"%s\"/>\n", X(t), Y(q), family_colour(f));
         OUT("<text x=\"%.1f\" y=\"%.1f\">%s</text>\n", X(t) + 5, Y(q) - 5, json_string_value(json_object_get(m, "mode")));
-        if (json_is_true(json_object_get(m, "pareto")) && nf < 64) {
+        if (json_is_true(json_object_get(m, "pareto")))
             OUT("<circle class=\"pareto\" cx=\"%.1f\" cy=\"%.1f\" r=\"7\" fill=\"none\" stroke=\"black\"/>\n", X(t), Y(q));
-            front[nf][0] = t;
-            front[nf][1] = q;
+    }
+    int legend = nseen;
+    for (int moving = 0; moving <= 1; moving++) {
+        double front[64][2];
+        int nf = 0;
+        for (size_t i = 0; i < n; i++) {
+            json_t *m = json_array_get(modes, i);
+            if (json_is_true(json_object_get(m, "moving")) != (moving == 1) || !json_is_true(json_object_get(m, "pareto")) ||
+                nf == 64)
+                continue;
+            front[nf][0] = log10(fmax(json_real_value(json_object_get(m, "seconds")), 1e-6));
+            front[nf][1] = json_real_value(json_object_get(m, "ms_ssim"));
             nf++;
         }
+        if (nf == 0)
+            continue;
+        for (int a = 1; a < nf; a++)
+            for (int b = a; b > 0 && front[b][0] < front[b - 1][0]; b--) {
+                double t0 = front[b][0], t1 = front[b][1];
+                front[b][0] = front[b - 1][0];
+                front[b][1] = front[b - 1][1];
+                front[b - 1][0] = t0;
+                front[b - 1][1] = t1;
+            }
+        OUT("<polyline id=\"%s\" fill=\"none\" stroke=\"black\" stroke-dasharray=\"%s\" points=\"",
+            moving ? "pareto-front-moving" : "pareto-front", moving ? "1 3" : "4 3");
+        for (int k = 0; k < nf; k++)
+            OUT("%.1f,%.1f ", X(front[k][0]), Y(front[k][1]));
+        OUT("\"/>\n<text x=\"780\" y=\"%d\">%s</text>\n", 40 + 16 * legend++,
+            moving ? ". . Pareto front, moving" : "- - Pareto front");
     }
-    for (int a = 1; a < nf; a++)
-        for (int b = a; b > 0 && front[b][0] < front[b - 1][0]; b--) {
-            double t0 = front[b][0], t1 = front[b][1];
-            front[b][0] = front[b - 1][0];
-            front[b][1] = front[b - 1][1];
-            front[b - 1][0] = t0;
-            front[b - 1][1] = t1;
-        }
-    OUT("<polyline id=\"pareto-front\" fill=\"none\" stroke=\"black\" stroke-dasharray=\"4 3\" points=\"");
-    for (int k = 0; k < nf; k++)
-        OUT("%.1f,%.1f ", X(front[k][0]), Y(front[k][1]));
-    OUT("\"/>\n<text x=\"780\" y=\"%d\">- - Pareto front</text>\n</svg>\n", 40 + 16 * nseen);
+    OUT("</svg>\n");
 #undef OUT
 #undef X
 #undef Y
@@ -590,18 +669,30 @@ static char *markdown(json_t *root)
 #define OUT(...) do { int k_ = snprintf(s + len, cap - len, __VA_ARGS__); if (k_ > 0) len += (size_t)k_ < cap - len ? (size_t)k_ : cap - len - 1; } while (0)
     OUT("# Speed/accuracy trade: %s\n\n", json_string_value(json_object_get(root, "preset")));
     OUT("%s\n\n", json_string_value(json_object_get(root, "conditions")));
-    OUT("| mode | family | seconds (median) | peak MB | MS-SSIM | PSNR dB | FWHM xy µm | FWHM z µm | info/s | work | Pareto |\n");
-    OUT("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     json_t *modes = json_object_get(root, "modes"), *m;
     size_t i;
-    json_array_foreach(modes, i, m) {
-        OUT("| %s | %s | %.3f | %.0f | %.4f | %.2f | %.3f | %.3f | %.3g | %.2f | %s |\n",
-            json_string_value(json_object_get(m, "mode")), json_string_value(json_object_get(m, "family")),
-            json_real_value(json_object_get(m, "seconds")), json_real_value(json_object_get(m, "peak_mb")),
-            json_real_value(json_object_get(m, "ms_ssim")), json_real_value(json_object_get(m, "psnr_db")),
-            json_real_value(json_object_get(m, "fwhm_xy_um")), json_real_value(json_object_get(m, "fwhm_z_um")),
-            json_real_value(json_object_get(m, "info_per_s")), json_real_value(json_object_get(m, "work_fraction")),
-            json_is_true(json_object_get(m, "pareto")) ? "yes" : "");
+    for (int moving = 0; moving <= 1; moving++) {
+        int rows = 0;
+        json_array_foreach(modes, i, m) {
+            if (json_is_true(json_object_get(m, "moving")) != (moving == 1))
+                continue;
+            if (rows++ == 0) {
+                if (moving)
+                    OUT("\nMoving samples (%s): the same samples, noise seeds and ground truth, the sample moving during "
+                        "the scan cycle; each mode without and with TW-Net motion correction (its time included). Their "
+                        "own Pareto front; never an auto pick.\n\n",
+                        json_string_value(json_object_get(json_object_get(root, "motion"), "description")));
+                OUT("| mode | family | seconds (median) | peak MB | MS-SSIM | PSNR dB | FWHM xy µm | FWHM z µm | info/s | work | Pareto |\n");
+                OUT("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+            }
+            OUT("| %s | %s | %.3f | %.0f | %.4f | %.2f | %.3f | %.3f | %.3g | %.2f | %s |\n",
+                json_string_value(json_object_get(m, "mode")), json_string_value(json_object_get(m, "family")),
+                json_real_value(json_object_get(m, "seconds")), json_real_value(json_object_get(m, "peak_mb")),
+                json_real_value(json_object_get(m, "ms_ssim")), json_real_value(json_object_get(m, "psnr_db")),
+                json_real_value(json_object_get(m, "fwhm_xy_um")), json_real_value(json_object_get(m, "fwhm_z_um")),
+                json_real_value(json_object_get(m, "info_per_s")), json_real_value(json_object_get(m, "work_fraction")),
+                json_is_true(json_object_get(m, "pareto")) ? "yes" : "");
+        }
     }
     json_t *zb = json_object_get(root, "zero_baseline");
     if (json_array_size(zb)) {
@@ -628,6 +719,7 @@ static char *markdown(json_t *root)
 
 typedef struct {
     char mode[48], family[24];
+    bool moving;
     int n;
     double *seconds;        /* [n] for the median */
     double peak_mb, ms_ssim, psnr, fwhm_xy, fwhm_z, info, work;
@@ -658,16 +750,19 @@ static int cmp_double(const void *a, const void *b)
 int cmd_bench_trade(int argc, char **argv)
 {
     const char *preset = NULL, *samples = "beads,bubbles,tubes", *photons_text = "20,200,2000", *model = NULL,
-               *fmodel = NULL, *out_dir = NULL, *cache = NULL;
+               *fmodel = NULL, *twnet_model = NULL, *out_dir = NULL, *cache = NULL;
     const char *rl_iters_text = "1,3,10,30", *only = NULL;
     int size = 0, threads = 0, seed = 9001;
+    double motion_px = 4;
     bool allow_untrained = false, quiet = false;
     cli_option options[] = {
         {"preset", 0, CLI_STRING, &preset, "optics preset (63x-1.4, test, ...)", false},
         {"samples", 0, CLI_STRING, &samples, "sample kinds, comma-separated (default beads,bubbles,tubes)", false},
         {"photons", 0, CLI_STRING, &photons_text, "photon levels at the bright quantile (default 20,200,2000)", false},
         {"model", 0, CLI_STRING, &model, "SeReNet model (safetensors); without it the SeReNet modes are skipped", false},
-        {"fmodel", 0, CLI_STRING, &fmodel, "F-SeReNet model (hook: measured once recon/fserenet.h is on main)", false},
+        {"fmodel", 0, CLI_STRING, &fmodel, "F-SeReNet model (safetensors); without it F-SeReNet is skipped", false},
+        {"twnet", 0, CLI_STRING, &twnet_model, "TW-Net model: adds moving samples, measured without and with it", false},
+        {"motion-px", 0, CLI_DOUBLE, &motion_px, "moving samples: peak drift in volume pixels (deformation half; default 4)", false},
         {"allow-untrained", 0, CLI_FLAG, &allow_untrained, "accept a model not marked trained (tests)", false},
         {"only", 0, CLI_STRING, &only, "measure only these families (comma-separated: rl, rl+dao, serenet, ...)", false},
         {"rl-iters", 0, CLI_STRING, &rl_iters_text, "RL iteration counts measured (default 1,3,10,30)", false},
@@ -681,7 +776,7 @@ int cmd_bench_trade(int argc, char **argv)
     };
     cli_spec spec = {.command = "bench trade",
                      .usage = "--preset P [--samples beads,bubbles,tubes] [--photons 20,200,2000] [--model M] "
-                              "[--fmodel F] -o DIR",
+                              "[--fmodel F] [--twnet T [--motion-px PX]] [--rl-iters 1,3,10,30] [--size N] -o DIR",
                      .options = options, .min_positional = 0, .max_positional = 0};
     int prc = cli_parse(&spec, argc, argv);
     if (prc)
@@ -695,6 +790,10 @@ int cmd_bench_trade(int argc, char **argv)
         return cli_fail("bench trade", NULL);
     if (size == 0)
         size = 11 * op.scan;
+    if (!(motion_px > 0) || motion_px > 50) {
+        fprintf(stderr, "slfm bench trade: --motion-px %g: expected a peak displacement in (0, 50] volume pixels\n", motion_px);
+        return 2;
+    }
     if (size < 3 * op.scan || size % op.scan || size > 600 || threads < 0) {
         fprintf(stderr, "slfm bench trade: --size %d: a multiple of the scan (%d), at least %d; --threads >= 0\n", size,
                 op.scan, 3 * op.scan);
@@ -722,10 +821,12 @@ int cmd_bench_trade(int argc, char **argv)
     }
     if (rl_main != 10)
         rl_main = rl_counts[nrl - 1];
-    char name_dao[32], name_predao[32], name_skip[32];
+    char name_dao[32], name_predao[32], name_skip[32], name_moving[32], name_twnet[32];
     snprintf(name_dao, sizeof name_dao, "rl-%d+dao", rl_main);
     snprintf(name_predao, sizeof name_predao, "predao+rl-%d", rl_main);
     snprintf(name_skip, sizeof name_skip, "rl-%d+skip", rl_main);
+    snprintf(name_moving, sizeof name_moving, "moving+rl-%d", rl_main);
+    snprintf(name_twnet, sizeof name_twnet, "twnet+rl-%d", rl_main);
     slfm_sample_kind kinds[MAX_LIST];
     int nkinds = 0;
     {
@@ -738,7 +839,9 @@ int cmd_bench_trade(int argc, char **argv)
     int rc = 1;
     slfm_psf *sim_psf = NULL, *rec_psf = NULL;
     slfm_serenet net;
-    bool have_net = false;
+    slfm_fserenet fnet;
+    slfm_motion_corrector *twnet = NULL;
+    bool have_net = false, have_fnet = false;
     json_t *root = json_object(), *runs = json_array(), *unavailable = json_array(), *baselines = json_array();
     summary sums[32];
     int nsums = 0;
@@ -758,12 +861,35 @@ int cmd_bench_trade(int argc, char **argv)
     } else {
         json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "serenet", "reason", "no --model given"));
     }
-    json_array_append_new(unavailable,
-                          json_pack("{s:s,s:s}", "mode", "fserenet", "reason",
-                                    fmodel ? "F-SeReNet (recon/fserenet.h) is not on this build yet"
-                                           : "no --fmodel given, and recon/fserenet.h is not on this build yet"));
-    json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "twnet", "reason",
-                                                 "TW-Net motion correction is not on this build yet (moving samples)"));
+    if (fmodel) {
+        if (slfm_fserenet_load(fmodel, &fnet) != 0)
+            goto done;
+        have_fnet = true;
+        if (!fnet.trained && !allow_untrained) {
+            slfm_fail("%s: the model is not marked as trained; --allow-untrained measures it anyway (tests)", fmodel);
+            goto done;
+        }
+    } else {
+        char shipped[96], reason[256];
+        snprintf(shipped, sizeof shipped, "models/fserenet-%s.safetensors", preset);
+        snprintf(reason, sizeof reason, "no --fmodel given%s", access(shipped, R_OK) == 0 ? "" : " (no trained F-SeReNet "
+                 "model ships for this preset: models/ holds only fine-tune logs)");
+        json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "fserenet", "reason", reason));
+    }
+    if (twnet_model && op.scan != SLFM_TW_SCAN) {
+        slfm_fail("--twnet: TW-Net corrects %dx%d-scanned light fields; preset %s scans %dx%d", SLFM_TW_SCAN,
+                  SLFM_TW_SCAN, preset, op.scan, op.scan);
+        goto done;
+    }
+    if (twnet_model) {
+        slfm_motion_config mcfg;
+        slfm_motion_config_default(&mcfg, twnet_model);
+        if (slfm_motion_corrector_create(&mcfg, &twnet) != 0)
+            goto done;
+    } else {
+        json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "twnet", "reason",
+                                                     "no --twnet given: moving samples not measured"));
+    }
     {
         slfm_psf_options po;
         slfm_psf_options_default(&po);
@@ -780,17 +906,26 @@ int cmd_bench_trade(int argc, char **argv)
                   op.scan);
         goto done;
     }
-    const mode_ctx mc = {.psf = rec_psf, .net = have_net ? &net : NULL, .threads = threads};
+    if (have_fnet && (fnet.base.nnum != op.nnum || fnet.base.scan != op.scan)) {
+        slfm_fail("%s: model made for nnum %d / scan %d, the preset has %d / %d", fmodel, fnet.base.nnum,
+                  fnet.base.scan, op.nnum, op.scan);
+        goto done;
+    }
+    const mode_ctx mc = {.psf = rec_psf, .net = have_net ? &net : NULL, .fnet = have_fnet ? &fnet : NULL,
+                         .twnet = twnet, .threads = threads};
     const bool can_reset = reset_peak();
     for (int ki = 0; ki < nkinds; ki++)
-        for (int pi = 0; pi < nphot; pi++) {
+        for (int pi = 0; pi < nphot; pi++)
+            for (int moving = 0; moving <= (twnet ? 1 : 0); moving++) {
             dataset ds;
-            if (make_dataset(&op, sim_psf, rec_psf, kinds[ki], photons[pi], size, (uint64_t)seed + ki * 1000 + pi, &ds) != 0) {
+            if (make_dataset(&op, sim_psf, rec_psf, kinds[ki], photons[pi], size, (uint64_t)seed + ki * 1000 + pi,
+                             moving ? motion_px : 0, &ds) != 0) {
                 free_dataset(&ds);
                 goto done;
             }
-            /* The scores of an all-background volume: what a result must beat (sparse samples score high). */
-            {
+            /* The scores of an all-background volume: what a result must beat (sparse samples score high). The
+             * moving data set has the same truth. */
+            if (!moving) {
                 float *zero = calloc((size_t)ds.D * ds.H * ds.W, sizeof(float));
                 run_result z = {.seconds = 1};
                 if (!zero || assess(&ds, &op, zero, &z) != 0) {
@@ -802,29 +937,40 @@ int cmd_bench_trade(int argc, char **argv)
                 json_array_append_new(baselines, json_pack("{s:s,s:f,s:f,s:f}", "sample", ds.sample, "photons",
                                                            ds.photons, "ms_ssim", z.ms_ssim, "psnr_db", z.psnr));
             }
-            /* Every mode: name, family, and how to run it. */
+            /* Every mode: name, family, and how to run it. The static data set gets every mode; the moving one
+             * RL and whole SeReNet, each without and with TW-Net. */
             typedef struct {
                 const char *mode, *family;
-                int kind; /* 0 rl (all counts), 1 serenet */
+                int kind; /* 0 rl (all counts), 1 serenet, 2 fserenet */
                 bool predao, dao, skip;
                 int patch, overlap;
+                int motion; /* 0 static data, 1 moving data uncorrected, 2 moving data after TW-Net */
             } spec_t;
             const int half = (size / 2 / op.scan) * op.scan;
+            const int third = (size / 3 / op.scan) * op.scan < half ? (size / 3 / op.scan) * op.scan : 0; /* 0: none */
             const int ov1 = half / 6 > 1 ? half / 6 : 1, ov2 = half / 3 > ov1 ? half / 3 : ov1 + 1;
+            const int ov3 = third / 3 > 1 ? third / 3 : 1;
             const spec_t specs[] = {
-                {"rl", "rl", 0, false, false, false, 0, 0},
-                {name_dao, "rl+dao", 0, false, true, false, 0, 0},
-                {name_predao, "predao+rl", 0, true, false, false, 0, 0},
-                {name_skip, "rl+skip", 0, false, false, true, 0, 0},
-                {"serenet", "serenet", 1, false, false, false, 0, 0},
-                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov1},
-                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov2},
-                {"predao+serenet", "predao+serenet", 1, true, false, false, 0, 0},
-                {"serenet-p%d-o%d+skip", "serenet+skip", 1, false, false, true, half, ov1}, /* tiles need patches */
+                {"rl", "rl", 0, false, false, false, 0, 0, 0},
+                {name_dao, "rl+dao", 0, false, true, false, 0, 0, 0},
+                {name_predao, "predao+rl", 0, true, false, false, 0, 0, 0},
+                {name_skip, "rl+skip", 0, false, false, true, 0, 0, 0},
+                {"serenet", "serenet", 1, false, false, false, 0, 0, 0},
+                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov1, 0},
+                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov2, 0},
+                {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, third, ov3, 0},
+                {"predao+serenet", "predao+serenet", 1, true, false, false, 0, 0, 0},
+                {"serenet-p%d-o%d+skip", "serenet+skip", 1, false, false, true, half, ov1, 0}, /* tiles need patches */
+                {"fserenet", "fserenet", 2, false, false, false, 0, 0, 0},
+                {name_moving, "moving+rl", 0, false, false, false, 0, 0, 1},
+                {name_twnet, "twnet+rl", 0, false, false, false, 0, 0, 2},
+                {"moving+serenet", "moving+serenet", 1, false, false, false, 0, 0, 1},
+                {"twnet+serenet", "twnet+serenet", 1, false, false, false, 0, 0, 2},
             };
             for (size_t si = 0; si < sizeof specs / sizeof *specs; si++) {
                 const spec_t *sp = &specs[si];
-                if (sp->kind == 1 && !have_net)
+                if ((sp->kind == 1 && !have_net) || (sp->kind == 2 && !have_fnet) || (sp->motion > 0) != (moving == 1) ||
+                    (strcmp(sp->family, "serenet+patch") == 0 && sp->patch < op.scan))
                     continue;
                 if (only && !selected(only, sp->mode, sp->family))
                     continue;
@@ -853,7 +999,7 @@ int cmd_bench_trade(int argc, char **argv)
                             names[k] = sp->mode;
                         }
                     }
-                    r = run_rl(&mc, &ds, sp->predao, sp->dao, sp->skip, counts, nres, vols, secs, &work);
+                    r = run_rl(&mc, &ds, sp->predao, sp->dao, sp->skip, sp->motion == 2, counts, nres, vols, secs, &work);
                 } else {
                     nres = 1;
                     if (sp->patch) {
@@ -862,7 +1008,8 @@ int cmd_bench_trade(int argc, char **argv)
                     } else {
                         names[0] = sp->mode;
                     }
-                    r = run_serenet(&mc, &ds, sp->predao, sp->skip, sp->patch, sp->overlap, &vols[0], &secs[0], &work);
+                    r = run_serenet(&mc, &ds, sp->kind == 2, sp->predao, sp->skip, sp->motion == 2, sp->patch, sp->overlap,
+                                    &vols[0], &secs[0], &work);
                 }
                 if (r != 0)
                     goto fail_mode;
@@ -872,8 +1019,9 @@ int cmd_bench_trade(int argc, char **argv)
                     if (assess(&ds, &op, vols[k], &res) != 0)
                         goto fail_mode;
                     json_array_append_new(
-                        runs, json_pack("{s:s,s:s,s:s,s:f,s:f,s:f,s:f,s:f,s:i,s:f,s:f,s:f,s:f,s:b}", "mode", names[k], "family",
-                                        sp->family, "sample", ds.sample, "photons", ds.photons, "seconds", res.seconds,
+                        runs, json_pack("{s:s,s:s,s:s,s:f,s:b,s:f,s:f,s:f,s:f,s:i,s:f,s:f,s:f,s:f,s:b}", "mode", names[k], "family",
+                                        sp->family, "sample", ds.sample, "photons", ds.photons, "moving", ds.moving,
+                                        "seconds", res.seconds,
                                         "peak_mb", res.peak_mb, "ms_ssim", res.ms_ssim, "psnr_db", res.psnr, "beads",
                                         res.beads, "fwhm_xy_um", res.fwhm_xy, "fwhm_z_um", res.fwhm_z, "info_per_s",
                                         res.info_per_s, "work_fraction", res.work_fraction, "all_zero", res.all_zero));
@@ -888,6 +1036,7 @@ int cmd_bench_trade(int argc, char **argv)
                         at = nsums++;
                         snprintf(sums[at].mode, sizeof sums[at].mode, "%s", names[k]);
                         snprintf(sums[at].family, sizeof sums[at].family, "%s", sp->family);
+                        sums[at].moving = ds.moving;
                     }
                     if (at >= 0)
                         summary_add(&sums[at], &res);
@@ -910,8 +1059,8 @@ int cmd_bench_trade(int argc, char **argv)
         qsort(s->seconds, (size_t)s->n, sizeof(double), cmp_double);
         const double med = s->n % 2 ? s->seconds[s->n / 2] : 0.5 * (s->seconds[s->n / 2 - 1] + s->seconds[s->n / 2]);
         const int nb = s->nbeads_runs ? s->nbeads_runs : 1;
-        json_array_append_new(modes, json_pack("{s:s,s:s,s:i,s:f,s:f,s:f,s:f,s:f,s:f,s:f,s:f}", "mode", s->mode, "family",
-                                               s->family, "runs", s->n, "seconds", med, "peak_mb", s->peak_mb, "ms_ssim",
+        json_array_append_new(modes, json_pack("{s:s,s:s,s:b,s:i,s:f,s:f,s:f,s:f,s:f,s:f,s:f,s:f}", "mode", s->mode, "family",
+                                               s->family, "moving", s->moving, "runs", s->n, "seconds", med, "peak_mb", s->peak_mb, "ms_ssim",
                                                s->ms_ssim / s->n, "psnr_db", s->psnr / s->n, "fwhm_xy_um", s->fwhm_xy / nb,
                                                "fwhm_z_um", s->fwhm_z / nb, "info_per_s", s->info / nb, "work_fraction",
                                                s->work / s->n));
@@ -930,6 +1079,15 @@ int cmd_bench_trade(int argc, char **argv)
     json_object_set_new(root, "conditions", json_string(cond));
     json_object_set_new(root, "model", model ? json_string(model) : json_null());
     json_object_set_new(root, "model_trained", json_boolean(have_net && net.trained));
+    if (twnet) {
+        char desc[200];
+        snprintf(desc, sizeof desc, "peak drift %g, deformation %g volume pixels (%.3f µm each) over the scan cycle; TW-Net %s",
+                 motion_px, 0.5 * motion_px, slfm_optics_volume_pixel_um(&op), twnet_model);
+        json_object_set_new(root, "motion", json_pack("{s:f,s:f,s:s,s:s}", "rigid_px", motion_px, "nonrigid_px",
+                                                      0.5 * motion_px, "twnet_model", twnet_model, "description", desc));
+    }
+    json_object_set_new(root, "fmodel", fmodel ? json_string(fmodel) : json_null());
+    json_object_set_new(root, "fmodel_trained", json_boolean(have_fnet && fnet.trained));
     json_object_set_new(root, "modes", modes);
     json_object_set_new(root, "runs", runs);
     runs = NULL;
@@ -962,6 +1120,9 @@ done:
     json_decref(baselines);
     if (have_net)
         slfm_serenet_free(&net);
+    if (have_fnet)
+        slfm_fserenet_free(&fnet);
+    slfm_motion_corrector_free(twnet);
     slfm_psf_free(sim_psf);
     slfm_psf_free(rec_psf);
     return rc;

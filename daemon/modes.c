@@ -60,6 +60,12 @@ int slfmd_modes_from_json(const json_t *root, const char *source, slfmd_mode_tab
             return slfm_fail("%s: modes[%d].ms_ssim: %g is outside [-1, 1]", source, i, q);
         }
         e->pareto = json_is_true(json_object_get(row, "pareto"));
+        const json_t *mv = json_object_get(row, "moving");
+        if (mv && !json_is_boolean(mv)) {
+            slfmd_modes_free(t);
+            return slfm_fail("%s: modes[%d].moving: expected true or false", source, i);
+        }
+        e->moving = json_is_true(mv);
         for (int j = 0; j < i; j++)
             if (strcmp(t->entries[j].name, e->name) == 0) {
                 slfmd_modes_free(t);
@@ -101,7 +107,7 @@ int slfmd_modes_pick(const slfmd_mode_table *t, double target, bool (*runnable)(
     int fast = -1, best = -1;
     for (int i = 0; i < t->count; i++) {
         const slfmd_mode_entry *e = &t->entries[i];
-        if (runnable && !runnable(ctx, e->name))
+        if (e->moving || (runnable && !runnable(ctx, e->name)))
             continue;
         if (best < 0 || e->ms_ssim > t->entries[best].ms_ssim)
             best = i;
@@ -122,9 +128,9 @@ json_t *slfmd_modes_json(const slfmd_mode_table *t, double target)
         const slfmd_mode_entry *e = &t->entries[i];
         char label[96];
         snprintf(label, sizeof label, "%s (%s)", e->name, e->family);
-        json_array_append_new(rows, json_pack("{s:s,s:s,s:s,s:f,s:f,s:b,s:{s:f,s:f}}", "name", e->name, "label", label,
-                                              "family", e->family, "latency_ms", e->seconds * 1e3, "peak_mb",
-                                              e->peak_mb, "pareto", e->pareto, "quality", "ms_ssim", e->ms_ssim,
+        json_array_append_new(rows, json_pack("{s:s,s:s,s:s,s:f,s:f,s:b,s:b,s:{s:f,s:f}}", "name", e->name, "label",
+                                              label, "family", e->family, "latency_ms", e->seconds * 1e3, "peak_mb",
+                                              e->peak_mb, "pareto", e->pareto, "moving", e->moving, "quality", "ms_ssim", e->ms_ssim,
                                               "psnr_db", e->psnr_db));
     }
     bool met = false;

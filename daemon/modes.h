@@ -5,10 +5,11 @@
  * Input: trade.json {"format": "slfm-trade", "version": 1, "preset", "model_trained", "conditions",
  * "modes": [{"mode", "family", "seconds", "ms_ssim", "psnr_db", "peak_mb", "pareto", ...}], ...}
  * (the summary rows: median seconds per volume, mean MS-SSIM against the ground truth over the
- * benchmark's samples and photon levels). Loading checks every field it uses and fails naming the file,
+ * benchmark's samples and photon levels; optional "moving": true for rows on moving samples; older tables
+ * without the field are static). Loading checks every field it uses and fails naming the file,
  * the row and the field.
  * Output (GET /api/v1/modes, daemon/api.h): {"modes": [{"name", "label", "family", "latency_ms",
- * "peak_mb", "pareto", "quality": {"ms_ssim", "psnr_db"}}], "auto": {"target_ms_ssim", "pick", "met"},
+ * "peak_mb", "pareto", "moving", "quality": {"ms_ssim", "psnr_db"}}], "auto": {"target_ms_ssim", "pick", "met"},
  * "measured": true, "preset", "model_trained", "source", "conditions"}.
  * Ownership: a table owns its rows (slfmd_modes_free). Immutable after loading, so it may be read from
  * several threads at once. */
@@ -26,6 +27,7 @@ typedef struct {
     double psnr_db;
     double peak_mb;
     bool pareto;
+    bool moving;        /* measured on moving samples (motion correction off/on): shown, never picked */
 } slfmd_mode_entry;
 
 typedef struct {
@@ -42,7 +44,8 @@ int slfmd_modes_from_json(const json_t *root, const char *source, slfmd_mode_tab
 int slfmd_modes_load(const char *path, slfmd_mode_table *t);
 void slfmd_modes_free(slfmd_mode_table *t);
 
-/* The auto picker: index of the fastest entry whose ms_ssim >= target among those `runnable` accepts
+/* The auto picker: index of the fastest entry whose ms_ssim >= target among the static-data entries (rows
+ * with "moving": true describe motion correction on other data and are never picked) `runnable` accepts
  * (NULL: all; ctx passed through); ties in time go to the higher quality. When none meets the target,
  * the highest-quality runnable entry, with *met = false. -1 for an empty (or all unrunnable) table. */
 int slfmd_modes_pick(const slfmd_mode_table *t, double target_ms_ssim, bool (*runnable)(void *ctx, const char *name),

@@ -62,6 +62,31 @@ int main(void)
     json_decref(j);
     slfmd_modes_free(&t);
 
+    /* Rows on moving samples (motion correction off/on) are served, flagged, and never picked, even when
+     * the fastest meeting the target; a table without the field (older benches) is all static. */
+    static const char *moving_table =
+        "{\"format\":\"slfm-trade\",\"version\":1,\"preset\":\"63x-1.4\",\"modes\":["
+        "{\"mode\":\"rl-3\",\"family\":\"rl\",\"moving\":false,\"seconds\":4,\"ms_ssim\":0.85,\"psnr_db\":31,\"peak_mb\":1},"
+        "{\"mode\":\"twnet+serenet\",\"family\":\"twnet+serenet\",\"moving\":true,\"seconds\":0.6,\"ms_ssim\":0.95,"
+        "\"psnr_db\":35,\"peak_mb\":1},"
+        "{\"mode\":\"moving+rl-10\",\"family\":\"moving+rl\",\"moving\":true,\"seconds\":10,\"ms_ssim\":0.99,"
+        "\"psnr_db\":40,\"peak_mb\":1}]}";
+    CHECK(load_text(moving_table, &t) == 0);
+    CHECK(!t.entries[0].moving && t.entries[1].moving && t.entries[2].moving);
+    k = slfmd_modes_pick(&t, 0.8, NULL, NULL, &met);
+    CHECK(met && strcmp(t.entries[k].name, "rl-3") == 0);
+    k = slfmd_modes_pick(&t, 0.98, NULL, NULL, &met);
+    CHECK(!met && strcmp(t.entries[k].name, "rl-3") == 0);
+    j = slfmd_modes_json(&t, 0.8);
+    CHECK(json_is_true(json_object_get(json_array_get(json_object_get(j, "modes"), 1), "moving")));
+    CHECK(json_is_false(json_object_get(json_array_get(json_object_get(j, "modes"), 0), "moving")));
+    json_decref(j);
+    slfmd_modes_free(&t);
+    CHECK(load_text(table, &t) == 0);
+    for (int i = 0; i < t.count; i++)
+        CHECK(!t.entries[i].moving);
+    slfmd_modes_free(&t);
+
     /* Bad tables: one-line errors naming the field. */
     struct {
         const char *text, *want;
@@ -81,6 +106,8 @@ int main(void)
         {"{\"format\":\"slfm-trade\",\"version\":1,\"modes\":[{\"mode\":\"a\",\"family\":\"f\",\"seconds\":1,"
          "\"ms_ssim\":0.5,\"psnr_db\":1,\"peak_mb\":1},{\"mode\":\"a\",\"family\":\"f\",\"seconds\":1,"
          "\"ms_ssim\":0.5,\"psnr_db\":1,\"peak_mb\":1}]}", "twice"},
+        {"{\"format\":\"slfm-trade\",\"version\":1,\"modes\":[{\"mode\":\"a\",\"family\":\"f\",\"seconds\":1,"
+         "\"ms_ssim\":0.5,\"psnr_db\":1,\"peak_mb\":1,\"moving\":1}]}", "modes[0].moving"},
     };
     for (size_t i = 0; i < sizeof bad / sizeof *bad; i++) {
         CHECK(load_text(bad[i].text, &t) != 0);

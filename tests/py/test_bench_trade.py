@@ -1,14 +1,18 @@
 """`slfm bench trade` at a tiny size on the `test` preset: the JSON, Markdown and SVG outputs have the
 structure issue 9 asks for and sane values (never timings as pass/fail: only that they are positive and
-finite). SeReNet runs with random weights (PyTorch's initialisation, converted; no trained model exists
-yet), so its quality numbers mean nothing here: the test checks the structure. Also `slfm recon`'s
-skipping flags: the metadata records what was modelled, and --full-depth / --no-skip-tiles turn it off."""
+finite). SeReNet and F-SeReNet run with random weights (PyTorch's initialisation, converted, plus a random
+F-SeReNet head), so their quality numbers mean nothing here: the test checks the structure and that each
+ran. TW-Net is the shipped 63x model (a 2-D network over a view's phases: it runs on any view size) on
+the moving data set. Also `slfm recon`'s skipping flags: the metadata records what was modelled, and
+--full-depth / --no-skip-tiles turn it off."""
 import json
 import math
 import os
+import struct
 import subprocess
 import xml.etree.ElementTree as ET
 
+import numpy as np
 import pytest
 import tifffile
 import torch
@@ -16,6 +20,35 @@ import torch
 import serenet_torch_ref as ref
 
 SLFM = os.environ["SLFM_BIN"]
+TWNET = os.path.join(os.environ["SLFM_SOURCE_ROOT"], "models", "twnet-63x-1.4.safetensors")
+STATIC = ["rl-1", "rl-3", "rl-10", "rl-30", "rl-10+dao", "predao+rl-10", "rl-10+skip", "serenet", "predao+serenet",
+          "fserenet"]
+MOVING = ["moving+rl-10", "twnet+rl-10", "moving+serenet", "twnet+serenet"]
+
+
+def fserenet_from(base, path, seed):
+    """An F-SeReNet file: the base SeReNet's tensors and a random head (recon/fserenet.h's shapes)."""
+    raw = open(base, "rb").read()
+    n = struct.unpack("<Q", raw[:8])[0]
+    head = json.loads(raw[8:8 + n])
+    meta = head.pop("__metadata__")
+    data = raw[8 + n:]
+    tensors = {k: np.frombuffer(data[v["data_offsets"][0]:v["data_offsets"][1]], "<f4").reshape(v["shape"])
+               for k, v in head.items()}
+    rng = np.random.default_rng(seed)
+    for i, (ci, co) in enumerate([(8, 8), (8, 16), (16, 16), (32, 8), (16, 8), (8, 1)]):
+        b = 1 / math.sqrt(ci * 27)
+        tensors[f"axial.{i}.weight"] = rng.uniform(-b, b, (co, ci, 3, 3, 3)).astype(np.float32)
+        tensors[f"axial.{i}.bias"] = rng.uniform(0, b, co).astype(np.float32)
+    hdr, off, blobs = {}, 0, []
+    for k, a in tensors.items():
+        blob = np.ascontiguousarray(a, "<f4").tobytes()
+        hdr[k] = {"dtype": "F32", "shape": list(a.shape), "data_offsets": [off, off + len(blob)]}
+        off += len(blob)
+        blobs.append(blob)
+    hdr["__metadata__"] = {**meta, "format": "slfm-fserenet", "base": os.path.basename(base)}
+    h = json.dumps(hdr).encode()
+    open(path, "wb").write(struct.pack("<Q", len(h)) + h + b"".join(blobs))
 
 
 def run(*args):
@@ -29,9 +62,10 @@ def trade(tmp_path_factory):
     net = ref.SeReNet(49).eval()
     ref.save_checkpoint(net, d / "ck.pth", True)
     ref.convert(str(d / "ck.pth"), str(d / "random.safetensors"), "no")
-    r = run("bench", "trade", "--preset", "test", "--samples", "beads,tubes", "--photons", "2000", "--size", 12, "--rl-iters", "1,3,10",
-            "--model", d / "random.safetensors", "--allow-untrained", "--fmodel", d / "none.safetensors",
-            "--psf-cache", d / "cache", "-q", "-o", d / "out")
+    fserenet_from(d / "random.safetensors", d / "f.safetensors", 7)
+    r = run("bench", "trade", "--preset", "test", "--samples", "beads,tubes", "--photons", "2000", "--size", 12,
+            "--rl-iters", "1,3,10,30", "--model", d / "random.safetensors", "--allow-untrained", "--fmodel",
+            d / "f.safetensors", "--twnet", TWNET, "--motion-px", 3, "--psf-cache", d / "cache", "-q", "-o", d / "out")
     assert r.returncode == 0, r.stderr
     return d
 
@@ -41,14 +75,17 @@ def test_json_structure(trade):
     assert t["format"] == "slfm-trade" and t["version"] == 1 and t["preset"] == "test"
     assert t["model_trained"] is False
     names = [m["mode"] for m in t["modes"]]
-    for want in ["rl-1", "rl-3", "rl-10", "rl-10+dao", "predao+rl-10", "rl-10+skip", "serenet",
-                 "predao+serenet"]:
+    for want in STATIC + MOVING:
         assert want in names, names
-    assert sum(n.startswith("serenet-p") and not n.endswith("+skip") for n in names) == 2
+    patches = [n for n in names if n.startswith("serenet-p") and not n.endswith("+skip")]
+    assert sorted(patches) == ["serenet-p3-o1", "serenet-p6-o1", "serenet-p6-o2"], patches  # sizes 6 and 3
     assert sum(n.startswith("serenet-p") and n.endswith("+skip") for n in names) == 1
     assert len(set(names)) == len(names)
-    # 2 samples x 1 photon level: every mode ran on every data set.
+    moving = {m["mode"] for m in t["modes"] if m["moving"]}
+    assert moving == set(MOVING)
+    # 2 samples x 1 photon level, each static and moving: every mode ran on every data set of its kind.
     assert len(t["runs"]) == 2 * len(names)
+    assert {r["mode"] for r in t["runs"] if r["moving"]} == moving
     for m in t["modes"]:
         assert m["runs"] == 2
         assert m["seconds"] > 0 and math.isfinite(m["seconds"])
@@ -56,9 +93,12 @@ def test_json_structure(trade):
         assert -1 <= m["ms_ssim"] <= 1 and math.isfinite(m["psnr_db"])
         assert 0 <= m["work_fraction"] <= 1
         assert isinstance(m["pareto"], bool)
+    runs = {(r["mode"], r["sample"], r["photons"]): r for r in t["runs"]}
+    # F-SeReNet ran (a random head: a non-zero, finite volume, scored like the others).
+    for s in ("beads", "tubes"):
+        assert not runs[("fserenet", s, 2000)]["all_zero"]
     # RL's quality against the truth: more iterations are not worse than one at 2000 photons (RL 1 is a
     # blurred back projection).
-    runs = {(r["mode"], r["sample"], r["photons"]): r for r in t["runs"]}
     assert runs[("rl-10", "beads", 2000)]["psnr_db"] >= runs[("rl-1", "beads", 2000)]["psnr_db"] - 0.5
     # Skipping RL modelled no more than all depths and gives the full run's quality within 0.01.
     for s in ("beads", "tubes"):
@@ -66,14 +106,38 @@ def test_json_structure(trade):
             full, skip = runs[("rl-10", s, p)], runs[("rl-10+skip", s, p)]
             assert skip["work_fraction"] <= 1
             assert abs(skip["ms_ssim"] - full["ms_ssim"]) <= 0.01
-    # The Pareto front: the fastest mode is on it; every mode off it is dominated by one on it.
-    front = [m for m in t["modes"] if m["pareto"]]
-    assert min(t["modes"], key=lambda m: m["seconds"]) in front
-    for m in t["modes"]:
-        if not m["pareto"]:
-            assert any(f["seconds"] <= m["seconds"] and f["ms_ssim"] >= m["ms_ssim"] for f in front)
+    # Motion during the scan costs RL quality against the same truth (tubes: structure everywhere), and
+    # TW-Net changes RL's input (its result differs from the uncorrected one).
+    assert runs[("moving+rl-10", "tubes", 2000)]["psnr_db"] < runs[("rl-10", "tubes", 2000)]["psnr_db"]
+    for s in ("beads", "tubes"):
+        assert runs[("twnet+rl-10", s, 2000)]["psnr_db"] != runs[("moving+rl-10", s, 2000)]["psnr_db"]
+    # The Pareto fronts, one per data set: the fastest mode of each is on its front; every mode off it is
+    # dominated by one on the same front.
+    for mv in (False, True):
+        rows = [m for m in t["modes"] if m["moving"] == mv]
+        front = [m for m in rows if m["pareto"]]
+        assert min(rows, key=lambda m: m["seconds"]) in front
+        for m in rows:
+            if not m["pareto"]:
+                assert any(f["seconds"] <= m["seconds"] and f["ms_ssim"] >= m["ms_ssim"] for f in front)
+    assert t["unavailable"] == []
+    assert t["motion"]["rigid_px"] == 3 and t["motion"]["twnet_model"] == TWNET
+    assert t["fmodel_trained"] is False and t["model_trained"] is False
+
+
+def test_unavailable_reasons(tmp_path, trade):
+    """Without --model, --fmodel and --twnet those modes are listed with the reason (F-SeReNet: no trained
+    model ships), not measured."""
+    r = run("bench", "trade", "--preset", "test", "--samples", "beads", "--photons", "2000", "--size", 9,
+            "--rl-iters", "1", "--only", "rl", "--psf-cache", trade / "cache", "-q", "-o", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    t = json.loads((tmp_path / "o" / "trade.json").read_text())
+    assert [m["mode"] for m in t["modes"]] == ["rl-1"] and t["modes"][0]["moving"] is False
     un = {u["mode"]: u["reason"] for u in t["unavailable"]}
-    assert "fserenet" in un and "twnet" in un and "serenet" not in un
+    assert set(un) == {"serenet", "fserenet", "twnet"}
+    assert "no --fmodel" in un["fserenet"] and "no trained F-SeReNet model ships" in un["fserenet"]
+    assert "moving samples not measured" in un["twnet"]
+    assert "motion" not in t and "Moving samples" not in (tmp_path / "o" / "trade.md").read_text()
 
 
 def test_markdown_and_svg(trade):
@@ -81,14 +145,15 @@ def test_markdown_and_svg(trade):
     md = (trade / "out" / "trade.md").read_text()
     rows = [l for l in md.splitlines() if l.startswith("| ") and not l.startswith("| mode") and "---" not in l]
     assert len(rows) == len(t["modes"])
-    assert "fserenet" in md and "Preset test" in md
+    assert "fserenet" in md and "Preset test" in md and "Moving samples (peak drift 3" in md
     svg = ET.parse(trade / "out" / "trade.svg").getroot()
     ns = {"s": "http://www.w3.org/2000/svg"}
     lines = svg.findall("s:polyline", ns)
     families = {m["family"] for m in t["modes"]}
-    assert len(lines) == len(families) + 1  # a curve per family and the Pareto front
-    front = [l for l in lines if l.get("id") == "pareto-front"][0]
-    assert len(front.get("points").split()) == sum(m["pareto"] for m in t["modes"])
+    assert len(lines) == len(families) + 2  # a curve per family and the two Pareto fronts
+    for fid, mv in (("pareto-front", False), ("pareto-front-moving", True)):
+        front = [l for l in lines if l.get("id") == fid][0]
+        assert len(front.get("points").split()) == sum(m["pareto"] for m in t["modes"] if m["moving"] == mv)
     assert len([c for c in svg.findall("s:circle", ns) if c.get("class") == "pareto"]) == sum(
         m["pareto"] for m in t["modes"])
 
@@ -102,6 +167,13 @@ def test_bad_arguments(tmp_path):
     assert r.returncode == 2
     r = run("bench", "trade", "--preset", "test", "--rl-iters", "3,1", "-o", tmp_path / "o")
     assert r.returncode == 2 and "--rl-iters" in r.stderr
+    r = run("bench", "trade", "--preset", "test", "--twnet", TWNET, "--motion-px", 0, "-o", tmp_path / "o")
+    assert r.returncode == 2 and "--motion-px" in r.stderr
+    r = run("bench", "trade", "--preset", "test", "--twnet", tmp_path / "none.safetensors", "-o", tmp_path / "o")
+    assert r.returncode == 1 and "none.safetensors" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run("bench", "trade", "--preset", "test", "--fmodel", tmp_path / "nof.safetensors", "-o", tmp_path / "o")
+    assert r.returncode == 1 and "nof.safetensors" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
 
 
 def meta_of(path):
