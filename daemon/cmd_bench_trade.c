@@ -81,6 +81,20 @@ static double peak_mb(void)
     return kb / 1024.0;
 }
 
+/* The 1, 5 and 15 minute load averages (/proc/loadavg; -1 where unreadable): the report says how busy
+ * the machine was, since timings on a shared host depend on it. */
+static json_t *load_average(void)
+{
+    double l[3] = {-1, -1, -1};
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf %lf %lf", &l[0], &l[1], &l[2]) != 3)
+            l[0] = l[1] = l[2] = -1;
+        fclose(f);
+    }
+    return json_pack("[f,f,f]", l[0], l[1], l[2]);
+}
+
 /* ---- one data set ---------------------------------------------------------------------------------- */
 
 typedef struct {
@@ -669,6 +683,15 @@ static char *markdown(json_t *root)
 #define OUT(...) do { int k_ = snprintf(s + len, cap - len, __VA_ARGS__); if (k_ > 0) len += (size_t)k_ < cap - len ? (size_t)k_ : cap - len - 1; } while (0)
     OUT("# Speed/accuracy trade: %s\n\n", json_string_value(json_object_get(root, "preset")));
     OUT("%s\n\n", json_string_value(json_object_get(root, "conditions")));
+    {
+        json_t *la = json_object_get(root, "load_average"), *a = json_object_get(la, "start"), *b = json_object_get(la, "end");
+        OUT("The whole bench took %.0f s of wall time (the PSF load and the simulations included); load average "
+            "(1/5/15 min) %.2f %.2f %.2f at the start, %.2f %.2f %.2f at the end.\n\n",
+            json_real_value(json_object_get(root, "bench_seconds")), json_real_value(json_array_get(a, 0)),
+            json_real_value(json_array_get(a, 1)), json_real_value(json_array_get(a, 2)),
+            json_real_value(json_array_get(b, 0)), json_real_value(json_array_get(b, 1)),
+            json_real_value(json_array_get(b, 2)));
+    }
     json_t *modes = json_object_get(root, "modes"), *m;
     size_t i;
     for (int moving = 0; moving <= 1; moving++) {
@@ -843,6 +866,8 @@ int cmd_bench_trade(int argc, char **argv)
     slfm_motion_corrector *twnet = NULL;
     bool have_net = false, have_fnet = false;
     json_t *root = json_object(), *runs = json_array(), *unavailable = json_array(), *baselines = json_array();
+    json_t *load_start = load_average();
+    const double bench_t0 = omp_get_wtime();
     summary sums[32];
     int nsums = 0;
     memset(sums, 0, sizeof sums);
@@ -1077,6 +1102,9 @@ int cmd_bench_trade(int argc, char **argv)
     json_object_set_new(root, "version", json_integer(1));
     json_object_set_new(root, "preset", json_string(preset));
     json_object_set_new(root, "conditions", json_string(cond));
+    json_object_set_new(root, "bench_seconds", json_real(omp_get_wtime() - bench_t0));
+    json_object_set_new(root, "load_average", json_pack("{s:o,s:o}", "start", load_start, "end", load_average()));
+    load_start = NULL;
     json_object_set_new(root, "model", model ? json_string(model) : json_null());
     json_object_set_new(root, "model_trained", json_boolean(have_net && net.trained));
     if (twnet) {
@@ -1118,6 +1146,7 @@ done:
     json_decref(runs);
     json_decref(unavailable);
     json_decref(baselines);
+    json_decref(load_start);
     if (have_net)
         slfm_serenet_free(&net);
     if (have_fnet)

@@ -123,6 +123,7 @@ def test_json_structure(trade):
     assert t["unavailable"] == []
     assert t["motion"]["rigid_px"] == 3 and t["motion"]["twnet_model"] == TWNET
     assert t["fmodel_trained"] is False and t["model_trained"] is False
+    assert t["bench_seconds"] > 0 and len(t["load_average"]["start"]) == 3 and len(t["load_average"]["end"]) == 3
 
 
 def test_unavailable_reasons(tmp_path, trade):
