@@ -265,7 +265,8 @@ async function loadModes() {
     const tr = body.insertRow();
     tr.className = "trade-row" + (m.name === pick ? " auto-pick" : "");
     const q = m.quality || {};
-    for (const v of [m.name, m.family || "", m.latency_ms === null || m.latency_ms === undefined ? "–" : fmt(m.latency_ms),
+    // Rows measured on moving samples (motion correction off/on) are shown, never the auto pick.
+    for (const v of [m.name, (m.family || "") + (m.moving ? " (moving samples)" : ""), m.latency_ms === null || m.latency_ms === undefined ? "–" : fmt(m.latency_ms),
                      q.ms_ssim === undefined ? "–" : q.ms_ssim.toFixed(4), q.psnr_db === undefined ? "–" : fmt(q.psnr_db),
                      m.pareto ? "yes" : ""]) tr.insertCell().textContent = v;
   }

@@ -11,23 +11,25 @@ import pytest
 
 import slfm_http_support as hs
 
-ROWS = [  # mode, family, seconds, ms_ssim
-    ("serenet", "serenet", 0.05, 0.86),
-    ("rl-3", "rl", 3.0, 0.88),
-    ("rl-10", "rl", 9.0, 0.93),
-    ("rl-30", "rl", 27.0, 0.94),
+ROWS = [  # mode, family, seconds, ms_ssim, moving (measured on moving samples: shown, never picked)
+    ("serenet", "serenet", 0.05, 0.86, False),
+    ("rl-3", "rl", 3.0, 0.88, False),
+    ("rl-10", "rl", 9.0, 0.93, False),
+    ("rl-30", "rl", 27.0, 0.94, False),
+    ("twnet+serenet", "twnet+serenet", 0.06, 0.97, True),
 ]
 
 
 def table():
     return {"format": "slfm-trade", "version": 1, "preset": "63x-1.4", "model_trained": True, "conditions": "test",
             "modes": [{"mode": m, "family": f, "seconds": s, "ms_ssim": q, "psnr_db": 30 + q, "peak_mb": 100.0,
-                       "pareto": True} for m, f, s, q in ROWS]}
+                       "pareto": True, "moving": mv} for m, f, s, q, mv in ROWS]}
 
 
 def pick(target):
-    ok = [r for r in ROWS if r[3] >= target]
-    return min(ok, key=lambda r: (r[2], -r[3]))[0] if ok else max(ROWS, key=lambda r: r[3])[0]
+    rows = [r for r in ROWS if not r[4]]
+    ok = [r for r in rows if r[3] >= target]
+    return min(ok, key=lambda r: (r[2], -r[3]))[0] if ok else max(rows, key=lambda r: r[3])[0]
 
 
 @pytest.mark.parametrize("target", [0.85, 0.9])
@@ -44,6 +46,7 @@ def test_modes_table_and_auto(tmp_path, target):
         for m, row in zip(body["modes"], ROWS):
             assert m["latency_ms"] == pytest.approx(row[2] * 1e3)
             assert m["quality"]["ms_ssim"] == pytest.approx(row[3])
+            assert m["moving"] is row[4]
         assert body["auto"]["pick"] == pick(target) and body["auto"]["met"] is True
         assert body["auto"]["target_ms_ssim"] == pytest.approx(target)
         # auto publishes the picked kind.
