@@ -215,7 +215,9 @@ static int assess(const dataset *ds, const slfm_optics *op, float *vol, run_resu
     slfm_bead_options bo = {.voxel_um = {px, px, op->z_step_um}};
     r->fwhm_xy = r->fwhm_z = r->info_per_s = 0;
     r->beads = 0;
-    if (ds->D >= 7) {
+    /* Bead FWHM and the information content need point sources: only the bead sample has them (blobs found
+     * in bubbles or tubes are structure, not resolution). */
+    if (ds->D >= 7 && strcmp(ds->sample, "beads") == 0) {
         slfm_information_result info;
         slfm_bead_result br;
         if (slfm_bead_fwhm(vol, ds->D, ds->H, ds->W, &bo, &br) == 0) {
@@ -717,7 +719,42 @@ static char *markdown(json_t *root)
                 json_is_true(json_object_get(m, "pareto")) ? "yes" : "");
         }
     }
-    json_t *zb = json_object_get(root, "zero_baseline");
+    /* MS-SSIM per data set: the means above average very different samples. */
+    json_t *zb = json_object_get(root, "zero_baseline"), *runs = json_object_get(root, "runs");
+    if (json_array_size(zb) > 1) {
+        OUT("\nMS-SSIM per data set (sample, photons; the last row: an all-background volume):\n\n| mode |");
+        json_array_foreach(zb, i, m)
+            OUT(" %s %g |", json_string_value(json_object_get(m, "sample")), json_real_value(json_object_get(m, "photons")));
+        OUT("\n| --- |");
+        for (size_t k = 0; k < json_array_size(zb); k++)
+            OUT(" --- |");
+        OUT("\n");
+        json_t *mm;
+        size_t mi;
+        json_array_foreach(modes, mi, mm) {
+            const char *name = json_string_value(json_object_get(mm, "mode"));
+            OUT("| %s |", name);
+            json_array_foreach(zb, i, m) {
+                double q = NAN;
+                json_t *r;
+                size_t ri;
+                json_array_foreach(runs, ri, r)
+                    if (strcmp(json_string_value(json_object_get(r, "mode")), name) == 0 &&
+                        strcmp(json_string_value(json_object_get(r, "sample")), json_string_value(json_object_get(m, "sample"))) == 0 &&
+                        json_real_value(json_object_get(r, "photons")) == json_real_value(json_object_get(m, "photons")))
+                        q = json_real_value(json_object_get(r, "ms_ssim"));
+                if (isnan(q))
+                    OUT(" – |");
+                else
+                    OUT(" %.4f |", q);
+            }
+            OUT("\n");
+        }
+        OUT("| (all background) |");
+        json_array_foreach(zb, i, m)
+            OUT(" %.4f |", json_real_value(json_object_get(m, "ms_ssim")));
+        OUT("\n");
+    }
     if (json_array_size(zb)) {
         OUT("\nAn all-background volume scores (the floor a result must beat; sparse samples score high):\n\n");
         json_array_foreach(zb, i, m)

@@ -94,6 +94,8 @@ def test_json_structure(trade):
         assert 0 <= m["work_fraction"] <= 1
         assert isinstance(m["pareto"], bool)
     runs = {(r["mode"], r["sample"], r["photons"]): r for r in t["runs"]}
+    # Resolution is measured on the bead sample only (blobs in tubes are not point sources).
+    assert all(r["beads"] == 0 and r["fwhm_xy_um"] == 0 and r["info_per_s"] == 0 for r in t["runs"] if r["sample"] == "tubes")
     # F-SeReNet ran (a random head: a non-zero, finite volume, scored like the others).
     for s in ("beads", "tubes"):
         assert not runs[("fserenet", s, 2000)]["all_zero"]
@@ -144,8 +146,13 @@ def test_unavailable_reasons(tmp_path, trade):
 def test_markdown_and_svg(trade):
     t = json.loads((trade / "out" / "trade.json").read_text())
     md = (trade / "out" / "trade.md").read_text()
-    rows = [l for l in md.splitlines() if l.startswith("| ") and not l.startswith("| mode") and "---" not in l]
+    summary = md.split("MS-SSIM per data set")[0]  # the static and the moving summary tables
+    rows = [l for l in summary.splitlines() if l.startswith("| ") and not l.startswith("| mode") and "---" not in l]
     assert len(rows) == len(t["modes"])
+    # The per-data-set table: a row per mode and the background row, a column per data set.
+    per = md.split("MS-SSIM per data set")[1].split("\n\n")[1].splitlines()
+    assert per[0] == "| mode | beads 2000 | tubes 2000 |" and len(per) == 2 + len(t["modes"]) + 1
+    assert per[-1].startswith("| (all background) |")
     assert "fserenet" in md and "Preset test" in md and "Moving samples (peak drift 3" in md
     svg = ET.parse(trade / "out" / "trade.svg").getroot()
     ns = {"s": "http://www.w3.org/2000/svg"}
