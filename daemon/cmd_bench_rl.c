@@ -363,7 +363,7 @@ int cmd_bench_rl(int argc, char **argv)
         }
     }
     const slfm_psf *sim_psf = sim ? sim : rec;
-    if (sim_dataset_make(&op, sim_psf, rec, kind, photons, size, (uint64_t)seed, &ds) != 0)
+    if (sim_dataset_make(&op, sim_psf, rec, kind, photons, size, (uint64_t)seed, 0, &ds) != 0)
         goto done;
     const size_t n = (size_t)ds.D * ds.H * ds.W;
     snap.n = n;

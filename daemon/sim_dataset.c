@@ -9,9 +9,10 @@
 #include <string.h>
 
 int sim_dataset_make(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_psf *rec_psf, slfm_sample_kind kind,
-                     double photons, int size, uint64_t seed, sim_dataset *ds)
+                     double photons, int size, uint64_t seed, double motion_px, sim_dataset *ds)
 {
     memset(ds, 0, sizeof *ds);
+    ds->moving = motion_px > 0;
     ds->photons = photons;
     ds->sample = slfm_sample_kind_name(kind);
     const int H = size / op->scan * op->nnum, W = H;
@@ -35,6 +36,9 @@ int sim_dataset_make(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_
     slfm_measure_options_default(&mo);
     mo.photons = photons;
     mo.seed = seed ^ 0x9e3779b97f4a7c15ull;
+    mo.motion.seed = seed;
+    mo.motion.rigid_px = motion_px;
+    mo.motion.nonrigid_px = 0.5 * motion_px;
     ds->background = mo.read_offset_adu;
     int rc = -1;
     float *rawf = NULL, *all = NULL;

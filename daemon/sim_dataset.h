@@ -12,6 +12,7 @@
 #include "recon/psf.h"
 #include "sim/sample.h"
 
+#include <stdbool.h>
 #include <stdint.h>
 
 typedef struct {
@@ -21,12 +22,15 @@ typedef struct {
     float *views;       /* [rec_psf->nviews][mh][mw] camera units (ADU, offset included) */
     int D, H, W, mh, mw;
     double background;  /* the camera offset (ADU) */
+    bool moving;        /* measured with sample motion during the scan cycle (the truth: its central time) */
 } sim_dataset;
 
 /* size: measurement pixels per view side (a multiple of the scan). seed: the sample's; the noise draws
- * from a seed derived from it. Returns 0, or -1 with slfm_error() set. */
+ * from a seed derived from it. motion_px > 0: the sample drifts by up to motion_px volume pixels (rigid)
+ * and deforms by up to half that (non-rigid) during the scan cycle, as `slfm sim --motion PX` does; 0: a
+ * still sample. Returns 0, or -1 with slfm_error() set. */
 int sim_dataset_make(const slfm_optics *op, const slfm_psf *sim_psf, const slfm_psf *rec_psf, slfm_sample_kind kind,
-                     double photons, int size, uint64_t seed, sim_dataset *ds);
+                     double photons, int size, uint64_t seed, double motion_px, sim_dataset *ds);
 void sim_dataset_free(sim_dataset *ds);
 
 #endif
