@@ -846,8 +846,8 @@ int cmd_bench_trade(int argc, char **argv)
     } else {
         char shipped[96], reason[256];
         snprintf(shipped, sizeof shipped, "models/fserenet-%s.safetensors", preset);
-        snprintf(reason, sizeof reason, "no --fmodel given%s", access(shipped, R_OK) == 0 ? "" : " (no trained F-SeReNet "
-                 "model ships for this preset: models/ holds only fine-tune logs)");
+        snprintf(reason, sizeof reason, "no --fmodel given%s%s%s", access(shipped, R_OK) == 0 ? " (" : " (no trained F-SeReNet "
+                 "model ships for this preset: no ", shipped, access(shipped, R_OK) == 0 ? " ships: pass it)" : ")");
         json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "fserenet", "reason", reason));
     }
     if (twnet_model && op.scan != SLFM_TW_SCAN) {
