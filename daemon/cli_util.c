@@ -138,3 +138,15 @@ bool cli_option_seen(const cli_spec *spec, const char *name)
             return o->seen;
     return false;
 }
+
+double cli_load_average(void)
+{
+    double l = -1;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) {
+        if (fscanf(f, "%lf", &l) != 1)
+            l = -1;
+        fclose(f);
+    }
+    return l;
+}

@@ -40,4 +40,8 @@ int cli_fail(const char *command, const char *what);
 
 bool cli_option_seen(const cli_spec *spec, const char *name);
 
+/* The 1-minute load average (/proc/loadavg), -1 where unreadable: benchmarks print it, since timings on a
+ * shared host depend on it. */
+double cli_load_average(void);
+
 #endif

@@ -30,18 +30,6 @@ static double peak_rss_mb(void)
     return ru.ru_maxrss / 1024.0;
 }
 
-static double load_average(void)
-{
-    double l = -1;
-    FILE *f = fopen("/proc/loadavg", "r");
-    if (f) {
-        if (fscanf(f, "%lf", &l) != 1)
-            l = -1;
-        fclose(f);
-    }
-    return l;
-}
-
 static int bench_serenet(int argc, char **argv)
 {
     int depth = 101, size = 99, repeats = 3, threads = 0;
@@ -89,7 +77,7 @@ static int bench_serenet(int argc, char **argv)
             shift[((size_t)a * depth + d) * 2 + 1] = (float)(3 * z * ((a / 7) - 3) / 3.0);
         }
     printf("slfm bench serenet: 49 x %d x %d x %d patch, %d threads, kernels %s, load average %.2f at start\n",
-           depth, size, size, threads, slfm_conv_isa_name(isa), load_average());
+           depth, size, size, threads, slfm_conv_isa_name(isa), cli_load_average());
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
     opt.patch = size; /* one patch */
@@ -140,7 +128,7 @@ static int bench_serenet(int argc, char **argv)
     }
     printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
     printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
-    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", load_average());
+    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", cli_load_average());
     free(times);
     free(sorted);
     free(views);
@@ -178,7 +166,7 @@ static int bench_conv3d(int argc, char **argv)
     slfm_serenet_init_random(&net, 3);
     printf("slfm bench conv3d: SeReNet layers on %d-plane slabs, %d threads, slfm kernels %s, oneDNN %s; load %.2f\n",
            slab, omp_get_max_threads(), slfm_conv_isa_name(slfm_conv_isa_detect()),
-           slfm_dnnl_available() ? "yes" : "not built", load_average());
+           slfm_dnnl_available() ? "yes" : "not built", cli_load_average());
     printf("  %-22s %10s %9s %10s %9s %10s %9s  %-20s %s\n", "layer", "slfm ms/pl", "GFLOP/s", "dnnl slab", "GFLOP/s",
            "dnnl 3->1", "GFLOP/s", "dnnl impl", "max rel diff");
     slfm_rng r;
@@ -277,7 +265,7 @@ static int bench_conv3d(int argc, char **argv)
         free(o1);
         free(o2);
     }
-    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", load_average());
+    printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", cli_load_average());
     slfm_serenet_free(&net);
     return 0;
 }

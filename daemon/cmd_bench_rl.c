@@ -60,18 +60,6 @@ static int snapshot(void *ctx, const slfm_rl *rl, int iteration)
     return 0;
 }
 
-static double load_average(void)
-{
-    double l = -1;
-    FILE *f = fopen("/proc/loadavg", "r");
-    if (f) {
-        if (fscanf(f, "%lf", &l) != 1)
-            l = -1;
-        fclose(f);
-    }
-    return l;
-}
-
 /* Shift correlations of a finished mode with the truth (rl_assess.h); pd NULL without preDAO. */
 static int shift_scores(const slfm_psf *ideal, const slfm_psf *aberrated, const slfm_rl *rl, const slfm_predao *pd,
                         bool dao, mode_result *m)
@@ -96,18 +84,8 @@ static int shift_scores(const slfm_psf *ideal, const slfm_psf *aberrated, const 
         }
         m->predao_corr = rl_assess_pearson(est, truth, 2 * nu);
     }
-    if (dao) { /* after preDAO, DAO measures what preDAO left: the total correction is the sum */
-        const slfm_dao *d = slfm_rl_dao(rl);
-        const int nt = slfm_dao_tiles(d) * slfm_dao_tiles(d);
-        for (int k = 0; k < nu; k++) {
-            double sy = 0, sx = 0;
-            for (int t = 0; t < nt; t++) {
-                sy += slfm_dao_map(d, k)[2 * t];
-                sx += slfm_dao_map(d, k)[2 * t + 1];
-            }
-            est[2 * k] += (float)(sy / nt);
-            est[2 * k + 1] += (float)(sx / nt);
-        }
+    if (dao) {
+        rl_assess_add_dao_shifts(rl, nu, est);
         m->dao_corr = rl_assess_pearson(est, truth, 2 * nu);
     }
     rc = 0;
@@ -327,7 +305,7 @@ int cmd_bench_rl(int argc, char **argv)
     }
     if (threads > 0)
         omp_set_num_threads(threads);
-    const double load0 = load_average();
+    const double load0 = cli_load_average();
     const double t_all = omp_get_wtime();
     slfm_psf *sim = NULL, *rec = NULL;
     sim_dataset ds = {0};
@@ -419,7 +397,7 @@ int cmd_bench_rl(int argc, char **argv)
     printf("MS-SSIM and PSNR after the least-squares intensity scale; reg.: MS-SSIM after a rigid registration onto "
            "the truth. Seconds: cumulative wall clock (preDAO and setup included). Whole run %.0f s; load average "
            "%.2f at the end (the machine is shared: times are noisy, ratios less so)\n",
-           omp_get_wtime() - t_all, load_average());
+           omp_get_wtime() - t_all, cli_load_average());
     rc = 0;
 done:
     if (rc)

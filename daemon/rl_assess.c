@@ -1,5 +1,6 @@
 /* Scores of reconstructions against a simulation's truth (see rl_assess.h). */
 #include "daemon/rl_assess.h"
+#include "recon/dao.h"
 #include "recon/error.h"
 #include "recon/fft_util.h"
 #include "recon/metrics.h"
@@ -174,4 +175,19 @@ int rl_assess_true_shifts(const slfm_psf *ideal, const slfm_psf *ab, const int *
         return slfm_fail("the used views lack the centre view");
     slfm_shift_remove_defocus(views, n, mean_ref ? -1 : ref, NULL, true, out, 2);
     return 0;
+}
+
+void rl_assess_add_dao_shifts(const slfm_rl *rl, int nused, float *est)
+{
+    const slfm_dao *d = slfm_rl_dao(rl);
+    const int nt = slfm_dao_tiles(d) * slfm_dao_tiles(d);
+    for (int k = 0; k < nused; k++) {
+        double sy = 0, sx = 0;
+        for (int t = 0; t < nt; t++) {
+            sy += slfm_dao_map(d, k)[2 * t];
+            sx += slfm_dao_map(d, k)[2 * t + 1];
+        }
+        est[2 * k] += (float)(sy / nt);
+        est[2 * k + 1] += (float)(sx / nt);
+    }
 }

@@ -12,6 +12,7 @@
 #define SLFM_DAEMON_RL_ASSESS_H
 
 #include "recon/psf.h"
+#include "recon/rl.h"
 #include "recon/views.h"
 
 #include <stdbool.h>
@@ -32,6 +33,9 @@ int rl_assess_register(const float *gt, const float *x, int d, int h, int w, flo
 int rl_assess_true_shifts(const slfm_psf *ideal, const slfm_psf *aberrated, const int *used, int nused,
                           bool mean_reference, float *out, slfm_view *views);
 
+/* Adds each used view's DAO shift, averaged over the tiles, to est[2 k], est[2 k + 1] (k < nused, volume
+ * px): after preDAO, DAO measures what preDAO left, so the total correction is the sum. */
+void rl_assess_add_dao_shifts(const slfm_rl *rl, int nused, float *est);
 double rl_assess_pearson(const float *a, const float *b, int n); /* 0 when either is constant */
 double rl_assess_rms_diff(const float *a, const float *b, int n);
 

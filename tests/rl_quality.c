@@ -269,18 +269,7 @@ int main(int argc, char **argv)
             memset(est, 0, sizeof(float) * 2 * nu);
         }
         if (dao) {
-            /* DAO after preDAO measures what preDAO left: the total correction is the sum */
-            const slfm_dao *d = slfm_rl_dao(rl);
-            const int nt = slfm_dao_tiles(d) * slfm_dao_tiles(d);
-            for (int k = 0; k < nu; k++) {
-                double sy = 0, sx = 0;
-                for (int t = 0; t < nt; t++) {
-                    sy += slfm_dao_map(d, k)[2 * t];
-                    sx += slfm_dao_map(d, k)[2 * t + 1];
-                }
-                est[2 * k] += (float)(sy / nt);
-                est[2 * k + 1] += (float)(sx / nt);
-            }
+            rl_assess_add_dao_shifts(rl, nu, est);
             json_object_set_new(sum, "dao_correlation", json_real(rl_assess_pearson(est, truth, 2 * nu)));
             json_object_set_new(sum, "dao_rms_error", json_real(rl_assess_rms_diff(est, truth, 2 * nu)));
         }
