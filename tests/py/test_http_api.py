@@ -299,9 +299,13 @@ def test_frame_limit_ends_the_acquisition(srv, client):
 
 def test_events_replay_and_heartbeat(srv, client):
     ensure_idle(client)
+    # The newest event id before the start (replayed from the history), so that the stream opened after
+    # the start replays what came after it: a short acquisition can reach "acquiring" before a stream
+    # opened after start() is connected.
+    before = max((ev.id for ev in client.events(timeout=1.0 * SLOW, last_event_id=1)), default=1)
     client.start(mode="serenet", frames=9)
     seen = []
-    for ev in client.events(timeout=15 * SLOW):
+    for ev in client.events(timeout=15 * SLOW, last_event_id=before):
         seen.append(ev)
         if ev.type == "state-change" and ev.data["to"] == "idle":
             break
