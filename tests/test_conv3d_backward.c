@@ -5,30 +5,12 @@
 #include "recon/conv3d_backward.h"
 #include "recon/rng.h"
 #include "tests/check.h"
+#include "tests/conv3d_test_util.h"
 
 #include <omp.h>
 #include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
-
-static void fill(float *a, size_t n, slfm_rng *r, double scale)
-{
-    for (size_t i = 0; i < n; i++)
-        a[i] = (float)(scale * slfm_rng_normal(r));
-}
-
-static double rel_max_err(const float *a, const float *b, size_t n)
-{
-    double emax = 0, bmax = 0;
-    for (size_t i = 0; i < n; i++) {
-        double e = fabs((double)a[i] - b[i]);
-        if (!(e <= emax))
-            emax = e;
-        if (fabs(b[i]) > bmax)
-            bmax = fabs(b[i]);
-    }
-    return emax / (bmax > 0 ? bmax : 1);
-}
 
 typedef struct {
     int cin, cout, D, H, W;
