@@ -28,11 +28,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { MAX_LEVELS = 8, MAX_KINDS = 4, MAX_METHODS = 6 };
+enum { MAX_LEVELS = 8, MAX_KINDS = 4, MAX_METHODS = 7 };
 
 typedef struct {
     const char *name;
     double ms_ssim, psnr, seconds;
+    double corr; /* Pearson correlation with the truth over all voxels (0 for a constant volume) */
     double fwhm_lat, fwhm_ax;
     int beads;
 } method_result;
@@ -48,12 +49,19 @@ typedef struct {
 static int score(scorer *sc, const float *x, method_result *r)
 {
     const size_t n = (size_t)sc->d * sc->h * sc->w;
-    double xy = 0, xx = 0;
+    double xy = 0, xx = 0, sx = 0, sg = 0, gg = 0;
     for (size_t i = 0; i < n; i++) {
         xy += (double)sc->gt[i] * x[i];
         xx += (double)x[i] * x[i];
+        sx += x[i];
+        sg += sc->gt[i];
+        gg += (double)sc->gt[i] * sc->gt[i];
     }
     const double s = xx > 0 ? xy / xx : 1.0;
+    /* MS-SSIM alone cannot rank weak models on mostly-empty samples (a near-empty volume scores high):
+     * the correlation says whether the structure is right. */
+    const double cov = xy - sx * sg / n, vx = xx - sx * sx / n, vg = gg - sg * sg / n;
+    r->corr = vx > 0 && vg > 0 ? cov / sqrt(vx * vg) : 0;
     for (size_t i = 0; i < n; i++)
         sc->scaled[i] = (float)(s * x[i]);
     slfm_ms_ssim_result ms;
@@ -223,11 +231,13 @@ int cmd_bench_trained(int argc, char **argv)
     double sum_ms[MAX_METHODS] = {0}, sum_t[MAX_METHODS] = {0};
     double level_ms[MAX_LEVELS][MAX_METHODS] = {{0}};
     /* The ground truth itself is scored for beads: the FWHM floor of the 100 nm beads on this grid. */
-    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "fserenet", "truth"};
-    const int nmethods = fmodel ? 5 : 4, truth = 5;
+    /* "empty" is the all-zero volume: the floor a reconstruction must beat on these mostly-empty samples. */
+    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "fserenet", "truth", "empty"};
+    const int nmethods = fmodel ? 5 : 4, truth = 5, empty = 6;
+    double sum_corr[MAX_METHODS] = {0};
     int ncases = 0;
-    printf("| sample | photons | method | MS-SSIM | PSNR dB | seconds | bead FWHM lat / ax um |\n");
-    printf("|---|---|---|---|---|---|---|\n");
+    printf("| sample | photons | method | MS-SSIM | PSNR dB | r | seconds | bead FWHM lat / ax um |\n");
+    printf("|---|---|---|---|---|---|---|---|\n");
     for (int ki = 0; ki < nkinds; ki++) {
         slfm_sim_train_options so;
         slfm_sim_train_options_default(&so);
@@ -280,21 +290,25 @@ int cmd_bench_trained(int argc, char **argv)
             }
             if (sc.beads && score(&sc, gt, &res[truth]) != 0)
                 goto fail;
-            for (int m = 0; m <= truth; m++) {
-                if (m >= nmethods && !(m == truth && sc.beads))
+            memset(rlvol, 0, sizeof(float) * nvol);
+            if (score(&sc, rlvol, &res[empty]) != 0)
+                goto fail;
+            for (int m = 0; m <= empty; m++) {
+                if (m >= nmethods && !(m == truth && sc.beads) && m != empty)
                     continue;
                 res[m].name = names[m];
                 char fw[64] = "";
                 if (sc.beads)
                     snprintf(fw, sizeof fw, "%.3f / %.3f (%d)", res[m].fwhm_lat, res[m].fwhm_ax, res[m].beads);
-                printf("| %s | %g | %s | %.4f | %.2f | %.2f | %s |\n", slfm_sample_kind_name(kinds[ki]), levels[li],
-                       names[m], res[m].ms_ssim, res[m].psnr, res[m].seconds, fw);
+                printf("| %s | %g | %s | %.4f | %.2f | %.3f | %.2f | %s |\n", slfm_sample_kind_name(kinds[ki]),
+                       levels[li], names[m], res[m].ms_ssim, res[m].psnr, res[m].corr, res[m].seconds, fw);
                 json_t *o = json_object();
                 json_object_set_new(o, "sample", json_string(slfm_sample_kind_name(kinds[ki])));
                 json_object_set_new(o, "photons", json_real(levels[li]));
                 json_object_set_new(o, "method", json_string(names[m]));
                 json_object_set_new(o, "ms_ssim", json_real(res[m].ms_ssim));
                 json_object_set_new(o, "psnr_db", json_real(res[m].psnr));
+                json_object_set_new(o, "correlation", json_real(res[m].corr));
                 json_object_set_new(o, "seconds", json_real(res[m].seconds));
                 if (sc.beads) {
                     json_object_set_new(o, "fwhm_lateral_um", json_real(res[m].fwhm_lat));
@@ -302,7 +316,8 @@ int cmd_bench_trained(int argc, char **argv)
                     json_object_set_new(o, "beads", json_integer(res[m].beads));
                 }
                 json_array_append_new(all, o);
-                if (m < nmethods) {
+                if (m < nmethods || m == empty) {
+                    sum_corr[m] += res[m].corr;
                     sum_ms[m] += res[m].ms_ssim;
                     sum_t[m] += res[m].seconds;
                     level_ms[li][m] += res[m].ms_ssim;
@@ -317,8 +332,9 @@ int cmd_bench_trained(int argc, char **argv)
     /* The targets. */
     printf("\nmean over %d cases:", ncases);
     for (int m = 0; m < nmethods; m++)
-        printf(" %s MS-SSIM %.4f (%.2f s)", names[m], sum_ms[m] / ncases, sum_t[m] / ncases);
-    printf("\n");
+        printf(" %s MS-SSIM %.4f r %.3f (%.2f s)", names[m], sum_ms[m] / ncases, sum_corr[m] / ncases,
+               sum_t[m] / ncases);
+    printf("; the all-zero volume scores MS-SSIM %.4f\n", sum_ms[empty] / ncases);
     bool ge_rl1 = true;
     for (int li = 0; li < nlevels; li++) {
         const bool ok = level_ms[li][0] >= level_ms[li][1];
@@ -343,9 +359,13 @@ int cmd_bench_trained(int argc, char **argv)
         for (int m = 0; m < nmethods; m++) {
             json_t *o = json_object();
             json_object_set_new(o, "ms_ssim", json_real(sum_ms[m] / ncases));
+            json_object_set_new(o, "correlation", json_real(sum_corr[m] / ncases));
             json_object_set_new(o, "seconds", json_real(sum_t[m] / ncases));
             json_object_set_new(means, names[m], o);
         }
+        json_t *eo = json_object();
+        json_object_set_new(eo, "ms_ssim", json_real(sum_ms[empty] / ncases));
+        json_object_set_new(means, names[empty], eo);
         for (int li = 0; li < nlevels; li++) {
             json_t *o = json_object();
             json_object_set_new(o, "photons", json_real(levels[li]));

@@ -205,7 +205,8 @@ int cmd_train(int argc, char **argv)
             return cmd_train_axial(argc, argv);
     const char *preset = "63x-1.4", *psf_path = NULL, *data_dir = NULL, *simulate = NULL, *resume = NULL;
     const char *output = NULL, *ckpt_path = NULL, *log_path = NULL, *plot_path = NULL, *config_path = NULL;
-    const char *loss_name = NULL, *schedule = NULL, *photons = NULL, *cache_dir = NULL;
+    const char *loss_name = NULL, *schedule = NULL, *photons = NULL, *cache_dir = NULL, *init = NULL;
+    const char *init_model = NULL;
     int views_per_step = 0, patch = 0, steps = 0, threads = 0, ckpt_every = 100, sim_size = 0;
     int seed = -1;
     double lr = 0, lr_final = -1, mu = NAN, sigma = NAN, nonneg = -1, input_noise = -1;
@@ -226,6 +227,8 @@ int cmd_train(int argc, char **argv)
         {"lr", 0, CLI_DOUBLE, &lr, "Adam learning rate (default 1e-4)", false},
         {"lr-final", 0, CLI_DOUBLE, &lr_final, "final learning rate of the cosine schedule (default 1e-5)", false},
         {"schedule", 0, CLI_STRING, &schedule, "learning-rate schedule: constant (default) or cosine", false},
+        {"init", 0, CLI_STRING, &init, "initial weights: default (PyTorch's, zero biases) or refocus (shift-and-add)", false},
+        {"init-model", 0, CLI_STRING, &init_model, "start a new run from this model's weights (fresh optimiser; e.g. another patch size)", false},
         {"loss", 0, CLI_STRING, &loss_name, "nll-mpg (default), l1 or mse", false},
         {"mu", 0, CLI_DOUBLE, &mu, "camera offset in ADU for the loss (default: config, else 100)", false},
         {"sigma", 0, CLI_DOUBLE, &sigma, "read noise in ADU for the loss (default: config, else 2)", false},
@@ -259,7 +262,7 @@ int cmd_train(int argc, char **argv)
     if (threads > 0)
         omp_set_num_threads(threads);
     static const char *const run_options[] = {"data", "simulate", "sim-size", "photons", "config", "views-per-step",
-                                              "patch", "seed", "lr", "lr-final", "schedule", "loss", "mu", "sigma",
+                                              "patch", "seed", "lr", "lr-final", "schedule", "init", "init-model", "loss", "mu", "sigma",
                                               "nonneg", "input-noise", NULL};
     if (resume) {
         for (int i = 0; run_options[i]; i++)
@@ -359,6 +362,16 @@ int cmd_train(int argc, char **argv)
                 return 2;
             }
         }
+        if (init) {
+            if (strcmp(init, "refocus") == 0)
+                cfg.init = SLFM_INIT_REFOCUS;
+            else if (strcmp(init, "default") == 0)
+                cfg.init = SLFM_INIT_DEFAULT;
+            else {
+                fprintf(stderr, "slfm train: --init '%s': default or refocus\n", init);
+                return 2;
+            }
+        }
         if (loss_name && slfm_loss_kind_parse(loss_name, &cfg.loss.kind) != 0)
             return cli_fail("train", "--loss");
         if (!isnan(mu))
@@ -430,7 +443,23 @@ int cmd_train(int argc, char **argv)
     size_t ncurve = 0, capcurve = 0;
     int exit_code = 1;
     t0 = cli_now_s();
-    if (slfm_trainer_create(&cfg, psf, NULL, &tr) != 0)
+    slfm_serenet start_net;
+    memset(&start_net, 0, sizeof start_net);
+    if (init_model) {
+        if (init) {
+            fprintf(stderr, "slfm train: --init and --init-model exclude each other\n");
+            exit_code = 2;
+            goto done;
+        }
+        if (slfm_serenet_load(init_model, &start_net) != 0)
+            goto fail;
+        if (!quiet)
+            fprintf(stderr, "slfm train: starting from the weights of %s\n", init_model);
+    }
+    rc = slfm_trainer_create(&cfg, psf, init_model ? &start_net : NULL, &tr);
+    if (init_model)
+        slfm_serenet_free(&start_net);
+    if (rc != 0)
         goto fail;
     if (strcmp(ds.kind, "simulate") == 0) {
         if (slfm_sim_train_source_create(&ds.sim, psf, slfm_trainer_projector(tr), cfg.patch, &sim) != 0)

@@ -52,6 +52,7 @@ void slfm_train_config_default(slfm_train_config *c)
     c->lr_final = 1e-5;
     c->total_steps = 1000;
     c->seed = 1;
+    c->init = SLFM_INIT_DEFAULT;
 }
 
 int slfm_train_config_validate(const slfm_train_config *c, int nviews)
@@ -75,6 +76,8 @@ int slfm_train_config_validate(const slfm_train_config *c, int nviews)
         return slfm_fail("training config: total_steps %lld must be positive", c->total_steps);
     if (c->schedule != SLFM_LR_CONSTANT && c->schedule != SLFM_LR_COSINE)
         return slfm_fail("training config: unknown learning-rate schedule %d", (int)c->schedule);
+    if (c->init != SLFM_INIT_DEFAULT && c->init != SLFM_INIT_REFOCUS)
+        return slfm_fail("training config: unknown initialisation %d", (int)c->init);
     return 0;
 }
 
@@ -96,6 +99,7 @@ char *slfm_train_config_to_json(const slfm_train_config *c)
     json_object_set_new(o, "lr_final", json_real(c->lr_final));
     json_object_set_new(o, "total_steps", json_integer(c->total_steps));
     json_object_set_new(o, "seed", json_integer((json_int_t)c->seed));
+    json_object_set_new(o, "init", json_string(c->init == SLFM_INIT_REFOCUS ? "refocus" : "default"));
     json_object_set_new(o, "otf_cache_bytes", json_integer((json_int_t)c->otf_cache_bytes));
     char *s = json_dumps(o, JSON_COMPACT | JSON_SORT_KEYS | JSON_REAL_PRECISION(17));
     json_decref(o);
@@ -109,7 +113,7 @@ int slfm_train_config_from_json(slfm_train_config *c, const char *text, const ch
         return -1;
     static const char *const known[] = {"patch", "views_per_step", "loss", "mu", "sigma", "nonneg_weight", "output_gain", "lr",
                                         "beta1", "beta2", "eps", "schedule", "lr_final", "total_steps", "seed",
-                                        "otf_cache_bytes", NULL};
+                                        "init", "otf_cache_bytes", NULL};
     slfm_train_config n = *c;
     long long i;
     const char *s;
@@ -153,6 +157,14 @@ int slfm_train_config_from_json(slfm_train_config *c, const char *text, const ch
             rc = slfm_fail("%s: field 'seed': %lld must not be negative", source, i);
         n.seed = (uint64_t)i;
     }
+    if (rc >= 0 && (rc = slfm_json_string(o, "init", false, source, &s)) == 1) {
+        if (strcmp(s, "default") == 0)
+            n.init = SLFM_INIT_DEFAULT;
+        else if (strcmp(s, "refocus") == 0)
+            n.init = SLFM_INIT_REFOCUS;
+        else
+            rc = slfm_fail("%s: field 'init': '%s' is not 'default' or 'refocus'", source, s);
+    }
     if (rc >= 0 && (rc = slfm_json_int(o, "otf_cache_bytes", false, source, &i)) == 1) {
         if (i < 0)
             rc = slfm_fail("%s: field 'otf_cache_bytes': %lld must not be negative", source, i);
@@ -191,6 +203,39 @@ void slfm_trainer_free(slfm_serenet_trainer *t)
     free(t);
 }
 
+/* SLFM_INIT_REFOCUS (serenet_train.h), applied to default weights with zero biases. */
+static int init_refocus(slfm_serenet *net, const slfm_psf *psf, double output_gain)
+{
+    /* The projection of a volume that is c at every voxel is, per view, c * sum_d sum H_{a,d}; the
+     * refocused stack of views with mean m is ~m at every depth, so this gain makes the initial
+     * projection's mean that of the views (in double: 101 depths of small kernels). */
+    double psf_sum = 0;
+    for (int a = 0; a < psf->nviews; a++)
+        for (int d = 0; d < psf->ndepths; d++) {
+            const int side = 2 * psf->radius[d] + 1;
+            const float *k = slfm_psf_kernel(psf, a, d);
+            for (int i = 0; i < side * side; i++)
+                psf_sum += k[i];
+        }
+    psf_sum /= psf->nviews;
+    if (!(psf_sum > 0) || !isfinite(psf_sum))
+        return slfm_fail("trainer: refocus initialisation: the PSF's mean total %g is not positive", psf_sum);
+    const int centre = 13; /* tap (1, 1, 1) of a 3x3x3 kernel */
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        const int cin = net->cin[i], cout = net->cout[i];
+        float *w = net->params + net->offset[2 * i];
+        const double scale = i == SLFM_SERENET_CONVS - 1 ? 1.0 / (output_gain * psf_sum) : 1.0;
+        for (size_t k = 0; k < (size_t)cout * cin * 27; k++)
+            w[k] = (float)(scale * SLFM_REFOCUS_PERTURB * w[k]);
+        if (i == 0)
+            for (int a = 0; a < cin; a++) /* output channel 0: the mean of the views */
+                w[(size_t)a * 27 + centre] += (float)(1.0 / cin);
+        else
+            w[centre] += (float)scale; /* channel 0 -> channel 0 */
+    }
+    return 0;
+}
+
 int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const slfm_serenet *init,
                         slfm_serenet_trainer **out)
 {
@@ -199,6 +244,10 @@ int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const
         return -1;
     if (init && init->nviews != psf->nviews)
         return slfm_fail("trainer: the starting model has %d input views, the PSF %d", init->nviews, psf->nviews);
+    for (int a = 0; init && a < psf->nviews; a++)
+        if (init->view_index[a] != psf->views[a].index)
+            return slfm_fail("trainer: the starting model's input %d is view %d, the PSF's view %d", a,
+                             init->view_index[a], psf->views[a].index);
     slfm_serenet_trainer *t = calloc(1, sizeof *t);
     if (!t)
         return slfm_fail("trainer: out of memory");
@@ -224,6 +273,8 @@ int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const
         slfm_serenet_init_random(&t->net, cfg->seed);
         for (int i = 0; i < SLFM_SERENET_CONVS; i++)
             memset(t->net.params + t->net.offset[2 * i + 1], 0, sizeof(float) * (size_t)t->net.cout[i]);
+        if (cfg->init == SLFM_INIT_REFOCUS && init_refocus(&t->net, psf, cfg->output_gain) != 0)
+            goto fail;
     }
     snprintf(t->net.preset, sizeof t->net.preset, "%s", psf->optics.preset);
     t->net.nnum = nnum;
@@ -568,6 +619,7 @@ static int config_compatible(const slfm_train_config *a, const slfm_train_config
     SAME(eps, "eps");
     SAME(schedule, "schedule");
     SAME(seed, "seed");
+    SAME(init, "initialisation");
 #undef SAME
     return 0;
 }

@@ -41,6 +41,18 @@
 
 typedef enum { SLFM_LR_CONSTANT = 0, SLFM_LR_COSINE = 1 } slfm_lr_schedule;
 
+/* How a fresh run's weights start (ignored when the trainer is given starting weights):
+ * DEFAULT: PyTorch's default weights, biases zero.
+ * REFOCUS: the network starts as shift-and-add refocusing. Channel 0 of conv 1 is the mean of the V
+ *   depth-decomposed views (the refocused stack), each later conv passes channel 0 on through its centre
+ *   tap, and conv 9 carries the gain 1 / (output_gain * mean_a sum_d sum H_{a,d}) that makes the
+ *   volume's projection match the views' mean; every other weight is PyTorch's default scaled by
+ *   SLFM_REFOCUS_PERTURB (so every path has a gradient), biases zero. Training then starts from a
+ *   volume that holds the sample's light at every depth it could come from, the same start as a
+ *   back-projection, instead of from a random map. */
+typedef enum { SLFM_INIT_DEFAULT = 0, SLFM_INIT_REFOCUS = 1 } slfm_init_kind;
+#define SLFM_REFOCUS_PERTURB 0.1
+
 typedef struct {
     int patch;                 /* measurement pixels per side of a training patch (h = w) */
     int views_per_step;        /* k views compared per step (reference code 13, paper 21); 1..V */
@@ -52,6 +64,7 @@ typedef struct {
     double lr_final;
     long long total_steps;     /* for the cosine schedule (and progress); > 0 */
     uint64_t seed;             /* weight initialisation and the trainer's generator */
+    slfm_init_kind init;       /* a fresh run's initial weights (default: SLFM_INIT_DEFAULT) */
     size_t otf_cache_bytes;    /* projector OTF cache; 0: everything (stats.otf_bytes_all) */
 } slfm_train_config;
 
@@ -84,7 +97,7 @@ typedef struct {
 
 typedef struct slfm_serenet_trainer slfm_serenet_trainer;
 
-/* init: the starting weights (copied; their V must equal psf->nviews), or NULL for PyTorch's default
+/* init: the starting weights (copied; their V must equal psf->nviews), or NULL for cfg->init's
  * initialisation from cfg->seed. Model metadata (preset, views, nnum, scan) comes from the psf. */
 int slfm_trainer_create(const slfm_train_config *cfg, const slfm_psf *psf, const slfm_serenet *init,
                         slfm_serenet_trainer **out);

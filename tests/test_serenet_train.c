@@ -257,6 +257,74 @@ static void check_fresh_init(const slfm_psf *psf)
     slfm_trainer_free(t);
 }
 
+/* --init refocus: the initial network is shift-and-add refocusing with the gain that makes the volume's
+ * projection carry the views' light. For views that are all c, the refocused stack is c at every depth,
+ * so the output at the patch centre is c / (output_gain * mean_a sum_d sum H_{a,d}), up to the 0.1-scaled
+ * random paths. The default start has no such gain (checked: it is off by far more). */
+static double centre_output(const slfm_serenet *net, const float *shift, float c)
+{
+    slfm_serenet_acts acts;
+    if (slfm_serenet_acts_alloc(&acts, net, D, P, P) != 0)
+        return NAN;
+    float x[V * P * P];
+    for (int i = 0; i < V * P * P; i++)
+        x[i] = c;
+    double v = NAN;
+    if (slfm_serenet_forward_plain(net, &acts, x, shift) == 0) {
+        const int oh = acts.height[SLFM_SERENET_STAGE_OUTPUT], ow = acts.width[SLFM_SERENET_STAGE_OUTPUT];
+        v = acts.mem[acts.offset[SLFM_SERENET_STAGE_OUTPUT] + ((size_t)(D / 2) * oh + oh / 2) * ow + ow / 2];
+    }
+    slfm_serenet_acts_free(&acts);
+    return v;
+}
+
+static void check_refocus_init(const slfm_psf *psf)
+{
+    double psf_sum = 0;
+    for (int a = 0; a < V; a++)
+        for (int d = 0; d < D; d++)
+            for (int i = 0; i < (2 * RADIUS[d] + 1) * (2 * RADIUS[d] + 1); i++)
+                psf_sum += slfm_psf_kernel(psf, a, d)[i];
+    psf_sum /= V;
+    slfm_train_config c;
+    slfm_train_config_default(&c);
+    c.patch = P;
+    c.views_per_step = 3;
+    c.init = SLFM_INIT_REFOCUS;
+    slfm_serenet_trainer *t = NULL, *t_default = NULL;
+    CHECK(slfm_trainer_create(&c, psf, NULL, &t) == 0);
+    c.init = SLFM_INIT_DEFAULT;
+    CHECK(slfm_trainer_create(&c, psf, NULL, &t_default) == 0);
+    if (!t || !t_default) {
+        slfm_trainer_free(t);
+        slfm_trainer_free(t_default);
+        return;
+    }
+    const double want = 50.0 / (c.output_gain * psf_sum);
+    const double got = centre_output(slfm_trainer_net(t), slfm_trainer_shift(t), 50.0f);
+    const double got_default = centre_output(slfm_trainer_net(t_default), slfm_trainer_shift(t_default), 50.0f);
+    printf("refocus init: centre output %.4g, expected %.4g (default init: %.4g)\n", got, want, got_default);
+    CHECK_MSG(fabs(got / want - 1) < 0.3, "refocus init: centre output %.4g, expected %.4g", got, want);
+    CHECK_MSG(!(fabs(got_default / want - 1) < 0.3), "default init: centre output %.4g is the refocus gain", got_default);
+    /* Biases start at zero, and the configuration (so the checkpoint) records the initialisation. */
+    const slfm_serenet *net = slfm_trainer_net(t);
+    int nonzero_bias = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        for (int k = 0; k < net->cout[i]; k++)
+            nonzero_bias += net->params[net->offset[2 * i + 1] + (size_t)k] != 0;
+    CHECK(nonzero_bias == 0);
+    char *json = slfm_train_config_to_json(slfm_trainer_config(t));
+    CHECK(json && strstr(json, "\"init\":\"refocus\""));
+    slfm_train_config back;
+    slfm_train_config_default(&back);
+    CHECK(json && slfm_train_config_from_json(&back, json, "test") == 0 && back.init == SLFM_INIT_REFOCUS);
+    CHECK(slfm_train_config_from_json(&back, "{\"init\": \"dirac\"}", "test") != 0);
+    CHECK(strstr(slfm_error(), "init") != NULL);
+    free(json);
+    slfm_trainer_free(t);
+    slfm_trainer_free(t_default);
+}
+
 static void check_overfit(const slfm_psf *psf)
 {
     slfm_serenet_trainer *t = make_trainer(psf, SLFM_LOSS_NLL_MPG, 3e-3, 8);
@@ -293,6 +361,7 @@ int main(void)
     check_finite_differences(psf, SLFM_LOSS_L1, -3.0f);
     check_determinism_and_resume(psf);
     check_fresh_init(psf);
+    check_refocus_init(psf);
     check_overfit(psf);
     slfm_psf_free(psf);
     return check_exit();

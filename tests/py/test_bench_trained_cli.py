@@ -39,15 +39,20 @@ def test_bench_trained_json(setup):
     assert rep["size"] == 9 and rep["seed"] == 123 and rep["cases"] == 4
     methods = ["serenet", "rl-1", "rl-3", "rl-10"]
     rows = rep["results"]
-    # Every (sample, photons) case has the four methods; beads also the ground truth scored against itself.
+    # Every (sample, photons) case has the four methods and the all-zero floor ("empty"); beads also the
+    # ground truth scored against itself.
     for sample in ("beads", "tubes"):
         for photons in (20, 2000):
             got = sorted(x["method"] for x in rows if x["sample"] == sample and x["photons"] == photons)
-            assert got == sorted(methods + (["truth"] if sample == "beads" else [])), (sample, photons, got)
+            assert got == sorted(methods + ["empty"] + (["truth"] if sample == "beads" else [])), (sample, photons, got)
     for x in rows:
         assert -1 <= x["ms_ssim"] <= 1 and math.isfinite(x["psnr_db"]), x
+        assert -1 <= x["correlation"] <= 1, x
         if x["method"] == "truth":
             assert x["ms_ssim"] == pytest.approx(1, abs=1e-6) and x["psnr_db"] > 100
+            assert x["correlation"] == pytest.approx(1, abs=1e-9)
+        elif x["method"] == "empty":
+            assert x["correlation"] == 0 and x["seconds"] == 0
         else:
             assert x["seconds"] > 0
         if x["sample"] == "beads":
@@ -58,7 +63,9 @@ def test_bench_trained_json(setup):
     def mean(m, key, photons=None):
         v = [x[key] for x in rows if x["method"] == m and (photons is None or x["photons"] == photons)]
         return sum(v) / len(v)
+    assert rep["mean"]["empty"]["ms_ssim"] == pytest.approx(mean("empty", "ms_ssim"), rel=1e-5)
     for m in methods:
+        assert rep["mean"][m]["correlation"] == pytest.approx(mean(m, "correlation"), rel=1e-5, abs=1e-9)
         assert rep["mean"][m]["ms_ssim"] == pytest.approx(mean(m, "ms_ssim"), rel=1e-5)
         assert rep["mean"][m]["seconds"] == pytest.approx(mean(m, "seconds"), rel=1e-5)
     assert [lv["photons"] for lv in rep["levels"]] == [20, 2000]

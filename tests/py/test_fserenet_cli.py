@@ -98,7 +98,7 @@ def test_bench_trained_with_fserenet(setup):
         "--photons", "200", "--json", out)
     rep = json.load(open(out))
     methods = sorted(x["method"] for x in rep["results"])
-    assert methods == sorted(["serenet", "fserenet", "rl-1", "rl-3", "rl-10", "truth"])
+    assert methods == sorted(["serenet", "fserenet", "rl-1", "rl-3", "rl-10", "truth", "empty"])
     fs = [x for x in rep["results"] if x["method"] == "fserenet"][0]
     assert -1 <= fs["ms_ssim"] <= 1 and fs["seconds"] > 0 and "fwhm_axial_um" in fs
     assert "fserenet" in rep["mean"]

@@ -129,7 +129,52 @@ def test_noise_estimate_from_corner_views_and_dark_frames(tmp_path):
     assert r.returncode == 1 and "4 pages" in r.stderr
 
 
+def tensors(path):
+    """A safetensors file's float32 tensors (8-byte header length, JSON header, data)."""
+    raw = path.read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    head = json.loads(raw[8:8 + n])
+    return {k: np.frombuffer(raw[8 + n + v["data_offsets"][0]:8 + n + v["data_offsets"][1]], np.float32)
+            for k, v in head.items() if k != "__metadata__"}
+
+
+def test_init_model_starts_from_its_weights(psf, tmp_path):
+    a, b, c = tmp_path / "a.safetensors", tmp_path / "b.safetensors", tmp_path / "c.safetensors"
+    train(psf, a, "--steps", 3)
+    # A new run (another patch size, a fresh optimiser) from a's weights: one step at a negligible rate
+    # leaves them where they were; the same run without --init-model starts elsewhere.
+    run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-size", 64, "--patch", 12, "--views-per-step", 5,
+        "--seed", 9, "--steps", 1, "--lr", 1e-12, "--init-model", a, "-q", "-o", b)
+    run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-size", 64, "--patch", 12, "--views-per-step", 5,
+        "--seed", 9, "--steps", 1, "--lr", 1e-12, "-q", "-o", c)
+    ta, tb, tc = tensors(a), tensors(b), tensors(c)
+    assert ta.keys() == tb.keys()
+    for k in ta:
+        assert np.abs(ta[k] - tb[k]).max() < 1e-9, k
+    assert max(np.abs(ta[k] - tc[k]).max() for k in ta) > 1e-3
+    ck = json.loads(open(tmp_path / "c.ckpt.safetensors", "rb").read()[8:][:int.from_bytes(
+        (tmp_path / "c.ckpt.safetensors").read_bytes()[:8], "little")])["__metadata__"]
+    assert json.loads(ck["config"])["init"] == "default"
+    # --init refocus is recorded in the checkpoint's configuration.
+    run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-size", 48, "--patch", 8, "--views-per-step", 5,
+        "--steps", 1, "--init", "refocus", "-q", "-o", tmp_path / "r.safetensors")
+    raw = (tmp_path / "r.ckpt.safetensors").read_bytes()
+    meta = json.loads(raw[8:8 + int.from_bytes(raw[:8], "little")])["__metadata__"]
+    assert json.loads(meta["config"])["init"] == "refocus"
+
+
 def test_errors(psf, tmp_path):
+    r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--init", "dirac", "-o", tmp_path / "x.safetensors",
+            check=False)
+    assert r.returncode == 2 and "--init 'dirac'" in r.stderr
+    r = run("train", "--resume", "ck", "--init-model", "m.safetensors", "-o", tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 2 and "--init-model cannot be combined with --resume" in r.stderr
+    r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--init", "refocus", "--init-model", "m.safetensors",
+            "-o", tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 2 and "exclude each other" in r.stderr
+    r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--init-model", tmp_path / "missing.safetensors",
+            "-o", tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 1 and "missing.safetensors" in r.stderr
     r = run("train", "--psf", psf, "--simulate", "bubtub", "-o", tmp_path / "x.safetensors", "--resume", "ck",
             check=False)
     assert r.returncode == 2 and "--simulate cannot be combined with --resume" in r.stderr
