@@ -11,7 +11,8 @@
  *
  * Modes: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count, time from the
  * run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10 (preDAO on/off), RL 10 modelling only the
- * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image),
+ * occupied depths (10, or the largest count when 10 is not listed; the estimate's votes and pilot RL are
+ * in its time and its pilot in its work, recon/rl_extent.h); with --model: SeReNet (whole image),
  * SeReNet in patches (three patch sizes/overlaps), preDAO + SeReNet, SeReNet in patches with depth and
  * tile skipping (compare with the same patches without); with --fmodel: F-SeReNet (recon/fserenet.h,
  * one whole-volume pass). With --twnet: a second, moving data set per sample and photon level (the same
@@ -35,6 +36,7 @@
 #include "recon/psf.h"
 #include "recon/realign.h"
 #include "recon/rl.h"
+#include "recon/rl_extent.h"
 #include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "sim/forward.h"
@@ -227,31 +229,26 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     o.threads = mc->threads;
     *work = 1;
     if (skip) {
-        float *shift = malloc(sizeof(float) * 2 * (size_t)mc->psf->nviews * mc->psf->ndepths);
-        if (!shift) {
-            slfm_fail("out of memory");
+        /* Coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h), both timed. */
+        slfm_rl_extent ex;
+        if (slfm_rl_extent_estimate(mc->psf, &o, views, NULL, &ex, NULL, NULL, NULL) != 0)
             goto out;
-        }
-        for (size_t i = 0; i < 2 * (size_t)mc->psf->nviews * mc->psf->ndepths; i++)
-            shift[i] = mc->psf->centroid[i] * (float)mc->psf->optics.scan / (float)mc->psf->optics.nnum;
-        slfm_depth_extent e;
-        const int erc = slfm_depth_extent_estimate(views, mc->psf->views, mc->psf->nviews, ds->mh, ds->mw, shift,
-                                                   mc->psf->ndepths, NULL, &e, NULL);
-        free(shift);
-        if (erc != 0)
-            goto out;
+        const slfm_depth_extent e = ex.extent;
+        /* Work in plane-iterations (the pilot's over every depth counted): pilot + count x iterations over
+         * D x iterations. */
+        const double pilot_work = (double)ex.pilot_iterations / o.iterations;
         if (e.count == 0) { /* nothing to model: background */
             for (int k = 0; k < ncounts; k++) {
                 memset(vols[k], 0, sizeof(float) * (size_t)ds->D * ds->H * ds->W);
                 seconds[k] = omp_get_wtime() - t0;
             }
-            *work = 0;
+            *work = pilot_work;
             rc = 0;
             goto out;
         }
         o.depth_first = e.first;
         o.depth_count = e.count;
-        *work = (double)e.count / ds->D;
+        *work = pilot_work + (double)e.count / ds->D;
     }
     rl_snap snap = {.counts = counts, .ncounts = ncounts, .vols = vols, .D = ds->D, .H = ds->H, .W = ds->W,
                     .first = o.depth_first};

@@ -12,6 +12,7 @@
 #include "recon/predao.h"
 #include "recon/psf.h"
 #include "recon/rl.h"
+#include "recon/rl_extent.h"
 #include "recon/scene_extent.h"
 
 #include <jansson.h>
@@ -228,29 +229,16 @@ int cmd_recon_rl(int argc, char **argv)
     const bool depth_skip = !full_depth && !z_range;
     const int all_first = o.depth_first, all_count = o.depth_count ? o.depth_count : psf->ndepths - o.depth_first;
     slfm_depth_extent_full(psf->ndepths, &extent);
+    slfm_rl_extent rx;
+    memset(&rx, 0, sizeof rx);
     if (depth_skip) {
-        const size_t nin = (size_t)psf->nviews * in.height * in.width;
-        float *shift = malloc(sizeof(float) * 2 * (size_t)psf->nviews * psf->ndepths);
-        float *clean = malloc(sizeof(float) * nin);
-        if (!shift || !clean) {
-            free(shift);
-            free(clean);
-            slfm_fail("out of memory");
-            goto done;
-        }
-        const float to_measure = (float)psf->optics.scan / (float)psf->optics.nnum;
-        for (size_t i = 0; i < 2 * (size_t)psf->nviews * psf->ndepths; i++)
-            shift[i] = psf->centroid[i] * to_measure;
-        memcpy(clean, in.views, sizeof(float) * nin);
-        slfm_views_fill_nonfinite(clean, psf->nviews, (size_t)in.height * in.width); /* RL distrusts them */
-        const int erc = slfm_depth_extent_estimate(clean, psf->views, psf->nviews, in.height, in.width, shift,
-                                                   psf->ndepths, NULL, &extent, NULL);
-        free(shift);
-        free(clean);
-        if (erc != 0) {
+        /* The coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h); the pilot's
+         * time is part of the run's. */
+        if (slfm_rl_extent_estimate(psf, &o, in.views, NULL, &rx, NULL, NULL, NULL) != 0) {
             slfm_error_prefix("%s: occupied depths", in_path);
             goto done;
         }
+        extent = rx.extent;
         o.depth_first = extent.first;
         o.depth_count = extent.count;
     }
@@ -297,7 +285,13 @@ int cmd_recon_rl(int argc, char **argv)
         json_decref(r);
     }
     json_t *sk = json_object();
-    json_object_set_new(sk, "depths", slfm_depth_extent_json(&extent, depth_skip, psf->z_um, 2));
+    json_t *dj = slfm_depth_extent_json(&extent, depth_skip, psf->z_um, 2);
+    if (depth_skip) {
+        json_t *pj = slfm_rl_extent_json(&rx, psf->z_um);
+        json_object_update(dj, pj);
+        json_decref(pj);
+    }
+    json_object_set_new(sk, "depths", dj);
     json_object_set_new(sk, "converged", json_boolean(rep.converged));
     json_object_set_new(sk, "tolerance", json_real(tolerance));
     json_object_set_new(sk, "iterations_done", json_integer(rep.iterations));

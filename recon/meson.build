@@ -40,6 +40,7 @@ recon_sources = files(
   'serenet.c',
   'serenet_io.c',
   'scene_extent.c',
+  'rl_extent.c',
   'nll_mpg.c',
   'noise_estimate.c',
   'serenet_backward.c',

@@ -31,6 +31,7 @@ c_tests = {
   'measure' : 'test_measure.c',
   'sim_forward' : 'test_sim_forward.c',
   'scene_extent' : 'test_scene_extent.c',
+  'rl_extent' : 'test_rl_extent.c',
   'extremes' : 'test_extremes.c',
 }
 
