@@ -187,13 +187,14 @@ typedef struct {
     int ncounts;
     float **vols;
     int D, H, W, first;
+    int offset; /* iterations done before this run (a pilot's) */
 } rl_snap;
 
 static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
 {
     rl_snap *s = ctx;
     for (int k = 0; k < s->ncounts; k++)
-        if (s->counts[k] == iteration)
+        if (s->counts[k] == iteration + s->offset)
             slfm_rl_current_volume(rl, s->vols[k] + (size_t)s->first * s->H * s->W);
     return 0;
 }
@@ -209,6 +210,8 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     const double t0 = omp_get_wtime() - t_motion;
     slfm_predao *pd = NULL;
     slfm_rl *rl = NULL;
+    float *pilot = NULL; /* the pilot RL's volume (skipping) */
+    int offset = 0;      /* its iterations, when RL continues from it */
     int rc = -1;
     if (predao) {
         slfm_predao_options po;
@@ -229,13 +232,22 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     o.threads = mc->threads;
     *work = 1;
     if (skip) {
-        /* Coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h), both timed. */
+        /* Coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h), both timed; RL
+         * over the modelled depths starts from the pilot's volume and runs the remaining iterations. */
         slfm_rl_extent ex;
-        if (slfm_rl_extent_estimate(mc->psf, &o, views, NULL, &ex, NULL, NULL, NULL) != 0)
+        const size_t plane = (size_t)ds->H * ds->W;
+        pilot = malloc(sizeof(float) * plane * ds->D);
+        if (!pilot) {
+            slfm_fail("out of memory");
+            goto out;
+        }
+        if (slfm_rl_extent_estimate(mc->psf, &o, views, NULL, &ex, NULL, NULL, pilot) != 0)
             goto out;
         const slfm_depth_extent e = ex.extent;
-        /* Work in plane-iterations (the pilot's over every depth counted): pilot + count x iterations over
-         * D x iterations. */
+        const bool warm = ex.pilot_iterations > 0 && ex.pilot_iterations < o.iterations;
+        if (warm)
+            offset = ex.pilot_iterations;
+        /* Work in plane-iterations: the pilot's over every depth, the rest over the modelled ones. */
         const double pilot_work = (double)ex.pilot_iterations / o.iterations;
         if (e.count == 0) { /* nothing to model: background */
             for (int k = 0; k < ncounts; k++) {
@@ -248,10 +260,11 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
         }
         o.depth_first = e.first;
         o.depth_count = e.count;
-        *work = pilot_work + (double)e.count / ds->D;
+        *work = pilot_work + (double)(o.iterations - offset) / o.iterations * e.count / ds->D;
+        o.iterations -= offset;
     }
     rl_snap snap = {.counts = counts, .ncounts = ncounts, .vols = vols, .D = ds->D, .H = ds->H, .W = ds->W,
-                    .first = o.depth_first};
+                    .first = o.depth_first, .offset = offset};
     o.on_iteration = rl_snapshot;
     o.on_iteration_ctx = &snap;
     for (int k = 0; k < ncounts; k++)
@@ -260,12 +273,15 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
         goto out;
     const double t_pre = omp_get_wtime() - t0;
     float *last = vols[ncounts - 1] + (size_t)o.depth_first * ds->H * ds->W;
+    if (offset)
+        memcpy(last, pilot + (size_t)o.depth_first * ds->H * ds->W, sizeof(float) * (size_t)o.depth_count * ds->H * ds->W);
     slfm_rl_report rep;
-    if (slfm_rl_run(rl, views, NULL, last, false, NULL, &rep) != 0)
+    if (slfm_rl_run(rl, views, NULL, last, offset > 0, NULL, &rep) != 0)
         goto out;
-    /* create's setup and preDAO, then RL's own clock after each iteration (the snapshots are not timed). */
+    /* create's setup, preDAO and the occupied-depth estimate, then RL's own clock after each iteration (the
+     * snapshots are not timed). Counts up to the pilot's (none listed with skipping) take the setup's time. */
     for (int k = 0; k < ncounts; k++) {
-        const int it = counts[k] <= rep.iterations ? counts[k] : rep.iterations;
+        const int it = (counts[k] <= rep.iterations + offset ? counts[k] : rep.iterations + offset) - offset;
         seconds[k] = t_pre + (it > 0 ? rep.seconds[it - 1] : rep.setup_seconds);
     }
     rc = 0;
@@ -274,6 +290,7 @@ out:
         slfm_error_prefix("rl");
     slfm_rl_free(rl);
     slfm_predao_free(pd);
+    free(pilot);
     free(views);
     return rc;
 }

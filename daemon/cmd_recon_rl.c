@@ -180,6 +180,7 @@ int cmd_recon_rl(int argc, char **argv)
     slfm_predao *pd = NULL;
     slfm_rl *rl = NULL;
     float *vol = NULL;
+    float *pilot = NULL; /* the occupied-depth pilot's volume [ndepths][h][w] */
     json_t *meta = NULL;
     char *meta_text = NULL;
     rc = 1;
@@ -231,16 +232,32 @@ int cmd_recon_rl(int argc, char **argv)
     slfm_depth_extent_full(psf->ndepths, &extent);
     slfm_rl_extent rx;
     memset(&rx, 0, sizeof rx);
+    int pilot_done = 0; /* iterations of the pilot that RL continues from */
     if (depth_skip) {
-        /* The coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h); the pilot's
-         * time is part of the run's. */
-        if (slfm_rl_extent_estimate(psf, &o, in.views, NULL, &rx, NULL, NULL, NULL) != 0) {
+        /* The coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h); RL over the
+         * modelled depths continues from the pilot's volume, so the pilot's iteration is one of --iters. */
+        const int ph = (o.roi_h ? o.roi_h : in.height) * psf->optics.nnum / psf->optics.scan;
+        const int pw = (o.roi_w ? o.roi_w : in.width) * psf->optics.nnum / psf->optics.scan;
+        pilot = malloc(sizeof(float) * (size_t)psf->ndepths * ph * pw);
+        if (!pilot) {
+            slfm_fail("out of memory for the pilot volume");
+            goto done;
+        }
+        if (slfm_rl_extent_estimate(psf, &o, in.views, NULL, &rx, NULL, NULL, pilot) != 0) {
             slfm_error_prefix("%s: occupied depths", in_path);
             goto done;
         }
         extent = rx.extent;
         o.depth_first = extent.first;
         o.depth_count = extent.count;
+        if (rx.pilot_iterations > 0 && rx.pilot_iterations < iters) {
+            pilot_done = rx.pilot_iterations;
+            o.iterations = iters - pilot_done;
+            if (dao) {
+                const int first = (dao_start > 0 ? dao_start : 2) - pilot_done;
+                o.dao_first_iteration = first > 1 ? first : 1;
+            }
+        }
     }
     slfm_rl_report rep;
     memset(&rep, 0, sizeof rep);
@@ -273,7 +290,9 @@ int cmd_recon_rl(int argc, char **argv)
         cli_progress_init(&bar, "rl");
         const slfm_progress progress = {quiet ? NULL : cli_progress_hook, &bar};
         float *dst = vol + (depth_skip ? (size_t)(extent.first - all_first) * h * w : 0);
-        if (slfm_rl_run(rl, in.views, NULL, dst, false, &progress, &rep) != 0) {
+        if (pilot_done)
+            memcpy(dst, pilot + (size_t)extent.first * h * w, sizeof(float) * (size_t)extent.count * h * w);
+        if (slfm_rl_run(rl, in.views, NULL, dst, pilot_done > 0, &progress, &rep) != 0) {
             slfm_error_prefix("%s", in_path);
             goto done;
         }
@@ -281,6 +300,20 @@ int cmd_recon_rl(int argc, char **argv)
             cli_progress_finish(&bar);
         /* Metadata: the method, its parameters and what happened. */
         json_t *r = slfm_rl_report_json(rl, &rep);
+        if (r && pilot_done) {
+            /* The run as a whole: the pilot's iterations (over every depth) first. */
+            json_t *rel = json_object_get(r, "rel_change"), *secs = json_object_get(r, "seconds");
+            for (size_t k = 0; k < json_array_size(secs); k++)
+                json_array_set_new(secs, k, json_real(json_real_value(json_array_get(secs, k)) + rx.pilot_seconds));
+            for (int k = pilot_done - 1; k >= 0; k--) {
+                json_array_insert_new(rel, 0, json_real(rx.pilot_rel_change[k]));
+                json_array_insert_new(secs, 0, json_real(rx.pilot_iteration_seconds[k]));
+            }
+            json_object_set_new(r, "iterations", json_integer(rep.iterations + pilot_done));
+            json_object_set_new(r, "iterations_max", json_integer(iters));
+            if (dao)
+                json_object_set_new(r, "dao_first_iteration", json_integer(o.dao_first_iteration + pilot_done));
+        }
         json_object_update(meta, r);
         json_decref(r);
     }
@@ -294,7 +327,8 @@ int cmd_recon_rl(int argc, char **argv)
     json_object_set_new(sk, "depths", dj);
     json_object_set_new(sk, "converged", json_boolean(rep.converged));
     json_object_set_new(sk, "tolerance", json_real(tolerance));
-    json_object_set_new(sk, "iterations_done", json_integer(rep.iterations));
+    json_object_set_new(sk, "iterations_done", json_integer(rep.iterations + pilot_done));
+    json_object_set_new(sk, "iterations_over_all_depths", json_integer(depth_skip ? rx.pilot_iterations : rep.iterations));
     json_object_set_new(sk, "iterations_max", json_integer(iters));
     json_object_set_new(meta, "skipped", sk);
     if (depth_skip) {
@@ -342,6 +376,7 @@ done:
     free(meta_text);
     json_decref(meta);
     free(vol);
+    free(pilot);
     slfm_rl_free(rl);
     slfm_predao_free(pd);
     views_input_free(&in);

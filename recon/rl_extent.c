@@ -81,6 +81,8 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
             opt.noise_factor = opt_in->noise_factor;
         opt.no_votes = opt_in->no_votes;
     }
+    if (opt.pilot_iterations > SLFM_RL_EXTENT_MAX_PILOT)
+        return slfm_fail("occupied depths: pilot_iterations %d: at most %d", opt.pilot_iterations, SLFM_RL_EXTENT_MAX_PILOT);
     if (!(opt.plane_fraction < 1) || !(opt.dim_fraction <= opt.plane_fraction) || !isfinite(opt.noise_factor))
         return slfm_fail("occupied depths: plane_fraction %g must be in (0, 1), dim_fraction %g at most plane_fraction, "
                          "noise_factor %g finite", opt.plane_fraction, opt.dim_fraction, opt.noise_factor);
@@ -90,8 +92,10 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
     slfm_depth_extent *e = &out->extent;
     if (plane_measure)
         memset(plane_measure, 0, sizeof(double) * (size_t)D);
+    const double tv = omp_get_wtime();
     if (vote(psf, views, rl_opt->mheight, rl_opt->mwidth, &opt.votes, e, votes) != 0)
         return -1;
+    out->votes_seconds = omp_get_wtime() - tv;
     out->votes_first = e->signal_first;
     out->votes_last = e->signal_last;
     if (out->votes_first < 0)
@@ -128,6 +132,10 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
         slfm_rl_free(rl);
         if (rc == 0) {
             out->pilot_iterations = rep.iterations;
+            for (int k = 0; k < rep.iterations && !rep.empty; k++) {
+                out->pilot_rel_change[k] = rep.rel_change[k];
+                out->pilot_iteration_seconds[k] = rep.seconds[k];
+            }
             plane_measures(vol, D, plane, tmp, p);
             double hi = 0;
             for (int k = 0; k < D; k++)
@@ -180,6 +188,7 @@ json_t *slfm_rl_extent_json(const slfm_rl_extent *e, const double *z_um)
 {
     json_t *j = json_object();
     json_object_set_new(j, "pilot_iterations", json_integer(e->pilot_iterations));
+    json_object_set_new(j, "votes_seconds", json_real(e->votes_seconds));
     json_object_set_new(j, "pilot_seconds", json_real(e->pilot_seconds));
     json_object_set_new(j, "votes_um", e->votes_first >= 0 ? json_pack("[ff]", z_um[e->votes_first], z_um[e->votes_last])
                                                           : json_null());

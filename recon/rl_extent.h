@@ -32,7 +32,10 @@
  * pilot's alone when it found planes), widened by the votes' margin.
  *
  * Cost: the pilot is its setup plus pilot_iterations x ndepths plane-iterations and must be counted in
- * any time or work figure (pilot_seconds).
+ * any time or work figure (pilot_seconds). Callers continue RL over the modelled depths from the
+ * pilot's volume (warm start) and run pilot_iterations fewer, so its iterations are not lost: `slfm
+ * recon --method rl` and `slfm bench trade`'s rl+skip do, and their work is (pilot_iterations x ndepths
+ * + (iterations - pilot_iterations) x count) / (iterations x ndepths).
  */
 #ifndef SLFM_RECON_RL_EXTENT_H
 #define SLFM_RECON_RL_EXTENT_H
@@ -41,9 +44,12 @@
 #include "recon/rl.h"
 #include "recon/scene_extent.h"
 
+enum { SLFM_RL_EXTENT_MAX_PILOT = 8 };
+
 typedef struct {
     slfm_depth_extent_options votes; /* the coherence estimate's (its margin is the range's) */
-    int pilot_iterations;  /* full-depth RL iterations of the pilot; 0: 1; < 0: no pilot (votes only) */
+    int pilot_iterations;  /* full-depth RL iterations of the pilot (<= SLFM_RL_EXTENT_MAX_PILOT); 0: 1; < 0: no
+                              pilot (votes only) */
     double plane_fraction; /* the threshold's cap, a fraction of the peak measure; 0: 0.1 */
     double dim_fraction;   /* the threshold's least value, a fraction of the peak; 0: 0.02 */
     double noise_factor;   /* the threshold over the measures' lower quartile; 0: 8 */
@@ -59,7 +65,10 @@ typedef struct {
     double pilot_peak;             /* the largest plane measure P (output units) */
     double pilot_quartile;         /* the lower quartile Q of the P_d */
     double pilot_threshold;        /* a plane above it is occupied; 0 when the pilot saw no contrast */
+    double votes_seconds;          /* the votes' wall time */
     double pilot_seconds;          /* the pilot's wall time, setup included */
+    double pilot_rel_change[SLFM_RL_EXTENT_MAX_PILOT]; /* its slfm_rl_report rel_change per iteration */
+    double pilot_iteration_seconds[SLFM_RL_EXTENT_MAX_PILOT]; /* its cumulative seconds (slfm_rl_report) */
 } slfm_rl_extent;
 
 void slfm_rl_extent_options_default(slfm_rl_extent_options *opt);

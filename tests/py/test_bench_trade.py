@@ -221,6 +221,11 @@ def test_recon_skips_recorded(trade, tmp_path):
     rep = json.loads((d / "rep.json").read_text())
     sk = rep["skipped"]
     assert sk["depths"]["enabled"] is True and sk["iterations_max"] == 3 and sk["tolerance"] == 1e-3
+    # The occupied depths come from the votes and the pilot RL (recon/rl_extent.h); both are recorded.
+    dep = sk["depths"]
+    assert dep["pilot_iterations"] == 1 and dep["pilot_seconds"] > 0 and dep["votes_um"] is not None
+    assert dep["pilot_um"] is None or dep["modelled_um"][0] <= dep["pilot_um"][0] <= dep["pilot_um"][1] <= dep["modelled_um"][1]
+    assert dep["modelled_um"][0] <= dep["votes_um"][0] <= dep["votes_um"][1] <= dep["modelled_um"][1]
     assert len(rep["z_um"]) == 9
     r = run("recon", "--method", "rl", "--iters", 3, "--full-depth", "--tolerance", 0, "--psf", d / "psf.tif",
             d / "sim" / "views.tif", "-o", d / "rl2.ome.tif", "-q", "--report", d / "rep2.json")
