@@ -129,13 +129,14 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
             slfm_error_prefix("occupied depths: pilot");
         else
             rc = 0;
-        slfm_rl_free(rl);
-        if (rc == 0) {
-            out->pilot_iterations = rep.iterations;
+        if (rc == 0) /* the report's arrays live in the RL object */
             for (int k = 0; k < rep.iterations && !rep.empty; k++) {
                 out->pilot_rel_change[k] = rep.rel_change[k];
                 out->pilot_iteration_seconds[k] = rep.seconds[k];
             }
+        slfm_rl_free(rl);
+        if (rc == 0) {
+            out->pilot_iterations = rep.iterations;
             plane_measures(vol, D, plane, tmp, p);
             double hi = 0;
             for (int k = 0; k < D; k++)

@@ -22,9 +22,10 @@
  * i.e. well above the empty planes (noise_factor Q), but never required above plane_fraction of the
  * peak (noisy data, or a sample filling the depth) and always above dim_fraction of it (the skirts of a
  * bright structure). The pilot counts only when it sees contrast: max P > noise_factor Q.
- * Measured (docs/trade-63x-1.4.md, 15^2 views of the wave-optics 63x-1.4 PSF): the pilot located
- * every sample's planes (bubbles at 2000 photons: planes 0..12, truth 0..11, where the votes said
- * 13..49), while the votes alone missed a steep tube's planes 72..100 and a dim bead layer.
+ * Measured (docs/trade-63x-1.4.md, 15^2 views of the wave-optics 63x-1.4 PSF): the pilot located every
+ * sample's planes at 200 and 2000 photons (bubbles at 2000: planes 0..19, truth 0..11, where the votes
+ * said 13..49), while the votes alone missed a steep tube's planes 72..100 and a dim bead layer; at 20
+ * photons it misses dim ends whose measure is at the noise's.
  * Known weakness: RL piles noise at a PSF's degenerate depths (in the synthetic PSF of the tests, the
  * focal plane where every view's kernel coincides), which then look occupied: modelled, never dropped.
  *
