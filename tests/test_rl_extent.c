@@ -130,6 +130,14 @@ static void test_near_axial_tube(void)
     CHECK_INT(v.votes_last, x.votes_last);
     CHECK(v.extent.count <= x.extent.count);
     fprintf(stderr, "near-axial tube, votes alone: modelled %d + %d\n", v.extent.first, v.extent.count);
+    /* The pilot's range alone (no_votes): its planes plus the margin. */
+    xo.pilot_iterations = 0;
+    xo.no_votes = true;
+    slfm_rl_extent pv;
+    CHECK(slfm_rl_extent_estimate(s->psf, &o, s->meas, &xo, &pv, NULL, NULL, NULL) == 0);
+    CHECK_INT(pv.pilot_first, x.pilot_first);
+    CHECK_INT(pv.extent.first, x.pilot_first - 2 > 0 ? x.pilot_first - 2 : 0);
+    CHECK_INT(pv.extent.first + pv.extent.count - 1, x.pilot_last + 2 < ND - 1 ? x.pilot_last + 2 : ND - 1);
     /* RL (5 iterations) over the modelled planes against RL over all. */
     float *full = malloc(sizeof(float) * ND * VH * VH), *part = malloc(sizeof(float) * ND * VH * VH);
     run_rl(s, 5, 0, 0, full);
@@ -216,7 +224,9 @@ static void test_blank_and_bad(void)
     double votes[ND], measure[ND];
     CHECK(slfm_rl_extent_estimate(s->psf, &o, s->meas, NULL, &x, measure, votes, NULL) == 0);
     print_extent("noise only", &x, votes, measure);
-    CHECK_INT(x.votes_first, -1);
+    CHECK_INT(x.votes_first, -1); /* the votes see no signal: empty, and no pilot is run */
+    CHECK_INT(x.extent.count, 0);
+    CHECK_INT(x.pilot_iterations, 0);
     /* NaN samples: distrusted by the pilot, neutral for the votes. */
     s->meas[3 * MH * MH + 7] = NAN;
     CHECK(slfm_rl_extent_estimate(s->psf, &o, s->meas, NULL, &x, measure, votes, NULL) == 0);
