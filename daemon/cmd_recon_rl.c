@@ -97,7 +97,8 @@ int cmd_recon_rl(int argc, char **argv)
         {"relaxation", 0, CLI_DOUBLE, &relaxation, "scale of the per-view weights, (0, 1] (default 1)", false},
         {"z-um", 0, CLI_STRING, &z_range, "reconstruct only the psf depths within MIN,MAX µm", false},
         {"full-depth", 0, CLI_FLAG, &full_depth,
-         "model every depth (default: only the occupied depths found in the views plus 2 planes; not with --z-um)",
+         "model every depth (default: only the occupied depths found in the views and a 1-iteration pilot, plus 2 "
+         "planes; not with --z-um)",
          false},
         {"roi", 0, CLI_STRING, &roi, "reconstruct only Y,X,H,W of the views (samples, whole scan cycles)", false},
         {"margin", 0, CLI_INT, &margin, "context samples around the roi (multiple of the scan)", false},
