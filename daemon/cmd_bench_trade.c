@@ -11,7 +11,8 @@
  *
  * Modes: RL 1/3/10/30 iterations (--rl-iters; one run, the volume taken after each count, time from the
  * run's own per-iteration clock), RL 10 + DAO, preDAO + RL 10 (preDAO on/off), RL 10 modelling only the
- * occupied depths (10, or the largest count when 10 is not listed); with --model: SeReNet (whole image),
+ * occupied depths (10, or the largest count when 10 is not listed; the estimate's votes and pilot RL are
+ * in its time and its pilot in its work, recon/rl_extent.h); with --model: SeReNet (whole image),
  * SeReNet in patches (three patch sizes/overlaps), preDAO + SeReNet, SeReNet in patches with depth and
  * tile skipping (compare with the same patches without); with --fmodel: F-SeReNet (recon/fserenet.h,
  * one whole-volume pass). With --twnet: a second, moving data set per sample and photon level (the same
@@ -35,6 +36,7 @@
 #include "recon/psf.h"
 #include "recon/realign.h"
 #include "recon/rl.h"
+#include "recon/rl_extent.h"
 #include "recon/scene_extent.h"
 #include "recon/serenet.h"
 #include "sim/forward.h"
@@ -185,13 +187,14 @@ typedef struct {
     int ncounts;
     float **vols;
     int D, H, W, first;
+    int offset; /* iterations done before this run (a pilot's) */
 } rl_snap;
 
 static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
 {
     rl_snap *s = ctx;
     for (int k = 0; k < s->ncounts; k++)
-        if (s->counts[k] == iteration)
+        if (s->counts[k] == iteration + s->offset)
             slfm_rl_current_volume(rl, s->vols[k] + (size_t)s->first * s->H * s->W);
     return 0;
 }
@@ -207,6 +210,8 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     const double t0 = omp_get_wtime() - t_motion;
     slfm_predao *pd = NULL;
     slfm_rl *rl = NULL;
+    float *pilot = NULL; /* the pilot RL's volume (skipping) */
+    int offset = 0;      /* its iterations, when RL continues from it */
     int rc = -1;
     if (predao) {
         slfm_predao_options po;
@@ -227,34 +232,39 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     o.threads = mc->threads;
     *work = 1;
     if (skip) {
-        float *shift = malloc(sizeof(float) * 2 * (size_t)mc->psf->nviews * mc->psf->ndepths);
-        if (!shift) {
+        /* Coherence votes and a 1-iteration pilot RL over every depth (recon/rl_extent.h), both timed; RL
+         * over the modelled depths starts from the pilot's volume and runs the remaining iterations. */
+        slfm_rl_extent ex;
+        const size_t plane = (size_t)ds->H * ds->W;
+        pilot = malloc(sizeof(float) * plane * ds->D);
+        if (!pilot) {
             slfm_fail("out of memory");
             goto out;
         }
-        for (size_t i = 0; i < 2 * (size_t)mc->psf->nviews * mc->psf->ndepths; i++)
-            shift[i] = mc->psf->centroid[i] * (float)mc->psf->optics.scan / (float)mc->psf->optics.nnum;
-        slfm_depth_extent e;
-        const int erc = slfm_depth_extent_estimate(views, mc->psf->views, mc->psf->nviews, ds->mh, ds->mw, shift,
-                                                   mc->psf->ndepths, NULL, &e, NULL);
-        free(shift);
-        if (erc != 0)
+        if (slfm_rl_extent_estimate(mc->psf, &o, views, NULL, &ex, NULL, NULL, pilot) != 0)
             goto out;
+        const slfm_depth_extent e = ex.extent;
+        const bool warm = ex.pilot_iterations > 0 && ex.pilot_iterations < o.iterations;
+        if (warm)
+            offset = ex.pilot_iterations;
+        /* Work in plane-iterations: the pilot's over every depth, the rest over the modelled ones. */
+        const double pilot_work = (double)ex.pilot_iterations / o.iterations;
         if (e.count == 0) { /* nothing to model: background */
             for (int k = 0; k < ncounts; k++) {
                 memset(vols[k], 0, sizeof(float) * (size_t)ds->D * ds->H * ds->W);
                 seconds[k] = omp_get_wtime() - t0;
             }
-            *work = 0;
+            *work = pilot_work;
             rc = 0;
             goto out;
         }
         o.depth_first = e.first;
         o.depth_count = e.count;
-        *work = (double)e.count / ds->D;
+        *work = pilot_work + (double)(o.iterations - offset) / o.iterations * e.count / ds->D;
+        o.iterations -= offset;
     }
     rl_snap snap = {.counts = counts, .ncounts = ncounts, .vols = vols, .D = ds->D, .H = ds->H, .W = ds->W,
-                    .first = o.depth_first};
+                    .first = o.depth_first, .offset = offset};
     o.on_iteration = rl_snapshot;
     o.on_iteration_ctx = &snap;
     for (int k = 0; k < ncounts; k++)
@@ -263,12 +273,15 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
         goto out;
     const double t_pre = omp_get_wtime() - t0;
     float *last = vols[ncounts - 1] + (size_t)o.depth_first * ds->H * ds->W;
+    if (offset)
+        memcpy(last, pilot + (size_t)o.depth_first * ds->H * ds->W, sizeof(float) * (size_t)o.depth_count * ds->H * ds->W);
     slfm_rl_report rep;
-    if (slfm_rl_run(rl, views, NULL, last, false, NULL, &rep) != 0)
+    if (slfm_rl_run(rl, views, NULL, last, offset > 0, NULL, &rep) != 0)
         goto out;
-    /* create's setup and preDAO, then RL's own clock after each iteration (the snapshots are not timed). */
+    /* create's setup, preDAO and the occupied-depth estimate, then RL's own clock after each iteration (the
+     * snapshots are not timed). Counts up to the pilot's (none listed with skipping) take the setup's time. */
     for (int k = 0; k < ncounts; k++) {
-        const int it = counts[k] <= rep.iterations ? counts[k] : rep.iterations;
+        const int it = (counts[k] <= rep.iterations + offset ? counts[k] : rep.iterations + offset) - offset;
         seconds[k] = t_pre + (it > 0 ? rep.seconds[it - 1] : rep.setup_seconds);
     }
     rc = 0;
@@ -277,6 +290,7 @@ out:
         slfm_error_prefix("rl");
     slfm_rl_free(rl);
     slfm_predao_free(pd);
+    free(pilot);
     free(views);
     return rc;
 }
