@@ -156,7 +156,37 @@ static int load_path(const char *path, slfm_twnet_dataset *d, int *count, int de
 typedef struct {
     int count, lenslets, seed;
     const char *save_dir, *psf_path, *preset;
+    slfm_sample_kind kinds[8];  /* drawn uniformly from this list (default bubtub twice, beads, tubes, bubbles) */
+    int nkinds;
+    int motion;                 /* 0: any (static, rigid, non-rigid, both at 1/4 each); 1: static only;
+                                 * 2: moving only (rigid, non-rigid, both at 1/3 each) */
 } sim_request;
+
+/* --sim-kinds: a comma-separated list of sample kinds (repeats weight a kind). */
+static int parse_sim_kinds(const char *list, sim_request *rq)
+{
+    rq->nkinds = 0;
+    const char *p = list;
+    while (*p) {
+        const char *e = strchr(p, ',');
+        size_t len = e ? (size_t)(e - p) : strlen(p);
+        char name[32];
+        if (len == 0 || len >= sizeof name || rq->nkinds == 8)
+            return slfm_fail("--sim-kinds '%s': expected up to 8 comma-separated kinds (bubtub, beads, tubes, bubbles)",
+                             list);
+        memcpy(name, p, len);
+        name[len] = 0;
+        if (slfm_sample_kind_parse(name, &rq->kinds[rq->nkinds]) != 0)
+            return slfm_error_prefix("--sim-kinds");
+        rq->nkinds++;
+        p += len + (e ? 1 : 0);
+        if (e && !*p)
+            return slfm_fail("--sim-kinds '%s': trailing comma", list);
+    }
+    if (rq->nkinds == 0)
+        return slfm_fail("--sim-kinds: empty list");
+    return 0;
+}
 
 static int simulate_views(const sim_request *rq, slfm_twnet_dataset *d, int *count)
 {
@@ -191,13 +221,13 @@ static int simulate_views(const sim_request *rq, slfm_twnet_dataset *d, int *cou
         motion_sim_options so;
         motion_sim_options_default(&so);
         so.lenslets = rq->lenslets;
-        static const slfm_sample_kind kinds[5] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS,
-                                                  SLFM_SAMPLE_TUBES, SLFM_SAMPLE_BUBBLES};
-        so.sample.kind = kinds[slfm_rng_below(&r, 5)];
+        so.sample.kind = rq->kinds[slfm_rng_below(&r, (uint32_t)rq->nkinds)];
         so.sample.seed = slfm_rng_u64(&r) >> 1;
         so.noise_seed = slfm_rng_u64(&r);
         so.photons = exp(slfm_rng_range(&r, log(100.0), log(3000.0)));
-        const int motion = (int)slfm_rng_below(&r, 4); /* 0 static, 1 rigid, 2 non-rigid, 3 both */
+        /* 0 static, 1 rigid, 2 non-rigid, 3 both */
+        const int motion = rq->motion == 0 ? (int)slfm_rng_below(&r, 4)
+                           : rq->motion == 1 ? 0 : 1 + (int)slfm_rng_below(&r, 3);
         so.motion.seed = slfm_rng_u64(&r) >> 1;
         so.motion.rigid_px = motion & 1 ? slfm_rng_range(&r, 1, 8) : 0;
         so.motion.nonrigid_px = motion & 2 ? slfm_rng_range(&r, 1, 6) : 0;
@@ -256,16 +286,30 @@ int cmd_train_twnet(int argc, char **argv)
     slfm_twnet_train_defaults(&c);
     const char *output = NULL, *resume = NULL, *ckpt_path = NULL, *log_path = NULL;
     int steps = (int)c.steps, crop = c.crop, batch = c.batch, seed = (int)c.seed, every = 500, print_every = 10;
-    sim_request sim = {.count = 0, .lenslets = 51, .seed = 1000, .preset = "63x-1.4"};
+    sim_request sim = {.count = 0, .lenslets = 51, .seed = 1000, .preset = "63x-1.4",
+                       .kinds = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS, SLFM_SAMPLE_TUBES,
+                                 SLFM_SAMPLE_BUBBLES},
+                       .nkinds = 5};
+    const char *sim_kinds = NULL, *sim_motion = "any";
     double lr = c.lr, reg = c.reg_weight, thr = c.outlier_threshold, tail = c.tail_bias, sub_r = c.substitute_r;
-    double still_fraction = c.still_fraction;
-    const char *still_views = "input";
+    double still_fraction = c.still_fraction, reg_out = c.reg_weight_outliers, kappa = c.temporal_kappa;
+    int window = c.temporal_window;
+    const char *still_views = "input", *outlier_test = "spatial";
     cli_option options[] = {
         {"steps", 0, CLI_INT, &steps, "train until this many steps in total (default 2000)", false},
         {"crop", 0, CLI_INT, &crop, "crop side in lenslets, a multiple of 16 (default 48: 144 x 144 pixels)", false},
         {"batch", 0, CLI_INT, &batch, "crops per step (default 8)", false},
         {"lr", 0, CLI_DOUBLE, &lr, "Adam learning rate (default 1e-3; betas 0.9, 0.999, eps 1e-8)", false},
         {"reg", 0, CLI_DOUBLE, &reg, "weight of the -log r regulariser (default 1e-3)", false},
+        {"reg-outliers", 0, CLI_DOUBLE, &reg_out, "weight of the -log r regulariser on the target's outliers (default "
+                                                  "-1: the same as --reg)", false},
+        {"outlier-test", 0, CLI_STRING, &outlier_test, "what marks the target's outliers: spatial (the issue's rule, "
+                                                       "default: contrast against the 8-neighbour mean) or temporal "
+                                                       "(disagreement with X_4 growing with time, recon/motion_temporal.h)",
+         false},
+        {"temporal-window", 0, CLI_INT, &window, "temporal test: window side in pixels, odd (default 31)", false},
+        {"temporal-kappa", 0, CLI_DOUBLE, &kappa, "temporal test: outlier where E_far > (1 + kappa) E_near (default 0.3)",
+         false},
         {"outlier-threshold", 0, CLI_DOUBLE, &thr, "relative deviation from the 8-neighbour mean that marks an "
                                                     "outlier in the target (default 0.2)", false},
         {"substitute-r", 0, CLI_DOUBLE, &sub_r, "outliers of the target take the classic TW(R) (R in 0..1) instead of "
@@ -285,6 +329,10 @@ int cmd_train_twnet(int argc, char **argv)
         {"simulate", 0, CLI_INT, &sim.count, "add this many simulated centre views (moving and static samples)", false},
         {"sim-lenslets", 0, CLI_INT, &sim.lenslets, "side of the simulated views in lenslets (default 51: 153 pixels)", false},
         {"sim-seed", 0, CLI_INT, &sim.seed, "seed of the simulated set (default 1000)", false},
+        {"sim-kinds", 0, CLI_STRING, &sim_kinds, "sample kinds of the simulated views, comma-separated, drawn "
+                                                 "uniformly (default bubtub,bubtub,beads,tubes,bubbles)", false},
+        {"sim-motion", 0, CLI_STRING, &sim_motion, "motion of the simulated views: any (default: static, rigid, "
+                                                   "non-rigid, both at 1/4 each), static or moving", false},
         {"sim-save", 0, CLI_STRING, &sim.save_dir, "keep the simulated views as TIFFs in this directory", false},
         {"preset", 'p', CLI_STRING, &sim.preset, "optics preset of the simulation (default 63x-1.4)", false},
         {"psf", 0, CLI_STRING, &sim.psf_path, "PSF of every view for the simulation (default: the PSF cache)", false},
@@ -299,6 +347,10 @@ int cmd_train_twnet(int argc, char **argv)
         return rc == 1 ? 0 : rc;
     if (!output) {
         fprintf(stderr, "slfm train-twnet: -o model.safetensors is required\n");
+        return 2;
+    }
+    if (strcmp(outlier_test, "spatial") != 0 && strcmp(outlier_test, "temporal") != 0) {
+        fprintf(stderr, "slfm train-twnet: --outlier-test must be spatial or temporal, not '%s'\n", outlier_test);
         return 2;
     }
     if (strcmp(still_views, "input") != 0 && strcmp(still_views, "outliers") != 0) {
@@ -324,6 +376,21 @@ int cmd_train_twnet(int argc, char **argv)
             slfm_twnet_dataset_free(&data);
             return cli_fail("train-twnet", NULL);
         }
+    if (sim_kinds && parse_sim_kinds(sim_kinds, &sim) != 0) {
+        slfm_twnet_dataset_free(&data);
+        return cli_fail("train-twnet", NULL);
+    }
+    if (strcmp(sim_motion, "any") == 0)
+        sim.motion = 0;
+    else if (strcmp(sim_motion, "static") == 0)
+        sim.motion = 1;
+    else if (strcmp(sim_motion, "moving") == 0)
+        sim.motion = 2;
+    else {
+        fprintf(stderr, "slfm train-twnet: --sim-motion must be any, static or moving, not '%s'\n", sim_motion);
+        slfm_twnet_dataset_free(&data);
+        return 2;
+    }
     if (sim.count < 0 || sim.seed < 0) {
         fprintf(stderr, "slfm train-twnet: --simulate and --sim-seed must be >= 0\n");
         slfm_twnet_dataset_free(&data);
@@ -349,7 +416,9 @@ int cmd_train_twnet(int argc, char **argv)
                                  cli_option_seen(&spec, "lr") || cli_option_seen(&spec, "reg") ||
                                  cli_option_seen(&spec, "seed") || cli_option_seen(&spec, "outlier-threshold") ||
                                  cli_option_seen(&spec, "init-r-logit") || cli_option_seen(&spec, "substitute-r") ||
-                                 cli_option_seen(&spec, "still-views") || cli_option_seen(&spec, "still-fraction");
+                                 cli_option_seen(&spec, "still-views") || cli_option_seen(&spec, "still-fraction") ||
+                                 cli_option_seen(&spec, "reg-outliers") || cli_option_seen(&spec, "outlier-test") ||
+                                 cli_option_seen(&spec, "temporal-window") || cli_option_seen(&spec, "temporal-kappa");
         if (conflicting) {
             fprintf(stderr, "slfm train-twnet: --resume continues the checkpoint's run; only --steps may change\n");
             slfm_twnet_dataset_free(&data);
@@ -372,6 +441,10 @@ int cmd_train_twnet(int argc, char **argv)
         c.substitute_r = (float)sub_r;
         c.still_target_input = strcmp(still_views, "input") == 0;
         c.still_fraction = still_fraction;
+        c.reg_weight_outliers = reg_out;
+        c.outlier_test = strcmp(outlier_test, "temporal") == 0 ? SLFM_TWNET_OUTLIERS_TEMPORAL : SLFM_TWNET_OUTLIERS_SPATIAL;
+        c.temporal_window = window;
+        c.temporal_kappa = (float)kappa;
         c.seed = (uint64_t)seed;
         if (slfm_twnet_trainer_init(&t, &c) != 0) {
             slfm_twnet_dataset_free(&data);

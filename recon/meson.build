@@ -58,6 +58,7 @@ recon_sources = files(
   'tiff_io.c',
   'views.c',
   'motion_tw.c',
+  'motion_temporal.c',
   'conv2d.c',
   'nn2d.c',
   'twnet.c',

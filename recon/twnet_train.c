@@ -3,6 +3,7 @@
 #include "recon/array_util.h"
 #include "recon/error.h"
 #include "recon/json_util.h"
+#include "recon/motion_temporal.h"
 #include "recon/rng.h"
 #include "recon/safetensors.h"
 
@@ -28,7 +29,8 @@ int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w)
     s->x = malloc(sizeof(float) * 9 * n);
     s->target = malloc(sizeof(float) * n);
     s->mask = malloc(n);
-    if (!s->phases || !s->x1 || !s->x || !s->target || !s->mask) {
+    s->scratch = malloc(sizeof(float) * 3 * n);
+    if (!s->phases || !s->x1 || !s->x || !s->target || !s->mask || !s->scratch) {
         slfm_twnet_sample_free(s);
         return slfm_fail("twnet sample: out of memory");
     }
@@ -42,6 +44,7 @@ void slfm_twnet_sample_free(slfm_twnet_sample *s)
     free(s->x);
     free(s->target);
     free(s->mask);
+    free(s->scratch);
     memset(s, 0, sizeof *s);
 }
 
@@ -66,28 +69,36 @@ int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, fl
         return 0;
     }
     const float *x_centre = s->x + (size_t)SLFM_TW_CENTRE_TIME * n;
-    if (rule->substitute_r < 0) {
-        s->outliers = slfm_tw_outlier_target(crop, s->x1, x_centre, 3 * h, 3 * w, rule->outlier_threshold, s->mask,
-                                             s->target);
-        return 0;
+    if (rule->test == SLFM_TWNET_OUTLIERS_TEMPORAL) {
+        /* The temporal test runs on the normalised X_t (it is a ratio: the units do not matter). */
+        if (rule->temporal_window < 1 || rule->temporal_window % 2 == 0 || rule->temporal_window / 2 > 3 * h - 2 ||
+            rule->temporal_window / 2 > 3 * w - 2 || !(rule->temporal_kappa >= 0))
+            return slfm_fail("twnet sample: temporal window %d (odd, at most %d here) or kappa %g (>= 0) invalid",
+                             rule->temporal_window, 2 * (3 * (h < w ? h : w) - 2) + 1, (double)rule->temporal_kappa);
+        s->outliers = slfm_tw_temporal_outlier_mask(s->x, 3 * h, 3 * w, rule->temporal_window, rule->temporal_kappa,
+                                                    s->mask, s->scratch);
+    } else {
+        s->outliers = slfm_tw_outlier_mask(crop, 3 * h, 3 * w, rule->outlier_threshold, s->mask);
     }
-    /* The classic estimate TW(substitute_r) as the substitute, formed in target and then overwritten by x1
-     * wherever the pixel is not an outlier. */
-    slfm_tw_fuse(s->x1, s->x, n, rule->substitute_r, s->target);
-    s->outliers = slfm_tw_outlier_mask(crop, 3 * h, 3 * w, rule->outlier_threshold, s->mask);
+    /* The substitute: X_4 (the issue's), or the classic estimate TW(substitute_r), formed in target and then
+     * overwritten by x1 wherever the pixel is not an outlier. */
+    if (rule->substitute_r < 0)
+        memcpy(s->target, x_centre, sizeof(float) * n);
+    else
+        slfm_tw_fuse(s->x1, s->x, n, rule->substitute_r, s->target);
     for (size_t i = 0; i < n; i++)
         if (!s->mask[i])
             s->target[i] = s->x1[i];
     return 0;
 }
 
-void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda, float *dz,
-                     slfm_twnet_loss_terms *terms)
+void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda,
+                     double lambda_outliers, float *dz, slfm_twnet_loss_terms *terms)
 {
     const size_t n = (size_t)9 * s->h * s->w;
     /* dz first holds TW(r), then the MSE gradient with respect to TW, then dL/dz. */
     slfm_tw_fuse_map(s->x1, s->x, n, r, dz);
-    double sse = 0, reg = 0, rsum = 0;
+    double sse = 0, reg = 0, reg_out = 0, rsum = 0;
     const float inv_n2 = (float)(2.0 / (double)n);
     for (size_t i = 0; i < n; i++) {
         const float d = dz[i] - s->target[i];
@@ -95,18 +106,22 @@ void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z,
         dz[i] = inv_n2 * d;
         /* -log sigmoid(z) = softplus(-z), without overflow for either sign. */
         const double zi = z[i];
-        reg += zi > 0 ? log1p(exp(-zi)) : -zi + log1p(exp(zi));
+        const double nlr = zi > 0 ? log1p(exp(-zi)) : -zi + log1p(exp(zi));
+        reg += nlr;
+        reg_out += s->mask[i] ? nlr : 0;
         rsum += r[i];
     }
     slfm_tw_fuse_map_backward(s->x1, s->x, n, r, dz, dz);
-    const float lam_n = (float)(lambda / (double)n);
+    const float lam_n = (float)(lambda / (double)n), lam_out_n = (float)(lambda_outliers / (double)n);
     for (size_t i = 0; i < n; i++) {
         const float ri = r[i];
-        dz[i] = dz[i] * (1 - ri) * ri - lam_n * (1 - ri);
+        dz[i] = dz[i] * (1 - ri) * ri - (s->mask[i] ? lam_out_n : lam_n) * (1 - ri);
     }
     terms->mse = sse / (double)n;
     terms->reg = reg / (double)n;
-    terms->loss = terms->mse + lambda * terms->reg;
+    /* With one weight everywhere the loss is the issue's, in its own arithmetic. */
+    terms->loss = lambda_outliers == lambda ? terms->mse + lambda * terms->reg
+                                            : terms->mse + (lambda * (reg - reg_out) + lambda_outliers * reg_out) / (double)n;
     terms->mean_r = rsum / (double)n;
 }
 
@@ -179,7 +194,11 @@ void slfm_twnet_train_defaults(slfm_twnet_train_config *c)
     c->beta2 = 0.999;
     c->eps = 1e-8;
     c->reg_weight = 1e-3;
+    c->reg_weight_outliers = -1;
+    c->outlier_test = SLFM_TWNET_OUTLIERS_SPATIAL;
     c->outlier_threshold = 0.2f;
+    c->temporal_window = 31;
+    c->temporal_kappa = 0.3f;
     c->substitute_r = -1.0f;
     c->still_target_input = true;
     c->still_fraction = 0;
@@ -199,6 +218,20 @@ int slfm_twnet_train_config_validate(const slfm_twnet_train_config *c)
         return slfm_fail("twnet training: steps %lld must be >= 0", c->steps);
     if (!(c->reg_weight >= 0) || !isfinite(c->reg_weight))
         return slfm_fail("twnet training: regulariser weight %g must be >= 0", c->reg_weight);
+    if (!(c->reg_weight_outliers <= 1e6) || !isfinite(c->reg_weight_outliers))
+        return slfm_fail("twnet training: outlier regulariser weight %g must be finite (negative: the same as the "
+                         "regulariser weight)", c->reg_weight_outliers);
+    if (c->outlier_test != SLFM_TWNET_OUTLIERS_SPATIAL && c->outlier_test != SLFM_TWNET_OUTLIERS_TEMPORAL)
+        return slfm_fail("twnet training: unknown outlier test %d", (int)c->outlier_test);
+    if (c->outlier_test == SLFM_TWNET_OUTLIERS_TEMPORAL) {
+        if (c->temporal_window < 1 || c->temporal_window % 2 == 0 || c->temporal_window / 2 > 3 * c->crop - 2)
+            return slfm_fail("twnet training: temporal window %d must be odd, 1..%d (the crop)", c->temporal_window,
+                             2 * (3 * c->crop - 2) + 1);
+        if (!(c->temporal_kappa >= 0) || !isfinite(c->temporal_kappa))
+            return slfm_fail("twnet training: temporal kappa %g must be >= 0", (double)c->temporal_kappa);
+        if (slfm_tw_temporal_order_check(c->order) != 0)
+            return slfm_error_prefix("twnet training");
+    }
     if (!(c->outlier_threshold > 0) || !isfinite(c->outlier_threshold))
         return slfm_fail("twnet training: outlier threshold %g must be > 0", (double)c->outlier_threshold);
     if (!(c->substitute_r <= 1) || !isfinite(c->substitute_r))
@@ -233,6 +266,14 @@ char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c)
     json_object_set_new(o, "eps", json_real(c->eps));
     json_object_set_new(o, "reg_weight", json_real(c->reg_weight));
     json_object_set_new(o, "outlier_threshold", json_real(c->outlier_threshold));
+    /* Written only when they differ from the rule, so earlier configurations stay as they were. */
+    if (c->reg_weight_outliers >= 0)
+        json_object_set_new(o, "reg_weight_outliers", json_real(c->reg_weight_outliers));
+    if (c->outlier_test == SLFM_TWNET_OUTLIERS_TEMPORAL) {
+        json_object_set_new(o, "outlier_test", json_string("temporal"));
+        json_object_set_new(o, "temporal_window", json_integer(c->temporal_window));
+        json_object_set_new(o, "temporal_kappa", json_real(c->temporal_kappa));
+    }
     json_object_set_new(o, "substitute_r", json_real(c->substitute_r));
     json_object_set_new(o, "still_target_input", json_boolean(c->still_target_input));
     json_object_set_new(o, "still_fraction", json_real(c->still_fraction));
@@ -251,8 +292,9 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         return -1;
     slfm_twnet_train_defaults(c);
     long long crop = 0, batch = 0, steps = 0;
-    double thr = 0, tail = 0, sub = -1;
-    const char *seed = NULL;
+    double thr = 0, tail = 0, sub = -1, kappa = c->temporal_kappa;
+    long long window = c->temporal_window;
+    const char *seed = NULL, *test = "spatial";
     int rc = 0;
     /* Fields added after the first shipped model: a checkpoint without them was trained with the outlier
      * rule on every view and X_4 as the substitute. */
@@ -268,6 +310,10 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         slfm_json_number(o, "substitute_r", false, source, &sub) < 0 ||
         slfm_json_bool(o, "still_target_input", false, source, &c->still_target_input) < 0 ||
         slfm_json_number(o, "still_fraction", false, source, &c->still_fraction) < 0 ||
+        slfm_json_number(o, "reg_weight_outliers", false, source, &c->reg_weight_outliers) < 0 ||
+        slfm_json_string(o, "outlier_test", false, source, &test) < 0 ||
+        slfm_json_int(o, "temporal_window", false, source, &window) < 0 ||
+        slfm_json_number(o, "temporal_kappa", false, source, &kappa) < 0 ||
         slfm_json_string(o, "seed", true, source, &seed) < 0)
         rc = -1;
     json_t *order = json_object_get(o, "order");
@@ -291,6 +337,14 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         c->outlier_threshold = (float)thr;
         c->substitute_r = (float)sub;
         c->tail_bias = (float)tail;
+        c->temporal_window = (int)window;
+        c->temporal_kappa = (float)kappa;
+        if (strcmp(test, "spatial") == 0)
+            c->outlier_test = SLFM_TWNET_OUTLIERS_SPATIAL;
+        else if (strcmp(test, "temporal") == 0)
+            c->outlier_test = SLFM_TWNET_OUTLIERS_TEMPORAL;
+        else
+            rc = slfm_fail("%s: field 'outlier_test': '%s' is neither spatial nor temporal", source, test);
     }
     json_decref(o);
     if (rc == 0 && slfm_twnet_train_config_validate(c) != 0)
@@ -419,7 +473,10 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
         float *cropbuf = t->buffers + (size_t)tid * 4 * n, *rr = cropbuf + n, *z = rr + n, *dz = z + n;
         for (int y = 0; y < full; y++)
             memcpy(cropbuf + (size_t)y * full, d->views[v] + (size_t)(y0 + y) * W + x0, sizeof(float) * (size_t)full);
-        const slfm_twnet_target_rule rule = {.outlier_threshold = c->outlier_threshold,
+        const slfm_twnet_target_rule rule = {.test = c->outlier_test,
+                                             .outlier_threshold = c->outlier_threshold,
+                                             .temporal_window = c->temporal_window,
+                                             .temporal_kappa = c->temporal_kappa,
                                              .substitute_r = c->substitute_r,
                                              .still = c->still_target_input && d->still[v]};
         if (slfm_twnet_sample_make(s, cropbuf, d->lo[v], d->hi[v], c->order, &rule) != 0) {
@@ -429,7 +486,8 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
         }
         slfm_twnet_forward(&t->net, t->work[tid], s->phases, rr);
         slfm_twnet_logits(t->work[tid], z);
-        slfm_twnet_loss(s, rr, z, c->reg_weight, dz, &item_terms[i]);
+        slfm_twnet_loss(s, rr, z, c->reg_weight, c->reg_weight_outliers < 0 ? c->reg_weight : c->reg_weight_outliers,
+                        dz, &item_terms[i]);
         memset(t->item_grad[i], 0, sizeof(float) * SLFM_TWNET_PARAMS);
         slfm_twnet_backward(&t->net, t->work[tid], dz, t->item_grad[i]);
     }

@@ -42,6 +42,7 @@
 typedef struct {
     int h, w;
     float *phases, *x1, *x, *target;
+    float *scratch;       /* [3][3h][3w] for the temporal test */
     unsigned char *mask;  /* [3h][3w] the outliers */
     size_t outliers;      /* pixels of x1 the target replaced */
 } slfm_twnet_sample;
@@ -49,9 +50,19 @@ typedef struct {
 int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w);
 void slfm_twnet_sample_free(slfm_twnet_sample *s);
 
+/* Which test marks the outliers of the target. */
+typedef enum {
+    SLFM_TWNET_OUTLIERS_SPATIAL = 0,  /* the rule: |x - m8| > threshold m8 (slfm_tw_outlier_mask) */
+    SLFM_TWNET_OUTLIERS_TEMPORAL = 1, /* phase-to-phase growth of the disagreement with X_4 over a window
+                                       * (recon/motion_temporal.h): sharp static features are not marked */
+} slfm_twnet_outlier_test;
+
 /* How the self-supervised target is made (see the top of this file). */
 typedef struct {
-    float outlier_threshold;  /* relative deviation from the 8-neighbour mean that marks an outlier (0.2) */
+    slfm_twnet_outlier_test test;
+    float outlier_threshold;  /* spatial test: relative deviation from the 8-neighbour mean (0.2) */
+    int temporal_window;      /* temporal test: window side in pixels (odd) */
+    float temporal_kappa;     /* temporal test: an outlier where E_far > (1 + kappa) E_near */
     float substitute_r;       /* < 0: outliers take X_4 (the rule); in [0, 1]: TW(substitute_r) */
     bool still;               /* the view is known to be motion-free: target = x1, no outliers */
 } slfm_twnet_target_rule;
@@ -65,9 +76,11 @@ typedef struct {
     double mean_r;
 } slfm_twnet_loss_terms;
 
-/* The loss of a sample from the network's r and logits z [3h][3w], and dz = dL/dz [3h][3w]. */
-void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda, float *dz,
-                     slfm_twnet_loss_terms *terms);
+/* The loss of a sample from the network's r and logits z [3h][3w], and dz = dL/dz [3h][3w]. The
+ * regulariser's weight is lambda on the pixels the target keeps (mask 0) and lambda_outliers on the
+ * outliers (lambda_outliers = lambda: the issue's loss). */
+void slfm_twnet_loss(const slfm_twnet_sample *s, const float *r, const float *z, double lambda,
+                     double lambda_outliers, float *dz, slfm_twnet_loss_terms *terms);
 
 /* ---- The training set: views held in memory ---- */
 typedef struct {
@@ -89,8 +102,12 @@ typedef struct {
     int batch;                /* crops per step */
     long long steps;          /* train until this many steps in total */
     double lr, beta1, beta2, eps;
-    double reg_weight;        /* lambda */
-    float outlier_threshold;  /* 0.2 */
+    double reg_weight;        /* lambda (on the pixels the target keeps) */
+    double reg_weight_outliers; /* lambda on the target's outliers; < 0 (default -1): the same as reg_weight */
+    slfm_twnet_outlier_test outlier_test; /* default spatial (the rule) */
+    float outlier_threshold;  /* spatial test: 0.2 */
+    int temporal_window;      /* temporal test: window in pixels, odd (default 31) */
+    float temporal_kappa;     /* temporal test: threshold on E_far / E_near - 1 (default 0.3) */
     float substitute_r;       /* < 0 (default -1): outliers take X_4; in [0, 1]: the classic TW(substitute_r) */
     bool still_target_input;  /* still views: target = the raw view (default true; false: the outlier rule
                                * for every view, as the first shipped model was trained) */

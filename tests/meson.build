@@ -7,6 +7,7 @@ c_tests = {
   'resample' : 'test_resample.c',
   'conv2d' : 'test_conv2d.c',
   'motion_tw' : 'test_motion_tw.c',
+  'motion_temporal' : 'test_motion_temporal.c',
   'twnet' : 'test_twnet.c',
   'twnet_model' : 'test_twnet_model.c',
   'metrics' : 'test_metrics.c',

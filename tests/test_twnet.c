@@ -215,8 +215,8 @@ static void test_still_target(void)
     free(tw);
 }
 
-/* A view [3h][3w] of blobs that drift between the exposures. */
-static float *moving_view(int h, int w, uint64_t seed)
+/* A view [3h][3w] of blobs that drift between the exposures (drift 1) or hold still (drift 0). */
+static float *drifting_view(int h, int w, uint64_t seed, double drift)
 {
     const int H = 3 * h, W = 3 * w;
     slfm_rng g;
@@ -233,13 +233,84 @@ static float *moving_view(int h, int w, uint64_t seed)
             for (int x = j; x < W; x += 3) {
                 double s = 10;
                 for (int b = 0; b < 10; b++) {
-                    const double dy = y - cy[b] - 0.5 * (t - 4), dx = x - cx[b] + 0.4 * (t - 4);
+                    const double dy = y - cy[b] - drift * 0.5 * (t - 4), dx = x - cx[b] + drift * 0.4 * (t - 4);
                     s += 200 * exp(-(dy * dy + dx * dx) / 12.0);
                 }
                 v[(size_t)y * W + x] = (float)(s + slfm_rng_normal(&g));
             }
     }
     return v;
+}
+
+static float *moving_view(int h, int w, uint64_t seed) { return drifting_view(h, w, seed, 1); }
+
+/* The temporal outlier test in the target (recon/motion_temporal.h): a still view of blobs keeps its raw
+ * pixels, the same blobs drifting are marked and take the substitute; the regulariser weight on the outliers
+ * is its own. */
+static void test_temporal_target(void)
+{
+    const int h = 20, w = 24, H = 3 * h, W = 3 * w;
+    const size_t n = (size_t)H * W;
+    float *still = drifting_view(h, w, 5, 0), *moving = drifting_view(h, w, 5, 1), *tw = malloc(sizeof(float) * n);
+    float *r = malloc(sizeof(float) * n), *z = malloc(sizeof(float) * n), *dz1 = malloc(sizeof(float) * n),
+          *dz2 = malloc(sizeof(float) * n);
+    slfm_twnet_sample s;
+    CHECK(slfm_twnet_sample_alloc(&s, h, w) == 0);
+    slfm_twnet_target_rule rule = {.test = SLFM_TWNET_OUTLIERS_TEMPORAL, .temporal_window = 31, .temporal_kappa = 0.3f,
+                                   .substitute_r = 0.3f};
+    float lo, hi;
+    CHECK(slfm_twnet_view_range(still, h, w, &lo, &hi) == 0);
+    CHECK(slfm_twnet_sample_make(&s, still, lo, hi, slfm_tw_default_order, &rule) == 0);
+    CHECK_MSG(s.outliers < n / 100, "still blobs: %zu of %zu pixels marked", s.outliers, n);
+    size_t kept = 0;
+    for (size_t i = 0; i < n; i++)
+        kept += !s.mask[i] && s.target[i] == s.x1[i];
+    CHECK_INT(kept, n - s.outliers);
+    CHECK(slfm_twnet_view_range(moving, h, w, &lo, &hi) == 0);
+    CHECK(slfm_twnet_sample_make(&s, moving, lo, hi, slfm_tw_default_order, &rule) == 0);
+    CHECK_MSG(s.outliers > n / 2, "drifting blobs: %zu of %zu pixels marked", s.outliers, n);
+    slfm_tw_fuse(s.x1, s.x, n, rule.substitute_r, tw);
+    size_t bad = 0, marked = 0;
+    for (size_t i = 0; i < n; i++) {
+        marked += s.mask[i];
+        bad += s.target[i] != (s.mask[i] ? tw[i] : s.x1[i]);
+    }
+    CHECK_INT(bad, 0);
+    CHECK_INT(marked, s.outliers);
+    /* An even or too large window is refused, naming it. */
+    rule.temporal_window = 30;
+    CHECK(slfm_twnet_sample_make(&s, moving, lo, hi, slfm_tw_default_order, &rule) != 0 &&
+          strstr(slfm_error(), "window 30"));
+    /* The regulariser on the outliers: with lambda' there instead of lambda, dL/dz changes by
+     * -(lambda' - lambda) / n (1 - r) on the outliers and not at all elsewhere. */
+    slfm_rng g;
+    slfm_rng_seed(&g, 3);
+    for (size_t i = 0; i < n; i++) {
+        z[i] = (float)slfm_rng_range(&g, -2, 3);
+        r[i] = 1.0f / (1.0f + expf(-z[i]));
+    }
+    slfm_twnet_loss_terms t1, t2;
+    slfm_twnet_loss(&s, r, z, 1e-3, 1e-3, dz1, &t1);
+    slfm_twnet_loss(&s, r, z, 1e-3, 4e-3, dz2, &t2);
+    double worst = 0, reg_out = 0;
+    for (size_t i = 0; i < n; i++) {
+        const double expect = s.mask[i] ? -(4e-3 - 1e-3) / (double)n * (1 - r[i]) : 0;
+        const double err = fabs((double)dz2[i] - dz1[i] - expect) / (1e-3 / (double)n);
+        worst = err > worst ? err : worst;
+        if (s.mask[i])
+            reg_out += log1p(exp(-(double)z[i]));
+    }
+    CHECK_MSG(worst < 1e-3, "outlier regulariser gradient off by %g of lambda / n", worst);
+    CHECK_CLOSE(t2.loss - t1.loss, 3e-3 * reg_out / (double)n, 1e-6);
+    CHECK(t1.mse == t2.mse && t1.reg == t2.reg);
+    slfm_twnet_sample_free(&s);
+    free(still);
+    free(moving);
+    free(tw);
+    free(r);
+    free(z);
+    free(dz1);
+    free(dz2);
 }
 
 static int train(int threads, long long steps, const char *save_at, long long save_step, const char *resume_from,
@@ -300,7 +371,26 @@ static void test_training_determinism_and_resume(void)
     slfm_twnet_train_config rc;
     CHECK(slfm_twnet_trainer_resume(&t, ck, &rc) == 0);
     CHECK(rc.still_fraction == 0.5 && rc.still_target_input && rc.substitute_r == -1.0f);
+    CHECK(rc.outlier_test == SLFM_TWNET_OUTLIERS_SPATIAL && rc.reg_weight_outliers < 0);
     slfm_twnet_trainer_free(&t);
+    /* ... and the temporal test's settings and the outlier regulariser weight. */
+    slfm_twnet_train_config tc;
+    slfm_twnet_train_defaults(&tc);
+    tc.crop = 16;
+    tc.outlier_test = SLFM_TWNET_OUTLIERS_TEMPORAL;
+    tc.temporal_window = 21;
+    tc.temporal_kappa = 0.5f;
+    tc.reg_weight_outliers = 2e-4;
+    CHECK(slfm_twnet_trainer_init(&t, &tc) == 0 && slfm_twnet_trainer_save_checkpoint(&t, ck) == 0);
+    slfm_twnet_trainer_free(&t);
+    CHECK(slfm_twnet_trainer_resume(&t, ck, &rc) == 0);
+    CHECK(rc.outlier_test == SLFM_TWNET_OUTLIERS_TEMPORAL && rc.temporal_window == 21 && rc.temporal_kappa == 0.5f &&
+          rc.reg_weight_outliers == 2e-4);
+    slfm_twnet_trainer_free(&t);
+    /* The temporal test needs an order whose far and near times are balanced (the raster order is not). */
+    for (int k = 0; k < 9; k++)
+        tc.order[k] = k;
+    CHECK(slfm_twnet_train_config_validate(&tc) != 0 && strstr(slfm_error(), "axial"));
     /* A file that is not a checkpoint is refused. */
     char mp[512];
     path(mp, sizeof mp, "m.safetensors");
@@ -322,6 +412,7 @@ int main(void)
     test_infer_matches_forward();
     test_extremes();
     test_still_target();
+    test_temporal_target();
     test_training_determinism_and_resume();
     const char *files[] = {"m.safetensors", "missing.safetensors", "shape.safetensors", "nan.safetensors",
                            "other.safetensors", "extreme.safetensors", "run.ckpt"};

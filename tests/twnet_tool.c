@@ -159,7 +159,7 @@ static int cmd_loss(int argc, char **argv)
     slfm_twnet_forward(&net, wk, s.phases, r);
     slfm_twnet_logits(wk, z);
     slfm_twnet_loss_terms terms;
-    slfm_twnet_loss(&s, r, z, lambda, dz, &terms);
+    slfm_twnet_loss(&s, r, z, lambda, lambda, dz, &terms);
     slfm_twnet_backward(&net, wk, dz, grad);
     writer *wr = calloc(1, sizeof *wr);
     const float loss[4] = {(float)terms.loss, (float)terms.mse, (float)terms.reg, (float)s.outliers};
