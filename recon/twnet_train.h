@@ -7,9 +7,11 @@
  *   x       [9][3h][3w]     ShiftCubic of every time point (recon/motion_tw.h)
  *   target  [3h][3w]        x1 with its outliers replaced by a motion-free estimate: x[4], the central
  *                           frame's interpolation (the issue's rule), or the classic TW(r_sub) of the
- *                           crop when substitute_r is in [0, 1]; an outlier is a pixel of the crop as
- *                           measured (camera units, offset included) that differs from the mean m8 of its
- *                           8 neighbours by more than threshold * m8. (On offset-subtracted values the
+ *                           crop when substitute_r is in [0, 1]; an outlier is, by the spatial test (the
+ *                           issue's), a pixel of the crop as measured (camera units, offset included) that
+ *                           differs from the mean m8 of its 8 neighbours by more than threshold * m8, or, by
+ *                           the temporal test (recon/motion_temporal.h), a pixel whose neighbourhood's
+ *                           disagreement with X_4 grows with the time from the centre. (On offset-subtracted values the
  *                           relative test is meaningless near a zero background: it marks about 70 % of
  *                           the pixels of static simulated views.)
  *                           A view known to be still (every exposure of the same motion-free scene: a

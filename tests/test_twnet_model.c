@@ -3,8 +3,8 @@
  * sample, seed 5001, 1000 photons, written by `slfm eval-motion --samples 2 --views centre --save DIR`):
  * bubtub held still, its r stays near 1; drifting (rigid, 6 volume pixels peak), r drops and the corrected
  * view is closer to the still sample than the raw one. Static beads are the case the first model broke
- * (its training target marked sharp static beads as motion: raw 47.35 -> 28.95 dB); the bound below is the
- * regression guard for the fixed target, not the issue's 0.2 dB, which no model meets yet
+ * (its training target marked sharp static beads as motion: raw 47.35 -> 28.95 dB); the bound below is a
+ * regression guard on this one view, not the issue's 0.2 dB over the evaluation set
  * (models/twnet-63x-1.4.md). Skips (77) if the model is absent. */
 #include "recon/error.h"
 #include "recon/metrics.h"
@@ -16,8 +16,8 @@
 #include <string.h>
 #include <unistd.h>
 
-/* The shipped model loses 9.3 dB on the static bead view (the first model 18.4 dB). */
-#define BEADS_STILL_MAX_LOSS_DB 10.0
+/* The shipped model (run 3) loses 0.18 dB on the static bead view (run 2: 9.3 dB, the first model 18.4 dB). */
+#define BEADS_STILL_MAX_LOSS_DB 1.0
 
 static float *load(const char *root, const char *name, slfm_tiff_info *info)
 {
