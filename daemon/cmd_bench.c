@@ -33,8 +33,9 @@ static double peak_rss_mb(void)
 static int bench_serenet(int argc, char **argv)
 {
     int depth = 101, size = 99, repeats = 3, threads = 0;
-    bool no_peak = false;
+    bool no_peak = false, bf16 = false;
     cli_option options[] = {
+        {"bf16", 0, CLI_FLAG, &bf16, "also time the bfloat16 kernels (same process) and compare", false},
         {"depth", 0, CLI_INT, &depth, "depth planes (101)", false},
         {"size", 0, CLI_INT, &size, "patch side in measurement pixels (99)", false},
         {"repeats", 0, CLI_INT, &repeats, "timed runs, the median is reported (3)", false},
@@ -42,11 +43,15 @@ static int bench_serenet(int argc, char **argv)
         {"no-peak", 0, CLI_FLAG, &no_peak, "skip the FMA peak measurement", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
-    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T]",
+    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T] [--bf16]",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
+    if (bf16 && !slfm_conv_bf16_available()) {
+        fprintf(stderr, "slfm bench serenet: --bf16: this CPU has no AVX-512 BF16\n");
+        return 2;
+    }
     if (depth < 1 || size < 3 || repeats < 1 || threads < 0 || depth > 1000 || size > 4096) {
         fprintf(stderr, "slfm bench serenet: --depth 1..1000, --size 3..4096, --repeats >= 1\n");
         return 2;
@@ -81,56 +86,84 @@ static int bench_serenet(int argc, char **argv)
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
     opt.patch = size; /* one patch */
+    opt.raw_output = true; /* the network's own output (random weights: the clamp would zero most of it) */
     double *times = calloc((size_t)repeats, sizeof(double));
-    double stage[SLFM_SERENET_STAGES] = {0};
-    int oh = 0, ow = 0;
-    for (int k = 0; k <= repeats; k++) {
-        double s[SLFM_SERENET_STAGES] = {0};
-        opt.seconds = s;
-        float *vol;
-        const double t0 = omp_get_wtime();
-        if (slfm_serenet_reconstruct(&net, views, size, size, shift, depth, &opt, NULL, &vol, &oh, &ow) != 0)
+    double medians[2] = {0};
+    float *first = NULL; /* the float32 volume, for the bf16 comparison */
+    for (int prec = 0; prec <= (int)bf16; prec++) {
+        if (slfm_serenet_set_bf16(&net, prec == 1) != 0)
             return cli_fail("bench serenet", NULL);
-        const double t = omp_get_wtime() - t0;
-        free(vol);
-        if (k == 0)
-            continue; /* warm-up: page faults, thread start */
-        times[k - 1] = t;
-        for (int i = 0; i < SLFM_SERENET_STAGES; i++)
-            stage[i] += s[i] / repeats;
-        printf("  run %d: %.3f s\n", k, t);
+        printf("%s kernels:\n", prec ? "bfloat16" : "float32");
+        double stage[SLFM_SERENET_STAGES] = {0};
+        int oh = 0, ow = 0;
+        for (int k = 0; k <= repeats; k++) {
+            double s[SLFM_SERENET_STAGES] = {0};
+            opt.seconds = s;
+            float *vol;
+            const double t0 = omp_get_wtime();
+            if (slfm_serenet_reconstruct(&net, views, size, size, shift, depth, &opt, NULL, &vol, &oh, &ow) != 0)
+                return cli_fail("bench serenet", NULL);
+            const double t = omp_get_wtime() - t0;
+            if (k == 0 && prec == 0 && bf16)
+                first = vol;
+            else if (k == 0 && prec == 1) {
+                double emax = 0, vmax = 0, esum = 0;
+                const size_t n = (size_t)depth * oh * ow;
+                for (size_t i = 0; i < n; i++) {
+                    const double e = fabs((double)vol[i] - first[i]);
+                    emax = e > emax ? e : emax;
+                    esum += e;
+                    vmax = fabs(first[i]) > vmax ? fabs(first[i]) : vmax;
+                }
+                printf("  bf16 output against float32: max |diff| %.2e, mean %.2e of the float32 peak %.3g\n",
+                       emax / (vmax > 0 ? vmax : 1), esum / (double)n / (vmax > 0 ? vmax : 1), vmax);
+                free(vol);
+            } else
+                free(vol);
+            if (k == 0)
+                continue; /* warm-up: page faults, thread start */
+            times[k - 1] = t;
+            for (int i = 0; i < SLFM_SERENET_STAGES; i++)
+                stage[i] += s[i] / repeats;
+            printf("  run %d: %.3f s\n", k, t);
+        }
+        double *sorted = malloc(sizeof(double) * (size_t)repeats);
+        memcpy(sorted, times, sizeof(double) * (size_t)repeats);
+        qsort(sorted, (size_t)repeats, sizeof(double), cmp_double);
+        const double median = sorted[repeats / 2];
+        const double flops = 2.0 * slfm_serenet_macs(&net, depth, size, size);
+        double conv_s = 0;
+        for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+            conv_s += stage[SLFM_SERENET_STAGE_CONV1 + i];
+        const double peak = no_peak ? 0 : slfm_fma_peak_gflops(isa, threads, 2.0);
+        printf("output %d x %d x %d; peak RSS %.0f MB\n", depth, oh, ow, peak_rss_mb());
+        printf("seconds per patch (median of %d): %.3f\n", repeats, median);
+        printf("network GFLOP per patch: %.1f; achieved %.1f GFLOP/s end to end, %.1f GFLOP/s in the conv layers\n",
+               flops * 1e-9, flops / median * 1e-9, flops / conv_s * 1e-9);
+        if (peak > 0)
+            printf("measured FP32 FMA peak (%s, %d threads): %.1f GFLOP/s; ratio end to end %.2f, conv layers %.2f\n",
+                   slfm_conv_isa_name(isa), threads, peak, flops / median * 1e-9 / peak, flops / conv_s * 1e-9 / peak);
+        printf("per stage (mean seconds per run, GFLOP/s):\n");
+        printf("  %-28s %7.3f s\n", "depth decomposition", stage[SLFM_SERENET_STAGE_INPUT]);
+        for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+            const int f = i < 4 ? 1 : i < 6 ? 2 : 4;
+            const double fl = 2 * slfm_conv3d_macs(net.cin[i], net.cout[i], depth, size * f, size * f);
+            char name[64];
+            snprintf(name, sizeof name, "%s %d->%d @%dx", slfm_serenet_tensor_name(2 * i), net.cin[i], net.cout[i], f);
+            const double t = stage[SLFM_SERENET_STAGE_CONV1 + i];
+            printf("  %-28s %7.3f s %7.1f GFLOP/s%s\n", name, t, fl / t * 1e-9, i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
+        }
+        printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
+        printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
+        medians[prec] = median;
+        free(sorted);
     }
-    double *sorted = malloc(sizeof(double) * (size_t)repeats);
-    memcpy(sorted, times, sizeof(double) * (size_t)repeats);
-    qsort(sorted, (size_t)repeats, sizeof(double), cmp_double);
-    const double median = sorted[repeats / 2];
-    const double flops = 2.0 * slfm_serenet_macs(&net, depth, size, size);
-    double conv_s = 0;
-    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
-        conv_s += stage[SLFM_SERENET_STAGE_CONV1 + i];
-    const double peak = no_peak ? 0 : slfm_fma_peak_gflops(isa, threads, 2.0);
-    printf("output %d x %d x %d; peak RSS %.0f MB\n", depth, oh, ow, peak_rss_mb());
-    printf("seconds per patch (median of %d): %.3f\n", repeats, median);
-    printf("network GFLOP per patch: %.1f; achieved %.1f GFLOP/s end to end, %.1f GFLOP/s in the conv layers\n",
-           flops * 1e-9, flops / median * 1e-9, flops / conv_s * 1e-9);
-    if (peak > 0)
-        printf("measured FP32 FMA peak (%s, %d threads): %.1f GFLOP/s; ratio end to end %.2f, conv layers %.2f\n",
-               slfm_conv_isa_name(isa), threads, peak, flops / median * 1e-9 / peak, flops / conv_s * 1e-9 / peak);
-    printf("per stage (mean seconds per run, GFLOP/s):\n");
-    printf("  %-28s %7.3f s\n", "depth decomposition", stage[SLFM_SERENET_STAGE_INPUT]);
-    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
-        const int f = i < 4 ? 1 : i < 6 ? 2 : 4;
-        const double fl = 2 * slfm_conv3d_macs(net.cin[i], net.cout[i], depth, size * f, size * f);
-        char name[64];
-        snprintf(name, sizeof name, "%s %d->%d @%dx", slfm_serenet_tensor_name(2 * i), net.cin[i], net.cout[i], f);
-        const double t = stage[SLFM_SERENET_STAGE_CONV1 + i];
-        printf("  %-28s %7.3f s %7.1f GFLOP/s%s\n", name, t, fl / t * 1e-9, i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
-    }
-    printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
-    printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
+    free(first);
+    if (bf16)
+        printf("bfloat16 against float32 (same process, same input): %.3f s vs %.3f s, %.2fx\n", medians[1],
+               medians[0], medians[0] / medians[1]);
     printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", cli_load_average());
     free(times);
-    free(sorted);
     free(views);
     free(shift);
     slfm_serenet_free(&net);

@@ -28,7 +28,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { MAX_LEVELS = 8, MAX_KINDS = 4, MAX_METHODS = 7 };
+enum { MAX_LEVELS = 8, MAX_KINDS = 4, MAX_METHODS = 8 };
 
 typedef struct {
     const char *name;
@@ -116,7 +116,9 @@ int cmd_bench_trained(int argc, char **argv)
     const char *model = NULL, *fmodel = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
     const char *json_out = NULL;
     int size = 48, seed = 700000000, threads = 0;
+    bool bf16 = false;
     cli_option options[] = {
+        {"bf16", 0, CLI_FLAG, &bf16, "also SeReNet with bfloat16 convolutions (serenet-bf16)", false},
         {"model", 0, CLI_STRING, &model, "SeReNet model (models/serenet-63x-1.4.safetensors)", false},
         {"fserenet", 0, CLI_STRING, &fmodel, "also an F-SeReNet model (models/fserenet-63x-1.4.safetensors)", false},
         {"psf", 0, CLI_STRING, &psf_path, "the 49-view PSF the model was trained with (slfm psf --preset 63x-1.4)", false},
@@ -130,13 +132,17 @@ int cmd_bench_trained(int argc, char **argv)
     };
     cli_spec spec = {.command = "bench trained",
                      .usage = "--model M.safetensors --psf psf.tif [--fserenet F.safetensors] [--samples beads,bubbles,tubes] "
-                              "[--photons 20,200,2000] [--size N]",
+                              "[--photons 20,200,2000] [--size N] [--bf16]",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
     if (!model || !psf_path) {
         fprintf(stderr, "slfm bench trained: need --model and --psf\nusage: slfm bench trained %s\n", spec.usage);
+        return 2;
+    }
+    if (bf16 && !slfm_conv_bf16_available()) {
+        fprintf(stderr, "slfm bench trained: --bf16: this CPU has no AVX-512 BF16\n");
         return 2;
     }
     if (threads > 0)
@@ -232,8 +238,12 @@ int cmd_bench_trained(int argc, char **argv)
     double level_ms[MAX_LEVELS][MAX_METHODS] = {{0}};
     /* The ground truth itself is scored for beads: the FWHM floor of the 100 nm beads on this grid. */
     /* "empty" is the all-zero volume: the floor a reconstruction must beat on these mostly-empty samples. */
-    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "fserenet", "truth", "empty"};
-    const int nmethods = fmodel ? 5 : 4, truth = 5, empty = 6;
+    const char *names[MAX_METHODS] = {"serenet", "rl-1", "rl-3", "rl-10", "fserenet", "truth", "empty", "serenet-bf16"};
+    const int truth = 5, empty = 6, sbf16 = 7;
+    /* The reconstructions scored and averaged (truth is only scored, for the beads' FWHM floor). */
+    bool method_on[MAX_METHODS] = {true, true, true, true, fmodel != NULL, false, true, bf16};
+    /* Printed in this order: serenet-bf16 beside serenet. */
+    const int order[MAX_METHODS] = {0, sbf16, 1, 2, 3, 4, truth, empty};
     double sum_corr[MAX_METHODS] = {0};
     int ncases = 0;
     printf("| sample | photons | method | MS-SSIM | PSNR dB | r | seconds | bead FWHM lat / ax um |\n");
@@ -268,6 +278,19 @@ int cmd_bench_trained(int argc, char **argv)
                 goto fail;
             free(vol);
             vol = NULL;
+            if (bf16) {
+                /* The same network with bfloat16 convolutions (its kernels packed outside the timing). */
+                if (slfm_serenet_set_bf16(&net, true) != 0)
+                    goto fail;
+                t0 = cli_now_s();
+                if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                    goto fail;
+                res[sbf16].seconds = cli_now_s() - t0;
+                if (slfm_serenet_set_bf16(&net, false) != 0 || score(&sc, vol, &res[sbf16]) != 0)
+                    goto fail;
+                free(vol);
+                vol = NULL;
+            }
             /* RL: one 10-iteration run, volumes captured after 1, 3 and 10 (capturing is not timed). */
             slfm_rl_report rep;
             if (slfm_rl_run(rl, meas, NULL, rlvol, false, NULL, &rep) != 0)
@@ -293,8 +316,9 @@ int cmd_bench_trained(int argc, char **argv)
             memset(rlvol, 0, sizeof(float) * nvol);
             if (score(&sc, rlvol, &res[empty]) != 0)
                 goto fail;
-            for (int m = 0; m <= empty; m++) {
-                if (m >= nmethods && !(m == truth && sc.beads) && m != empty)
+            for (int oi = 0; oi < MAX_METHODS; oi++) {
+                const int m = order[oi];
+                if (!method_on[m] && !(m == truth && sc.beads))
                     continue;
                 res[m].name = names[m];
                 char fw[64] = "";
@@ -316,7 +340,7 @@ int cmd_bench_trained(int argc, char **argv)
                     json_object_set_new(o, "beads", json_integer(res[m].beads));
                 }
                 json_array_append_new(all, o);
-                if (m < nmethods || m == empty) {
+                if (method_on[m]) {
                     sum_corr[m] += res[m].corr;
                     sum_ms[m] += res[m].ms_ssim;
                     sum_t[m] += res[m].seconds;
@@ -331,9 +355,12 @@ int cmd_bench_trained(int argc, char **argv)
     }
     /* The targets. */
     printf("\nmean over %d cases:", ncases);
-    for (int m = 0; m < nmethods; m++)
-        printf(" %s MS-SSIM %.4f r %.3f (%.2f s)", names[m], sum_ms[m] / ncases, sum_corr[m] / ncases,
-               sum_t[m] / ncases);
+    for (int oi = 0; oi < MAX_METHODS; oi++) {
+        const int m = order[oi];
+        if (method_on[m] && m != empty)
+            printf(" %s MS-SSIM %.4f r %.3f (%.2f s)", names[m], sum_ms[m] / ncases, sum_corr[m] / ncases,
+                   sum_t[m] / ncases);
+    }
     printf("; the all-zero volume scores MS-SSIM %.4f\n", sum_ms[empty] / ncases);
     bool ge_rl1 = true;
     for (int li = 0; li < nlevels; li++) {
@@ -346,6 +373,18 @@ int cmd_bench_trained(int argc, char **argv)
     printf("target SeReNet >= RL-1 at every photon level: %s\n", ge_rl1 ? "met" : "missed");
     printf("target within 0.05 MS-SSIM of RL-10 on average: RL-10 - SeReNet = %.4f (%s)\n", gap, gap <= 0.05 ? "met" : "missed");
     printf("target >= 50x faster than RL-10: %.1fx (%s; same process, same inputs)\n", speed, speed >= 50 ? "met" : "missed");
+    double speed_bf16 = 0, gap_bf16 = 0;
+    bool ge_rl1_bf16 = true;
+    if (bf16) {
+        speed_bf16 = sum_t[3] / sum_t[sbf16];
+        gap_bf16 = (sum_ms[3] - sum_ms[sbf16]) / ncases;
+        for (int li = 0; li < nlevels; li++)
+            ge_rl1_bf16 &= level_ms[li][sbf16] >= level_ms[li][1];
+        printf("serenet-bf16: >= RL-1 at every photon level %s; RL-10 - serenet-bf16 = %.4f (%s); %.1fx faster than "
+               "RL-10 (%s); mean |MS-SSIM bf16 - float32| %.5f\n",
+               ge_rl1_bf16 ? "met" : "missed", gap_bf16, gap_bf16 <= 0.05 ? "met" : "missed", speed_bf16,
+               speed_bf16 >= 50 ? "met" : "missed", fabs(sum_ms[sbf16] - sum_ms[0]) / ncases);
+    }
     exit_code = 0;
     if (json_out) {
         json_t *root = json_object();
@@ -356,7 +395,9 @@ int cmd_bench_trained(int argc, char **argv)
         json_object_set_new(root, "results", all);
         all = NULL;
         json_t *means = json_object(), *lv = json_array();
-        for (int m = 0; m < nmethods; m++) {
+        for (int m = 0; m < MAX_METHODS; m++) {
+            if (!method_on[m] || m == empty)
+                continue;
             json_t *o = json_object();
             json_object_set_new(o, "ms_ssim", json_real(sum_ms[m] / ncases));
             json_object_set_new(o, "correlation", json_real(sum_corr[m] / ncases));
@@ -369,8 +410,9 @@ int cmd_bench_trained(int argc, char **argv)
         for (int li = 0; li < nlevels; li++) {
             json_t *o = json_object();
             json_object_set_new(o, "photons", json_real(levels[li]));
-            for (int m = 0; m < nmethods; m++)
-                json_object_set_new(o, names[m], json_real(level_ms[li][m] / nkinds));
+            for (int m = 0; m < MAX_METHODS; m++)
+                if (method_on[m] && m != empty)
+                    json_object_set_new(o, names[m], json_real(level_ms[li][m] / nkinds));
             json_array_append_new(lv, o);
         }
         json_object_set_new(root, "mean", means);
@@ -381,6 +423,13 @@ int cmd_bench_trained(int argc, char **argv)
         json_object_set_new(targets, "serenet_ge_rl1_every_level", json_boolean(ge_rl1));
         json_object_set_new(targets, "within_0.05_of_rl10", json_boolean(gap <= 0.05));
         json_object_set_new(targets, "50x_faster_than_rl10", json_boolean(speed >= 50));
+        if (bf16) {
+            json_object_set_new(root, "speed_rl10_over_serenet_bf16", json_real(speed_bf16));
+            json_object_set_new(root, "ms_ssim_gap_rl10_minus_serenet_bf16", json_real(gap_bf16));
+            json_object_set_new(targets, "bf16_ge_rl1_every_level", json_boolean(ge_rl1_bf16));
+            json_object_set_new(targets, "bf16_within_0.05_of_rl10", json_boolean(gap_bf16 <= 0.05));
+            json_object_set_new(targets, "bf16_50x_faster_than_rl10", json_boolean(speed_bf16 >= 50));
+        }
         json_object_set_new(root, "targets", targets);
         char *text = json_dumps(root, JSON_INDENT(1) | JSON_REAL_PRECISION(6));
         json_decref(root);

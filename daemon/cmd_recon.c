@@ -26,7 +26,7 @@
 
 typedef struct {
     const char *method, *model, *psf, *centroids, *output, *input, *predao_shifts, *format;
-    bool predao, allow_untrained, quiet, full_depth, no_skip_tiles, uint16;
+    bool predao, allow_untrained, quiet, full_depth, no_skip_tiles, uint16, bf16;
     int patch, overlap, threads;
 } recon_args;
 
@@ -141,6 +141,7 @@ static json_t *volume_metadata(const recon_args *a, const slfm_serenet *net, con
     json_object_set_new(root, "method", json_string(a->method));
     json_object_set_new(root, "model", json_string(a->model));
     json_object_set_new(root, "model_trained", json_boolean(net->trained));
+    json_object_set_new(root, "convolutions", json_string(net->bf16 ? "bfloat16" : "float32"));
     json_object_set_new(root, "preset", json_string(net->preset));
     json_object_set_new(root, "input", json_string(a->input));
     json_object_set_new(root, "scaling", json_string("reference: views minus their 1% quantile; output clamped at 0, x100"));
@@ -221,6 +222,8 @@ static int run_serenet(const recon_args *a)
         return slfm_fail("--method %s needs --model M.safetensors", a->method);
     if (!!a->psf == !!a->centroids)
         return slfm_fail("give exactly one of --psf psf.tif and --centroids c.json");
+    if (axial && a->bf16)
+        return slfm_fail("--bf16 applies to --method serenet (F-SeReNet runs float32)");
     if (axial && (a->patch || a->overlap))
         return slfm_fail("--method fserenet runs the whole volume in one pass: --patch and --overlap do not apply");
     slfm_fserenet fnet;
@@ -238,6 +241,10 @@ static int run_serenet(const recon_args *a)
     float *views = NULL, *shift = NULL, *vol = NULL;
     char *meta_text = NULL;
     slfm_predao *pd = NULL;
+    if (a->bf16 && slfm_serenet_set_bf16(&net, true) != 0) {
+        slfm_error_prefix("--bf16");
+        goto done;
+    }
     if (!net.trained && !a->allow_untrained) {
         slfm_fail("%s: the model is not marked as trained (metadata 'trained' is not 'true'), so its output "
                   "is not a reconstruction; --allow-untrained runs it anyway (tests)", a->model);
@@ -384,6 +391,8 @@ int cmd_recon(int argc, char **argv)
          "serenet: model every depth (default: only the occupied depths found in the views, plus margins)", false},
         {"no-skip-tiles", 0, CLI_FLAG, &a.no_skip_tiles,
          "serenet: compute every patch (default: patches below the noise floor are written as background)", false},
+        {"bf16", 0, CLI_FLAG, &a.bf16,
+         "serenet: bfloat16 convolutions (AVX-512 BF16 CPUs; faster, accuracy in docs/serenet.md)", false},
         {"allow-untrained", 0, CLI_FLAG, &a.allow_untrained, "run a model not marked trained (tests only)", false},
         {"threads", 0, CLI_INT, &a.threads, "worker threads (0: all cores)", false},
         {"quiet", 'q', CLI_FLAG, &a.quiet, "no progress output", false},
@@ -394,7 +403,7 @@ int cmd_recon(int argc, char **argv)
     };
     cli_spec spec = {.command = "recon",
                      .usage = "--method serenet --model M.safetensors --psf psf.tif|--centroids c.json [--predao] "
-                              "[--patch N --overlap K] [--full-depth] [--no-skip-tiles] [--format ome|imagej] [--uint16] views.tif "
+                              "[--patch N --overlap K] [--full-depth] [--no-skip-tiles] [--bf16] [--format ome|imagej] [--uint16] views.tif "
                               "-o vol.ome.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);

@@ -323,7 +323,7 @@ static const char *const k_ring[] = {"bytes", NULL};
 static const char *const k_recorder[] = {"enabled", "policy", "rotate_bytes", "volumes", NULL};
 static const char *const k_acq[] = {"default_mode", "rl_iterations", "modes_table", "auto_target_ms_ssim", NULL};
 static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
-                                         "serenet_allow_untrained", "lenslet_grid", "items", "retain_volumes", NULL};
+                                         "serenet_allow_untrained", "serenet_bf16", "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
                                     "galvo_settle_us", "sample", "seed", "lenslets", "photons", "motion_px", "cycles",
                                     NULL};
@@ -506,6 +506,7 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
         bool_field(p, s, "pipeline", "predao", &c->pipeline.predao) < 0 ||
         str_field(p, s, "pipeline", "serenet_model", c->pipeline.serenet_model, sizeof c->pipeline.serenet_model) < 0 ||
         bool_field(p, s, "pipeline", "serenet_allow_untrained", &c->pipeline.serenet_allow_untrained) < 0 ||
+        bool_field(p, s, "pipeline", "serenet_bf16", &c->pipeline.serenet_bf16) < 0 ||
         U32(p, s, "pipeline", "items", 1, 64, c->pipeline.items) < 0 ||
         U32(p, s, "pipeline", "retain_volumes", 1, 4096, c->pipeline.retain_volumes) < 0)
         return -1;
@@ -755,7 +756,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:I},"
         " s:{s:b, s:s, s:I, s:b},"
         " s:{s:s, s:i, s:s, s:f},"
-        " s:{s:s, s:s, s:b, s:s, s:b, s:I, s:I},"
+        " s:{s:s, s:s, s:b, s:s, s:b, s:b, s:I, s:I},"
         " s:o,"
         " s:{s:I, s:I, s:I, s:I, s:s, s:f, s:s, s:I, s:I, s:f, s:f, s:I},"
         " s:{s:I}}",
@@ -778,7 +779,8 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         c->acquisition.auto_target_ms_ssim,
         "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "predao",
         c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "serenet_allow_untrained",
-        c->pipeline.serenet_allow_untrained, "items", (json_int_t)c->pipeline.items,
+        c->pipeline.serenet_allow_untrained, "serenet_bf16", c->pipeline.serenet_bf16, "items",
+        (json_int_t)c->pipeline.items,
         "retain_volumes", (json_int_t)c->pipeline.retain_volumes,
         "optics", optics ? optics : json_object(),
         "sim", "sensor_width", (json_int_t)c->sim.sensor_width, "sensor_height", (json_int_t)c->sim.sensor_height,

@@ -88,6 +88,7 @@ typedef struct {
         bool predao;
         char serenet_model[SLFMD_PATH_MAX];
         bool serenet_allow_untrained; /* run a model not marked trained (its volumes say so): tests */
+        bool serenet_bf16;          /* bfloat16 convolutions (recon/conv3d_bf16.h; needs AVX-512 BF16) */
         bool have_lenslet_grid;     /* a calibrated grid (else the integer grid of the frame) */
         slfm_lenslet_grid lenslet_grid;
         uint32_t items;             /* cycles in flight through the pipeline (its back-pressure) */

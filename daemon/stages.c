@@ -174,6 +174,12 @@ static int serenet_prepare(void **state, const stage_setup *su, const slfm_progr
     }
     st->net_loaded = true;
     int rc = -1;
+    if (c->pipeline.serenet_bf16 && slfm_serenet_set_bf16(&st->net, true) != 0) {
+        snprintf(why, cap, "pipeline.serenet_bf16: %s", slfm_error());
+        goto out;
+    }
+    if (st->net.bf16)
+        log_info("serenet: bfloat16 convolutions (pipeline.serenet_bf16)");
     if (!st->net.trained && !c->pipeline.serenet_allow_untrained) {
         snprintf(why, cap,
                  "%s is not marked trained (metadata 'trained' is not 'true'): its output would not be a "

@@ -35,6 +35,7 @@ recon_sources = files(
   'centroids.c',
   'conv3d.c',
   'conv3d_backward.c',
+  'conv3d_bf16.c',
   'depth_decompose.c',
   'safetensors.c',
   'serenet.c',

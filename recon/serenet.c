@@ -59,8 +59,10 @@ int slfm_serenet_init(slfm_serenet *net, int nviews)
 
 void slfm_serenet_free(slfm_serenet *net)
 {
-    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
         slfm_conv3d_layer_free(&net->layer[i]);
+        slfm_conv3d_bf16_layer_free(&net->layer_bf16[i]);
+    }
     free(net->params);
     memset(net, 0, sizeof *net);
 }
@@ -89,9 +91,24 @@ int slfm_serenet_prepare(slfm_serenet *net)
                                    net->params + net->offset[2 * i + 1], net->cin[i], net->cout[i], net->slope,
                                    -1) != 0)
             return slfm_error_prefix("serenet: layer %s", slfm_serenet_tensor_name(2 * i));
+        slfm_conv3d_bf16_layer_free(&net->layer_bf16[i]);
+        if (net->bf16 && slfm_conv3d_bf16_layer_init(&net->layer_bf16[i], net->params + net->offset[2 * i],
+                                                     net->params + net->offset[2 * i + 1], net->cin[i],
+                                                     net->cout[i], net->slope) != 0) {
+            net->bf16 = false;
+            return slfm_error_prefix("serenet: layer %s", slfm_serenet_tensor_name(2 * i));
+        }
     }
     net->prepared = true;
     return 0;
+}
+
+int slfm_serenet_set_bf16(slfm_serenet *net, bool on)
+{
+    if (on && !slfm_conv_bf16_available())
+        return slfm_fail("serenet: bfloat16 inference needs AVX-512 BF16, which this CPU (or SLFM_CONV_ISA) lacks");
+    net->bf16 = on;
+    return slfm_serenet_prepare(net);
 }
 
 double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w)
@@ -115,6 +132,7 @@ typedef struct {
     float *ring[SLFM_SERENET_CONVS]; /* ring of each conv's output (NULL where the output is consumed at once) */
     float *tmp[3];                 /* single output planes: conv4 (lvl 0), conv6 (lvl 1), conv9 (lvl 2) */
     float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
+    uint32_t *pair_ring[SLFM_SERENET_CONVS]; /* bf16 only: each conv's input rounded to pair planes */
     float *plain;                  /* hook scratch: the largest plane unpadded */
     float *rows;                   /* one level-2 row per thread for the resampling passes */
     int *cols;                     /* final resize column tables: 2 x (output width) */
@@ -128,8 +146,10 @@ static void engine_free(engine *e)
     for (int i = 0; i < 3; i++)
         slfm_plane_geom_free(&e->g[i]);
     slfm_plane_free(e->in_ring);
-    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
         slfm_plane_free(e->ring[i]);
+        slfm_plane_free((float *)e->pair_ring[i]);
+    }
     for (int i = 0; i < 3; i++)
         slfm_plane_free(e->tmp[i]);
     for (int i = 0; i < 2; i++) {
@@ -165,6 +185,8 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
              (e->tmp[2] = slfm_plane_alloc(&e->g[2], net->cout[8])) &&
              (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
+    for (int i = 0; i < SLFM_SERENET_CONVS && ok && net->bf16; i++)
+        ok = (e->pair_ring[i] = slfm_pair_plane_alloc(&e->g[conv_level[i]], RING * 2 * ((net->cin[i] + 1) / 2))) != NULL;
     if (ok) {
         /* A window's output columns: at most round(w * nnum / scan) + 1. */
         const size_t ncols = (size_t)((double)(w + 2) * net->nnum / net->scan) + 2;
@@ -213,6 +235,8 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
             floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
     floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
     floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
+    for (int i = 0; i < SLFM_SERENET_CONVS && net->bf16; i++)
+        floats += RING * slfm_pair_plane_elems(&g[conv_level[i]], net->cin[i]);
     for (int l = 0; l < 3; l++)
         slfm_plane_geom_free(&g[l]);
     return floats * sizeof(float);
@@ -230,6 +254,32 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
     *prev = d > 0 ? slot(ring, g, channels, d - 1) : NULL;
     *cur = slot(ring, g, channels, d);
     *next = d + 1 < ndepths ? slot(ring, g, channels, d + 1) : NULL;
+}
+
+/* Conv k's output plane at depth d from its input ring src (net->cin[k] channels, geometry g). With
+ * bf16 each input plane is rounded into conv k's pair ring once, when first needed: plane 0, and plane
+ * d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the slot
+ * d + 1 overwrites held d - 2). */
+static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane_geom *g, float *src, int d, int D,
+                     float *o)
+{
+    const int cin = net->cin[k];
+    if (!net->bf16) {
+        const float *pv, *cu, *nx;
+        ring_inputs(src, g, cin, d, D, &pv, &cu, &nx);
+        slfm_conv3d_plane(&net->layer[k], g, pv, cu, nx, o);
+        return;
+    }
+    uint32_t *pr = e->pair_ring[k];
+    const size_t ps = slfm_pair_plane_elems(g, cin);
+    if (d == 0)
+        slfm_plane_to_bf16_pairs(g, slot(src, g, cin, 0), cin, pr);
+    if (d + 1 < D)
+        slfm_plane_to_bf16_pairs(g, slot(src, g, cin, d + 1), cin, pr + ps * (size_t)((d + 1) % RING));
+    const uint32_t *pv = d > 0 ? pr + ps * (size_t)((d - 1) % RING) : NULL;
+    const uint32_t *cu = pr + ps * (size_t)(d % RING);
+    const uint32_t *nx = d + 1 < D ? pr + ps * (size_t)((d + 1) % RING) : NULL;
+    slfm_conv3d_bf16_plane(&net->layer_bf16[k], g, pv, cu, nx, o);
 }
 
 /* x2 bilinear upsampling of a padded plane into a padded plane of twice the size (PyTorch's
@@ -340,7 +390,6 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
     const slfm_plane_geom *g0 = &e->g[0], *g1 = &e->g[1], *g2 = &e->g[2];
     const slfm_conv3d_layer *L = net->layer;
-    const float *pv, *cu, *nx;
     /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
      * input it needs, and the ring slot it overwrites held a depth no longer needed. */
     for (int t = 0; t < D + 9; t++) {
@@ -361,18 +410,16 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
             case 2:
             case 3: {
                 float *src = s == 1 ? e->in_ring : e->ring[s - 2];
-                ring_inputs(src, g0, L[s - 1].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e->ring[s - 1], g0, L[s - 1].cout, d);
                 const double t0 = tick(win);
-                slfm_conv3d_plane(&L[s - 1], g0, pv, cu, nx, o);
+                run_conv(net, e, s - 1, g0, src, d, D, o);
                 tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
                 break;
             }
             case 4: {
-                ring_inputs(e->ring[2], g0, L[3].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[3], g0, pv, cu, nx, e->tmp[0]);
+                run_conv(net, e, 3, g0, e->ring[2], d, D, e->tmp[0]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e->tmp[0], L[3].cout);
                 float *u = slot(e->up_ring[0], g1, L[3].cout, d);
@@ -384,18 +431,16 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
                 break;
             }
             case 5: {
-                ring_inputs(e->up_ring[0], g1, L[4].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e->ring[4], g1, L[4].cout, d);
                 const double t0 = tick(win);
-                slfm_conv3d_plane(&L[4], g1, pv, cu, nx, o);
+                run_conv(net, e, 4, g1, e->up_ring[0], d, D, o);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
                 break;
             }
             case 6: {
-                ring_inputs(e->ring[4], g1, L[5].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[5], g1, pv, cu, nx, e->tmp[1]);
+                run_conv(net, e, 5, g1, e->ring[4], d, D, e->tmp[1]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e->tmp[1], L[5].cout);
                 float *u = slot(e->up_ring[1], g2, L[5].cout, d);
@@ -408,18 +453,16 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
             case 7:
             case 8: {
                 float *src = s == 7 ? e->up_ring[1] : e->ring[6];
-                ring_inputs(src, g2, L[s - 1].cin, d, D, &pv, &cu, &nx);
                 float *o = slot(e->ring[s - 1], g2, L[s - 1].cout, d);
                 const double t0 = tick(win);
-                slfm_conv3d_plane(&L[s - 1], g2, pv, cu, nx, o);
+                run_conv(net, e, s - 1, g2, src, d, D, o);
                 tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
                 break;
             }
             case 9: {
-                ring_inputs(e->ring[7], g2, L[8].cin, d, D, &pv, &cu, &nx);
                 double t0 = tick(win);
-                slfm_conv3d_plane(&L[8], g2, pv, cu, nx, e->tmp[2]);
+                run_conv(net, e, 8, g2, e->ring[7], d, D, e->tmp[2]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;

@@ -25,6 +25,7 @@
 #define SLFM_RECON_SERENET_H
 
 #include "recon/conv3d.h"
+#include "recon/conv3d_bf16.h"
 #include "recon/progress.h"
 #include "recon/resample.h"
 
@@ -64,6 +65,10 @@ typedef struct {
     /* Kernels prepared from params (slfm_serenet_prepare). */
     slfm_conv3d_layer layer[SLFM_SERENET_CONVS];
     bool prepared;
+    /* bfloat16 inference (slfm_serenet_set_bf16): the streaming pass runs every convolution through
+     * recon/conv3d_bf16.h's kernels. Off by default; training and forward_plain stay float32. */
+    bool bf16;
+    slfm_conv3d_bf16_layer layer_bf16[SLFM_SERENET_CONVS];
 } slfm_serenet;
 
 /* The PyTorch state-dict name of tensor t ("fusion.0.weight", "fusion.0.bias", "fusion.2.weight", ...). */
@@ -79,6 +84,10 @@ void slfm_serenet_init_random(slfm_serenet *net, unsigned long long seed);
 
 /* Packs the kernels from params; call after changing params (load does it). */
 int slfm_serenet_prepare(slfm_serenet *net);
+
+/* Switches the streaming pass (forward_window, reconstruct) to bfloat16 convolutions, or back to float32,
+ * and prepares the kernels. Fails, leaving float32, when the CPU lacks AVX-512 BF16. */
+int slfm_serenet_set_bf16(slfm_serenet *net, bool on);
 
 /* Model files: safetensors with the state-dict names above, float32, and __metadata__
  * {"format": "slfm-serenet", "version": "1", "preset", "nnum", "scan", "views" (JSON list of page

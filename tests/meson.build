@@ -14,6 +14,7 @@ c_tests = {
   'ome_tiff' : 'test_ome_tiff.c',
   'conv3d' : 'test_conv3d.c',
   'conv3d_backward' : 'test_conv3d_backward.c',
+  'conv3d_bf16' : 'test_conv3d_bf16.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
   'serenet_train' : 'test_serenet_train.c',

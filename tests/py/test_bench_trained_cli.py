@@ -97,3 +97,33 @@ def test_bench_trained_errors(setup, tmp_path):
     assert r.returncode == 2 and "--size 10" in r.stderr and "multiple" in r.stderr
     r = run("bench", "trained", "--model", tmp_path / "missing.safetensors", "--psf", psf, check=False)
     assert r.returncode != 0 and "missing.safetensors" in r.stderr
+
+
+def cpu_has_bf16():
+    flags = open("/proc/cpuinfo").read()
+    return " avx512_bf16" in flags and " avx512bw" in flags
+
+
+def test_bench_trained_bf16(setup):
+    """--bf16 adds serenet-bf16 rows beside serenet: scored like it, close to it (the same weights with
+    bfloat16 convolutions), with its own speed ratio and targets from its own rows."""
+    d, psf, model = setup
+    out = d / "bench-bf16.json"
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--size", 9, "--samples", "tubes",
+            "--photons", "200", "--seed", 124, "--bf16", "--json", out, check=False)
+    if not cpu_has_bf16():
+        assert r.returncode == 2 and "AVX-512 BF16" in r.stderr
+        pytest.skip("no AVX-512 BF16 on this CPU")
+    assert r.returncode == 0, r.stderr
+    rep = json.load(open(out))
+    rows = {x["method"]: x for x in rep["results"]}
+    assert set(rows) == {"serenet", "serenet-bf16", "rl-1", "rl-3", "rl-10", "empty"}
+    b, f = rows["serenet-bf16"], rows["serenet"]
+    assert b["seconds"] > 0 and -1 <= b["ms_ssim"] <= 1
+    assert abs(b["ms_ssim"] - f["ms_ssim"]) < 0.01 and abs(b["correlation"] - f["correlation"]) < 0.05, (b, f)
+    assert rep["mean"]["serenet-bf16"]["ms_ssim"] == pytest.approx(b["ms_ssim"], rel=1e-5)
+    assert rep["speed_rl10_over_serenet_bf16"] == pytest.approx(rows["rl-10"]["seconds"] / b["seconds"], rel=1e-5)
+    t = rep["targets"]
+    assert t["bf16_50x_faster_than_rl10"] == (rep["speed_rl10_over_serenet_bf16"] >= 50)
+    assert t["bf16_ge_rl1_every_level"] == (b["ms_ssim"] >= rows["rl-1"]["ms_ssim"])
+    assert "serenet-bf16:" in r.stdout

@@ -97,6 +97,28 @@ def test_recon_matches_torch(setup, views_file):
     assert pixels["PhysicalSizeX"] == pytest.approx(0.1221) and pixels["PhysicalSizeZ"] == pytest.approx(0.4 * 5)
     assert meta["axes"] == "ZYX" and meta["method"] == "serenet" and meta["model_trained"] is True
     assert len(meta["z_um"]) == 7 and meta["predao"] is False
+    assert meta["convolutions"] == "float32"
+
+
+def test_recon_bf16_against_torch(setup):
+    """--bf16: the same network with bfloat16 convolutions stays near PyTorch's float32 volume (the
+    rounding compounds over nine layers: ~1e-2 of the peak), differs from it (bf16 really ran), and says so
+    in the metadata; CPUs without AVX-512 BF16 get a clear refusal and no file."""
+    d, want = setup
+    out = os.path.join(d, "vol_bf16.ome.tif")
+    r = recon(d, "--model", os.path.join(d, "trained.safetensors"), "--bf16", os.path.join(d, "sel.tif"), "-o", out,
+              check=False)
+    flags = open("/proc/cpuinfo").read()
+    if " avx512_bf16" not in flags or " avx512bw" not in flags:
+        assert r.returncode == 1 and "--bf16" in r.stderr and "AVX-512 BF16" in r.stderr
+        assert not os.path.exists(out)
+        pytest.skip("no AVX-512 BF16 on this CPU")
+    assert r.returncode == 0, r.stderr
+    got, _, meta = ome_metadata(out)
+    assert got.shape == want.shape
+    err = ref.rel_max_err(got, want)
+    assert 1e-6 < err < 3e-2, err
+    assert meta["convolutions"] == "bfloat16"
 
 
 def test_imagej_and_uint16_outputs(setup):

@@ -1,0 +1,296 @@
+/* bfloat16 3x3x3 convolution kernels (recon/conv3d_bf16.h): AVX-512 BF16, chosen at run time. */
+#include "recon/conv3d_bf16.h"
+
+#include "recon/error.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if defined(__x86_64__) && defined(__GNUC__) && (__GNUC__ >= 10 || defined(__clang__))
+#define SLFM_HAVE_BF16_KERNELS 1
+#include <immintrin.h>
+#endif
+
+uint16_t slfm_bf16_bits(float x)
+{
+    uint32_t u;
+    memcpy(&u, &x, sizeof u);
+    if ((u & 0x7f800000u) == 0x7f800000u && (u & 0x007fffffu))
+        return (uint16_t)((u >> 16) | 0x0040u); /* quiet NaN */
+    /* Round to nearest, ties to even: add 0x7fff plus the lowest kept bit, then truncate. */
+    return (uint16_t)((u + 0x7fffu + ((u >> 16) & 1u)) >> 16);
+}
+
+float slfm_bf16_round(float x)
+{
+    const uint32_t u = (uint32_t)slfm_bf16_bits(x) << 16;
+    float f;
+    memcpy(&f, &u, sizeof f);
+    return f;
+}
+
+bool slfm_conv_bf16_available(void)
+{
+#ifdef SLFM_HAVE_BF16_KERNELS
+    __builtin_cpu_init();
+    return slfm_conv_isa_detect() == SLFM_ISA_AVX512 && __builtin_cpu_supports("avx512bf16") &&
+           __builtin_cpu_supports("avx512bw");
+#else
+    return false;
+#endif
+}
+
+int slfm_conv3d_bf16_layer_init(slfm_conv3d_bf16_layer *L, const float *weight, const float *bias, int cin, int cout,
+                                float slope)
+{
+    memset(L, 0, sizeof *L);
+    if (!slfm_conv_bf16_available())
+        return slfm_fail("conv3d: the bfloat16 kernels need AVX-512 BF16, which this CPU (or SLFM_CONV_ISA) lacks");
+    if (cin < 1 || cout < 1)
+        return slfm_fail("conv3d: channels %d -> %d must be positive", cin, cout);
+    if (!(slope > 0) || !isfinite(slope))
+        return slfm_fail("conv3d: LeakyReLU slope %g must be positive and finite", slope);
+    L->cin = cin;
+    L->cout = cout;
+    L->cpairs = (cin + 1) / 2;
+    L->slope = slope;
+    /* The float kernels' blocks (recon/conv3d_kernels.c): 4 x 5 vectors = 20 accumulators + 5 inputs + a
+     * weight in the 32 zmm registers; 1 x 12 for one output channel. */
+    L->mb = cout == 1 ? 1 : 4;
+    L->kv = cout == 1 ? 12 : 5;
+    const int mb = L->mb, ncb = (cout + mb - 1) / mb;
+    const size_t nw = (size_t)ncb * L->cpairs * 27 * mb;
+    void *wp = NULL, *bp = NULL;
+    if (posix_memalign(&wp, 64, sizeof(uint32_t) * nw) != 0 ||
+        posix_memalign(&bp, 64, sizeof(float) * (size_t)ncb * mb) != 0) {
+        free(wp);
+        return slfm_fail("conv3d: out of memory for packed bfloat16 weights (%d -> %d)", cin, cout);
+    }
+    L->wpack = wp;
+    L->bias = bp;
+    memset(L->wpack, 0, sizeof(uint32_t) * nw);
+    memset(L->bias, 0, sizeof(float) * (size_t)ncb * mb);
+    for (int co = 0; co < cout; co++) {
+        const int cb = co / mb, i = co % mb;
+        L->bias[co] = bias ? bias[co] : 0.0f;
+        for (int ci = 0; ci < cin; ci++)
+            for (int k = 0; k < 27; k++) {
+                const uint32_t b = slfm_bf16_bits(weight[((size_t)co * cin + ci) * 27 + k]);
+                L->wpack[(((size_t)cb * L->cpairs + ci / 2) * 27 + k) * mb + i] |= (ci & 1) ? b << 16 : b;
+            }
+    }
+    return 0;
+}
+
+void slfm_conv3d_bf16_layer_free(slfm_conv3d_bf16_layer *L)
+{
+    free(L->wpack);
+    free(L->bias);
+    memset(L, 0, sizeof *L);
+}
+
+uint32_t *slfm_pair_plane_alloc(const slfm_plane_geom *g, int channels)
+{
+    return (uint32_t *)slfm_plane_alloc(g, (channels + 1) / 2);
+}
+
+#ifdef SLFM_HAVE_BF16_KERNELS
+#define BF16_TARGET __attribute__((target("avx512f,avx512bw,avx512bf16")))
+
+/* Positions per conversion task: 64 vectors, so a plane splits into enough tasks for the threads. */
+enum { CONVERT_CHUNK = 1024 };
+
+static BF16_TARGET void to_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
+{
+    const size_t cs = g->cstride; /* a multiple of 16 */
+    const long np = (channels + 1) / 2, nchunk = (long)((cs + CONVERT_CHUNK - 1) / CONVERT_CHUNK);
+#pragma omp parallel for schedule(static)
+    for (long t = 0; t < np * nchunk; t++) {
+        const long p = t / nchunk;
+        const size_t k0 = (size_t)(t % nchunk) * CONVERT_CHUNK;
+        const size_t k1 = k0 + CONVERT_CHUNK < cs ? k0 + CONVERT_CHUNK : cs;
+        const float *a = plane + (size_t)(2 * p) * cs;
+        const float *b = 2 * p + 1 < channels ? plane + (size_t)(2 * p + 1) * cs : NULL;
+        uint32_t *o = pairs + (size_t)p * cs;
+        for (size_t k = k0; k < k1; k += 16) {
+            const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
+            __m512i v = lo;
+            if (b) {
+                const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
+                v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
+            }
+            _mm512_storeu_si512((void *)(o + k), v);
+        }
+    }
+}
+
+/* One register-blocked tile: MB output channels x KV vectors of 16 consecutive flat positions. Per
+ * channel pair and tap: KV loads of 16 pairs and MB broadcast weight pairs feed MB x KV vdpbf16ps (each
+ * 2 multiply-adds per lane); bias, LeakyReLU and the pad mask once at the end, as the float kernels. */
+static inline __attribute__((always_inline)) BF16_TARGET void
+tile(const int MB, const int KV, const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
+     const float *bias, float slope, float *out, size_t cs_out, int nco, const int32_t *mask)
+{
+    __m512 acc[4][12];
+#pragma GCC unroll 4
+    for (int i = 0; i < MB; i++)
+#pragma GCC unroll 12
+        for (int j = 0; j < KV; j++)
+            acc[i][j] = _mm512_set1_ps(bias[i]);
+    for (int kd = 0; kd < 3; kd++) {
+        if (!in[kd])
+            continue;
+        const uint32_t *src = in[kd] - wp - 1;
+        const uint32_t *w = wpk + (size_t)kd * 9 * MB;
+        for (int c = 0; c < cpairs; c++, src += cs_in, w += 27 * MB) {
+#pragma GCC unroll 3
+            for (int ky = 0; ky < 3; ky++) {
+#pragma GCC unroll 3
+                for (int kx = 0; kx < 3; kx++) {
+                    const uint32_t *s = src + ky * wp + kx;
+                    const uint32_t *wt = w + (ky * 3 + kx) * MB;
+                    __m512i x[12];
+#pragma GCC unroll 12
+                    for (int j = 0; j < KV; j++)
+                        x[j] = _mm512_loadu_si512((const void *)(s + j * 16));
+#pragma GCC unroll 4
+                    for (int i = 0; i < MB; i++) {
+                        const __m512i wv = _mm512_set1_epi32((int)wt[i]);
+#pragma GCC unroll 12
+                        for (int j = 0; j < KV; j++)
+                            acc[i][j] = _mm512_dpbf16_ps(acc[i][j], (__m512bh)x[j], (__m512bh)wv);
+                    }
+                }
+            }
+        }
+    }
+    const __m512 zero = _mm512_setzero_ps(), vslope = _mm512_set1_ps(slope);
+#pragma GCC unroll 12
+    for (int j = 0; j < KV; j++) {
+        const __mmask16 m = _mm512_test_epi32_mask(_mm512_loadu_si512((const void *)(mask + j * 16)),
+                                                   _mm512_set1_epi32(-1));
+#pragma GCC unroll 4
+        for (int i = 0; i < MB; i++) {
+            if (i >= nco)
+                break;
+            const __m512 v = acc[i][j];
+            const __mmask16 pos = _mm512_cmp_ps_mask(v, zero, _CMP_GT_OQ);
+            const __m512 r = _mm512_mask_blend_ps(pos, _mm512_mul_ps(v, vslope), v);
+            _mm512_storeu_ps(out + (size_t)i * cs_out + j * 16, _mm512_maskz_mov_ps(m, r));
+        }
+    }
+}
+
+static BF16_TARGET void tile_4x5(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
+                                 const float *bias, float slope, float *out, size_t cs_out, int nco,
+                                 const int32_t *mask)
+{
+    tile(4, 5, in, cs_in, cpairs, wp, wpk, bias, slope, out, cs_out, nco, mask);
+}
+
+static BF16_TARGET void tile_1x12(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
+                                  const float *bias, float slope, float *out, size_t cs_out, int nco,
+                                  const int32_t *mask)
+{
+    tile(1, 12, in, cs_in, cpairs, wp, wpk, bias, slope, out, cs_out, nco, mask);
+}
+
+static void plane_bf16(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *const in[3],
+                       float *out)
+{
+    const int mb = L->mb, cout = L->cout;
+    const long blk = (long)L->kv * 16;
+    const long nsb = ((long)g->npos + blk - 1) / blk;
+    const int ncb = (cout + mb - 1) / mb;
+    const size_t cs = g->cstride;
+    /* As the float kernels: consecutive tasks share a spatial block (its input stays in cache). */
+#pragma omp parallel for schedule(static)
+    for (long t = 0; t < nsb * ncb; t++) {
+        const long sb = t / ncb;
+        const int cb = (int)(t % ncb);
+        const size_t p = g->origin + (size_t)(sb * blk);
+        const uint32_t *ip[3] = {in[0] ? in[0] + p : NULL, in[1] ? in[1] + p : NULL, in[2] ? in[2] + p : NULL};
+        const int nco = cout - cb * mb < mb ? cout - cb * mb : mb;
+        const uint32_t *w = L->wpack + (size_t)cb * L->cpairs * 27 * mb;
+        float *o = out + (size_t)cb * mb * cs + p;
+        if (mb == 4)
+            tile_4x5(ip, cs, L->cpairs, g->wp, w, L->bias + (size_t)cb * mb, L->slope, o, cs, nco, g->mask + sb * blk);
+        else
+            tile_1x12(ip, cs, L->cpairs, g->wp, w, L->bias + (size_t)cb * mb, L->slope, o, cs, nco, g->mask + sb * blk);
+    }
+}
+#endif
+
+void slfm_plane_to_bf16_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
+{
+#ifdef SLFM_HAVE_BF16_KERNELS
+    if (slfm_conv_bf16_available()) {
+        to_pairs(g, plane, channels, pairs);
+        return;
+    }
+#endif
+    /* Portable rounding (no kernel can use it on such CPUs, but the layout stays well defined). */
+    const size_t cs = g->cstride;
+    for (int p = 0; p < (channels + 1) / 2; p++)
+        for (size_t k = 0; k < cs; k++) {
+            const uint32_t lo = slfm_bf16_bits(plane[(size_t)(2 * p) * cs + k]);
+            const uint32_t hi = 2 * p + 1 < channels ? slfm_bf16_bits(plane[(size_t)(2 * p + 1) * cs + k]) : 0;
+            pairs[(size_t)p * cs + k] = lo | hi << 16;
+        }
+}
+
+void slfm_conv3d_bf16_plane(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
+                            const uint32_t *in_cur, const uint32_t *in_next, float *out)
+{
+#ifdef SLFM_HAVE_BF16_KERNELS
+    const uint32_t *in[3] = {in_prev, in_cur, in_next};
+    plane_bf16(L, g, in, out);
+#else
+    (void)L, (void)g, (void)in_prev, (void)in_cur, (void)in_next, (void)out; /* layer_init already failed */
+#endif
+}
+
+int slfm_conv3d_bf16_forward(float *out, const float *in, const float *weight, const float *bias, int cin, int cout,
+                             int D, int H, int W, float slope)
+{
+    slfm_plane_geom g;
+    slfm_conv3d_bf16_layer L;
+    if (slfm_plane_geom_init(&g, H, W) != 0)
+        return -1;
+    if (slfm_conv3d_bf16_layer_init(&L, weight, bias, cin, cout, slope) != 0) {
+        slfm_plane_geom_free(&g);
+        return -1;
+    }
+    /* A float staging plane, a ring of three pair planes, one output plane. */
+    float *stage = slfm_plane_alloc(&g, cin), *po = slfm_plane_alloc(&g, cout);
+    uint32_t *ring = slfm_pair_plane_alloc(&g, 3 * 2 * L.cpairs);
+    int rc = -1;
+    if (!stage || !po || !ring)
+        goto done;
+    const size_t hw = (size_t)H * W, dhw = (size_t)D * hw, rs = slfm_pair_plane_elems(&g, cin);
+    for (int d = -1; d < D; d++) {
+        const int next = d + 1;
+        if (next < D) {
+            for (int c = 0; c < cin; c++)
+                slfm_plane_pack(&g, in + (size_t)c * dhw + (size_t)next * hw, 1, stage + (size_t)c * g.cstride);
+            slfm_plane_to_bf16_pairs(&g, stage, cin, ring + (size_t)(next % 3) * rs);
+        }
+        if (d < 0)
+            continue;
+        const uint32_t *prev = d > 0 ? ring + (size_t)((d - 1) % 3) * rs : NULL;
+        const uint32_t *cur = ring + (size_t)(d % 3) * rs;
+        const uint32_t *nxt = d + 1 < D ? ring + (size_t)((d + 1) % 3) * rs : NULL;
+        slfm_conv3d_bf16_plane(&L, &g, prev, cur, nxt, po);
+        for (int c = 0; c < cout; c++)
+            slfm_plane_unpack(&g, po + (size_t)c * g.cstride, 1, out + (size_t)c * dhw + (size_t)d * hw);
+    }
+    rc = 0;
+done:
+    slfm_plane_free(stage);
+    slfm_plane_free(po);
+    slfm_plane_free((float *)ring);
+    slfm_conv3d_bf16_layer_free(&L);
+    slfm_plane_geom_free(&g);
+    return rc;
+}
