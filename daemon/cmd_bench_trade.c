@@ -151,6 +151,7 @@ static int assess(const sim_dataset *ds, const slfm_optics *op, float *vol, run_
 typedef struct {
     const slfm_psf *psf;
     const slfm_serenet *net;
+    const slfm_serenet *net_bf16; /* the same weights with bfloat16 convolutions; NULL without AVX-512 BF16 */
     const slfm_fserenet *fnet;
     slfm_motion_corrector *twnet; /* applied first on moving data when a mode asks for it */
     int threads;
@@ -295,11 +296,12 @@ out:
     return rc;
 }
 
-/* SeReNet, or F-SeReNet (axial: mc->fnet, one whole-volume pass: no patches, preDAO or skipping). */
-static int run_serenet(const mode_ctx *mc, const sim_dataset *ds, bool axial, bool predao, bool skip, bool twnet, int patch,
-                       int overlap, float **vol, double *seconds, double *work)
+/* SeReNet (bf16: mc->net_bf16), or F-SeReNet (axial: mc->fnet, one whole-volume pass: no patches, preDAO or
+ * skipping). */
+static int run_serenet(const mode_ctx *mc, const sim_dataset *ds, bool axial, bool bf16, bool predao, bool skip, bool twnet,
+                       int patch, int overlap, float **vol, double *seconds, double *work)
 {
-    const slfm_serenet *net = axial ? &mc->fnet->base : mc->net;
+    const slfm_serenet *net = axial ? &mc->fnet->base : bf16 ? mc->net_bf16 : mc->net;
     const int V = net->nviews, D = mc->psf->ndepths;
     const size_t plane = (size_t)ds->mh * ds->mw;
     float *chans = malloc(sizeof(float) * plane * V), *shift = malloc(sizeof(float) * 2 * (size_t)V * D);
@@ -465,9 +467,10 @@ static const char *family_colour(const char *f)
     static const char *fam[] = {"rl",           "rl+dao",         "predao+rl",     "rl+skip",
                                 "serenet",      "serenet+patch",  "predao+serenet", "serenet+skip",
                                 "fserenet",     "moving+rl",      "twnet+rl",       "moving+serenet",
-                                "twnet+serenet"};
+                                "twnet+serenet", "serenet-bf16"};
     static const char *col[] = {"#1f77b4", "#ff7f0e", "#2ca02c", "#17becf", "#d62728", "#9467bd", "#8c564b",
-                                "#e377c2", "#bcbd22", "#aec7e8", "#0b3d91", "#ff9896", "#8b0000"};
+                                "#e377c2", "#bcbd22", "#aec7e8", "#0b3d91", "#ff9896", "#8b0000",
+                                "#ff1493"};
     for (size_t i = 0; i < sizeof fam / sizeof *fam; i++)
         if (strcmp(f, fam[i]) == 0)
             return col[i];
@@ -824,10 +827,10 @@ int cmd_bench_trade(int argc, char **argv)
     }
     int rc = 1;
     slfm_psf *sim_psf = NULL, *rec_psf = NULL;
-    slfm_serenet net;
+    slfm_serenet net, net_bf16;
     slfm_fserenet fnet;
     slfm_motion_corrector *twnet = NULL;
-    bool have_net = false, have_fnet = false;
+    bool have_net = false, have_fnet = false, have_bf16 = false;
     json_t *root = json_object(), *runs = json_array(), *unavailable = json_array(), *baselines = json_array();
     json_t *load_start = load_average();
     const double bench_t0 = omp_get_wtime();
@@ -845,6 +848,16 @@ int cmd_bench_trade(int argc, char **argv)
         if (!net.trained && !allow_untrained) {
             slfm_fail("%s: the model is not marked as trained; --allow-untrained measures it anyway (tests)", model);
             goto done;
+        }
+        if (slfm_conv_bf16_available()) {
+            if (slfm_serenet_load(model, &net_bf16) != 0)
+                goto done;
+            have_bf16 = true;
+            if (slfm_serenet_set_bf16(&net_bf16, true) != 0)
+                goto done;
+        } else {
+            json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "serenet-bf16", "reason",
+                                                         "this CPU has no AVX-512 BF16"));
         }
     } else {
         json_array_append_new(unavailable, json_pack("{s:s,s:s}", "mode", "serenet", "reason", "no --model given"));
@@ -899,7 +912,7 @@ int cmd_bench_trade(int argc, char **argv)
                   fnet.base.scan, op.nnum, op.scan);
         goto done;
     }
-    const mode_ctx mc = {.psf = rec_psf, .net = have_net ? &net : NULL, .fnet = have_fnet ? &fnet : NULL,
+    const mode_ctx mc = {.psf = rec_psf, .net = have_net ? &net : NULL, .net_bf16 = have_bf16 ? &net_bf16 : NULL, .fnet = have_fnet ? &fnet : NULL,
                          .twnet = twnet, .threads = threads};
     const bool can_reset = reset_peak();
     for (int ki = 0; ki < nkinds; ki++)
@@ -929,7 +942,7 @@ int cmd_bench_trade(int argc, char **argv)
              * RL and whole SeReNet, each without and with TW-Net. */
             typedef struct {
                 const char *mode, *family;
-                int kind; /* 0 rl (all counts), 1 serenet, 2 fserenet */
+                int kind; /* 0 rl (all counts), 1 serenet, 2 fserenet, 3 serenet with bfloat16 convolutions */
                 bool predao, dao, skip;
                 int patch, overlap;
                 int motion; /* 0 static data, 1 moving data uncorrected, 2 moving data after TW-Net */
@@ -944,6 +957,7 @@ int cmd_bench_trade(int argc, char **argv)
                 {name_predao, "predao+rl", 0, true, false, false, 0, 0, 0},
                 {name_skip, "rl+skip", 0, false, false, true, 0, 0, 0},
                 {"serenet", "serenet", 1, false, false, false, 0, 0, 0},
+                {"serenet-bf16", "serenet-bf16", 3, false, false, false, 0, 0, 0},
                 {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov1, 0},
                 {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, half, ov2, 0},
                 {"serenet-p%d-o%d", "serenet+patch", 1, false, false, false, third, ov3, 0},
@@ -957,7 +971,7 @@ int cmd_bench_trade(int argc, char **argv)
             };
             for (size_t si = 0; si < sizeof specs / sizeof *specs; si++) {
                 const spec_t *sp = &specs[si];
-                if ((sp->kind == 1 && !have_net) || (sp->kind == 2 && !have_fnet) || (sp->motion > 0) != (moving == 1) ||
+                if ((sp->kind == 1 && !have_net) || (sp->kind == 2 && !have_fnet) || (sp->kind == 3 && !have_bf16) || (sp->motion > 0) != (moving == 1) ||
                     (strcmp(sp->family, "serenet+patch") == 0 && sp->patch < op.scan))
                     continue;
                 if (only && !selected(only, sp->mode, sp->family))
@@ -996,7 +1010,7 @@ int cmd_bench_trade(int argc, char **argv)
                     } else {
                         names[0] = sp->mode;
                     }
-                    r = run_serenet(&mc, &ds, sp->kind == 2, sp->predao, sp->skip, sp->motion == 2, sp->patch, sp->overlap,
+                    r = run_serenet(&mc, &ds, sp->kind == 2, sp->kind == 3, sp->predao, sp->skip, sp->motion == 2, sp->patch, sp->overlap,
                                     &vols[0], &secs[0], &work);
                 }
                 if (r != 0)
@@ -1112,6 +1126,8 @@ done:
     json_decref(load_start);
     if (have_net)
         slfm_serenet_free(&net);
+    if (have_bf16)
+        slfm_serenet_free(&net_bf16);
     if (have_fnet)
         slfm_fserenet_free(&fnet);
     slfm_motion_corrector_free(twnet);

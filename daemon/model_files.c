@@ -93,8 +93,9 @@ int slfmd_modes_table_load(const slfmd_config *c, slfmd_mode_table *t, char *pat
     return slfmd_modes_load(path, t) == 0 ? 1 : -1;
 }
 
-/* The table's rows slfmd can run: its modes are whole SeReNet (when a model resolves) and plain RL at the
- * configured iteration count; patch settings, DAO and preDAO variants are other products of the bench. */
+/* The table's rows slfmd can run: its modes are whole SeReNet (when a model resolves; the "serenet-bf16" row
+ * when pipeline.serenet_bf16 is set, else "serenet") and plain RL at the configured iteration count; patch
+ * settings, DAO and preDAO variants are other products of the bench. */
 typedef struct {
     const slfmd_config *cfg;
     bool have_serenet;
@@ -104,7 +105,9 @@ static bool runnable(void *ctx, const char *name)
 {
     const runnable_ctx *r = ctx;
     if (strcmp(name, "serenet") == 0)
-        return r->have_serenet;
+        return r->have_serenet && !r->cfg->pipeline.serenet_bf16;
+    if (strcmp(name, "serenet-bf16") == 0)
+        return r->have_serenet && r->cfg->pipeline.serenet_bf16;
     char rl[24];
     snprintf(rl, sizeof rl, "rl-%d", r->cfg->acquisition.rl_iterations);
     return strcmp(name, rl) == 0;
@@ -123,7 +126,7 @@ slfmd_mode slfmd_mode_pick_from_table(const slfmd_config *c, const slfmd_mode_ta
         *row = pick;
     if (pick < 0)
         return SLFMD_MODE_AUTO;
-    return strcmp(t->entries[pick].name, "serenet") == 0 ? SLFMD_MODE_SERENET : SLFMD_MODE_RL;
+    return strncmp(t->entries[pick].name, "serenet", 7) == 0 ? SLFMD_MODE_SERENET : SLFMD_MODE_RL;
 }
 
 slfmd_mode slfmd_mode_resolve_auto(const slfmd_config *c, slfmd_mode mode)

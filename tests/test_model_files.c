@@ -91,7 +91,9 @@ int main(void)
               "\"conditions\":\"c\",\"modes\":["
               "{\"mode\":\"serenet\",\"family\":\"serenet\",\"seconds\":0.2,\"ms_ssim\":0.95,\"psnr_db\":30,\"peak_mb\":1},"
               "{\"mode\":\"rl-3\",\"family\":\"rl\",\"seconds\":4,\"ms_ssim\":0.99,\"psnr_db\":31,\"peak_mb\":1},"
-              "{\"mode\":\"rl-10\",\"family\":\"rl\",\"seconds\":11,\"ms_ssim\":0.995,\"psnr_db\":33,\"peak_mb\":1}]}",
+              "{\"mode\":\"rl-10\",\"family\":\"rl\",\"seconds\":11,\"ms_ssim\":0.995,\"psnr_db\":33,\"peak_mb\":1},"
+              "{\"mode\":\"serenet-bf16\",\"family\":\"serenet-bf16\",\"seconds\":0.12,\"ms_ssim\":0.949,\"psnr_db\":30,"
+              "\"peak_mb\":1}]}",
               f);
         fclose(f);
     }
@@ -104,6 +106,15 @@ int main(void)
     bool met = false;
     int row = -1;
     CHECK_INT(slfmd_modes_table_load(&c, &t, got, sizeof got), 1);
+    /* The bf16 row is what slfmd runs only with pipeline.serenet_bf16; then it is the faster SeReNet. */
+    c.acquisition.auto_target_ms_ssim = 0.9;
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_SERENET);
+    CHECK(met && row == 0);
+    c.pipeline.serenet_bf16 = true;
+    CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_SERENET);
+    CHECK(met && row == 3);
+    c.pipeline.serenet_bf16 = false;
+    c.acquisition.auto_target_ms_ssim = 0.99;
     CHECK_INT(slfmd_mode_pick_from_table(&c, &t, &met, &row), SLFMD_MODE_RL);
     CHECK(met && row == 2);
     c.acquisition.rl_iterations = 3;

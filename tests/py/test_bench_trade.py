@@ -94,6 +94,16 @@ def test_json_structure(trade):
         assert 0 <= m["work_fraction"] <= 1
         assert isinstance(m["pareto"], bool)
     runs = {(r["mode"], r["sample"], r["photons"]): r for r in t["runs"]}
+    # serenet-bf16: measured where the CPU has AVX-512 BF16, else listed as unavailable with the reason;
+    # it scores like serenet (the same weights, bfloat16 convolutions).
+    flags = open("/proc/cpuinfo").read()
+    if " avx512_bf16" in flags and " avx512bw" in flags:
+        for s in ("beads", "tubes"):
+            b, f = runs[("serenet-bf16", s, 2000)], runs[("serenet", s, 2000)]
+            assert abs(b["ms_ssim"] - f["ms_ssim"]) < 0.01, (b, f)
+    else:
+        assert "serenet-bf16" not in names
+        assert any(u["mode"] == "serenet-bf16" and "AVX-512 BF16" in u["reason"] for u in t["unavailable"])
     # Resolution is measured on the bead sample only (blobs in tubes are not point sources).
     assert all(r["beads"] == 0 and r["fwhm_xy_um"] == 0 and r["info_per_s"] == 0 for r in t["runs"] if r["sample"] == "tubes")
     # F-SeReNet ran (a random head: a non-zero, finite volume, scored like the others).
@@ -122,7 +132,7 @@ def test_json_structure(trade):
         for m in rows:
             if not m["pareto"]:
                 assert any(f["seconds"] <= m["seconds"] and f["ms_ssim"] >= m["ms_ssim"] for f in front)
-    assert t["unavailable"] == []
+    assert [u for u in t["unavailable"] if u["mode"] != "serenet-bf16"] == []  # bf16: this CPU's, checked above
     assert t["motion"]["rigid_px"] == 3 and t["motion"]["twnet_model"] == TWNET
     assert t["fmodel_trained"] is False and t["model_trained"] is False
     assert t["bench_seconds"] > 0 and len(t["load_average"]["start"]) == 3 and len(t["load_average"]["end"]) == 3
