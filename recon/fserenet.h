@@ -105,12 +105,17 @@ int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh
 
 /* ---- Supervised fine-tuning of the head ---------------------------------------------------------- */
 
+/* The fine-tuning loss over n voxels: mean of the Poisson NLL of x = max(gt, 0) under lambda = gain * out
+ * clamped at 0, L = lambda_c - x log(lambda_c + eps) + log x! (eps SLFM_NLL_LAMBDA_EPS), summed in double.
+ * dout[i] = dL/dout[i]: exact for lambda > 0; at and below 0 (where L is flat) 0 for an empty voxel (x = 0,
+ * already optimal) and, for a lit one, the derivative at lambda = 1, gain (1 - x / (1 + eps)) / n: a push
+ * up as strong as the truth is bright. Fails (message naming the voxel) on a non-finite out or gt. */
+int slfm_fserenet_loss(const float *out, const float *gt, size_t n, double gain, float *dout, double *loss);
+
 /* One Adam step on one patch: input [V][h][w] (scaled as at inference), shift, gt [D][oh][ow] (the
- * volume in the forward model's units: the simulator's truth). Loss = mean over voxels of the Poisson
- * NLL of gt under lambda = gain * out clamped at 0 (gain 100 as inference), its gradient through the
- * head only: exact for lambda > 0, at and below 0 the derivative at lambda = 1 (1 - gt / (1 + eps)), a
- * push up as strong as the truth is bright. acts: allocated for this patch size; grad [head->num_params] scratch;
- * dout [D][oh][ow] scratch. */
+ * volume in the forward model's units: the simulator's truth), slfm_fserenet_loss with gain (100 as
+ * inference), its gradient through the head only. acts: allocated for this patch size; grad
+ * [head->num_params] scratch; dout [D][oh][ow] scratch. */
 int slfm_fserenet_train_step(const slfm_serenet *base, slfm_fserenet_head *head, slfm_adam *adam,
                              slfm_fserenet_acts *acts, const float *input, const float *shift, const float *gt,
                              double gain, float *grad, float *dout, double *loss);

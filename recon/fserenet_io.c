@@ -178,31 +178,35 @@ int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh
     return rc;
 }
 
+int slfm_fserenet_loss(const float *out, const float *gt, size_t n, double gain, float *dout, double *loss)
+{
+    /* (A +1 on the empty voxels below 0, the derivative at 1 they would get like the lit ones, kept
+     * pushing an output already at background further down; summed over the many empty voxels it
+     * outweighed the few lit ones and the fine-tune drifted to an all-background volume. The
+     * self-supervised loss's straight-through bound of -1 did the same, in the first fine-tune.) */
+    const double eps = SLFM_NLL_LAMBDA_EPS, inv_n = 1.0 / (double)n;
+    double total = 0;
+    for (size_t i = 0; i < n; i++) {
+        const double lam = gain * out[i], x = gt[i] > 0 ? gt[i] : 0.0;
+        if (!isfinite(lam) || !isfinite(gt[i]))
+            return slfm_fail("fserenet fine-tuning: voxel %zu: non-finite %s", i, isfinite(lam) ? "truth" : "output");
+        const double lc = lam > 0 ? lam : 0.0;
+        total += lc - (x > 0 ? x * log(lc + eps) : 0.0) + slfm_log_factorial(x);
+        const double d = lam > 0 ? 1.0 - x / (lam + eps) : x > 0 ? 1.0 - x / (1.0 + eps) : 0.0;
+        dout[i] = (float)(gain * d * inv_n);
+    }
+    *loss = total * inv_n;
+    return 0;
+}
+
 int slfm_fserenet_train_step(const slfm_serenet *base, slfm_fserenet_head *head, slfm_adam *adam,
                              slfm_fserenet_acts *acts, const float *input, const float *shift, const float *gt,
                              double gain, float *grad, float *dout, double *loss)
 {
     if (slfm_fserenet_forward(base, head, acts, input, shift) != 0)
         return -1;
-    /* Poisson NLL of x = gt under lambda = gain * out, clamped at 0: L = lambda_c - x log(lambda_c + eps)
-     * + log x!. Gradient: exact for lambda > 0; at and below 0 (where L is flat) the derivative at
-     * lambda = 1 (one photo-electron), 1 - x / (1 + eps): a push up proportional to the truth's
-     * brightness. (The self-supervised loss's straight-through bound of -1 lets the many empty voxels'
-     * +1 outweigh the few bright ones: a first fine-tune with it collapsed to an all-zero output.) The
-     * sum in double, in a fixed order. */
-    const size_t n = (size_t)acts->D * acts->oh * acts->ow;
-    const double eps = SLFM_NLL_LAMBDA_EPS, inv_n = 1.0 / (double)n;
-    double total = 0;
-    for (size_t i = 0; i < n; i++) {
-        const double lam = gain * acts->out[i], x = gt[i] > 0 ? gt[i] : 0.0;
-        if (!isfinite(lam) || !isfinite(gt[i]))
-            return slfm_fail("fserenet fine-tuning: voxel %zu: non-finite %s", i, isfinite(lam) ? "truth" : "output");
-        const double lc = lam > 0 ? lam : 0.0;
-        total += lc - (x > 0 ? x * log(lc + eps) : 0.0) + slfm_log_factorial(x);
-        const double d = lam > 0 ? 1.0 - x / (lam + eps) : 1.0 - x / (1.0 + eps);
-        dout[i] = (float)(gain * d * inv_n);
-    }
-    *loss = total * inv_n;
+    if (slfm_fserenet_loss(acts->out, gt, (size_t)acts->D * acts->oh * acts->ow, gain, dout, loss) != 0)
+        return -1;
     memset(grad, 0, sizeof(float) * head->num_params);
     if (slfm_fserenet_backward(head, acts, dout, grad) != 0)
         return -1;

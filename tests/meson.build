@@ -15,6 +15,7 @@ c_tests = {
   'conv3d' : 'test_conv3d.c',
   'conv3d_backward' : 'test_conv3d_backward.c',
   'conv3d_bf16' : 'test_conv3d_bf16.c',
+  'fserenet_loss' : 'test_fserenet_loss.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
   'serenet_train' : 'test_serenet_train.c',
