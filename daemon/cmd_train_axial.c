@@ -21,7 +21,7 @@ int cmd_train_axial(int argc, char **argv)
     const char *preset = "63x-1.4", *psf_path = NULL, *cache_dir = NULL, *base_path = NULL, *simulate = "bubtub";
     const char *output = NULL, *log_path = NULL;
     int patch = 16, steps = 200, seed = 1, threads = 0, sim_size = 0, count = 4;
-    double lr = 1e-4;
+    double lr = 1e-4, bead_radius = -1;
     bool axial = false, quiet = false;
     cli_option options[] = {
         {"finetune-axial", 0, CLI_FLAG, &axial, "fine-tune F-SeReNet's axial head (this mode)", false},
@@ -31,6 +31,8 @@ int cmd_train_axial(int argc, char **argv)
         {"psf-cache", 0, CLI_STRING, &cache_dir, "PSF cache directory", false},
         {"simulate", 0, CLI_STRING, &simulate, "sample kind of the simulated volumes (default bubtub)", false},
         {"volumes", 0, CLI_INT, &count, "simulated volumes (default 4)", false},
+        {"bead-radius", 0, CLI_DOUBLE, &bead_radius, "beads: radius in um (default 0.25; 0.05 = the benchmarks' 100 nm beads)",
+         false},
         {"sim-size", 0, CLI_INT, &sim_size, "lateral volume-grid size of each simulated volume (default 277)", false},
         {"patch", 0, CLI_INT, &patch, "patch side in measurement pixels (default 16)", false},
         {"steps", 0, CLI_INT, &steps, "steps (default 200)", false},
@@ -44,13 +46,17 @@ int cmd_train_axial(int argc, char **argv)
     };
     cli_spec spec = {.command = "train --finetune-axial",
                      .usage = "--finetune-axial --base serenet.safetensors [--psf psf.tif] [--simulate KIND] [--patch PX] "
-                              "[--steps N] [--seed S] -o fserenet.safetensors",
+                              "[--steps N] [--seed S] [--bead-radius UM] -o fserenet.safetensors",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
     if (!base_path || !output) {
         fprintf(stderr, "slfm train --finetune-axial: need --base and -o\nusage: slfm train %s\n", spec.usage);
+        return 2;
+    }
+    if (bead_radius != -1 && !(bead_radius > 0 && bead_radius <= 5)) {
+        fprintf(stderr, "slfm train --finetune-axial: --bead-radius %g: expected 0 < um <= 5\n", bead_radius);
         return 2;
     }
     if (patch < 2 || steps < 1 || count < 1 || seed < 0 || threads < 0 || !(lr > 0)) {
@@ -73,6 +79,7 @@ int cmd_train_axial(int argc, char **argv)
     if (slfm_sample_kind_parse(simulate, &so.kind) != 0)
         return cli_fail("train", "--simulate");
     so.count = count;
+    so.bead_radius_um = bead_radius;
     so.seed = (uint64_t)seed * 1000003ull + 500000; /* apart from the self-supervised runs' ~1e6 + 1000 */
     if (sim_size)
         so.size = sim_size;

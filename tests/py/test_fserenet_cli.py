@@ -127,3 +127,18 @@ def test_loader_errors(setup, tmp_path):
         r = recon(p)
         assert r.returncode == 1 and msg in r.stderr and str(p) in r.stderr, (name, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
+
+
+def test_finetune_on_beads_and_bad_radius(setup, tmp_path):
+    """--simulate beads --bead-radius: fine-tunes on small beads (a finite loss every step); a radius out
+    of range is refused naming the option."""
+    d, psf, base, f = setup
+    out = tmp_path / "fb.safetensors"
+    run("train", "--finetune-axial", "--base", base, "--psf", psf, "--simulate", "beads", "--bead-radius", 0.05,
+        "--volumes", 1, "--sim-size", 48, "--patch", 8, "--steps", 2, "--seed", 6, "-q", "-o", out)
+    rows = list(csv.DictReader(open(tmp_path / "fb.csv")))
+    assert len(rows) == 2 and all(np.isfinite(float(r["loss"])) for r in rows)
+    r = run("train", "--finetune-axial", "--base", base, "--psf", psf, "--simulate", "beads", "--bead-radius", 0,
+            "-o", tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 2 and "--bead-radius 0" in r.stderr
+    assert not (tmp_path / "x.safetensors").exists()
