@@ -16,7 +16,7 @@
 #include <string.h>
 #include <unistd.h>
 
-/* The shipped model (run 3) loses 0.18 dB on the static bead view (run 2: 9.3 dB, the first model 18.4 dB). */
+/* The shipped model (run 4) loses 0.68 dB on the static bead view (run 3: 0.18 dB; run 2: 9.3 dB, the first model 18.4 dB). */
 #define BEADS_STILL_MAX_LOSS_DB 1.0
 
 static float *load(const char *root, const char *name, slfm_tiff_info *info)
