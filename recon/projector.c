@@ -59,7 +59,8 @@ typedef struct {
 
 struct slfm_projector {
     const slfm_psf *psf;
-    int d0, nd;
+    int d0, nd;                    /* created range: psf depths [d0, d0 + nd), "local" depth 0..nd-1 */
+    int a0, an;                    /* active window (slfm_projector_set_depths): local depths [a0, a0 + an) */
     int h, w, mh, mw;
     bool resize;
     int nh, nw, nwc, ld;           /* FFT grid, half-spectrum width, spectrum row stride */
@@ -182,6 +183,48 @@ static int check_kernels(const slfm_psf *psf, int d0, int nd)
     return 0;
 }
 
+/* The padded grid for depths [d0, d0 + nd) on an h x w volume (see the top of the file). */
+static int grid_of(const slfm_psf *psf, int d0, int nd, int h, int w, int *nh, int *nw)
+{
+    int rmax = 0;
+    for (int d = d0; d < d0 + nd; d++)
+        rmax = psf->radius[d] > rmax ? psf->radius[d] : rmax;
+    *nh = slfm_fft_fast_size(h + (rmax < h - 1 ? rmax : h - 1));
+    *nw = slfm_fft_fast_size(w + (rmax < w - 1 ? rmax : w - 1));
+    if (*nh < 0 || *nw < 0)
+        return slfm_fail("projector: no FFT size for %d x %d with kernel radius %d", h, w, rmax);
+    return 0;
+}
+
+int slfm_projector_grid(const slfm_psf *psf, const slfm_projector_options *opt, int *fft_h, int *fft_w)
+{
+    if (!psf || !opt || opt->height < 1 || opt->width < 1 || opt->height > MAX_GRID || opt->width > MAX_GRID ||
+        opt->depth_first < 0 || opt->depth_first >= psf->ndepths || opt->depth_count < 0 ||
+        opt->depth_count > psf->ndepths - opt->depth_first)
+        return slfm_fail("projector: grid: bad options (volume %d x %d, depths %d + %d of %d)", opt ? opt->height : 0,
+                         opt ? opt->width : 0, opt ? opt->depth_first : 0, opt ? opt->depth_count : 0,
+                         psf ? psf->ndepths : 0);
+    const int nd = opt->depth_count ? opt->depth_count : psf->ndepths - opt->depth_first;
+    return grid_of(psf, opt->depth_first, nd, opt->height, opt->width, fft_h, fft_w);
+}
+
+int slfm_projector_set_depths(slfm_projector *p, int depth_first, int depth_count)
+{
+    const int count = depth_count ? depth_count : p->d0 + p->nd - depth_first;
+    if (depth_first < p->d0 || count < 1 || depth_first + count > p->d0 + p->nd)
+        return slfm_fail("projector: depths %d + %d outside the created range %d..%d", depth_first, depth_count, p->d0,
+                         p->d0 + p->nd - 1);
+    p->a0 = depth_first - p->d0;
+    p->an = count;
+    return 0;
+}
+
+void slfm_projector_get_depths(const slfm_projector *p, int *depth_first, int *depth_count)
+{
+    *depth_first = p->d0 + p->a0;
+    *depth_count = p->an;
+}
+
 int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt, slfm_projector **out)
 {
     *out = NULL;
@@ -219,15 +262,10 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
     if (check_kernels(psf, p->d0, p->nd) != 0)
         goto fail;
 
-    int rmax = 0;
-    for (int d = p->d0; d < p->d0 + p->nd; d++)
-        rmax = psf->radius[d] > rmax ? psf->radius[d] : rmax;
-    p->nh = slfm_fft_fast_size(p->h + (rmax < p->h - 1 ? rmax : p->h - 1));
-    p->nw = slfm_fft_fast_size(p->w + (rmax < p->w - 1 ? rmax : p->w - 1));
-    if (p->nh < 0 || p->nw < 0) {
-        slfm_fail("projector: no FFT size for %d x %d with kernel radius %d", p->h, p->w, rmax);
+    p->a0 = 0;
+    p->an = p->nd;
+    if (grid_of(psf, p->d0, p->nd, p->h, p->w, &p->nh, &p->nw) != 0)
         goto fail;
-    }
     p->nwc = p->nw / 2 + 1;
     p->ld = (p->nwc + 3) & ~3; /* as slfm_fft2r chooses */
     p->spec_len = ((size_t)p->nh * p->ld + 7) & ~(size_t)7;
@@ -573,21 +611,21 @@ int slfm_projector_forward(slfm_projector *p, const float *volume, const int *vi
     const size_t plane = (size_t)p->h * p->w, mplane = (size_t)p->mh * p->mw;
     int finite = 1;
 #pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads) reduction(& : finite)
-    for (int d = 0; d < p->nd; d++) {
+    for (int d = 0; d < p->an; d++) {
         float *buf = pad_in(p, omp_get_thread_num());
         finite &= load_padded(p, volume + (size_t)d * plane, buf);
-        slfm_fft2r_forward_data(&p->fft, buf, p->depth_spec + (size_t)d * p->spec_len);
+        slfm_fft2r_forward_data(&p->fft, buf, p->depth_spec + (size_t)(p->a0 + d) * p->spec_len);
     }
     if (!finite) {
         unmap_views(p, nslots, ncls);
-        return report_nonfinite(volume, p->nd, plane, "volume plane");
+        return report_nonfinite(volume, p->an, plane, "volume plane");
     }
 #pragma omp parallel for schedule(static) num_threads(p->threads)
     for (int s = 0; s < nslots; s++)
         memset(p->view_spec + (size_t)s * p->spec_len, 0, sizeof(fftwf_complex) * p->spec_len);
     int nitems = 0;
     for (int k = 0; k < ncls; k++)
-        for (int d = 0; d < p->nd; d++)
+        for (int d = p->a0; d < p->a0 + p->an; d++)
             p->items[nitems++] = (work_item){.cls = p->class_order[k], .depth = d};
     run_items(p, nitems, false);
 #pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads)
@@ -618,7 +656,7 @@ int slfm_projector_backward(slfm_projector *p, const float *meas, const int *vie
     if (nviews < 0)
         return slfm_fail("projector: negative view count %d", nviews);
     if (nviews == 0) {
-        memset(volume_out, 0, sizeof(float) * plane * (size_t)p->nd);
+        memset(volume_out, 0, sizeof(float) * plane * (size_t)p->an);
         return 0;
     }
     int nslots;
@@ -659,18 +697,18 @@ int slfm_projector_backward(slfm_projector *p, const float *meas, const int *vie
         return report_nonfinite(meas, nviews, mplane, "measurement of view position");
     }
 #pragma omp parallel for schedule(static) num_threads(p->threads)
-    for (int d = 0; d < p->nd; d++)
+    for (int d = p->a0; d < p->a0 + p->an; d++)
         memset(p->depth_spec + (size_t)d * p->spec_len, 0, sizeof(fftwf_complex) * p->spec_len);
     /* Reverse order of the forward's items: what a forward call computed last is still in the ring. */
     int nitems = 0;
     for (int k = ncls - 1; k >= 0; k--)
-        for (int d = p->nd - 1; d >= 0; d--)
+        for (int d = p->a0 + p->an - 1; d >= p->a0; d--)
             p->items[nitems++] = (work_item){.cls = p->class_order[k], .depth = d};
     run_items(p, nitems, true);
 #pragma omp parallel for schedule(dynamic, 1) num_threads(p->threads)
-    for (int d = 0; d < p->nd; d++) {
+    for (int d = 0; d < p->an; d++) {
         float *buf = pad_out(p, omp_get_thread_num());
-        slfm_fft2r_inverse_data(&p->fft, p->depth_spec + (size_t)d * p->spec_len, buf);
+        slfm_fft2r_inverse_data(&p->fft, p->depth_spec + (size_t)(p->a0 + d) * p->spec_len, buf);
         store_cropped(p, buf, volume_out + (size_t)d * plane);
     }
     unmap_views(p, nslots, ncls);

@@ -49,6 +49,23 @@ int slfm_projector_forward(slfm_projector *p, const float *volume, const int *vi
 int slfm_projector_backward(slfm_projector *p, const float *meas, const int *views, int nviews,
                             float *volume_out);
 
+/* Restricts later forward and backward calls to the psf depths [depth_first, depth_first + depth_count)
+ * (depth_count 0: to the end of the created range), which must lie within the range the projector was
+ * created for; their volumes then have depth_count planes. Nothing is planned or allocated: the FFT
+ * grid, the plans and the cached OTFs of the created range are kept, so a projector planned once over
+ * every depth serves any sub-range (RL continuing over the occupied depths after a full-depth pilot,
+ * recon/rl.h slfm_rl_narrow). The results equal those of a projector created for the sub-range bitwise
+ * when that one would choose the same FFT grid (slfm_projector_grid; a sub-range whose kernels are all
+ * smaller may get a smaller grid, then they agree to float rounding) and the same mirror classes.
+ * Passing the created range restores it. Fails (named range) outside the created range. */
+int slfm_projector_set_depths(slfm_projector *p, int depth_first, int depth_count);
+/* The active range (psf depth indices). */
+void slfm_projector_get_depths(const slfm_projector *p, int *depth_first, int *depth_count);
+
+/* The padded FFT grid (rows, columns) a projector created with opt would use, without creating it. */
+int slfm_projector_grid(const slfm_psf *psf, const slfm_projector_options *opt, int *fft_h, int *fft_w);
+
+/* Sizes and counters; the OTF figures are those of the created range. */
 typedef struct {
     size_t otf_bytes_cached, otf_cache_limit;
     long long otf_hits, otf_misses;

@@ -23,7 +23,10 @@ static const size_t DEFAULT_SENS_CACHE = (size_t)2 << 30;
 struct slfm_rl {
     const slfm_psf *psf;
     slfm_rl_options opt;
-    int d0, nd;
+    int d0, nd;                  /* the depths reconstructed (slfm_rl_narrow may narrow them) */
+    int cd0, cnd;                /* the depths planned in create */
+    size_t cap_meas, cap_vol, cap_S, cap_smax, cap_blocks; /* allocated elements (narrow reuses them) */
+    int cap_iters;
     int ch, cw, cy0, cx0;        /* canvas (measurement grid) and its origin in the input */
     int H, W;                    /* canvas volume grid */
     int rh, rw, rvy0, rvx0;      /* roi on the volume grid and its offset in the canvas volume */
@@ -130,67 +133,102 @@ static int select_views(slfm_rl *rl)
     return 0;
 }
 
+/* Validates opt (NULL: the defaults) into *o with the defaults filled in. */
+static int normalize_options(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl_options *o)
+{
+    if (opt)
+        *o = *opt;
+    else
+        slfm_rl_options_default(o);
+    if (o->variant < SLFM_RL_SEQUENTIAL || o->variant > SLFM_RL_STANDARD)
+        return slfm_fail("rl: unknown variant %d", (int)o->variant);
+    if (o->iterations == 0)
+        o->iterations = 10;
+    if (o->iterations < 1 || o->iterations > 100000)
+        return slfm_fail("rl: iterations %d must be within 1..100000", o->iterations);
+    if (!(o->tolerance >= 0) || !isfinite(o->tolerance))
+        return slfm_fail("rl: tolerance %g must be >= 0", o->tolerance);
+    if (o->mheight < 1 || o->mwidth < 1)
+        return slfm_fail("rl: the input views' size %d x %d must be positive", o->mheight, o->mwidth);
+    if (o->depth_first < 0 || o->depth_first >= psf->ndepths || o->depth_count < 0 ||
+        o->depth_count > psf->ndepths - o->depth_first)
+        return slfm_fail("rl: depths %d + %d outside the psf's %d depths", o->depth_first, o->depth_count, psf->ndepths);
+    if (o->min_view_energy < 0)
+        o->min_view_energy = 0.02;
+    if (o->relaxation == 0)
+        o->relaxation = 1;
+    if (!(o->relaxation > 0 && o->relaxation <= 1))
+        return slfm_fail("rl: relaxation %g must be within (0, 1]", o->relaxation);
+    if (o->floor_rel == 0)
+        o->floor_rel = 1e-6;
+    if (!(o->floor_rel > 0 && o->floor_rel < 1))
+        return slfm_fail("rl: floor_rel %g must be within (0, 1)", o->floor_rel);
+    if (!isfinite(o->background) || !(o->saturation >= 0) || !isfinite(o->saturation))
+        return slfm_fail("rl: background %g and saturation %g must be finite (saturation >= 0)", o->background,
+                         o->saturation);
+    if (o->dao_first_iteration == 0)
+        o->dao_first_iteration = 2;
+    if (o->dao_first_iteration < 1)
+        return slfm_fail("rl: dao_first_iteration %d must be >= 1", o->dao_first_iteration);
+    if (o->threads < 0)
+        return slfm_fail("rl: threads %d must be >= 0", o->threads);
+    const int scan = psf->optics.scan, nnum = psf->optics.nnum;
+    if (o->roi_h == 0 && o->roi_w == 0) {
+        if (o->roi_y || o->roi_x)
+            return slfm_fail("rl: roi origin (%d, %d) given without a size", o->roi_y, o->roi_x);
+        o->roi_h = o->mheight;
+        o->roi_w = o->mwidth;
+    }
+    if (o->roi_h < 1 || o->roi_w < 1 || o->roi_y < 0 || o->roi_x < 0 || o->roi_y + o->roi_h > o->mheight ||
+        o->roi_x + o->roi_w > o->mwidth)
+        return slfm_fail("rl: roi %d x %d at (%d, %d) does not fit the %d x %d views", o->roi_h, o->roi_w, o->roi_y,
+                         o->roi_x, o->mheight, o->mwidth);
+    if (o->roi_y % scan || o->roi_x % scan)
+        return slfm_fail("rl: roi origin (%d, %d) must be a multiple of the scan %d (the sampling phase of the "
+                         "volume grid)", o->roi_y, o->roi_x, scan);
+    if (o->margin < 0 || o->margin % scan)
+        return slfm_fail("rl: margin %d must be a non-negative multiple of the scan %d", o->margin, scan);
+    if ((o->roi_h * nnum) % scan || (o->roi_w * nnum) % scan)
+        return slfm_fail("rl: roi %d x %d must be whole scan cycles (multiples of %d) so that the volume grid is "
+                         "integral", o->roi_h, o->roi_w, scan);
+    return 0;
+}
+
+/* DAO over the selected views into *out. */
+static int create_dao(const slfm_rl *rl, slfm_dao **out)
+{
+    slfm_view *v = malloc(sizeof *v * (size_t)rl->nsel);
+    if (!v)
+        return slfm_fail("rl: out of memory");
+    for (int k = 0; k < rl->nsel; k++)
+        v[k] = rl->psf->views[rl->sel[k]];
+    slfm_dao_options dopt = rl->opt.dao_options;
+    if (dopt.threads == 0)
+        dopt.threads = rl->opt.threads;
+    const int rc = slfm_dao_create(v, rl->nsel, rl->ch, rl->cw, &dopt, out);
+    free(v);
+    return rc != 0 ? slfm_error_prefix("rl") : 0;
+}
+
+/* Reallocates *buf to n elements of size bytes (contents kept); on failure *buf is unchanged. */
+static int grow_to(void **buf, size_t n, size_t size)
+{
+    void *b = realloc(*buf, size * n);
+    if (!b)
+        return slfm_fail("rl: narrow: out of memory");
+    *buf = b;
+    return 0;
+}
+
 int slfm_rl_create(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl **out)
 {
     *out = NULL;
     slfm_rl_options o;
-    if (opt)
-        o = *opt;
-    else
-        slfm_rl_options_default(&o);
     if (!psf)
         return slfm_fail("rl: no psf");
-    if (o.variant < SLFM_RL_SEQUENTIAL || o.variant > SLFM_RL_STANDARD)
-        return slfm_fail("rl: unknown variant %d", (int)o.variant);
-    if (o.iterations == 0)
-        o.iterations = 10;
-    if (o.iterations < 1 || o.iterations > 100000)
-        return slfm_fail("rl: iterations %d must be within 1..100000", o.iterations);
-    if (!(o.tolerance >= 0) || !isfinite(o.tolerance))
-        return slfm_fail("rl: tolerance %g must be >= 0", o.tolerance);
-    if (o.mheight < 1 || o.mwidth < 1)
-        return slfm_fail("rl: the input views' size %d x %d must be positive", o.mheight, o.mwidth);
-    if (o.depth_first < 0 || o.depth_first >= psf->ndepths || o.depth_count < 0 ||
-        o.depth_count > psf->ndepths - o.depth_first)
-        return slfm_fail("rl: depths %d + %d outside the psf's %d depths", o.depth_first, o.depth_count, psf->ndepths);
-    if (o.min_view_energy < 0)
-        o.min_view_energy = 0.02;
-    if (o.relaxation == 0)
-        o.relaxation = 1;
-    if (!(o.relaxation > 0 && o.relaxation <= 1))
-        return slfm_fail("rl: relaxation %g must be within (0, 1]", o.relaxation);
-    if (o.floor_rel == 0)
-        o.floor_rel = 1e-6;
-    if (!(o.floor_rel > 0 && o.floor_rel < 1))
-        return slfm_fail("rl: floor_rel %g must be within (0, 1)", o.floor_rel);
-    if (!isfinite(o.background) || !(o.saturation >= 0) || !isfinite(o.saturation))
-        return slfm_fail("rl: background %g and saturation %g must be finite (saturation >= 0)", o.background,
-                         o.saturation);
-    if (o.dao_first_iteration == 0)
-        o.dao_first_iteration = 2;
-    if (o.dao_first_iteration < 1)
-        return slfm_fail("rl: dao_first_iteration %d must be >= 1", o.dao_first_iteration);
-    if (o.threads < 0)
-        return slfm_fail("rl: threads %d must be >= 0", o.threads);
-    const int scan = psf->optics.scan, nnum = psf->optics.nnum;
-    if (o.roi_h == 0 && o.roi_w == 0) {
-        if (o.roi_y || o.roi_x)
-            return slfm_fail("rl: roi origin (%d, %d) given without a size", o.roi_y, o.roi_x);
-        o.roi_h = o.mheight;
-        o.roi_w = o.mwidth;
-    }
-    if (o.roi_h < 1 || o.roi_w < 1 || o.roi_y < 0 || o.roi_x < 0 || o.roi_y + o.roi_h > o.mheight ||
-        o.roi_x + o.roi_w > o.mwidth)
-        return slfm_fail("rl: roi %d x %d at (%d, %d) does not fit the %d x %d views", o.roi_h, o.roi_w, o.roi_y,
-                         o.roi_x, o.mheight, o.mwidth);
-    if (o.roi_y % scan || o.roi_x % scan)
-        return slfm_fail("rl: roi origin (%d, %d) must be a multiple of the scan %d (the sampling phase of the "
-                         "volume grid)", o.roi_y, o.roi_x, scan);
-    if (o.margin < 0 || o.margin % scan)
-        return slfm_fail("rl: margin %d must be a non-negative multiple of the scan %d", o.margin, scan);
-    if ((o.roi_h * nnum) % scan || (o.roi_w * nnum) % scan)
-        return slfm_fail("rl: roi %d x %d must be whole scan cycles (multiples of %d) so that the volume grid is "
-                         "integral", o.roi_h, o.roi_w, scan);
+    if (normalize_options(psf, opt, &o) != 0)
+        return -1;
+    const int nnum = psf->optics.nnum, scan = psf->optics.scan;
 
     slfm_rl *rl = calloc(1, sizeof *rl);
     if (!rl)
@@ -227,23 +265,9 @@ int slfm_rl_create(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl **ou
         slfm_rl_free(rl);
         return slfm_error_prefix("rl");
     }
-    if (o.dao) {
-        slfm_view *v = malloc(sizeof *v * (size_t)rl->nsel);
-        if (!v) {
-            slfm_rl_free(rl);
-            return slfm_fail("rl: out of memory");
-        }
-        for (int k = 0; k < rl->nsel; k++)
-            v[k] = psf->views[rl->sel[k]];
-        slfm_dao_options dopt = o.dao_options;
-        if (dopt.threads == 0)
-            dopt.threads = o.threads;
-        const int rc = slfm_dao_create(v, rl->nsel, rl->ch, rl->cw, &dopt, &rl->dao);
-        free(v);
-        if (rc != 0) {
-            slfm_rl_free(rl);
-            return slfm_error_prefix("rl");
-        }
+    if (o.dao && create_dao(rl, &rl->dao) != 0) {
+        slfm_rl_free(rl);
+        return -1;
     }
     rl->mplane = (size_t)rl->ch * rl->cw;
     rl->vsize = (size_t)rl->nd * rl->H * rl->W;
@@ -273,8 +297,172 @@ int slfm_rl_create(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl **ou
         slfm_rl_free(rl);
         return slfm_fail("rl: out of memory for a %d x %d x %d volume and %d views", rl->nd, rl->H, rl->W, rl->nsel);
     }
+    rl->cd0 = rl->d0;
+    rl->cnd = rl->nd;
+    rl->cap_meas = meas;
+    rl->cap_vol = rl->vsize;
+    rl->cap_S = rl->vsize * nS;
+    rl->cap_smax = nS;
+    rl->cap_blocks = big / SUM_BLOCK + 2;
+    rl->cap_iters = o.iterations;
     *out = rl;
     return 0;
+}
+
+static float max_of(const float *x, size_t n, int threads);
+
+int slfm_rl_narrow(slfm_rl *rl, const slfm_rl_options *opt)
+{
+    slfm_rl_options o;
+    if (!opt)
+        return slfm_fail("rl: narrow: no options");
+    if (normalize_options(rl->psf, opt, &o) != 0)
+        return slfm_error_prefix("rl: narrow");
+    const slfm_rl_options *c = &rl->opt;
+    if (o.variant != c->variant || o.mheight != c->mheight || o.mwidth != c->mwidth || o.roi_y != c->roi_y ||
+        o.roi_x != c->roi_x || o.roi_h != c->roi_h || o.roi_w != c->roi_w || o.margin != c->margin ||
+        o.threads != c->threads || o.otf_cache_bytes != c->otf_cache_bytes ||
+        o.sensitivity_cache_bytes != c->sensitivity_cache_bytes)
+        return slfm_fail("rl: narrow: only the depths, iterations, tolerance, view selection, relaxation, levels, "
+                         "floor, DAO and callback may change (variant, views' size, roi, margin, threads and "
+                         "cache sizes are planned)");
+    const int d0 = o.depth_first, nd = o.depth_count ? o.depth_count : rl->psf->ndepths - o.depth_first;
+    if (d0 < rl->cd0 || d0 + nd > rl->cd0 + rl->cnd)
+        return slfm_fail("rl: narrow: depths %d..%d outside the planned %d..%d", d0, d0 + nd - 1, rl->cd0,
+                         rl->cd0 + rl->cnd - 1);
+    /* The old selection, to restore on failure and to find the sensitivities to keep. */
+    const int nv = rl->psf->nviews, old_nsel = rl->nsel, old_d0 = rl->d0, old_nd = rl->nd;
+    int *old_sel = malloc(sizeof(int) * (size_t)nv);
+    double *old_w = malloc(sizeof(double) * (size_t)nv), *old_e = malloc(sizeof(double) * (size_t)nv);
+    if (!old_sel || !old_w || !old_e) {
+        free(old_sel);
+        free(old_w);
+        free(old_e);
+        return slfm_fail("rl: narrow: out of memory");
+    }
+    memcpy(old_sel, rl->sel, sizeof(int) * (size_t)nv);
+    memcpy(old_w, rl->weight, sizeof(double) * (size_t)nv);
+    memcpy(old_e, rl->energy, sizeof(double) * (size_t)nv);
+    const slfm_rl_options old_opt = rl->opt;
+    rl->opt = o;
+    rl->d0 = d0;
+    rl->nd = nd;
+    int rc = select_views(rl);
+    const size_t plane = (size_t)rl->H * rl->W, vsize = (size_t)nd * plane;
+    const size_t meas = rl->mplane * (size_t)rl->nsel;
+    const size_t sens_bytes = sizeof(float) * vsize * (size_t)rl->nsel;
+    const size_t budget = o.sensitivity_cache_bytes ? o.sensitivity_cache_bytes : DEFAULT_SENS_CACHE;
+    const bool seq = o.variant == SLFM_RL_SEQUENTIAL;
+    const bool cache = seq && sens_bytes <= budget;
+    const size_t nS = cache ? (size_t)rl->nsel : 1;
+    const size_t big = vsize > meas ? vsize : meas;
+    /* Buffers grow only when the selection does (the volume can only shrink). */
+    if (rc == 0 && meas > rl->cap_meas) {
+        rc = grow_to((void **)&rl->y, meas, sizeof(float)) || grow_to((void **)&rl->m, meas, sizeof(float)) ||
+                     grow_to((void **)&rl->f, meas, sizeof(float)) || grow_to((void **)&rl->q, meas, sizeof(float)) ||
+                     (rl->yw && grow_to((void **)&rl->yw, meas, sizeof(float)))
+                 ? -1 : 0;
+        if (rc == 0)
+            rl->cap_meas = meas;
+    }
+    if (rc == 0 && big / SUM_BLOCK + 2 > rl->cap_blocks) {
+        rc = grow_to((void **)&rl->blocks, big / SUM_BLOCK + 2, sizeof(double));
+        if (rc == 0)
+            rl->cap_blocks = big / SUM_BLOCK + 2;
+    }
+    if (rc == 0 && o.iterations > rl->cap_iters) {
+        rc = grow_to((void **)&rl->rel, (size_t)o.iterations, sizeof(double)) ||
+                     grow_to((void **)&rl->nll, (size_t)o.iterations, sizeof(double)) ||
+                     grow_to((void **)&rl->secs, (size_t)o.iterations, sizeof(double))
+                 ? -1 : 0;
+        if (rc == 0)
+            rl->cap_iters = o.iterations;
+    }
+    if (rc == 0 && nS > rl->cap_smax) {
+        rc = grow_to((void **)&rl->smax, nS, sizeof(float));
+        if (rc == 0)
+            rl->cap_smax = nS;
+    }
+    /* Sensitivities kept: each view's over the new depths is a slice of its old one (the projector's
+     * back projection is per depth plane). Views keep their spiral order, so every slice moves down. */
+    bool keep = rc == 0 && seq && rl->sens_cached && cache && rl->sens_valid_ones && d0 >= old_d0 &&
+                d0 + nd <= old_d0 + old_nd; /* slices exist only within the depths they were computed for */
+    int *from = NULL;
+    if (keep) {
+        from = malloc(sizeof(int) * (size_t)rl->nsel);
+        if (!from) {
+            rc = slfm_fail("rl: narrow: out of memory");
+            keep = false;
+        }
+        for (int k = 0, j = 0; keep && k < rl->nsel; k++) {
+            while (j < old_nsel && old_sel[j] != rl->sel[k])
+                j++;
+            if (j == old_nsel)
+                keep = false; /* a view the old depths did not select: recompute them all */
+            else
+                from[k] = j;
+        }
+    }
+    if (rc == 0 && vsize * nS > rl->cap_S) {
+        rc = grow_to((void **)&rl->S, vsize * nS, sizeof(float));
+        if (rc == 0)
+            rl->cap_S = vsize * nS;
+    }
+    if (rc == 0)
+        rc = slfm_projector_set_depths(rl->proj, d0, nd) != 0 ? slfm_error_prefix("rl: narrow") : 0;
+    slfm_dao *dao = NULL;
+    if (rc == 0 && o.dao) {
+        if (!rl->yw) {
+            rl->yw = malloc(sizeof(float) * rl->cap_meas);
+            if (!rl->yw)
+                rc = slfm_fail("rl: narrow: out of memory");
+        }
+        if (rc == 0)
+            rc = create_dao(rl, &dao);
+    }
+    if (rc != 0) {
+        /* Back to the old depths and selection (the grown buffers stay: they are only larger). */
+        free(from);
+        rl->opt = old_opt;
+        rl->d0 = old_d0;
+        rl->nd = old_nd;
+        rl->nsel = old_nsel;
+        memcpy(rl->sel, old_sel, sizeof(int) * (size_t)nv);
+        memcpy(rl->weight, old_w, sizeof(double) * (size_t)nv);
+        memcpy(rl->energy, old_e, sizeof(double) * (size_t)nv);
+        slfm_projector_set_depths(rl->proj, old_d0, old_nd);
+        free(old_sel);
+        free(old_w);
+        free(old_e);
+        return -1;
+    }
+    slfm_dao_free(rl->dao);
+    rl->dao = dao;
+    if (keep) {
+        const size_t off = (size_t)(d0 - old_d0) * plane;
+        for (int k = 0; k < rl->nsel; k++) {
+            memmove(rl->S + (size_t)k * vsize, rl->S + (size_t)from[k] * rl->vsize + off, sizeof(float) * vsize);
+            rl->smax[k] = max_of(rl->S + (size_t)k * vsize, vsize, threads_of(rl));
+        }
+    } else {
+        rl->sens_valid_ones = false;
+    }
+    rl->sens_cached = cache;
+    rl->vsize = vsize;
+    rl->have_volume = false;
+    free(from);
+    free(old_sel);
+    free(old_w);
+    free(old_e);
+    return 0;
+}
+
+void slfm_rl_planned(const slfm_rl *rl, slfm_rl_plan *plan)
+{
+    slfm_projector_stats st;
+    slfm_projector_get_stats(rl->proj, &st);
+    *plan = (slfm_rl_plan){.depth_first = rl->cd0, .depth_count = rl->cnd, .height = rl->H, .width = rl->W,
+                           .fft_h = st.fft_h, .fft_w = st.fft_w};
 }
 
 void slfm_rl_geometry(const slfm_rl *rl, int *depth, int *height, int *width)

@@ -116,6 +116,33 @@ void slfm_rl_options_default(slfm_rl_options *opt);
 int slfm_rl_create(const slfm_psf *psf, const slfm_rl_options *opt, slfm_rl **out);
 void slfm_rl_free(slfm_rl *rl);
 
+/* Re-targets a planned RL object to opt without planning again (issue 9 §3: RL over the occupied depths
+ * after a full-depth pilot pays the setup once). opt's depths must lie within those rl was created for;
+ * besides them, only iterations, tolerance, max_views, min_view_energy, relaxation, background,
+ * saturation, floor_rel, the DAO settings and the callback may differ from create's options (variant,
+ * views' size, roi, margin, threads and the cache sizes are planned: a difference fails, named).
+ * The views and their weights are selected again over the new depths, exactly as create would; the
+ * projector keeps its FFT grid, plans and cached OTFs (slfm_projector_set_depths); the per-view
+ * sensitivities of an all-ones trust mask (SEQUENTIAL, cached) are kept as the new depths' slices of
+ * the old ones, so the next run's setup skips its back projections (any other case recomputes them
+ * there). DAO is created anew over the selected views when opt asks for it. The next run starts from
+ * scratch or from the warm volume passed to it (shape: the new geometry); slfm_rl_current_volume gives
+ * zeros until then. Results equal those of slfm_rl_create(psf, opt) followed by the same run bitwise
+ * when a projector over the new depths alone would choose the same FFT grid (slfm_projector_grid: kernels
+ * of the new depths reaching the volume's size, as on the 63x-1.4 trade grid) and mirror classes,
+ * otherwise to float rounding. Allocates only when the selection grows or iterations exceed what was
+ * allocated. On failure rl is unchanged (still usable as before). */
+int slfm_rl_narrow(slfm_rl *rl, const slfm_rl_options *opt);
+
+/* What create planned: slfm_rl_narrow may use any sub-range of these depths. */
+typedef struct {
+    int depth_first, depth_count; /* psf depths */
+    int height, width;            /* the volume grid of the roi plus its margin (the projector's), pixels */
+    int fft_h, fft_w;             /* the projector's padded FFT grid */
+} slfm_rl_plan;
+
+void slfm_rl_planned(const slfm_rl *rl, slfm_rl_plan *plan);
+
 /* Shape of the returned volume: [depth][height][width] (the roi on the volume grid). */
 void slfm_rl_geometry(const slfm_rl *rl, int *depth, int *height, int *width);
 int slfm_rl_views_used(const slfm_rl *rl);

@@ -2,6 +2,7 @@
 #include "recon/rl_extent.h"
 
 #include "recon/error.h"
+#include "recon/projector.h"
 
 #include <math.h>
 #include <omp.h>
@@ -64,9 +65,18 @@ static int vote(const slfm_psf *psf, const float *views, int mh, int mw, const s
 }
 
 int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, const float *views,
-                            const slfm_rl_extent_options *opt_in, slfm_rl_extent *out, double *plane_measure,
+                            const slfm_rl_extent_options *opt, slfm_rl_extent *out, double *plane_measure,
                             double *votes, float *pilot_volume)
 {
+    return slfm_rl_extent_estimate_keep(psf, rl_opt, views, opt, out, plane_measure, votes, pilot_volume, NULL);
+}
+
+int slfm_rl_extent_estimate_keep(const slfm_psf *psf, const slfm_rl_options *rl_opt, const float *views,
+                                 const slfm_rl_extent_options *opt_in, slfm_rl_extent *out, double *plane_measure,
+                                 double *votes, float *pilot_volume, slfm_rl **pilot_rl)
+{
+    if (pilot_rl)
+        *pilot_rl = NULL;
     slfm_rl_extent_options opt;
     slfm_rl_extent_options_default(&opt);
     if (opt_in) {
@@ -115,6 +125,7 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
             slfm_error_prefix("occupied depths: pilot");
             return -1;
         }
+        const double t_created = omp_get_wtime();
         int d, h, w;
         slfm_rl_geometry(rl, &d, &h, &w);
         const size_t plane = (size_t)h * w;
@@ -129,12 +140,19 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
             slfm_error_prefix("occupied depths: pilot");
         else
             rc = 0;
-        if (rc == 0) /* the report's arrays live in the RL object */
+        if (rc == 0) { /* the report's arrays live in the RL object */
+            out->pilot_setup_seconds = t_created - t0 + rep.setup_seconds;
+            out->pilot_iterate_seconds = rep.iterations && !rep.empty ? rep.seconds[rep.iterations - 1] - rep.setup_seconds : 0;
+        }
+        if (rc == 0)
             for (int k = 0; k < rep.iterations && !rep.empty; k++) {
                 out->pilot_rel_change[k] = rep.rel_change[k];
                 out->pilot_iteration_seconds[k] = rep.seconds[k];
             }
-        slfm_rl_free(rl);
+        if (rc == 0 && pilot_rl)
+            *pilot_rl = rl; /* the caller's now */
+        else
+            slfm_rl_free(rl);
         if (rc == 0) {
             out->pilot_iterations = rep.iterations;
             plane_measures(vol, D, plane, tmp, p);
@@ -182,6 +200,55 @@ int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, 
     e->first = first - margin > 0 ? first - margin : 0;
     const int top = last + margin < D - 1 ? last + margin : D - 1;
     e->count = top - e->first + 1;
+    return 0;
+}
+
+/* A new RL object's setup (create, the sensitivities' back projections and OTFs) in iterations over the
+ * same depths: measured 2.6 on the 63x-1.4 trade data (15^2 views, 67 of 101 planes: 0.53 s against
+ * 0.21 s an iteration, one thread); 2 errs towards sharing. */
+static const double FRESH_SETUP_ITERATIONS = 2.0;
+
+int slfm_rl_extent_continue(const slfm_psf *psf, slfm_rl **pilot_rl, const slfm_rl_options *o,
+                            slfm_rl_continue_mode mode, slfm_rl **out, bool *shared)
+{
+    *out = NULL;
+    if (shared)
+        *shared = false;
+    if (mode < SLFM_RL_CONTINUE_AUTO || mode > SLFM_RL_CONTINUE_FRESH)
+        return slfm_fail("occupied depths: unknown continuation mode %d", (int)mode);
+    bool share = pilot_rl && *pilot_rl && mode != SLFM_RL_CONTINUE_FRESH;
+    if (share && mode == SLFM_RL_CONTINUE_AUTO) {
+        /* The pilot's grid fits its largest kernel; the modelled depths' own may be smaller (a central range
+         * on a large frame), and every remaining iteration then costs the area ratio more. */
+        slfm_rl_plan plan;
+        slfm_rl_planned(*pilot_rl, &plan);
+        const slfm_projector_options po = {.depth_first = o->depth_first, .depth_count = o->depth_count,
+                                           .height = plan.height, .width = plan.width};
+        int fh, fw;
+        if (slfm_projector_grid(psf, &po, &fh, &fw) != 0)
+            return slfm_error_prefix("occupied depths: continuation");
+        const double ratio = (double)plan.fft_h * plan.fft_w / ((double)fh * fw);
+        const int iters = o->iterations ? o->iterations : 10;
+        share = iters * (ratio - 1) <= FRESH_SETUP_ITERATIONS;
+    }
+    if (share) {
+        if (slfm_rl_narrow(*pilot_rl, o) == 0) {
+            *out = *pilot_rl;
+            *pilot_rl = NULL;
+            if (shared)
+                *shared = true;
+            return 0;
+        }
+        if (mode == SLFM_RL_CONTINUE_SHARED)
+            return slfm_error_prefix("occupied depths: continuation");
+        /* AUTO: a new object (e.g. the pilot's buffers could not grow). */
+    }
+    if (pilot_rl) {
+        slfm_rl_free(*pilot_rl);
+        *pilot_rl = NULL;
+    }
+    if (slfm_rl_create(psf, o, out) != 0)
+        return slfm_error_prefix("occupied depths: continuation");
     return 0;
 }
 

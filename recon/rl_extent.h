@@ -68,6 +68,8 @@ typedef struct {
     double pilot_threshold;        /* a plane above it is occupied; 0 when the pilot saw no contrast */
     double votes_seconds;          /* the votes' wall time */
     double pilot_seconds;          /* the pilot's wall time, setup included */
+    double pilot_setup_seconds;    /* of which its RL create and its run's setup (masks, sensitivities, start) */
+    double pilot_iterate_seconds;  /* and its iterations */
     double pilot_rel_change[SLFM_RL_EXTENT_MAX_PILOT]; /* its slfm_rl_report rel_change per iteration */
     double pilot_iteration_seconds[SLFM_RL_EXTENT_MAX_PILOT]; /* its cumulative seconds (slfm_rl_report) */
 } slfm_rl_extent;
@@ -84,6 +86,30 @@ void slfm_rl_extent_options_default(slfm_rl_extent_options *opt);
 int slfm_rl_extent_estimate(const slfm_psf *psf, const slfm_rl_options *rl_opt, const float *views,
                             const slfm_rl_extent_options *opt, slfm_rl_extent *out, double *plane_measure,
                             double *votes, float *pilot_volume);
+
+/* As slfm_rl_extent_estimate, and hands the pilot's planned RL object to the caller in *pilot_rl (NULL
+ * when no pilot ran; the caller frees it with slfm_rl_free, or passes it to slfm_rl_extent_continue). */
+int slfm_rl_extent_estimate_keep(const slfm_psf *psf, const slfm_rl_options *rl_opt, const float *views,
+                                 const slfm_rl_extent_options *opt, slfm_rl_extent *out, double *plane_measure,
+                                 double *votes, float *pilot_volume, slfm_rl **pilot_rl);
+
+/* How RL continues over the modelled depths after the pilot. */
+typedef enum {
+    SLFM_RL_CONTINUE_AUTO = 0, /* SHARED, unless a projector over o's depths alone would have a smaller FFT
+                                  grid that saves more time over o's iterations than its own setup costs
+                                  (about 2 iterations): iterations x (area ratio - 1) > 2 */
+    SLFM_RL_CONTINUE_SHARED,   /* the pilot's object narrowed (slfm_rl_narrow): no second setup */
+    SLFM_RL_CONTINUE_FRESH,    /* a new slfm_rl_create over o's depths (the pilot's object is freed) */
+} slfm_rl_continue_mode;
+
+/* The RL object for o (the caller's options over the modelled depths, its iterations those left after
+ * the pilot): *pilot_rl narrowed (its setup - projector, FFT plans, OTFs, per-view sensitivities - reused)
+ * or a new one, per mode. pilot_rl may be NULL or point to NULL (no pilot: a new object). On return
+ * *pilot_rl is NULL (moved into *out or freed), also on failure; *out is the caller's (slfm_rl_free).
+ * shared: NULL or set to whether the pilot's setup was reused. Both ways give the same volume from the
+ * same warm start: bitwise when the grids agree (slfm_rl_narrow), else to float rounding. */
+int slfm_rl_extent_continue(const slfm_psf *psf, slfm_rl **pilot_rl, const slfm_rl_options *o,
+                            slfm_rl_continue_mode mode, slfm_rl **out, bool *shared);
 
 /* The pilot's part of the metadata: {"pilot_iterations", "pilot_seconds", "votes_um": [first, last] or
  * null, "pilot_um": [first, last] or null} (z_um [psf->ndepths]); new reference. */

@@ -33,6 +33,7 @@ c_tests = {
   'sim_forward' : 'test_sim_forward.c',
   'scene_extent' : 'test_scene_extent.c',
   'rl_extent' : 'test_rl_extent.c',
+  'rl_narrow' : 'test_rl_narrow.c',
   'extremes' : 'test_extremes.c',
 }
 

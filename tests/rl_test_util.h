@@ -18,6 +18,7 @@ typedef struct {
     int scan;            /* 3: a scanned light field (volume 13/3 x the measurement grid); 13: no resize */
     int ndepths;
     int radius;          /* kernel half-size */
+    const int *radii;    /* NULL, or [ndepths] per-depth half-sizes instead (a grid that depends on the depths) */
     double slope;        /* displacement per unit u per depth step, volume px */
     double sigma0, sigma_per_depth;
     const float *aberration; /* NULL or [49][2] (dy, dx) volume px added to every kernel of each view */
@@ -36,7 +37,7 @@ static inline slfm_psf *synth_psf(const synth_psf_spec *sp)
     int radius[64];
     for (int d = 0; d < sp->ndepths; d++) {
         z[d] = o.z_min_um + d * o.z_step_um;
-        radius[d] = sp->radius;
+        radius[d] = sp->radii ? sp->radii[d] : sp->radius;
     }
     slfm_psf *psf;
     CHECK(slfm_psf_alloc(&o, nv, NULL, sp->ndepths, z, radius, &psf) == 0);
