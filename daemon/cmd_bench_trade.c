@@ -199,17 +199,29 @@ static int rl_snapshot(void *ctx, const slfm_rl *rl, int iteration)
     return 0;
 }
 
-/* Runs RL (opt. preDAO, DAO, depth skipping) and fills one result per count. */
+/* Where an RL run's time went: setup (RL create and each run's masks, sensitivities and start; with
+ * skipping also the votes and the pilot's setup), the rest is iterations (seconds[k] - setup). */
+typedef struct {
+    double setup;
+    double pilot;   /* the occupied-depth estimate: votes and pilot, its setup included */
+    bool shared;    /* skipping: RL over the modelled depths reused the pilot's setup (slfm_rl_narrow) */
+} rl_timing;
+
+/* Runs RL (opt. preDAO, DAO, depth skipping; cont: how RL continues after the pilot) and fills one result
+ * per count. */
 static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool dao, bool skip, bool twnet,
-                  const int *counts, int ncounts, float **vols, double *seconds, double *work)
+                  slfm_rl_continue_mode cont, const int *counts, int ncounts, float **vols, double *seconds,
+                  double *work, rl_timing *timing)
 {
+    memset(timing, 0, sizeof *timing);
+    double pre_setup = 0; /* the estimate's setup part, and the pilot's */
     double t_motion;
     float *views = input_views(mc, ds, ds->views, mc->psf->nviews, twnet, &t_motion);
     if (!views)
         return -1;
     const double t0 = omp_get_wtime() - t_motion;
     slfm_predao *pd = NULL;
-    slfm_rl *rl = NULL;
+    slfm_rl *rl = NULL, *pilot_rl = NULL;
     float *pilot = NULL; /* the pilot RL's volume (skipping) */
     int offset = 0;      /* its iterations, when RL continues from it */
     int rc = -1;
@@ -241,8 +253,10 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
             slfm_fail("out of memory");
             goto out;
         }
-        if (slfm_rl_extent_estimate(mc->psf, &o, views, NULL, &ex, NULL, NULL, pilot) != 0)
+        if (slfm_rl_extent_estimate_keep(mc->psf, &o, views, NULL, &ex, NULL, NULL, pilot, &pilot_rl) != 0)
             goto out;
+        timing->pilot = ex.votes_seconds + ex.pilot_seconds;
+        pre_setup = timing->pilot - ex.pilot_iterate_seconds; /* votes, the pilot's setup and plane measures */
         const slfm_depth_extent e = ex.extent;
         const bool warm = ex.pilot_iterations > 0 && ex.pilot_iterations < o.iterations;
         if (warm)
@@ -255,6 +269,7 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
                 seconds[k] = omp_get_wtime() - t0;
             }
             *work = pilot_work;
+            timing->setup = pre_setup;
             rc = 0;
             goto out;
         }
@@ -269,9 +284,12 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
     o.on_iteration_ctx = &snap;
     for (int k = 0; k < ncounts; k++)
         memset(vols[k], 0, sizeof(float) * (size_t)ds->D * ds->H * ds->W);
-    if (slfm_rl_create(mc->psf, &o, &rl) != 0)
+    if (skip ? slfm_rl_extent_continue(mc->psf, &pilot_rl, &o, cont, &rl, &timing->shared) != 0
+             : slfm_rl_create(mc->psf, &o, &rl) != 0)
         goto out;
     const double t_pre = omp_get_wtime() - t0;
+    /* preDAO and motion correction count as setup (before any iteration); the pilot's iterations do not */
+    timing->setup = t_pre - (skip ? timing->pilot : 0) + pre_setup;
     float *last = vols[ncounts - 1] + (size_t)o.depth_first * ds->H * ds->W;
     if (offset)
         memcpy(last, pilot + (size_t)o.depth_first * ds->H * ds->W, sizeof(float) * (size_t)o.depth_count * ds->H * ds->W);
@@ -284,11 +302,13 @@ static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool d
         const int it = (counts[k] <= rep.iterations + offset ? counts[k] : rep.iterations + offset) - offset;
         seconds[k] = t_pre + (it > 0 ? rep.seconds[it - 1] : rep.setup_seconds);
     }
+    timing->setup += rep.setup_seconds;
     rc = 0;
 out:
     if (rc)
         slfm_error_prefix("rl");
     slfm_rl_free(rl);
+    slfm_rl_free(pilot_rl);
     slfm_predao_free(pd);
     free(pilot);
     free(views);
@@ -733,11 +753,33 @@ static int cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
+/* rl+skip against full RL on one data set, and summed over the data sets. */
+typedef struct {
+    double seconds, setup, work;
+    bool shared, have;
+} rl_split;
+
+typedef struct {
+    int n, shared;
+    double work, skip_s, skip_setup, full_s, full_setup;
+} skip_vs_full;
+
+static void skip_vs_full_add(skip_vs_full *q, const rl_split *full, const rl_split *skip)
+{
+    q->n++;
+    q->shared += skip->shared;
+    q->work += skip->work;
+    q->skip_s += skip->seconds;
+    q->skip_setup += skip->setup;
+    q->full_s += full->seconds;
+    q->full_setup += full->setup;
+}
+
 int cmd_bench_trade(int argc, char **argv)
 {
     const char *preset = NULL, *samples = "beads,bubbles,tubes", *photons_text = "20,200,2000", *model = NULL,
                *fmodel = NULL, *twnet_model = NULL, *out_dir = NULL, *cache = NULL;
-    const char *rl_iters_text = "1,3,10,30", *only = NULL;
+    const char *rl_iters_text = "1,3,10,30", *only = NULL, *cont_text = "auto";
     int size = 0, threads = 0, seed = 9001;
     double motion_px = 4;
     bool allow_untrained = false, quiet = false;
@@ -752,6 +794,9 @@ int cmd_bench_trade(int argc, char **argv)
         {"allow-untrained", 0, CLI_FLAG, &allow_untrained, "accept a model not marked trained (tests)", false},
         {"only", 0, CLI_STRING, &only, "measure only these families (comma-separated: rl, rl+dao, serenet, ...)", false},
         {"rl-iters", 0, CLI_STRING, &rl_iters_text, "RL iteration counts measured (default 1,3,10,30)", false},
+        {"skip-setup", 0, CLI_STRING, &cont_text,
+         "rl+skip after its pilot: auto (reuse the pilot's setup unless a smaller FFT grid repays a new one), shared, "
+         "or fresh (a second setup over the modelled depths: the behaviour before session 5)", false},
         {"size", 0, CLI_INT, &size, "measurement pixels per view side (multiple of the scan; default 33)", false},
         {"seed", 0, CLI_INT, &seed, "first sample seed (held out from training seeds; default 9001)", false},
         {"threads", 0, CLI_INT, &threads, "threads (0: all)", false},
@@ -762,7 +807,7 @@ int cmd_bench_trade(int argc, char **argv)
     };
     cli_spec spec = {.command = "bench trade",
                      .usage = "--preset P [--samples beads,bubbles,tubes] [--photons 20,200,2000] [--model M] "
-                              "[--fmodel F] [--twnet T [--motion-px PX]] [--rl-iters 1,3,10,30] [--size N] -o DIR",
+                              "[--fmodel F] [--twnet T [--motion-px PX]] [--rl-iters 1,3,10,30] [--skip-setup auto] [--size N] -o DIR",
                      .options = options, .min_positional = 0, .max_positional = 0};
     int prc = cli_parse(&spec, argc, argv);
     if (prc)
@@ -807,7 +852,20 @@ int cmd_bench_trade(int argc, char **argv)
     }
     if (rl_main != 10)
         rl_main = rl_counts[nrl - 1];
-    char name_dao[32], name_predao[32], name_skip[32], name_moving[32], name_twnet[32];
+    char name_dao[32], name_predao[32], name_skip[32], name_moving[32], name_twnet[32], name_main[32];
+    snprintf(name_main, sizeof name_main, "rl-%d", rl_main);
+    slfm_rl_continue_mode cont;
+    if (strcmp(cont_text, "auto") == 0)
+        cont = SLFM_RL_CONTINUE_AUTO;
+    else if (strcmp(cont_text, "shared") == 0)
+        cont = SLFM_RL_CONTINUE_SHARED;
+    else if (strcmp(cont_text, "fresh") == 0)
+        cont = SLFM_RL_CONTINUE_FRESH;
+    else {
+        fprintf(stderr, "slfm bench trade: --skip-setup '%s': expected auto, shared or fresh\n", cont_text);
+        return 2;
+    }
+    skip_vs_full skip_sum = {0};
     snprintf(name_dao, sizeof name_dao, "rl-%d+dao", rl_main);
     snprintf(name_predao, sizeof name_predao, "predao+rl-%d", rl_main);
     snprintf(name_skip, sizeof name_skip, "rl-%d+skip", rl_main);
@@ -955,6 +1013,7 @@ int cmd_bench_trade(int argc, char **argv)
                 {"moving+serenet", "moving+serenet", 1, false, false, false, 0, 0, 1},
                 {"twnet+serenet", "twnet+serenet", 1, false, false, false, 0, 0, 2},
             };
+            rl_split main_t = {0}, skip_t = {0}; /* rl-10 and rl-10+skip on this data set */
             for (size_t si = 0; si < sizeof specs / sizeof *specs; si++) {
                 const spec_t *sp = &specs[si];
                 if ((sp->kind == 1 && !have_net) || (sp->kind == 2 && !have_fnet) || (sp->motion > 0) != (moving == 1) ||
@@ -964,6 +1023,7 @@ int cmd_bench_trade(int argc, char **argv)
                     continue;
                 float *vols[RL_COUNTS] = {0};
                 double secs[RL_COUNTS] = {0}, work = 1;
+                rl_timing timing = {0};
                 int nres = 0;
                 const char *names[RL_COUNTS] = {sp->mode};
                 char namebuf[RL_COUNTS][48];
@@ -987,7 +1047,8 @@ int cmd_bench_trade(int argc, char **argv)
                             names[k] = sp->mode;
                         }
                     }
-                    r = run_rl(&mc, &ds, sp->predao, sp->dao, sp->skip, sp->motion == 2, counts, nres, vols, secs, &work);
+                    r = run_rl(&mc, &ds, sp->predao, sp->dao, sp->skip, sp->motion == 2, cont, counts, nres, vols, secs,
+                               &work, &timing);
                 } else {
                     nres = 1;
                     if (sp->patch) {
@@ -1013,6 +1074,19 @@ int cmd_bench_trade(int argc, char **argv)
                                         "peak_mb", res.peak_mb, "ms_ssim", res.ms_ssim, "psnr_db", res.psnr, "beads",
                                         res.beads, "fwhm_xy_um", res.fwhm_xy, "fwhm_z_um", res.fwhm_z, "info_per_s",
                                         res.info_per_s, "work_fraction", res.work_fraction, "all_zero", res.all_zero));
+                    if (sp->kind == 0) {
+                        /* Where RL's time went (for the time-against-work comparison below). */
+                        json_t *row = json_array_get(runs, json_array_size(runs) - 1);
+                        json_object_set_new(row, "setup_seconds", json_real(timing.setup));
+                        json_object_set_new(row, "iteration_seconds", json_real(res.seconds - timing.setup));
+                        if (sp->skip) {
+                            json_object_set_new(row, "estimate_seconds", json_real(timing.pilot));
+                            json_object_set_new(row, "setup_shared", json_boolean(timing.shared));
+                            skip_t = (rl_split){res.seconds, timing.setup, res.work_fraction, timing.shared, true};
+                        } else if (strcmp(sp->family, "rl") == 0 && strcmp(names[k], name_main) == 0) {
+                            main_t = (rl_split){res.seconds, timing.setup, 1, false, true};
+                        }
+                    }
                     if (!quiet)
                         fprintf(stderr, "slfm bench trade: %-8s %6g photons %-16s %8.3f s %6.0f MB MS-SSIM %.4f PSNR %.2f dB\n",
                                 ds.sample, ds.photons, names[k], res.seconds, res.peak_mb, res.ms_ssim, res.psnr);
@@ -1038,6 +1112,15 @@ int cmd_bench_trade(int argc, char **argv)
                 slfm_error_prefix("%s, %g photons, %s", ds.sample, ds.photons, names[0]);
                 sim_dataset_free(&ds);
                 goto done;
+            }
+            if (main_t.have && skip_t.have) {
+                skip_vs_full_add(&skip_sum, &main_t, &skip_t);
+                if (!quiet)
+                    fprintf(stderr, "slfm bench trade: %-8s %6g photons %s: work %.2f, time %.2f of %s (setup %.3f + "
+                            "iterations %.3f s against %.3f + %.3f s; setup %s)\n", ds.sample, ds.photons, name_skip,
+                            skip_t.work, skip_t.seconds / main_t.seconds, name_main, skip_t.setup,
+                            skip_t.seconds - skip_t.setup, main_t.setup, main_t.seconds - main_t.setup,
+                            skip_t.shared ? "shared with the pilot" : "twice (pilot and main)");
             }
             sim_dataset_free(&ds);
         }
@@ -1080,6 +1163,19 @@ int cmd_bench_trade(int argc, char **argv)
     json_object_set_new(root, "fmodel", fmodel ? json_string(fmodel) : json_null());
     json_object_set_new(root, "fmodel_trained", json_boolean(have_fnet && fnet.trained));
     json_object_set_new(root, "modes", modes);
+    if (skip_sum.n) {
+        const skip_vs_full *q = &skip_sum;
+        json_object_set_new(root, "rl_skip_time",
+                            json_pack("{s:s,s:s,s:s,s:i,s:f,s:f,s:f,s:f,s:f,s:f,s:i}", "mode", name_skip, "baseline",
+                                      name_main, "continuation", cont_text, "data_sets", q->n, "work_fraction_mean",
+                                      q->work / q->n, "time_fraction_of_sums", q->skip_s / q->full_s, "skip_seconds",
+                                      q->skip_s, "skip_setup_seconds", q->skip_setup, "full_seconds", q->full_s,
+                                      "full_setup_seconds", q->full_setup, "shared_runs", q->shared));
+        fprintf(stderr, "slfm bench trade: %s over %d data sets: work %.2f (mean), time %.2f of %s (sums: setup %.2f + "
+                "iterations %.2f s against %.2f + %.2f s; setup shared in %d)\n", name_skip, q->n, q->work / q->n,
+                q->skip_s / q->full_s, name_main, q->skip_setup, q->skip_s - q->skip_setup, q->full_setup,
+                q->full_s - q->full_setup, q->shared);
+    }
     json_object_set_new(root, "runs", runs);
     runs = NULL;
     json_object_set_new(root, "unavailable", unavailable);

@@ -179,7 +179,8 @@ int cmd_recon_rl(int argc, char **argv)
     slfm_psf *psf = NULL;
     views_input in = {0};
     slfm_predao *pd = NULL;
-    slfm_rl *rl = NULL;
+    slfm_rl *rl = NULL, *pilot_rl = NULL; /* pilot_rl: the pilot's planned RL, until RL continues from it */
+    bool setup_shared = false;
     float *vol = NULL;
     float *pilot = NULL; /* the occupied-depth pilot's volume [ndepths][h][w] */
     json_t *meta = NULL;
@@ -244,7 +245,7 @@ int cmd_recon_rl(int argc, char **argv)
             slfm_fail("out of memory for the pilot volume");
             goto done;
         }
-        if (slfm_rl_extent_estimate(psf, &o, in.views, NULL, &rx, NULL, NULL, pilot) != 0) {
+        if (slfm_rl_extent_estimate_keep(psf, &o, in.views, NULL, &rx, NULL, NULL, pilot, &pilot_rl) != 0) {
             slfm_error_prefix("%s: occupied depths", in_path);
             goto done;
         }
@@ -276,7 +277,10 @@ int cmd_recon_rl(int argc, char **argv)
         json_object_set_new(meta, "iterations", json_integer(0));
         json_object_set_new(meta, "empty", json_true());
     } else {
-        if (slfm_rl_create(psf, &o, &rl) != 0)
+        /* After the pilot, RL over the modelled depths reuses its setup (projector, FFT plans, OTFs,
+         * sensitivities: slfm_rl_extent_continue) unless a smaller FFT grid repays a new one. */
+        if (depth_skip ? slfm_rl_extent_continue(psf, &pilot_rl, &o, SLFM_RL_CONTINUE_AUTO, &rl, &setup_shared) != 0
+                       : slfm_rl_create(psf, &o, &rl) != 0)
             goto done;
         int dm;
         slfm_rl_geometry(rl, &dm, &h, &w);
@@ -325,6 +329,8 @@ int cmd_recon_rl(int argc, char **argv)
         json_object_update(dj, pj);
         json_decref(pj);
     }
+    if (depth_skip)
+        json_object_set_new(dj, "setup_shared", json_boolean(setup_shared));
     json_object_set_new(sk, "depths", dj);
     json_object_set_new(sk, "converged", json_boolean(rep.converged));
     json_object_set_new(sk, "tolerance", json_real(tolerance));
@@ -378,6 +384,7 @@ done:
     json_decref(meta);
     free(vol);
     free(pilot);
+    slfm_rl_free(pilot_rl);
     slfm_rl_free(rl);
     slfm_predao_free(pd);
     views_input_free(&in);

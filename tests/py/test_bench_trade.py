@@ -108,6 +108,15 @@ def test_json_structure(trade):
             full, skip = runs[("rl-10", s, p)], runs[("rl-10+skip", s, p)]
             assert skip["work_fraction"] <= 1
             assert abs(skip["ms_ssim"] - full["ms_ssim"]) <= 0.01
+            # Where RL's time went: setup and iterations add up to the run's time (figures, not pass/fail).
+            for r in (full, skip):
+                assert r["setup_seconds"] > 0 and r["iteration_seconds"] > 0
+                assert abs(r["setup_seconds"] + r["iteration_seconds"] - r["seconds"]) <= 1e-5 * r["seconds"] + 1e-6  # JSON keeps ~7 digits
+            assert isinstance(skip["setup_shared"], bool) and skip["estimate_seconds"] > 0
+    q = t["rl_skip_time"]
+    assert q["mode"] == "rl-10+skip" and q["baseline"] == "rl-10" and q["continuation"] == "auto"
+    assert q["data_sets"] == 2 and 0 < q["work_fraction_mean"] <= 1 and q["time_fraction_of_sums"] > 0
+    assert 0 <= q["shared_runs"] <= 2 and 0 < q["skip_setup_seconds"] < q["skip_seconds"]
     # Motion during the scan costs RL quality against the same truth (tubes: structure everywhere), and
     # TW-Net changes RL's input (its result differs from the uncorrected one).
     assert runs[("moving+rl-10", "tubes", 2000)]["psnr_db"] < runs[("rl-10", "tubes", 2000)]["psnr_db"]
@@ -195,6 +204,28 @@ def meta_of(path):
     return json.loads(ann["json"])
 
 
+def test_skip_setup_fresh_same_result(trade, tmp_path):
+    """rl+skip with a second setup after the pilot (--skip-setup fresh, the code before session 5) scores as
+    with the pilot's setup shared (the default): the volumes agree bitwise where the FFT grids agree and to
+    RL's float sensitivity elsewhere (tests/test_rl_narrow.c); here MS-SSIM within 1e-3."""
+    t = json.loads((trade / "out" / "trade.json").read_text())
+    r = run("bench", "trade", "--preset", "test", "--samples", "beads,tubes", "--photons", "2000", "--size", 12,
+            "--rl-iters", "10", "--only", "rl,rl+skip", "--skip-setup", "fresh", "--psf-cache", trade / "cache", "-q",
+            "-o", tmp_path / "fresh")
+    assert r.returncode == 0, r.stderr
+    f = json.loads((tmp_path / "fresh" / "trade.json").read_text())
+    assert f["rl_skip_time"]["continuation"] == "fresh" and f["rl_skip_time"]["shared_runs"] == 0
+    shared = {r["sample"]: r for r in t["runs"] if r["mode"] == "rl-10+skip"}
+    fresh = {r["sample"]: r for r in f["runs"] if r["mode"] == "rl-10+skip"}
+    for s in ("beads", "tubes"):
+        assert fresh[s]["setup_shared"] is False
+        assert abs(fresh[s]["ms_ssim"] - shared[s]["ms_ssim"]) <= 1e-3, (s, fresh[s]["ms_ssim"], shared[s]["ms_ssim"])
+        assert fresh[s]["work_fraction"] == shared[s]["work_fraction"]
+    r = run("bench", "trade", "--preset", "test", "--samples", "beads", "--photons", "2000", "--size", 12,
+            "--only", "rl", "--skip-setup", "twice", "-q", "-o", tmp_path / "bad")
+    assert r.returncode == 2 and "--skip-setup 'twice'" in r.stderr
+
+
 def test_recon_skips_recorded(trade, tmp_path):
     """A bead sample on the test preset: slfm recon records the modelled depths and tiles; the flags turn
     the skipping off (every plane and patch modelled)."""
@@ -224,6 +255,7 @@ def test_recon_skips_recorded(trade, tmp_path):
     # The occupied depths come from the votes and the pilot RL (recon/rl_extent.h); both are recorded.
     dep = sk["depths"]
     assert dep["pilot_iterations"] == 1 and dep["pilot_seconds"] > 0 and dep["votes_um"] is not None
+    assert isinstance(dep["setup_shared"], bool)  # RL over the modelled depths reused the pilot's setup, or not
     assert dep["pilot_um"] is None or dep["modelled_um"][0] <= dep["pilot_um"][0] <= dep["pilot_um"][1] <= dep["modelled_um"][1]
     assert dep["modelled_um"][0] <= dep["votes_um"][0] <= dep["votes_um"][1] <= dep["modelled_um"][1]
     assert len(rep["z_um"]) == 9
