@@ -5,16 +5,41 @@
 #include <math.h>
 #include <stdlib.h>
 
+/* Elements of row (n values) that differ from ref's (read backwards when reversed) by more than tol, or
+ * are NaN: counted branch-free so that the loop vectorises (the mirror pairs are compared in full). */
+__attribute__((target_clones("avx512f", "avx2", "default")))
+static int row_mismatches(const float *restrict row, const float *restrict ref, int n, int reversed, float tol)
+{
+    int bad = 0;
+    if (reversed)
+        for (int x = 0; x < n; x++)
+            bad += !(fabsf(row[x] - ref[n - 1 - x]) <= tol);
+    else
+        for (int x = 0; x < n; x++)
+            bad += !(fabsf(row[x] - ref[x]) <= tol);
+    return bad;
+}
+
+/* The largest |value| of k[0..n) (0 for none; NaN values are skipped, as the comparison skips them). */
+__attribute__((target_clones("avx512f", "avx2", "default")))
+static float max_abs(const float *restrict k, size_t n)
+{
+    float m = 0;
+    for (size_t i = 0; i < n; i++) {
+        const float a = fabsf(k[i]);
+        m = a > m ? a : m;
+    }
+    return m;
+}
+
 static int kernel_matches(const float *k, const float *ref, int r, slfm_mirror how, float tol)
 {
     const int side = 2 * r + 1;
+    const int flip_x = how == SLFM_MIRROR_FLIP_X || how == SLFM_MIRROR_ROT180;
     for (int y = 0; y < side; y++) {
         const int ry = (how == SLFM_MIRROR_FLIP_Y || how == SLFM_MIRROR_ROT180) ? 2 * r - y : y;
-        const int flip_x = how == SLFM_MIRROR_FLIP_X || how == SLFM_MIRROR_ROT180;
-        const float *row = k + (size_t)y * side, *rrow = ref + (size_t)ry * side;
-        for (int x = 0; x < side; x++)
-            if (!(fabsf(row[x] - rrow[flip_x ? 2 * r - x : x]) <= tol))
-                return 0;
+        if (row_mismatches(k + (size_t)y * side, ref + (size_t)ry * side, side, flip_x, tol))
+            return 0;
     }
     return 1;
 }
@@ -31,10 +56,7 @@ int slfm_psf_mirror_classes(const slfm_psf *psf, int depth_first, int depth_coun
         for (int d = 0; d < depth_count; d++) {
             const int side = slfm_psf_side(psf, depth_first + d);
             const float *k = slfm_psf_kernel(psf, a, depth_first + d);
-            float m = 0;
-            for (size_t i = 0; i < (size_t)side * side; i++)
-                m = fabsf(k[i]) > m ? fabsf(k[i]) : m;
-            maxabs[(size_t)a * depth_count + d] = m;
+            maxabs[(size_t)a * depth_count + d] = max_abs(k, (size_t)side * side);
         }
     int classes = 0;
     for (int a = 0; a < nv; a++) {
