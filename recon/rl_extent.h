@@ -36,7 +36,11 @@
  * any time or work figure (pilot_seconds). Callers continue RL over the modelled depths from the
  * pilot's volume (warm start) and run pilot_iterations fewer, so its iterations are not lost: `slfm
  * recon --method rl` and `slfm bench trade`'s rl+skip do, and their work is (pilot_iterations x ndepths
- * + (iterations - pilot_iterations) x count) / (iterations x ndepths).
+ * + (iterations - pilot_iterations) x count) / (iterations x ndepths). They continue on the pilot's own RL
+ * object (slfm_rl_extent_estimate_keep, slfm_rl_extent_continue), narrowed to the modelled depths, so its
+ * setup (projector, FFT plans, OTFs, sensitivities) is not paid a second time: on the 63x-1.4 trade grid
+ * the time went from 0.77 of full RL-10's (a second setup) to 0.69 for 0.61 of the work, the rest being the
+ * setup full RL pays too (docs/trade-63x-1.4.md).
  */
 #ifndef SLFM_RECON_RL_EXTENT_H
 #define SLFM_RECON_RL_EXTENT_H
