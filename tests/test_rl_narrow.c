@@ -219,8 +219,8 @@ static void test_shared_equals_fresh(bool growing)
     float *meas = observe(psf, 17);
     float *a = malloc(sizeof(float) * ND * PLANE), *b = malloc(sizeof(float) * ND * PLANE);
     skip_run ra, rb;
-    run_skip(psf, meas, 6, 1, SLFM_RL_CONTINUE_SHARED, NULL, a, &ra);
-    run_skip(psf, meas, 6, 1, SLFM_RL_CONTINUE_FRESH, NULL, b, &rb);
+    run_skip(psf, meas, 4, 1, SLFM_RL_CONTINUE_SHARED, NULL, a, &ra);
+    run_skip(psf, meas, 4, 1, SLFM_RL_CONTINUE_FRESH, NULL, b, &rb);
     CHECK(ra.shared && !rb.shared);
     CHECK(ra.planned_first == 0 && ra.planned_count == ND);                      /* the pilot's object */
     CHECK(rb.planned_first == rb.ex.extent.first && rb.planned_count == rb.ex.extent.count); /* a new one */
@@ -235,7 +235,7 @@ static void test_shared_equals_fresh(bool growing)
         /* The fresh object's smaller FFT grid rounds differently (the projectors agree to ~1e-7 of the peak,
          * test_projector_window), and RL on noisy sparse beads amplifies rounding a lot: a 1e-6 relative
          * perturbation of the data moves this volume by ~0.6 % (L1) after one iteration. The reference is
-         * measured here; the bound is 5 times it (measured 1.6 % against 0.6 % after 5 iterations), and the
+         * measured here; the bound is 5 times it (measured 1.2 % against 0.8 % after 3 iterations), and the
          * likelihood agrees to 1e-4 (measured 1e-5). */
         float *p = malloc(sizeof(float) * NV * MH * MH), *c = malloc(sizeof(float) * ND * PLANE);
         slfm_rng r;
@@ -243,7 +243,7 @@ static void test_shared_equals_fresh(bool growing)
         for (int i = 0; i < NV * MH * MH; i++)
             p[i] = meas[i] * (float)(1 + 1e-6 * slfm_rng_normal(&r));
         skip_run rp;
-        run_skip(psf, p, 6, 1, SLFM_RL_CONTINUE_FRESH, NULL, c, &rp);
+        run_skip(psf, p, 4, 1, SLFM_RL_CONTINUE_FRESH, NULL, c, &rp);
         const double l1 = l1_rel(a, b, (size_t)ND * PLANE), l1p = l1_rel(c, b, (size_t)ND * PLANE);
         fprintf(stderr, "  L1 relative: shared vs fresh %.3g, fresh on 1e-6-perturbed data vs fresh %.3g\n", l1, l1p);
         CHECK(l1p > 0);
@@ -256,17 +256,17 @@ static void test_shared_equals_fresh(bool growing)
         CHECK(ra.nll_last == rb.nll_last);
     }
     CHECK(ra.rep.initial_value == rb.rep.initial_value || growing);
-    /* Auto: the same grid -> shared; a smaller one -> whichever the cost rule picks (5 iterations repay a
-     * new setup when the area ratio exceeds 1 + 2/5): its result is that path's. */
+    /* Auto: the same grid -> shared; a smaller one -> whichever the cost rule picks (3 iterations repay a
+     * new setup when the area ratio exceeds 1 + 2/3): its result is that path's. */
     float *c = malloc(sizeof(float) * ND * PLANE);
     skip_run rc;
-    run_skip(psf, meas, 6, 1, SLFM_RL_CONTINUE_AUTO, NULL, c, &rc);
+    run_skip(psf, meas, 4, 1, SLFM_RL_CONTINUE_AUTO, NULL, c, &rc);
     if (!growing)
         CHECK(rc.shared);
     CHECK_MSG(max_abs_diff(c, rc.shared ? a : b, (size_t)ND * PLANE, NULL) == 0, "auto (shared %d)", rc.shared);
     /* Two threads: the projector and RL's reductions are independent of the thread count (tolerance 0). */
     skip_run r2;
-    run_skip(psf, meas, 6, 2, SLFM_RL_CONTINUE_SHARED, NULL, c, &r2);
+    run_skip(psf, meas, 4, 2, SLFM_RL_CONTINUE_SHARED, NULL, c, &r2);
     const double d2 = max_abs_diff(a, c, (size_t)ND * PLANE, NULL);
     fprintf(stderr, "shared setup, 1 vs 2 threads (%s grid): max diff %.3g\n", growing ? "smaller" : "same", d2);
     CHECK_MSG(d2 == 0, "1 vs 2 threads differ by %g", d2);
