@@ -143,23 +143,35 @@ int slfm_conv3d_layer_init(slfm_conv3d_layer *L, const float *weight, const floa
     slfm_conv3d_kernel_shape(L->isa, cout, &L->mb, &L->kv, &L->vlen);
     const int mb = L->mb, ncb = (cout + mb - 1) / mb;
     const size_t nw = (size_t)ncb * cin * 27 * mb;
-    void *wp = NULL, *bp = NULL;
-    if (posix_memalign(&wp, 64, sizeof(float) * nw) != 0 ||
-        posix_memalign(&bp, 64, sizeof(float) * (size_t)ncb * mb) != 0) {
-        free(wp);
-        return slfm_fail("conv3d: out of memory for packed weights (%d -> %d)", cin, cout);
-    }
+    void *wp;
+    if (slfm_conv3d_pack_alloc(sizeof(float), nw, ncb, mb, bias, cin, cout, "weights", &wp, &L->bias) != 0)
+        return -1;
     L->wpack = wp;
-    L->bias = bp;
-    memset(L->wpack, 0, sizeof(float) * nw);
-    memset(L->bias, 0, sizeof(float) * (size_t)ncb * mb);
     for (int co = 0; co < cout; co++) {
         const int cb = co / mb, i = co % mb;
-        L->bias[co] = bias ? bias[co] : 0.0f;
         for (int ci = 0; ci < cin; ci++)
             for (int k = 0; k < 27; k++)
                 L->wpack[(((size_t)cb * cin + ci) * 27 + k) * mb + i] = weight[((size_t)co * cin + ci) * 27 + k];
     }
+    return 0;
+}
+
+int slfm_conv3d_pack_alloc(size_t elem_bytes, size_t nw, int ncb, int mb, const float *bias, int cin, int cout,
+                           const char *what, void **wpack, float **bias_out)
+{
+    void *wp = NULL, *bp = NULL;
+    *wpack = NULL;
+    *bias_out = NULL;
+    if (posix_memalign(&wp, 64, elem_bytes * nw) != 0 || posix_memalign(&bp, 64, sizeof(float) * (size_t)ncb * mb) != 0) {
+        free(wp);
+        return slfm_fail("conv3d: out of memory for packed %s (%d -> %d)", what, cin, cout);
+    }
+    memset(wp, 0, elem_bytes * nw);
+    float *b = bp;
+    for (int k = 0; k < ncb * mb; k++)
+        b[k] = bias && k < cout ? bias[k] : 0.0f;
+    *wpack = wp;
+    *bias_out = b;
     return 0;
 }
 

@@ -1,6 +1,7 @@
 /* bfloat16 3x3x3 convolution kernels (recon/conv3d_bf16.h): AVX-512 BF16, chosen at run time. */
 #include "recon/conv3d_bf16.h"
 
+#include "recon/conv3d_internal.h"
 #include "recon/error.h"
 
 #include <math.h>
@@ -61,19 +62,12 @@ int slfm_conv3d_bf16_layer_init(slfm_conv3d_bf16_layer *L, const float *weight, 
     L->kv = cout == 1 ? 12 : 5;
     const int mb = L->mb, ncb = (cout + mb - 1) / mb;
     const size_t nw = (size_t)ncb * L->cpairs * 27 * mb;
-    void *wp = NULL, *bp = NULL;
-    if (posix_memalign(&wp, 64, sizeof(uint32_t) * nw) != 0 ||
-        posix_memalign(&bp, 64, sizeof(float) * (size_t)ncb * mb) != 0) {
-        free(wp);
-        return slfm_fail("conv3d: out of memory for packed bfloat16 weights (%d -> %d)", cin, cout);
-    }
+    void *wp;
+    if (slfm_conv3d_pack_alloc(sizeof(uint32_t), nw, ncb, mb, bias, cin, cout, "bfloat16 weights", &wp, &L->bias) != 0)
+        return -1;
     L->wpack = wp;
-    L->bias = bp;
-    memset(L->wpack, 0, sizeof(uint32_t) * nw);
-    memset(L->bias, 0, sizeof(float) * (size_t)ncb * mb);
     for (int co = 0; co < cout; co++) {
         const int cb = co / mb, i = co % mb;
-        L->bias[co] = bias ? bias[co] : 0.0f;
         for (int ci = 0; ci < cin; ci++)
             for (int k = 0; k < 27; k++) {
                 const uint32_t b = slfm_bf16_bits(weight[((size_t)co * cin + ci) * 27 + k]);

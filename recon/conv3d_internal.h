@@ -18,6 +18,12 @@ void slfm_conv3d_wgrad_avx512(int mb, const float *dz, size_t cs, const float *x
 void slfm_conv3d_wgrad_avx2(int mb, const float *dz, size_t cs, const float *x, int wp, long nvec, double *out);
 void slfm_conv3d_wgrad_generic(int mb, const float *dz, size_t cs, const float *x, int wp, long nvec, double *out);
 
+/* Zeroed, 64-byte aligned packed-weight buffer of nw elements of elem_bytes, and the bias buffer of
+ * ncb * mb floats holding bias[0 .. cout) (0 where bias is NULL), zero-padded. Both NULL and the message
+ * set (naming the layer as cin -> cout and `what`) when memory is short. */
+int slfm_conv3d_pack_alloc(size_t elem_bytes, size_t nw, int ncb, int mb, const float *bias, int cin, int cout,
+                           const char *what, void **wpack, float **bias_out);
+
 /* The register block (output channels mb x vectors kv of vlen floats) the kernels of `isa` use for a
  * layer with cout output channels. */
 int slfm_conv3d_kernel_shape(int isa, int cout, int *mb, int *kv, int *vlen);
