@@ -162,6 +162,8 @@ static float *offline(const slfmd_config *c, const char *model, const char *psf_
     float *views = offline_views(c, frames, corrections, &vh, &vw);
     slfm_serenet net;
     CHECK(slfm_serenet_load(model, &net) == 0);
+    if (c->pipeline.serenet_bf16)
+        CHECK(slfm_serenet_set_bf16(&net, true) == 0);
     slfm_psf *psf;
     CHECK(slfm_psf_load(psf_file, &psf) == 0);
     slfm_centroids *cent;
@@ -334,6 +336,55 @@ static void check_corrections(const slfmd_config *base, const char *model, const
 }
 #endif
 
+/* pipeline.serenet_bf16: the live volume is the offline bfloat16 reconstruction, voxel for voxel, says so,
+ * and differs from the float32 one; refused with the reason on CPUs without AVX-512 BF16. */
+static void check_bf16(const slfmd_config *base, const char *model, const char *psf_file, const float *frames)
+{
+    slfmd_config c = *base;
+    c.pipeline.serenet_bf16 = true;
+    slfmd_core *core = test_core(&c);
+    double t0 = test_now();
+    const char *state = "";
+    char reason[512] = "";
+    while (test_now() - t0 < 120) {
+        json_t *st = test_status(core);
+        json_t *s = json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"), "reconstruct_serenet");
+        static char buf[32];
+        snprintf(buf, sizeof buf, "%s", json_string_value(json_object_get(s, "state")));
+        state = buf;
+        const char *r = json_string_value(json_object_get(s, "reason"));
+        snprintf(reason, sizeof reason, "%s", r ? r : "");
+        json_decref(st);
+        if (strcmp(state, "preparing") != 0)
+            break;
+        test_sleep_ms(20);
+    }
+    if (!slfm_conv_bf16_available()) {
+        CHECK(strcmp(state, "unavailable") == 0);
+        CHECK_MSG(strstr(reason, "pipeline.serenet_bf16") && strstr(reason, "AVX-512 BF16"), "%s", reason);
+        slfmd_core_free(core);
+        return;
+    }
+    CHECK_MSG(strcmp(state, "ok") == 0, "serenet bf16: %s (%s)", state, reason);
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
+    CHECK(v != NULL);
+    if (v) {
+        CHECK(strcmp(json_string_value(json_object_get(v->metadata, "convolutions")), "bfloat16") == 0);
+        int oh, ow, nd;
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
+        float *f32 = offline(base, model, psf_file, frames, &oh, &ow, &nd, false);
+        size_t n = (size_t)nd * oh * ow;
+        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
+        if (v->nz == nd && v->ny == oh && v->nx == ow)
+            CHECK_INT(count_diff(v->data, ref, n), 0);
+        CHECK(count_diff(ref, f32, n) > 0); /* bf16 really ran */
+        free(ref);
+        free(f32);
+    }
+    slfmd_volume_unref(v);
+    slfmd_core_free(core);
+}
+
 int main(void)
 {
     slfmd_log_set_quiet(getenv("SLFM_TEST_VERBOSE") == NULL);
@@ -483,6 +534,7 @@ int main(void)
 #if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
         check_corrections(&c, model, psf_file, frames);
 #endif
+        check_bf16(&c, model, psf_file, frames);
         free(ref);
         free(frames);
     }
