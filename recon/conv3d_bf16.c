@@ -95,7 +95,23 @@ uint32_t *slfm_pair_plane_alloc(const slfm_plane_geom *g, int channels)
 /* Positions per conversion task: 64 vectors, so a plane splits into enough tasks for the threads. */
 enum { CONVERT_CHUNK = 1024 };
 
-static BF16_TARGET void to_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
+/* Positions [k0, k1) of one channel pair (b NULL: an odd last channel, paired with zeros). */
+static BF16_TARGET void pairs_chunk(const float *a, const float *b, uint32_t *o, size_t k0, size_t k1)
+{
+    for (size_t k = k0; k < k1; k += 16) {
+        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
+        __m512i v = lo;
+        if (b) {
+            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
+            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
+        }
+        _mm512_storeu_si512((void *)(o + k), v);
+    }
+}
+
+/* The OpenMP loop stays outside the target-specific code: compilers outline a parallel region into a
+ * function of their own, which need not inherit the target attribute (clang does not). */
+static void to_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
 {
     const size_t cs = g->cstride; /* a multiple of 16 */
     const long np = (channels + 1) / 2, nchunk = (long)((cs + CONVERT_CHUNK - 1) / CONVERT_CHUNK);
@@ -104,18 +120,8 @@ static BF16_TARGET void to_pairs(const slfm_plane_geom *g, const float *plane, i
         const long p = t / nchunk;
         const size_t k0 = (size_t)(t % nchunk) * CONVERT_CHUNK;
         const size_t k1 = k0 + CONVERT_CHUNK < cs ? k0 + CONVERT_CHUNK : cs;
-        const float *a = plane + (size_t)(2 * p) * cs;
-        const float *b = 2 * p + 1 < channels ? plane + (size_t)(2 * p + 1) * cs : NULL;
-        uint32_t *o = pairs + (size_t)p * cs;
-        for (size_t k = k0; k < k1; k += 16) {
-            const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
-            __m512i v = lo;
-            if (b) {
-                const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
-                v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
-            }
-            _mm512_storeu_si512((void *)(o + k), v);
-        }
+        pairs_chunk(plane + (size_t)(2 * p) * cs, 2 * p + 1 < channels ? plane + (size_t)(2 * p + 1) * cs : NULL,
+                    pairs + (size_t)p * cs, k0, k1);
     }
 }
 

@@ -346,16 +346,21 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     double t0 = test_now();
     const char *state = "";
     char reason[512] = "";
-    while (test_now() - t0 < 120) {
+    while (test_now() - t0 < 120) { /* every stage prepared (an upload needs all of them) */
         json_t *st = test_status(core);
-        json_t *s = json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"), "reconstruct_serenet");
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        json_t *s = json_object_get(stages, "reconstruct_serenet");
         static char buf[32];
         snprintf(buf, sizeof buf, "%s", json_string_value(json_object_get(s, "state")));
         state = buf;
         const char *r = json_string_value(json_object_get(s, "reason"));
         snprintf(reason, sizeof reason, "%s", r ? r : "");
+        bool ready = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
         json_decref(st);
-        if (strcmp(state, "preparing") != 0)
+        if (ready)
             break;
         test_sleep_ms(20);
     }

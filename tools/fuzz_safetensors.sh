@@ -17,7 +17,7 @@ if ! command -v "$cc" >/dev/null; then
     echo "fuzz: no clang; skipping" >&2
     exit 77
 fi
-src=(recon/safetensors.c recon/serenet_io.c recon/serenet.c recon/conv3d.c recon/conv3d_kernels.c
+src=(recon/safetensors.c recon/serenet_io.c recon/serenet.c recon/conv3d.c recon/conv3d_kernels.c recon/conv3d_bf16.c
      recon/depth_decompose.c recon/resample.c recon/array_util.c recon/error.c recon/fileio.c recon/json_util.c
      recon/rng.c tests/fuzz/fuzz_safetensors.c)
 if ! (cd "$root" && "$cc" -std=gnu17 -O1 -g -D_GNU_SOURCE -fno-math-errno -ffp-contract=fast -fopenmp -I. \
