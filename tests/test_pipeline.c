@@ -212,6 +212,24 @@ static void find_psf(const char *state, char *out, size_t cap)
 }
 
 /* Uploads 9 frames with `mode`; returns the first volume made (new reference) or NULL. */
+/* Waits (up to `seconds`) until no pipeline stage is preparing: an upload needs all of them. */
+static void wait_stages_prepared(slfmd_core *core, double seconds)
+{
+    const double t0 = test_now();
+    while (test_now() - t0 < seconds) {
+        json_t *st = test_status(core);
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        bool ready = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
+        json_decref(st);
+        if (ready)
+            return;
+        test_sleep_ms(20);
+    }
+}
+
 __attribute__((unused)) static slfmd_volume *upload(slfmd_core *core, const float *frames, slfmd_mode mode, int rl_iterations)
 {
     const slfmd_api *api = slfmd_core_api(core);
@@ -300,19 +318,7 @@ static void check_corrections(const slfmd_config *base, const char *model, const
     snprintf(c.pipeline.motion, sizeof c.pipeline.motion, "tw");
     c.pipeline.predao = true;
     slfmd_core *core = test_core(&c);
-    double t0 = test_now();
-    while (test_now() - t0 < 120) {
-        json_t *st = test_status(core);
-        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-        bool ready = true;
-        const char *k;
-        json_t *v;
-        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
-        json_decref(st);
-        if (ready)
-            break;
-        test_sleep_ms(20);
-    }
+    wait_stages_prepared(core, 120);
     slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
     CHECK(v != NULL);
     if (v) {
@@ -343,27 +349,14 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     slfmd_config c = *base;
     c.pipeline.serenet_bf16 = true;
     slfmd_core *core = test_core(&c);
-    double t0 = test_now();
-    const char *state = "";
-    char reason[512] = "";
-    while (test_now() - t0 < 120) { /* every stage prepared (an upload needs all of them) */
-        json_t *st = test_status(core);
-        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-        json_t *s = json_object_get(stages, "reconstruct_serenet");
-        static char buf[32];
-        snprintf(buf, sizeof buf, "%s", json_string_value(json_object_get(s, "state")));
-        state = buf;
-        const char *r = json_string_value(json_object_get(s, "reason"));
-        snprintf(reason, sizeof reason, "%s", r ? r : "");
-        bool ready = true;
-        const char *k;
-        json_t *v;
-        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
-        json_decref(st);
-        if (ready)
-            break;
-        test_sleep_ms(20);
-    }
+    wait_stages_prepared(core, 120);
+    json_t *st = test_status(core);
+    json_t *s = json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"), "reconstruct_serenet");
+    char state[32], reason[512];
+    snprintf(state, sizeof state, "%s", json_string_value(json_object_get(s, "state")));
+    const char *r = json_string_value(json_object_get(s, "reason"));
+    snprintf(reason, sizeof reason, "%s", r ? r : "");
+    json_decref(st);
     if (!slfm_conv_bf16_available()) {
         CHECK(strcmp(state, "unavailable") == 0);
         CHECK_MSG(strstr(reason, "pipeline.serenet_bf16") && strstr(reason, "AVX-512 BF16"), "%s", reason);
@@ -405,19 +398,8 @@ int main(void)
     const slfmd_api *api = slfmd_core_api(core);
     int sub = api->subscribe(api->ctx, on_event, NULL);
     /* The stages prepare on their own threads; the first to ask generates the PSF into the cache. */
-    double t0 = test_now();
-    while (test_now() - t0 < 300) {
-        json_t *st = test_status(core);
-        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-        bool done = true;
-        const char *k;
-        json_t *v;
-        json_object_foreach(stages, k, v) done &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
-        json_decref(st);
-        if (done)
-            break;
-        test_sleep_ms(50);
-    }
+    wait_stages_prepared(core, 300);
+    double t0;
     json_t *st = test_status(core);
     json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
     CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "realign"), "state")), "ok") == 0);
