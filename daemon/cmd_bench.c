@@ -34,8 +34,12 @@ static int bench_serenet(int argc, char **argv)
 {
     int depth = 101, size = 99, repeats = 3, threads = 0;
     bool no_peak = false, bf16 = false;
+    const char *masks_text = NULL;
     cli_option options[] = {
         {"bf16", 0, CLI_FLAG, &bf16, "also time the bfloat16 kernels (same process) and compare", false},
+        {"bf16-layers", 0, CLI_STRING, &masks_text,
+         "with --bf16: comma-separated layer masks to time, bit i = conv i in bfloat16 (default: the shipped 0x3f; "
+         "0x1ff: all nine)", false},
         {"depth", 0, CLI_INT, &depth, "depth planes (101)", false},
         {"size", 0, CLI_INT, &size, "patch side in measurement pixels (99)", false},
         {"repeats", 0, CLI_INT, &repeats, "timed runs, the median is reported (3)", false},
@@ -43,7 +47,7 @@ static int bench_serenet(int argc, char **argv)
         {"no-peak", 0, CLI_FLAG, &no_peak, "skip the FMA peak measurement", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
-    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T] [--bf16]",
+    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T] [--bf16 [--bf16-layers M,M...]]",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -51,6 +55,27 @@ static int bench_serenet(int argc, char **argv)
     if (bf16 && !slfm_conv_bf16_available()) {
         fprintf(stderr, "slfm bench serenet: --bf16: this CPU has no AVX-512 BF16\n");
         return 2;
+    }
+    enum { MAX_MASKS = 8 };
+    unsigned masks[MAX_MASKS] = {SLFM_SERENET_BF16_LAYERS};
+    int nmasks = bf16 ? 1 : 0;
+    if (masks_text) {
+        if (!bf16) {
+            fprintf(stderr, "slfm bench serenet: --bf16-layers needs --bf16\n");
+            return 2;
+        }
+        nmasks = 0;
+        for (const char *p = masks_text; *p;) {
+            char *end;
+            const unsigned long m = strtoul(p, &end, 0);
+            if (end == p || (*end && *end != ',') || m == 0 || m >> SLFM_SERENET_CONVS || nmasks == MAX_MASKS) {
+                fprintf(stderr, "slfm bench serenet: --bf16-layers '%s': expected up to %d masks of 1..0x%x, comma-separated\n",
+                        masks_text, MAX_MASKS, (1u << SLFM_SERENET_CONVS) - 1);
+                return 2;
+            }
+            masks[nmasks++] = (unsigned)m;
+            p = *end ? end + 1 : end;
+        }
     }
     if (depth < 1 || size < 3 || repeats < 1 || threads < 0 || depth > 1000 || size > 4096) {
         fprintf(stderr, "slfm bench serenet: --depth 1..1000, --size 3..4096, --repeats >= 1\n");
@@ -88,12 +113,16 @@ static int bench_serenet(int argc, char **argv)
     opt.patch = size; /* one patch */
     opt.raw_output = true; /* the network's own output (random weights: the clamp would zero most of it) */
     double *times = calloc((size_t)repeats, sizeof(double));
-    double medians[2] = {0};
+    double medians[1 + MAX_MASKS] = {0};
     float *first = NULL; /* the float32 volume, for the bf16 comparison */
-    for (int prec = 0; prec <= (int)bf16; prec++) {
-        if (slfm_serenet_set_bf16(&net, prec == 1) != 0)
+    for (int prec = 0; prec <= nmasks; prec++) {
+        const unsigned mask = prec ? masks[prec - 1] : 0;
+        if (slfm_serenet_set_bf16_layers(&net, mask) != 0)
             return cli_fail("bench serenet", NULL);
-        printf("%s kernels:\n", prec ? "bfloat16" : "float32");
+        if (prec)
+            printf("bfloat16 kernels on layer mask 0x%x:\n", mask);
+        else
+            printf("float32 kernels:\n");
         double stage[SLFM_SERENET_STAGES] = {0};
         int oh = 0, ow = 0;
         for (int k = 0; k <= repeats; k++) {
@@ -106,7 +135,7 @@ static int bench_serenet(int argc, char **argv)
             const double t = omp_get_wtime() - t0;
             if (k == 0 && prec == 0 && bf16)
                 first = vol;
-            else if (k == 0 && prec == 1) {
+            else if (k == 0 && prec >= 1) {
                 double emax = 0, vmax = 0, esum = 0;
                 const size_t n = (size_t)depth * oh * ow;
                 for (size_t i = 0; i < n; i++) {
@@ -151,7 +180,8 @@ static int bench_serenet(int argc, char **argv)
             char name[64];
             snprintf(name, sizeof name, "%s %d->%d @%dx", slfm_serenet_tensor_name(2 * i), net.cin[i], net.cout[i], f);
             const double t = stage[SLFM_SERENET_STAGE_CONV1 + i];
-            printf("  %-28s %7.3f s %7.1f GFLOP/s%s\n", name, t, fl / t * 1e-9, i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
+            printf("  %-28s %7.3f s %7.1f GFLOP/s %s%s\n", name, t, fl / t * 1e-9, mask >> i & 1 ? "bf16" : "fp32",
+                   i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
         }
         printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
         printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
@@ -159,9 +189,9 @@ static int bench_serenet(int argc, char **argv)
         free(sorted);
     }
     free(first);
-    if (bf16)
-        printf("bfloat16 against float32 (same process, same input): %.3f s vs %.3f s, %.2fx\n", medians[1],
-               medians[0], medians[0] / medians[1]);
+    for (int m = 1; m <= nmasks; m++)
+        printf("bfloat16 on layers 0x%x against float32 (same process, same input): %.3f s vs %.3f s, %.2fx\n",
+               masks[m - 1], medians[m], medians[0], medians[0] / medians[m]);
     printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", cli_load_average());
     free(times);
     free(views);

@@ -208,6 +208,28 @@ typedef struct {
     bool shared;    /* skipping: RL over the modelled depths reused the pilot's setup (slfm_rl_narrow) */
 } rl_timing;
 
+/* Plans RL's FFTs on the first data set before any run is timed: FFTW keeps the plans' wisdom for the
+ * process, so without this the first RL mode measured alone would pay the planning (FFTW_MEASURE, about
+ * a second) that every later RL run gets for free. Returns the seconds it took (printed, not counted). */
+static double warm_up_rl(const mode_ctx *mc, const sim_dataset *ds)
+{
+    const double t0 = omp_get_wtime();
+    slfm_rl_options o;
+    slfm_rl_options_default(&o);
+    o.iterations = 1;
+    o.mheight = ds->mh;
+    o.mwidth = ds->mw;
+    o.background = ds->background;
+    o.saturation = 65535;
+    o.threads = mc->threads;
+    slfm_rl *rl = NULL;
+    float *vol = malloc(sizeof(float) * (size_t)ds->D * ds->H * ds->W);
+    const bool ok = vol && slfm_rl_create(mc->psf, &o, &rl) == 0 && slfm_rl_run(rl, ds->views, NULL, vol, false, NULL, NULL) == 0;
+    slfm_rl_free(rl);
+    free(vol);
+    return ok ? omp_get_wtime() - t0 : -1;
+}
+
 /* Runs RL (opt. preDAO, DAO, depth skipping; cont: how RL continues after the pilot) and fills one result
  * per count. */
 static int run_rl(const mode_ctx *mc, const sim_dataset *ds, bool predao, bool dao, bool skip, bool twnet,
@@ -981,6 +1003,15 @@ int cmd_bench_trade(int argc, char **argv)
                                  moving ? motion_px : 0, &ds) != 0) {
                 sim_dataset_free(&ds);
                 goto done;
+            }
+            if (ki == 0 && pi == 0 && !moving) {
+                const double w = warm_up_rl(&mc, &ds);
+                if (w < 0) {
+                    sim_dataset_free(&ds);
+                    slfm_error_prefix("rl warm-up");
+                    goto done;
+                }
+                fprintf(stderr, "warm-up: one untimed RL iteration on the first data set plans the FFTs (%.2f s)\n", w);
             }
             /* The scores of an all-background volume: what a result must beat (sparse samples score high). The
              * moving data set has the same truth. */

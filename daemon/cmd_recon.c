@@ -141,7 +141,8 @@ static json_t *volume_metadata(const recon_args *a, const slfm_serenet *net, con
     json_object_set_new(root, "method", json_string(a->method));
     json_object_set_new(root, "model", json_string(a->model));
     json_object_set_new(root, "model_trained", json_boolean(net->trained));
-    json_object_set_new(root, "convolutions", json_string(net->bf16 ? "bfloat16" : "float32"));
+    char precision[96];
+    json_object_set_new(root, "convolutions", json_string(slfm_serenet_precision(net, precision, sizeof precision)));
     json_object_set_new(root, "preset", json_string(net->preset));
     json_object_set_new(root, "input", json_string(a->input));
     json_object_set_new(root, "scaling", json_string("reference: views minus their 1% quantile; output clamped at 0, x100"));

@@ -272,7 +272,8 @@ static int serenet_run(void *state, pipeline_item *it, const slfm_progress *prog
     json_t *meta = json_pack("{s:s, s:s, s:b, s:s, s:o, s:s}", "method", "serenet", "model", st->model,
                              "model_trained", net->trained, "psf", st->psf_file, "z_um", z, "scaling",
                              "reference: views minus their 1% quantile; output clamped at 0, x100");
-    json_object_set_new(meta, "convolutions", json_string(net->bf16 ? "bfloat16" : "float32"));
+    char precision[96];
+    json_object_set_new(meta, "convolutions", json_string(slfm_serenet_precision(net, precision, sizeof precision)));
     if (!net->trained)
         json_object_set_new(meta, "warning", json_string("untrained model: this volume is NOT a reconstruction"));
     slfmd_volume *v = slfmd_volume_new(0, st->ndepths, oh, ow, st->voxel_um, "serenet", meta);

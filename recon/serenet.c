@@ -92,10 +92,11 @@ int slfm_serenet_prepare(slfm_serenet *net)
                                    -1) != 0)
             return slfm_error_prefix("serenet: layer %s", slfm_serenet_tensor_name(2 * i));
         slfm_conv3d_bf16_layer_free(&net->layer_bf16[i]);
-        if (net->bf16 && slfm_conv3d_bf16_layer_init(&net->layer_bf16[i], net->params + net->offset[2 * i],
+        if ((net->bf16_layers >> i & 1) && slfm_conv3d_bf16_layer_init(&net->layer_bf16[i], net->params + net->offset[2 * i],
                                                      net->params + net->offset[2 * i + 1], net->cin[i],
                                                      net->cout[i], net->slope) != 0) {
             net->bf16 = false;
+            net->bf16_layers = 0;
             return slfm_error_prefix("serenet: layer %s", slfm_serenet_tensor_name(2 * i));
         }
     }
@@ -103,12 +104,59 @@ int slfm_serenet_prepare(slfm_serenet *net)
     return 0;
 }
 
+int slfm_serenet_set_bf16_layers(slfm_serenet *net, unsigned mask)
+{
+    if (mask >> SLFM_SERENET_CONVS)
+        return slfm_fail("serenet: bfloat16 layer mask 0x%x names layers beyond the %d convolutions", mask,
+                         SLFM_SERENET_CONVS);
+    if (mask && !slfm_conv_bf16_available())
+        return slfm_fail("serenet: bfloat16 inference needs AVX-512 BF16, which this CPU (or SLFM_CONV_ISA) lacks");
+    net->bf16 = mask != 0;
+    net->bf16_layers = mask;
+    return slfm_serenet_prepare(net);
+}
+
+/* Appends ", <name> (conv(s) a-b, c)" for the convs whose mask bit equals `bit`. */
+static void append_convs(char *buf, size_t len, unsigned mask, unsigned bit, const char *name)
+{
+    size_t n = strlen(buf);
+    int count = 0;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        count += (mask >> i & 1) == bit;
+    if (!count)
+        return;
+    n += (size_t)snprintf(buf + n, n < len ? len - n : 0, "%s%s (conv%s ", n ? ", " : "", name, count > 1 ? "s" : "");
+    bool first = true;
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
+        if ((mask >> i & 1) != bit || (i > 0 && (mask >> (i - 1) & 1) == bit))
+            continue;
+        int j = i;
+        while (j + 1 < SLFM_SERENET_CONVS && (mask >> (j + 1) & 1) == bit)
+            j++;
+        n += (size_t)snprintf(buf + n, n < len ? len - n : 0, j > i ? "%s%d-%d" : "%s%d", first ? "" : ", ", i + 1, j + 1);
+        first = false;
+    }
+    snprintf(buf + n, n < len ? len - n : 0, ")");
+}
+
+const char *slfm_serenet_precision(const slfm_serenet *net, char *buf, size_t len)
+{
+    const unsigned all = (1u << SLFM_SERENET_CONVS) - 1, m = net->bf16 ? net->bf16_layers & all : 0;
+    if (len == 0)
+        return buf;
+    buf[0] = 0;
+    if (m == 0 || m == all) {
+        snprintf(buf, len, "%s", m ? "bfloat16" : "float32");
+        return buf;
+    }
+    append_convs(buf, len, m, 1, "bfloat16");
+    append_convs(buf, len, m, 0, "float32");
+    return buf;
+}
+
 int slfm_serenet_set_bf16(slfm_serenet *net, bool on)
 {
-    if (on && !slfm_conv_bf16_available())
-        return slfm_fail("serenet: bfloat16 inference needs AVX-512 BF16, which this CPU (or SLFM_CONV_ISA) lacks");
-    net->bf16 = on;
-    return slfm_serenet_prepare(net);
+    return slfm_serenet_set_bf16_layers(net, on ? SLFM_SERENET_BF16_LAYERS : 0);
 }
 
 double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w)
@@ -185,8 +233,9 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
              (e->tmp[2] = slfm_plane_alloc(&e->g[2], net->cout[8])) &&
              (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
-    for (int i = 0; i < SLFM_SERENET_CONVS && ok && net->bf16; i++)
-        ok = (e->pair_ring[i] = slfm_pair_plane_alloc(&e->g[conv_level[i]], RING * 2 * ((net->cin[i] + 1) / 2))) != NULL;
+    for (int i = 0; i < SLFM_SERENET_CONVS && ok; i++)
+        if (net->bf16_layers >> i & 1)
+            ok = (e->pair_ring[i] = slfm_pair_plane_alloc(&e->g[conv_level[i]], RING * 2 * ((net->cin[i] + 1) / 2))) != NULL;
     if (ok) {
         /* A window's output columns: at most round(w * nnum / scan) + 1. */
         const size_t ncols = (size_t)((double)(w + 2) * net->nnum / net->scan) + 2;
@@ -235,8 +284,9 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
             floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
     floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
     floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
-    for (int i = 0; i < SLFM_SERENET_CONVS && net->bf16; i++)
-        floats += RING * slfm_pair_plane_elems(&g[conv_level[i]], net->cin[i]);
+    for (int i = 0; i < SLFM_SERENET_CONVS; i++)
+        if (net->bf16_layers >> i & 1)
+            floats += RING * slfm_pair_plane_elems(&g[conv_level[i]], net->cin[i]);
     for (int l = 0; l < 3; l++)
         slfm_plane_geom_free(&g[l]);
     return floats * sizeof(float);
@@ -264,7 +314,7 @@ static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane
                      float *o)
 {
     const int cin = net->cin[k];
-    if (!net->bf16) {
+    if (!(net->bf16_layers >> k & 1)) {
         const float *pv, *cu, *nx;
         ring_inputs(src, g, cin, d, D, &pv, &cu, &nx);
         slfm_conv3d_plane(&net->layer[k], g, pv, cu, nx, o);

@@ -65,9 +65,11 @@ typedef struct {
     /* Kernels prepared from params (slfm_serenet_prepare). */
     slfm_conv3d_layer layer[SLFM_SERENET_CONVS];
     bool prepared;
-    /* bfloat16 inference (slfm_serenet_set_bf16): the streaming pass runs every convolution through
-     * recon/conv3d_bf16.h's kernels. Off by default; training and forward_plain stay float32. */
+    /* bfloat16 inference (slfm_serenet_set_bf16): the streaming pass runs the convolutions in bf16_layers
+     * (bit i: conv i) through recon/conv3d_bf16.h's kernels, the others in float32. Off by default;
+     * training and forward_plain stay float32. bf16 == (bf16_layers != 0). */
     bool bf16;
+    unsigned bf16_layers;
     slfm_conv3d_bf16_layer layer_bf16[SLFM_SERENET_CONVS];
 } slfm_serenet;
 
@@ -85,9 +87,25 @@ void slfm_serenet_init_random(slfm_serenet *net, unsigned long long seed);
 /* Packs the kernels from params; call after changing params (load does it). */
 int slfm_serenet_prepare(slfm_serenet *net);
 
-/* Switches the streaming pass (forward_window, reconstruct) to bfloat16 convolutions, or back to float32,
- * and prepares the kernels. Fails, leaving float32, when the CPU lacks AVX-512 BF16. */
+/* Switches the streaming pass (forward_window, reconstruct) to bfloat16 convolutions on the layers where
+ * they are faster (SLFM_SERENET_BF16_LAYERS), or back to float32, and prepares the kernels. Fails,
+ * leaving float32, when the CPU lacks AVX-512 BF16. */
 int slfm_serenet_set_bf16(slfm_serenet *net, bool on);
+
+/* The convolutions that run in bfloat16 by default: the first eight. The last (4->1 at 4x) stays
+ * float32: with one output channel each loaded pair vector feeds a single vdpbf16ps, so the kernel is
+ * bound by its loads, not by the multiply-adds bf16 halves, and rounding its input into pair planes
+ * is pure cost (slfm bench serenet --bf16-layers 0x1ff,0xff: 0.018-0.022 s against 0.016-0.017 s for
+ * that layer at 48^2 views, one thread; docs/serenet.md). */
+#define SLFM_SERENET_BF16_LAYERS 0xFFu
+
+/* As slfm_serenet_set_bf16 with an explicit layer mask (bit i: conv i; 0: all float32), for
+ * measurements. Bits above the ninth are an error. */
+int slfm_serenet_set_bf16_layers(slfm_serenet *net, unsigned mask);
+
+/* What each convolution runs in, for volume metadata: "bfloat16" when every conv does, "float32" when
+ * none does, else e.g. "bfloat16 (convs 1-8), float32 (conv 9)". Writes at most len bytes into buf. */
+const char *slfm_serenet_precision(const slfm_serenet *net, char *buf, size_t len);
 
 /* Model files: safetensors with the state-dict names above, float32, and __metadata__
  * {"format": "slfm-serenet", "version": "1", "preset", "nnum", "scan", "views" (JSON list of page

@@ -101,8 +101,24 @@ static void check_shape(int cin, int cout, int D, int H, int W, float slope, uin
         free(got);
 }
 
+/* Largest |a - b| over n, relative to the peak of b, and the mean. */
+static void vol_diff(const float *a, const float *b, size_t n, double *emax, double *emean)
+{
+    double vmax = 0, m = 0, s = 0;
+    for (size_t k = 0; k < n; k++) {
+        const double e = fabs((double)a[k] - b[k]);
+        m = fmax(m, e);
+        s += e;
+        vmax = fmax(vmax, fabs(b[k]));
+    }
+    *emax = m / (vmax > 0 ? vmax : 1);
+    *emean = s / (double)n / (vmax > 0 ? vmax : 1);
+}
+
 /* A SeReNet window pass (random weights, 7 views) in bf16 against float32: close (the per-layer rounding
- * compounds through nine layers), and different (bf16 really ran). */
+ * compounds through nine layers), and different (bf16 really ran). The layer mask selects layers: the
+ * shipped default (SLFM_SERENET_BF16_LAYERS) differs from all nine, mask 0 is float32 bit for bit, a mask
+ * of the last layer alone changes the output, bits beyond the ninth layer are refused. */
 static void check_serenet(void)
 {
     const int V = 7, D = 5, H = 11, W = 13;
@@ -117,30 +133,56 @@ static void check_serenet(void)
         views[k] = (float)(10 * slfm_rng_uniform(&r));
     for (int k = 0; k < V * D * 2; k++)
         shift[k] = (float)(2 * slfm_rng_normal(&r));
-    float *vol[2];
+    enum { PASSES = 5 };
+    const unsigned masks[PASSES] = {0, SLFM_SERENET_BF16_LAYERS, 0x1ff, 0x100, 0};
+    float *vol[PASSES];
     int oh, ow;
     slfm_serenet_options o;
     slfm_serenet_options_default(&o);
     o.raw_output = true;
-    for (int p = 0; p < 2; p++) {
-        CHECK_MSG(slfm_serenet_set_bf16(&net, p == 1) == 0, "%s", slfm_error());
-        CHECK(net.bf16 == (p == 1));
+    for (int p = 0; p < PASSES; p++) {
+        if (p == 1)
+            CHECK_MSG(slfm_serenet_set_bf16(&net, true) == 0, "%s", slfm_error());
+        else
+            CHECK_MSG(slfm_serenet_set_bf16_layers(&net, masks[p]) == 0, "%s", slfm_error());
+        CHECK(net.bf16 == (masks[p] != 0) && net.bf16_layers == masks[p]);
         CHECK_MSG(slfm_serenet_reconstruct(&net, views, H, W, shift, D, &o, NULL, &vol[p], &oh, &ow) == 0, "%s",
                   slfm_error());
     }
     const size_t n = (size_t)D * oh * ow;
-    double e = rel_max_err(vol[1], vol[0], n), emean = 0, vmax = 0;
-    for (size_t k = 0; k < n; k++) {
-        emean += fabs((double)vol[1][k] - vol[0][k]);
+    double vmax = 0;
+    for (size_t k = 0; k < n; k++)
         vmax = fmax(vmax, fabs(vol[0][k]));
-    }
-    emean /= (double)n * (vmax > 0 ? vmax : 1);
-    printf("serenet bf16 vs float32: max error %.2e, mean %.2e of the output's peak (%g)\n", e, emean, vmax);
     CHECK(vmax > 0);
-    CHECK_MSG(e < 3e-2 && emean < 1e-2, "bf16 SeReNet off float32 by %g (max), %g (mean)", e, emean);
-    CHECK_MSG(emean > 1e-7, "bf16 SeReNet equals float32 (%g): the bf16 kernels did not run", emean);
-    free(vol[0]);
-    free(vol[1]);
+    for (int p = 1; p <= 3; p++) {
+        double e, emean;
+        vol_diff(vol[p], vol[0], n, &e, &emean);
+        printf("serenet bf16 (layers 0x%x) vs float32: max error %.2e, mean %.2e of the output's peak (%g)\n", masks[p],
+               e, emean, vmax);
+        CHECK_MSG(e < 3e-2 && emean < 1e-2, "bf16 SeReNet (0x%x) off float32 by %g (max), %g (mean)", masks[p], e, emean);
+        CHECK_MSG(emean > 1e-7, "bf16 SeReNet (0x%x) equals float32 (%g): the bf16 kernels did not run", masks[p], emean);
+    }
+    double e, emean;
+    vol_diff(vol[1], vol[2], n, &e, &emean);
+    CHECK_MSG(emean > 1e-7, "the default mask 0x%x gives the all-nine result: the layer choice is ignored",
+              SLFM_SERENET_BF16_LAYERS);
+    CHECK_MSG(memcmp(vol[4], vol[0], sizeof(float) * n) == 0, "mask 0 is not float32 bit for bit");
+    CHECK(slfm_serenet_set_bf16_layers(&net, 0x200) == -1 && strstr(slfm_error(), "0x200"));
+    /* The metadata string names each conv's precision. */
+    const struct {
+        unsigned mask;
+        const char *text;
+    } names[] = {{0, "float32"}, {0x1ff, "bfloat16"}, {0xff, "bfloat16 (convs 1-8), float32 (conv 9)"},
+                 {0x100, "bfloat16 (conv 9), float32 (convs 1-8)"},
+                 {0x15, "bfloat16 (convs 1, 3, 5), float32 (convs 2, 4, 6-9)"}};
+    for (size_t k = 0; k < sizeof names / sizeof *names; k++) {
+        char buf[96];
+        CHECK(slfm_serenet_set_bf16_layers(&net, names[k].mask) == 0);
+        CHECK_MSG(strcmp(slfm_serenet_precision(&net, buf, sizeof buf), names[k].text) == 0, "0x%x: '%s'",
+                  names[k].mask, buf);
+    }
+    for (int p = 0; p < PASSES; p++)
+        free(vol[p]);
     free(views);
     free(shift);
     slfm_serenet_free(&net);

@@ -367,7 +367,9 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
     CHECK(v != NULL);
     if (v) {
-        CHECK(strcmp(json_string_value(json_object_get(v->metadata, "convolutions")), "bfloat16") == 0);
+        CHECK_MSG(strcmp(json_string_value(json_object_get(v->metadata, "convolutions")),
+                         "bfloat16 (convs 1-8), float32 (conv 9)") == 0, "%s",
+                  json_string_value(json_object_get(v->metadata, "convolutions")));
         int oh, ow, nd;
         float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
         float *f32 = offline(base, model, psf_file, frames, &oh, &ow, &nd, false);

@@ -118,7 +118,7 @@ def test_recon_bf16_against_torch(setup):
     assert got.shape == want.shape
     err = ref.rel_max_err(got, want)
     assert 1e-6 < err < 3e-2, err
-    assert meta["convolutions"] == "bfloat16"
+    assert meta["convolutions"] == "bfloat16 (convs 1-8), float32 (conv 9)"
 
 
 def test_imagej_and_uint16_outputs(setup):
