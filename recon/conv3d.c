@@ -185,6 +185,13 @@ void slfm_conv3d_layer_free(slfm_conv3d_layer *L)
 void slfm_conv3d_plane(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
                        const float *in_cur, const float *in_next, float *out)
 {
+#pragma omp parallel
+    slfm_conv3d_plane_team(L, g, in_prev, in_cur, in_next, out);
+}
+
+void slfm_conv3d_plane_team(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
+                            const float *in_cur, const float *in_next, float *out)
+{
     const float *in[3] = {in_prev, in_cur, in_next};
     switch (L->isa) {
     case SLFM_ISA_AVX512: slfm_conv3d_plane_avx512(L, g, in, out); break;

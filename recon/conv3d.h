@@ -87,6 +87,12 @@ void slfm_conv3d_layer_free(slfm_conv3d_layer *L);
  * loop itself (call from outside a parallel region). out must not alias an input. */
 void slfm_conv3d_plane(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
                        const float *in_cur, const float *in_next, float *out);
+/* Team variant: every thread of an enclosing OpenMP parallel region calls it with the same arguments;
+ * the work is shared among them (an orphaned omp for) and ends at the team's barrier. Streaming passes
+ * use it to run a whole window in one parallel region: a fork and join per plane and stage cost more than
+ * the work at small planes (threads put to sleep and woken through the hypervisor). */
+void slfm_conv3d_plane_team(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
+                            const float *in_cur, const float *in_next, float *out);
 
 /* Whole volumes, plain layout: in [cin][D][H][W] -> out [cout][D][H][W]. Uses the fast kernels through
  * padded scratch planes (about 3 * cin + cout padded planes). Fails only if memory is short. */

@@ -109,13 +109,14 @@ static BF16_TARGET void pairs_chunk(const float *a, const float *b, uint32_t *o,
     }
 }
 
-/* The OpenMP loop stays outside the target-specific code: compilers outline a parallel region into a
- * function of their own, which need not inherit the target attribute (clang does not). */
+/* The OpenMP loop stays outside the target-specific code: compilers may outline OpenMP regions into
+ * functions of their own, which need not inherit the target attribute (clang does not). Orphaned: the
+ * caller's team shares it. */
 static void to_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
 {
     const size_t cs = g->cstride; /* a multiple of 16 */
     const long np = (channels + 1) / 2, nchunk = (long)((cs + CONVERT_CHUNK - 1) / CONVERT_CHUNK);
-#pragma omp parallel for schedule(static)
+#pragma omp for schedule(static)
     for (long t = 0; t < np * nchunk; t++) {
         const long p = t / nchunk;
         const size_t k0 = (size_t)(t % nchunk) * CONVERT_CHUNK;
@@ -205,7 +206,7 @@ static void plane_bf16(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g
     const int ncb = (cout + mb - 1) / mb;
     const size_t cs = g->cstride;
     /* As the float kernels: consecutive tasks share a spatial block (its input stays in cache). */
-#pragma omp parallel for schedule(static)
+#pragma omp for schedule(static)
     for (long t = 0; t < nsb * ncb; t++) {
         const long sb = t / ncb;
         const int cb = (int)(t % ncb);
@@ -224,6 +225,12 @@ static void plane_bf16(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g
 
 void slfm_plane_to_bf16_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
 {
+#pragma omp parallel
+    slfm_plane_to_bf16_pairs_team(g, plane, channels, pairs);
+}
+
+void slfm_plane_to_bf16_pairs_team(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs)
+{
 #ifdef SLFM_HAVE_BF16_KERNELS
     if (slfm_conv_bf16_available()) {
         to_pairs(g, plane, channels, pairs);
@@ -232,6 +239,7 @@ void slfm_plane_to_bf16_pairs(const slfm_plane_geom *g, const float *plane, int 
 #endif
     /* Portable rounding (no kernel can use it on such CPUs, but the layout stays well defined). */
     const size_t cs = g->cstride;
+#pragma omp for schedule(static)
     for (int p = 0; p < (channels + 1) / 2; p++)
         for (size_t k = 0; k < cs; k++) {
             const uint32_t lo = slfm_bf16_bits(plane[(size_t)(2 * p) * cs + k]);
@@ -242,6 +250,13 @@ void slfm_plane_to_bf16_pairs(const slfm_plane_geom *g, const float *plane, int 
 
 void slfm_conv3d_bf16_plane(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
                             const uint32_t *in_cur, const uint32_t *in_next, float *out)
+{
+#pragma omp parallel
+    slfm_conv3d_bf16_plane_team(L, g, in_prev, in_cur, in_next, out);
+}
+
+void slfm_conv3d_bf16_plane_team(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
+                                 const uint32_t *in_cur, const uint32_t *in_next, float *out)
 {
 #ifdef SLFM_HAVE_BF16_KERNELS
     const uint32_t *in[3] = {in_prev, in_cur, in_next};

@@ -59,11 +59,16 @@ static inline size_t slfm_pair_plane_elems(const slfm_plane_geom *g, int channel
 /* Rounds a padded float plane of `channels` channels (all g->cstride samples of each, pads included)
  * into a pair plane. Runs its own OpenMP loop. */
 void slfm_plane_to_bf16_pairs(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs);
+/* Team variant (see slfm_conv3d_plane_team). */
+void slfm_plane_to_bf16_pairs_team(const slfm_plane_geom *g, const float *plane, int channels, uint32_t *pairs);
 
 /* One output plane (float, L->cout channels, padded, pads written as 0) from three pair planes of depths
  * d-1, d, d+1 (NULL = zero plane outside the volume). Same contract as slfm_conv3d_plane. */
 void slfm_conv3d_bf16_plane(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
                             const uint32_t *in_cur, const uint32_t *in_next, float *out);
+/* Team variant (see slfm_conv3d_plane_team). */
+void slfm_conv3d_bf16_plane_team(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
+                                 const uint32_t *in_cur, const uint32_t *in_next, float *out);
 
 /* Whole volumes in the plain layout, in [cin][D][H][W] -> out [cout][D][H][W] (for tests). */
 int slfm_conv3d_bf16_forward(float *out, const float *in, const float *weight, const float *bias, int cin, int cout,

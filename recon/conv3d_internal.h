@@ -1,4 +1,5 @@
-/* Private to recon/conv3d*.c: the per-instruction-set plane kernels and their register-block shapes. */
+/* Private to recon/conv3d*.c: the per-instruction-set plane kernels (team functions, as
+ * slfm_conv3d_plane_team) and their register-block shapes. */
 #ifndef SLFM_RECON_CONV3D_INTERNAL_H
 #define SLFM_RECON_CONV3D_INTERNAL_H
 

@@ -41,8 +41,8 @@ void CAT(slfm_conv3d_plane_, SUFFIX)(const slfm_conv3d_layer *L, const slfm_plan
     const int ncb = (cout + mb - 1) / mb;
     const size_t cs = g->cstride;
     /* Consecutive tasks share a spatial block, so a static schedule keeps one block's input in cache
-     * while every block of output channels is computed from it. */
-#pragma omp parallel for schedule(static)
+     * while every block of output channels is computed from it. Orphaned: the caller's team shares it. */
+#pragma omp for schedule(static)
     for (long t = 0; t < nsb * ncb; t++) {
         const long sb = t / ncb;
         const int cb = (int)(t % ncb);

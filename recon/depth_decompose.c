@@ -60,7 +60,14 @@ static void view_plane(const float *view, int vh, int vw, float sy, float sx, in
 void slfm_depth_decompose_plane(const float *views, int nviews, int vh, int vw, const float *shift,
                                 int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out)
 {
-#pragma omp parallel for schedule(static)
+#pragma omp parallel
+    slfm_depth_decompose_plane_team(views, nviews, vh, vw, shift, ndepths, d, y0, x0, g, out);
+}
+
+void slfm_depth_decompose_plane_team(const float *views, int nviews, int vh, int vw, const float *shift,
+                                     int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out)
+{
+#pragma omp for schedule(static)
     for (int a = 0; a < nviews; a++) {
         const float *s = shift + ((size_t)a * ndepths + d) * 2;
         view_plane(views + (size_t)a * vh * vw, vh, vw, s[0], s[1], y0, x0, g->h, g->w,

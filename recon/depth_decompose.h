@@ -17,6 +17,9 @@
  * Window coordinates are in the views' pixels; samples outside the views are 0 as above. */
 void slfm_depth_decompose_plane(const float *views, int nviews, int vh, int vw, const float *shift,
                                 int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out);
+/* Team variant (see slfm_conv3d_plane_team in recon/conv3d.h). */
+void slfm_depth_decompose_plane_team(const float *views, int nviews, int vh, int vw, const float *shift,
+                                     int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out);
 
 /* Whole volume, plain layout: out [nviews][ndepths][vh][vw]. */
 void slfm_depth_decompose(const float *views, int nviews, int vh, int vw, const float *shift, int ndepths,

@@ -7,6 +7,7 @@
 
 #include <math.h>
 #include <omp.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -17,6 +18,9 @@
 static const int conv_out[SLFM_SERENET_CONVS] = {64, 32, 32, 16, 16, 8, 8, 4, 1};
 /* Resolution level (0: measurement grid, 1: x2, 2: x4) each convolution runs at. */
 static const int conv_level[SLFM_SERENET_CONVS] = {0, 0, 0, 0, 1, 1, 2, 2, 2};
+
+static int scratch_new(slfm_serenet *net);
+static void scratch_delete(slfm_serenet *net);
 
 const char *slfm_serenet_tensor_name(int t)
 {
@@ -54,6 +58,11 @@ int slfm_serenet_init(slfm_serenet *net, int nviews)
         return slfm_fail("serenet: out of memory for %zu parameters", n);
     for (int i = 0; i < nviews; i++)
         net->view_index[i] = -1;
+    if (scratch_new(net) != 0) {
+        free(net->params);
+        net->params = NULL;
+        return -1;
+    }
     return 0;
 }
 
@@ -64,6 +73,7 @@ void slfm_serenet_free(slfm_serenet *net)
         slfm_conv3d_bf16_layer_free(&net->layer_bf16[i]);
     }
     free(net->params);
+    scratch_delete(net);
     memset(net, 0, sizeof *net);
 }
 
@@ -85,6 +95,7 @@ void slfm_serenet_init_random(slfm_serenet *net, unsigned long long seed)
 
 int slfm_serenet_prepare(slfm_serenet *net)
 {
+    slfm_serenet_release_scratch(net); /* its pair rings follow the layer precision */
     for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
         slfm_conv3d_layer_free(&net->layer[i]);
         if (slfm_conv3d_layer_init(&net->layer[i], net->params + net->offset[2 * i],
@@ -185,7 +196,16 @@ typedef struct {
     float *rows;                   /* one level-2 row per thread for the resampling passes */
     int *cols;                     /* final resize column tables: 2 x (output width) */
     slfm_linear_axis up_y[2], up_x[2];
+    int threads;                   /* rows holds one row per thread of this many */
+    unsigned bf16_layers;          /* the pair rings allocated for these convs */
 } engine;
+
+/* The engine kept between calls (slfm_serenet.scratch). */
+struct slfm_serenet_scratch {
+    pthread_mutex_t lock;
+    bool held;
+    engine e;
+};
 
 static size_t plane_floats(const slfm_plane_geom *g, int c) { return g->cstride * (size_t)c; }
 
@@ -239,7 +259,9 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
     if (ok) {
         /* A window's output columns: at most round(w * nnum / scan) + 1. */
         const size_t ncols = (size_t)((double)(w + 2) * net->nnum / net->scan) + 2;
-        ok = (e->rows = malloc(sizeof(float) * (size_t)omp_get_max_threads() * (size_t)((w << 2) + 16))) != NULL &&
+        e->threads = omp_get_max_threads();
+        e->bf16_layers = net->bf16_layers;
+        ok = (e->rows = malloc(sizeof(float) * (size_t)e->threads * (size_t)((w << 2) + 16))) != NULL &&
              (e->cols = malloc(sizeof(int) * 2 * ncols)) != NULL;
         if (!ok)
             slfm_fail("serenet: out of memory for row buffers");
@@ -264,6 +286,77 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
         return -1;
     }
     return 0;
+}
+
+static int scratch_new(slfm_serenet *net)
+{
+    net->scratch = calloc(1, sizeof *net->scratch);
+    if (!net->scratch || pthread_mutex_init(&net->scratch->lock, NULL) != 0) {
+        free(net->scratch);
+        net->scratch = NULL;
+        return slfm_fail("serenet: out of memory");
+    }
+    return 0;
+}
+
+void slfm_serenet_release_scratch(const slfm_serenet *net)
+{
+    struct slfm_serenet_scratch *c = net->scratch;
+    if (!c)
+        return;
+    pthread_mutex_lock(&c->lock);
+    if (c->held)
+        engine_free(&c->e);
+    c->held = false;
+    pthread_mutex_unlock(&c->lock);
+}
+
+static void scratch_delete(slfm_serenet *net)
+{
+    if (!net->scratch)
+        return;
+    slfm_serenet_release_scratch(net);
+    pthread_mutex_destroy(&net->scratch->lock);
+    free(net->scratch);
+    net->scratch = NULL;
+}
+
+/* An engine for an h x w window: the kept one when it fits (same size, precision and thread count, a
+ * hook plane if asked for), else a new one. Every plane of a kept engine is written before it is read
+ * and its pads stay zero (window_pass), so reuse changes no result. */
+static int engine_acquire(engine *e, const slfm_serenet *net, int h, int w, bool hook)
+{
+    struct slfm_serenet_scratch *c = net->scratch;
+    if (c) {
+        pthread_mutex_lock(&c->lock);
+        const bool fits = c->held && c->e.g[0].h == h && c->e.g[0].w == w && (!hook || c->e.plain) &&
+                          c->e.threads == omp_get_max_threads() && c->e.bf16_layers == net->bf16_layers;
+        if (fits) {
+            *e = c->e;
+            c->held = false;
+        }
+        pthread_mutex_unlock(&c->lock);
+        if (fits)
+            return 0;
+    }
+    return engine_init(e, net, h, w, hook);
+}
+
+/* Keeps e for the next call (replacing an older one), or frees it when the net keeps none. */
+static void engine_release(engine *e, const slfm_serenet *net)
+{
+    struct slfm_serenet_scratch *c = net->scratch;
+    if (!c) {
+        engine_free(e);
+        return;
+    }
+    pthread_mutex_lock(&c->lock);
+    if (c->held)
+        engine_free(&c->e);
+    c->e = *e;
+    c->held = true;
+    pthread_mutex_unlock(&c->lock);
+    memset(e, 0, sizeof *e);
 }
 
 size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
@@ -306,7 +399,8 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
     *next = d + 1 < ndepths ? slot(ring, g, channels, d + 1) : NULL;
 }
 
-/* Conv k's output plane at depth d from its input ring src (net->cin[k] channels, geometry g). With
+/* (Called by every thread of window_pass's team, as the functions below.) Conv k's output plane at depth
+ * d from its input ring src (net->cin[k] channels, geometry g). With
  * bf16 each input plane is rounded into conv k's pair ring once, when first needed: plane 0, and plane
  * d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the slot
  * d + 1 overwrites held d - 2). */
@@ -317,19 +411,19 @@ static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane
     if (!(net->bf16_layers >> k & 1)) {
         const float *pv, *cu, *nx;
         ring_inputs(src, g, cin, d, D, &pv, &cu, &nx);
-        slfm_conv3d_plane(&net->layer[k], g, pv, cu, nx, o);
+        slfm_conv3d_plane_team(&net->layer[k], g, pv, cu, nx, o);
         return;
     }
     uint32_t *pr = e->pair_ring[k];
     const size_t ps = slfm_pair_plane_elems(g, cin);
     if (d == 0)
-        slfm_plane_to_bf16_pairs(g, slot(src, g, cin, 0), cin, pr);
+        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, 0), cin, pr);
     if (d + 1 < D)
-        slfm_plane_to_bf16_pairs(g, slot(src, g, cin, d + 1), cin, pr + ps * (size_t)((d + 1) % RING));
+        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d + 1), cin, pr + ps * (size_t)((d + 1) % RING));
     const uint32_t *pv = d > 0 ? pr + ps * (size_t)((d - 1) % RING) : NULL;
     const uint32_t *cu = pr + ps * (size_t)(d % RING);
     const uint32_t *nx = d + 1 < D ? pr + ps * (size_t)((d + 1) % RING) : NULL;
-    slfm_conv3d_bf16_plane(&net->layer_bf16[k], g, pv, cu, nx, o);
+    slfm_conv3d_bf16_plane_team(&net->layer_bf16[k], g, pv, cu, nx, o);
 }
 
 /* x2 bilinear upsampling of a padded plane into a padded plane of twice the size (PyTorch's
@@ -341,42 +435,45 @@ static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_pl
 {
     const int oh = go->h, ow = go->w, iw = gi->w;
     const float a = ax->w0[1], b = ax->w1[1]; /* 0.75, 0.25 */
-#pragma omp parallel
-    {
-        float *t = rows + (size_t)omp_get_thread_num() * (size_t)(iw + 16);
+    float *t = rows + (size_t)omp_get_thread_num() * (size_t)(iw + 16);
 #pragma omp for collapse(2) schedule(static)
-        for (int c = 0; c < channels; c++)
-            for (int y = 0; y < oh; y++) {
-                const float *base = in + (size_t)c * gi->cstride + gi->origin;
-                const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
-                const float h0 = ay->w0[y], h1 = ay->w1[y];
-                for (int x = 0; x < iw; x++)
-                    t[x] = h0 * r0[x] + h1 * r1[x];
-                float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
-                o[0] = ax->w0[0] * t[ax->i0[0]] + ax->w1[0] * t[ax->i1[0]];
-                for (int k = 0; k + 1 < iw; k++) {
-                    o[2 * k + 1] = a * t[k] + b * t[k + 1];
-                    o[2 * k + 2] = b * t[k] + a * t[k + 1];
-                }
-                o[ow - 1] = ax->w0[ow - 1] * t[ax->i0[ow - 1]] + ax->w1[ow - 1] * t[ax->i1[ow - 1]];
+    for (int c = 0; c < channels; c++)
+        for (int y = 0; y < oh; y++) {
+            const float *base = in + (size_t)c * gi->cstride + gi->origin;
+            const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
+            const float h0 = ay->w0[y], h1 = ay->w1[y];
+            for (int x = 0; x < iw; x++)
+                t[x] = h0 * r0[x] + h1 * r1[x];
+            float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
+            o[0] = ax->w0[0] * t[ax->i0[0]] + ax->w1[0] * t[ax->i1[0]];
+            for (int k = 0; k + 1 < iw; k++) {
+                o[2 * k + 1] = a * t[k] + b * t[k + 1];
+                o[2 * k + 2] = b * t[k] + a * t[k + 1];
             }
-    }
+            o[ow - 1] = ax->w0[ow - 1] * t[ax->i0[ow - 1]] + ax->w1[ow - 1] * t[ax->i1[ow - 1]];
+        }
 }
 
+/* The hook runs on one thread of the team (the others wait at the end of the single). */
 static void call_hook(const slfm_serenet_window *win, engine *e, slfm_serenet_stage stage, int d,
                       const slfm_plane_geom *g, const float *padded, int channels)
 {
     if (!win->hook)
         return;
-    slfm_plane_unpack(g, padded, channels, e->plain);
-    win->hook(win->hook_ctx, stage, d, channels, g->h, g->w, e->plain);
+#pragma omp single
+    {
+        slfm_plane_unpack(g, padded, channels, e->plain);
+        win->hook(win->hook_ctx, stage, d, channels, g->h, g->w, e->plain);
+    }
 }
 
+/* Stage clocks, kept by thread 0 of the team: every stage ends at the team's barrier, so its time is
+ * the stage's. */
 static double tick(const slfm_serenet_window *win) { return win->seconds ? omp_get_wtime() : 0; }
 
 static void tock(const slfm_serenet_window *win, slfm_serenet_stage stage, double t0)
 {
-    if (win->seconds)
+    if (win->seconds && omp_get_thread_num() == 0)
         win->seconds[stage] += omp_get_wtime() - t0;
 }
 
@@ -394,26 +491,24 @@ static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *
     const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1, w = g->w;
     const float *base = plane + g->origin;
     int *c0 = cols, *c1 = cols + nx;
+#pragma omp single
     for (int i = 0; i < nx; i++) {
         c0[i] = clampi(p->x.i0[win->ox0 + i] - sx, 0, wmax);
         c1[i] = clampi(p->x.i1[win->ox0 + i] - sx, 0, wmax);
     }
     const float *w0 = p->x.w0 + win->ox0, *w1 = p->x.w1 + win->ox0;
-#pragma omp parallel
-    {
-        float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
+    float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
 #pragma omp for schedule(static)
-        for (int j = 0; j < ny; j++) {
-            const int gy = win->oy0 + j;
-            const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
-            const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
-            const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
-            for (int x = 0; x < w; x++)
-                t[x] = h0 * r0[x] + h1 * r1[x];
-            float *o = out + (size_t)j * nx;
-            for (int i = 0; i < nx; i++)
-                o[i] = w0[i] * t[c0[i]] + w1[i] * t[c1[i]];
-        }
+    for (int j = 0; j < ny; j++) {
+        const int gy = win->oy0 + j;
+        const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
+        const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
+        const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
+        for (int x = 0; x < w; x++)
+            t[x] = h0 * r0[x] + h1 * r1[x];
+        float *o = out + (size_t)j * nx;
+        for (int i = 0; i < nx; i++)
+            o[i] = w0[i] * t[c0[i]] + w1[i] * t[c1[i]];
     }
 }
 
@@ -432,9 +527,8 @@ static int window_check(const slfm_serenet *net, const slfm_serenet_window *win)
     return 0;
 }
 
-/* One pass through depth over a window with an engine sized for it (its planes may hold a previous
- * pass's data: every plane is written before it is read). */
-static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
+/* window_pass's steps, run by every thread of its team. */
+static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
 {
     const int D = win->ndepths, V = net->nviews;
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
@@ -451,7 +545,7 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
             case 0: {
                 float *o = slot(e->in_ring, g0, V, d);
                 const double t0 = tick(win);
-                slfm_depth_decompose_plane(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
+                slfm_depth_decompose_plane_team(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
                 tock(win, SLFM_SERENET_STAGE_INPUT, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
                 break;
@@ -519,14 +613,26 @@ static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, 
                 t0 = tick(win);
                 final_resize(win, g2, e->tmp[2], o, e->rows, e->cols);
                 tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
-                if (win->hook)
+                if (win->hook) {
+#pragma omp single
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
                               win->ox1 - win->ox0, o);
+                }
                 break;
             }
             }
         }
     }
+}
+
+/* One pass through depth over a window with an engine sized for it (its planes may hold a previous
+ * pass's data: every plane is written before it is read), in one OpenMP parallel region: every thread
+ * walks the same steps and shares each stage's loop (the team functions), so the team forks once per
+ * window instead of about twenty times per depth plane. */
+static int window_pass(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
+{
+#pragma omp parallel num_threads(e->threads)
+    window_steps(net, win, e);
     return 0;
 }
 
@@ -535,10 +641,10 @@ int slfm_serenet_forward_window(const slfm_serenet *net, const slfm_serenet_wind
     if (window_check(net, win) != 0)
         return -1;
     engine e;
-    if (engine_init(&e, net, win->h, win->w, win->hook != NULL) != 0)
+    if (engine_acquire(&e, net, win->h, win->w, win->hook != NULL) != 0)
         return slfm_error_prefix("serenet: %d x %d window", win->h, win->w);
     const int rc = window_pass(net, win, &e);
-    engine_free(&e);
+    engine_release(&e, net);
     return rc;
 }
 
@@ -843,7 +949,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 if (have_engine)
                     engine_free(&eng);
                 have_engine = false;
-                if (engine_init(&eng, net, win.h, win.w, false) != 0) {
+                if (engine_acquire(&eng, net, win.h, win.w, false) != 0) {
                     slfm_error_prefix("serenet: %d x %d window", win.h, win.w);
                     goto done;
                 }
@@ -905,7 +1011,7 @@ done:
     free(pbuf);
     free(pw2d);
     if (have_engine)
-        engine_free(&eng);
+        engine_release(&eng, net);
     free(wy);
     free(wx);
     slfm_resize_plan_free(&final);

@@ -70,6 +70,12 @@ typedef struct {
      * training and forward_plain stay float32. bf16 == (bf16_layers != 0). */
     bool bf16;
     unsigned bf16_layers;
+    /* Internal: the streaming pass's last buffers (its rings and planes, "engine"), kept for the next
+     * call of the same window size, layer precision and thread count so that repeated reconstructions
+     * do not pay its allocation and first-touch page faults again (about 5 % of a 48^2 pass). Owned by
+     * the net: slfm_serenet_free releases it, slfm_serenet_release_scratch earlier. Thread-safe: a
+     * concurrent call allocates its own. */
+    struct slfm_serenet_scratch *scratch;
     slfm_conv3d_bf16_layer layer_bf16[SLFM_SERENET_CONVS];
 } slfm_serenet;
 
@@ -79,6 +85,9 @@ const char *slfm_serenet_tensor_name(int t);
 /* Shapes of the network for nviews inputs: params zeroed, metadata empty (nnum 13, scan 3, not trained). */
 int slfm_serenet_init(slfm_serenet *net, int nviews);
 void slfm_serenet_free(slfm_serenet *net);
+
+/* Frees the buffers kept between calls (slfm_serenet.scratch) now; the next call allocates afresh. */
+void slfm_serenet_release_scratch(const slfm_serenet *net);
 
 /* PyTorch's default Conv3d initialisation (weights and biases U(-1/sqrt(fan_in), 1/sqrt(fan_in))) from
  * recon/rng.h; marks the model untrained. */

@@ -8,6 +8,7 @@
 #include "recon/serenet.h"
 #include "tests/check.h"
 
+#include <omp.h>
 #include <string.h>
 
 typedef struct {
@@ -141,6 +142,58 @@ int main(void)
         free(whole);
         free(patched);
         free(v);
+        free(sh);
+        slfm_serenet_free(&n);
+    }
+
+    /* The engine kept between calls changes nothing: a volume is the same bit for bit after calls on other
+     * data, other depth counts, a patch run, another thread count and a release of the kept buffers. */
+    {
+        slfm_serenet n;
+        CHECK(slfm_serenet_init(&n, 3) == 0);
+        slfm_serenet_init_random(&n, 6);
+        CHECK(slfm_serenet_prepare(&n) == 0);
+        const int H = 19, W = 17, D = 4;
+        slfm_rng r;
+        slfm_rng_seed(&r, 8);
+        float *va = malloc(sizeof(float) * 3 * H * W), *vb = malloc(sizeof(float) * 3 * H * W);
+        float *sh = malloc(sizeof(float) * 3 * D * 2);
+        for (int i = 0; i < 3 * H * W; i++) {
+            va[i] = (float)slfm_rng_range(&r, 0, 5);
+            vb[i] = (float)slfm_rng_range(&r, 0, 500);
+        }
+        for (int i = 0; i < 3 * D * 2; i++)
+            sh[i] = (float)slfm_rng_range(&r, -1.5, 1.5);
+        slfm_serenet_options o;
+        slfm_serenet_options_default(&o);
+        o.raw_output = true;
+        float *first, *other, *again;
+        int h, w;
+        const size_t n_out = (size_t)D * (size_t)((H * 13 + 1) / 3) * (size_t)((W * 13 + 1) / 3);
+        CHECK(slfm_serenet_reconstruct(&n, va, H, W, sh, D, &o, NULL, &first, &h, &w) == 0);
+        CHECK((size_t)D * h * w == n_out);
+        const int saved = omp_get_max_threads();
+        for (int step = 0; step < 5; step++) {
+            slfm_serenet_options po = o;
+            int dd = D;
+            if (step == 1)
+                dd = 2; /* fewer depths: the kept rings hold the brighter data's planes */
+            if (step == 2)
+                po.patch = 9;
+            if (step == 3)
+                omp_set_num_threads(saved > 1 ? 1 : 2);
+            if (step == 4)
+                slfm_serenet_release_scratch(&n);
+            CHECK(slfm_serenet_reconstruct(&n, vb, H, W, sh, dd, &po, NULL, &other, &h, &w) == 0);
+            free(other);
+            CHECK(slfm_serenet_reconstruct(&n, va, H, W, sh, D, &o, NULL, &again, &h, &w) == 0);
+            CHECK_MSG(memcmp(first, again, sizeof(float) * n_out) == 0, "step %d: the volume changed after reuse", step);
+            free(again);
+        }
+        omp_set_num_threads(saved);
+        free(first);
+        free(va);
+        free(vb);
         free(sh);
         slfm_serenet_free(&n);
     }
