@@ -17,6 +17,7 @@ void slfm_depth_extent_options_default(slfm_depth_extent_options *opt)
     opt->min_pixels = 3;
     opt->local_fraction = 0.25;
     opt->margin = 2;
+    opt->vote_window = 0;
 }
 
 void slfm_depth_extent_full(int ndepths, slfm_depth_extent *out)
@@ -137,6 +138,30 @@ static void box3(float *a, int vh, int vw, float *tmp)
         }
 }
 
+/* The coherence's depth resolution in planes: a pixel-sized structure keeps its coherence within +-1
+ * measurement pixel of misalignment (the 3 x 3 box mean), so its pixels vote within the depths over which
+ * the widest pair's relative displacement s_a - s_b changes by one pixel: ceil(1 / that pair's mean
+ * change per plane), at most ndepths; 0 with one depth or shifts that do not change with depth. */
+static int vote_window(const float *shift, int ndepths, const int (*pair)[2], int npairs)
+{
+    if (ndepths < 2)
+        return 0;
+    double rate = 0;
+    for (int k = 0; k < npairs; k++) {
+        const float *sa = shift + (size_t)pair[k][0] * ndepths * 2, *sb = shift + (size_t)pair[k][1] * ndepths * 2;
+        double sum = 0;
+        for (int d = 0; d + 1 < ndepths; d++) {
+            const double dy = ((double)sa[2 * d + 2] - sb[2 * d + 2]) - ((double)sa[2 * d] - sb[2 * d]);
+            const double dx = ((double)sa[2 * d + 3] - sb[2 * d + 3]) - ((double)sa[2 * d + 1] - sb[2 * d + 1]);
+            sum += sqrt(dy * dy + dx * dx);
+        }
+        rate = fmax(rate, sum / (ndepths - 1));
+    }
+    if (!(rate > 1.0 / ndepths))
+        return rate > 0 ? ndepths : 0;
+    return (int)ceil(1.0 / rate - 1e-9);
+}
+
 int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int nviews, int vh, int vw,
                                const float *shift, int ndepths, const slfm_depth_extent_options *opt_in,
                                slfm_depth_extent *out, double *histogram)
@@ -152,6 +177,7 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
             opt.margin = opt_in->margin;
         if (opt_in->local_fraction > 0)
             opt.local_fraction = opt_in->local_fraction;
+        opt.vote_window = opt_in->vote_window;
     }
     if (nviews < 2 || vh < 1 || vw < 1 || ndepths < 1)
         return slfm_fail("depth extent: %d views of %d x %d, %d depths: needs >= 2 views and positive sizes", nviews,
@@ -271,6 +297,7 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
         free(ta);
     }
     free(y);
+    const int w = opt.vote_window > 0 ? opt.vote_window : opt.vote_window < 0 ? 0 : vote_window(shift, ndepths, pair, npairs);
     free(pair);
     if (failed) {
         free(best);
@@ -311,9 +338,16 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
         }
     free(best);
     free(arg);
+    /* Votes are counted over the coherence's depth resolution (a structure's pixels vote anywhere within
+     * it, so per plane a structure crossing depths, or a dim one, may leave fewer than min_pixels on
+     * every plane it occupies although it has many votes). */
+    out->vote_window = w;
     out->signal_first = out->signal_last = -1;
     for (int d = 0; d < ndepths; d++) {
-        if (count[d] >= opt.min_pixels) {
+        long long near = 0;
+        for (int j = d - w > 0 ? d - w : 0; j <= d + w && j < ndepths; j++)
+            near += count[j];
+        if (count[d] > 0 && near >= opt.min_pixels) {
             if (out->signal_first < 0)
                 out->signal_first = d;
             out->signal_last = d;

@@ -11,7 +11,13 @@
  * over 3 x 3 pixels. Each pixel votes for the depth where its coherence peaks, if that peak exceeds
  * noise_sigmas times the coherence's noise deviation sigma^2 / sqrt(9 P) (sigma: the views' noise, below)
  * and local_fraction of the largest peak within +-2 pixels (the skirts of a bright point reach far in
- * depth, their peaks are weak next to its own); a depth with at least min_pixels votes is occupied. A point's coherence peaks at its own depth
+ * depth, their peaks are weak next to its own). A depth with a vote is occupied when the votes within
+ * +-W planes of it number at least min_pixels, W the coherence's depth resolution: the box mean keeps a
+ * pixel-sized structure coherent within +-1 pixel of misalignment, so its pixels vote anywhere over the
+ * planes in which the widest pair's relative displacement changes by one pixel, W = ceil(1 / that
+ * change per plane) (63x-1.4: 0.58 pixel per plane, W = 2). Counting each plane alone dropped the
+ * planes of tubes that cross depths (each plane holds 1-2 of their votes: tubes at 20 photons on 15^2
+ * views lost 0.016 MS-SSIM under SeReNet, docs/trade-63x-1.4.md). A point's coherence peaks at its own depth
  * whatever its brightness, so dim layers beside bright ones are kept; a uniform background adds
  * nothing (the means are removed); structures below the noise floor are not seen (they are the
  * noise). The range [first occupied, last occupied] is widened by `margin` planes on each side. No
@@ -49,6 +55,10 @@ typedef struct {
     int margin;           /* planes added on each side of the occupied range; < 0: 2 */
     double local_fraction;/* a pixel whose peak is below this fraction of the largest within +-2 pixels
                              does not vote (the skirt of a brighter neighbour); 0: 0.25 */
+    int vote_window;      /* votes within this many planes on each side count towards a plane's
+                             min_pixels; 0: the coherence's depth resolution (see above); < 0: each plane
+                             alone (the rule before session 6, which dropped the planes of tubes crossing
+                             depths: 1-2 votes on each) */
 } slfm_depth_extent_options;
 
 typedef struct {
@@ -60,6 +70,7 @@ typedef struct {
                                         |view - its mean| squared (the views are normalised by it) */
     int pairs;                       /* antipodal view pairs used */
     long long pixels;                /* pixels that voted */
+    int vote_window;                 /* the vote window used (planes on each side; 0: each plane alone) */
 } slfm_depth_extent;
 
 void slfm_depth_extent_options_default(slfm_depth_extent_options *opt);
