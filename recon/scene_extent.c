@@ -342,26 +342,35 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
      * it, so per plane a structure crossing depths, or a dim one, may leave fewer than min_pixels on
      * every plane it occupies although it has many votes). */
     out->vote_window = w;
+    for (int d = 0; histogram && d < ndepths; d++)
+        histogram[d] = (double)count[d];
+    slfm_depth_votes_range(count, ndepths, opt.min_pixels, w, opt.margin, out);
+    free(count);
+    return 0;
+}
+
+void slfm_depth_votes_range(const long long *votes, int ndepths, long long min_pixels, int window, int margin,
+                            slfm_depth_extent *out)
+{
+    const int w = window > 0 ? window : 0;
     out->signal_first = out->signal_last = -1;
+    out->first = out->count = 0;
     for (int d = 0; d < ndepths; d++) {
         long long near = 0;
         for (int j = d - w > 0 ? d - w : 0; j <= d + w && j < ndepths; j++)
-            near += count[j];
-        if (count[d] > 0 && near >= opt.min_pixels) {
+            near += votes[j];
+        if (votes[d] > 0 && near >= min_pixels) {
             if (out->signal_first < 0)
                 out->signal_first = d;
             out->signal_last = d;
         }
-        if (histogram)
-            histogram[d] = (double)count[d];
     }
-    free(count);
     if (out->signal_first >= 0) {
-        out->first = out->signal_first - opt.margin > 0 ? out->signal_first - opt.margin : 0;
-        const int last = out->signal_last + opt.margin < ndepths - 1 ? out->signal_last + opt.margin : ndepths - 1;
+        const int m = margin > 0 ? margin : 0;
+        out->first = out->signal_first - m > 0 ? out->signal_first - m : 0;
+        const int last = out->signal_last + m < ndepths - 1 ? out->signal_last + m : ndepths - 1;
         out->count = last - out->first + 1;
     }
-    return 0;
 }
 
 int slfm_serenet_reconstruct_depths(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,

@@ -83,6 +83,13 @@ int slfm_depth_extent_estimate(const float *views, const slfm_view *angles, int 
                                const float *shift, int ndepths, const slfm_depth_extent_options *opt,
                                slfm_depth_extent *out, double *histogram);
 
+/* The range from votes [ndepths] per depth (the estimate's last step, see above): a depth with a vote is
+ * occupied when the votes within +-window planes (0: itself alone) number at least min_pixels; sets
+ * out->signal_first/last (-1, -1: none), first/count (occupied plus margin on each side, clipped; count 0:
+ * empty) and leaves out's other fields. */
+void slfm_depth_votes_range(const long long *votes, int ndepths, long long min_pixels, int window, int margin,
+                            slfm_depth_extent *out);
+
 /* For callers that distrust non-finite samples (RL): replaces each NaN/Inf of views [nviews][plane] by the
  * mean of its view's finite samples (0 when none), which the estimate's mean removal makes neutral (a
  * clipped value would be a spike that outweighs the scene). Returns how many were replaced. */

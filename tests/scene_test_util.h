@@ -20,11 +20,9 @@ typedef struct {
     float *shift; /* [49][nd][2] measurement pixels */
 } scene;
 
-/* `beads` beads in planes [z0, z1] and columns [x0, x1) of an nd-plane volume over mh x mh measurement
- * pixels; cross: 3x3x1 crosses instead of single voxels. Counts: signal x 20000 (~1000 at the
- * brightest), background 20, Gaussian noise sigma 2, clamped at 0. Free with free_scene. */
-static inline void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, int x1, int beads, uint64_t seed,
-                              bool cross)
+/* The scene's psf (nd planes over mh x mh measurement pixels) and an empty truth [nd][h][w] to fill before
+ * observe_scene. */
+static inline void new_scene(scene *s, int nd, int mh)
 {
     const synth_psf_spec sp = {.scan = 3, .ndepths = nd, .radius = 26, .slope = 0.3, .sigma0 = 1.2,
                                .sigma_per_depth = 0.1};
@@ -33,6 +31,40 @@ static inline void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, 
     s->h = s->w = mh * 13 / 3;
     s->nd = nd;
     s->truth = calloc((size_t)nd * s->h * s->w, sizeof(float));
+    s->meas = NULL;
+    s->shift = NULL;
+}
+
+/* Images the truth: counts = signal x 20000 (~1000 at the brightest bead) + background 20 + Gaussian noise
+ * of sigma 2 (from r), clamped at 0; and the views' centroid shifts. */
+static inline void observe_scene(scene *s, slfm_rng *r)
+{
+    const int nv = s->psf->nviews, mh = s->mh;
+    s->meas = malloc(sizeof(float) * (size_t)nv * mh * mh);
+    slfm_projector *pr;
+    const slfm_projector_options po = {.height = s->h, .width = s->w, .mheight = mh, .mwidth = mh};
+    CHECK(slfm_projector_create(s->psf, &po, &pr) == 0);
+    int views[64];
+    for (int a = 0; a < nv; a++)
+        views[a] = a;
+    CHECK(slfm_projector_forward(pr, s->truth, views, nv, s->meas) == 0);
+    slfm_projector_free(pr);
+    for (size_t i = 0; i < (size_t)nv * mh * mh; i++) {
+        slfm_rng g = slfm_rng_fork(r, i);
+        const float v = (s->meas[i] > 0 ? s->meas[i] : 0) * 20000.0f + 20.0f + 2.0f * (float)slfm_rng_normal(&g);
+        s->meas[i] = v > 0 ? v : 0;
+    }
+    s->shift = malloc(sizeof(float) * 2 * (size_t)nv * s->nd);
+    for (size_t i = 0; i < 2 * (size_t)nv * s->nd; i++)
+        s->shift[i] = s->psf->centroid[i] * 3.0f / 13.0f;
+}
+
+/* `beads` beads in planes [z0, z1] and columns [x0, x1) of an nd-plane volume over mh x mh measurement
+ * pixels; cross: 3x3x1 crosses instead of single voxels (observe_scene's counts). Free with free_scene. */
+static inline void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, int x1, int beads, uint64_t seed,
+                              bool cross)
+{
+    new_scene(s, nd, mh);
     slfm_rng r;
     slfm_rng_seed(&r, seed);
     for (int b = 0; b < beads; b++) {
@@ -49,24 +81,7 @@ static inline void make_scene(scene *s, int nd, int mh, int z0, int z1, int x0, 
             p[s->w] += amp / 2;
         }
     }
-    const int nv = s->psf->nviews;
-    s->meas = malloc(sizeof(float) * (size_t)nv * mh * mh);
-    slfm_projector *pr;
-    const slfm_projector_options po = {.height = s->h, .width = s->w, .mheight = mh, .mwidth = mh};
-    CHECK(slfm_projector_create(s->psf, &po, &pr) == 0);
-    int views[64];
-    for (int a = 0; a < nv; a++)
-        views[a] = a;
-    CHECK(slfm_projector_forward(pr, s->truth, views, nv, s->meas) == 0);
-    slfm_projector_free(pr);
-    for (size_t i = 0; i < (size_t)nv * mh * mh; i++) {
-        slfm_rng g = slfm_rng_fork(&r, i);
-        const float v = (s->meas[i] > 0 ? s->meas[i] : 0) * 20000.0f + 20.0f + 2.0f * (float)slfm_rng_normal(&g);
-        s->meas[i] = v > 0 ? v : 0;
-    }
-    s->shift = malloc(sizeof(float) * 2 * (size_t)nv * nd);
-    for (size_t i = 0; i < 2 * (size_t)nv * nd; i++)
-        s->shift[i] = s->psf->centroid[i] * 3.0f / 13.0f;
+    observe_scene(s, &r);
 }
 
 static inline void free_scene(scene *s)

@@ -285,8 +285,77 @@ static void test_empty_tiles(void)
     free_scene(&s);
 }
 
+/* The plane rule (slfm_depth_votes_range): a structure whose pixels vote 1-2 per plane over the planes it
+ * crosses (a tube running through depth; the coherence's depth resolution is a few planes) is occupied
+ * over those planes; isolated stray votes, and sparse ones, are not; counting each plane alone (window
+ * 0, the rule before session 6) drops the tube. */
+static void test_votes_range(void)
+{
+    enum { NV = 60 };
+    long long v[NV] = {0};
+    v[5] = v[6] = v[7] = 10;               /* a bright bead layer */
+    const int tube[] = {1, 2, 0, 1, 2, 1, 1, 0, 2, 2, 1}; /* planes 20..30 */
+    for (int k = 0; k < 11; k++)
+        v[20 + k] = tube[k];
+    v[45] = v[51] = 1;                     /* strays, 6 planes apart */
+    slfm_depth_extent e;
+    slfm_depth_votes_range(v, NV, 3, 2, 2, &e);
+    CHECK_INT(e.signal_first, 5);
+    CHECK_INT(e.signal_last, 30);           /* the tube's last voted plane, not a stray */
+    CHECK_INT(e.first, 3);
+    CHECK_INT(e.count, 30);                 /* 3..32 */
+    slfm_depth_votes_range(v, NV, 3, 0, 2, &e);
+    CHECK_INT(e.signal_last, 7);            /* per plane: the tube is lost */
+    /* A window wide enough to join the strays joins them (3 votes needed: they have 2). */
+    slfm_depth_votes_range(v, NV, 3, 6, 0, &e);
+    CHECK_INT(e.signal_last, 30);
+    /* One plane with enough votes at the top, margin clipped; no votes: empty. */
+    memset(v, 0, sizeof v);
+    v[NV - 1] = 3;
+    slfm_depth_votes_range(v, NV, 3, 2, 4, &e);
+    CHECK(e.signal_first == NV - 1 && e.signal_last == NV - 1 && e.first == NV - 5 && e.count == 5);
+    v[NV - 1] = 0;
+    slfm_depth_votes_range(v, NV, 3, 2, 2, &e);
+    CHECK(e.signal_first == -1 && e.signal_last == -1 && e.count == 0);
+}
+
+/* End to end: a dim tube crossing planes 12..26 while it runs 60 volume pixels (14 measurement pixels)
+ * across the field, beside three beads in planes 3..5: every plane of the tube is modelled, and the range
+ * stays short of the whole. */
+static void test_tube_across_depths(void)
+{
+    const int z0 = 12, z1 = 26;
+    scene s;
+    new_scene(&s, ND, 24);
+    for (int x = 20; x < 80; x++) {
+        const int z = z0 + (x - 20) * (z1 - z0 + 1) / 60, y = 50;
+        s.truth[((size_t)z * s.h + y) * s.w + x] += 0.07f;
+    }
+    s.truth[((size_t)3 * s.h + 20) * s.w + 30] = 0.9f;
+    s.truth[((size_t)4 * s.h + 80) * s.w + 70] = 0.8f;
+    s.truth[((size_t)5 * s.h + 30) * s.w + 85] = 0.9f;
+    slfm_rng r;
+    slfm_rng_seed(&r, 17);
+    observe_scene(&s, &r);
+    double votes[ND];
+    slfm_depth_extent e;
+    CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mw, s.shift, ND, NULL, &e, votes) == 0);
+    fprintf(stderr, "tube across planes %d..%d: vote window %d, signal %d..%d, modelled %d + %d of %d\n", z0, z1,
+            e.vote_window, e.signal_first, e.signal_last, e.first, e.count, ND);
+    for (int d = 0; d < ND; d++)
+        fprintf(stderr, "  votes[%2d] = %3.0f%s\n", d, votes[d], d >= z0 && d <= z1 ? "  (tube)" : d >= 3 && d <= 5 ? "  (bead)" : "");
+    /* The widest pair of the synthetic PSF (|u| = 4, slope 0.3 volume pixels per plane and unit of u, 3/13
+     * measurement pixels each) separates by 2 x 4 x 0.3 x 3/13 = 0.55 pixel per plane: W = 2. */
+    CHECK_INT(e.vote_window, 2);
+    CHECK(e.first <= 3 && e.first + e.count - 1 >= z1);
+    CHECK(e.count < ND);
+    free_scene(&s);
+}
+
 int main(void)
 {
+    test_votes_range();
+    test_tube_across_depths();
     test_depth_extent();
     test_empty_tiles();
     return check_exit();
