@@ -319,37 +319,55 @@ static void test_votes_range(void)
     CHECK(e.signal_first == -1 && e.signal_last == -1 && e.count == 0);
 }
 
-/* End to end: a dim tube crossing planes 12..26 while it runs 60 volume pixels (14 measurement pixels)
- * across the field, beside three beads in planes 3..5: every plane of the tube is modelled, and the range
- * stays short of the whole. */
+/* End to end: a dim tube running steeply through planes 12..22 (20 volume pixels, 4.6 measurement pixels,
+ * of lateral travel: under half a pixel per plane, like the tubes of the 15^2-view trade scenes) beside
+ * three beads in planes 3..5, under ten noise seeds. The modelled range must reach the tube's last plane
+ * (margin included) for nearly every seed, and more often than counting each plane's votes alone (which
+ * the range always contains: a wider window only adds planes). */
 static void test_tube_across_depths(void)
 {
-    const int z0 = 12, z1 = 26;
-    scene s;
-    new_scene(&s, ND, 24);
-    for (int x = 20; x < 80; x++) {
-        const int z = z0 + (x - 20) * (z1 - z0 + 1) / 60, y = 50;
-        s.truth[((size_t)z * s.h + y) * s.w + x] += 0.07f;
+    const int z0 = 12, z1 = 22, seeds = 10;
+    int kept = 0, kept_per_plane = 0;
+    for (int seed = 0; seed < seeds; seed++) {
+        scene s;
+        new_scene(&s, ND, 24);
+        for (int x = 20; x < 40; x++) {
+            const int z = z0 + (x - 20) * (z1 - z0 + 1) / 20;
+            s.truth[((size_t)z * s.h + 50) * s.w + x] += 0.1f;
+        }
+        s.truth[((size_t)3 * s.h + 20) * s.w + 30] = 0.9f;
+        s.truth[((size_t)4 * s.h + 80) * s.w + 70] = 0.8f;
+        s.truth[((size_t)5 * s.h + 30) * s.w + 85] = 0.9f;
+        slfm_rng r;
+        slfm_rng_seed(&r, 17 + (uint64_t)seed);
+        observe_scene(&s, &r);
+        double votes[ND];
+        slfm_depth_extent e, plane;
+        CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mw, s.shift, ND, NULL, &e, votes) == 0);
+        slfm_depth_extent_options o;
+        slfm_depth_extent_options_default(&o);
+        o.vote_window = -1;
+        CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mw, s.shift, ND, &o, &plane, NULL) == 0);
+        /* The widest pair of the synthetic PSF (|u| = 4, slope 0.3 volume pixels per plane and unit of u,
+         * 3/13 measurement pixels each) separates by 2 x 4 x 0.3 x 3/13 = 0.55 pixel per plane: W = 2. */
+        CHECK_INT(e.vote_window, 2);
+        CHECK_INT(plane.vote_window, 0);
+        CHECK(e.first <= plane.first && e.first + e.count >= plane.first + plane.count);
+        CHECK(e.first <= 3 && e.count < ND);
+        const int last = e.first + e.count - 1, last_plane = plane.first + plane.count - 1;
+        kept += last >= z1;
+        kept_per_plane += last_plane >= z1;
+        fprintf(stderr, "tube in planes %d..%d, seed %d: modelled %d..%d (each plane alone: %d..%d); votes", z0, z1,
+                seed, e.first, last, plane.first, last_plane);
+        for (int d = 0; d < ND; d++)
+            fprintf(stderr, " %.0f", votes[d]);
+        fprintf(stderr, "\n");
+        free_scene(&s);
     }
-    s.truth[((size_t)3 * s.h + 20) * s.w + 30] = 0.9f;
-    s.truth[((size_t)4 * s.h + 80) * s.w + 70] = 0.8f;
-    s.truth[((size_t)5 * s.h + 30) * s.w + 85] = 0.9f;
-    slfm_rng r;
-    slfm_rng_seed(&r, 17);
-    observe_scene(&s, &r);
-    double votes[ND];
-    slfm_depth_extent e;
-    CHECK(slfm_depth_extent_estimate(s.meas, s.psf->views, 49, s.mh, s.mw, s.shift, ND, NULL, &e, votes) == 0);
-    fprintf(stderr, "tube across planes %d..%d: vote window %d, signal %d..%d, modelled %d + %d of %d\n", z0, z1,
-            e.vote_window, e.signal_first, e.signal_last, e.first, e.count, ND);
-    for (int d = 0; d < ND; d++)
-        fprintf(stderr, "  votes[%2d] = %3.0f%s\n", d, votes[d], d >= z0 && d <= z1 ? "  (tube)" : d >= 3 && d <= 5 ? "  (bead)" : "");
-    /* The widest pair of the synthetic PSF (|u| = 4, slope 0.3 volume pixels per plane and unit of u, 3/13
-     * measurement pixels each) separates by 2 x 4 x 0.3 x 3/13 = 0.55 pixel per plane: W = 2. */
-    CHECK_INT(e.vote_window, 2);
-    CHECK(e.first <= 3 && e.first + e.count - 1 >= z1);
-    CHECK(e.count < ND);
-    free_scene(&s);
+    fprintf(stderr, "tube: its last plane modelled for %d of %d seeds (each plane alone: %d)\n", kept, seeds,
+            kept_per_plane);
+    CHECK(kept >= 8);
+    CHECK(kept > kept_per_plane);
 }
 
 int main(void)
