@@ -34,8 +34,9 @@ static int bench_serenet(int argc, char **argv)
 {
     int depth = 101, size = 99, repeats = 3, threads = 0;
     bool no_peak = false, bf16 = false;
-    const char *masks_text = NULL;
+    const char *masks_text = NULL, *model = NULL;
     cli_option options[] = {
+        {"model", 0, CLI_STRING, &model, "time this model's weights (safetensors, 49 views) instead of random ones", false},
         {"bf16", 0, CLI_FLAG, &bf16, "also time the bfloat16 kernels (same process) and compare", false},
         {"bf16-layers", 0, CLI_STRING, &masks_text,
          "with --bf16: comma-separated layer masks to time, bit i = conv i in bfloat16 (default: the shipped 0x3f; "
@@ -47,7 +48,7 @@ static int bench_serenet(int argc, char **argv)
         {"no-peak", 0, CLI_FLAG, &no_peak, "skip the FMA peak measurement", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
-    cli_spec spec = {.command = "bench serenet", .usage = "[--depth D] [--size N] [--repeats R] [--threads T] [--bf16 [--bf16-layers M,M...]]",
+    cli_spec spec = {.command = "bench serenet", .usage = "[--model M] [--depth D] [--size N] [--repeats R] [--threads T] [--bf16 [--bf16-layers M,M...]]",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -86,9 +87,19 @@ static int bench_serenet(int argc, char **argv)
     threads = omp_get_max_threads();
     const slfm_conv_isa isa = slfm_conv_isa_detect();
     slfm_serenet net;
-    if (slfm_serenet_init(&net, 49) != 0)
-        return cli_fail("bench serenet", NULL);
-    slfm_serenet_init_random(&net, 1);
+    if (model) {
+        if (slfm_serenet_load(model, &net) != 0)
+            return cli_fail("bench serenet", model);
+        if (net.nviews != 49) {
+            fprintf(stderr, "slfm bench serenet: %s: %d views (the bench feeds 49)\n", model, net.nviews);
+            slfm_serenet_free(&net);
+            return 2;
+        }
+    } else {
+        if (slfm_serenet_init(&net, 49) != 0)
+            return cli_fail("bench serenet", NULL);
+        slfm_serenet_init_random(&net, 1);
+    }
     if (slfm_serenet_prepare(&net) != 0)
         return cli_fail("bench serenet", NULL);
     /* Synthetic input: Poisson-like counts and centroid shifts that grow linearly with depth, as real

@@ -163,9 +163,10 @@ int cmd_bench_trained(int argc, char **argv)
 
     /* Everything the cleanup at the end frees, so that every failure can jump there. */
     slfm_psf *psf = NULL;
-    slfm_serenet net;
+    slfm_serenet net, net_bf16; /* the same weights; two nets, so each keeps its own pass buffers */
     slfm_fserenet fnet;
     memset(&net, 0, sizeof net);
+    memset(&net_bf16, 0, sizeof net_bf16);
     memset(&fnet, 0, sizeof fnet);
     float *shift = NULL, *meas = NULL, *input = NULL, *gt = NULL, *rlvol = NULL, *vol = NULL;
     slfm_projector *proj = NULL;
@@ -179,6 +180,9 @@ int cmd_bench_trained(int argc, char **argv)
     int exit_code = 1;
     const double t_load = cli_now_s();
     if (slfm_psf_load(psf_path, &psf) != 0 || slfm_serenet_load(model, &net) != 0)
+        goto fail;
+    /* bf16's kernels packed here, outside every timing. */
+    if (bf16 && (slfm_serenet_load(model, &net_bf16) != 0 || slfm_serenet_set_bf16(&net_bf16, true) != 0))
         goto fail;
     if (!net.trained)
         fprintf(stderr, "slfm bench trained: warning: %s is not marked trained\n", model);
@@ -268,8 +272,27 @@ int cmd_bench_trained(int argc, char **argv)
                 goto fail;
             method_result res[MAX_METHODS];
             memset(res, 0, sizeof res);
-            /* SeReNet (the reference scaling: raw counts in, clamped x100 out). */
             int oh, ow;
+            if (ki == 0 && li == 0) {
+                /* Untimed warm-up on the first case, so every timing is the per-volume time of a series: RL's
+                 * first run computes and keeps its sensitivities and touches its OTFs for the first time
+                 * (several seconds at 48^2 views), SeReNet's first call allocates the buffers it keeps. */
+                const double tw = cli_now_s();
+                if (slfm_rl_run(rl, meas, NULL, rlvol, false, NULL, NULL) != 0 ||
+                    slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                    goto fail;
+                free(vol);
+                vol = NULL;
+                if (bf16) {
+                    if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                        goto fail;
+                    free(vol);
+                    vol = NULL;
+                }
+                fprintf(stderr, "slfm bench trained: warm-up (RL and SeReNet once on the first case, untimed): %.2f s\n",
+                        cli_now_s() - tw);
+            }
+            /* SeReNet (the reference scaling: raw counts in, clamped x100 out). */
             double t0 = cli_now_s();
             if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
                 goto fail;
@@ -279,14 +302,12 @@ int cmd_bench_trained(int argc, char **argv)
             free(vol);
             vol = NULL;
             if (bf16) {
-                /* The same network with bfloat16 convolutions (its kernels packed outside the timing). */
-                if (slfm_serenet_set_bf16(&net, true) != 0)
-                    goto fail;
+                /* The same network with bfloat16 convolutions. */
                 t0 = cli_now_s();
-                if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
                     goto fail;
                 res[sbf16].seconds = cli_now_s() - t0;
-                if (slfm_serenet_set_bf16(&net, false) != 0 || score(&sc, vol, &res[sbf16]) != 0)
+                if (score(&sc, vol, &res[sbf16]) != 0)
                     goto fail;
                 free(vol);
                 vol = NULL;
@@ -460,6 +481,7 @@ done:
     slfm_rl_free(rl);
     slfm_projector_free(proj);
     slfm_serenet_free(&net);
+    slfm_serenet_free(&net_bf16);
     if (fmodel)
         slfm_fserenet_free(&fnet);
     slfm_psf_free(psf);

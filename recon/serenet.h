@@ -102,10 +102,10 @@ int slfm_serenet_prepare(slfm_serenet *net);
 int slfm_serenet_set_bf16(slfm_serenet *net, bool on);
 
 /* The convolutions that run in bfloat16 by default: the first eight. The last (4->1 at 4x) stays
- * float32: with one output channel each loaded pair vector feeds a single vdpbf16ps, so the kernel is
- * bound by its loads, not by the multiply-adds bf16 halves, and rounding its input into pair planes
- * is pure cost (slfm bench serenet --bf16-layers 0x1ff,0xff: 0.018-0.022 s against 0.016-0.017 s for
- * that layer at 48^2 views, one thread; docs/serenet.md). */
+ * float32: with one output channel each loaded pair vector feeds a single vdpbf16ps, so that kernel is
+ * bound by its loads and bf16 gains nothing there (slfm bench serenet --bf16-layers 0x1ff,0xff at 48^2
+ * views, 2 threads: 0.011 s against 0.010 s for that layer), while float32 keeps the layer that writes
+ * the volume free of input rounding. */
 #define SLFM_SERENET_BF16_LAYERS 0xFFu
 
 /* As slfm_serenet_set_bf16 with an explicit layer mask (bit i: conv i; 0: all float32), for
