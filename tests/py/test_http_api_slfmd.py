@@ -37,7 +37,11 @@ def test_api_suite_against_slfmd(tmp_path):
                             os.path.join(SRC, "tests", "py", "test_http_api.py")],
                            env=env, capture_output=True, text=True, timeout=900)
         print(r.stdout[-4000:])
-        assert r.returncode == 0, r.stdout[-8000:] + r.stderr[-2000:]
+        # On failure, say whether slfmd was still running and what it logged (a failure where every
+        # request was refused left nothing else to go on).
+        assert r.returncode == 0, (r.stdout[-8000:] + r.stderr[-2000:] +
+                                   f"\nslfmd exit status now: {p.poll()} (None: running)\nslfmd log:\n" +
+                                   open(logpath).read()[-6000:])
         assert " passed" in r.stdout and " failed" not in r.stdout
     finally:
         p.send_signal(signal.SIGTERM)
