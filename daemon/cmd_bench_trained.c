@@ -16,6 +16,7 @@
 #include "recon/fileio.h"
 #include "recon/fserenet.h"
 #include "recon/metrics.h"
+#include "recon/ome_tiff.h"
 #include "recon/psf.h"
 #include "recon/rl.h"
 #include "recon/serenet.h"
@@ -44,9 +45,11 @@ typedef struct {
     float *scaled;
     bool beads;
     double voxel_xy_um, voxel_z_um; /* for the bead fits */
+    const char *save_dir;           /* --save: each scored volume, after the intensity scale, as a TIFF */
+    char case_tag[64];              /* "<sample>-<photons>" of the current case */
 } scorer;
 
-static int score(scorer *sc, const float *x, method_result *r)
+static int score(scorer *sc, const float *x, const char *method, method_result *r)
 {
     const size_t n = (size_t)sc->d * sc->h * sc->w;
     double xy = 0, xx = 0, sx = 0, sg = 0, gg = 0;
@@ -69,6 +72,13 @@ static int score(scorer *sc, const float *x, method_result *r)
         slfm_psnr(sc->gt, sc->scaled, n, 0, &r->psnr) != 0)
         return -1;
     r->ms_ssim = ms.ms_ssim;
+    if (sc->save_dir) {
+        char path[4096];
+        snprintf(path, sizeof path, "%s/%s-%s.tif", sc->save_dir, sc->case_tag, method);
+        slfm_volume_write_options wo = {.voxel_um = {sc->voxel_xy_um, sc->voxel_xy_um, sc->voxel_z_um}, .name = method};
+        if (slfm_volume_write(path, sc->scaled, sc->d, sc->h, sc->w, &wo) != 0)
+            return -1;
+    }
     r->fwhm_lat = r->fwhm_ax = 0;
     r->beads = 0;
     if (sc->beads) {
@@ -114,7 +124,7 @@ static int parse_doubles(const char *s, double *out, int max)
 int cmd_bench_trained(int argc, char **argv)
 {
     const char *model = NULL, *fmodel = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
-    const char *json_out = NULL;
+    const char *json_out = NULL, *save_dir = NULL;
     int size = 48, seed = 700000000, threads = 0;
     bool bf16 = false;
     cli_option options[] = {
@@ -128,6 +138,8 @@ int cmd_bench_trained(int argc, char **argv)
         {"seed", 0, CLI_INT, &seed, "first held-out sample seed (700000000; training uses ~1e6)", false},
         {"threads", 't', CLI_INT, &threads, "threads (0: all cores)", false},
         {"json", 0, CLI_STRING, &json_out, "also write the results as JSON", false},
+        {"save", 0, CLI_STRING, &save_dir, "also write every case's volumes (the truth, and each method's after its "
+                                           "intensity scale) as DIR/SAMPLE-PHOTONS-METHOD.tif", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "bench trained",
@@ -232,7 +244,9 @@ int cmd_bench_trained(int argc, char **argv)
     meas = malloc(sizeof(float) * nmeas), input = malloc(sizeof(float) * nmeas);
     gt = malloc(sizeof(float) * nvol), rlvol = malloc(sizeof(float) * nvol);
     sc = (scorer){.gt = gt, .d = D, .h = S, .w = S, .scaled = malloc(sizeof(float) * nvol),
-                  .voxel_xy_um = slfm_optics_volume_pixel_um(&psf->optics), .voxel_z_um = psf->optics.z_step_um};
+                  .voxel_xy_um = slfm_optics_volume_pixel_um(&psf->optics), .voxel_z_um = psf->optics.z_step_um, .save_dir = save_dir};
+    if (save_dir && slfm_mkdir_p(save_dir) != 0)
+        goto fail;
     all = json_array();
     if (!meas || !input || !gt || !rlvol || !sc.scaled || !all || !cap.vol[1] || !cap.vol[3] || !cap.vol[10]) {
         slfm_fail("out of memory for %d x %d x %d volumes", D, S, S);
@@ -266,10 +280,18 @@ int cmd_bench_trained(int argc, char **argv)
         sc.beads = kinds[ki] == SLFM_SAMPLE_BEADS;
         for (int li = 0; li < nlevels; li++) {
             slfm_sim_train_set_photons(src, levels[li], levels[li], 1, 1);
+            snprintf(sc.case_tag, sizeof sc.case_tag, "%s-%g", slfm_sample_kind_name(kinds[ki]), levels[li]);
             slfm_rng r;
             slfm_rng_seed(&r, (uint64_t)seed * 31 + (uint64_t)ki * 7 + (uint64_t)li);
             if (slfm_sim_train_next(src, &r, input, meas, NULL, gt) != 0)
                 goto fail;
+            if (save_dir) {
+                char path[4096];
+                snprintf(path, sizeof path, "%s/%s-truth.tif", save_dir, sc.case_tag);
+                slfm_volume_write_options wo = {.voxel_um = {sc.voxel_xy_um, sc.voxel_xy_um, sc.voxel_z_um}, .name = "truth"};
+                if (slfm_volume_write(path, gt, D, S, S, &wo) != 0)
+                    goto fail;
+            }
             method_result res[MAX_METHODS];
             memset(res, 0, sizeof res);
             int oh, ow;
@@ -297,7 +319,7 @@ int cmd_bench_trained(int argc, char **argv)
             if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
                 goto fail;
             res[0].seconds = cli_now_s() - t0;
-            if (score(&sc, vol, &res[0]) != 0)
+            if (score(&sc, vol, names[0], &res[0]) != 0)
                 goto fail;
             free(vol);
             vol = NULL;
@@ -307,7 +329,7 @@ int cmd_bench_trained(int argc, char **argv)
                 if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
                     goto fail;
                 res[sbf16].seconds = cli_now_s() - t0;
-                if (score(&sc, vol, &res[sbf16]) != 0)
+                if (score(&sc, vol, names[sbf16], &res[sbf16]) != 0)
                     goto fail;
                 free(vol);
                 vol = NULL;
@@ -319,7 +341,7 @@ int cmd_bench_trained(int argc, char **argv)
             const int its[3] = {1, 3, 10};
             for (int j = 0; j < 3; j++) {
                 res[1 + j].seconds = rep.seconds[its[j] - 1];
-                if (score(&sc, cap.vol[its[j]], &res[1 + j]) != 0)
+                if (score(&sc, cap.vol[its[j]], names[1 + j], &res[1 + j]) != 0)
                     goto fail;
             }
             if (fmodel) {
@@ -327,15 +349,15 @@ int cmd_bench_trained(int argc, char **argv)
                 if (slfm_fserenet_reconstruct(&fnet, meas, size, size, shift, D, &vol, &oh, &ow) != 0)
                     goto fail;
                 res[4].seconds = cli_now_s() - t0;
-                if (score(&sc, vol, &res[4]) != 0)
+                if (score(&sc, vol, names[4], &res[4]) != 0)
                     goto fail;
                 free(vol);
             vol = NULL;
             }
-            if (sc.beads && score(&sc, gt, &res[truth]) != 0)
+            if (sc.beads && score(&sc, gt, names[truth], &res[truth]) != 0)
                 goto fail;
             memset(rlvol, 0, sizeof(float) * nvol);
-            if (score(&sc, rlvol, &res[empty]) != 0)
+            if (score(&sc, rlvol, names[empty], &res[empty]) != 0)
                 goto fail;
             for (int oi = 0; oi < MAX_METHODS; oi++) {
                 const int m = order[oi];

@@ -127,3 +127,29 @@ def test_bench_trained_bf16(setup):
     assert t["bf16_50x_faster_than_rl10"] == (rep["speed_rl10_over_serenet_bf16"] >= 50)
     assert t["bf16_ge_rl1_every_level"] == (b["ms_ssim"] >= rows["rl-1"]["ms_ssim"])
     assert "serenet-bf16:" in r.stdout
+
+
+def test_bench_trained_save(setup, tmp_path):
+    """--save writes the truth and every scored volume of every case; the saved volumes are the ones
+    scored: their correlation with the saved truth is the JSON's, and a volume scaled by its least-squares
+    factor has no further scale to gain."""
+    import numpy as np
+    import tifffile
+    d, psf, model = setup
+    out, save = tmp_path / "b.json", tmp_path / "vols"
+    run("bench", "trained", "--model", model, "--psf", psf, "--size", 9, "--samples", "tubes",
+        "--photons", "200", "--seed", 5, "--json", out, "--save", save)
+    rep = json.load(open(out))
+    truth = tifffile.imread(save / "tubes-200-truth.tif").astype(np.float64)
+    assert truth.ndim == 3 and truth.max() > 0
+    names = sorted(p.name for p in save.iterdir())
+    assert names == sorted(f"tubes-200-{m}.tif" for m in ("truth", "serenet", "rl-1", "rl-3", "rl-10", "empty")), names
+    for x in rep["results"]:
+        v = tifffile.imread(save / f"tubes-200-{x['method']}.tif").astype(np.float64)
+        assert v.shape == truth.shape
+        if x["method"] == "empty":
+            assert not v.any()
+            continue
+        r = np.corrcoef(v.ravel(), truth.ravel())[0, 1]
+        assert r == pytest.approx(x["correlation"], abs=1e-5), x
+        assert (v * truth).sum() / (v * v).sum() == pytest.approx(1, abs=1e-4), x
