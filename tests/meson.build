@@ -217,6 +217,7 @@ py_tests = {
   'cli_rl' : 'py/test_cli_rl.py',
   'bench_trade' : 'py/test_bench_trade.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
+  'volume_spectrum' : 'py/test_volume_spectrum.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,
