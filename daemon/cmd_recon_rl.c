@@ -6,6 +6,7 @@
 #include "daemon/progress.h"
 #include "daemon/views_input.h"
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/fileio.h"
 #include "recon/json_util.h"
 #include "recon/ome_tiff.h"
@@ -84,7 +85,7 @@ int cmd_recon_rl(int argc, char **argv)
     int iters = 10, views = 0, margin = 0, threads = 0, dao_tiles = 0, dao_max_shift = 0, dao_start = 0,
         predao_refocus = 0;
     double tolerance = 1e-3, relaxation = 1;
-    bool dao = false, predao = false, quiet = false, uint16 = false, full_depth = false;
+    bool dao = false, predao = false, quiet = false, uint16 = false, full_depth = false, reproducible = false;
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &method, "rl (this command)", false},
         {"psf", 0, CLI_STRING, &psf_path, "psf.tif (slfm psf), required", false},
@@ -119,6 +120,10 @@ int cmd_recon_rl(int argc, char **argv)
         {"format", 0, CLI_STRING, &format, "ome (default) or imagej", false},
         {"uint16", 0, CLI_FLAG, &uint16, "store uint16 (scaled, calibration in the metadata) instead of float32", false},
         {"threads", 0, CLI_INT, &threads, "threads (default: all)", false},
+        {"reproducible", 0, CLI_FLAG, &reproducible,
+         "the same bytes from run to run at the same thread count (estimated instead of measured FFT plans: slower; "
+         "also SLFM_FFT_REPRODUCIBLE=1)",
+         false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no progress bar", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
@@ -138,6 +143,8 @@ int cmd_recon_rl(int argc, char **argv)
                 spec.usage);
         return 2;
     }
+    if (reproducible)
+        slfm_fft_set_reproducible(1);
     slfm_rl_options o;
     slfm_rl_options_default(&o);
     if (strcmp(variant, "sequential") == 0)
@@ -345,6 +352,7 @@ int cmd_recon_rl(int argc, char **argv)
         json_object_set_new(meta, "z_um", zl);
     }
     json_object_set_new(meta, "psf", json_string(psf_path));
+    json_object_set_new(meta, "fft_plans", json_string(slfm_fft_reproducible() ? "estimated (reproducible)" : "measured"));
     json_object_set_new(meta, "input", json_string(in_path));
     json_object_set_new(meta, "predao", json_boolean(predao));
     json_object_set_new(meta, "shift_reference", json_string(mean_ref ? "mean" : "centre"));

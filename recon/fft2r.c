@@ -18,7 +18,10 @@ static void destroy_plans(slfm_fft2r *f);
 static int bucket_of(int rows) { return (rows + SLFM_FFT2R_BUCKET - 1) / SLFM_FFT2R_BUCKET - 1; }
 
 /* Measuring plans pays off only on grids large enough for the choice of algorithm to matter. */
-static unsigned plan_flags(const slfm_fft2r *f) { return (size_t)f->nh * f->nw < 128 * 128 ? FFTW_ESTIMATE : FFTW_MEASURE; }
+static unsigned plan_flags(const slfm_fft2r *f)
+{
+    return (size_t)f->nh * f->nw < 128 * 128 ? FFTW_ESTIMATE : slfm_fft_measure_flag();
+}
 
 static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_complex *spec)
 {

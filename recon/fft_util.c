@@ -4,12 +4,35 @@
 #include <fftw3.h>
 #include <math.h>
 #include <pthread.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
+static atomic_int reproducible;
 
-static void fftw_setup(void) { fftwf_make_planner_thread_safe(); }
+static void fftw_setup(void)
+{
+    fftwf_make_planner_thread_safe();
+    const char *env = getenv("SLFM_FFT_REPRODUCIBLE");
+    if (env && *env && strcmp(env, "0") != 0)
+        atomic_store(&reproducible, 1);
+}
+
+void slfm_fft_set_reproducible(int on)
+{
+    slfm_fftw_init(); /* so that the environment, read once, cannot undo this call later */
+    atomic_store(&reproducible, on != 0);
+}
+
+int slfm_fft_reproducible(void)
+{
+    slfm_fftw_init();
+    return atomic_load(&reproducible);
+}
+
+unsigned slfm_fft_measure_flag(void) { return slfm_fft_reproducible() ? FFTW_ESTIMATE : FFTW_MEASURE; }
 
 void slfm_fftw_init(void) { pthread_once(&fftw_once, fftw_setup); }
 

@@ -11,6 +11,19 @@
 
 void slfm_fftw_init(void);
 
+/* Reproducible planning. FFTW_MEASURE times candidate algorithms while planning and keeps the fastest;
+ * which one wins depends on timing noise and on buffer addresses (ASLR), and the candidates round
+ * differently. So two runs of the same RL reconstruction can differ (by up to ~2e-4 of the peak after one
+ * iteration: RL's ratio y / Hx amplifies the last-bit differences at nearly dark pixels). In reproducible
+ * mode every plan that would be measured is made with FFTW_ESTIMATE instead, a deterministic choice: the
+ * same input, build and machine give the same bytes, at some speed (RL ~25 % slower at 48^2 views).
+ * Process-wide; affects plans made after the call (set it before creating projectors or RL operators).
+ * The environment variable SLFM_FFT_REPRODUCIBLE=1 turns it on at the first slfm_fftw_init(). */
+void slfm_fft_set_reproducible(int on);
+int slfm_fft_reproducible(void);
+/* FFTW_MEASURE, or FFTW_ESTIMATE in reproducible mode: the flag for plans worth measuring. */
+unsigned slfm_fft_measure_flag(void);
+
 /* The process-wide planner lock (a plain mutex: do not nest). */
 void slfm_fftw_lock(void);
 void slfm_fftw_unlock(void);

@@ -392,7 +392,7 @@ static int size_ctx_set(size_ctx *z, const model_t *m, int n)
     if (z->ld != n) /* spread the rows out to the padded stride, last row first */
         for (int py = n - 1; py > 0; py--)
             memmove(z->tf + (size_t)py * z->ld, z->tf + (size_t)py * n, sizeof *z->tf * (size_t)n);
-    z->flags = m->tune.measure_plans && !m->tune.plan_per_call ? FFTW_MEASURE : FFTW_ESTIMATE;
+    z->flags = m->tune.measure_plans && !m->tune.plan_per_call ? slfm_fft_measure_flag() : FFTW_ESTIMATE;
     if (!m->tune.plan_per_call) {
         /* Planned on worker 0's buffer (FFTW_MEASURE overwrites it); executed on every worker's. */
         const int dims[2] = {n, n}, embed[2] = {n, z->ld};

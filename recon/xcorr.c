@@ -158,8 +158,8 @@ int slfm_xcorr_create(const slfm_xcorr_options *opt, slfm_xcorr **out)
     slfm_fftw_lock();
     const int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(1);
-    x->r2c = fftwf_plan_dft_r2c_2d(x->py, x->px, x->ws[0].real, x->ws[0].prod, FFTW_MEASURE);
-    x->c2r = fftwf_plan_dft_c2r_2d(x->py, x->px, x->ws[0].prod, x->ws[0].real, FFTW_MEASURE);
+    x->r2c = fftwf_plan_dft_r2c_2d(x->py, x->px, x->ws[0].real, x->ws[0].prod, slfm_fft_measure_flag());
+    x->c2r = fftwf_plan_dft_c2r_2d(x->py, x->px, x->ws[0].prod, x->ws[0].real, slfm_fft_measure_flag());
     fftwf_plan_with_nthreads(saved);
     slfm_fftw_unlock();
     if (!x->r2c || !x->c2r) {

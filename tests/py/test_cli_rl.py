@@ -80,6 +80,35 @@ def test_views_layouts_agree(data):
     np.testing.assert_array_equal(tifffile.imread(a), tifffile.imread(b))
 
 
+def rl_meta(path):
+    with tifffile.TiffFile(path) as tf:
+        m = tifffile.xml2dict(tf.ome_metadata)["OME"]["StructuredAnnotations"]["MapAnnotation"]["Value"]["M"]
+    ann = {e["K"]: e["value"] for e in (m if isinstance(m, list) else [m])}
+    return json.loads(ann["json"])
+
+
+def test_reproducible_plans(data):
+    """--reproducible (and SLFM_FFT_REPRODUCIBLE=1) make estimated FFT plans and say so in the metadata; runs
+    in that mode give the same bytes. (On the 63x-1.4 preset at 18^2 views, measured plans changed one
+    iteration by ~1e-5 of the peak between runs, docs/reconstruction-rl.md; this small preset's grids are
+    planned alike either way, so the difference itself is not asserted here.)"""
+    outs = []
+    for i, (flag, env) in enumerate((("--reproducible", {}), ("--reproducible", {}), (None, {"SLFM_FFT_REPRODUCIBLE": "1"}),
+                                     (None, {"SLFM_FFT_REPRODUCIBLE": "0"}))):
+        out = data / f"rep{i}.ome.tif"
+        args = [SLFM, "recon", "--method", "rl", "--iters", 2, "--tolerance", 0, "--psf", data / "psf49.tif",
+                data / "sim" / "views.tif", "-o", out, "-q"] + ([flag] if flag else [])
+        r = subprocess.run(list(map(str, args)), capture_output=True, text=True, timeout=600,
+                           env={**os.environ, **env})
+        assert r.returncode == 0, r.stderr
+        outs.append(out)
+    plans = [rl_meta(o)["fft_plans"] for o in outs]
+    assert plans == ["estimated (reproducible)"] * 3 + ["measured"], plans
+    vols = [tifffile.imread(o) for o in outs]
+    np.testing.assert_array_equal(vols[0], vols[1])
+    np.testing.assert_array_equal(vols[0], vols[2])
+
+
 def test_predao_cli(data):
     out, shifts = data / "corrected.tif", data / "shifts.json"
     r = run("predao", "--psf", data / "psf49.tif", data / "sim" / "views.tif", "-o", out, "--shifts", shifts)
