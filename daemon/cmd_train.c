@@ -7,6 +7,7 @@
 #include "daemon/progress.h"
 #include "daemon/psf_cache.h"
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/fileio.h"
 #include "recon/json_util.h"
 #include "recon/serenet_train.h"
@@ -259,6 +260,9 @@ int cmd_train(int argc, char **argv)
         fprintf(stderr, "slfm train: --threads, --steps must be >= 0 and --checkpoint-every >= 1\n");
         return 2;
     }
+    /* Estimated FFT plans: measured ones let the simulated data and the projection differ from process to
+     * process (recon/fft_util.h), and training promises the same weights for the same seed. */
+    slfm_fft_default_reproducible();
     if (threads > 0)
         omp_set_num_threads(threads);
     static const char *const run_options[] = {"data", "simulate", "sim-size", "photons", "config", "views-per-step",

@@ -6,6 +6,7 @@
 #include "daemon/progress.h"
 #include "daemon/psf_cache.h"
 #include "recon/error.h"
+#include "recon/fft_util.h"
 #include "recon/fserenet.h"
 #include "recon/projector.h"
 #include "sim/train_source.h"
@@ -63,6 +64,9 @@ int cmd_train_axial(int argc, char **argv)
         fprintf(stderr, "slfm train --finetune-axial: need --patch >= 2, --steps >= 1, --volumes >= 1, --seed >= 0, --lr > 0\n");
         return 2;
     }
+    /* Estimated FFT plans: measured ones let the simulated data and the projection differ from process to
+     * process (recon/fft_util.h), and training promises the same weights for the same seed. */
+    slfm_fft_default_reproducible();
     if (threads > 0)
         omp_set_num_threads(threads);
     char log_buf[4200];

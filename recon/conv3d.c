@@ -218,10 +218,15 @@ int slfm_conv3d_forward(float *out, const float *in, const float *weight, const 
         goto done;
     const size_t hw = (size_t)H * W, dhw = (size_t)D * hw;
     const size_t ring_stride = g.cstride * (size_t)cin;
+    /* One team for the whole layer (a fork per plane costs a sleep and a wake-up under
+     * OMP_WAIT_POLICY=passive). The barriers at the end of each loop order the ring: plane d + 1 is packed
+     * into the slot plane d - 2 left only after every thread is done with plane d - 1's convolution. */
+#pragma omp parallel
     for (int d = -1; d < D; d++) {
         const int next = d + 1;
         if (next < D) {
             float *slot = ring + (size_t)(next % 3) * ring_stride;
+#pragma omp for schedule(static)
             for (int c = 0; c < cin; c++)
                 slfm_plane_pack(&g, in + (size_t)c * dhw + (size_t)next * hw, 1, slot + (size_t)c * g.cstride);
         }
@@ -230,7 +235,8 @@ int slfm_conv3d_forward(float *out, const float *in, const float *weight, const 
         const float *prev = d > 0 ? ring + (size_t)((d - 1) % 3) * ring_stride : NULL;
         const float *cur = ring + (size_t)(d % 3) * ring_stride;
         const float *nxt = d + 1 < D ? ring + (size_t)((d + 1) % 3) * ring_stride : NULL;
-        slfm_conv3d_plane(&L, &g, prev, cur, nxt, po);
+        slfm_conv3d_plane_team(&L, &g, prev, cur, nxt, po);
+#pragma omp for schedule(static)
         for (int c = 0; c < cout; c++)
             slfm_plane_unpack(&g, po + (size_t)c * g.cstride, 1, out + (size_t)c * dhw + (size_t)d * hw);
     }

@@ -61,12 +61,15 @@ int slfm_conv3d_backward(const float *in, const float *out, const float *dout, c
     const long nvec = (long)((g.npos + (size_t)vlen - 1) / (size_t)vlen);
 #define DZ_SLOT(d) (dz_ring + (size_t)((d) % 3) * cs * (size_t)cout)
 #define X_SLOT(d) (x_ring + (size_t)((d) % 3) * cs * (size_t)cin)
+    /* One team for the whole layer (see slfm_conv3d_forward); each loop's closing barrier orders the rings
+     * as the separate parallel regions did, and the static schedules keep every sum in the same order. */
+#pragma omp parallel
     for (int s = 0; s <= D; s++) {
         if (s < D) {
             /* Pack depth s: dz (LeakyReLU backward fused, bias gradient summed per channel in order) and
              * the layer's input. Pads are never written, so they stay zero. */
             float *dzs = DZ_SLOT(s), *xs = X_SLOT(s);
-#pragma omp parallel for schedule(static)
+#pragma omp for schedule(static)
             for (int c = 0; c < cout + cin; c++) {
                 if (c < cout) {
                     const float *gsrc = dout + (size_t)c * dhw + (size_t)s * hw;
@@ -95,7 +98,7 @@ int slfm_conv3d_backward(const float *in, const float *out, const float *dout, c
         /* Weight gradient of depth d: dz[d] against the input at d - 1, d, d + 1. Task (ci, block)
          * owns its weights; consecutive tasks share ci, so that input plane stays in L1. */
         const float *dzd = DZ_SLOT(d);
-#pragma omp parallel for schedule(static)
+#pragma omp for schedule(static)
         for (long t = 0; t < (long)cin * ncb; t++) {
             const int ci = (int)(t / ncb), cb = (int)(t % ncb);
             const int co0 = cb * mb, n = cout - co0 < mb ? cout - co0 : mb;
@@ -114,9 +117,9 @@ int slfm_conv3d_backward(const float *in, const float *out, const float *dout, c
             }
         }
         if (din) {
-            slfm_conv3d_plane(&lt, &g, d > 0 ? DZ_SLOT(d - 1) : NULL, dzd, d + 1 < D ? DZ_SLOT(d + 1) : NULL,
-                              dx_plane);
-#pragma omp parallel for schedule(static)
+            slfm_conv3d_plane_team(&lt, &g, d > 0 ? DZ_SLOT(d - 1) : NULL, dzd, d + 1 < D ? DZ_SLOT(d + 1) : NULL,
+                                   dx_plane);
+#pragma omp for schedule(static)
             for (int ci = 0; ci < cin; ci++)
                 slfm_plane_unpack(&g, dx_plane + (size_t)ci * cs, 1, din + (size_t)ci * dhw + (size_t)d * hw);
         }

@@ -32,6 +32,14 @@ int slfm_fft_reproducible(void)
     return atomic_load(&reproducible);
 }
 
+void slfm_fft_default_reproducible(void)
+{
+    slfm_fftw_init();
+    const char *env = getenv("SLFM_FFT_REPRODUCIBLE");
+    if (!env || !*env)
+        atomic_store(&reproducible, 1);
+}
+
 unsigned slfm_fft_measure_flag(void) { return slfm_fft_reproducible() ? FFTW_ESTIMATE : FFTW_MEASURE; }
 
 void slfm_fftw_init(void) { pthread_once(&fftw_once, fftw_setup); }

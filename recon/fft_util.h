@@ -21,6 +21,10 @@ void slfm_fftw_init(void);
  * The environment variable SLFM_FFT_REPRODUCIBLE=1 turns it on at the first slfm_fftw_init(). */
 void slfm_fft_set_reproducible(int on);
 int slfm_fft_reproducible(void);
+/* For commands whose promise is determinism (training: the same seed, data and thread count give the
+ * same weights bit for bit, across processes and through resume): reproducible mode unless the
+ * environment sets SLFM_FFT_REPRODUCIBLE (=0: measured plans). */
+void slfm_fft_default_reproducible(void);
 /* FFTW_MEASURE, or FFTW_ESTIMATE in reproducible mode: the flag for plans worth measuring. */
 unsigned slfm_fft_measure_flag(void);
 
