@@ -211,34 +211,37 @@ int slfm_conv3d_forward(float *out, const float *in, const float *weight, const 
         slfm_plane_geom_free(&g);
         return -1;
     }
-    /* Three input planes in a ring, one output plane; each channel of a plain volume is strided by D*H*W. */
-    float *ring = slfm_plane_alloc(&g, 3 * cin), *po = slfm_plane_alloc(&g, cout);
+    /* Three input planes in a ring, two output planes; each channel of a plain volume is strided by D*H*W. */
+    float *ring = slfm_plane_alloc(&g, 3 * cin), *po = slfm_plane_alloc(&g, 2 * cout);
     int rc = -1;
     if (!ring || !po)
         goto done;
     const size_t hw = (size_t)H * W, dhw = (size_t)D * hw;
-    const size_t ring_stride = g.cstride * (size_t)cin;
+    const size_t ring_stride = g.cstride * (size_t)cin, out_stride = g.cstride * (size_t)cout;
     /* One team for the whole layer (a fork per plane costs a sleep and a wake-up under
-     * OMP_WAIT_POLICY=passive). The barriers at the end of each loop order the ring: plane d + 1 is packed
-     * into the slot plane d - 2 left only after every thread is done with plane d - 1's convolution. */
+     * OMP_WAIT_POLICY=passive), two barriers per plane: step d packs input plane d + 1 and unpacks output
+     * plane d - 1 in one loop, then convolves plane d into the other output slot. The ring slot plane d + 1
+     * takes was last read by the convolution of plane d - 2, and the output slot plane d - 1 is read from
+     * was written by the convolution before the last barrier. */
 #pragma omp parallel
-    for (int d = -1; d < D; d++) {
-        const int next = d + 1;
-        if (next < D) {
-            float *slot = ring + (size_t)(next % 3) * ring_stride;
+    for (int d = -1; d <= D; d++) {
+        const int next = d + 1, prev_out = d - 1;
+        const int npack = next < D ? cin : 0, nunpack = prev_out >= 0 ? cout : 0;
 #pragma omp for schedule(static)
-            for (int c = 0; c < cin; c++)
-                slfm_plane_pack(&g, in + (size_t)c * dhw + (size_t)next * hw, 1, slot + (size_t)c * g.cstride);
+        for (int c = 0; c < npack + nunpack; c++) {
+            if (c < npack)
+                slfm_plane_pack(&g, in + (size_t)c * dhw + (size_t)next * hw, 1,
+                                ring + (size_t)(next % 3) * ring_stride + (size_t)c * g.cstride);
+            else
+                slfm_plane_unpack(&g, po + (size_t)(prev_out % 2) * out_stride + (size_t)(c - npack) * g.cstride, 1,
+                                  out + (size_t)(c - npack) * dhw + (size_t)prev_out * hw);
         }
-        if (d < 0)
+        if (d < 0 || d >= D)
             continue;
         const float *prev = d > 0 ? ring + (size_t)((d - 1) % 3) * ring_stride : NULL;
         const float *cur = ring + (size_t)(d % 3) * ring_stride;
         const float *nxt = d + 1 < D ? ring + (size_t)((d + 1) % 3) * ring_stride : NULL;
-        slfm_conv3d_plane_team(&L, &g, prev, cur, nxt, po);
-#pragma omp for schedule(static)
-        for (int c = 0; c < cout; c++)
-            slfm_plane_unpack(&g, po + (size_t)c * g.cstride, 1, out + (size_t)c * dhw + (size_t)d * hw);
+        slfm_conv3d_plane_team(&L, &g, prev, cur, nxt, po + (size_t)(d % 2) * out_stride);
     }
     rc = 0;
 done:
