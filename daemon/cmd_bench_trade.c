@@ -109,22 +109,16 @@ typedef struct {
 
 static int assess(const sim_dataset *ds, const slfm_optics *op, float *vol, run_result *r)
 {
+    /* Scored after the least-squares intensity scale onto the truth (in place). */
     const size_t n = (size_t)ds->D * ds->H * ds->W;
-    /* Least-squares intensity scale of the result onto the truth. */
-    double xy = 0, yy = 0;
-    for (size_t i = 0; i < n; i++) {
-        xy += (double)vol[i] * ds->truth[i];
-        yy += (double)vol[i] * vol[i];
-    }
-    const double s = yy > 0 ? xy / yy : 0;
-    r->all_zero = !(yy > 0);
-    for (size_t i = 0; i < n; i++)
-        vol[i] = (float)(vol[i] * s);
-    slfm_ms_ssim_result ms;
-    if (slfm_ms_ssim(ds->truth, vol, ds->D, ds->H, ds->W, NULL, &ms) != 0 ||
-        slfm_psnr(ds->truth, vol, n, 0, &r->psnr) != 0)
+    r->all_zero = true;
+    for (size_t i = 0; i < n && r->all_zero; i++)
+        r->all_zero = vol[i] == 0;
+    slfm_scaled_quality q;
+    if (slfm_quality_scaled(ds->truth, vol, ds->D, ds->H, ds->W, vol, &q) != 0)
         return -1;
-    r->ms_ssim = ms.ms_ssim;
+    r->ms_ssim = q.ms_ssim;
+    r->psnr = q.psnr;
     const double px = slfm_optics_volume_pixel_um(op);
     slfm_bead_options bo = {.voxel_um = {px, px, op->z_step_um}};
     r->fwhm_xy = r->fwhm_z = r->info_per_s = 0;

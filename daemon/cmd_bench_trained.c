@@ -49,36 +49,25 @@ typedef struct {
     char case_tag[64];              /* "<sample>-<photons>" of the current case */
 } scorer;
 
+/* Each scored volume (after its intensity scale) and the truth, as DIR/<case>-<name>.tif. */
+static int save_volume(const scorer *sc, const float *v, const char *name)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/%s-%s.tif", sc->save_dir, sc->case_tag, name);
+    slfm_volume_write_options wo = {.voxel_um = {sc->voxel_xy_um, sc->voxel_xy_um, sc->voxel_z_um}, .name = name};
+    return slfm_volume_write(path, v, sc->d, sc->h, sc->w, &wo);
+}
+
 static int score(scorer *sc, const float *x, const char *method, method_result *r)
 {
-    const size_t n = (size_t)sc->d * sc->h * sc->w;
-    double xy = 0, xx = 0, sx = 0, sg = 0, gg = 0;
-    for (size_t i = 0; i < n; i++) {
-        xy += (double)sc->gt[i] * x[i];
-        xx += (double)x[i] * x[i];
-        sx += x[i];
-        sg += sc->gt[i];
-        gg += (double)sc->gt[i] * sc->gt[i];
-    }
-    const double s = xx > 0 ? xy / xx : 1.0;
-    /* MS-SSIM alone cannot rank weak models on mostly-empty samples (a near-empty volume scores high):
-     * the correlation says whether the structure is right. */
-    const double cov = xy - sx * sg / n, vx = xx - sx * sx / n, vg = gg - sg * sg / n;
-    r->corr = vx > 0 && vg > 0 ? cov / sqrt(vx * vg) : 0;
-    for (size_t i = 0; i < n; i++)
-        sc->scaled[i] = (float)(s * x[i]);
-    slfm_ms_ssim_result ms;
-    if (slfm_ms_ssim(sc->gt, sc->scaled, sc->d, sc->h, sc->w, NULL, &ms) != 0 ||
-        slfm_psnr(sc->gt, sc->scaled, n, 0, &r->psnr) != 0)
+    slfm_scaled_quality q;
+    if (slfm_quality_scaled(sc->gt, x, sc->d, sc->h, sc->w, sc->scaled, &q) != 0)
         return -1;
-    r->ms_ssim = ms.ms_ssim;
-    if (sc->save_dir) {
-        char path[4096];
-        snprintf(path, sizeof path, "%s/%s-%s.tif", sc->save_dir, sc->case_tag, method);
-        slfm_volume_write_options wo = {.voxel_um = {sc->voxel_xy_um, sc->voxel_xy_um, sc->voxel_z_um}, .name = method};
-        if (slfm_volume_write(path, sc->scaled, sc->d, sc->h, sc->w, &wo) != 0)
-            return -1;
-    }
+    r->ms_ssim = q.ms_ssim;
+    r->psnr = q.psnr;
+    r->corr = q.corr;
+    if (sc->save_dir && save_volume(sc, sc->scaled, method) != 0)
+        return -1;
     r->fwhm_lat = r->fwhm_ax = 0;
     r->beads = 0;
     if (sc->beads) {
@@ -285,13 +274,8 @@ int cmd_bench_trained(int argc, char **argv)
             slfm_rng_seed(&r, (uint64_t)seed * 31 + (uint64_t)ki * 7 + (uint64_t)li);
             if (slfm_sim_train_next(src, &r, input, meas, NULL, gt) != 0)
                 goto fail;
-            if (save_dir) {
-                char path[4096];
-                snprintf(path, sizeof path, "%s/%s-truth.tif", save_dir, sc.case_tag);
-                slfm_volume_write_options wo = {.voxel_um = {sc.voxel_xy_um, sc.voxel_xy_um, sc.voxel_z_um}, .name = "truth"};
-                if (slfm_volume_write(path, gt, D, S, S, &wo) != 0)
-                    goto fail;
-            }
+            if (save_dir && save_volume(&sc, gt, "truth") != 0)
+                goto fail;
             method_result res[MAX_METHODS];
             memset(res, 0, sizeof res);
             int oh, ow;

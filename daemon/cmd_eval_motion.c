@@ -8,10 +8,12 @@
  * the means over views and samples, the classic algorithm at its best global r per condition (an oracle
  * choice, the most favourable to it).
  *
- * Volume-level comparison needs a reconstruction of all the used views of every condition; it is not
- * done here yet: the hook is eval_volumes() below, which reports that no reconstruction is wired in. */
+ * With --volume-model, the same comparison on the reconstructed volumes (daemon/eval_motion_volumes.h):
+ * every view the SeReNet model reads, on a smaller view, reconstructed and scored against the truth and
+ * against the reconstruction of the still, noise-free views. */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
+#include "daemon/eval_motion_volumes.h"
 #include "daemon/motion_sim.h"
 #include "daemon/progress.h"
 #include "recon/error.h"
@@ -56,16 +58,11 @@ static int view_quality(const float *ref, const float *test, int nviews, int h, 
     return 0;
 }
 
-/* Hook for the volume-level comparison (reconstruct every condition's views and compare volumes with
- * slfm_psnr / slfm_ms_ssim against the static reconstruction): needs all the used views simulated and a
- * reconstruction method; reports that it is not available yet. */
-static const char *eval_volumes(void) { return "not measured: needs all 49 views and a reconstruction method"; }
-
 int cmd_eval_motion(int argc, char **argv)
 {
     const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
-    const char *save_dir = NULL;
-    int lenslets = 51, samples = 2, seed = 5000;
+    const char *save_dir = NULL, *volume_model = NULL;
+    int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16;
     double photons = 1000, rigid = 6, nonrigid = 5;
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
@@ -79,6 +76,10 @@ int cmd_eval_motion(int argc, char **argv)
         {"rigid", 0, CLI_DOUBLE, &rigid, "peak rigid drift, volume pixels (default 6)", false},
         {"nonrigid", 0, CLI_DOUBLE, &nonrigid, "peak non-rigid displacement, volume pixels (default 5)", false},
         {"views", 0, CLI_STRING, &views_name, "centre (view (0,0)) or ring (the centre and (+-2, +-2); default)", false},
+        {"volume-model", 0, CLI_STRING, &volume_model, "SeReNet model: also compare the reconstructed volumes (every view "
+                                                       "it reads, simulated at --volume-lenslets)", false},
+        {"volume-lenslets", 0, CLI_INT, &volume_lenslets, "view side in lenslets for the volume comparison (default 16: "
+                                                          "48 pixels, 208^2 volumes at 63x-1.4)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
                                           "DIR/s<sample>-<condition>-{measured,clean}.tif", false},
@@ -89,8 +90,9 @@ int cmd_eval_motion(int argc, char **argv)
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
-    if (samples < 1 || lenslets < 4 || seed < 0 || !(photons > 0) || rigid < 0 || nonrigid < 0) {
-        fprintf(stderr, "slfm eval-motion: --samples >= 1, --lenslets >= 4, --seed >= 0, --photons > 0, motions >= 0\n");
+    if (samples < 1 || lenslets < 4 || volume_lenslets < 4 || seed < 0 || !(photons > 0) || rigid < 0 || nonrigid < 0) {
+        fprintf(stderr, "slfm eval-motion: --samples >= 1, --lenslets and --volume-lenslets >= 4, --seed >= 0, "
+                        "--photons > 0, motions >= 0\n");
         return 2;
     }
     const bool ring = strcmp(views_name, "ring") == 0;
@@ -301,14 +303,30 @@ int cmd_eval_motion(int argc, char **argv)
             }
             printf("\n");
         }
-        printf("\nvolume-level: %s\n", eval_volumes());
+        /* The view-level simulator's OTF cache is released before the volume level builds its own. */
+        motion_sim_free(ms);
+        ms = NULL;
+        json_t *jv = NULL;
+        if (volume_model) {
+            eval_volumes_options vo = {.serenet_path = volume_model, .lenslets = volume_lenslets, .samples = samples,
+                                       .seed = seed, .photons = photons, .rigid_px = rigid, .nonrigid_px = nonrigid,
+                                       .classic = tw, .nets = nets, .model_names = (const char *const *)model_names,
+                                       .nmodels = nmodels};
+            if (eval_motion_volumes(&o, psf, &vo, stdout, &jv) != 0)
+                rc = cli_fail("eval-motion", NULL);
+        } else {
+            printf("\nvolume-level: not measured (--volume-model M reconstructs every condition with SeReNet)\n");
+        }
         printf("wall time %.0f s\n", cli_now_s() - t0);
-        if (json_path) {
+        if (json_path && rc == 0) {
             json_t *root = json_pack("{s:s, s:i, s:i, s:i, s:i, s:f, s:f, s:f, s:o}", "preset", preset, "views",
                                      nviews, "size", mh, "samples", samples, "seed", seed, "photons", photons,
                                      "rigid_px", rigid, "nonrigid_px", nonrigid, "results", jr);
             if (model)
                 json_object_set_new(root, "model", json_string(model));
+            if (jv)
+                json_object_set_new(root, "volumes", jv);
+            jv = NULL;
             char *text = slfm_json_dump(root);
             json_decref(root);
             if (!text || slfm_write_file_atomic(json_path, text, strlen(text)) != 0)
@@ -316,6 +334,7 @@ int cmd_eval_motion(int argc, char **argv)
             free(text);
         } else {
             json_decref(jr);
+            json_decref(jv);
         }
     }
     for (int k = 0; k < N_R; k++)

@@ -114,6 +114,13 @@ void motion_sim_free(motion_sim *s)
     free(s);
 }
 
+const float *motion_sim_sample_volume(const motion_sim *s, int *depth, int *height, int *width)
+{
+    *depth = s->psf->ndepths;
+    *height = *width = s->H;
+    return s->volume;
+}
+
 int motion_sim_create(const slfm_optics *o, const slfm_psf *psf, int lenslets, const int *views, int nviews,
                       motion_sim **out)
 {

@@ -57,6 +57,10 @@ void motion_sim_free(motion_sim *s);
 int motion_sim_run(motion_sim *s, const motion_sim_options *opt, motion_sim_result *out);
 void motion_sim_result_free(motion_sim_result *r);
 
+/* The sample volume of the last motion_sim_run, unwarped (the ground truth of a reconstruction):
+ * [depth][height][width] on the preset's volume grid, owned by the simulator (valid until the next run). */
+const float *motion_sim_sample_volume(const motion_sim *s, int *depth, int *height, int *width);
+
 /* Index into psf->views of view (u, v), or -1. */
 int motion_sim_view_index(const slfm_psf *psf, int u, int v);
 

@@ -28,6 +28,7 @@ recon_sources = files(
   'information.c',
   'metrics_basic.c',
   'ms_ssim.c',
+  'quality_scaled.c',
   'ome_tiff.c',
   'reprojection.c',
   'reprojection_projector.c',

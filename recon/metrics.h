@@ -98,6 +98,21 @@ int slfm_ms_ssim(const float *ref, const float *test, int depth, int height, int
 /* The MS-SSIM weights e^{-(s-3)^2/2} of scales s = 1..scales, normalised to unit sum. */
 void slfm_ms_ssim_weights(int scales, double *weights);
 
+/* ---- Quality after the least-squares intensity scale (quality_scaled.c) ----
+ *
+ * Reconstructions come in arbitrary units, so the test volume Y is first scaled onto the reference X by
+ * s* = <X, Y> / <Y, Y> (s* = 1 when Y is all zero), then scored: PSNR (data range max X) and MS-SSIM with
+ * the default options (3D window when depth >= 11, docs/metrics.md). corr is the Pearson correlation of X and
+ * Y over all voxels (0 when either is constant): MS-SSIM alone cannot rank results on mostly-empty samples,
+ * where a near-empty volume scores high. scaled [n] (caller-owned) receives s* Y; it may be test itself (in
+ * place). Sums in double. */
+typedef struct {
+    double scale, psnr, ms_ssim, corr;
+} slfm_scaled_quality;
+
+int slfm_quality_scaled(const float *ref, const float *test, int depth, int height, int width, float *scaled,
+                        slfm_scaled_quality *out);
+
 /* ---- Bead FWHM (bead_fwhm.c) ----
  *
  * Finds bright isolated beads and fits, through each bead's brightest voxel, the line profiles along x,

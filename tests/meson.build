@@ -191,6 +191,7 @@ py_tests = {
   'resample_torch' : 'py/test_resample_torch.py',
   'twnet_torch' : 'py/test_twnet_torch.py',
   'cli_motion' : 'py/test_cli_motion.py',
+  'eval_motion' : 'py/test_eval_motion.py',
   'metrics_skimage' : 'py/test_metrics_skimage.py',
   'ome_tiff_tifffile' : 'py/test_ome_tiff_tifffile.py',
   'cmd_metrics' : 'py/test_cmd_metrics.py',

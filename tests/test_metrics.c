@@ -401,6 +401,65 @@ static void test_reprojection(void)
     CHECK(strstr(slfm_error(), "view 0 pixel 3") != NULL);
 }
 
+/* The least-squares scale: Y = a X + 0 gives s* = 1/a and back X exactly (so the PSNR cap and MS-SSIM 1); the
+ * correlation is +-1 for a linear map and matches a direct two-pass computation on noise; an all-zero Y keeps
+ * s* = 1 and corr 0; a NaN in Y is refused naming it. */
+static void test_quality_scaled(void)
+{
+    enum { D = 12, H = 24, W = 20 };
+    const size_t n = (size_t)D * H * W;
+    float *x = alloc_f(n), *y = alloc_f(n), *s = alloc_f(n);
+    fill_smooth(x, D, H, W, 3);
+    for (size_t i = 0; i < n; i++)
+        y[i] = 4 * x[i];
+    slfm_scaled_quality q;
+    CHECK(slfm_quality_scaled(x, y, D, H, W, s, &q) == 0);
+    CHECK_CLOSE(q.scale, 0.25, 1e-12);
+    CHECK_CLOSE(q.corr, 1.0, 1e-9);
+    CHECK_CLOSE(q.ms_ssim, 1.0, 1e-9);
+    CHECK(q.psnr == SLFM_PSNR_MAX_DB);
+    for (size_t i = 0; i < n; i++)
+        y[i] = -x[i];
+    CHECK(slfm_quality_scaled(x, y, D, H, W, y, &q) == 0); /* in place */
+    CHECK_CLOSE(q.scale, -1.0, 1e-12);
+    CHECK_CLOSE(q.corr, -1.0, 1e-9);
+    CHECK(y[7] == x[7]);
+    /* Noise: the correlation and scale against two-pass sums. */
+    slfm_rng r;
+    slfm_rng_seed(&r, 11);
+    for (size_t i = 0; i < n; i++)
+        y[i] = (float)(0.5 * x[i] + 20 * slfm_rng_normal(&r));
+    double mx = 0, my = 0;
+    for (size_t i = 0; i < n; i++) {
+        mx += x[i];
+        my += y[i];
+    }
+    mx /= n;
+    my /= n;
+    double cxy = 0, cxx = 0, cyy = 0, pxy = 0, pyy = 0;
+    for (size_t i = 0; i < n; i++) {
+        cxy += (x[i] - mx) * (y[i] - my);
+        cxx += (x[i] - mx) * (x[i] - mx);
+        cyy += (y[i] - my) * (y[i] - my);
+        pxy += (double)x[i] * y[i];
+        pyy += (double)y[i] * y[i];
+    }
+    CHECK(slfm_quality_scaled(x, y, D, H, W, s, &q) == 0);
+    CHECK_CLOSE(q.corr, cxy / sqrt(cxx * cyy), 1e-9);
+    CHECK_CLOSE(q.scale, pxy / pyy, 1e-12);
+    CHECK(q.corr > 0.3 && q.corr < 0.99);
+    CHECK(q.ms_ssim < 0.99 && q.psnr < 40);
+    memset(y, 0, n * sizeof(float));
+    CHECK(slfm_quality_scaled(x, y, D, H, W, s, &q) == 0);
+    CHECK(q.scale == 1.0 && q.corr == 0.0 && s[0] == 0.0f);
+    y[5] = NAN;
+    CHECK(slfm_quality_scaled(x, y, D, H, W, s, &q) != 0);
+    CHECK(strstr(slfm_error(), "test volume") != NULL);
+    free(x);
+    free(y);
+    free(s);
+}
+
 int main(void)
 {
     test_pixel_errors();
@@ -410,5 +469,6 @@ int main(void)
     test_bead_fwhm();
     test_information();
     test_reprojection();
+    test_quality_scaled();
     return check_exit();
 }

@@ -1,0 +1,109 @@
+"""`slfm eval-motion --volume-model`: the volume-level comparison of motion correction (issue 6 §3) on the
+`test` preset, with a random SeReNet (PyTorch's initialisation, converted: its quality numbers mean nothing,
+the test checks the wiring) and the shipped TW-Net. What must hold whatever the weights:
+- the classic algorithm at r = 1 is the raw view, so its volume scores equal no correction's exactly;
+- the still, noise-free reconstruction is the same volume in every condition (same sample), so its scores
+  are equal;
+- against the still reconstruction, motion costs PSNR (rigid and non-rigid below static, uncorrected);
+- the reported best r is the sweep's argmax; every number is finite;
+- bad options and a missing model fail with a message naming them."""
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+sys.path.insert(0, os.path.dirname(__file__))
+import serenet_torch_ref as ref  # noqa: E402
+
+SLFM = os.environ["SLFM_BIN"]
+TWNET = os.path.join(os.environ["SLFM_SOURCE_ROOT"], "models", "twnet-63x-1.4.safetensors")
+
+
+def run(tmp, *args):
+    env = dict(os.environ, SLFM_CACHE_DIR=str(tmp / "cache"), OMP_NUM_THREADS="2")
+    return subprocess.run([SLFM, "eval-motion", "--preset", "test", *map(str, args)], capture_output=True,
+                          text=True, timeout=600, env=env)
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    d = tmp_path_factory.mktemp("evm")
+    torch.manual_seed(3)
+    net = ref.SeReNet(49).eval()
+    ref.save_checkpoint(net, d / "ck.pth", True)
+    ref.convert(str(d / "ck.pth"), str(d / "random.safetensors"), "no")
+    r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--volume-model", d / "random.safetensors",
+            "--volume-lenslets", 6, "--json", d / "ev.json")
+    assert r.returncode == 0, r.stderr
+    return d, r.stdout, json.loads((d / "ev.json").read_text()), r.stderr
+
+
+def test_structure(evaluated):
+    d, out, j, _ = evaluated
+    assert "Volumes: SeReNet" in out and "against the truth" in out and "still, noise-free" in out
+    v = j["volumes"]
+    assert v["views"] == 49 and v["view_size"] == 18 and v["lenslets"] == 6
+    assert v["volume"][1:] == [78, 78]
+    conds = [row["condition"] for row in v["results"]]
+    assert conds == ["static", "rigid", "non-rigid"]
+    for row in v["results"]:
+        assert len(row["tw_sweep"]) == 11 and len(row["twnet"]) == 1
+        scores = [row["still_clean"]["truth"], row["none"]["truth"], row["none"]["still"]]
+        scores += [e[k] for e in row["tw_sweep"] + row["twnet"] for k in ("truth", "still")]
+        for s in scores:
+            for k in ("psnr", "ms_ssim", "corr"):
+                assert math.isfinite(s[k]), (row["condition"], s)
+
+
+def test_r1_is_no_correction(evaluated):
+    for row in evaluated[2]["volumes"]["results"]:
+        r1 = row["tw_sweep"][10]
+        assert r1["r"] == 1.0
+        assert r1["truth"] == row["none"]["truth"] and r1["still"] == row["none"]["still"], row["condition"]
+
+
+def test_still_reconstruction_same_in_every_condition(evaluated):
+    rows = evaluated[2]["volumes"]["results"]
+    assert rows[0]["still_clean"]["truth"] == rows[1]["still_clean"]["truth"] == rows[2]["still_clean"]["truth"]
+
+
+def test_motion_costs_volume_quality(evaluated):
+    rows = {row["condition"]: row for row in evaluated[2]["volumes"]["results"]}
+    static = rows["static"]["none"]["still"]["psnr"]
+    assert rows["rigid"]["none"]["still"]["psnr"] < static - 3
+    assert rows["non-rigid"]["none"]["still"]["psnr"] < static - 1
+
+
+def test_best_r_is_the_sweep_argmax(evaluated):
+    for row in evaluated[2]["volumes"]["results"]:
+        for ref_name, key in (("truth", "best_r_truth"), ("still", "best_r_still")):
+            psnr = [e[ref_name]["psnr"] for e in row["tw_sweep"]]
+            assert row[key] == pytest.approx(psnr.index(max(psnr)) / 10), (row["condition"], ref_name)
+
+
+def test_all_zero_still_reconstruction_is_left_out(evaluated):
+    """This random network's output is all zero on the bead sample (its ReLU output clamps): that volume has no
+    peak, so it cannot be a reference; the sample is left out of that comparison, and said so."""
+    _, out, j, err = evaluated
+    assert "sample 2: SeReNet's still reconstruction is all zero" in err
+    assert "1 of 2 samples" in out
+    for row in j["volumes"]["results"]:
+        assert row["none"]["still"]["samples"] == 1 and row["none"]["truth"]["samples"] == 2
+
+
+def test_without_volume_model_says_not_measured(tmp_path):
+    r = run(tmp_path, "--lenslets", 4, "--samples", 1, "--views", "centre")
+    assert r.returncode == 0, r.stderr
+    assert "volume-level: not measured" in r.stdout
+
+
+def test_bad_input(tmp_path):
+    r = run(tmp_path, "--volume-lenslets", 3, "--volume-model", "x.safetensors")
+    assert r.returncode == 2 and "--volume-lenslets" in r.stderr
+    missing = tmp_path / "missing.safetensors"
+    r = run(tmp_path, "--lenslets", 4, "--samples", 1, "--views", "centre", "--volume-model", missing)
+    assert r.returncode != 0 and "missing.safetensors" in r.stderr, r.stderr
