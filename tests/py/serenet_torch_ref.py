@@ -81,6 +81,18 @@ def convert(pth, out, trained="no"):
                     "--trained", trained], check=True, capture_output=True)
 
 
+def random_model_file(directory, seed, views=49):
+    """A SeReNet with PyTorch's initialisation (seeded), converted to an untrained slfm model file in directory;
+    returns its path (the torch checkpoint is directory/ck.pth)."""
+    torch.manual_seed(seed)
+    net = SeReNet(views).eval()
+    pth = os.path.join(str(directory), "ck.pth")
+    save_checkpoint(net, pth, True)
+    out = os.path.join(str(directory), "random.safetensors")
+    convert(pth, out, "no")
+    return out
+
+
 def rel_max_err(got, ref):
     got, ref = np.asarray(got, np.float64), np.asarray(ref, np.float64)
     scale = np.abs(ref).max()

@@ -15,7 +15,6 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 import tifffile
-import torch
 
 import serenet_torch_ref as ref
 
@@ -58,10 +57,7 @@ def run(*args):
 @pytest.fixture(scope="module")
 def trade(tmp_path_factory):
     d = tmp_path_factory.mktemp("trade")
-    torch.manual_seed(5)
-    net = ref.SeReNet(49).eval()
-    ref.save_checkpoint(net, d / "ck.pth", True)
-    ref.convert(str(d / "ck.pth"), str(d / "random.safetensors"), "no")
+    ref.random_model_file(d, 5)
     fserenet_from(d / "random.safetensors", d / "f.safetensors", 7)
     r = run("bench", "trade", "--preset", "test", "--samples", "beads,tubes", "--photons", "2000", "--size", 12,
             "--rl-iters", "1,3,10,30", "--model", d / "random.safetensors", "--allow-untrained", "--fmodel",

@@ -14,7 +14,6 @@ import subprocess
 import sys
 
 import pytest
-import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
 import serenet_torch_ref as ref  # noqa: E402
@@ -32,11 +31,8 @@ def run(tmp, *args):
 @pytest.fixture(scope="module")
 def evaluated(tmp_path_factory):
     d = tmp_path_factory.mktemp("evm")
-    torch.manual_seed(3)
-    net = ref.SeReNet(49).eval()
-    ref.save_checkpoint(net, d / "ck.pth", True)
-    ref.convert(str(d / "ck.pth"), str(d / "random.safetensors"), "no")
-    r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--volume-model", d / "random.safetensors",
+    model = ref.random_model_file(d, 3)
+    r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--volume-model", model,
             "--volume-lenslets", 6, "--json", d / "ev.json")
     assert r.returncode == 0, r.stderr
     return d, r.stdout, json.loads((d / "ev.json").read_text()), r.stderr
