@@ -3,15 +3,12 @@
 #include "recon/error.h"
 #include "recon/fft_util.h"
 
-#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 
 /* FFTW's planner thread count is global: if any part of the process turned FFTW's threads on, our plans
- * must still be single-threaded (they run concurrently on OpenMP threads). Initialised once; saved and
- * restored under the planner lock. */
-static pthread_once_t threads_once = PTHREAD_ONCE_INIT;
-static void threads_init(void) { fftwf_init_threads(); }
+ * must still be single-threaded (they run concurrently on OpenMP threads): saved and restored under the
+ * planner lock. (FFTW's threads are initialised by slfm_fftw_init, before any plan.) */
 
 static void destroy_plans(slfm_fft2r *f);
 
@@ -76,7 +73,6 @@ int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
     if (nh < 1 || nw < 2 || nw % 2 || data_rows < 1 || data_rows > nh)
         return slfm_fail("fft2r: bad grid %d x %d with %d data rows", nh, nw, data_rows);
     slfm_fftw_init();
-    pthread_once(&threads_once, threads_init);
     slfm_fftw_lock();
     const int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(1);

@@ -12,8 +12,12 @@
 static pthread_once_t fftw_once = PTHREAD_ONCE_INIT;
 static atomic_int reproducible;
 
+/* Once per process, before any plan: fftwf_init_threads() installs the threaded solvers into FFTW's global
+ * planner, so run later beside another thread's planning it corrupted the planner (slfmd crashed, twice, in
+ * FFTW's twiddle code while its simulated sample's PSF and the RL stage's planner started together). */
 static void fftw_setup(void)
 {
+    fftwf_init_threads();
     fftwf_make_planner_thread_safe();
     const char *env = getenv("SLFM_FFT_REPRODUCIBLE");
     if (env && *env && strcmp(env, "0") != 0)
@@ -51,6 +55,7 @@ static _Thread_local int holding;
 
 void slfm_fftw_lock(void)
 {
+    slfm_fftw_init(); /* every planner call comes here first: FFTW is set up before any plan */
     pthread_mutex_lock(&planner);
     holding = 1;
 }

@@ -9,6 +9,8 @@
 #ifndef SLFM_RECON_FFT_UTIL_H
 #define SLFM_RECON_FFT_UTIL_H
 
+/* Sets FFTW up once per process, before any plan: fftwf_init_threads (it changes the global planner, so it
+ * cannot run beside another thread's planning) and the planner hook. slfm_fftw_lock calls it. */
 void slfm_fftw_init(void);
 
 /* Reproducible planning. FFTW_MEASURE times candidate algorithms while planning and keeps the fastest;

@@ -61,3 +61,23 @@ def test_every_planner_call_holds_the_lock():
                         for line, name in unlocked_calls(text)]
     assert seen > 0  # the PSF generator plans transforms
     assert not bad, "\n".join(bad)
+
+
+def test_threads_initialised_only_in_fftw_setup():
+    """fftwf_init_threads() changes FFTW's global planner: it must run once, before any plan, which only
+    slfm_fftw_init's one-time setup guarantees (called late, beside another thread's planning, it crashed
+    slfmd inside FFTW). So no other C source of slfm's may call it."""
+    where = []
+    for d in DIRS:
+        for dirpath, _, files in os.walk(os.path.join(ROOT, d)):
+            for f in files:
+                if f.endswith((".c", ".h")):
+                    path = os.path.join(dirpath, f)
+                    code = strip_comments(open(path, encoding="utf-8", errors="replace").read())
+                    if re.search(r"\bfftwf_init_threads\s*\(", code):
+                        where.append(os.path.relpath(path, ROOT))
+    assert where == ["recon/fft_util.c"], where
+    code = strip_comments(open(os.path.join(ROOT, "recon", "fft_util.c")).read())
+    setup = code[code.index("static void fftw_setup(void)"):]
+    setup = setup[:setup.index("\n}\n")]
+    assert "fftwf_init_threads()" in setup
