@@ -13,6 +13,7 @@
  * against the reconstruction of the still, noise-free views. */
 #include "daemon/cli_util.h"
 #include "daemon/commands.h"
+#include "daemon/eval_motion_case.h"
 #include "daemon/eval_motion_volumes.h"
 #include "daemon/motion_sim.h"
 #include "daemon/progress.h"
@@ -29,8 +30,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { N_R = 11, N_COND = 3, MAX_MODELS = 4 };
-static const char *const cond_names[N_COND] = {"static", "rigid", "non-rigid"};
+enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4 };
+static const char *const *const cond_names = eval_motion_condition_names;
 
 typedef struct {
     double psnr, msssim;
@@ -157,22 +158,14 @@ int cmd_eval_motion(int argc, char **argv)
     const size_t plane = (size_t)mh * mh, n = plane * nviews;
     float *work = malloc(sizeof(float) * n), *rmap = malloc(sizeof(float) * n);
     float *a = malloc(sizeof(float) * plane), *b = malloc(sizeof(float) * plane);
-    static const slfm_sample_kind kinds[4] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS, SLFM_SAMPLE_TUBES,
-                                              SLFM_SAMPLE_BUBBLES};
+    const eval_motion_cases cases = {.lenslets = lenslets, .seed = seed, .photons = photons, .rigid_px = rigid,
+                                     .nonrigid_px = nonrigid};
     const double t0 = cli_now_s();
     rc = 0;
     for (int s = 0; s < samples && rc == 0; s++)
         for (int c = 0; c < N_COND && rc == 0; c++) {
             motion_sim_options so;
-            motion_sim_options_default(&so);
-            so.lenslets = lenslets;
-            so.sample.kind = kinds[s % 4];
-            so.sample.seed = (uint64_t)seed + (uint64_t)s;
-            so.noise_seed = (uint64_t)seed + (uint64_t)s;
-            so.photons = photons;
-            so.motion.seed = (uint64_t)seed + (uint64_t)s;
-            so.motion.rigid_px = c == 1 ? rigid : 0;
-            so.motion.nonrigid_px = c == 2 ? nonrigid : 0;
+            eval_motion_case_options(&cases, s, c, &so);
             motion_sim_result res;
             if (motion_sim_run(ms, &so, &res) != 0) {
                 rc = -1;

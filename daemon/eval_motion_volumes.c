@@ -1,5 +1,6 @@
 #include "daemon/eval_motion_volumes.h"
 
+#include "daemon/eval_motion_case.h"
 #include "daemon/motion_sim.h"
 #include "daemon/progress.h"
 #include "recon/array_util.h"
@@ -12,8 +13,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { N_COND = 3 };
-static const char *const cond_names[N_COND] = {"static", "rigid", "non-rigid"};
+enum { N_COND = EVAL_MOTION_CONDITIONS };
+static const char *const *const cond_names = eval_motion_condition_names;
 
 /* Methods, in this order: 0 the still noise-free views (the ceiling), 1 no correction, 2.. the classic
  * sweep, then the models. */
@@ -148,21 +149,15 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
         slfm_fail("eval-motion volumes: out of memory for %d views of %dx%d", V, mh, mh);
         goto done;
     }
-    static const slfm_sample_kind kinds[4] = {SLFM_SAMPLE_BUBTUB, SLFM_SAMPLE_BEADS, SLFM_SAMPLE_TUBES,
-                                              SLFM_SAMPLE_BUBBLES};
+    const eval_motion_cases cases = {.lenslets = opt->lenslets, .seed = opt->seed, .photons = opt->photons,
+                                     .rigid_px = opt->rigid_px, .nonrigid_px = opt->nonrigid_px};
     const double t0 = cli_now_s();
     rc = 0;
     for (int s = 0; s < opt->samples && rc == 0; s++)
         for (int c = 0; c < N_COND && rc == 0; c++) {
-            /* The view-level evaluation's sample, motion and noise seeds, on this view size. */
+            /* The view-level evaluation's cases, on this view size. */
             motion_sim_options so;
-            motion_sim_options_default(&so);
-            so.lenslets = opt->lenslets;
-            so.sample.kind = kinds[s % 4];
-            so.sample.seed = so.noise_seed = so.motion.seed = (uint64_t)opt->seed + (uint64_t)s;
-            so.photons = opt->photons;
-            so.motion.rigid_px = c == 1 ? opt->rigid_px : 0;
-            so.motion.nonrigid_px = c == 2 ? opt->nonrigid_px : 0;
+            eval_motion_case_options(&cases, s, c, &so);
             motion_sim_result res;
             if ((rc = motion_sim_run(ms, &so, &res)) != 0)
                 break;

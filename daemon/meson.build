@@ -57,6 +57,7 @@ cli_sources = files(
   'cmd_train_twnet.c',
   'motion_sim.c',
   'cmd_eval_motion.c',
+  'eval_motion_case.c',
   'eval_motion_volumes.c',
   'cmd_bench_trade.c',
   'cmd_bench_rl.c',
