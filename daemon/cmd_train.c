@@ -57,6 +57,7 @@ static json_t *data_spec_json(const data_spec *d)
         json_object_set_new(o, "read_offset", json_real(s->read_offset));
         json_object_set_new(o, "read_sigma", json_real(s->read_sigma));
         json_object_set_new(o, "input_noise_sigma", json_real(s->input_noise_sigma));
+        json_object_set_new(o, "depth_overhang_um", json_real(s->depth_overhang_um));
     } else {
         json_object_set_new(o, "dir", json_string(d->data_dir));
         json_object_set_new(o, "scale_lo", json_real(d->stored.scale_lo));
@@ -106,6 +107,14 @@ static int data_spec_from_json(data_spec *d, const char *text, const char *sourc
                 *nums[k].p = v;
             else
                 rc = -1;
+        /* Absent in checkpoints written before the option existed: those runs had none. */
+        if (rc == 0) {
+            const int got = slfm_json_number(o, "depth_overhang_um", false, source, &v);
+            if (got < 0)
+                rc = -1;
+            else if (got == 1)
+                t->depth_overhang_um = v;
+        }
     } else if (rc == 0 && strcmp(d->kind, "data") == 0) {
         if (slfm_json_string(o, "dir", true, source, &s) == 1)
             snprintf(d->data_dir, sizeof d->data_dir, "%s", s);
@@ -210,7 +219,7 @@ int cmd_train(int argc, char **argv)
     const char *init_model = NULL;
     int views_per_step = 0, patch = 0, steps = 0, threads = 0, ckpt_every = 100, sim_size = 0;
     int seed = -1;
-    double lr = 0, lr_final = -1, mu = NAN, sigma = NAN, nonneg = -1, input_noise = -1;
+    double lr = 0, lr_final = -1, mu = NAN, sigma = NAN, nonneg = -1, input_noise = -1, overhang = NAN;
     bool quiet = false;
     cli_option options[] = {
         {"preset", 'p', CLI_STRING, &preset, "optics preset of the PSF (default 63x-1.4)", false},
@@ -219,6 +228,7 @@ int cmd_train(int argc, char **argv)
         {"data", 0, CLI_STRING, &data_dir, "directory of stored light fields (views TIFFs) to crop", false},
         {"simulate", 0, CLI_STRING, &simulate, "KIND[:N]: N simulated volumes (bubtub, beads, bubbles, tubes)", false},
         {"sim-size", 0, CLI_INT, &sim_size, "lateral volume-grid size of each simulated volume (default 277)", false},
+        {"sim-depth-overhang", 0, CLI_DOUBLE, &overhang, "um: simulated objects also placed this far beyond the depth range's ends (default 0)", false},
         {"photons", 0, CLI_STRING, &photons, "simulated peak photons LO:HI, log-uniform (default 200:3000)", false},
         {"config", 'c', CLI_STRING, &config_path, "training config JSON (e.g. from slfm noise-estimate)", false},
         {"views-per-step", 'k', CLI_INT, &views_per_step, "views compared per step (default 13)", false},
@@ -265,9 +275,9 @@ int cmd_train(int argc, char **argv)
     slfm_fft_default_reproducible();
     if (threads > 0)
         omp_set_num_threads(threads);
-    static const char *const run_options[] = {"data", "simulate", "sim-size", "photons", "config", "views-per-step",
-                                              "patch", "seed", "lr", "lr-final", "schedule", "init", "init-model", "loss", "mu", "sigma",
-                                              "nonneg", "input-noise", NULL};
+    static const char *const run_options[] = {"data", "simulate", "sim-size", "sim-depth-overhang", "photons", "config",
+                                              "views-per-step", "patch", "seed", "lr", "lr-final", "schedule", "init",
+                                              "init-model", "loss", "mu", "sigma", "nonneg", "input-noise", NULL};
     if (resume) {
         for (int i = 0; run_options[i]; i++)
             if (cli_option_seen(&spec, run_options[i])) {
@@ -277,6 +287,10 @@ int cmd_train(int argc, char **argv)
             }
     } else if (!!data_dir == !!simulate) {
         fprintf(stderr, "slfm train: give exactly one of --data DIR and --simulate KIND[:N]\n");
+        return 2;
+    } else if (!isnan(overhang) && (!simulate || !(overhang >= 0 && overhang <= 1000))) {
+        fprintf(stderr, "slfm train: --sim-depth-overhang %g: %s\n", overhang,
+                simulate ? "must be in [0, 1000] um" : "only applies to --simulate");
         return 2;
     }
 
@@ -396,6 +410,8 @@ int cmd_train(int argc, char **argv)
                 return cli_fail("train", NULL);
             if (sim_size)
                 ds.sim.size = sim_size;
+            if (!isnan(overhang))
+                ds.sim.depth_overhang_um = overhang;
             if (photons && parse_range(photons, "--photons", &ds.sim.photons_lo, &ds.sim.photons_hi) != 0)
                 return cli_fail("train", NULL);
             /* The simulated camera is the loss's camera. */

@@ -317,8 +317,9 @@ const char *slfm_sample_kind_name(slfm_sample_kind k)
 
 typedef struct {
     const slfm_volume_geometry *g;
-    double extent[3]; /* um */
-    double scale;     /* volume / ref volume * density */
+    double extent[3]; /* um: the placement box */
+    double origin_z;  /* um: the box's first depth (-overhang) */
+    double scale;     /* box volume / ref volume * density */
 } sample_ctx;
 
 /* Count of a class: U(lo, hi) per ref volume, scaled, stochastically rounded. */
@@ -335,6 +336,7 @@ static void random_point(slfm_rng *r, const sample_ctx *s, double p[3])
 {
     for (int k = 0; k < 3; k++)
         p[k] = slfm_rng_uniform(r) * s->extent[k];
+    p[0] += s->origin_z;
 }
 
 enum { CLASS_BEADS = 1, CLASS_BUBBLES, CLASS_TUBES, CLASS_BIG_BEADS, CLASS_BLUR };
@@ -383,8 +385,12 @@ int slfm_sample_generate(const slfm_sample_options *opt, const slfm_volume_geome
     const double density = opt->density_scale > 0 ? opt->density_scale : 1;
     if (!isfinite(density) || density > 1e4)
         return slfm_fail("sample: density scale %g must be in (0, 1e4]", density);
+    const double overhang = opt->depth_overhang_um;
+    if (!(overhang >= 0 && overhang <= 1000))
+        return slfm_fail("sample: depth overhang %g um must be in [0, 1000]", overhang);
     sample_ctx s = {.g = g,
-                    .extent = {g->depth * g->z_step_um, g->height * g->pixel_um, g->width * g->pixel_um}};
+                    .extent = {g->depth * g->z_step_um + 2 * overhang, g->height * g->pixel_um, g->width * g->pixel_um},
+                    .origin_z = -overhang};
     /* Objects are placed over the voxels' extent, centred on voxel centres: shift by half a voxel. */
     s.scale = s.extent[0] * s.extent[1] * s.extent[2] / ref_volume_um3 * density;
     slfm_rng root;
@@ -451,12 +457,12 @@ int slfm_sample_generate(const slfm_sample_options *opt, const slfm_volume_geome
     if (meta) {
         char seed[32];
         snprintf(seed, sizeof seed, "%llu", (unsigned long long)opt->seed);
-        *meta = json_pack("{s:s, s:s, s:f, s:{s:i, s:i, s:i, s:i}, s:f, s:[f, f, f], s:f}", "kind",
+        *meta = json_pack("{s:s, s:s, s:f, s:{s:i, s:i, s:i, s:i}, s:f, s:[f, f, f], s:f, s:f}", "kind",
                           slfm_sample_kind_name(opt->kind), "seed", seed, "density_scale", density, "counts",
                           "beads", nbeads, "bubbles", nbubbles, "tubes", ntubes, "big_beads", nbig,
                           "bead_radius_um", opt->kind == SLFM_SAMPLE_BEADS ? bead_r : -1, "blur_sigma_um",
                           sigma_um[0], sigma_um[1], sigma_um[2], "volume_um3",
-                          s.extent[0] * s.extent[1] * s.extent[2]);
+                          g->depth * g->z_step_um * s.extent[1] * s.extent[2], "depth_overhang_um", overhang);
     }
     rc = 0;
 out:

@@ -27,6 +27,13 @@
  *    volume, then a Gaussian blur sigma = s * (0.1, 0.1221, 0.1221) um (z, y, x), s ~ U(0.5, 3).
  * Counts are drawn in their ranges, scaled by volume / ref volume * density_scale and rounded
  * stochastically; each class of an explicitly requested kind has at least one object.
+ *
+ * Depth overhang: by default object centres (and tube control points) lie inside the depth range, so an
+ * object of radius R is half as likely to cover a plane within R of the first or last plane as one in the
+ * middle. depth_overhang_um > 0 extends the placement box that far beyond both ends (counts scale with the
+ * box): with an overhang of at least the largest radius, structure is as dense at the ends of the range as
+ * in its middle, and objects cut by the range's ends are as common as in a real sample thicker than the
+ * range. Laterally the box is the volume (callers crop laterally from larger volumes).
  */
 #ifndef SLFM_SIM_SAMPLE_H
 #define SLFM_SIM_SAMPLE_H
@@ -75,6 +82,7 @@ typedef struct {
     double bead_radius_um;   /* beads only: < 0 -> 0.25 um (500 nm beads); 0 -> points */
     /* Extra blur sigma in um (z, y, x) applied after rasterising (bubtub adds its own random blur). */
     double blur_sigma_um[3];
+    double depth_overhang_um;  /* placement box beyond each end of the depth range, um (0: none; <= 1000) */
 } slfm_sample_options;
 
 void slfm_sample_options_default(slfm_sample_options *o);

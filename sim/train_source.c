@@ -123,6 +123,7 @@ int slfm_sim_train_source_create(const slfm_sim_train_options *o, const slfm_psf
         so.seed = o->seed + (uint64_t)i;
         if (o->kind == SLFM_SAMPLE_BEADS)
             so.bead_radius_um = o->bead_radius_um;
+        so.depth_overhang_um = o->depth_overhang_um;
         if (slfm_sample_generate(&so, &g, s->vol[i], NULL) != 0) {
             free(probe);
             slfm_error_prefix("simulated training volume %d (seed %llu)", i, (unsigned long long)so.seed);

@@ -150,6 +150,71 @@ static void test_determinism(void)
     CHECK(strstr(slfm_error(), "cells") != NULL);
 }
 
+/* Mean intensity per plane of dense beads (radius 0.6 um, 3 planes), summed over a few seeds. */
+static void plane_profile(double overhang, double *profile, double *volume_um3, long long *beads)
+{
+    slfm_sample_options o;
+    slfm_sample_options_default(&o);
+    o.kind = SLFM_SAMPLE_BEADS;
+    o.bead_radius_um = 0.6;
+    o.density_scale = 4000;
+    o.depth_overhang_um = overhang;
+    const size_t plane = (size_t)geo.height * geo.width;
+    float *v = malloc(sizeof(float) * geo.depth * plane);
+    memset(profile, 0, sizeof(double) * geo.depth);
+    *beads = 0;
+    for (int seed = 1; seed <= 3; seed++) {
+        o.seed = (uint64_t)seed;
+        json_t *meta;
+        CHECK_MSG(slfm_sample_generate(&o, &geo, v, &meta) == 0, "%s", slfm_error());
+        for (int z = 0; z < geo.depth; z++)
+            for (size_t i = 0; i < plane; i++)
+                profile[z] += v[z * plane + i] / (double)plane;
+        *volume_um3 = json_real_value(json_object_get(meta, "volume_um3"));
+        *beads += json_integer_value(json_object_get(json_object_get(meta, "counts"), "beads"));
+        CHECK_CLOSE(json_real_value(json_object_get(meta, "depth_overhang_um")), overhang, 0);
+        json_decref(meta);
+    }
+    free(v);
+}
+
+static void test_depth_overhang(void)
+{
+    /* Without an overhang a plane at the end of the range is covered only by the beads whose centres lie
+     * inside: about (0.6 + 0.1) / 1.2 of the middle's coverage. With one of at least the radius the ends
+     * are as dense as the middle, and the middle (and the volume's meaning) is unchanged. */
+    double none[21], over[21], vol_none, vol_over;
+    long long n_none, n_over;
+    plane_profile(0, none, &vol_none, &n_none);
+    plane_profile(1.0, over, &vol_over, &n_over);
+    double mid_none = 0, mid_over = 0;
+    for (int z = 8; z <= 12; z++)
+        mid_none += none[z] / 5, mid_over += over[z] / 5;
+    const int last = geo.depth - 1;
+    for (int e = 0; e < 2; e++) {
+        const int z = e ? last : 0;
+        CHECK_MSG(none[z] / mid_none > 0.45 && none[z] / mid_none < 0.72, "no overhang: end plane %d at %.3f of the middle",
+                  z, none[z] / mid_none);
+        CHECK_MSG(over[z] / mid_over > 0.88 && over[z] / mid_over < 1.12, "overhang 1 um: end plane %d at %.3f of the middle",
+                  z, over[z] / mid_over);
+    }
+    CHECK_MSG(fabs(mid_over / mid_none - 1) < 0.08, "the middle's density changed: %.3f", mid_over / mid_none);
+    CHECK_CLOSE(vol_over, vol_none, 1e-9 * vol_none);
+    /* Counts scale with the placement box: (4.2 + 2) / 4.2 um deep. */
+    CHECK_MSG(fabs(n_over / (double)n_none - 6.2 / 4.2) < 0.03, "beads %lld with the overhang, %lld without", n_over,
+              n_none);
+    slfm_sample_options o;
+    slfm_sample_options_default(&o);
+    float *v = malloc(sizeof(float) * geo.depth * geo.height * geo.width);
+    const double bad[] = {-1, NAN, 1e4};
+    for (int k = 0; k < 3; k++) {
+        o.depth_overhang_um = bad[k];
+        CHECK(slfm_sample_generate(&o, &geo, v, NULL) != 0);
+        CHECK_MSG(strstr(slfm_error(), "overhang") != NULL, "%s", slfm_error());
+    }
+    free(v);
+}
+
 static void test_aberration(void)
 {
     double z[SLFM_ZERNIKE_MAX + 1], z2[SLFM_ZERNIKE_MAX + 1];
@@ -177,5 +242,6 @@ int main(void)
     test_geometry();
     test_blur();
     test_determinism();
+    test_depth_overhang();
     return check_exit();
 }

@@ -68,6 +68,21 @@ def test_resume_equals_uninterrupted_run(psf, tmp_path):
     assert [r[:6] for r in ra] == [r[:6] for r in rb]  # the same losses, step by step (timings differ)
 
 
+def test_depth_overhang_changes_the_data_and_survives_resume(psf, tmp_path):
+    """--sim-depth-overhang places objects beyond the depth range's ends (sim/sample.h): other data, so other
+    weights; the checkpoint records it, so a resumed run reproduces the uninterrupted one."""
+    a, b, c = tmp_path / "a.safetensors", tmp_path / "b.safetensors", tmp_path / "c.safetensors"
+    train(psf, a, "--steps", 3, "--sim-depth-overhang", 2)
+    train(psf, c, "--steps", 3)
+    assert a.read_bytes() != c.read_bytes()
+    train(psf, b, "--steps", 2, "--sim-depth-overhang", 2)
+    run("train", "--resume", tmp_path / "b.ckpt.safetensors", "--steps", 3, "-q", "-o", b)
+    assert a.read_bytes() == b.read_bytes()
+    r = run("train", "--resume", tmp_path / "b.ckpt.safetensors", "--sim-depth-overhang", 1, "--steps", 4, "-q",
+            "-o", b, check=False)
+    assert r.returncode == 2 and "--sim-depth-overhang cannot be combined with --resume" in r.stderr
+
+
 def test_sigint_checkpoints_and_resumes(psf, tmp_path):
     out = tmp_path / "s.safetensors"
     p = subprocess.Popen([SLFM, "train", "--psf", str(psf), "--simulate", "bubtub:1", "--sim-size", "48", "--patch",
@@ -180,6 +195,12 @@ def test_errors(psf, tmp_path):
     assert r.returncode == 2 and "--simulate cannot be combined with --resume" in r.stderr
     r = run("train", "--psf", psf, "-o", tmp_path / "x.safetensors", check=False)
     assert r.returncode == 2 and "exactly one of --data DIR and --simulate" in r.stderr
+    r = run("train", "--psf", psf, "--data", tmp_path, "--sim-depth-overhang", 2, "-o", tmp_path / "x.safetensors",
+            check=False)
+    assert r.returncode == 2 and "--sim-depth-overhang 2: only applies to --simulate" in r.stderr
+    r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-depth-overhang", -1, "-o",
+            tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 2 and "--sim-depth-overhang -1: must be in [0, 1000] um" in r.stderr
     r = run("train", "--psf", psf, "--simulate", "pebbles", "-o", tmp_path / "x.safetensors", check=False)
     assert r.returncode == 1 and "pebbles" in r.stderr
     r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--views-per-step", 50, "--patch", 8,
