@@ -115,6 +115,7 @@ int cmd_bench_trained(int argc, char **argv)
     const char *model = NULL, *fmodel = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
     const char *json_out = NULL, *save_dir = NULL;
     int size = 48, seed = 700000000, threads = 0;
+    double overhang = 0;
     bool bf16 = false;
     cli_option options[] = {
         {"bf16", 0, CLI_FLAG, &bf16, "also SeReNet with bfloat16 convolutions (serenet-bf16)", false},
@@ -125,6 +126,8 @@ int cmd_bench_trained(int argc, char **argv)
         {"photons", 0, CLI_STRING, &photons, "comma-separated peak photon levels (20,200,2000)", false},
         {"size", 0, CLI_INT, &size, "measurement pixels per side (48: a 208 x 208 x 101 volume)", false},
         {"seed", 0, CLI_INT, &seed, "first held-out sample seed (700000000; training uses ~1e6)", false},
+        {"depth-overhang", 0, CLI_DOUBLE, &overhang, "um: samples also hold objects centred up to this far beyond the "
+                                                    "depth range's ends (sim/sample.h; default 0)", false},
         {"threads", 't', CLI_INT, &threads, "threads (0: all cores)", false},
         {"json", 0, CLI_STRING, &json_out, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every case's volumes (the truth, and each method's after its "
@@ -144,6 +147,10 @@ int cmd_bench_trained(int argc, char **argv)
     }
     if (bf16 && !slfm_conv_bf16_available()) {
         fprintf(stderr, "slfm bench trained: --bf16: this CPU has no AVX-512 BF16\n");
+        return 2;
+    }
+    if (!(overhang >= 0 && overhang <= 1000)) {
+        fprintf(stderr, "slfm bench trained: --depth-overhang %g: must be in [0, 1000] um\n", overhang);
         return 2;
     }
     if (threads > 0)
@@ -264,6 +271,7 @@ int cmd_bench_trained(int argc, char **argv)
         so.size = S;
         so.seed = (uint64_t)seed + (uint64_t)ki;
         so.input_noise_sigma = 0;
+        so.depth_overhang_um = overhang;
         if (slfm_sim_train_source_create(&so, psf, proj, size, &src) != 0)
             goto fail;
         sc.beads = kinds[ki] == SLFM_SAMPLE_BEADS;
@@ -418,6 +426,7 @@ int cmd_bench_trained(int argc, char **argv)
         json_object_set_new(root, "model", json_string(model));
         json_object_set_new(root, "size", json_integer(size));
         json_object_set_new(root, "seed", json_integer(seed));
+        json_object_set_new(root, "depth_overhang_um", json_real(overhang));
         json_object_set_new(root, "cases", json_integer(ncases));
         json_object_set_new(root, "results", all);
         all = NULL;

@@ -153,3 +153,21 @@ def test_bench_trained_save(setup, tmp_path):
         r = np.corrcoef(v.ravel(), truth.ravel())[0, 1]
         assert r == pytest.approx(x["correlation"], abs=1e-5), x
         assert (v * truth).sum() / (v * v).sum() == pytest.approx(1, abs=1e-4), x
+
+
+def test_bench_trained_depth_overhang(setup, tmp_path):
+    """--depth-overhang draws the held-out samples with objects beyond the depth range's ends: the same seed
+    gives another truth, the report records it, and a bad value is refused naming it."""
+    import numpy as np
+    import tifffile
+    d, psf, model = setup
+    truths = []
+    for oh in (0, 2):
+        save = tmp_path / f"oh{oh}"
+        run("bench", "trained", "--model", model, "--psf", psf, "--size", 9, "--samples", "bubbles",
+            "--photons", "200", "--seed", 5, "--depth-overhang", oh, "--json", tmp_path / f"oh{oh}.json", "--save", save)
+        assert json.load(open(tmp_path / f"oh{oh}.json"))["depth_overhang_um"] == oh
+        truths.append(tifffile.imread(save / "bubbles-200-truth.tif"))
+    assert truths[0].shape == truths[1].shape and not np.array_equal(truths[0], truths[1])
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--depth-overhang", -1, check=False)
+    assert r.returncode == 2 and "--depth-overhang -1: must be in [0, 1000] um" in r.stderr
