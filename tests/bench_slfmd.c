@@ -179,7 +179,7 @@ static void run_stream(const char *camera, double seconds, uint32_t w, uint32_t 
            "underruns, %lld not recorded; simulator late ticks %lld\n",
            in, expected, rec, missing, underruns, not_rec, late_ticks);
     if (failed)
-        printf("  STOPPED after %.1f s: %s\n", t_end, json_string_value(json_object_get(st, "reason")));
+        printf("  STOPPED after %.1f s: %s\n", t_end, json_str(json_object_get(st, "reason")));
     printf("  cycles: %lld assembled, %lld taken live, %lld superseded\n", field(st, "counters", "cycles_assembled"),
            field(st, "counters", "cycles_live"), field(st, "counters", "cycles_superseded"));
     printf("  ring: %lld slots of %lld bytes, max fill %lld, overflow events %lld\n", field(st, "ring", "slots"),
@@ -264,8 +264,8 @@ static void run_latency(int n, bool sim_optics)
             const char *k;
             json_t *v;
             json_object_foreach(stages, k, v) printf("  stage %-20s %s %s\n", k,
-                                                     json_string_value(json_object_get(v, "state")),
-                                                     json_object_get(v, "reason") ? json_string_value(json_object_get(v, "reason")) : "");
+                                                     json_str(json_object_get(v, "state")),
+                                                     json_object_get(v, "reason") ? json_str(json_object_get(v, "reason")) : "");
         }
         json_decref(st);
         if (ready)

@@ -14,6 +14,7 @@
 #include "daemon/pipeline.h"
 #include "drivers/test_pattern.h"
 #include "tests/check.h"
+#include "tests/json_check.h"
 
 #include <dirent.h>
 #include <jansson.h>
@@ -285,7 +286,7 @@ static inline void test_read_recording(const char *acq_dir, recorded *r)
                 }
                 json_t *flags = json_object_get(m, "flags");
                 for (size_t i = 0; i < json_array_size(flags); i++)
-                    if (strcmp(json_string_value(json_array_get(flags, i)), "unverified") == 0)
+                    if (strcmp(json_str(json_array_get(flags, i)), "unverified") == 0)
                         r->flagged_unverified++;
             }
             json_decref(m);

@@ -73,7 +73,7 @@ static void test_clean(void)
     CHECK(test_counter(core, "cycles_live") >= 1);
     json_t *st = test_status(core);
     CHECK(json_integer_value(json_object_get(json_object_get(st, "ring"), "max_fill")) >= 1);
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"),
+    CHECK(strcmp(json_str(json_object_get(json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"),
                                                                    "realign"), "state")), "unavailable") == 0 ||
           1);
     json_decref(st);
@@ -83,7 +83,7 @@ static void test_clean(void)
     CHECK_INT(r.pages, frames);
     CHECK_INT(r.unlabelled, 0);
     CHECK(r.files >= 2); /* 256 KiB rotation */
-    CHECK(strcmp(json_string_value(json_object_get(sum, "state")), "complete") == 0);
+    CHECK(strcmp(json_str(json_object_get(sum, "state")), "complete") == 0);
     CHECK_INT(json_integer_value(json_object_get(sum, "frames_recorded")), frames);
     CHECK_INT(json_integer_value(json_object_get(sum, "frames_not_recorded")), 0);
     json_decref(sum);
@@ -382,7 +382,7 @@ static int test_disk_full(void)
     const char *reason = json_string_value(json_object_get(st, "reason"));
     CHECK_MSG(reason && strstr(reason, "disk full"), "reason: %s", reason ? reason : "(none)");
     json_t *recj = json_object_get(st, "recorder");
-    CHECK(strcmp(json_string_value(json_object_get(recj, "state")), "error") == 0);
+    CHECK(strcmp(json_str(json_object_get(recj, "state")), "error") == 0);
     json_decref(st);
     long long recorded_n = test_counter(core, "frames_recorded");
     CHECK(recorded_n > 50);

@@ -3,6 +3,7 @@
 #include "daemon/modes.h"
 #include "recon/error.h"
 #include "tests/check.h"
+#include "tests/json_check.h"
 
 #include <string.h>
 
@@ -54,7 +55,7 @@ int main(void)
     /* The API body. */
     json_t *j = slfmd_modes_json(&t, 0.9);
     CHECK(json_array_size(json_object_get(j, "modes")) == 5);
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(j, "auto"), "pick")), "rl-10+dao") == 0);
+    CHECK(strcmp(json_str(json_object_get(json_object_get(j, "auto"), "pick")), "rl-10+dao") == 0);
     CHECK(json_is_true(json_object_get(j, "measured")));
     json_t *row = json_array_get(json_object_get(j, "modes"), 1);
     CHECK(json_real_value(json_object_get(row, "latency_ms")) == 4000.0);

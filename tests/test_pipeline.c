@@ -222,7 +222,7 @@ static void wait_stages_prepared(slfmd_core *core, double seconds)
         bool ready = true;
         const char *k;
         json_t *v;
-        json_object_foreach(stages, k, v) ready &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
+        json_object_foreach(stages, k, v) ready &= strcmp(json_str(json_object_get(v, "state")), "preparing") != 0;
         json_decref(st);
         if (ready)
             return;
@@ -324,7 +324,7 @@ static void check_corrections(const slfmd_config *base, const char *model, const
     if (v) {
         json_t *st = json_object_get(v->metadata, "stages");
         CHECK(json_is_string(json_object_get(st, "motion")) &&
-              strcmp(json_string_value(json_object_get(st, "motion")), "tw") == 0);
+              strcmp(json_str(json_object_get(st, "motion")), "tw") == 0);
         CHECK(json_is_object(json_object_get(st, "predao")));
         int oh, ow, nd;
         float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, true);
@@ -353,7 +353,7 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     json_t *st = test_status(core);
     json_t *s = json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"), "reconstruct_serenet");
     char state[32], reason[512];
-    snprintf(state, sizeof state, "%s", json_string_value(json_object_get(s, "state")));
+    snprintf(state, sizeof state, "%s", json_str(json_object_get(s, "state")));
     const char *r = json_string_value(json_object_get(s, "reason"));
     snprintf(reason, sizeof reason, "%s", r ? r : "");
     json_decref(st);
@@ -367,9 +367,9 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
     CHECK(v != NULL);
     if (v) {
-        CHECK_MSG(strcmp(json_string_value(json_object_get(v->metadata, "convolutions")),
+        CHECK_MSG(strcmp(json_str(json_object_get(v->metadata, "convolutions")),
                          "bfloat16 (convs 1-8), float32 (conv 9)") == 0, "%s",
-                  json_string_value(json_object_get(v->metadata, "convolutions")));
+                  json_str(json_object_get(v->metadata, "convolutions")));
         int oh, ow, nd;
         float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
         float *f32 = offline(base, model, psf_file, frames, &oh, &ow, &nd, false);
@@ -404,17 +404,17 @@ int main(void)
     double t0;
     json_t *st = test_status(core);
     json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "realign"), "state")), "ok") == 0);
-    CHECK_MSG(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "state")), "ok") == 0,
-              "serenet: %s", json_string_value(json_object_get(json_object_get(stages, "reconstruct_serenet"), "reason")));
+    CHECK(strcmp(json_str(json_object_get(json_object_get(stages, "realign"), "state")), "ok") == 0);
+    CHECK_MSG(strcmp(json_str(json_object_get(json_object_get(stages, "reconstruct_serenet"), "state")), "ok") == 0,
+              "serenet: %s", json_str(json_object_get(json_object_get(stages, "reconstruct_serenet"), "reason")));
 #ifndef SLFMD_HAVE_RL
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "unavailable") == 0);
+    CHECK(strcmp(json_str(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "unavailable") == 0);
     CHECK(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "reason")) != NULL);
 #else
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "ok") == 0);
+    CHECK(strcmp(json_str(json_object_get(json_object_get(stages, "reconstruct_rl"), "state")), "ok") == 0);
 #endif
     /* Corrections switched off in this configuration say so. */
-    CHECK(strcmp(json_string_value(json_object_get(json_object_get(stages, "motion"), "state")), "unavailable") == 0);
+    CHECK(strcmp(json_str(json_object_get(json_object_get(stages, "motion"), "state")), "unavailable") == 0);
     json_decref(st);
     char psf_file[1300];
     find_psf(state, psf_file, sizeof psf_file);
@@ -541,7 +541,7 @@ int main(void)
         bool done = true;
         const char *k;
         json_t *v;
-        json_object_foreach(stages, k, v) done &= strcmp(json_string_value(json_object_get(v, "state")), "preparing") != 0;
+        json_object_foreach(stages, k, v) done &= strcmp(json_str(json_object_get(v, "state")), "preparing") != 0;
         json_decref(s2);
         if (done)
             break;

@@ -49,7 +49,7 @@ int main(void)
     json_t *st = test_status(core);
     json_t *src = json_object_get(json_object_get(json_object_get(st, "devices"), "camera"), "frame_source");
     CHECK(json_is_object(src));
-    CHECK(strcmp(json_string_value(json_object_get(src, "state")), "ready") == 0);
+    CHECK(strcmp(json_str(json_object_get(src, "state")), "ready") == 0);
     CHECK_INT(json_integer_value(json_object_get(src, "frame_size")), 13 * L);
     json_decref(st);
     slfmd_core_free(core);

@@ -257,7 +257,7 @@ int main(int argc, char **argv)
     CHECK(r.pages > 20);
     CHECK_INT(r.pages, rec);
     CHECK_INT(json_integer_value(json_object_get(sum, "frames_not_recorded")), 0);
-    CHECK(strcmp(json_string_value(json_object_get(sum, "state")), "complete") == 0);
+    CHECK(strcmp(json_str(json_object_get(sum, "state")), "complete") == 0);
     CHECK_INT(r.bad_pattern, 0);
     CHECK_INT(r.mislabelled, 0);
     CHECK_INT(r.id_mismatch, 0);
