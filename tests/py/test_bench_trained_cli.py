@@ -171,3 +171,19 @@ def test_bench_trained_depth_overhang(setup, tmp_path):
     assert truths[0].shape == truths[1].shape and not np.array_equal(truths[0], truths[1])
     r = run("bench", "trained", "--model", model, "--psf", psf, "--depth-overhang", -1, check=False)
     assert r.returncode == 2 and "--depth-overhang -1: must be in [0, 1000] um" in r.stderr
+
+
+def test_bench_trained_data_same_in_every_process(setup, tmp_path):
+    """The held-out measurement is the same bytes in every process: at 27 measurement pixels the data
+    projector's grid is large enough for measured FFT plans, whose last bits varied from process to process
+    and made the Poisson draws diverge (SeReNet's score, which depends only on its input, moved in 1 of 3
+    runs before the data projector planned by estimate)."""
+    d, psf, model = setup
+    scores = set()
+    for i in range(4):
+        out = tmp_path / f"r{i}.json"
+        run("bench", "trained", "--model", model, "--psf", psf, "--size", 27, "--samples", "tubes",
+            "--photons", "20", "--seed", 11, "--json", out)
+        row = next(x for x in json.load(open(out))["results"] if x["method"] == "serenet")
+        scores.add((row["ms_ssim"], row["psnr_db"], row["correlation"]))
+    assert len(scores) == 1, scores
