@@ -13,7 +13,6 @@
 #include "daemon/commands.h"
 #include "daemon/progress.h"
 #include "recon/error.h"
-#include "recon/fft_util.h"
 #include "recon/fileio.h"
 #include "recon/fserenet.h"
 #include "recon/metrics.h"
@@ -221,16 +220,12 @@ int cmd_bench_trained(int argc, char **argv)
     }
     for (size_t i = 0; i < (size_t)V * D * 2; i++)
         shift[i] = psf->centroid[i] * (float)psf->optics.scan / (float)psf->optics.nnum;
-    slfm_projector_options po = {.depth_count = D, .height = S, .width = S, .mheight = size, .mwidth = size,
-                                 .otf_cache_bytes = (size_t)1 << 30};
     /* The held-out measurement must be the same bytes in every process: with measured plans its last bits
      * vary, the Poisson draws then diverge, and RL-1's mean over the 9 cases at 18^2 moved by 0.0013. So the
-     * data projector plans by estimate (recon/fft_util.h); RL keeps measured plans, whose times it reports. */
-    const int was_reproducible = slfm_fft_reproducible();
-    slfm_fft_set_reproducible(1);
-    const int proj_rc = slfm_projector_create(psf, &po, &proj);
-    slfm_fft_set_reproducible(was_reproducible);
-    if (proj_rc != 0)
+     * data projector plans by estimate; RL keeps measured plans, whose times it reports. */
+    slfm_projector_options po = {.depth_count = D, .height = S, .width = S, .mheight = size, .mwidth = size,
+                                 .otf_cache_bytes = (size_t)1 << 30, .plan_by_estimate = 1};
+    if (slfm_projector_create(psf, &po, &proj) != 0)
         goto fail;
     slfm_rl_options ro;
     slfm_rl_options_default(&ro);

@@ -121,7 +121,8 @@ int cmd_project(int argc, char **argv)
         goto done;
     }
     slfm_projector_options po = {.height = info.height, .width = info.width, .mheight = mh, .mwidth = mw,
-                                 .otf_cache_bytes = (size_t)cache_mb << 20, .threads = threads};
+                                 .otf_cache_bytes = (size_t)cache_mb << 20, .threads = threads,
+                                 .plan_by_estimate = 1 /* views are data: the same bytes in every process */};
     if (slfm_projector_create(psf, &po, &proj) != 0)
         goto done;
     list = malloc(sizeof(int) * (size_t)nviews);

@@ -153,7 +153,9 @@ int motion_sim_create(const slfm_optics *o, const slfm_psf *psf, int lenslets, c
     }
     memcpy(s->views, views, sizeof(int) * (size_t)nviews);
     /* Cache every OTF the views need (the same ones serve every sample and frame), up to 6 GB. */
-    slfm_projector_options po = {.height = s->H, .width = s->H, .mheight = s->mh, .mwidth = s->mh};
+    /* Planned by estimate: the held-out views are the same bytes in every process. */
+    slfm_projector_options po = {.height = s->H, .width = s->H, .mheight = s->mh, .mwidth = s->mh,
+                                 .plan_by_estimate = 1};
     slfm_projector *probe;
     if (slfm_projector_create(psf, &po, &probe) != 0) {
         motion_sim_free(s);

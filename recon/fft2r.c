@@ -17,7 +17,9 @@ static int bucket_of(int rows) { return (rows + SLFM_FFT2R_BUCKET - 1) / SLFM_FF
 /* Measuring plans pays off only on grids large enough for the choice of algorithm to matter. */
 static unsigned plan_flags(const slfm_fft2r *f)
 {
-    return (size_t)f->nh * f->nw < 128 * 128 ? FFTW_ESTIMATE : slfm_fft_measure_flag();
+    if (f->by_estimate || (size_t)f->nh * f->nw < 128 * 128)
+        return FFTW_ESTIMATE;
+    return slfm_fft_measure_flag();
 }
 
 static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_complex *spec)
@@ -27,10 +29,17 @@ static fftwf_plan row_r2c(const slfm_fft2r *f, int rows, float *real, fftwf_comp
     return fftwf_plan_many_dft_r2c(1, n, rows, real, NULL, 1, f->nw, spec, NULL, 1, f->ld, plan_flags(f));
 }
 
-static int plan_all(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse, float *real,
-                    fftwf_complex *spec, fftwf_complex *tmp)
+static int plan_all(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse,
+                    int by_estimate, float *real, fftwf_complex *spec, fftwf_complex *tmp)
 {
     slfm_fftw_assert_locked();
+    f->by_estimate = by_estimate != 0;
+    /* FFTW_ESTIMATE uses whatever wisdom earlier plans left, measured wisdom included, for the problem and
+     * for its sub-problems: with it, an estimated plan would follow this process's measurements. So it is
+     * planned on empty wisdom. Existing plans do not depend on wisdom; later measured plans of sizes already
+     * measured pay their planning again (seconds, once). */
+    if (f->by_estimate)
+        fftwf_forget_wisdom();
     f->nh = nh;
     f->nw = nw;
     f->nwc = nw / 2 + 1;
@@ -67,7 +76,7 @@ static int plan_all(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
 }
 
 int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse,
-                    float *real, fftwf_complex *spec, fftwf_complex *tmp)
+                    int by_estimate, float *real, fftwf_complex *spec, fftwf_complex *tmp)
 {
     memset(f, 0, sizeof *f);
     if (nh < 1 || nw < 2 || nw % 2 || data_rows < 1 || data_rows > nh)
@@ -76,7 +85,7 @@ int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *spa
     slfm_fftw_lock();
     const int saved = fftwf_planner_nthreads();
     fftwf_plan_with_nthreads(1);
-    int rc = plan_all(f, nh, nw, data_rows, sparse_rows, nsparse, real, spec, tmp);
+    int rc = plan_all(f, nh, nw, data_rows, sparse_rows, nsparse, by_estimate, real, spec, tmp);
     fftwf_plan_with_nthreads(saved);
     slfm_fftw_unlock();
     return rc;

@@ -21,6 +21,7 @@ enum { SLFM_FFT2R_BUCKET = 32 };  /* row counts of the sparse forward transforms
 typedef struct {
     int nh, nw, nwc, ld;
     int data_rows;                  /* rows of the dense data transforms */
+    int by_estimate;                /* plans made with FFTW_ESTIMATE whatever the process-wide mode */
     fftwf_plan data_fwd, data_inv;  /* row passes over data_rows rows */
     fftwf_plan cols_fwd, cols_inv;  /* column passes over nwc columns, in place */
     int nbuckets;
@@ -29,10 +30,14 @@ typedef struct {
 
 /* Plans for an nh x nw grid (nw even) with data in rows [0, data_rows) and sparse inputs of at most the
  * row counts in sparse_rows[0..nsparse). real (nh * nw floats), spec and tmp (nh * ld complex) are
- * overwritten while planning (FFTW_MEASURE; FFTW_ESTIMATE below 128 x 128, where measuring costs more
- * than it saves). */
+ * overwritten while planning. Plans are measured (slfm_fft_measure_flag: FFTW_MEASURE unless the process
+ * is in reproducible mode), except below 128 x 128, where measuring costs more than it saves, and when
+ * by_estimate is nonzero: FFTW_ESTIMATE on empty wisdom (fftwf_forget_wisdom: otherwise ESTIMATE takes up
+ * the wisdom of this process's measured plans), whatever the process-wide mode, so that the transforms are
+ * the same bytes in every process and whatever was planned before (simulators of data want that; setting
+ * the process-wide mode around one plan would race with another thread's planning). */
 int slfm_fft2r_init(slfm_fft2r *f, int nh, int nw, int data_rows, const int *sparse_rows, int nsparse,
-                    float *real, fftwf_complex *spec, fftwf_complex *tmp);
+                    int by_estimate, float *real, fftwf_complex *spec, fftwf_complex *tmp);
 void slfm_fft2r_free(slfm_fft2r *f);
 
 static inline size_t slfm_fft2r_spec_len(const slfm_fft2r *f) { return (size_t)f->nh * f->ld; }

@@ -20,7 +20,9 @@ void slfm_fftw_init(void);
  * mode every plan that would be measured is made with FFTW_ESTIMATE instead, a deterministic choice: the
  * same input, build and machine give the same bytes, at some speed (RL ~25 % slower at 48^2 views).
  * Process-wide; affects plans made after the call (set it before creating projectors or RL operators).
- * The environment variable SLFM_FFT_REPRODUCIBLE=1 turns it on at the first slfm_fftw_init(). */
+ * The environment variable SLFM_FFT_REPRODUCIBLE=1 turns it on at the first slfm_fftw_init().
+ * One projector can plan by estimate in any mode (slfm_projector_options.plan_by_estimate): the
+ * simulators of data do, so that their output is the same bytes in every process. */
 void slfm_fft_set_reproducible(int on);
 int slfm_fft_reproducible(void);
 /* For commands whose promise is determinism (training: the same seed, data and thread count give the

@@ -378,8 +378,8 @@ int slfm_projector_create(const slfm_psf *psf, const slfm_projector_options *opt
         const int r = psf->radius[p->d0 + d];
         sparse_rows[d] = 2 * (r < p->h - 1 ? r : p->h - 1) + 1;
     }
-    rc = slfm_fft2r_init(&p->fft, p->nh, p->nw, p->h, sparse_rows, p->nd, pad_out(p, 0), p->depth_spec,
-                         p->tmp_arena);
+    rc = slfm_fft2r_init(&p->fft, p->nh, p->nw, p->h, sparse_rows, p->nd, opt->plan_by_estimate, pad_out(p, 0),
+                         p->depth_spec, p->tmp_arena);
     free(sparse_rows);
     if (rc != 0 || p->fft.ld != p->ld) {
         if (rc == 0)

@@ -35,6 +35,10 @@ typedef struct {
     int threads;                    /* 0: OpenMP default */
     int mirror_sharing;             /* 0: views whose kernels are verified (in create) to be mirror images
                                        of another view's share its OTFs; < 0: never share */
+    int plan_by_estimate;           /* nonzero: FFT plans by FFTW_ESTIMATE, so that the output is the same
+                                       bytes in every process (simulators of data: their noise draws then
+                                       follow); 0: the process-wide mode (recon/fft_util.h: measured plans
+                                       unless reproducible), the faster choice for reconstruction */
 } slfm_projector_options;
 
 typedef struct slfm_projector slfm_projector;

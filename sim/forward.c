@@ -83,7 +83,8 @@ int slfm_sim_forward_from_psf(const slfm_psf *psf, int height, int width, size_t
     for (int a = 0; a < psf->nviews; a++)
         c->view_ids[a] = a;
     slfm_projector_options po = {.depth_first = 0, .depth_count = psf->ndepths, .height = height, .width = width,
-                                 .mheight = c->mh, .mwidth = c->mw, .otf_cache_bytes = otf_cache_bytes};
+                                 .mheight = c->mh, .mwidth = c->mw, .otf_cache_bytes = otf_cache_bytes,
+                                 .plan_by_estimate = 1 /* the same measurement bytes in every process */};
     if (slfm_projector_create(psf, &po, &c->proj) != 0) {
         slfm_sim_forward_free(out);
         return slfm_error_prefix("forward");

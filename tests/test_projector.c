@@ -405,7 +405,7 @@ static void fft2r_against_fftw(void)
     fftwf_complex *ref = fftwf_malloc(sizeof(fftwf_complex) * nh * nwc);
     fftwf_complex *spec = fftwf_malloc(sizeof(fftwf_complex) * nh * 84), *tmp = fftwf_malloc(sizeof(fftwf_complex) * nh * 84);
     slfm_fft2r f;
-    CHECK(slfm_fft2r_init(&f, nh, nw, data_rows, sparse, 2, real, spec, tmp) == 0);
+    CHECK(slfm_fft2r_init(&f, nh, nw, data_rows, sparse, 2, 0, real, spec, tmp) == 0);
     CHECK_INT(f.ld, 84);
     slfm_fftw_lock();
     fftwf_plan p = fftwf_plan_dft_r2c_2d(nh, nw, real, ref, FFTW_ESTIMATE);
@@ -456,6 +456,42 @@ static void fft2r_against_fftw(void)
     fftwf_free(tmp);
 }
 
+/* plan_by_estimate: the same bytes whatever was planned before in the process. FFTW_ESTIMATE alone takes
+ * up the wisdom of earlier measured plans (of the problem and of its sub-problems), so a projector planned
+ * by estimate after measured ones of its size would follow this process's measurements. */
+static void plan_by_estimate(void)
+{
+    const int radius[5] = {0, 3, 6, 2, 9}, h = 150, w = 140, views[NVIEWS] = {0, 1, 2, 3, 4, 5, 6, 7, 8};
+    slfm_psf *psf = make_psf(5, radius, 23);
+    const size_t nvol = (size_t)5 * h * w, nmeas = (size_t)NVIEWS * h * w;
+    float *x = malloc(sizeof(float) * nvol), *first = malloc(sizeof(float) * nmeas);
+    float *out = malloc(sizeof(float) * nmeas);
+    fill_random(x, nvol, 5);
+    const int was = slfm_fft_reproducible();
+    slfm_fft_set_reproducible(0); /* measured plans for the projectors that do not ask for estimates */
+    slfm_projector_options opt = {.height = h, .width = w, .plan_by_estimate = 1};
+    for (int round = 0; round < 3; round++) {
+        /* round 0: estimated on fresh wisdom; 1: measured (leaves measured wisdom); 2: estimated again. */
+        opt.plan_by_estimate = round != 1;
+        slfm_projector *p = NULL;
+        CHECK(slfm_projector_create(psf, &opt, &p) == 0);
+        CHECK(slfm_projector_forward(p, x, views, NVIEWS, round == 0 ? first : out) == 0);
+        slfm_projector_free(p);
+        if (round == 2) {
+            size_t differ = 0;
+            for (size_t i = 0; i < nmeas; i++)
+                differ += memcmp(&first[i], &out[i], sizeof(float)) != 0;
+            CHECK_MSG(differ == 0, "planned by estimate after measured plans: %zu of %zu values differ", differ,
+                      nmeas);
+        }
+    }
+    slfm_fft_set_reproducible(was);
+    free(x);
+    free(first);
+    free(out);
+    slfm_psf_free(psf);
+}
+
 static void fft_sizes(void)
 {
     for (int n = 1; n < 3000; n += 7) {
@@ -475,6 +511,7 @@ int main(void)
 {
     fft_sizes();
     fft2r_against_fftw();
+    plan_by_estimate();
     const int all[NVIEWS] = {0, 1, 2, 3, 4, 5, 6, 7, 8}, some[5] = {4, 0, 4, 7, 2};
     against_direct(13, 17, 0, 0, 0, 5, all, NVIEWS);   /* odd sizes, no resize */
     against_direct(16, 10, 5, 4, 1, 3, some, 5);       /* even, resize down, depth subset, repeats */
