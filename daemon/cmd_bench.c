@@ -122,6 +122,7 @@ static int bench_serenet(int argc, char **argv)
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
     opt.patch = size; /* one patch */
+    opt.depth_margin = 0; /* the network over exactly `depth` planes: the FLOP count below is theirs */
     opt.raw_output = true; /* the network's own output (random weights: the clamp would zero most of it) */
     double *times = calloc((size_t)repeats, sizeof(double));
     double medians[1 + MAX_MASKS] = {0};

@@ -114,7 +114,7 @@ int cmd_bench_trained(int argc, char **argv)
 {
     const char *model = NULL, *fmodel = NULL, *psf_path = NULL, *samples = "beads,bubbles,tubes", *photons = "20,200,2000";
     const char *json_out = NULL, *save_dir = NULL;
-    int size = 48, seed = 700000000, threads = 0;
+    int size = 48, seed = 700000000, threads = 0, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double overhang = 0;
     bool bf16 = false;
     cli_option options[] = {
@@ -128,6 +128,8 @@ int cmd_bench_trained(int argc, char **argv)
         {"seed", 0, CLI_INT, &seed, "first held-out sample seed (700000000; training uses ~1e6)", false},
         {"depth-overhang", 0, CLI_DOUBLE, &overhang, "um: samples also hold objects centred up to this far beyond the "
                                                     "depth range's ends (sim/sample.h; default 0)", false},
+        {"depth-margin", 0, CLI_INT, &depth_margin, "SeReNet also runs over N planes beyond each end of the depth "
+                                                   "range, cropped from its volume (recon/serenet.h; default 6)", false},
         {"threads", 't', CLI_INT, &threads, "threads (0: all cores)", false},
         {"json", 0, CLI_STRING, &json_out, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every case's volumes (the truth, and each method's after its "
@@ -153,8 +155,15 @@ int cmd_bench_trained(int argc, char **argv)
         fprintf(stderr, "slfm bench trained: --depth-overhang %g: must be in [0, 1000] um\n", overhang);
         return 2;
     }
+    if (depth_margin < 0 || depth_margin > 1000) {
+        fprintf(stderr, "slfm bench trained: --depth-margin %d: must be in [0, 1000] planes\n", depth_margin);
+        return 2;
+    }
     if (threads > 0)
         omp_set_num_threads(threads);
+    slfm_serenet_options sopt;
+    slfm_serenet_options_default(&sopt);
+    sopt.depth_margin = depth_margin;
     double levels[MAX_LEVELS];
     const int nlevels = parse_doubles(photons, levels, MAX_LEVELS);
     if (nlevels < 1) {
@@ -296,12 +305,12 @@ int cmd_bench_trained(int argc, char **argv)
                  * (several seconds at 48^2 views), SeReNet's first call allocates the buffers it keeps. */
                 const double tw = cli_now_s();
                 if (slfm_rl_run(rl, meas, NULL, rlvol, false, NULL, NULL) != 0 ||
-                    slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                    slfm_serenet_reconstruct(&net, meas, size, size, shift, D, &sopt, NULL, &vol, &oh, &ow) != 0)
                     goto fail;
                 free(vol);
                 vol = NULL;
                 if (bf16) {
-                    if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                    if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, &sopt, NULL, &vol, &oh, &ow) != 0)
                         goto fail;
                     free(vol);
                     vol = NULL;
@@ -311,7 +320,7 @@ int cmd_bench_trained(int argc, char **argv)
             }
             /* SeReNet (the reference scaling: raw counts in, clamped x100 out). */
             double t0 = cli_now_s();
-            if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+            if (slfm_serenet_reconstruct(&net, meas, size, size, shift, D, &sopt, NULL, &vol, &oh, &ow) != 0)
                 goto fail;
             res[0].seconds = cli_now_s() - t0;
             if (score(&sc, vol, names[0], &res[0]) != 0)
@@ -321,7 +330,7 @@ int cmd_bench_trained(int argc, char **argv)
             if (bf16) {
                 /* The same network with bfloat16 convolutions. */
                 t0 = cli_now_s();
-                if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, NULL, NULL, &vol, &oh, &ow) != 0)
+                if (slfm_serenet_reconstruct(&net_bf16, meas, size, size, shift, D, &sopt, NULL, &vol, &oh, &ow) != 0)
                     goto fail;
                 res[sbf16].seconds = cli_now_s() - t0;
                 if (score(&sc, vol, names[sbf16], &res[sbf16]) != 0)
@@ -430,6 +439,7 @@ int cmd_bench_trained(int argc, char **argv)
         json_object_set_new(root, "size", json_integer(size));
         json_object_set_new(root, "seed", json_integer(seed));
         json_object_set_new(root, "depth_overhang_um", json_real(overhang));
+        json_object_set_new(root, "depth_margin", json_integer(depth_margin));
         json_object_set_new(root, "cases", json_integer(ncases));
         json_object_set_new(root, "results", all);
         all = NULL;

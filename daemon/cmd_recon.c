@@ -27,7 +27,7 @@
 typedef struct {
     const char *method, *model, *psf, *centroids, *output, *input, *predao_shifts, *format;
     bool predao, allow_untrained, quiet, full_depth, no_skip_tiles, uint16, bf16;
-    int patch, overlap, threads;
+    int patch, overlap, threads, depth_margin;
 } recon_args;
 
 /* What the run modelled and skipped (issue 9 §3), for the metadata. */
@@ -152,6 +152,8 @@ static json_t *volume_metadata(const recon_args *a, const slfm_serenet *net, con
     json_object_set_new(root, a->psf ? "psf" : "centroids", json_string(a->psf ? a->psf : a->centroids));
     json_object_set_new(root, "patch", json_integer(a->patch));
     json_object_set_new(root, "overlap", json_integer(a->overlap));
+    if (strcmp(a->method, "serenet") == 0)
+        json_object_set_new(root, "depth_margin_planes", json_integer(a->depth_margin));
     json_object_set_new(root, "predao", json_boolean(pd != NULL));
     if (pd)
         json_object_set_new(root, "predao_defocus_per_u", json_real(slfm_predao_defocus(pd)));
@@ -281,6 +283,7 @@ static int run_serenet(const recon_args *a)
     slfm_serenet_options_default(&opt);
     opt.patch = a->patch;
     opt.overlap = a->overlap;
+    opt.depth_margin = a->depth_margin;
     /* Model only what the scene needs: its occupied depths (plus the receptive field) and its non-empty
      * tiles; --full-depth and --no-skip-tiles turn either off. F-SeReNet's U-Net sees the whole volume in
      * one pass, so it models everything. */
@@ -377,7 +380,7 @@ int cmd_recon(int argc, char **argv)
              strcmp(argv[i + 1], "rl") == 0) ||
             strcmp(argv[i], "--method=rl") == 0)
             return cmd_recon_rl(argc, argv);
-    recon_args a = {.method = NULL, .format = "ome"};
+    recon_args a = {.method = NULL, .format = "ome", .depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT};
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &a.method, "reconstruction method: serenet, fserenet, or rl (slfm recon --method rl --help)",
          false},
@@ -388,6 +391,9 @@ int cmd_recon(int argc, char **argv)
         {"predao-shifts", 0, CLI_STRING, &a.predao_shifts, "serenet: write the preDAO shifts as JSON", false},
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
         {"overlap", 0, CLI_INT, &a.overlap, "serenet: patch overlap in measurement pixels (0: automatic)", false},
+        {"depth-margin", 0, CLI_INT, &a.depth_margin,
+         "serenet: planes also computed beyond each end of the depth range and cropped (default 6; 0: the "
+         "published network, with a false sheet at the end planes, docs/serenet.md)", false},
         {"full-depth", 0, CLI_FLAG, &a.full_depth,
          "serenet: model every depth (default: only the occupied depths found in the views, plus margins)", false},
         {"no-skip-tiles", 0, CLI_FLAG, &a.no_skip_tiles,
@@ -429,6 +435,10 @@ int cmd_recon(int argc, char **argv)
     }
     if (a.patch < 0 || a.overlap < 0 || a.threads < 0) {
         fprintf(stderr, "slfm recon: --patch, --overlap and --threads must not be negative\n");
+        return 2;
+    }
+    if (a.depth_margin < 0 || a.depth_margin > 1000) {
+        fprintf(stderr, "slfm recon: --depth-margin %d: must be in [0, 1000] planes\n", a.depth_margin);
         return 2;
     }
     if (a.threads > 0)

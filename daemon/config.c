@@ -4,6 +4,7 @@
 #include "recon/error.h"
 #include "recon/fileio.h"
 #include "recon/json_util.h"
+#include "recon/serenet.h"
 
 #include <math.h>
 #include <stdarg.h>
@@ -71,6 +72,7 @@ void slfmd_config_default(slfmd_config *c)
     snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "auto");
     snprintf(c->pipeline.twnet_model, sizeof c->pipeline.twnet_model, "auto");
     c->pipeline.predao = true;
+    c->pipeline.serenet_depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     c->pipeline.items = 3;
     c->pipeline.retain_volumes = 16;
 
@@ -323,7 +325,8 @@ static const char *const k_ring[] = {"bytes", NULL};
 static const char *const k_recorder[] = {"enabled", "policy", "rotate_bytes", "volumes", NULL};
 static const char *const k_acq[] = {"default_mode", "rl_iterations", "modes_table", "auto_target_ms_ssim", NULL};
 static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
-                                         "serenet_allow_untrained", "serenet_bf16", "lenslet_grid", "items", "retain_volumes", NULL};
+                                         "serenet_allow_untrained", "serenet_bf16", "serenet_depth_margin",
+                                         "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
                                     "galvo_settle_us", "sample", "seed", "lenslets", "photons", "motion_px", "cycles",
                                     NULL};
@@ -507,6 +510,7 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
         str_field(p, s, "pipeline", "serenet_model", c->pipeline.serenet_model, sizeof c->pipeline.serenet_model) < 0 ||
         bool_field(p, s, "pipeline", "serenet_allow_untrained", &c->pipeline.serenet_allow_untrained) < 0 ||
         bool_field(p, s, "pipeline", "serenet_bf16", &c->pipeline.serenet_bf16) < 0 ||
+        int_field(p, s, "pipeline", "serenet_depth_margin", 0, 1000, &c->pipeline.serenet_depth_margin) < 0 ||
         U32(p, s, "pipeline", "items", 1, 64, c->pipeline.items) < 0 ||
         U32(p, s, "pipeline", "retain_volumes", 1, 4096, c->pipeline.retain_volumes) < 0)
         return -1;
@@ -756,7 +760,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:I},"
         " s:{s:b, s:s, s:I, s:b},"
         " s:{s:s, s:i, s:s, s:f},"
-        " s:{s:s, s:s, s:b, s:s, s:b, s:b, s:I, s:I},"
+        " s:{s:s, s:s, s:b, s:s, s:b, s:b, s:i, s:I, s:I},"
         " s:o,"
         " s:{s:I, s:I, s:I, s:I, s:s, s:f, s:s, s:I, s:I, s:f, s:f, s:I},"
         " s:{s:I}}",
@@ -779,7 +783,8 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         c->acquisition.auto_target_ms_ssim,
         "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "predao",
         c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "serenet_allow_untrained",
-        c->pipeline.serenet_allow_untrained, "serenet_bf16", c->pipeline.serenet_bf16, "items",
+        c->pipeline.serenet_allow_untrained, "serenet_bf16", c->pipeline.serenet_bf16, "serenet_depth_margin",
+        c->pipeline.serenet_depth_margin, "items",
         (json_int_t)c->pipeline.items,
         "retain_volumes", (json_int_t)c->pipeline.retain_volumes,
         "optics", optics ? optics : json_object(),

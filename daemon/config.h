@@ -89,6 +89,8 @@ typedef struct {
         char serenet_model[SLFMD_PATH_MAX];
         bool serenet_allow_untrained; /* run a model not marked trained (its volumes say so): tests */
         bool serenet_bf16;          /* bfloat16 convolutions (recon/conv3d_bf16.h; needs AVX-512 BF16) */
+        int serenet_depth_margin;   /* planes computed beyond each end of the depth range and cropped
+                                       (slfm_serenet_options.depth_margin; 0: the published network) */
         bool have_lenslet_grid;     /* a calibrated grid (else the integer grid of the frame) */
         slfm_lenslet_grid lenslet_grid;
         uint32_t items;             /* cycles in flight through the pipeline (its back-pressure) */

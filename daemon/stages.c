@@ -230,6 +230,7 @@ static int serenet_prepare(void **state, const stage_setup *su, const slfm_progr
         goto out;
     }
     slfm_serenet_options_default(&st->opt);
+    st->opt.depth_margin = c->pipeline.serenet_depth_margin;
     if (!st->net.trained)
         log_warn("serenet: %s is an UNTRAINED model: its volumes are not reconstructions (they say so)", st->model);
     rc = 0;
@@ -274,6 +275,7 @@ static int serenet_run(void *state, pipeline_item *it, const slfm_progress *prog
                              "reference: views minus their 1% quantile; output clamped at 0, x100");
     char precision[96];
     json_object_set_new(meta, "convolutions", json_string(slfm_serenet_precision(net, precision, sizeof precision)));
+    json_object_set_new(meta, "depth_margin_planes", json_integer(st->opt.depth_margin));
     if (!net->trained)
         json_object_set_new(meta, "warning", json_string("untrained model: this volume is NOT a reconstruction"));
     slfmd_volume *v = slfmd_volume_new(0, st->ndepths, oh, ow, st->voxel_um, "serenet", meta);

@@ -414,20 +414,40 @@ int slfm_serenet_reconstruct_depths(const slfm_serenet *net, const float *views,
         *ow_out = ow;
         return 0;
     }
-    const int nd = hi - lo;
-    float *sub_shift = malloc(sizeof(float) * 2 * (size_t)V * nd);
-    if (!sub_shift)
+    /* The depth margin (recon/serenet.h) where the run reaches an end of the table: the table extended by m
+     * planes there; at an inner end the real planes beyond give the context instead. */
+    if (opt.depth_margin < 0 || opt.depth_margin > 1000)
+        return slfm_fail("serenet: depth margin %d must be in [0, 1000]", opt.depth_margin);
+    const int m_lo = lo == 0 ? opt.depth_margin : 0, m_hi = hi == ndepths ? opt.depth_margin : 0;
+    const int nd = hi - lo, ne = nd + m_lo + m_hi, m = opt.depth_margin;
+    float *sub_shift = malloc(sizeof(float) * 2 * (size_t)V * ne);
+    float *ext = m ? malloc(sizeof(float) * 2 * (size_t)V * (ndepths + 2 * m)) : NULL;
+    if (!sub_shift || (m && !ext)) {
+        free(sub_shift);
+        free(ext);
         return slfm_fail("serenet: out of memory");
+    }
+    if (m)
+        slfm_serenet_extend_shifts(shift, V, ndepths, m, ext);
+    const float *table = m ? ext : shift;
+    const int table_depths = ndepths + 2 * m, table_first = lo + m - m_lo;
     for (int a = 0; a < V; a++)
-        memcpy(sub_shift + (size_t)a * nd * 2, shift + ((size_t)a * ndepths + lo) * 2, sizeof(float) * 2 * (size_t)nd);
+        memcpy(sub_shift + (size_t)a * ne * 2, table + ((size_t)a * table_depths + table_first) * 2,
+               sizeof(float) * 2 * (size_t)ne);
+    free(ext);
     float *sub = NULL;
     int sh, sw;
-    const int rc = slfm_serenet_reconstruct(net, views, vh, vw, sub_shift, nd, &opt, progress, &sub, &sh, &sw);
+    opt.depth_margin = 0;
+    const int rc = slfm_serenet_reconstruct(net, views, vh, vw, sub_shift, ne, &opt, progress, &sub, &sh, &sw);
     free(sub_shift);
     if (rc != 0)
         return -1;
+    if (m_lo) { /* drop the margin planes before the table's first: sub then starts at depth lo */
+        const size_t plane = (size_t)sh * sw;
+        memmove(sub, sub + (size_t)m_lo * plane, sizeof(float) * plane * (size_t)nd);
+    }
     if (opt.work)
-        opt.work->macs_full *= (double)ndepths / nd; /* MACs are linear in the depth count */
+        opt.work->macs_full *= (double)(ndepths + 2 * m) / ne; /* MACs are linear in the depth count */
     if (nd == ndepths && first == 0 && count == ndepths) {
         *out = sub;
     } else {

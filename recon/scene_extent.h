@@ -114,8 +114,10 @@ int slfm_serenet_depth_radius(void);
 /* SeReNet over the depths [first, first + count) of the table plus the receptive radius on each side
  * (the planes needed for those outputs to equal a run over all depths), written into a malloc'd volume
  * [ndepths][*oh][*ow] (the caller frees) whose other planes are background (0). count 0: nothing is
- * computed and the volume is all background. net_first/net_count: NULL or the depths the network ran
- * over. opt->work (when set) counts the work done, and as macs_full the work of all ndepths. */
+ * computed and the volume is all background. net_first/net_count: NULL or the depths of the table the
+ * network ran over; where they reach an end of the table it also ran over opt->depth_margin planes beyond
+ * it (recon/serenet.h), an inner end has the real planes beyond for context. opt->work (when set) counts
+ * the work done, and as macs_full the work of all ndepths with the margin at both ends. */
 int slfm_serenet_reconstruct_depths(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
                                     int ndepths, int first, int count, const slfm_serenet_options *opt,
                                     const slfm_progress *progress, float **out, int *oh, int *ow, int *net_first,

@@ -730,6 +730,7 @@ void slfm_serenet_options_default(slfm_serenet_options *opt)
 {
     memset(opt, 0, sizeof *opt);
     opt->halo = -1;
+    opt->depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
 }
 
 int slfm_serenet_receptive_radius(void)
@@ -817,6 +818,49 @@ static void blend_profile(int n, int ov, float *wgt)
         wgt[i] = emax;
 }
 
+void slfm_serenet_extend_shifts(const float *shift, int V, int D, int m, float *ext)
+{
+    const int k = D - 1 < 4 ? D - 1 : 4, E = D + 2 * m;
+    for (int a = 0; a < V; a++) {
+        const float *s = shift + (size_t)a * D * 2;
+        float *e = ext + (size_t)a * E * 2;
+        for (int c = 0; c < 2; c++) {
+            const double lo = k ? (s[2 * k + c] - s[c]) / k : 0;
+            const double hi = k ? (s[2 * (D - 1) + c] - s[2 * (D - 1 - k) + c]) / k : 0;
+            for (int d = -m; d < D + m; d++) {
+                const double v = d < 0 ? s[c] + d * lo : d >= D ? s[2 * (D - 1) + c] + (d - D + 1) * hi
+                                                                : s[2 * d + c];
+                e[2 * (d + m) + c] = (float)v;
+            }
+        }
+    }
+}
+
+static int reconstruct_with_depth_margin(const slfm_serenet *net, const float *views, int vh, int vw,
+                                         const float *shift, int ndepths, const slfm_serenet_options *opt,
+                                         const slfm_progress *progress, float **out, int *oh_out, int *ow_out)
+{
+    const int m = opt->depth_margin, V = net->nviews, E = ndepths + 2 * m;
+    float *ext = malloc(sizeof(float) * 2 * (size_t)V * E);
+    if (!ext)
+        return slfm_fail("serenet: out of memory");
+    slfm_serenet_extend_shifts(shift, V, ndepths, m, ext);
+    slfm_serenet_options inner = *opt;
+    inner.depth_margin = 0;
+    float *full = NULL;
+    int oh, ow;
+    const int rc = slfm_serenet_reconstruct(net, views, vh, vw, ext, E, &inner, progress, &full, &oh, &ow);
+    free(ext);
+    if (rc != 0)
+        return -1;
+    const size_t plane = (size_t)oh * ow;
+    memmove(full, full + (size_t)m * plane, sizeof(float) * plane * (size_t)ndepths);
+    *out = full; /* the allocation keeps its 2m spare planes: not worth a copy */
+    *oh_out = oh;
+    *ow_out = ow;
+    return 0;
+}
+
 int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
                              int ndepths, const slfm_serenet_options *opt_in, const slfm_progress *progress,
                              float **out, int *oh_out, int *ow_out)
@@ -846,6 +890,11 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     const int oh = out_coord(vh, net->nnum, net->scan), ow = out_coord(vw, net->nnum, net->scan);
     if (oh < 1 || ow < 1)
         return slfm_fail("serenet: output size %d x %d", oh, ow);
+    if (opt.depth_margin < 0 || opt.depth_margin > 1000)
+        return slfm_fail("serenet: depth margin %d must be in [0, 1000]", opt.depth_margin);
+    if (opt.depth_margin > 0)
+        return reconstruct_with_depth_margin(net, views, vh, vw, shift, ndepths, &opt, progress, out, oh_out,
+                                             ow_out);
     /* Patch geometry. */
     int patch = opt.patch, overlap = opt.overlap;
     const int halo = opt.halo < 0 ? slfm_serenet_receptive_radius() : opt.halo;

@@ -36,6 +36,12 @@ enum {
     SLFM_SERENET_CONVS = 9,
     SLFM_SERENET_TENSORS = 18,
     SLFM_SERENET_MAX_VIEWS = 1024,
+    /* Default depth margin (slfm_serenet_options.depth_margin). Trained with zero padding next to its end
+     * planes, the network puts a false bright sheet 2-3 planes in from the last plane it computes when
+     * structure reaches that end (63x-1.4, 48^2 bubbles: peak 22 against the interior's 16 and the truth's 0;
+     * with a margin of 2 the sheet moved to planes 99-100 of 0-100, with 4 or more it is cropped away).
+     * docs/serenet.md, "Depth margin". */
+    SLFM_SERENET_DEPTH_MARGIN_DEFAULT = 6,
 };
 
 /* Hook stages: the decomposed input, each convolution's activated output, the two upsamplings, the
@@ -173,11 +179,22 @@ typedef struct {
      * patch takes no part in the blend; output pixels no computed patch covers are background (0).
      * 0: every patch is computed. */
     float empty_level;
+    /* Depth planes the network also runs over beyond each end of the shift table, their shifts extended
+     * linearly (slfm_serenet_extend_shifts), and cropped from the output: the zero padding of the 3x3x3
+     * convolutions then lies that far from the kept end planes. Default SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
+     * 0: the published network exactly (its end planes next to the padding). Costs (D + 2m) / D the time. */
+    int depth_margin;
     slfm_serenet_work *work; /* NULL, or filled with the work done and skipped */
     double *seconds;  /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (benchmarks) */
 } slfm_serenet_options;
 
 void slfm_serenet_options_default(slfm_serenet_options *opt);
+
+/* The shift table extended by m planes beyond each end: ext [V][D + 2m][2], plane d + m of ext holding
+ * depth d of shift [V][D][2] for 0 <= d < D, and beyond each end the end plane's shift plus the mean step of
+ * that end's last min(D - 1, 4) plane steps per plane (one step alone carries the centroids' noise; the
+ * centroid of an angular view moves linearly with depth). The caller owns both arrays. */
+void slfm_serenet_extend_shifts(const float *shift, int V, int D, int m, float *ext);
 
 /* The receptive field's half-width in measurement pixels (rounded up): the halo that makes patches exact. */
 int slfm_serenet_receptive_radius(void);

@@ -2,8 +2,10 @@
  * arrays and writes every stage's output as raw float32, for comparison with PyTorch.
  *   serenet_tool layers MODEL views.f32 shift.f32 V D H W OUTDIR   every stage of one window pass over
  *                                                                  the whole image (views as given) and
- *                                                                  the full reconstruction (recon.f32)
+ *                                                                  the full reconstruction (recon.f32,
+ *                                                                  without a depth margin)
  *   serenet_tool patch MODEL views.f32 shift.f32 V D H W PATCH OVERLAP HALO out.f32   raw network output
+ *                                                                  (no depth margin)
  *   serenet_tool decompose views.f32 shift.f32 V D H W out.f32    depth decomposition only
  */
 #include "recon/depth_decompose.h"
@@ -113,7 +115,10 @@ int main(int argc, char **argv)
         slfm_resize_plan_free(&fp);
         float *vol;
         int oh, ow;
-        if (slfm_serenet_reconstruct(&net, views, H, W, shift, D, NULL, NULL, &vol, &oh, &ow) != 0) {
+        slfm_serenet_options opt;
+        slfm_serenet_options_default(&opt);
+        opt.depth_margin = 0; /* the published network over the given depths, as PyTorch runs it */
+        if (slfm_serenet_reconstruct(&net, views, H, W, shift, D, &opt, NULL, &vol, &oh, &ow) != 0) {
             fprintf(stderr, "%s\n", slfm_error());
             return 1;
         }
@@ -127,6 +132,7 @@ int main(int argc, char **argv)
         opt.overlap = atoi(argv[10]);
         opt.halo = atoi(argv[11]);
         opt.raw_output = true;
+        opt.depth_margin = 0; /* the published network, as PyTorch runs it */
         float *vol;
         int oh, ow;
         if (slfm_serenet_reconstruct(&net, views, H, W, shift, D, &opt, NULL, &vol, &oh, &ow) != 0) {

@@ -86,6 +86,8 @@ static void test_errors(void)
     expect_error(&d, "{\"acquisition\": {\"rl_iterations\": 0}}", "acquisition.rl_iterations", "outside");
     expect_error(&d, "{\"pipeline\": {\"motion\": \"twnet\", \"twnet_model\": \"\"}}", "pipeline.twnet_model", "model");
     expect_error(&d, "{\"pipeline\": {\"serenet_bf16\": \"yes\"}}", "pipeline.serenet_bf16", "expected");
+    expect_error(&d, "{\"pipeline\": {\"serenet_depth_margin\": 1001}}", "pipeline.serenet_depth_margin", "outside");
+    expect_error(&d, "{\"pipeline\": {\"serenet_depth_margin\": -1}}", "pipeline.serenet_depth_margin", "outside");
     expect_error(&d, "{\"ring\": {\"bytes\": 1000}}", "ring.bytes", "outside");
     expect_error(&d, "{\"optics\": {\"na\": 2.0}}", "optics", "na");
     expect_error(&d, "{\"optics\": {\"preset\": \"10x\"}}", "optics", "10x");

@@ -185,6 +185,7 @@ static float *offline(const slfmd_config *c, const char *model, const char *psf_
     }
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
+    opt.depth_margin = c->pipeline.serenet_depth_margin;
     float *vol = NULL;
     CHECK(slfm_serenet_reconstruct(&net, sel, vh, vw, shift, cent->ndepths, &opt, NULL, &vol, oh, ow) == 0);
     *nd = cent->ndepths;
@@ -385,6 +386,34 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     slfmd_core_free(core);
 }
 
+/* pipeline.serenet_depth_margin: the live volume is the offline reconstruction with that margin, voxel for
+ * voxel, says so, and differs from the default margin's. */
+static void check_depth_margin(const slfmd_config *base, const char *model, const char *psf_file, const float *frames)
+{
+    slfmd_config c = *base;
+    c.pipeline.serenet_depth_margin = 0;
+    CHECK(base->pipeline.serenet_depth_margin == SLFM_SERENET_DEPTH_MARGIN_DEFAULT);
+    slfmd_core *core = test_core(&c);
+    wait_stages_prepared(core, 120);
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
+    CHECK(v != NULL);
+    if (v) {
+        CHECK(json_integer_value(json_object_get(v->metadata, "depth_margin_planes")) == 0);
+        int oh, ow, nd;
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
+        float *dflt = offline(base, model, psf_file, frames, &oh, &ow, &nd, false);
+        size_t n = (size_t)nd * oh * ow;
+        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
+        if (v->nz == nd && v->ny == oh && v->nx == ow)
+            CHECK_INT(count_diff(v->data, ref, n), 0);
+        CHECK(count_diff(ref, dflt, n) > 0); /* the margin changes the end planes */
+        free(ref);
+        free(dflt);
+    }
+    slfmd_volume_unref(v);
+    slfmd_core_free(core);
+}
+
 int main(void)
 {
     slfmd_log_set_quiet(getenv("SLFM_TEST_VERBOSE") == NULL);
@@ -524,6 +553,7 @@ int main(void)
         check_corrections(&c, model, psf_file, frames);
 #endif
         check_bf16(&c, model, psf_file, frames);
+        check_depth_margin(&c, model, psf_file, frames);
         free(ref);
         free(frames);
     }

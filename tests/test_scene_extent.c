@@ -122,11 +122,29 @@ static void test_depth_extent(void)
     CHECK(outside_zero);
     CHECK_INT(nf, e.first - 9 > 0 ? e.first - 9 : 0);
     CHECK_INT(nf + nc, e.first + e.count + 9 < ND ? e.first + e.count + 9 : ND);
-    /* Work: the network ran over nc of ND planes. */
+    /* Work: the network ran over nc of ND planes, plus the depth margin's planes beyond each end of the
+     * table that the run reaches (a full run has them at both ends). */
+    const int margin = opt.depth_margin, ran = nc + (nf == 0 ? margin : 0) + (nf + nc == ND ? margin : 0);
+    CHECK(margin == SLFM_SERENET_DEPTH_MARGIN_DEFAULT);
     CHECK_CLOSE(ws.macs_full, wf.macs_full, 1e-9);
-    CHECK_CLOSE(ws.macs_done / wf.macs_done, (double)nc / ND, 1e-9);
+    CHECK_CLOSE(ws.macs_done / wf.macs_done, (double)ran / (ND + 2 * margin), 1e-9);
     fprintf(stderr, "serenet depth skip: network over %d of %d planes, MACs %.3g of %.3g (%.0f %% skipped)\n", nc, ND,
             ws.macs_done, wf.macs_done, 100.0 * (1 - ws.macs_done / wf.macs_done));
+    /* Ranges that reach an end of the table run over the depth margin beyond it, as a full run does: the
+     * first 2 and the last 2 planes equal the full run's. */
+    for (int end = 0; end < 2; end++) {
+        free(part);
+        part = NULL;
+        const int f0 = end ? ND - 2 : 0;
+        opt.work = NULL;
+        CHECK(slfm_serenet_reconstruct_depths(&net, s.meas, s.mh, s.mw, s.shift, ND, f0, 2, &opt, NULL, &part, &oh2,
+                                              &ow2, &nf, &nc) == 0);
+        maxdiff = 0;
+        for (size_t i = (size_t)f0 * plane; i < (size_t)(f0 + 2) * plane; i++)
+            maxdiff = fmax(maxdiff, fabs((double)full[i] - part[i]));
+        CHECK_MSG(maxdiff <= 1e-5 * maxabs, "planes %d-%d with the depth margin: differ by %g (max %g)", f0, f0 + 1,
+                  maxdiff, maxabs);
+    }
     free(full);
     free(part);
     slfm_serenet_free(&net);

@@ -65,10 +65,15 @@ static void check_case(int nviews, int D, int H, int W, uint64_t seed)
         CHECK_INT(c.seen[s], D);
         CHECK_MSG(c.worst[s] < 1e-5, "views %d D %d %dx%d stage %d: rel max err %g", nviews, D, H, W, s, c.worst[s]);
     }
-    /* The reconstruction: same network on views minus their 1 % quantile, clamped at 0, x100. */
+    /* The reconstruction: same network on views minus their 1 % quantile, clamped at 0, x100; without a
+     * depth margin it is the published network over the table's depths. */
     float *vol;
     int vh2, vw2;
-    CHECK(slfm_serenet_reconstruct(&net, views, H, W, shift, D, NULL, NULL, &vol, &vh2, &vw2) == 0);
+    slfm_serenet_options opt;
+    slfm_serenet_options_default(&opt);
+    CHECK_INT(opt.depth_margin, SLFM_SERENET_DEPTH_MARGIN_DEFAULT);
+    opt.depth_margin = 0;
+    CHECK(slfm_serenet_reconstruct(&net, views, H, W, shift, D, &opt, NULL, &vol, &vh2, &vw2) == 0);
     CHECK_INT(vh2, oh);
     CHECK_INT(vw2, ow);
     float q;
@@ -87,6 +92,27 @@ static void check_case(int nviews, int D, int H, int W, uint64_t seed)
     }
     CHECK_MSG(emax / vmax < 1e-5, "reconstruction rel max err %g", emax / vmax);
     free(vol);
+
+    /* With a depth margin of m: the network over the extended table of D + 2m depths, planes m .. m + D - 1. */
+    const int m = 3, E = D + 2 * m;
+    float *ext = malloc(sizeof(float) * (size_t)nviews * E * 2);
+    slfm_serenet_extend_shifts(shift, nviews, D, m, ext);
+    slfm_serenet_acts wide;
+    CHECK(slfm_serenet_acts_alloc(&wide, &net, E, H, W) == 0);
+    CHECK(slfm_serenet_forward_plain(&net, &wide, scaled, ext) == 0);
+    opt.depth_margin = m;
+    CHECK(slfm_serenet_reconstruct(&net, views, H, W, shift, D, &opt, NULL, &vol, &vh2, &vw2) == 0);
+    const float *wref = wide.mem + wide.offset[SLFM_SERENET_STAGE_OUTPUT] + (size_t)m * oh * ow;
+    emax = 0, vmax = 1e-30;
+    for (int i = 0; i < D * oh * ow; i++) {
+        const double want = wref[i] > 0 ? 100.0 * wref[i] : 0.0;
+        emax = fmax(emax, fabs(vol[i] - want));
+        vmax = fmax(vmax, fabs(want));
+    }
+    CHECK_MSG(emax / vmax < 1e-5, "depth margin %d, D %d: rel max err %g", m, D, emax / vmax);
+    free(vol);
+    free(ext);
+    slfm_serenet_acts_free(&wide);
     free(scaled);
     free(out);
     free(views);
@@ -96,8 +122,51 @@ static void check_case(int nviews, int D, int H, int W, uint64_t seed)
     slfm_serenet_free(&net);
 }
 
+/* The extended shift table: exact on a linear table (the centroids of an angular view move linearly with
+ * depth), the mean of the end's last 4 steps on a noisy one, constant for a single depth. */
+static void extend_shifts(void)
+{
+    enum { V = 2, D = 9, M = 5, E = D + 2 * M };
+    float shift[V * D * 2], ext[V * E * 2];
+    for (int a = 0; a < V; a++)
+        for (int d = 0; d < D; d++) {
+            shift[(a * D + d) * 2] = 1.5f - 0.25f * (float)d * (float)(a + 1);
+            shift[(a * D + d) * 2 + 1] = 0.125f * (float)d;
+        }
+    slfm_serenet_extend_shifts(shift, V, D, M, ext);
+    for (int a = 0; a < V; a++)
+        for (int e = 0; e < E; e++) {
+            const double d = e - M;
+            CHECK_CLOSE(ext[(a * E + e) * 2], 1.5 - 0.25 * d * (a + 1), 1e-6);
+            CHECK_CLOSE(ext[(a * E + e) * 2 + 1], 0.125 * d, 1e-6);
+        }
+    /* Noisy ends: the first plane's step beyond is (s[4] - s[0]) / 4, the last's (s[8] - s[4]) / 4. */
+    const float noisy[D] = {0, 1.1f, 1.9f, 3.2f, 4.0f, 5.3f, 5.9f, 7.0f, 8.4f};
+    float one[D * 2], out[E * 2];
+    for (int d = 0; d < D; d++)
+        one[2 * d] = one[2 * d + 1] = noisy[d];
+    slfm_serenet_extend_shifts(one, 1, D, M, out);
+    CHECK_CLOSE(out[2 * (M - 2)], 0 - 2 * (4.0 / 4), 1e-6);
+    CHECK_CLOSE(out[2 * (M + D - 1)], 8.4, 1e-6);
+    CHECK_CLOSE(out[2 * (M + D + 2)], 8.4 + 3 * ((8.4 - 4.0) / 4), 1e-5);
+    /* One depth: no slope to extend. Two: its one step. */
+    const float single[2] = {0.7f, -0.2f};
+    float s_out[(1 + 2 * M) * 2];
+    slfm_serenet_extend_shifts(single, 1, 1, M, s_out);
+    for (int e = 0; e < 1 + 2 * M; e++) {
+        CHECK_CLOSE(s_out[2 * e], 0.7, 1e-7);
+        CHECK_CLOSE(s_out[2 * e + 1], -0.2, 1e-7);
+    }
+    const float two[4] = {1, 0, 2, 0};
+    float t_out[(2 + 2 * M) * 2];
+    slfm_serenet_extend_shifts(two, 1, 2, M, t_out);
+    CHECK_CLOSE(t_out[0], 1 - M, 1e-6);
+    CHECK_CLOSE(t_out[2 * (2 + 2 * M - 1)], 2 + M, 1e-6);
+}
+
 int main(void)
 {
+    extend_shifts();
     check_case(49, 4, 6, 5, 1);
     check_case(7, 9, 11, 13, 2);
     check_case(3, 1, 1, 1, 3);

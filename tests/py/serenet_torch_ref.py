@@ -61,13 +61,30 @@ def out_size(n, nnum=13, scan=3):
     return round(n * nnum / scan)
 
 
-def reconstruct(net, views, shift, nnum=13, scan=3):
-    """The reference pipeline: subtract the 1 % quantile, decompose, network, resize, clamp at 0, x100."""
+def extend_shifts(shift, margin):
+    """slfm's depth margin (recon/serenet.h): the [V, D, 2] table extended by margin planes beyond each end,
+    each end's shift plus the mean step over that end's last min(D - 1, 4) steps per plane."""
+    D = shift.shape[1]
+    k = min(D - 1, 4)
+    lo = (shift[:, k] - shift[:, 0]) / k if k else torch.zeros_like(shift[:, 0])
+    hi = (shift[:, D - 1] - shift[:, D - 1 - k]) / k if k else torch.zeros_like(shift[:, 0])
+    steps = torch.arange(1, margin + 1, dtype=shift.dtype)[None, :, None]
+    before = shift[:, :1] - steps.flip(1) * lo[:, None]
+    after = shift[:, -1:] + steps * hi[:, None]
+    return torch.cat([before, shift, after], dim=1)
+
+
+def reconstruct(net, views, shift, nnum=13, scan=3, margin=0):
+    """The reference pipeline: subtract the 1 % quantile, decompose, network, resize, clamp at 0, x100; with a
+    depth margin, over the extended table and cropped back to its depths."""
+    D = shift.shape[1]
+    if margin:
+        shift = extend_shifts(shift, margin)
     v = views - torch.quantile(views, 0.01)
     inp = decompose(v, shift)[None]
     H, W = views.shape[1:]
     out = net.stages(inp, (out_size(H, nnum, scan), out_size(W, nnum, scan)))[-1][0]
-    return torch.clamp(out, min=0) * 100
+    return (torch.clamp(out, min=0) * 100)[margin:margin + D]
 
 
 def save_checkpoint(net, path, wrapped):

@@ -187,3 +187,25 @@ def test_bench_trained_data_same_in_every_process(setup, tmp_path):
         row = next(x for x in json.load(open(out))["results"] if x["method"] == "serenet")
         scores.add((row["ms_ssim"], row["psnr_db"], row["correlation"]))
     assert len(scores) == 1, scores
+
+
+def test_bench_trained_depth_margin(setup, tmp_path):
+    """--depth-margin reaches SeReNet (default 6 planes, recon/serenet.h): the report records it, the same data
+    give the same RL rows and other SeReNet volumes with another margin, and a bad value is refused naming it."""
+    import numpy as np
+    import tifffile
+    d, psf, model = setup
+    reps, vols = {}, {}
+    for m in (None, 0):
+        tag = "default" if m is None else str(m)
+        extra = [] if m is None else ["--depth-margin", m]
+        run("bench", "trained", "--model", model, "--psf", psf, "--size", 9, "--samples", "bubbles", "--photons", "200",
+            "--seed", 5, *extra, "--json", tmp_path / f"{tag}.json", "--save", tmp_path / tag)
+        reps[tag] = json.load(open(tmp_path / f"{tag}.json"))
+        vols[tag] = tifffile.imread(tmp_path / tag / "bubbles-200-serenet.tif")
+    assert reps["default"]["depth_margin"] == 6 and reps["0"]["depth_margin"] == 0
+    rl = {t: [(x["method"], x["ms_ssim"]) for x in r["results"] if x["method"].startswith("rl")] for t, r in reps.items()}
+    assert rl["default"] == rl["0"]
+    assert not np.array_equal(vols["default"], vols["0"])
+    r = run("bench", "trained", "--model", model, "--psf", psf, "--depth-margin", -1, check=False)
+    assert r.returncode == 2 and "--depth-margin -1: must be in [0, 1000] planes" in r.stderr

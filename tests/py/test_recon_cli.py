@@ -56,8 +56,12 @@ def setup():
     tifffile.imwrite(os.path.join(d, "all.tif"), full, photometric="minisblack")
     sel = full[views]
     tifffile.imwrite(os.path.join(d, "sel.tif"), sel, photometric="minisblack")
+    shift = torch.from_numpy((shift_vol * 3 / 13).astype(np.float32))
     with torch.no_grad():
-        want = ref.reconstruct(net, torch.from_numpy(sel), torch.from_numpy((shift_vol * 3 / 13).astype(np.float32))).numpy()
+        # slfm recon's default depth margin is 6 planes (recon/serenet.h); the published network has none.
+        want = ref.reconstruct(net, torch.from_numpy(sel), shift, margin=6).numpy()
+        for m in (0, 2):  # for test_depth_margin_against_torch
+            np.save(os.path.join(d, f"want{m}.npy"), ref.reconstruct(net, torch.from_numpy(sel), shift, margin=m).numpy())
     yield d, want
     shutil.rmtree(d, ignore_errors=True)
 
@@ -96,18 +100,41 @@ def test_recon_matches_torch(setup, views_file):
     assert pixels["DimensionOrder"] == "XYZCT" and pixels["SizeZ"] == 7
     assert pixels["PhysicalSizeX"] == pytest.approx(0.1221) and pixels["PhysicalSizeZ"] == pytest.approx(0.4 * 5)
     assert meta["axes"] == "ZYX" and meta["method"] == "serenet" and meta["model_trained"] is True
-    assert len(meta["z_um"]) == 7 and meta["predao"] is False
+    assert len(meta["z_um"]) == 7 and meta["predao"] is False and meta["depth_margin_planes"] == 6
     assert meta["convolutions"] == "float32"
+
+
+def test_depth_margin_against_torch(setup):
+    """--depth-margin N runs the network over N planes beyond each end, the shifts extended linearly, and
+    crops them (against PyTorch over the same extended table); 0 is the published network exactly; the
+    default (6) is not 0; the metadata says which; bad values are refused."""
+    d, want6 = setup
+    model, sel = os.path.join(d, "trained.safetensors"), os.path.join(d, "sel.tif")
+    for m in (0, 2):
+        out = os.path.join(d, f"margin{m}.ome.tif")
+        recon(d, "--model", model, "--depth-margin", str(m), sel, "-o", out)
+        got, _, meta = ome_metadata(out)
+        assert meta["depth_margin_planes"] == m
+        assert ref.rel_max_err(got, np.load(os.path.join(d, f"want{m}.npy"))) < 1e-4, m
+    # The margin changes the end planes (random weights here, so only that they differ).
+    assert ref.rel_max_err(want6, np.load(os.path.join(d, "want0.npy"))) > 1e-3
+    for bad in ("-1", "1001"):
+        r = recon(d, "--model", model, "--depth-margin", bad, sel, "-o", os.path.join(d, "bad.tif"), check=False)
+        assert r.returncode == 2 and "--depth-margin" in r.stderr
+        assert not os.path.exists(os.path.join(d, "bad.tif"))
 
 
 def test_recon_bf16_against_torch(setup):
     """--bf16: the same network with bfloat16 convolutions stays near PyTorch's float32 volume (the
     rounding compounds over nine layers: ~1e-2 of the peak), differs from it (bf16 really ran), and says so
     in the metadata; CPUs without AVX-512 BF16 get a clear refusal and no file."""
-    d, want = setup
+    d, _ = setup
+    # Without the depth margin: with it the random network's output peaks at 1.5 instead of 6.9, and the
+    # same rounding is a larger fraction of that peak (0.077); the margin is not what this test is about.
+    want = np.load(os.path.join(d, "want0.npy"))
     out = os.path.join(d, "vol_bf16.ome.tif")
-    r = recon(d, "--model", os.path.join(d, "trained.safetensors"), "--bf16", os.path.join(d, "sel.tif"), "-o", out,
-              check=False)
+    r = recon(d, "--model", os.path.join(d, "trained.safetensors"), "--bf16", "--depth-margin", "0",
+              os.path.join(d, "sel.tif"), "-o", out, check=False)
     flags = open("/proc/cpuinfo").read()
     if " avx512_bf16" not in flags or " avx512bw" not in flags:
         assert r.returncode == 1 and "--bf16" in r.stderr and "AVX-512 BF16" in r.stderr
@@ -214,17 +241,20 @@ def test_psf_and_its_centroid_table_give_the_same_volume(setup):
     net = ref.SeReNet(49).eval()
     net.load_state_dict(torch.load(os.path.join(d, "ck.pth"))["model"]["sd"])
     with torch.no_grad():
-        want = ref.reconstruct(net, torch.from_numpy(tifffile.imread(sel)), torch.from_numpy(shift)).numpy()
+        want = ref.reconstruct(net, torch.from_numpy(tifffile.imread(sel)), torch.from_numpy(shift), margin=6).numpy()
     assert ref.rel_max_err(va, want) < 1e-4
 
 
 def test_predao_equals_predao_then_network(setup):
     """--predao corrects the model's channels exactly as `slfm predao` does (the same recon/predao.h stage),
     then runs the network: both paths give the same volume, and it differs from the uncorrected one.
-    (Same volume to float rounding, not bitwise: preDAO's FFTW_MEASURE plans may differ between processes.)"""
+    (Same volume to float rounding: preDAO's FFT plans are estimated here, SLFM_FFT_REPRODUCIBLE=1, because
+    measured ones differ between processes in the last bits, which the network amplified past the
+    tolerance in 2 of 2 runs once the depth margin added planes.)"""
+    env = dict(os.environ, SLFM_FFT_REPRODUCIBLE="1")
     d, _ = setup
     psf, model, sel = os.path.join(d, "psf_pd.tif"), os.path.join(d, "trained.safetensors"), os.path.join(d, "sel.tif")
-    subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "-q"], check=True, capture_output=True)
+    subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "-q"], check=True, capture_output=True, env=env)
     # A smooth texture with a per-view shift, so that preDAO has something to correct.
     rng = np.random.default_rng(11)
     yy, xx = np.mgrid[0:24, 0:21]
@@ -235,12 +265,12 @@ def test_predao_equals_predao_then_network(setup):
     lf = os.path.join(d, "pd_views.tif")
     tifffile.imwrite(lf, views, photometric="minisblack")
     corrected, shifts = os.path.join(d, "pd_corrected.tif"), os.path.join(d, "pd_shifts.json")
-    r = subprocess.run([SLFM, "predao", "--psf", psf, lf, "-o", corrected], capture_output=True, text=True)
+    r = subprocess.run([SLFM, "predao", "--psf", psf, lf, "-o", corrected], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     a, b, c = (os.path.join(d, n) for n in ("pd_a.ome.tif", "pd_b.ome.tif", "pd_c.ome.tif"))
     for args, out in (([corrected], a), (["--predao", "--predao-shifts", shifts, lf], b), ([lf], c)):
         r = subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, "--psf", psf, "-q", *FULL, *args,
-                            "-o", out], capture_output=True, text=True)
+                            "-o", out], capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr
     va, _, _ = ome_metadata(a)
     vb, _, mb = ome_metadata(b)
@@ -254,9 +284,9 @@ def test_predao_equals_predao_then_network(setup):
     # --centroids c.json carries the views' (u, v) too: the same correction.
     cj = os.path.join(d, "pd_c.json")
     subprocess.run([SLFM, "psf", "--preset", "test", "-o", psf, "--centroids", cj, "-q"], check=True,
-                   capture_output=True)
+                   capture_output=True, env=env)
     e = os.path.join(d, "pd_e.ome.tif")
     r = subprocess.run([SLFM, "recon", "--method", "serenet", "--model", model, "--centroids", cj, "--predao", "-q", *FULL,
-                        lf, "-o", e], capture_output=True, text=True)
+                        lf, "-o", e], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     np.testing.assert_allclose(ome_metadata(e)[0], vb, rtol=0, atol=1e-5 * np.abs(vb).max())
