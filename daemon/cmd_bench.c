@@ -32,7 +32,7 @@ static double peak_rss_mb(void)
 
 static int bench_serenet(int argc, char **argv)
 {
-    int depth = 101, size = 99, repeats = 3, threads = 0;
+    int depth = 101, size = 99, repeats = 3, threads = 0, margin = 0;
     bool no_peak = false, bf16 = false;
     const char *masks_text = NULL, *model = NULL;
     cli_option options[] = {
@@ -44,6 +44,8 @@ static int bench_serenet(int argc, char **argv)
         {"depth", 0, CLI_INT, &depth, "depth planes (101)", false},
         {"size", 0, CLI_INT, &size, "patch side in measurement pixels (99)", false},
         {"repeats", 0, CLI_INT, &repeats, "timed runs, the median is reported (3)", false},
+        {"depth-margin", 0, CLI_INT, &margin, "planes also run beyond each end, cropped (recon/serenet.h; default 0)",
+         false},
         {"threads", 0, CLI_INT, &threads, "threads (0: all cores)", false},
         {"no-peak", 0, CLI_FLAG, &no_peak, "skip the FMA peak measurement", false},
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
@@ -78,8 +80,8 @@ static int bench_serenet(int argc, char **argv)
             p = *end ? end + 1 : end;
         }
     }
-    if (depth < 1 || size < 3 || repeats < 1 || threads < 0 || depth > 1000 || size > 4096) {
-        fprintf(stderr, "slfm bench serenet: --depth 1..1000, --size 3..4096, --repeats >= 1\n");
+    if (depth < 1 || size < 3 || repeats < 1 || threads < 0 || depth > 1000 || size > 4096 || margin < 0 || margin > 1000) {
+        fprintf(stderr, "slfm bench serenet: --depth 1..1000, --size 3..4096, --repeats >= 1, --depth-margin 0..1000\n");
         return 2;
     }
     if (threads > 0)
@@ -117,12 +119,12 @@ static int bench_serenet(int argc, char **argv)
             shift[((size_t)a * depth + d) * 2] = (float)(3 * z * ((a % 7) - 3) / 3.0);
             shift[((size_t)a * depth + d) * 2 + 1] = (float)(3 * z * ((a / 7) - 3) / 3.0);
         }
-    printf("slfm bench serenet: 49 x %d x %d x %d patch, %d threads, kernels %s, load average %.2f at start\n",
-           depth, size, size, threads, slfm_conv_isa_name(isa), cli_load_average());
+    printf("slfm bench serenet: 49 x %d x %d x %d patch, depth margin %d, %d threads, kernels %s, load average %.2f at "
+           "start\n", depth, size, size, margin, threads, slfm_conv_isa_name(isa), cli_load_average());
     slfm_serenet_options opt;
     slfm_serenet_options_default(&opt);
     opt.patch = size; /* one patch */
-    opt.depth_margin = 0; /* the network over exactly `depth` planes: the FLOP count below is theirs */
+    opt.depth_margin = margin; /* the FLOP count below is the work with it: the kept planes and their context */
     opt.raw_output = true; /* the network's own output (random weights: the clamp would zero most of it) */
     double *times = calloc((size_t)repeats, sizeof(double));
     double medians[1 + MAX_MASKS] = {0};
@@ -172,7 +174,7 @@ static int bench_serenet(int argc, char **argv)
         memcpy(sorted, times, sizeof(double) * (size_t)repeats);
         qsort(sorted, (size_t)repeats, sizeof(double), cmp_double);
         const double median = sorted[repeats / 2];
-        const double flops = 2.0 * slfm_serenet_macs(&net, depth, size, size);
+        const double flops = 2.0 * slfm_serenet_macs_kept(&net, depth + 2 * margin, margin, depth, size, size);
         double conv_s = 0;
         for (int i = 0; i < SLFM_SERENET_CONVS; i++)
             conv_s += stage[SLFM_SERENET_STAGE_CONV1 + i];

@@ -437,17 +437,21 @@ int slfm_serenet_reconstruct_depths(const slfm_serenet *net, const float *views,
     free(ext);
     float *sub = NULL;
     int sh, sw;
-    opt.depth_margin = 0;
-    const int rc = slfm_serenet_reconstruct(net, views, vh, vw, sub_shift, ne, &opt, progress, &sub, &sh, &sw);
+    /* Only [first, first + count) is wanted: the planes beyond are context, each layer computing them only as
+     * far as the kept outputs need. */
+    const int keep = first - lo + m_lo;
+    const int rc = slfm_serenet_reconstruct_kept(net, views, vh, vw, sub_shift, ne, keep, count, &opt, progress, &sub,
+                                                 &sh, &sw);
     free(sub_shift);
     if (rc != 0)
         return -1;
+    if (opt.work) /* the work of every depth, with the margin at both ends; MACs scale alike with h and w */
+        opt.work->macs_full *= slfm_serenet_macs_kept(net, ndepths + 2 * m, m, ndepths, 8, 8) /
+                               slfm_serenet_macs_kept(net, ne, keep, count, 8, 8);
     if (m_lo) { /* drop the margin planes before the table's first: sub then starts at depth lo */
         const size_t plane = (size_t)sh * sw;
         memmove(sub, sub + (size_t)m_lo * plane, sizeof(float) * plane * (size_t)nd);
     }
-    if (opt.work)
-        opt.work->macs_full *= (double)(ndepths + 2 * m) / ne; /* MACs are linear in the depth count */
     if (nd == ndepths && first == 0 && count == ndepths) {
         *out = sub;
     } else {

@@ -172,10 +172,17 @@ int slfm_serenet_set_bf16(slfm_serenet *net, bool on)
 
 double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w)
 {
+    return slfm_serenet_macs_kept(net, ndepths, 0, ndepths, h, w);
+}
+
+double slfm_serenet_macs_kept(const slfm_serenet *net, int ndepths, int keep_first, int keep_count, int h, int w)
+{
     double m = 0;
     for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
-        const int f = 1 << conv_level[i];
-        m += slfm_conv3d_macs(net->cin[i], net->cout[i], ndepths, h * f, w * f);
+        const int f = 1 << conv_level[i], reach = 8 - i;
+        const int lo = keep_first - reach > 0 ? keep_first - reach : 0;
+        const int hi = keep_first + keep_count + reach < ndepths ? keep_first + keep_count + reach : ndepths;
+        m += slfm_conv3d_macs(net->cin[i], net->cout[i], hi - lo, h * f, w * f);
     }
     return m;
 }
@@ -404,8 +411,9 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
  * bf16 each input plane is rounded into conv k's pair ring once, when first needed: plane 0, and plane
  * d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the slot
  * d + 1 overwrites held d - 2). */
+/* first: the first depth this layer computes (its input planes are converted to bf16 pairs from there). */
 static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane_geom *g, float *src, int d, int D,
-                     float *o)
+                     int first, float *o)
 {
     const int cin = net->cin[k];
     if (!(net->bf16_layers >> k & 1)) {
@@ -416,8 +424,11 @@ static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane
     }
     uint32_t *pr = e->pair_ring[k];
     const size_t ps = slfm_pair_plane_elems(g, cin);
-    if (d == 0)
-        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, 0), cin, pr);
+    if (d == first) {
+        if (d > 0)
+            slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d - 1), cin, pr + ps * (size_t)((d - 1) % RING));
+        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d), cin, pr + ps * (size_t)(d % RING));
+    }
     if (d + 1 < D)
         slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d + 1), cin, pr + ps * (size_t)((d + 1) % RING));
     const uint32_t *pv = d > 0 ? pr + ps * (size_t)((d - 1) % RING) : NULL;
@@ -534,12 +545,20 @@ static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
     const slfm_plane_geom *g0 = &e->g[0], *g1 = &e->g[1], *g2 = &e->g[2];
     const slfm_conv3d_layer *L = net->layer;
+    /* Depths whose output is wanted, and per stage the depths computed: stage s (9 - s more layers to go)
+     * only within 9 - s of the kept ones, which are all that the kept outputs depend on. */
+    const int keep0 = win->keep_count ? win->keep_first : 0, keep1 = win->keep_count ? keep0 + win->keep_count : D;
+    int lo[10], hi[10];
+    for (int s = 0; s <= 9; s++) {
+        lo[s] = keep0 - (9 - s) > 0 ? keep0 - (9 - s) : 0;
+        hi[s] = keep1 + (9 - s) < D ? keep1 + (9 - s) : D;
+    }
     /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
      * input it needs, and the ring slot it overwrites held a depth no longer needed. */
     for (int t = 0; t < D + 9; t++) {
         for (int s = 0; s <= 9; s++) {
             const int d = t - s;
-            if (d < 0 || d >= D)
+            if (d < lo[s] || d >= hi[s])
                 continue;
             switch (s) {
             case 0: {
@@ -556,14 +575,14 @@ static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win
                 float *src = s == 1 ? e->in_ring : e->ring[s - 2];
                 float *o = slot(e->ring[s - 1], g0, L[s - 1].cout, d);
                 const double t0 = tick(win);
-                run_conv(net, e, s - 1, g0, src, d, D, o);
+                run_conv(net, e, s - 1, g0, src, d, D, lo[s], o);
                 tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
                 break;
             }
             case 4: {
                 double t0 = tick(win);
-                run_conv(net, e, 3, g0, e->ring[2], d, D, e->tmp[0]);
+                run_conv(net, e, 3, g0, e->ring[2], d, D, lo[s], e->tmp[0]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e->tmp[0], L[3].cout);
                 float *u = slot(e->up_ring[0], g1, L[3].cout, d);
@@ -577,14 +596,14 @@ static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win
             case 5: {
                 float *o = slot(e->ring[4], g1, L[4].cout, d);
                 const double t0 = tick(win);
-                run_conv(net, e, 4, g1, e->up_ring[0], d, D, o);
+                run_conv(net, e, 4, g1, e->up_ring[0], d, D, lo[s], o);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
                 break;
             }
             case 6: {
                 double t0 = tick(win);
-                run_conv(net, e, 5, g1, e->ring[4], d, D, e->tmp[1]);
+                run_conv(net, e, 5, g1, e->ring[4], d, D, lo[s], e->tmp[1]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e->tmp[1], L[5].cout);
                 float *u = slot(e->up_ring[1], g2, L[5].cout, d);
@@ -599,14 +618,14 @@ static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win
                 float *src = s == 7 ? e->up_ring[1] : e->ring[6];
                 float *o = slot(e->ring[s - 1], g2, L[s - 1].cout, d);
                 const double t0 = tick(win);
-                run_conv(net, e, s - 1, g2, src, d, D, o);
+                run_conv(net, e, s - 1, g2, src, d, D, lo[s], o);
                 tock(win, (slfm_serenet_stage)s, t0);
                 call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
                 break;
             }
             case 9: {
                 double t0 = tick(win);
-                run_conv(net, e, 8, g2, e->ring[7], d, D, e->tmp[2]);
+                run_conv(net, e, 8, g2, e->ring[7], d, D, lo[s], e->tmp[2]);
                 tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
                 call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
                 float *o = win->out + (size_t)d * out_plane;
@@ -845,11 +864,9 @@ static int reconstruct_with_depth_margin(const slfm_serenet *net, const float *v
     if (!ext)
         return slfm_fail("serenet: out of memory");
     slfm_serenet_extend_shifts(shift, V, ndepths, m, ext);
-    slfm_serenet_options inner = *opt;
-    inner.depth_margin = 0;
     float *full = NULL;
     int oh, ow;
-    const int rc = slfm_serenet_reconstruct(net, views, vh, vw, ext, E, &inner, progress, &full, &oh, &ow);
+    const int rc = slfm_serenet_reconstruct_kept(net, views, vh, vw, ext, E, m, ndepths, opt, progress, &full, &oh, &ow);
     free(ext);
     if (rc != 0)
         return -1;
@@ -871,9 +888,30 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
         opt = *opt_in;
     else
         slfm_serenet_options_default(&opt);
+    if (opt.depth_margin < 0 || opt.depth_margin > 1000)
+        return slfm_fail("serenet: depth margin %d must be in [0, 1000]", opt.depth_margin);
+    if (ndepths >= 1 && opt.depth_margin > 0)
+        return reconstruct_with_depth_margin(net, views, vh, vw, shift, ndepths, &opt, progress, out, oh_out,
+                                             ow_out);
+    return slfm_serenet_reconstruct_kept(net, views, vh, vw, shift, ndepths, 0, ndepths, &opt, progress, out, oh_out,
+                                         ow_out);
+}
+
+int slfm_serenet_reconstruct_kept(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
+                                  int ndepths, int keep_first, int keep_count, const slfm_serenet_options *opt_in,
+                                  const slfm_progress *progress, float **out, int *oh_out, int *ow_out)
+{
+    *out = NULL;
+    slfm_serenet_options opt;
+    if (opt_in)
+        opt = *opt_in;
+    else
+        slfm_serenet_options_default(&opt);
     const int V = net->nviews;
     if (vh < 1 || vw < 1 || ndepths < 1)
         return slfm_fail("serenet: views %d x %d, %d depths: sizes must be positive", vh, vw, ndepths);
+    if (keep_first < 0 || keep_count < 1 || keep_first + keep_count > ndepths)
+        return slfm_fail("serenet: kept depths %d + %d outside the %d depths", keep_first, keep_count, ndepths);
     if (strcmp(net->scaling, "reference") != 0)
         return slfm_fail("serenet: scaling '%s' is not implemented (only 'reference')", net->scaling);
     const size_t npix = (size_t)V * vh * vw;
@@ -890,11 +928,6 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
     const int oh = out_coord(vh, net->nnum, net->scan), ow = out_coord(vw, net->nnum, net->scan);
     if (oh < 1 || ow < 1)
         return slfm_fail("serenet: output size %d x %d", oh, ow);
-    if (opt.depth_margin < 0 || opt.depth_margin > 1000)
-        return slfm_fail("serenet: depth margin %d must be in [0, 1000]", opt.depth_margin);
-    if (opt.depth_margin > 0)
-        return reconstruct_with_depth_margin(net, views, vh, vw, shift, ndepths, &opt, progress, out, oh_out,
-                                             ow_out);
     /* Patch geometry. */
     int patch = opt.patch, overlap = opt.overlap;
     const int halo = opt.halo < 0 ? slfm_serenet_receptive_radius() : opt.halo;
@@ -967,6 +1000,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                 .oy0 = out_coord(py, net->nnum, net->scan), .oy1 = out_coord(py + ph, net->nnum, net->scan),
                 .ox0 = out_coord(px, net->nnum, net->scan), .ox1 = out_coord(px + pw, net->nnum, net->scan),
                 .out = single ? vol : pbuf, .seconds = opt.seconds,
+                .keep_first = keep_first, .keep_count = keep_count,
             };
             if (win.oy1 > oh)
                 win.oy1 = oh;
@@ -980,7 +1014,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
             /* Reuse the engine while the window size stays (interior patches); re-make it at the edges. */
             if (window_check(net, &win) != 0)
                 goto done;
-            const double macs = slfm_serenet_macs(net, ndepths, win.h, win.w);
+            const double macs = slfm_serenet_macs_kept(net, ndepths, keep_first, keep_count, win.h, win.w);
             work.macs_full += macs;
             if (opt.empty_level > 0 &&
                 region_max(scaled, V, vh, vw, wy0 - reach, wx0 - reach, wy1 + reach, wx1 + reach) <= opt.empty_level) {
@@ -1006,7 +1040,11 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
             }
             if (window_pass(net, &win, &eng) != 0)
                 goto done;
-            if (!single) {
+            if (single) { /* the context planes were not written */
+                memset(vol, 0, sizeof(float) * plane * (size_t)keep_first);
+                memset(vol + plane * (size_t)(keep_first + keep_count), 0,
+                       sizeof(float) * plane * (size_t)(ndepths - keep_first - keep_count));
+            } else {
                 /* Accumulate weight * patch and the weights: outer product of the two profiles + 1e-3. */
                 const int n_y = win.oy1 - win.oy0, n_x = win.ox1 - win.ox0;
                 blend_profile(n_y, ny > 1 ? ov : 0, wy);
@@ -1017,7 +1055,7 @@ int slfm_serenet_reconstruct(const slfm_serenet *net, const float *views, int vh
                         base[(size_t)(win.oy0 + j) * ow + win.ox0 + i] += pw2d[(size_t)j * n_x + i];
                     }
 #pragma omp parallel for collapse(2) schedule(static)
-                for (int d = 0; d < ndepths; d++)
+                for (int d = keep_first; d < keep_first + keep_count; d++) /* context planes stay 0 */
                     for (int j = 0; j < n_y; j++) {
                         float *o = vol + (size_t)d * plane + (size_t)(win.oy0 + j) * ow + win.ox0;
                         const float *p = pbuf + ((size_t)d * n_y + j) * n_x, *w = pw2d + (size_t)j * n_x;

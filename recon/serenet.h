@@ -149,6 +149,10 @@ typedef struct {
     const slfm_resize_plan *final;
     int oy0, oy1, ox0, ox1;
     float *out;           /* [ndepths][oy1-oy0][ox1-ox0], network output before scaling */
+    /* Depths [keep_first, keep_first + keep_count) are the output; the others are context, computed by
+     * each layer only within the reach of the kept ones (9 - s planes for stage s), and their output planes
+     * are not written. keep_count 0: every depth. */
+    int keep_first, keep_count;
     slfm_serenet_hook_fn hook;
     void *hook_ctx;
     double *seconds;      /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (for benchmarks) */
@@ -229,5 +233,17 @@ int slfm_serenet_forward_plain(const slfm_serenet *net, slfm_serenet_acts *acts,
 
 /* Multiply-adds of the nine convolutions for an h x w window of ndepths depths. */
 double slfm_serenet_macs(const slfm_serenet *net, int ndepths, int h, int w);
+/* The same when only depths [keep_first, keep_first + keep_count) of the ndepths are output: layer i
+ * (0-based) runs over the kept depths and 8 - i beyond each side, clipped to the table. */
+double slfm_serenet_macs_kept(const slfm_serenet *net, int ndepths, int keep_first, int keep_count, int h, int w);
+
+/* SeReNet over a shift table of ndepths depths of which only [keep_first, keep_first + keep_count) are
+ * wanted: the others are context (the depth margin's planes, or real planes beyond a modelled range),
+ * each layer computing them only as far as the kept outputs depend on them. Writes a malloc'd volume
+ * [ndepths][*oh][*ow] (the caller frees) whose context planes are 0. No depth margin is added
+ * (opt->depth_margin is ignored); otherwise as slfm_serenet_reconstruct. */
+int slfm_serenet_reconstruct_kept(const slfm_serenet *net, const float *views, int vh, int vw, const float *shift,
+                                  int ndepths, int keep_first, int keep_count, const slfm_serenet_options *opt,
+                                  const slfm_progress *progress, float **out, int *oh, int *ow);
 
 #endif

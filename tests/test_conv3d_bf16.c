@@ -167,6 +167,23 @@ static void check_serenet(void)
     CHECK_MSG(emean > 1e-7, "the default mask 0x%x gives the all-nine result: the layer choice is ignored",
               SLFM_SERENET_BF16_LAYERS);
     CHECK_MSG(memcmp(vol[4], vol[0], sizeof(float) * n) == 0, "mask 0 is not float32 bit for bit");
+    /* Context planes computed only as far as the kept ones need (the bf16 pair rings then start mid-table):
+     * the kept planes equal those of a run that computes every plane, bit for bit; the others are 0. */
+    for (int pass = 0; pass < 2; pass++) {
+        CHECK(slfm_serenet_set_bf16_layers(&net, pass ? 0x1ff : 0) == 0);
+        float *all = NULL, *kept = NULL;
+        int h2, w2;
+        CHECK(slfm_serenet_reconstruct_kept(&net, views, H, W, shift, D, 0, D, &o, NULL, &all, &h2, &w2) == 0);
+        CHECK(slfm_serenet_reconstruct_kept(&net, views, H, W, shift, D, 2, 2, &o, NULL, &kept, &h2, &w2) == 0);
+        const size_t pl = (size_t)h2 * w2;
+        CHECK_MSG(memcmp(all + 2 * pl, kept + 2 * pl, sizeof(float) * 2 * pl) == 0, "kept planes (bf16 %d) differ", pass);
+        double z = 0;
+        for (size_t k = 0; k < pl; k++)
+            z += fabs(kept[k]) + fabs(kept[pl + k]) + fabs(kept[4 * pl + k]);
+        CHECK(z == 0);
+        free(all);
+        free(kept);
+    }
     CHECK(slfm_serenet_set_bf16_layers(&net, 0x200) == -1 && strstr(slfm_error(), "0x200"));
     /* The metadata string names each conv's precision. */
     const struct {

@@ -123,11 +123,16 @@ static void test_depth_extent(void)
     CHECK_INT(nf, e.first - 9 > 0 ? e.first - 9 : 0);
     CHECK_INT(nf + nc, e.first + e.count + 9 < ND ? e.first + e.count + 9 : ND);
     /* Work: the network ran over nc of ND planes, plus the depth margin's planes beyond each end of the
-     * table that the run reaches (a full run has them at both ends). */
-    const int margin = opt.depth_margin, ran = nc + (nf == 0 ? margin : 0) + (nf + nc == ND ? margin : 0);
+     * table that the run reaches (a full run has them at both ends), each layer over the planes within its
+     * reach of the kept ones. */
+    const int margin = opt.depth_margin, m_lo = nf == 0 ? margin : 0, m_hi = nf + nc == ND ? margin : 0;
     CHECK(margin == SLFM_SERENET_DEPTH_MARGIN_DEFAULT);
     CHECK_CLOSE(ws.macs_full, wf.macs_full, 1e-9);
-    CHECK_CLOSE(ws.macs_done / wf.macs_done, (double)ran / (ND + 2 * margin), 1e-9);
+    CHECK_CLOSE(ws.macs_done / wf.macs_done,
+                slfm_serenet_macs_kept(&net, nc + m_lo + m_hi, e.first - nf + m_lo, e.count, 8, 8) /
+                    slfm_serenet_macs_kept(&net, ND + 2 * margin, margin, ND, 8, 8),
+                1e-9);
+    CHECK(ws.macs_done / wf.macs_done < (double)(nc + m_lo + m_hi) / (ND + 2 * margin)); /* context trimmed */
     fprintf(stderr, "serenet depth skip: network over %d of %d planes, MACs %.3g of %.3g (%.0f %% skipped)\n", nc, ND,
             ws.macs_done, wf.macs_done, 100.0 * (1 - ws.macs_done / wf.macs_done));
     /* Ranges that reach an end of the table run over the depth margin beyond it, as a full run does: the

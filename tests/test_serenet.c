@@ -164,9 +164,28 @@ static void extend_shifts(void)
     CHECK_CLOSE(t_out[2 * (2 + 2 * M - 1)], 2 + M, 1e-6);
 }
 
+/* The work of a run whose outputs are some of its depths: layer i runs over the kept depths and 8 - i
+ * beyond each side, clipped to the table; all depths kept is slfm_serenet_macs. */
+static void macs_kept(void)
+{
+    slfm_serenet net;
+    CHECK(slfm_serenet_init(&net, 49) == 0);
+    const int level[9] = {0, 0, 0, 0, 1, 1, 2, 2, 2};
+    double want = 0;
+    for (int i = 0; i < 9; i++) {
+        const int lo = 10 - (8 - i) > 0 ? 10 - (8 - i) : 0, hi = 13 + (8 - i) < 30 ? 13 + (8 - i) : 30;
+        want += slfm_conv3d_macs(net.cin[i], net.cout[i], hi - lo, 7 << level[i], 9 << level[i]);
+    }
+    CHECK_CLOSE(slfm_serenet_macs_kept(&net, 30, 10, 3, 7, 9), want, 1e-12);
+    CHECK_CLOSE(slfm_serenet_macs_kept(&net, 30, 0, 30, 7, 9), slfm_serenet_macs(&net, 30, 7, 9), 1e-12);
+    CHECK(slfm_serenet_macs_kept(&net, 30, 0, 1, 7, 9) < slfm_serenet_macs_kept(&net, 30, 10, 1, 7, 9));
+    slfm_serenet_free(&net);
+}
+
 int main(void)
 {
     extend_shifts();
+    macs_kept();
     check_case(49, 4, 6, 5, 1);
     check_case(7, 9, 11, 13, 2);
     check_case(3, 1, 1, 1, 3);
