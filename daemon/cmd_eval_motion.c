@@ -21,6 +21,7 @@
 #include "recon/json_util.h"
 #include "recon/metrics.h"
 #include "recon/motion.h"
+#include "recon/serenet.h"
 #include "recon/fileio.h"
 #include "recon/tiff_io.h"
 
@@ -63,7 +64,7 @@ int cmd_eval_motion(int argc, char **argv)
 {
     const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
     const char *save_dir = NULL, *volume_model = NULL;
-    int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16;
+    int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double photons = 1000, rigid = 6, nonrigid = 5;
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
@@ -79,6 +80,8 @@ int cmd_eval_motion(int argc, char **argv)
         {"views", 0, CLI_STRING, &views_name, "centre (view (0,0)) or ring (the centre and (+-2, +-2); default)", false},
         {"volume-model", 0, CLI_STRING, &volume_model, "SeReNet model: also compare the reconstructed volumes (every view "
                                                        "it reads, simulated at --volume-lenslets)", false},
+        {"depth-margin", 0, CLI_INT, &depth_margin, "SeReNet's depth margin for the volumes (recon/serenet.h; default 6)",
+         false},
         {"volume-lenslets", 0, CLI_INT, &volume_lenslets, "view side in lenslets for the volume comparison (default 16: "
                                                           "48 pixels, 208^2 volumes at 63x-1.4)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
@@ -91,6 +94,10 @@ int cmd_eval_motion(int argc, char **argv)
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
+    if (depth_margin < 0 || depth_margin > 1000) {
+        fprintf(stderr, "slfm eval-motion: --depth-margin %d: must be in [0, 1000] planes\n", depth_margin);
+        return 2;
+    }
     if (samples < 1 || lenslets < 4 || volume_lenslets < 4 || seed < 0 || !(photons > 0) || rigid < 0 || nonrigid < 0) {
         fprintf(stderr, "slfm eval-motion: --samples >= 1, --lenslets and --volume-lenslets >= 4, --seed >= 0, "
                         "--photons > 0, motions >= 0\n");
@@ -304,7 +311,7 @@ int cmd_eval_motion(int argc, char **argv)
             eval_volumes_options vo = {.serenet_path = volume_model, .lenslets = volume_lenslets, .samples = samples,
                                        .seed = seed, .photons = photons, .rigid_px = rigid, .nonrigid_px = nonrigid,
                                        .classic = tw, .nets = nets, .model_names = (const char *const *)model_names,
-                                       .nmodels = nmodels};
+                                       .nmodels = nmodels, .depth_margin = depth_margin};
             if (eval_motion_volumes(&o, psf, &vo, stdout, &jv) != 0)
                 rc = cli_fail("eval-motion", NULL);
         } else {

@@ -44,6 +44,7 @@ typedef struct {
     const float *shift;
     int vh, D, H, W;
     const float *truth, *still; /* this case's references */
+    slfm_serenet_options opt;
     bool still_usable;          /* the still reconstruction has a positive peak (else it is no reference) */
     float *scaled;
 } reconstructor;
@@ -53,7 +54,7 @@ static int reconstruct_and_score(reconstructor *r, const float *views, int c, in
 {
     float *vol = NULL;
     int oh, ow;
-    if (slfm_serenet_reconstruct(&r->net, views, r->vh, r->vh, r->shift, r->D, NULL, NULL, &vol, &oh, &ow) != 0)
+    if (slfm_serenet_reconstruct(&r->net, views, r->vh, r->vh, r->shift, r->D, &r->opt, NULL, &vol, &oh, &ow) != 0)
         return -1;
     int rc = 0;
     if (oh != r->H || ow != r->W)
@@ -102,6 +103,8 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
                          EVAL_VOLUMES_MAX_MODELS, opt->samples, opt->lenslets);
     reconstructor r;
     memset(&r, 0, sizeof r);
+    slfm_serenet_options_default(&r.opt);
+    r.opt.depth_margin = opt->depth_margin;
     if (slfm_serenet_load(opt->serenet_path, &r.net) != 0)
         return -1;
     int rc = -1;
@@ -164,7 +167,7 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
             int d, h, w;
             r.truth = motion_sim_sample_volume(ms, &d, &h, &w);
             int oh, ow;
-            rc = slfm_serenet_reconstruct(&r.net, res.static_clean, mh, mh, shift, D, NULL, NULL, &still, &oh, &ow);
+            rc = slfm_serenet_reconstruct(&r.net, res.static_clean, mh, mh, shift, D, &r.opt, NULL, &still, &oh, &ow);
             r.still = still;
             if (rc == 0) {
                 float mn, mx;
@@ -203,9 +206,9 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
     if (rc != 0)
         goto done;
 
-    fprintf(report, "\nVolumes: SeReNet %s on all %d views of %dx%d (%d lenslets) -> %dx%dx%d; the same samples, "
-                    "motion and noise seeds at this view size\n",
-            opt->serenet_path, V, mh, mh, opt->lenslets, D, r.H, r.W);
+    fprintf(report, "\nVolumes: SeReNet %s (depth margin %d) on all %d views of %dx%d (%d lenslets) -> %dx%dx%d; the "
+                    "same samples, motion and noise seeds at this view size\n",
+            opt->serenet_path, opt->depth_margin, V, mh, mh, opt->lenslets, D, r.H, r.W);
     fprintf(report, "scored after the least-squares intensity scale; classic TW at its best global r per condition and "
                     "reference (by PSNR)\n");
     json_t *jr = json_array();
@@ -272,8 +275,9 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
         json_object_set_new(row, "twnet", jm);
         json_array_append_new(jr, row);
     }
-    *out = json_pack("{s:s, s:i, s:i, s:i, s:[i, i, i], s:o}", "serenet", opt->serenet_path, "views", V, "view_size",
-                     mh, "lenslets", opt->lenslets, "volume", D, r.H, r.W, "results", jr);
+    *out = json_pack("{s:s, s:i, s:i, s:i, s:i, s:[i, i, i], s:o}", "serenet", opt->serenet_path, "depth_margin",
+                     opt->depth_margin, "views", V, "view_size", mh, "lenslets", opt->lenslets, "volume", D, r.H, r.W,
+                     "results", jr);
     if (!*out) {
         rc = slfm_fail("eval-motion volumes: out of memory for the JSON");
         goto done;

@@ -35,6 +35,7 @@ typedef struct {
     slfm_motion_corrector *const *nets;    /* [nmodels] TW-Net correctors */
     const char *const *model_names;        /* [nmodels] */
     int nmodels;
+    int depth_margin;                      /* SeReNet's depth margin (slfm_serenet_options.depth_margin) */
 } eval_volumes_options;
 
 /* Runs the evaluation with the PSF of every view (psf must hold each view the model reads), prints its

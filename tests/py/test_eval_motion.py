@@ -32,8 +32,10 @@ def run(tmp, *args):
 def evaluated(tmp_path_factory):
     d = tmp_path_factory.mktemp("evm")
     model = ref.random_model_file(d, 3)
+    # Without SeReNet's depth margin: this random network's output on the 9-plane test volumes is then all
+    # zero on one sample only (with the default margin of 6, on both), which test_all_zero_... needs.
     r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--volume-model", model,
-            "--volume-lenslets", 6, "--json", d / "ev.json")
+            "--volume-lenslets", 6, "--depth-margin", 0, "--json", d / "ev.json")
     assert r.returncode == 0, r.stderr
     return d, r.stdout, json.loads((d / "ev.json").read_text()), r.stderr
 
@@ -42,7 +44,8 @@ def test_structure(evaluated):
     d, out, j, _ = evaluated
     assert "Volumes: SeReNet" in out and "against the truth" in out and "still, noise-free" in out
     v = j["volumes"]
-    assert v["views"] == 49 and v["view_size"] == 18 and v["lenslets"] == 6
+    assert v["views"] == 49 and v["view_size"] == 18 and v["lenslets"] == 6 and v["depth_margin"] == 0
+    assert "(depth margin 0)" in out
     assert v["volume"][1:] == [78, 78]
     conds = [row["condition"] for row in v["results"]]
     assert conds == ["static", "rigid", "non-rigid"]
@@ -100,6 +103,8 @@ def test_without_volume_model_says_not_measured(tmp_path):
 def test_bad_input(tmp_path):
     r = run(tmp_path, "--volume-lenslets", 3, "--volume-model", "x.safetensors")
     assert r.returncode == 2 and "--volume-lenslets" in r.stderr
+    r = run(tmp_path, "--depth-margin", -1, "--volume-model", "x.safetensors")
+    assert r.returncode == 2 and "--depth-margin -1" in r.stderr
     missing = tmp_path / "missing.safetensors"
     r = run(tmp_path, "--lenslets", 4, "--samples", 1, "--views", "centre", "--volume-model", missing)
     assert r.returncode != 0 and "missing.safetensors" in r.stderr, r.stderr
