@@ -407,11 +407,11 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
 }
 
 /* (Called by every thread of window_pass's team, as the functions below.) Conv k's output plane at depth
- * d from its input ring src (net->cin[k] channels, geometry g). With
- * bf16 each input plane is rounded into conv k's pair ring once, when first needed: plane 0, and plane
- * d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the slot
- * d + 1 overwrites held d - 2). */
-/* first: the first depth this layer computes (its input planes are converted to bf16 pairs from there). */
+ * d from its input ring src (net->cin[k] channels, geometry g); first is the first depth this layer
+ * computes (0, or later when leading depths are context it need not compute). With bf16 each input plane
+ * is rounded into conv k's pair ring once, when first needed: planes first - 1 and first at d = first, and
+ * plane d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the
+ * slot d + 1 overwrites held d - 2). */
 static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane_geom *g, float *src, int d, int D,
                      int first, float *o)
 {
