@@ -860,6 +860,11 @@ static int reconstruct_with_depth_margin(const slfm_serenet *net, const float *v
                                          const slfm_progress *progress, float **out, int *oh_out, int *ow_out)
 {
     const int m = opt->depth_margin, V = net->nviews, E = ndepths + 2 * m;
+    /* Checked here, before the extension spreads a bad value and shifts the depth the error would name. */
+    const long long bad = slfm_find_nonfinite(shift, (size_t)V * ndepths * 2);
+    if (bad >= 0)
+        return slfm_fail("serenet: centroid shift of view %lld, depth %lld is not finite", bad / 2 / ndepths,
+                         (bad / 2) % ndepths);
     float *ext = malloc(sizeof(float) * 2 * (size_t)V * E);
     if (!ext)
         return slfm_fail("serenet: out of memory");

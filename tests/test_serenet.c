@@ -182,9 +182,38 @@ static void macs_kept(void)
     slfm_serenet_free(&net);
 }
 
+/* A non-finite centroid shift is refused naming its view and depth in the caller's table, with and without
+ * the depth margin (which extends the table before the network sees it). */
+static void bad_shift(void)
+{
+    enum { V = 3, D = 5, H = 6, W = 7 };
+    slfm_serenet net;
+    CHECK(slfm_serenet_init(&net, V) == 0);
+    slfm_serenet_init_random(&net, 4);
+    CHECK(slfm_serenet_prepare(&net) == 0);
+    float views[V * H * W], shift[V * D * 2];
+    for (int i = 0; i < V * H * W; i++)
+        views[i] = (float)(i % 13);
+    for (int i = 0; i < V * D * 2; i++)
+        shift[i] = 0.1f * (float)(i % 7);
+    shift[(2 * D + 3) * 2 + 1] = NAN;
+    for (int margin = 0; margin <= 6; margin += 6) {
+        slfm_serenet_options opt;
+        slfm_serenet_options_default(&opt);
+        opt.depth_margin = margin;
+        float *vol = NULL;
+        int oh, ow;
+        CHECK(slfm_serenet_reconstruct(&net, views, H, W, shift, D, &opt, NULL, &vol, &oh, &ow) != 0 && !vol);
+        CHECK_MSG(strstr(slfm_error(), "centroid shift of view 2, depth 3 is not finite") != NULL, "margin %d: %s",
+                  margin, slfm_error());
+    }
+    slfm_serenet_free(&net);
+}
+
 int main(void)
 {
     extend_shifts();
+    bad_shift();
     macs_kept();
     check_case(49, 4, 6, 5, 1);
     check_case(7, 9, 11, 13, 2);
