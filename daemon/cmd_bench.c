@@ -168,7 +168,7 @@ static int bench_serenet(int argc, char **argv)
             times[k - 1] = t;
             for (int i = 0; i < SLFM_SERENET_STAGES; i++)
                 stage[i] += s[i] / repeats;
-            printf("  run %d: %.3f s\n", k, t);
+            printf("  run %d: %.4f s\n", k, t);
         }
         double *sorted = malloc(sizeof(double) * (size_t)repeats);
         memcpy(sorted, times, sizeof(double) * (size_t)repeats);
@@ -180,31 +180,39 @@ static int bench_serenet(int argc, char **argv)
             conv_s += stage[SLFM_SERENET_STAGE_CONV1 + i];
         const double peak = no_peak ? 0 : slfm_fma_peak_gflops(isa, threads, 2.0);
         printf("output %d x %d x %d; peak RSS %.0f MB\n", depth, oh, ow, peak_rss_mb());
-        printf("seconds per patch (median of %d): %.3f\n", repeats, median);
+        printf("seconds per patch (median of %d): %.4f\n", repeats, median);
         printf("network GFLOP per patch: %.1f; achieved %.1f GFLOP/s end to end, %.1f GFLOP/s in the conv layers\n",
                flops * 1e-9, flops / median * 1e-9, flops / conv_s * 1e-9);
         if (peak > 0)
             printf("measured FP32 FMA peak (%s, %d threads): %.1f GFLOP/s; ratio end to end %.2f, conv layers %.2f\n",
                    slfm_conv_isa_name(isa), threads, peak, flops / median * 1e-9 / peak, flops / conv_s * 1e-9 / peak);
         printf("per stage (mean seconds per run, GFLOP/s):\n");
-        printf("  %-28s %7.3f s\n", "depth decomposition", stage[SLFM_SERENET_STAGE_INPUT]);
+        printf("  %-28s %8.4f s\n", "depth decomposition", stage[SLFM_SERENET_STAGE_INPUT]);
         for (int i = 0; i < SLFM_SERENET_CONVS; i++) {
             const int f = i < 4 ? 1 : i < 6 ? 2 : 4;
             const double fl = 2 * slfm_conv3d_macs(net.cin[i], net.cout[i], depth, size * f, size * f);
             char name[64];
             snprintf(name, sizeof name, "%s %d->%d @%dx", slfm_serenet_tensor_name(2 * i), net.cin[i], net.cout[i], f);
             const double t = stage[SLFM_SERENET_STAGE_CONV1 + i];
-            printf("  %-28s %7.3f s %7.1f GFLOP/s %s%s\n", name, t, fl / t * 1e-9, mask >> i & 1 ? "bf16" : "fp32",
+            printf("  %-28s %8.4f s %7.1f GFLOP/s %s%s\n", name, t, fl / t * 1e-9, mask >> i & 1 ? "bf16" : "fp32",
                    i == 3 || i == 5 ? " (+ x2 upsampling below)" : "");
         }
-        printf("  %-28s %7.3f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
-        printf("  %-28s %7.3f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
+        printf("  %-28s %8.4f s\n", "x2 upsampling (2)", stage[SLFM_SERENET_STAGE_UP1] + stage[SLFM_SERENET_STAGE_UP2]);
+        printf("  %-28s %8.4f s\n", "final resize", stage[SLFM_SERENET_STAGE_OUTPUT]);
+        /* The stage clocks hold thread 0's own share; the rest of a run is its waits for the team at the
+         * pass's barriers and the work outside the network (scaling, checks, allocation). */
+        double mean = 0, staged = 0;
+        for (int k = 0; k < repeats; k++)
+            mean += times[k] / repeats;
+        for (int i = 0; i < SLFM_SERENET_STAGES; i++)
+            staged += stage[i];
+        printf("  %-28s %8.4f s (mean run minus the stages: barrier waits, scaling, checks)\n", "rest", mean - staged);
         medians[prec] = median;
         free(sorted);
     }
     free(first);
     for (int m = 1; m <= nmasks; m++)
-        printf("bfloat16 on layers 0x%x against float32 (same process, same input): %.3f s vs %.3f s, %.2fx\n",
+        printf("bfloat16 on layers 0x%x against float32 (same process, same input): %.4f s vs %.4f s, %.2fx\n",
                masks[m - 1], medians[m], medians[0], medians[0] / medians[m]);
     printf("load average %.2f at the end (the machine is shared: figures are noisy)\n", cli_load_average());
     free(times);

@@ -192,12 +192,21 @@ void slfm_conv3d_plane(const slfm_conv3d_layer *L, const slfm_plane_geom *g, con
 void slfm_conv3d_plane_team(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
                             const float *in_cur, const float *in_next, float *out)
 {
+    slfm_conv3d_plane_share(L, g, in_prev, in_cur, in_next, out, NULL);
+#pragma omp barrier
+}
+
+void slfm_conv3d_plane_share(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
+                             const float *in_cur, const float *in_next, float *out, uint32_t *pairs)
+{
     const float *in[3] = {in_prev, in_cur, in_next};
     switch (L->isa) {
     case SLFM_ISA_AVX512: slfm_conv3d_plane_avx512(L, g, in, out); break;
     case SLFM_ISA_AVX2: slfm_conv3d_plane_avx2(L, g, in, out); break;
     default: slfm_conv3d_plane_generic(L, g, in, out); break;
     }
+    if (pairs)
+        slfm_conv_share_to_pairs(L->mb, L->kv, L->vlen, L->cout, g, out, pairs);
 }
 
 int slfm_conv3d_forward(float *out, const float *in, const float *weight, const float *bias, int cin,

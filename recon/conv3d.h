@@ -93,6 +93,13 @@ void slfm_conv3d_plane(const slfm_conv3d_layer *L, const slfm_plane_geom *g, con
  * the work at small planes (threads put to sleep and woken through the hypervisor). */
 void slfm_conv3d_plane_team(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
                             const float *in_cur, const float *in_next, float *out);
+/* The calling thread's share of slfm_conv3d_plane_team, without its closing barrier: the output is
+ * complete only once every thread of the team has called it and passed a barrier. For streaming passes
+ * that run several independent stages between two barriers (recon/serenet.c). pairs: NULL, or a bf16
+ * pair plane (recon/conv3d_bf16.h, L->cout channels, geometry g) that receives the same output rounded,
+ * each position by the thread that computed it (needs the bf16 kernels; L->cout must be even or 1). */
+void slfm_conv3d_plane_share(const slfm_conv3d_layer *L, const slfm_plane_geom *g, const float *in_prev,
+                             const float *in_cur, const float *in_next, float *out, uint32_t *pairs);
 
 /* Whole volumes, plain layout: in [cin][D][H][W] -> out [cout][D][H][W]. Uses the fast kernels through
  * padded scratch planes (about 3 * cin + cout padded planes). Fails only if memory is short. */

@@ -5,6 +5,7 @@
 #include "recon/error.h"
 
 #include <math.h>
+#include <omp.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -109,6 +110,31 @@ static BF16_TARGET void pairs_chunk(const float *a, const float *b, uint32_t *o,
     }
 }
 
+/* n positions of one channel pair, any n (a masked tail: nothing past o[n - 1] is written). */
+static BF16_TARGET void pairs_span(const float *a, const float *b, uint32_t *o, size_t n)
+{
+    size_t k = 0;
+    for (; k + 16 <= n; k += 16) {
+        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
+        __m512i v = lo;
+        if (b) {
+            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
+            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
+        }
+        _mm512_storeu_si512((void *)(o + k), v);
+    }
+    if (k < n) {
+        const __mmask16 m = (__mmask16)((1u << (n - k)) - 1);
+        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, a + k)));
+        __m512i v = lo;
+        if (b) {
+            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, b + k)));
+            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
+        }
+        _mm512_mask_storeu_epi32((void *)(o + k), m, v);
+    }
+}
+
 /* The OpenMP loop stays outside the target-specific code: compilers may outline OpenMP regions into
  * functions of their own, which need not inherit the target attribute (clang does not). Orphaned: the
  * caller's team shares it. */
@@ -183,42 +209,47 @@ tile(const int MB, const int KV, const uint32_t *const in[3], size_t cs_in, int 
     }
 }
 
-static BF16_TARGET void tile_4x5(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
-                                 const float *bias, float slope, float *out, size_t cs_out, int nco,
-                                 const int32_t *mask)
-{
-    tile(4, 5, in, cs_in, cpairs, wp, wpk, bias, slope, out, cs_out, nco, mask);
-}
+/* One function per shape and length, (4, 1 .. 5) and (1, 1 .. 12) vectors, for the balanced blocks of
+ * slfm_conv_tiling (recon/conv3d_internal.h). */
+typedef void (*bf16_tile_fn)(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
+                             const float *bias, float slope, float *out, size_t cs_out, int nco, const int32_t *mask);
+#define BF16_TILE(mb, kv)                                                                                      \
+    static BF16_TARGET void tile_##mb##x##kv(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp,     \
+                                             const uint32_t *wpk, const float *bias, float slope, float *out,   \
+                                             size_t cs_out, int nco, const int32_t *mask)                       \
+    {                                                                                                          \
+        tile(mb, kv, in, cs_in, cpairs, wp, wpk, bias, slope, out, cs_out, nco, mask);                         \
+    }
+BF16_TILE(4, 1) BF16_TILE(4, 2) BF16_TILE(4, 3) BF16_TILE(4, 4) BF16_TILE(4, 5)
+BF16_TILE(1, 1) BF16_TILE(1, 2) BF16_TILE(1, 3) BF16_TILE(1, 4) BF16_TILE(1, 5) BF16_TILE(1, 6)
+BF16_TILE(1, 7) BF16_TILE(1, 8) BF16_TILE(1, 9) BF16_TILE(1, 10) BF16_TILE(1, 11) BF16_TILE(1, 12)
+#undef BF16_TILE
+static const bf16_tile_fn tiles4[6] = {NULL, tile_4x1, tile_4x2, tile_4x3, tile_4x4, tile_4x5};
+static const bf16_tile_fn tiles1[13] = {NULL,     tile_1x1, tile_1x2, tile_1x3,  tile_1x4,  tile_1x5, tile_1x6,
+                                        tile_1x7, tile_1x8, tile_1x9, tile_1x10, tile_1x11, tile_1x12};
 
-static BF16_TARGET void tile_1x12(const uint32_t *const in[3], size_t cs_in, int cpairs, int wp, const uint32_t *wpk,
-                                  const float *bias, float slope, float *out, size_t cs_out, int nco,
-                                  const int32_t *mask)
-{
-    tile(1, 12, in, cs_in, cpairs, wp, wpk, bias, slope, out, cs_out, nco, mask);
-}
-
-static void plane_bf16(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *const in[3],
+static void plane_bf16_share(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *const in[3],
                        float *out)
 {
     const int mb = L->mb, cout = L->cout;
-    const long blk = (long)L->kv * 16;
-    const long nsb = ((long)g->npos + blk - 1) / blk;
     const int ncb = (cout + mb - 1) / mb;
     const size_t cs = g->cstride;
-    /* As the float kernels: consecutive tasks share a spatial block (its input stays in cache). */
-#pragma omp for schedule(static)
-    for (long t = 0; t < nsb * ncb; t++) {
+    const bf16_tile_fn *fns = mb == 4 ? tiles4 : tiles1;
+    slfm_conv_tiling tl;
+    slfm_conv_tiling_init(&tl, g->npos, 16, L->kv, ncb);
+    long t0, t1;
+    slfm_conv_thread_tasks(&tl, omp_get_thread_num(), omp_get_num_threads(), &t0, &t1);
+    /* As the float kernels: the calling thread's contiguous tasks, split by work; no barrier. */
+    for (long t = t0; t < t1; t++) {
         const long sb = t / ncb;
         const int cb = (int)(t % ncb);
-        const size_t p = g->origin + (size_t)(sb * blk);
+        const size_t v0 = (size_t)slfm_conv_block_start(&tl, sb) * 16;
+        const size_t p = g->origin + v0;
         const uint32_t *ip[3] = {in[0] ? in[0] + p : NULL, in[1] ? in[1] + p : NULL, in[2] ? in[2] + p : NULL};
         const int nco = cout - cb * mb < mb ? cout - cb * mb : mb;
         const uint32_t *w = L->wpack + (size_t)cb * L->cpairs * 27 * mb;
-        float *o = out + (size_t)cb * mb * cs + p;
-        if (mb == 4)
-            tile_4x5(ip, cs, L->cpairs, g->wp, w, L->bias + (size_t)cb * mb, L->slope, o, cs, nco, g->mask + sb * blk);
-        else
-            tile_1x12(ip, cs, L->cpairs, g->wp, w, L->bias + (size_t)cb * mb, L->slope, o, cs, nco, g->mask + sb * blk);
+        fns[slfm_conv_block_len(&tl, sb)](ip, cs, L->cpairs, g->wp, w, L->bias + (size_t)cb * mb, L->slope,
+                                          out + (size_t)cb * mb * cs + p, cs, nco, g->mask + v0);
     }
 }
 #endif
@@ -258,12 +289,54 @@ void slfm_conv3d_bf16_plane(const slfm_conv3d_bf16_layer *L, const slfm_plane_ge
 void slfm_conv3d_bf16_plane_team(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
                                  const uint32_t *in_cur, const uint32_t *in_next, float *out)
 {
+    slfm_conv3d_bf16_plane_share(L, g, in_prev, in_cur, in_next, out, NULL);
+#pragma omp barrier
+}
+
+void slfm_conv3d_bf16_plane_share(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
+                                  const uint32_t *in_cur, const uint32_t *in_next, float *out, uint32_t *pairs)
+{
 #ifdef SLFM_HAVE_BF16_KERNELS
     const uint32_t *in[3] = {in_prev, in_cur, in_next};
-    plane_bf16(L, g, in, out);
+    plane_bf16_share(L, g, in, out);
+    if (pairs)
+        slfm_conv_share_to_pairs(L->mb, L->kv, 16, L->cout, g, out, pairs);
 #else
-    (void)L, (void)g, (void)in_prev, (void)in_cur, (void)in_next, (void)out; /* layer_init already failed */
+    (void)L, (void)g, (void)in_prev, (void)in_cur, (void)in_next, (void)out, (void)pairs; /* layer_init already failed */
 #endif
+}
+
+void slfm_bf16_pairs_span(const float *a, const float *b, uint32_t *o, size_t n)
+{
+#ifdef SLFM_HAVE_BF16_KERNELS
+    if (slfm_conv_bf16_available()) {
+        pairs_span(a, b, o, n);
+        return;
+    }
+#endif
+    for (size_t k = 0; k < n; k++)
+        o[k] = (uint32_t)slfm_bf16_bits(a[k]) | (b ? (uint32_t)slfm_bf16_bits(b[k]) << 16 : 0u);
+}
+
+void slfm_conv_share_to_pairs(int mb, int kv, int vlen, int cout, const slfm_plane_geom *g, const float *out,
+                              uint32_t *pairs)
+{
+    const int ncb = (cout + mb - 1) / mb;
+    const size_t cs = g->cstride;
+    slfm_conv_tiling tl;
+    slfm_conv_tiling_init(&tl, g->npos, vlen, kv, ncb);
+    long t0, t1;
+    slfm_conv_thread_tasks(&tl, omp_get_thread_num(), omp_get_num_threads(), &t0, &t1);
+    for (long t = t0; t < t1; t++) {
+        const long sb = t / ncb;
+        const int cb = (int)(t % ncb);
+        const size_t p = g->origin + (size_t)slfm_conv_block_start(&tl, sb) * (size_t)vlen;
+        const size_t n = (size_t)slfm_conv_block_len(&tl, sb) * (size_t)vlen;
+        const int c0 = cb * mb, c1 = c0 + mb < cout ? c0 + mb : cout;
+        for (int c = c0; c < c1; c += 2) /* c0 is even (mb even, or the one channel of a 1-channel layer) */
+            slfm_bf16_pairs_span(out + (size_t)c * cs + p, c + 1 < c1 ? out + (size_t)(c + 1) * cs + p : NULL,
+                                 pairs + (size_t)(c / 2) * cs + p, n);
+    }
 }
 
 int slfm_conv3d_bf16_forward(float *out, const float *in, const float *weight, const float *bias, int cin, int cout,

@@ -69,6 +69,15 @@ void slfm_conv3d_bf16_plane(const slfm_conv3d_bf16_layer *L, const slfm_plane_ge
 /* Team variant (see slfm_conv3d_plane_team). */
 void slfm_conv3d_bf16_plane_team(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
                                  const uint32_t *in_cur, const uint32_t *in_next, float *out);
+/* Share variant, without the closing barrier, and with an optional pair plane for the output rounded
+ * (see slfm_conv3d_plane_share). */
+void slfm_conv3d_bf16_plane_share(const slfm_conv3d_bf16_layer *L, const slfm_plane_geom *g, const uint32_t *in_prev,
+                                  const uint32_t *in_cur, const uint32_t *in_next, float *out, uint32_t *pairs);
+
+/* Rounds n floats of a (the pairs' low halves) and b (high halves; NULL: zeros) into o[0 .. n), nothing
+ * beyond: the calling thread alone, no OpenMP. The kernels' rounding where the CPU has them, else the
+ * scalar slfm_bf16_bits. */
+void slfm_bf16_pairs_span(const float *a, const float *b, uint32_t *o, size_t n);
 
 /* Whole volumes in the plain layout, in [cin][D][H][W] -> out [cout][D][H][W] (for tests). */
 int slfm_conv3d_bf16_forward(float *out, const float *in, const float *weight, const float *bias, int cin, int cout,

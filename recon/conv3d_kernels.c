@@ -6,6 +6,7 @@
 #include "recon/conv3d.h"
 #include "recon/conv3d_internal.h"
 
+#include <omp.h>
 #include <stdint.h>
 
 #if defined(__x86_64__) || defined(__i386__)

@@ -1,5 +1,8 @@
 #include "recon/depth_decompose.h"
 
+#include "recon/conv3d_bf16.h"
+#include "recon/team_share.h"
+
 #include <math.h>
 #include <string.h>
 
@@ -72,6 +75,25 @@ void slfm_depth_decompose_plane_team(const float *views, int nviews, int vh, int
         const float *s = shift + ((size_t)a * ndepths + d) * 2;
         view_plane(views + (size_t)a * vh * vw, vh, vw, s[0], s[1], y0, x0, g->h, g->w,
                    out + (size_t)a * g->cstride + g->origin, (size_t)g->wp);
+    }
+}
+
+void slfm_depth_decompose_plane_share(const float *views, int nviews, int vh, int vw, const float *shift,
+                                      int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out,
+                                      uint32_t *pairs)
+{
+    const size_t cs = g->cstride;
+    long p0, p1;
+    slfm_team_share((nviews + 1) / 2, &p0, &p1);
+    for (long p = p0; p < p1; p++) {
+        for (int a = (int)(2 * p); a < nviews && a <= 2 * p + 1; a++) {
+            const float *s = shift + ((size_t)a * ndepths + d) * 2;
+            view_plane(views + (size_t)a * vh * vw, vh, vw, s[0], s[1], y0, x0, g->h, g->w,
+                       out + (size_t)a * cs + g->origin, (size_t)g->wp);
+        }
+        if (pairs)
+            slfm_bf16_pairs_span(out + (size_t)(2 * p) * cs, 2 * p + 1 < nviews ? out + (size_t)(2 * p + 1) * cs : NULL,
+                                 pairs + (size_t)p * cs, cs);
     }
 }
 

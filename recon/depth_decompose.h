@@ -20,6 +20,12 @@ void slfm_depth_decompose_plane(const float *views, int nviews, int vh, int vw, 
 /* Team variant (see slfm_conv3d_plane_team in recon/conv3d.h). */
 void slfm_depth_decompose_plane_team(const float *views, int nviews, int vh, int vw, const float *shift,
                                      int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out);
+/* The calling thread's share of the team variant (views in pairs, split among the team), without its
+ * closing barrier. pairs: NULL, or a bf16 pair plane of nviews channels (recon/conv3d_bf16.h) that also
+ * receives the thread's planes rounded, pads included (the bf16 kernels, or the scalar rounding). */
+void slfm_depth_decompose_plane_share(const float *views, int nviews, int vh, int vw, const float *shift,
+                                      int ndepths, int d, int y0, int x0, const slfm_plane_geom *g, float *out,
+                                      uint32_t *pairs);
 
 /* Whole volume, plain layout: out [nviews][ndepths][vh][vw]. */
 void slfm_depth_decompose(const float *views, int nviews, int vh, int vw, const float *shift, int ndepths,

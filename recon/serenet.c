@@ -4,6 +4,7 @@
 #include "recon/depth_decompose.h"
 #include "recon/error.h"
 #include "recon/rng.h"
+#include "recon/team_share.h"
 
 #include <math.h>
 #include <omp.h>
@@ -189,16 +190,16 @@ double slfm_serenet_macs_kept(const slfm_serenet *net, int ndepths, int keep_fir
 
 /* ---- The streaming pass ------------------------------------------------------------------------- */
 
-/* Ring buffers: slot k of buffer b holds depth plane d with d % 3 == k. */
-enum { RING = 3 };
+/* Ring buffers: slot k of a ring holds depth plane d with d % RING == k. Four slots: a convolution reads
+ * depths d - 1 .. d + 1 of its input while, in the same step, its producer writes d + 2 (window_steps). */
+enum { RING = 4 };
 
 typedef struct {
     slfm_plane_geom g[3];          /* levels 0, 1, 2 */
     float *in_ring;                /* decomposed input, nviews channels, level 0 */
-    float *ring[SLFM_SERENET_CONVS]; /* ring of each conv's output (NULL where the output is consumed at once) */
-    float *tmp[3];                 /* single output planes: conv4 (lvl 0), conv6 (lvl 1), conv9 (lvl 2) */
+    float *ring[SLFM_SERENET_CONVS]; /* ring of each conv's output */
     float *up_ring[2];             /* upsampled conv4 (lvl 1) and conv6 (lvl 2) outputs */
-    uint32_t *pair_ring[SLFM_SERENET_CONVS]; /* bf16 only: each conv's input rounded to pair planes */
+    uint32_t *pair_ring[SLFM_SERENET_CONVS]; /* bf16 only: each conv's input rounded to pair planes, by its producer */
     float *plain;                  /* hook scratch: the largest plane unpadded */
     float *rows;                   /* one level-2 row per thread for the resampling passes */
     int *cols;                     /* final resize column tables: 2 x (output width) */
@@ -225,8 +226,6 @@ static void engine_free(engine *e)
         slfm_plane_free(e->ring[i]);
         slfm_plane_free((float *)e->pair_ring[i]);
     }
-    for (int i = 0; i < 3; i++)
-        slfm_plane_free(e->tmp[i]);
     for (int i = 0; i < 2; i++) {
         slfm_plane_free(e->up_ring[i]);
         slfm_linear_axis_free(&e->up_y[i]);
@@ -237,10 +236,6 @@ static void engine_free(engine *e)
     free(e->cols);
     memset(e, 0, sizeof *e);
 }
-
-/* Which convolutions write a ring (their output feeds the next conv directly). conv4, conv6 and conv9
- * write a single plane that is upsampled or resized at once. */
-static bool conv_has_ring(int i) { return i != 3 && i != 5 && i != 8; }
 
 static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool hook)
 {
@@ -253,12 +248,9 @@ static int engine_init(engine *e, const slfm_serenet *net, int h, int w, bool ho
     e->in_ring = slfm_plane_alloc(&e->g[0], RING * net->nviews);
     bool ok = e->in_ring != NULL;
     for (int i = 0; i < SLFM_SERENET_CONVS && ok; i++)
-        if (conv_has_ring(i))
-            ok = (e->ring[i] = slfm_plane_alloc(&e->g[conv_level[i]], RING * net->cout[i])) != NULL;
+        ok = (e->ring[i] = slfm_plane_alloc(&e->g[conv_level[i]], RING * net->cout[i])) != NULL;
     if (ok)
-        ok = (e->tmp[0] = slfm_plane_alloc(&e->g[0], net->cout[3])) && (e->tmp[1] = slfm_plane_alloc(&e->g[1], net->cout[5])) &&
-             (e->tmp[2] = slfm_plane_alloc(&e->g[2], net->cout[8])) &&
-             (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
+        ok = (e->up_ring[0] = slfm_plane_alloc(&e->g[1], RING * net->cout[3])) &&
              (e->up_ring[1] = slfm_plane_alloc(&e->g[2], RING * net->cout[5]));
     for (int i = 0; i < SLFM_SERENET_CONVS && ok; i++)
         if (net->bf16_layers >> i & 1)
@@ -380,9 +372,7 @@ size_t slfm_serenet_window_bytes(const slfm_serenet *net, int h, int w)
     }
     floats += plane_floats(&g[0], RING * net->nviews);
     for (int i = 0; i < SLFM_SERENET_CONVS; i++)
-        if (conv_has_ring(i))
-            floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
-    floats += plane_floats(&g[0], net->cout[3]) + plane_floats(&g[1], net->cout[5]) + plane_floats(&g[2], 1);
+        floats += plane_floats(&g[conv_level[i]], RING * net->cout[i]);
     floats += plane_floats(&g[1], RING * net->cout[3]) + plane_floats(&g[2], RING * net->cout[5]);
     for (int i = 0; i < SLFM_SERENET_CONVS; i++)
         if (net->bf16_layers >> i & 1)
@@ -406,56 +396,60 @@ static void ring_inputs(float *ring, const slfm_plane_geom *g, int channels, int
     *next = d + 1 < ndepths ? slot(ring, g, channels, d + 1) : NULL;
 }
 
-/* (Called by every thread of window_pass's team, as the functions below.) Conv k's output plane at depth
- * d from its input ring src (net->cin[k] channels, geometry g); first is the first depth this layer
- * computes (0, or later when leading depths are context it need not compute). With bf16 each input plane
- * is rounded into conv k's pair ring once, when first needed: planes first - 1 and first at d = first, and
- * plane d + 1, which the previous stage produced in this same step (d - 1 and d were rounded earlier; the
- * slot d + 1 overwrites held d - 2). */
-static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane_geom *g, float *src, int d, int D,
-                     int first, float *o)
+/* Slot d of conv k's input pair ring, or NULL where conv k runs in float32 (its producer then writes no
+ * pairs). */
+static uint32_t *pair_slot(const slfm_serenet *net, const engine *e, int k, int d)
 {
-    const int cin = net->cin[k];
+    if (!(net->bf16_layers >> k & 1))
+        return NULL;
+    const size_t ps = slfm_pair_plane_elems(&e->g[conv_level[k]], net->cin[k]);
+    return e->pair_ring[k] + ps * (size_t)(d % RING);
+}
+
+/* (Called by every thread of window_pass's team, as the functions below: each does its share, with no
+ * barrier.) Conv k's output plane at depth d, slot d of ring[k], from its input ring src (float32) or its
+ * input pair ring (bf16, written by the producer); pairs: NULL, or where the next conv wants this output
+ * rounded. */
+static void run_conv(const slfm_serenet *net, engine *e, int k, const slfm_plane_geom *g, float *src, int d, int D,
+                     uint32_t *pairs)
+{
+    float *o = slot(e->ring[k], g, net->cout[k], d);
     if (!(net->bf16_layers >> k & 1)) {
         const float *pv, *cu, *nx;
-        ring_inputs(src, g, cin, d, D, &pv, &cu, &nx);
-        slfm_conv3d_plane_team(&net->layer[k], g, pv, cu, nx, o);
+        ring_inputs(src, g, net->cin[k], d, D, &pv, &cu, &nx);
+        slfm_conv3d_plane_share(&net->layer[k], g, pv, cu, nx, o, pairs);
         return;
     }
-    uint32_t *pr = e->pair_ring[k];
-    const size_t ps = slfm_pair_plane_elems(g, cin);
-    if (d == first) {
-        if (d > 0)
-            slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d - 1), cin, pr + ps * (size_t)((d - 1) % RING));
-        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d), cin, pr + ps * (size_t)(d % RING));
-    }
-    if (d + 1 < D)
-        slfm_plane_to_bf16_pairs_team(g, slot(src, g, cin, d + 1), cin, pr + ps * (size_t)((d + 1) % RING));
-    const uint32_t *pv = d > 0 ? pr + ps * (size_t)((d - 1) % RING) : NULL;
-    const uint32_t *cu = pr + ps * (size_t)(d % RING);
-    const uint32_t *nx = d + 1 < D ? pr + ps * (size_t)((d + 1) % RING) : NULL;
-    slfm_conv3d_bf16_plane_team(&net->layer_bf16[k], g, pv, cu, nx, o);
+    const uint32_t *pv = d > 0 ? pair_slot(net, e, k, d - 1) : NULL;
+    const uint32_t *cu = pair_slot(net, e, k, d);
+    const uint32_t *nx = d + 1 < D ? pair_slot(net, e, k, d + 1) : NULL;
+    slfm_conv3d_bf16_plane_share(&net->layer_bf16[k], g, pv, cu, nx, o, pairs);
 }
 
 /* x2 bilinear upsampling of a padded plane into a padded plane of twice the size (PyTorch's
  * interpolate(scale_factor=2, align_corners=False) weights from the axis plans: interior outputs
  * 2k+1 and 2k+2 are 3/4 : 1/4 and 1/4 : 3/4 of inputs k and k+1, the edges clamp). Vertical blend of two
- * rows first (one vector loop), then the fixed horizontal pattern, so both loops vectorise. */
+ * rows into the calling thread's row buffer t first (one vector loop), then the fixed horizontal
+ * pattern, so both loops vectorise. The thread's share: output rows of channel pairs, each pair's two
+ * rows rounded into `pairs` (NULL: none) by the same thread. */
 static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_plane_geom *go, float *out,
-                       int channels, const slfm_linear_axis *ay, const slfm_linear_axis *ax, float *rows)
+                       int channels, const slfm_linear_axis *ay, const slfm_linear_axis *ax, float *t,
+                       uint32_t *pairs)
 {
-    const int oh = go->h, ow = go->w, iw = gi->w;
+    const int oh = go->h, ow = go->w, iw = gi->w, npairs = (channels + 1) / 2;
     const float a = ax->w0[1], b = ax->w1[1]; /* 0.75, 0.25 */
-    float *t = rows + (size_t)omp_get_thread_num() * (size_t)(iw + 16);
-#pragma omp for collapse(2) schedule(static)
-    for (int c = 0; c < channels; c++)
-        for (int y = 0; y < oh; y++) {
+    long k0, k1;
+    slfm_team_share((long)npairs * oh, &k0, &k1);
+    for (long task = k0; task < k1; task++) {
+        const int p = (int)(task / oh), y = (int)(task % oh);
+        const size_t row = go->origin + (size_t)y * go->wp;
+        for (int c = 2 * p; c < channels && c <= 2 * p + 1; c++) {
             const float *base = in + (size_t)c * gi->cstride + gi->origin;
             const float *r0 = base + (size_t)ay->i0[y] * gi->wp, *r1 = base + (size_t)ay->i1[y] * gi->wp;
             const float h0 = ay->w0[y], h1 = ay->w1[y];
             for (int x = 0; x < iw; x++)
                 t[x] = h0 * r0[x] + h1 * r1[x];
-            float *o = out + (size_t)c * go->cstride + go->origin + (size_t)y * go->wp;
+            float *o = out + (size_t)c * go->cstride + row;
             o[0] = ax->w0[0] * t[ax->i0[0]] + ax->w1[0] * t[ax->i1[0]];
             for (int k = 0; k + 1 < iw; k++) {
                 o[2 * k + 1] = a * t[k] + b * t[k + 1];
@@ -463,6 +457,11 @@ static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_pl
             }
             o[ow - 1] = ax->w0[ow - 1] * t[ax->i0[ow - 1]] + ax->w1[ow - 1] * t[ax->i1[ow - 1]];
         }
+        if (pairs)
+            slfm_bf16_pairs_span(out + (size_t)(2 * p) * go->cstride + row,
+                                 2 * p + 1 < channels ? out + (size_t)(2 * p + 1) * go->cstride + row : NULL,
+                                 pairs + (size_t)p * go->cstride + row, (size_t)ow);
+    }
 }
 
 /* The hook runs on one thread of the team (the others wait at the end of the single). */
@@ -478,8 +477,8 @@ static void call_hook(const slfm_serenet_window *win, engine *e, slfm_serenet_st
     }
 }
 
-/* Stage clocks, kept by thread 0 of the team: every stage ends at the team's barrier, so its time is
- * the stage's. */
+/* Stage clocks, kept by thread 0 of the team: its own share of each stage (its waits at the step barrier
+ * are in no stage). */
 static double tick(const slfm_serenet_window *win) { return win->seconds ? omp_get_wtime() : 0; }
 
 static void tock(const slfm_serenet_window *win, slfm_serenet_stage stage, double t0)
@@ -493,25 +492,30 @@ static int clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v;
 /* Final resize of conv9's plane (level 2, window-local) into rows [oy0, oy1) x [ox0, ox1) of the global
  * resize, whose source indices are global level-2 pixels: shift them by the window's origin. The two
  * source rows are blended first (a vector loop), then each output column gathers two samples through
- * column tables made once per call. */
+ * the column tables of resize_columns. The calling thread's share of the rows. */
+static void resize_columns(const slfm_serenet_window *win, const slfm_plane_geom *g, int *cols)
+{
+    const slfm_resize_plan *p = win->final;
+    const int nx = win->ox1 - win->ox0, sx = 4 * win->x0, wmax = g->w - 1;
+    for (int i = 0; i < nx; i++) {
+        cols[i] = clampi(p->x.i0[win->ox0 + i] - sx, 0, wmax);
+        cols[nx + i] = clampi(p->x.i1[win->ox0 + i] - sx, 0, wmax);
+    }
+}
+
 static void final_resize(const slfm_serenet_window *win, const slfm_plane_geom *g, const float *plane, float *out,
-                         float *rows, int *cols)
+                         float *t, const int *cols)
 {
     const slfm_resize_plan *p = win->final;
     const int ny = win->oy1 - win->oy0, nx = win->ox1 - win->ox0;
-    const int sy = 4 * win->y0, sx = 4 * win->x0, hmax = g->h - 1, wmax = g->w - 1, w = g->w;
+    const int sy = 4 * win->y0, hmax = g->h - 1, w = g->w;
     const float *base = plane + g->origin;
-    int *c0 = cols, *c1 = cols + nx;
-#pragma omp single
-    for (int i = 0; i < nx; i++) {
-        c0[i] = clampi(p->x.i0[win->ox0 + i] - sx, 0, wmax);
-        c1[i] = clampi(p->x.i1[win->ox0 + i] - sx, 0, wmax);
-    }
+    const int *c0 = cols, *c1 = cols + nx;
     const float *w0 = p->x.w0 + win->ox0, *w1 = p->x.w1 + win->ox0;
-    float *t = rows + (size_t)omp_get_thread_num() * (size_t)(w + 16);
-#pragma omp for schedule(static)
-    for (int j = 0; j < ny; j++) {
-        const int gy = win->oy0 + j;
+    long j0, j1;
+    slfm_team_share(ny, &j0, &j1);
+    for (long j = j0; j < j1; j++) {
+        const int gy = win->oy0 + (int)j;
         const float *r0 = base + (size_t)clampi(p->y.i0[gy] - sy, 0, hmax) * g->wp;
         const float *r1 = base + (size_t)clampi(p->y.i1[gy] - sy, 0, hmax) * g->wp;
         const float h0 = p->y.w0[gy], h1 = p->y.w1[gy];
@@ -538,109 +542,122 @@ static int window_check(const slfm_serenet *net, const slfm_serenet_window *win)
     return 0;
 }
 
-/* window_pass's steps, run by every thread of its team. */
+/* The pass's stages, in order; each reads the previous one's output (PASS_UP1 and PASS_UP2 the convs
+ * before them, conv 5 and conv 7 the upsampled rings). */
+enum {
+    PASS_INPUT = 0,  /* depth decomposition */
+    PASS_CONV1 = 1,  /* ... PASS_CONV1 + 3 = conv4 */
+    PASS_UP1 = 5,
+    PASS_CONV5 = 6,  /* and conv6 */
+    PASS_UP2 = 8,
+    PASS_CONV7 = 9,  /* conv7, conv8, conv9 */
+    PASS_OUTPUT = 12,
+    PASS_STAGES = 13,
+    PASS_LAG = 2,    /* stage s runs depth t - PASS_LAG * s at step t */
+};
+
+/* The convolution a pass stage runs (-1: none), and its stage for hooks and clocks. */
+static int pass_conv(int s)
+{
+    return s >= PASS_CONV1 && s < PASS_UP1 ? s - PASS_CONV1 : s == PASS_CONV5 || s == PASS_CONV5 + 1 ? s - 2
+           : s >= PASS_CONV7 && s < PASS_OUTPUT                                                      ? s - 3
+                                                                                                   : -1;
+}
+
+static slfm_serenet_stage pass_stage(int s)
+{
+    const int k = pass_conv(s);
+    return k >= 0 ? (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + k)
+           : s == PASS_INPUT ? SLFM_SERENET_STAGE_INPUT
+           : s == PASS_UP1   ? SLFM_SERENET_STAGE_UP1
+           : s == PASS_UP2   ? SLFM_SERENET_STAGE_UP2
+                             : SLFM_SERENET_STAGE_OUTPUT;
+}
+
+/* Convolutions still to run after a stage's output: how far in depth beyond the kept planes the stage
+ * must compute for the kept outputs to be exact. */
+static int pass_context(int s)
+{
+    const int k = pass_conv(s);
+    return s == PASS_INPUT ? 9 : k >= 0 ? 8 - k : s == PASS_UP1 ? 5 : s == PASS_UP2 ? 3 : 0;
+}
+
+/* window_pass's steps, run by every thread of its team.
+ *
+ * Software-pipelined through depth: at step t stage s computes depth d = t - 2 s. Its inputs, depths
+ * d - 1 .. d + 1 of the stage before, were computed at steps t - 5, t - 3 and t - 1, so they are complete
+ * when the step starts; what the stage before writes in this step (depth d + 2) goes to a ring slot no
+ * reader of this step uses (RING = 4). So the stages of a step are independent: each thread does its share
+ * of every stage and the team meets once per step, at one barrier. (With a lag of 1, as before, every
+ * stage needed its own barrier, ~22 per depth plane; with OMP_WAIT_POLICY=passive each is a sleep and a
+ * wake-up, and at 18 x 18 views they took a third of the pass.) Nothing else may be shared between the
+ * stages of a step: each thread has its own row buffer, bf16 pair planes are rounded by the producing
+ * stage, each position by the thread that wrote it. A hook adds a barrier after each stage (it reads
+ * whole planes). */
 static void window_steps(const slfm_serenet *net, const slfm_serenet_window *win, engine *e)
 {
     const int D = win->ndepths, V = net->nviews;
     const size_t out_plane = (size_t)(win->oy1 - win->oy0) * (win->ox1 - win->ox0);
-    const slfm_plane_geom *g0 = &e->g[0], *g1 = &e->g[1], *g2 = &e->g[2];
+    const slfm_plane_geom *g0 = &e->g[0], *g2 = &e->g[2];
     const slfm_conv3d_layer *L = net->layer;
-    /* Depths whose output is wanted, and per stage the depths computed: stage s (9 - s more layers to go)
-     * only within 9 - s of the kept ones, which are all that the kept outputs depend on. */
+    /* Depths whose output is wanted, and per stage the depths computed. */
     const int keep0 = win->keep_count ? win->keep_first : 0, keep1 = win->keep_count ? keep0 + win->keep_count : D;
-    int lo[10], hi[10];
-    for (int s = 0; s <= 9; s++) {
-        lo[s] = keep0 - (9 - s) > 0 ? keep0 - (9 - s) : 0;
-        hi[s] = keep1 + (9 - s) < D ? keep1 + (9 - s) : D;
+    int lo[PASS_STAGES], hi[PASS_STAGES];
+    for (int s = 0; s < PASS_STAGES; s++) {
+        const int c = pass_context(s);
+        lo[s] = keep0 - c > 0 ? keep0 - c : 0;
+        hi[s] = keep1 + c < D ? keep1 + c : D;
     }
-    /* Stage s computes depth t - s at step t: by then stage s - 1 has produced depth t - s + 1, the last
-     * input it needs, and the ring slot it overwrites held a depth no longer needed. */
-    for (int t = 0; t < D + 9; t++) {
-        for (int s = 0; s <= 9; s++) {
-            const int d = t - s;
+    /* This thread's row buffer for the resamplings, which may run beside each other in one step. */
+    float *row = e->rows + (size_t)omp_get_thread_num() * ((size_t)g2->w + 16);
+#pragma omp single
+    resize_columns(win, g2, e->cols);
+    for (int t = 0; t < D + PASS_LAG * (PASS_STAGES - 1); t++) {
+        for (int s = 0; s < PASS_STAGES; s++) {
+            const int d = t - PASS_LAG * s;
             if (d < lo[s] || d >= hi[s])
                 continue;
-            switch (s) {
-            case 0: {
+            const double t0 = tick(win);
+            const int k = pass_conv(s);
+            const slfm_plane_geom *g = NULL;
+            const float *plane = NULL;
+            int channels = 0;
+            if (s == PASS_INPUT) {
+                g = g0, channels = V;
                 float *o = slot(e->in_ring, g0, V, d);
-                const double t0 = tick(win);
-                slfm_depth_decompose_plane_team(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0, g0, o);
-                tock(win, SLFM_SERENET_STAGE_INPUT, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_INPUT, d, g0, o, V);
-                break;
+                slfm_depth_decompose_plane_share(win->views, V, win->vh, win->vw, win->shift, D, d, win->y0, win->x0,
+                                                 g0, o, pair_slot(net, e, 0, d));
+                plane = o;
+            } else if (k >= 0) {
+                g = &e->g[conv_level[k]], channels = L[k].cout;
+                float *src = k == 0 ? e->in_ring : k == 4 ? e->up_ring[0] : k == 6 ? e->up_ring[1] : e->ring[k - 1];
+                /* Pairs for the next conv, unless an upsampling comes first (conv4, conv6) or none follows. */
+                uint32_t *pairs = k == 3 || k == 5 || k == 8 ? NULL : pair_slot(net, e, k + 1, d);
+                run_conv(net, e, k, g, src, d, D, pairs);
+                plane = slot(e->ring[k], g, channels, d);
+            } else if (s == PASS_UP1 || s == PASS_UP2) {
+                const int u = s == PASS_UP2, kin = u ? 5 : 3;
+                const slfm_plane_geom *gi = &e->g[u], *go = &e->g[u + 1];
+                g = go, channels = L[kin].cout;
+                float *o = slot(e->up_ring[u], go, channels, d);
+                upsample2x(gi, slot(e->ring[kin], gi, channels, d), go, o, channels, &e->up_y[u], &e->up_x[u], row,
+                           pair_slot(net, e, kin + 1, d));
+                plane = o;
+            } else {
+                final_resize(win, g2, slot(e->ring[8], g2, 1, d), win->out + (size_t)d * out_plane, row, e->cols);
             }
-            case 1:
-            case 2:
-            case 3: {
-                float *src = s == 1 ? e->in_ring : e->ring[s - 2];
-                float *o = slot(e->ring[s - 1], g0, L[s - 1].cout, d);
-                const double t0 = tick(win);
-                run_conv(net, e, s - 1, g0, src, d, D, lo[s], o);
-                tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g0, o, L[s - 1].cout);
-                break;
-            }
-            case 4: {
-                double t0 = tick(win);
-                run_conv(net, e, 3, g0, e->ring[2], d, D, lo[s], e->tmp[0]);
-                tock(win, SLFM_SERENET_STAGE_CONV1 + 3, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 3, d, g0, e->tmp[0], L[3].cout);
-                float *u = slot(e->up_ring[0], g1, L[3].cout, d);
-                t0 = tick(win);
-                upsample2x(g0, e->tmp[0], g1, u, L[3].cout, &e->up_y[0], &e->up_x[0], e->rows);
-                tock(win, SLFM_SERENET_STAGE_UP1, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_UP1, d, g1, u, L[3].cout);
-                /* conv5 reads this ring directly. */
-                break;
-            }
-            case 5: {
-                float *o = slot(e->ring[4], g1, L[4].cout, d);
-                const double t0 = tick(win);
-                run_conv(net, e, 4, g1, e->up_ring[0], d, D, lo[s], o);
-                tock(win, SLFM_SERENET_STAGE_CONV1 + 4, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 4, d, g1, o, L[4].cout);
-                break;
-            }
-            case 6: {
-                double t0 = tick(win);
-                run_conv(net, e, 5, g1, e->ring[4], d, D, lo[s], e->tmp[1]);
-                tock(win, SLFM_SERENET_STAGE_CONV1 + 5, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 5, d, g1, e->tmp[1], L[5].cout);
-                float *u = slot(e->up_ring[1], g2, L[5].cout, d);
-                t0 = tick(win);
-                upsample2x(g1, e->tmp[1], g2, u, L[5].cout, &e->up_y[1], &e->up_x[1], e->rows);
-                tock(win, SLFM_SERENET_STAGE_UP2, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_UP2, d, g2, u, L[5].cout);
-                break;
-            }
-            case 7:
-            case 8: {
-                float *src = s == 7 ? e->up_ring[1] : e->ring[6];
-                float *o = slot(e->ring[s - 1], g2, L[s - 1].cout, d);
-                const double t0 = tick(win);
-                run_conv(net, e, s - 1, g2, src, d, D, lo[s], o);
-                tock(win, (slfm_serenet_stage)s, t0);
-                call_hook(win, e, (slfm_serenet_stage)(SLFM_SERENET_STAGE_CONV1 + s - 1), d, g2, o, L[s - 1].cout);
-                break;
-            }
-            case 9: {
-                double t0 = tick(win);
-                run_conv(net, e, 8, g2, e->ring[7], d, D, lo[s], e->tmp[2]);
-                tock(win, SLFM_SERENET_STAGE_CONV1 + 8, t0);
-                call_hook(win, e, SLFM_SERENET_STAGE_CONV1 + 8, d, g2, e->tmp[2], 1);
-                float *o = win->out + (size_t)d * out_plane;
-                t0 = tick(win);
-                final_resize(win, g2, e->tmp[2], o, e->rows, e->cols);
-                tock(win, SLFM_SERENET_STAGE_OUTPUT, t0);
-                if (win->hook) {
+            tock(win, pass_stage(s), t0);
+            if (win->hook) {
+#pragma omp barrier
+                if (s == PASS_OUTPUT) {
 #pragma omp single
                     win->hook(win->hook_ctx, SLFM_SERENET_STAGE_OUTPUT, d, 1, win->oy1 - win->oy0,
-                              win->ox1 - win->ox0, o);
-                }
-                break;
-            }
+                              win->ox1 - win->ox0, win->out + (size_t)d * out_plane);
+                } else
+                    call_hook(win, e, pass_stage(s), d, g, plane, channels);
             }
         }
+#pragma omp barrier
     }
 }
 

@@ -155,7 +155,9 @@ typedef struct {
     int keep_first, keep_count;
     slfm_serenet_hook_fn hook;
     void *hook_ctx;
-    double *seconds;      /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (for benchmarks) */
+    /* NULL, or [SLFM_SERENET_STAGES]: wall seconds of thread 0's share of each stage, added (benchmarks;
+     * its waits at the pass's barriers are in no stage). */
+    double *seconds;
 } slfm_serenet_window;
 
 /* Bytes of working memory a pass over an h x w window takes (planes, not the output). */
@@ -189,7 +191,7 @@ typedef struct {
      * 0: the published network exactly (its end planes next to the padding). Costs (D + 2m) / D the time. */
     int depth_margin;
     slfm_serenet_work *work; /* NULL, or filled with the work done and skipped */
-    double *seconds;  /* NULL, or [SLFM_SERENET_STAGES] wall seconds added per stage (benchmarks) */
+    double *seconds;  /* NULL, or [SLFM_SERENET_STAGES]: as slfm_serenet_window.seconds (benchmarks) */
 } slfm_serenet_options;
 
 void slfm_serenet_options_default(slfm_serenet_options *opt);

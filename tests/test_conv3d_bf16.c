@@ -14,6 +14,7 @@
 #include "tests/check.h"
 #include "tests/conv3d_test_util.h"
 
+#include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -205,6 +206,48 @@ static void check_serenet(void)
     slfm_serenet_free(&net);
 }
 
+/* slfm_conv3d_bf16_plane_share with a pair plane, by a team of T on one plane: the output equals one thread's
+ * bit for bit, the pairs are that output rounded, pads included (each tile rounded by the
+ * thread that computed it); plane sizes give every block length of both shapes. */
+static void check_share_pairs(int cin, int cout, int H, int W, int T, uint64_t seed)
+{
+    slfm_rng r;
+    slfm_rng_seed(&r, seed);
+    slfm_plane_geom g;
+    CHECK(slfm_plane_geom_init(&g, H, W) == 0);
+    float *w = malloc(sizeof(float) * (size_t)cout * cin * 27), *b = malloc(sizeof(float) * (size_t)cout);
+    fill(w, (size_t)cout * cin * 27, &r, 1.0 / sqrt(27.0 * cin));
+    fill(b, (size_t)cout, &r, 0.1);
+    slfm_conv3d_bf16_layer L;
+    CHECK(slfm_conv3d_bf16_layer_init(&L, w, b, cin, cout, 0.1f) == 0);
+    float *in = slfm_plane_alloc(&g, 3 * cin), *want = slfm_plane_alloc(&g, cout), *got = slfm_plane_alloc(&g, cout);
+    float *plain = malloc(sizeof(float) * (size_t)3 * cin * H * W);
+    fill(plain, (size_t)3 * cin * H * W, &r, 1);
+    slfm_plane_pack(&g, plain, 3 * cin, in);
+    const size_t ps = slfm_pair_plane_elems(&g, cin);
+    uint32_t *inp = slfm_pair_plane_alloc(&g, 3 * 2 * L.cpairs);
+    for (int k = 0; k < 3; k++)
+        slfm_plane_to_bf16_pairs(&g, in + (size_t)k * cin * g.cstride, cin, inp + (size_t)k * ps);
+    uint32_t *pairs = slfm_pair_plane_alloc(&g, cout), *ref = slfm_pair_plane_alloc(&g, cout);
+#pragma omp parallel num_threads(1) /* the reference: one thread computes every tile */
+    slfm_conv3d_bf16_plane_team(&L, &g, inp, inp + ps, inp + 2 * ps, want);
+#pragma omp parallel num_threads(T)
+    {
+        slfm_conv3d_bf16_plane_share(&L, &g, inp, inp + ps, inp + 2 * ps, got, pairs);
+#pragma omp barrier
+    }
+    slfm_plane_to_bf16_pairs(&g, want, cout, ref);
+    CHECK_MSG(memcmp(want, got, sizeof(float) * g.cstride * (size_t)cout) == 0, "%d->%d %dx%d, %d threads: output",
+              cin, cout, H, W, T);
+    CHECK_MSG(memcmp(ref, pairs, sizeof(uint32_t) * slfm_pair_plane_elems(&g, cout)) == 0,
+              "%d->%d %dx%d, %d threads: pairs", cin, cout, H, W, T);
+    slfm_plane_free(in), slfm_plane_free(want), slfm_plane_free(got);
+    slfm_plane_free((float *)inp), slfm_plane_free((float *)pairs), slfm_plane_free((float *)ref);
+    free(plain), free(w), free(b);
+    slfm_conv3d_bf16_layer_free(&L);
+    slfm_plane_geom_free(&g);
+}
+
 int main(void)
 {
     check_rounding();
@@ -224,6 +267,22 @@ int main(void)
     check_shape(3, 5, 2, 1, 1, 0.1f, 5);   /* a partial block of output channels, a 1x1 plane */
     check_shape(2, 9, 1, 2, 40, 1.0f, 6);  /* no activation, one depth */
     check_shape(1, 1, 1, 1, 1, 0.1f, 7);
+    /* The balanced tiling: every block length of both shapes, teams of 1, 2, 3 and 5. */
+    const int saved = omp_get_max_threads();
+    uint64_t seed = 100;
+    for (int T = 1; T <= 5; T += T < 3 ? 1 : 2) {
+        omp_set_num_threads(T);
+        const int hs[4] = {1, 2, 3, 5}, ws[4] = {3, 8, 15, 31};
+        for (int i = 0; i < 4; i++)
+            for (int j = 0; j < 4; j++) {
+                check_shape(3, 8, 2, hs[i], ws[j], 0.1f, seed++);
+                check_shape(2, 1, 2, hs[i], ws[j], 0.1f, seed++);
+            }
+        check_share_pairs(5, 8, 7, 13, T, seed++);
+        check_share_pairs(4, 1, 18, 18, T, seed++);
+        check_share_pairs(3, 6, 2, 5, T, seed++);
+    }
+    omp_set_num_threads(saved);
     check_serenet();
     return check_exit();
 }

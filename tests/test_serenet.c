@@ -4,6 +4,7 @@
  * tests/py/test_serenet_torch.py. */
 #include "recon/error.h"
 #include "recon/array_util.h"
+#include "recon/conv3d_bf16.h"
 #include "recon/rng.h"
 #include "recon/serenet.h"
 #include "tests/check.h"
@@ -210,8 +211,90 @@ static void bad_shift(void)
     slfm_serenet_free(&net);
 }
 
+/* The streaming pass without a hook (one barrier per depth step, every stage's work split among the team
+ * with no barrier between stages) against the plain forward, at depth counts shorter and longer than its
+ * pipeline (13 stages, 2 steps apart) and at team sizes 1 to 7 on however many cores there are: the
+ * volume is the same bit for bit at every team size (the tiles and their arithmetic do not depend on it, so
+ * a stage reading a plane before its producer finished shows as a difference), with and without a depth
+ * margin, and with the bf16 layers where the CPU has them (their pair planes are rounded by the producing
+ * stage). */
+static void team_sizes(void)
+{
+    enum { V = 7, H = 11, W = 13 };
+    slfm_serenet net;
+    CHECK(slfm_serenet_init(&net, V) == 0);
+    slfm_serenet_init_random(&net, 31);
+    CHECK(slfm_serenet_prepare(&net) == 0);
+    const int saved = omp_get_max_threads();
+    const int depths[3] = {1, 3, 40}, teams[5] = {1, 2, 3, 4, 7};
+    const unsigned masks[3] = {0, SLFM_SERENET_BF16_LAYERS, 0x15};
+    const int nmasks = slfm_conv_bf16_available() ? 3 : 1;
+    slfm_rng r;
+    slfm_rng_seed(&r, 32);
+    float *views = malloc(sizeof(float) * V * H * W), *shift = malloc(sizeof(float) * V * 40 * 2);
+    for (int i = 0; i < V * H * W; i++)
+        views[i] = (float)slfm_rng_range(&r, 0, 10);
+    for (int i = 0; i < V * 40 * 2; i++)
+        shift[i] = (float)slfm_rng_range(&r, -2.5, 2.5);
+    for (int di = 0; di < 3; di++) {
+        const int D = depths[di];
+        /* The plain reference (float32) for mask 0. */
+        slfm_serenet_acts acts;
+        CHECK(slfm_serenet_acts_alloc(&acts, &net, D, H, W) == 0);
+        CHECK(slfm_serenet_forward_plain(&net, &acts, views, shift) == 0);
+        const int oh = acts.height[SLFM_SERENET_STAGE_OUTPUT], ow = acts.width[SLFM_SERENET_STAGE_OUTPUT];
+        const size_t n = (size_t)D * oh * ow;
+        slfm_resize_plan fp;
+        CHECK(slfm_resize_plan_init(&fp, 4 * H, 4 * W, oh, ow) == 0);
+        for (int mi = 0; mi < nmasks; mi++) {
+            CHECK(slfm_serenet_set_bf16_layers(&net, masks[mi]) == 0);
+            for (int kept = 0; kept < 2; kept++) {
+                float *first = malloc(sizeof(float) * n), *out = malloc(sizeof(float) * n);
+                for (int ti = 0; ti < 5; ti++) {
+                    omp_set_num_threads(teams[ti]);
+                    memset(out, 0xff, sizeof(float) * n);
+                    slfm_serenet_window win = {.views = views, .vh = H, .vw = W, .shift = shift, .ndepths = D,
+                                               .h = H, .w = W, .final = &fp, .oy1 = oh, .ox1 = ow, .out = out};
+                    if (kept && D > 2) { /* the middle planes only, the rest context */
+                        win.keep_first = 1;
+                        win.keep_count = D - 2;
+                    }
+                    CHECK_MSG(slfm_serenet_forward_window(&net, &win) == 0, "%s", slfm_error());
+                    const size_t k0 = (size_t)win.keep_first * oh * ow;
+                    const size_t k1 = win.keep_count ? k0 + (size_t)win.keep_count * oh * ow : n;
+                    if (ti == 0)
+                        memcpy(first, out, sizeof(float) * n);
+                    else
+                        CHECK_MSG(memcmp(first + k0, out + k0, sizeof(float) * (k1 - k0)) == 0,
+                                  "D %d mask 0x%x kept %d: %d threads differ from 1", D, masks[mi], kept, teams[ti]);
+                    if (masks[mi] == 0) {
+                        const float *ref = acts.mem + acts.offset[SLFM_SERENET_STAGE_OUTPUT];
+                        double emax = 0, vmax = 1e-30;
+                        for (size_t i = k0; i < k1; i++) {
+                            emax = fmax(emax, fabs((double)out[i] - ref[i]));
+                            vmax = fmax(vmax, fabs(ref[i]));
+                        }
+                        CHECK_MSG(emax / vmax < 1e-5, "D %d kept %d, %d threads: rel max err %g", D, kept, teams[ti],
+                                  emax / vmax);
+                    }
+                }
+                free(first);
+                free(out);
+            }
+        }
+        CHECK(slfm_serenet_set_bf16_layers(&net, 0) == 0);
+        slfm_resize_plan_free(&fp);
+        slfm_serenet_acts_free(&acts);
+    }
+    omp_set_num_threads(saved);
+    free(views);
+    free(shift);
+    slfm_serenet_free(&net);
+}
+
 int main(void)
 {
+    team_sizes();
     extend_shifts();
     bad_shift();
     macs_kept();

@@ -17,12 +17,19 @@ if ! command -v "$cc" >/dev/null; then
     echo "fuzz: no clang; skipping" >&2
     exit 77
 fi
-src=(recon/safetensors.c recon/serenet_io.c recon/serenet.c recon/conv3d.c recon/conv3d_kernels.c recon/conv3d_bf16.c
+src=(recon/safetensors.c recon/serenet_io.c recon/serenet.c recon/conv3d.c
      recon/depth_decompose.c recon/resample.c recon/array_util.c recon/error.c recon/fileio.c recon/json_util.c
      recon/rng.c tests/fuzz/fuzz_safetensors.c)
-if ! (cd "$root" && "$cc" -std=gnu17 -O1 -g -D_GNU_SOURCE -fno-math-errno -ffp-contract=fast -fopenmp -I. \
-        -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined "${src[@]}" -ljansson -lm \
-        -o "$work/fuzz_safetensors") 2>"$work/build.log"; then
+# The convolution kernels (linked, never reached from the parser) are built with ASan alone: their dozens
+# of unrolled register-tile instantiations take clang minutes under -fno-sanitize-recover=undefined.
+kernels=(recon/conv3d_kernels.c recon/conv3d_bf16.c)
+flags=(-std=gnu17 -O1 -g -D_GNU_SOURCE -fno-math-errno -ffp-contract=fast -fopenmp -I.)
+if ! (cd "$root" &&
+      for k in "${kernels[@]}"; do
+          "$cc" "${flags[@]}" -fsanitize=fuzzer-no-link,address -c "$k" -o "$work/$(basename "$k" .c).o" || exit 1
+      done &&
+      "$cc" "${flags[@]}" -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined "${src[@]}" \
+          "$work/conv3d_kernels.o" "$work/conv3d_bf16.o" -ljansson -lm -o "$work/fuzz_safetensors") 2>"$work/build.log"; then
     if grep -qiE 'fuzzer|omp|cannot find|not found' "$work/build.log"; then
         echo "fuzz: clang cannot build a libFuzzer target here; skipping" >&2
         tail -3 "$work/build.log" >&2
