@@ -372,7 +372,7 @@ static int run_serenet(const mode_ctx *mc, const sim_dataset *ds, bool axial, bo
     const double t0 = omp_get_wtime() - t_motion;
     if (axial) {
         int oh, ow;
-        if (slfm_fserenet_reconstruct(mc->fnet, views, ds->mh, ds->mw, shift, D, vol, &oh, &ow) != 0)
+        if (slfm_fserenet_reconstruct(mc->fnet, views, ds->mh, ds->mw, shift, D, SLFM_SERENET_DEPTH_MARGIN_DEFAULT, vol, &oh, &ow) != 0)
             goto out;
         *seconds = omp_get_wtime() - t0;
         *work = 1;

@@ -350,7 +350,7 @@ int cmd_bench_trained(int argc, char **argv)
             }
             if (fmodel) {
                 t0 = cli_now_s();
-                if (slfm_fserenet_reconstruct(&fnet, meas, size, size, shift, D, &vol, &oh, &ow) != 0)
+                if (slfm_fserenet_reconstruct(&fnet, meas, size, size, shift, D, depth_margin, &vol, &oh, &ow) != 0)
                     goto fail;
                 res[4].seconds = cli_now_s() - t0;
                 if (score(&sc, vol, names[4], &res[4]) != 0)

@@ -319,7 +319,7 @@ static int run_serenet(const recon_args *a)
     int oh, ow;
     int rrc;
     if (axial) {
-        rrc = slfm_fserenet_reconstruct(&fnet, views, vh, vw, shift, c->ndepths, &vol, &oh, &ow);
+        rrc = slfm_fserenet_reconstruct(&fnet, views, vh, vw, shift, c->ndepths, a->depth_margin, &vol, &oh, &ow);
         skips.net_first = 0;
         skips.net_count = c->ndepths;
     } else {
@@ -392,7 +392,7 @@ int cmd_recon(int argc, char **argv)
         {"patch", 0, CLI_INT, &a.patch, "serenet: patch side in measurement pixels (0: automatic)", false},
         {"overlap", 0, CLI_INT, &a.overlap, "serenet: patch overlap in measurement pixels (0: automatic)", false},
         {"depth-margin", 0, CLI_INT, &a.depth_margin,
-         "serenet: planes also computed beyond each end of the depth range and cropped (default 6; 0: the "
+         "serenet, fserenet: planes also computed beyond each end of the depth range and cropped (default 6; 0: the "
          "published network, with a false sheet at the end planes, docs/serenet.md)", false},
         {"full-depth", 0, CLI_FLAG, &a.full_depth,
          "serenet: model every depth (default: only the occupied depths found in the views, plus margins)", false},

@@ -98,10 +98,14 @@ void slfm_fserenet_free(slfm_fserenet *f);
 
 /* Inference with SeReNet's reference scaling: views [V][vh][vw] raw (their 1 % quantile is subtracted),
  * shift [V][ndepths][2] (measurement pixels). *out (malloc'd, the caller frees) [ndepths][oh][ow] =
- * 100 * max(network output, 0). One whole-volume pass, no patches: about 150 floats per input voxel of
- * the base plus 40 per padded head voxel (some 1.3 GB for 49 x 101 x 99 x 99 views). */
+ * 100 * max(network output, 0). depth_margin m in [0, 1000]: as SeReNet's (recon/serenet.h), the network
+ * also runs over m planes beyond each end of the table (shifts extended by slfm_serenet_extend_shifts)
+ * and those planes are cropped; 0 is the network over the given depths exactly. One whole-volume pass,
+ * no patches: about 150 floats per input voxel of the base plus 40 per padded head voxel (some 1.3 GB
+ * for 49 x 101 x 99 x 99 views, (ndepths + 2m) / ndepths that with a margin). Fails, naming what was
+ * wrong, on bad sizes or margin, a non-finite shift (its view and depth in the caller's table). */
 int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh, int vw, const float *shift,
-                              int ndepths, float **out, int *oh, int *ow);
+                              int ndepths, int depth_margin, float **out, int *oh, int *ow);
 
 /* ---- Supervised fine-tuning of the head ---------------------------------------------------------- */
 

@@ -146,30 +146,47 @@ int slfm_fserenet_save(const slfm_serenet *base, const slfm_fserenet_head *head,
 }
 
 int slfm_fserenet_reconstruct(const slfm_fserenet *f, const float *views, int vh, int vw, const float *shift,
-                              int ndepths, float **out, int *oh, int *ow)
+                              int ndepths, int depth_margin, float **out, int *oh, int *ow)
 {
     *out = NULL;
-    const size_t npix = (size_t)f->base.nviews * vh * vw;
+    const int V = f->base.nviews, m = depth_margin, E = ndepths + 2 * m;
+    if (vh < 1 || vw < 1 || ndepths < 1)
+        return slfm_fail("fserenet: views %d x %d, %d depths: sizes must be positive", vh, vw, ndepths);
+    if (m < 0 || m > 1000)
+        return slfm_fail("fserenet: depth margin %d must be in [0, 1000]", m);
+    /* Checked before the extension spreads a bad value (and moves the depth the message names). */
+    const long long bad = slfm_find_nonfinite(shift, (size_t)V * ndepths * 2);
+    if (bad >= 0)
+        return slfm_fail("fserenet: centroid shift of view %lld, depth %lld is not finite", bad / 2 / ndepths,
+                         (bad / 2) % ndepths);
+    const size_t npix = (size_t)V * vh * vw;
     float q;
     if (slfm_quantile(views, npix, 0.01, &q) != 0)
         return -1;
-    float *scaled = malloc(sizeof(float) * npix);
-    if (!scaled)
+    float *scaled = malloc(sizeof(float) * npix), *ext = malloc(sizeof(float) * 2 * (size_t)V * E);
+    if (!scaled || !ext) {
+        free(scaled);
+        free(ext);
         return slfm_fail("fserenet: out of memory");
+    }
     for (size_t i = 0; i < npix; i++)
         scaled[i] = views[i] - q;
+    slfm_serenet_extend_shifts(shift, V, ndepths, m, ext);
     slfm_fserenet_acts a;
-    int rc = slfm_fserenet_acts_alloc(&a, &f->base, ndepths, vh, vw);
+    int rc = slfm_fserenet_acts_alloc(&a, &f->base, E, vh, vw);
     if (rc == 0)
-        rc = slfm_fserenet_forward(&f->base, &f->head, &a, scaled, shift);
+        rc = slfm_fserenet_forward(&f->base, &f->head, &a, scaled, ext);
     free(scaled);
+    free(ext);
     if (rc == 0) {
-        const size_t n = (size_t)ndepths * a.oh * a.ow;
+        /* Planes m .. m + ndepths - 1 of the extended pass: the caller's depths. */
+        const size_t plane = (size_t)a.oh * a.ow, n = (size_t)ndepths * plane;
         float *v = malloc(sizeof(float) * n);
         if (!v)
             rc = slfm_fail("fserenet: out of memory for the volume");
+        const float *src = a.out + (size_t)m * plane;
         for (size_t i = 0; rc == 0 && i < n; i++)
-            v[i] = a.out[i] > 0 ? a.out[i] * 100.0f : 0.0f;
+            v[i] = src[i] > 0 ? src[i] * 100.0f : 0.0f;
         *out = v;
         *oh = a.oh;
         *ow = a.ow;

@@ -16,6 +16,7 @@ c_tests = {
   'conv3d_backward' : 'test_conv3d_backward.c',
   'conv3d_bf16' : 'test_conv3d_bf16.c',
   'fserenet_loss' : 'test_fserenet_loss.c',
+  'fserenet_margin' : 'test_fserenet_margin.c',
   'safetensors' : 'test_safetensors.c',
   'serenet' : 'test_serenet.c',
   'serenet_train' : 'test_serenet_train.c',
