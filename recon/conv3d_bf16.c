@@ -96,42 +96,27 @@ uint32_t *slfm_pair_plane_alloc(const slfm_plane_geom *g, int channels)
 /* Positions per conversion task: 64 vectors, so a plane splits into enough tasks for the threads. */
 enum { CONVERT_CHUNK = 1024 };
 
-/* Positions [k0, k1) of one channel pair (b NULL: an odd last channel, paired with zeros). */
-static BF16_TARGET void pairs_chunk(const float *a, const float *b, uint32_t *o, size_t k0, size_t k1)
+/* The 16 positions of mask m of one channel pair, rounded (b NULL: an odd last channel, paired with
+ * zeros); positions outside m read nothing and come out 0. */
+static inline __attribute__((always_inline)) BF16_TARGET __m512i pair_vector(const float *a, const float *b,
+                                                                             __mmask16 m)
 {
-    for (size_t k = k0; k < k1; k += 16) {
-        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
-        __m512i v = lo;
-        if (b) {
-            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
-            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
-        }
-        _mm512_storeu_si512((void *)(o + k), v);
-    }
+    const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, a)));
+    if (!b)
+        return lo;
+    const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, b)));
+    return _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
 }
 
 /* n positions of one channel pair, any n (a masked tail: nothing past o[n - 1] is written). */
 static BF16_TARGET void pairs_span(const float *a, const float *b, uint32_t *o, size_t n)
 {
     size_t k = 0;
-    for (; k + 16 <= n; k += 16) {
-        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(a + k)));
-        __m512i v = lo;
-        if (b) {
-            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(b + k)));
-            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
-        }
-        _mm512_storeu_si512((void *)(o + k), v);
-    }
+    for (; k + 16 <= n; k += 16)
+        _mm512_storeu_si512((void *)(o + k), pair_vector(a + k, b ? b + k : NULL, (__mmask16)0xffff));
     if (k < n) {
         const __mmask16 m = (__mmask16)((1u << (n - k)) - 1);
-        const __m512i lo = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, a + k)));
-        __m512i v = lo;
-        if (b) {
-            const __m512i hi = _mm512_cvtepu16_epi32((__m256i)_mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(m, b + k)));
-            v = _mm512_or_si512(lo, _mm512_slli_epi32(hi, 16));
-        }
-        _mm512_mask_storeu_epi32((void *)(o + k), m, v);
+        _mm512_mask_storeu_epi32((void *)(o + k), m, pair_vector(a + k, b ? b + k : NULL, m));
     }
 }
 
@@ -147,8 +132,9 @@ static void to_pairs(const slfm_plane_geom *g, const float *plane, int channels,
         const long p = t / nchunk;
         const size_t k0 = (size_t)(t % nchunk) * CONVERT_CHUNK;
         const size_t k1 = k0 + CONVERT_CHUNK < cs ? k0 + CONVERT_CHUNK : cs;
-        pairs_chunk(plane + (size_t)(2 * p) * cs, 2 * p + 1 < channels ? plane + (size_t)(2 * p + 1) * cs : NULL,
-                    pairs + (size_t)p * cs, k0, k1);
+        const float *a = plane + (size_t)(2 * p) * cs + k0;
+        const float *b = 2 * p + 1 < channels ? plane + (size_t)(2 * p + 1) * cs + k0 : NULL;
+        pairs_span(a, b, pairs + (size_t)p * cs + k0, k1 - k0);
     }
 }
 

@@ -44,40 +44,40 @@ static void check_shape(int cin, int cout, int D, int H, int W, float slope, uin
  * included, so every tile was rounded once by the thread that computed it. */
 static void check_share_pairs(int isa, int cin, int cout, int H, int W, int T, uint64_t seed)
 {
-    slfm_rng r;
-    slfm_rng_seed(&r, seed);
-    slfm_plane_geom g;
-    CHECK(slfm_plane_geom_init(&g, H, W) == 0);
-    float *w = malloc(sizeof(float) * (size_t)cout * cin * 27), *b = malloc(sizeof(float) * (size_t)cout);
-    fill(w, (size_t)cout * cin * 27, &r, 1.0 / sqrt(27.0 * cin));
-    fill(b, (size_t)cout, &r, 0.1);
+    share_case c;
+    share_case_init(&c, cin, cout, H, W, seed);
+    const slfm_plane_geom *g = &c.g;
     slfm_conv3d_layer L;
-    CHECK(slfm_conv3d_layer_init(&L, w, b, cin, cout, 0.1f, isa) == 0);
-    float *in = slfm_plane_alloc(&g, 3 * cin), *want = slfm_plane_alloc(&g, cout), *got = slfm_plane_alloc(&g, cout);
-    float *plain = malloc(sizeof(float) * (size_t)3 * cin * H * W);
-    fill(plain, (size_t)3 * cin * H * W, &r, 1);
-    slfm_plane_pack(&g, plain, 3 * cin, in);
-    const float *pv = in, *cu = in + g.cstride * (size_t)cin, *nx = in + 2 * g.cstride * (size_t)cin;
-    uint32_t *pairs = (uint32_t *)slfm_plane_alloc(&g, (cout + 1) / 2), *ref = (uint32_t *)slfm_plane_alloc(&g, (cout + 1) / 2);
+    CHECK(slfm_conv3d_layer_init(&L, c.w, c.b, cin, cout, 0.1f, isa) == 0);
+    float *want = slfm_plane_alloc(g, cout), *got = slfm_plane_alloc(g, cout);
+    const float *pv = c.in, *cu = c.in + g->cstride * (size_t)cin, *nx = c.in + 2 * g->cstride * (size_t)cin;
+    uint32_t *pairs = (uint32_t *)slfm_plane_alloc(g, (cout + 1) / 2), *ref = (uint32_t *)slfm_plane_alloc(g, (cout + 1) / 2);
 #pragma omp parallel num_threads(1) /* the reference: one thread computes every tile */
-    slfm_conv3d_plane_team(&L, &g, pv, cu, nx, want);
+    slfm_conv3d_plane_team(&L, g, pv, cu, nx, want);
 #pragma omp parallel num_threads(T)
     {
-        slfm_conv3d_plane_share(&L, &g, pv, cu, nx, got, pairs);
+        slfm_conv3d_plane_share(&L, g, pv, cu, nx, got, pairs);
 #pragma omp barrier
     }
-    for (int c = 0; c < cout; c += 2)
-        slfm_bf16_pairs_span(want + (size_t)c * g.cstride, c + 1 < cout ? want + (size_t)(c + 1) * g.cstride : NULL,
-                             ref + (size_t)(c / 2) * g.cstride, g.cstride);
-    CHECK_MSG(memcmp(want, got, sizeof(float) * g.cstride * (size_t)cout) == 0, "%s %d->%d %dx%d, %d threads: output",
+    for (int k = 0; k < cout; k += 2)
+        slfm_bf16_pairs_span(want + (size_t)k * g->cstride, k + 1 < cout ? want + (size_t)(k + 1) * g->cstride : NULL,
+                             ref + (size_t)(k / 2) * g->cstride, g->cstride);
+    CHECK_MSG(memcmp(want, got, sizeof(float) * g->cstride * (size_t)cout) == 0, "%s %d->%d %dx%d, %d threads: output",
               slfm_conv_isa_name((slfm_conv_isa)isa), cin, cout, H, W, T);
-    CHECK_MSG(memcmp(ref, pairs, sizeof(uint32_t) * g.cstride * (size_t)((cout + 1) / 2)) == 0,
+    CHECK_MSG(memcmp(ref, pairs, sizeof(uint32_t) * g->cstride * (size_t)((cout + 1) / 2)) == 0,
               "%s %d->%d %dx%d, %d threads: pairs", slfm_conv_isa_name((slfm_conv_isa)isa), cin, cout, H, W, T);
-    slfm_plane_free(in), slfm_plane_free(want), slfm_plane_free(got), slfm_plane_free((float *)pairs),
-        slfm_plane_free((float *)ref);
-    free(plain), free(w), free(b);
+    slfm_plane_free(want), slfm_plane_free(got), slfm_plane_free((float *)pairs), slfm_plane_free((float *)ref);
     slfm_conv3d_layer_free(&L);
-    slfm_plane_geom_free(&g);
+    share_case_free(&c);
+}
+
+static void share_pairs_all_isas(int T, uint64_t *seed)
+{
+    for (int isa = 0; isa <= (int)slfm_conv_isa_detect(); isa++) {
+        check_share_pairs(isa, 5, 8, 7, 13, T, (*seed)++);
+        check_share_pairs(isa, 4, 1, 18, 18, T, (*seed)++);
+        check_share_pairs(isa, 3, 6, 2, 5, T, (*seed)++); /* a partial channel block: pairs 0-1 and 2 */
+    }
 }
 
 int main(void)
@@ -91,25 +91,9 @@ int main(void)
     check_shape(3, 5, 2, 1, 1, 0.1f, 5);   /* a partial block of output channels, a 1x1 plane */
     check_shape(2, 9, 1, 2, 40, 1.0f, 6);  /* no activation, one depth */
     check_shape(1, 1, 1, 1, 1, 0.1f, 7);
-    /* The balanced tiling: planes of 1 to 26 vectors give every block length of both register shapes
-     * (1 .. kv vectors), split among teams of 1, 2, 3 and 5 by work. */
-    const int saved = omp_get_max_threads();
-    uint64_t seed = 100;
-    for (int T = 1; T <= 5; T += T < 3 ? 1 : 2) {
-        omp_set_num_threads(T);
-        const int hs[4] = {1, 2, 3, 5}, ws[4] = {3, 8, 15, 31};
-        for (int i = 0; i < 4; i++)
-            for (int j = 0; j < 4; j++) {
-                check_shape(3, 8, 2, hs[i], ws[j], 0.1f, seed++);
-                check_shape(2, 1, 2, hs[i], ws[j], 0.1f, seed++);
-            }
-        for (int isa = 0; isa <= (int)slfm_conv_isa_detect(); isa++) {
-            check_share_pairs(isa, 5, 8, 7, 13, T, seed++);
-            check_share_pairs(isa, 4, 1, 18, 18, T, seed++);
-            check_share_pairs(isa, 3, 6, 2, 5, T, seed++); /* a partial channel block: pairs 0-1 and 2 */
-        }
-    }
-    omp_set_num_threads(saved);
+    /* The balanced tiling: every block length of both shapes, split among teams by work; the share
+     * functions' pair planes on every kernel set. */
+    sweep_tilings(check_shape, share_pairs_all_isas);
 
     /* Geometry: pads are zero, mask marks exactly the samples. */
     slfm_plane_geom g;

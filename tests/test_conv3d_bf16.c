@@ -211,41 +211,40 @@ static void check_serenet(void)
  * thread that computed it); plane sizes give every block length of both shapes. */
 static void check_share_pairs(int cin, int cout, int H, int W, int T, uint64_t seed)
 {
-    slfm_rng r;
-    slfm_rng_seed(&r, seed);
-    slfm_plane_geom g;
-    CHECK(slfm_plane_geom_init(&g, H, W) == 0);
-    float *w = malloc(sizeof(float) * (size_t)cout * cin * 27), *b = malloc(sizeof(float) * (size_t)cout);
-    fill(w, (size_t)cout * cin * 27, &r, 1.0 / sqrt(27.0 * cin));
-    fill(b, (size_t)cout, &r, 0.1);
+    share_case c;
+    share_case_init(&c, cin, cout, H, W, seed);
+    const slfm_plane_geom *g = &c.g;
     slfm_conv3d_bf16_layer L;
-    CHECK(slfm_conv3d_bf16_layer_init(&L, w, b, cin, cout, 0.1f) == 0);
-    float *in = slfm_plane_alloc(&g, 3 * cin), *want = slfm_plane_alloc(&g, cout), *got = slfm_plane_alloc(&g, cout);
-    float *plain = malloc(sizeof(float) * (size_t)3 * cin * H * W);
-    fill(plain, (size_t)3 * cin * H * W, &r, 1);
-    slfm_plane_pack(&g, plain, 3 * cin, in);
-    const size_t ps = slfm_pair_plane_elems(&g, cin);
-    uint32_t *inp = slfm_pair_plane_alloc(&g, 3 * 2 * L.cpairs);
+    CHECK(slfm_conv3d_bf16_layer_init(&L, c.w, c.b, cin, cout, 0.1f) == 0);
+    float *want = slfm_plane_alloc(g, cout), *got = slfm_plane_alloc(g, cout);
+    const size_t ps = slfm_pair_plane_elems(g, cin);
+    uint32_t *inp = slfm_pair_plane_alloc(g, 3 * 2 * L.cpairs);
     for (int k = 0; k < 3; k++)
-        slfm_plane_to_bf16_pairs(&g, in + (size_t)k * cin * g.cstride, cin, inp + (size_t)k * ps);
-    uint32_t *pairs = slfm_pair_plane_alloc(&g, cout), *ref = slfm_pair_plane_alloc(&g, cout);
+        slfm_plane_to_bf16_pairs(g, c.in + (size_t)k * cin * g->cstride, cin, inp + (size_t)k * ps);
+    uint32_t *pairs = slfm_pair_plane_alloc(g, cout), *ref = slfm_pair_plane_alloc(g, cout);
 #pragma omp parallel num_threads(1) /* the reference: one thread computes every tile */
-    slfm_conv3d_bf16_plane_team(&L, &g, inp, inp + ps, inp + 2 * ps, want);
+    slfm_conv3d_bf16_plane_team(&L, g, inp, inp + ps, inp + 2 * ps, want);
 #pragma omp parallel num_threads(T)
     {
-        slfm_conv3d_bf16_plane_share(&L, &g, inp, inp + ps, inp + 2 * ps, got, pairs);
+        slfm_conv3d_bf16_plane_share(&L, g, inp, inp + ps, inp + 2 * ps, got, pairs);
 #pragma omp barrier
     }
-    slfm_plane_to_bf16_pairs(&g, want, cout, ref);
-    CHECK_MSG(memcmp(want, got, sizeof(float) * g.cstride * (size_t)cout) == 0, "%d->%d %dx%d, %d threads: output",
+    slfm_plane_to_bf16_pairs(g, want, cout, ref);
+    CHECK_MSG(memcmp(want, got, sizeof(float) * g->cstride * (size_t)cout) == 0, "%d->%d %dx%d, %d threads: output",
               cin, cout, H, W, T);
-    CHECK_MSG(memcmp(ref, pairs, sizeof(uint32_t) * slfm_pair_plane_elems(&g, cout)) == 0,
+    CHECK_MSG(memcmp(ref, pairs, sizeof(uint32_t) * slfm_pair_plane_elems(g, cout)) == 0,
               "%d->%d %dx%d, %d threads: pairs", cin, cout, H, W, T);
-    slfm_plane_free(in), slfm_plane_free(want), slfm_plane_free(got);
+    slfm_plane_free(want), slfm_plane_free(got);
     slfm_plane_free((float *)inp), slfm_plane_free((float *)pairs), slfm_plane_free((float *)ref);
-    free(plain), free(w), free(b);
     slfm_conv3d_bf16_layer_free(&L);
-    slfm_plane_geom_free(&g);
+    share_case_free(&c);
+}
+
+static void share_pairs(int T, uint64_t *seed)
+{
+    check_share_pairs(5, 8, 7, 13, T, (*seed)++);
+    check_share_pairs(4, 1, 18, 18, T, (*seed)++);
+    check_share_pairs(3, 6, 2, 5, T, (*seed)++);
 }
 
 int main(void)
@@ -268,21 +267,7 @@ int main(void)
     check_shape(2, 9, 1, 2, 40, 1.0f, 6);  /* no activation, one depth */
     check_shape(1, 1, 1, 1, 1, 0.1f, 7);
     /* The balanced tiling: every block length of both shapes, teams of 1, 2, 3 and 5. */
-    const int saved = omp_get_max_threads();
-    uint64_t seed = 100;
-    for (int T = 1; T <= 5; T += T < 3 ? 1 : 2) {
-        omp_set_num_threads(T);
-        const int hs[4] = {1, 2, 3, 5}, ws[4] = {3, 8, 15, 31};
-        for (int i = 0; i < 4; i++)
-            for (int j = 0; j < 4; j++) {
-                check_shape(3, 8, 2, hs[i], ws[j], 0.1f, seed++);
-                check_shape(2, 1, 2, hs[i], ws[j], 0.1f, seed++);
-            }
-        check_share_pairs(5, 8, 7, 13, T, seed++);
-        check_share_pairs(4, 1, 18, 18, T, seed++);
-        check_share_pairs(3, 6, 2, 5, T, seed++);
-    }
-    omp_set_num_threads(saved);
+    sweep_tilings(check_shape, share_pairs);
     check_serenet();
     return check_exit();
 }
