@@ -292,17 +292,22 @@ void slfm_conv3d_bf16_plane_share(const slfm_conv3d_bf16_layer *L, const slfm_pl
 #endif
 }
 
-void slfm_bf16_pairs_span(const float *a, const float *b, uint32_t *o, size_t n)
+static void pairs_span_scalar(const float *a, const float *b, uint32_t *o, size_t n)
 {
-#ifdef SLFM_HAVE_BF16_KERNELS
-    if (slfm_conv_bf16_available()) {
-        pairs_span(a, b, o, n);
-        return;
-    }
-#endif
     for (size_t k = 0; k < n; k++)
         o[k] = (uint32_t)slfm_bf16_bits(a[k]) | (b ? (uint32_t)slfm_bf16_bits(b[k]) << 16 : 0u);
 }
+
+slfm_bf16_pairs_fn slfm_bf16_pairs_kernel(void)
+{
+#ifdef SLFM_HAVE_BF16_KERNELS
+    if (slfm_conv_bf16_available())
+        return pairs_span;
+#endif
+    return pairs_span_scalar;
+}
+
+void slfm_bf16_pairs_span(const float *a, const float *b, uint32_t *o, size_t n) { slfm_bf16_pairs_kernel()(a, b, o, n); }
 
 void slfm_conv_share_to_pairs(int mb, int kv, int vlen, int cout, const slfm_plane_geom *g, const float *out,
                               uint32_t *pairs)
@@ -313,6 +318,7 @@ void slfm_conv_share_to_pairs(int mb, int kv, int vlen, int cout, const slfm_pla
     slfm_conv_tiling_init(&tl, g->npos, vlen, kv, ncb);
     long t0, t1;
     slfm_conv_thread_tasks(&tl, omp_get_thread_num(), omp_get_num_threads(), &t0, &t1);
+    const slfm_bf16_pairs_fn round_pairs = slfm_bf16_pairs_kernel();
     for (long t = t0; t < t1; t++) {
         const long sb = t / ncb;
         const int cb = (int)(t % ncb);
@@ -320,8 +326,8 @@ void slfm_conv_share_to_pairs(int mb, int kv, int vlen, int cout, const slfm_pla
         const size_t n = (size_t)slfm_conv_block_len(&tl, sb) * (size_t)vlen;
         const int c0 = cb * mb, c1 = c0 + mb < cout ? c0 + mb : cout;
         for (int c = c0; c < c1; c += 2) /* c0 is even (mb even, or the one channel of a 1-channel layer) */
-            slfm_bf16_pairs_span(out + (size_t)c * cs + p, c + 1 < c1 ? out + (size_t)(c + 1) * cs + p : NULL,
-                                 pairs + (size_t)(c / 2) * cs + p, n);
+            round_pairs(out + (size_t)c * cs + p, c + 1 < c1 ? out + (size_t)(c + 1) * cs + p : NULL,
+                        pairs + (size_t)(c / 2) * cs + p, n);
     }
 }
 

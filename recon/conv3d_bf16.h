@@ -78,6 +78,10 @@ void slfm_conv3d_bf16_plane_share(const slfm_conv3d_bf16_layer *L, const slfm_pl
  * beyond: the calling thread alone, no OpenMP. The kernels' rounding where the CPU has them, else the
  * scalar slfm_bf16_bits. */
 void slfm_bf16_pairs_span(const float *a, const float *b, uint32_t *o, size_t n);
+/* The function slfm_bf16_pairs_span dispatches to (the kernels' rounding or the scalar one), for loops
+ * that round many spans: the choice reads cpuid and SLFM_CONV_ISA, so make it once per loop. */
+typedef void (*slfm_bf16_pairs_fn)(const float *a, const float *b, uint32_t *o, size_t n);
+slfm_bf16_pairs_fn slfm_bf16_pairs_kernel(void);
 
 /* Whole volumes in the plain layout, in [cin][D][H][W] -> out [cout][D][H][W] (for tests). */
 int slfm_conv3d_bf16_forward(float *out, const float *in, const float *weight, const float *bias, int cin, int cout,

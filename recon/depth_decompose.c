@@ -85,6 +85,7 @@ void slfm_depth_decompose_plane_share(const float *views, int nviews, int vh, in
     const size_t cs = g->cstride;
     long p0, p1;
     slfm_team_share((nviews + 1) / 2, &p0, &p1);
+    const slfm_bf16_pairs_fn round_pairs = pairs ? slfm_bf16_pairs_kernel() : NULL;
     for (long p = p0; p < p1; p++) {
         for (int a = (int)(2 * p); a < nviews && a <= 2 * p + 1; a++) {
             const float *s = shift + ((size_t)a * ndepths + d) * 2;
@@ -92,8 +93,8 @@ void slfm_depth_decompose_plane_share(const float *views, int nviews, int vh, in
                        out + (size_t)a * cs + g->origin, (size_t)g->wp);
         }
         if (pairs)
-            slfm_bf16_pairs_span(out + (size_t)(2 * p) * cs, 2 * p + 1 < nviews ? out + (size_t)(2 * p + 1) * cs : NULL,
-                                 pairs + (size_t)p * cs, cs);
+            round_pairs(out + (size_t)(2 * p) * cs, 2 * p + 1 < nviews ? out + (size_t)(2 * p + 1) * cs : NULL,
+                        pairs + (size_t)p * cs, cs);
     }
 }
 

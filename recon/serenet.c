@@ -440,6 +440,7 @@ static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_pl
     const float a = ax->w0[1], b = ax->w1[1]; /* 0.75, 0.25 */
     long k0, k1;
     slfm_team_share((long)npairs * oh, &k0, &k1);
+    const slfm_bf16_pairs_fn round_pairs = pairs ? slfm_bf16_pairs_kernel() : NULL;
     for (long task = k0; task < k1; task++) {
         const int p = (int)(task / oh), y = (int)(task % oh);
         const size_t row = go->origin + (size_t)y * go->wp;
@@ -458,9 +459,9 @@ static void upsample2x(const slfm_plane_geom *gi, const float *in, const slfm_pl
             o[ow - 1] = ax->w0[ow - 1] * t[ax->i0[ow - 1]] + ax->w1[ow - 1] * t[ax->i1[ow - 1]];
         }
         if (pairs)
-            slfm_bf16_pairs_span(out + (size_t)(2 * p) * go->cstride + row,
-                                 2 * p + 1 < channels ? out + (size_t)(2 * p + 1) * go->cstride + row : NULL,
-                                 pairs + (size_t)p * go->cstride + row, (size_t)ow);
+            round_pairs(out + (size_t)(2 * p) * go->cstride + row,
+                        2 * p + 1 < channels ? out + (size_t)(2 * p + 1) * go->cstride + row : NULL,
+                        pairs + (size_t)p * go->cstride + row, (size_t)ow);
     }
 }
 
