@@ -58,6 +58,8 @@ static json_t *data_spec_json(const data_spec *d)
         json_object_set_new(o, "read_sigma", json_real(s->read_sigma));
         json_object_set_new(o, "input_noise_sigma", json_real(s->input_noise_sigma));
         json_object_set_new(o, "depth_overhang_um", json_real(s->depth_overhang_um));
+        json_object_set_new(o, "blur_lo", json_real(s->blur_lo));
+        json_object_set_new(o, "blur_hi", json_real(s->blur_hi));
     } else {
         json_object_set_new(o, "dir", json_string(d->data_dir));
         json_object_set_new(o, "scale_lo", json_real(d->stored.scale_lo));
@@ -115,6 +117,14 @@ static int data_spec_from_json(data_spec *d, const char *text, const char *sourc
             else if (got == 1)
                 t->depth_overhang_um = v;
         }
+        /* Likewise: older runs had the default blur range. */
+        for (int k = 0; rc == 0 && k < 2; k++) {
+            const int got = slfm_json_number(o, k ? "blur_hi" : "blur_lo", false, source, &v);
+            if (got < 0)
+                rc = -1;
+            else if (got == 1)
+                *(k ? &t->blur_hi : &t->blur_lo) = v;
+        }
     } else if (rc == 0 && strcmp(d->kind, "data") == 0) {
         if (slfm_json_string(o, "dir", true, source, &s) == 1)
             snprintf(d->data_dir, sizeof d->data_dir, "%s", s);
@@ -158,7 +168,8 @@ static int parse_simulate(const char *arg, slfm_sim_train_options *s)
     return 0;
 }
 
-static int parse_range(const char *arg, const char *name, double *lo, double *hi)
+/* LO:HI or one value for both; zero_ok admits LO = 0 (a blur range), else 0 < LO (a photon range). */
+static int parse_range(const char *arg, const char *name, bool zero_ok, double *lo, double *hi)
 {
     char *end;
     *lo = strtod(arg, &end);
@@ -174,8 +185,8 @@ static int parse_range(const char *arg, const char *name, double *lo, double *hi
     } else {
         *hi = *lo;
     }
-    if (!(*lo > 0) || !(*hi >= *lo) || !isfinite(*hi))
-        return slfm_fail("%s '%s': need 0 < LO <= HI", name, arg);
+    if (!(zero_ok ? *lo >= 0 : *lo > 0) || !(*hi >= *lo) || !isfinite(*hi))
+        return slfm_fail("%s '%s': need %s LO <= HI", name, arg, zero_ok ? "0 <=" : "0 <");
     return 0;
 }
 
@@ -215,7 +226,7 @@ int cmd_train(int argc, char **argv)
             return cmd_train_axial(argc, argv);
     const char *preset = "63x-1.4", *psf_path = NULL, *data_dir = NULL, *simulate = NULL, *resume = NULL;
     const char *output = NULL, *ckpt_path = NULL, *log_path = NULL, *plot_path = NULL, *config_path = NULL;
-    const char *loss_name = NULL, *schedule = NULL, *photons = NULL, *cache_dir = NULL, *init = NULL;
+    const char *loss_name = NULL, *schedule = NULL, *photons = NULL, *blur = NULL, *cache_dir = NULL, *init = NULL;
     const char *init_model = NULL;
     int views_per_step = 0, patch = 0, steps = 0, threads = 0, ckpt_every = 100, sim_size = 0;
     int seed = -1;
@@ -229,6 +240,7 @@ int cmd_train(int argc, char **argv)
         {"simulate", 0, CLI_STRING, &simulate, "KIND[:N]: N simulated volumes (bubtub, beads, bubbles, tubes)", false},
         {"sim-size", 0, CLI_INT, &sim_size, "lateral volume-grid size of each simulated volume (default 277)", false},
         {"sim-depth-overhang", 0, CLI_DOUBLE, &overhang, "um: simulated objects also placed this far beyond the depth range's ends (default 0)", false},
+        {"sim-blur", 0, CLI_STRING, &blur, "bubtub's blur factor range LO:HI (sim/sample.h; default 0.5:3, the seed's)", false},
         {"photons", 0, CLI_STRING, &photons, "simulated peak photons LO:HI, log-uniform (default 200:3000)", false},
         {"config", 'c', CLI_STRING, &config_path, "training config JSON (e.g. from slfm noise-estimate)", false},
         {"views-per-step", 'k', CLI_INT, &views_per_step, "views compared per step (default 13)", false},
@@ -275,7 +287,7 @@ int cmd_train(int argc, char **argv)
     slfm_fft_default_reproducible();
     if (threads > 0)
         omp_set_num_threads(threads);
-    static const char *const run_options[] = {"data", "simulate", "sim-size", "sim-depth-overhang", "photons", "config",
+    static const char *const run_options[] = {"data", "simulate", "sim-size", "sim-depth-overhang", "sim-blur", "photons", "config",
                                               "views-per-step", "patch", "seed", "lr", "lr-final", "schedule", "init",
                                               "init-model", "loss", "mu", "sigma", "nonneg", "input-noise", NULL};
     if (resume) {
@@ -291,6 +303,10 @@ int cmd_train(int argc, char **argv)
     } else if (!isnan(overhang) && (!simulate || !(overhang >= 0 && overhang <= 1000))) {
         fprintf(stderr, "slfm train: --sim-depth-overhang %g: %s\n", overhang,
                 simulate ? "must be in [0, 1000] um" : "only applies to --simulate");
+        return 2;
+    }
+    if (!resume && blur && !simulate) {
+        fprintf(stderr, "slfm train: --sim-blur only applies to --simulate bubtub\n");
         return 2;
     }
 
@@ -412,8 +428,14 @@ int cmd_train(int argc, char **argv)
                 ds.sim.size = sim_size;
             if (!isnan(overhang))
                 ds.sim.depth_overhang_um = overhang;
-            if (photons && parse_range(photons, "--photons", &ds.sim.photons_lo, &ds.sim.photons_hi) != 0)
+            if (photons && parse_range(photons, "--photons", false, &ds.sim.photons_lo, &ds.sim.photons_hi) != 0)
                 return cli_fail("train", NULL);
+            if (blur && parse_range(blur, "--sim-blur", true, &ds.sim.blur_lo, &ds.sim.blur_hi) != 0)
+                return cli_fail("train", NULL);
+            if (blur && ds.sim.kind != SLFM_SAMPLE_BUBTUB) {
+                fprintf(stderr, "slfm train: --sim-blur only applies to --simulate bubtub (the other kinds are not blurred)\n");
+                return 2;
+            }
             /* The simulated camera is the loss's camera. */
             ds.sim.read_offset = cfg.loss.mu;
             ds.sim.read_sigma = cfg.loss.sigma;

@@ -22,7 +22,7 @@ int cmd_train_axial(int argc, char **argv)
     const char *preset = "63x-1.4", *psf_path = NULL, *cache_dir = NULL, *base_path = NULL, *simulate = "bubtub";
     const char *output = NULL, *log_path = NULL;
     int patch = 16, steps = 200, seed = 1, threads = 0, sim_size = 0, count = 4;
-    double lr = 1e-4, bead_radius = -1;
+    double lr = 1e-4, lr_final = -1, bead_radius = -1;
     bool axial = false, quiet = false;
     cli_option options[] = {
         {"finetune-axial", 0, CLI_FLAG, &axial, "fine-tune F-SeReNet's axial head (this mode)", false},
@@ -39,6 +39,7 @@ int cmd_train_axial(int argc, char **argv)
         {"steps", 0, CLI_INT, &steps, "steps (default 200)", false},
         {"seed", 0, CLI_INT, &seed, "seed of the head's weights and the data (default 1)", false},
         {"lr", 0, CLI_DOUBLE, &lr, "Adam learning rate (default 1e-4)", false},
+        {"lr-final", 0, CLI_DOUBLE, &lr_final, "cosine schedule from --lr to this over the steps (default: constant --lr)", false},
         {"log", 0, CLI_STRING, &log_path, "CSV log (default: OUTPUT with .csv)", false},
         {"threads", 't', CLI_INT, &threads, "worker threads (0: all cores)", false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no progress line", false},
@@ -62,6 +63,11 @@ int cmd_train_axial(int argc, char **argv)
     }
     if (patch < 2 || steps < 1 || count < 1 || seed < 0 || threads < 0 || !(lr > 0)) {
         fprintf(stderr, "slfm train --finetune-axial: need --patch >= 2, --steps >= 1, --volumes >= 1, --seed >= 0, --lr > 0\n");
+        return 2;
+    }
+    const bool cosine = cli_option_seen(&spec, "lr-final");
+    if (cosine && !(lr_final > 0 && lr_final <= lr)) {
+        fprintf(stderr, "slfm train --finetune-axial: --lr-final %g: expected 0 < lr-final <= --lr %g\n", lr_final, lr);
         return 2;
     }
     /* Estimated FFT plans: measured ones let the simulated data and the projection differ from process to
@@ -155,7 +161,7 @@ int cmd_train_axial(int argc, char **argv)
         slfm_fail_errno("%s", log_path);
         goto fail;
     }
-    fprintf(log, "step,loss,step_seconds,elapsed_seconds\n");
+    fprintf(log, "step,loss,step_seconds,elapsed_seconds,lr\n");
     slfm_rng rng;
     slfm_rng_seed(&rng, (uint64_t)seed * 7919u + 17u);
     const double start = cli_now_s();
@@ -163,11 +169,13 @@ int cmd_train_axial(int argc, char **argv)
     for (int s = 1; s <= steps; s++) {
         const double t0 = cli_now_s();
         double loss;
+        if (cosine)
+            adam.lr = slfm_lr_cosine(lr, lr_final, s - 1, steps);
         if (slfm_sim_train_next(src, &rng, input, meas, NULL, gt) != 0 ||
             slfm_fserenet_train_step(&base, &head, &adam, &acts, input, shift, gt, 100.0, grad, dout, &loss) != 0)
             goto fail;
         const double now = cli_now_s();
-        fprintf(log, "%d,%.9g,%.4f,%.2f\n", s, loss, now - t0, now - start);
+        fprintf(log, "%d,%.9g,%.4f,%.2f,%.9g\n", s, loss, now - t0, now - start, adam.lr);
         fflush(log);
         ema = isnan(ema) ? loss : 0.95 * ema + 0.05 * loss;
         if (!quiet)

@@ -58,3 +58,11 @@ int slfm_adam_step(slfm_adam *a, float *params, const float *grad)
     }
     return 0;
 }
+
+double slfm_lr_cosine(double lr, double lr_final, long long step, long long total)
+{
+    double f = (double)step / (double)total;
+    if (f > 1)
+        f = 1;
+    return lr_final + 0.5 * (lr - lr_final) * (1 + cos(M_PI * f));
+}

@@ -23,4 +23,8 @@ void slfm_adam_free(slfm_adam *a);
 /* One update of params[n] from grad[n]. Non-finite gradients are refused (nothing changes). */
 int slfm_adam_step(slfm_adam *a, float *params, const float *grad);
 
+/* The cosine learning-rate schedule: lr at step 0, lr_final at step >= total (> 0), half a cosine between.
+ * The trainers set a->lr to it before each step. */
+double slfm_lr_cosine(double lr, double lr_final, long long step, long long total);
+
 #endif

@@ -425,12 +425,7 @@ int slfm_trainer_loss_grad(slfm_serenet_trainer *t, const float *input, const fl
 
 static double lr_at(const slfm_train_config *c, long long step)
 {
-    if (c->schedule != SLFM_LR_COSINE)
-        return c->lr;
-    double f = (double)step / (double)c->total_steps;
-    if (f > 1)
-        f = 1;
-    return c->lr_final + 0.5 * (c->lr - c->lr_final) * (1 + cos(M_PI * f));
+    return c->schedule == SLFM_LR_COSINE ? slfm_lr_cosine(c->lr, c->lr_final, step, c->total_steps) : c->lr;
 }
 
 int slfm_trainer_step(slfm_serenet_trainer *t, const float *input, const float *meas, const float *expected,

@@ -296,6 +296,8 @@ void slfm_sample_options_default(slfm_sample_options *o)
     o->seed = 1;
     o->density_scale = 1;
     o->bead_radius_um = -1;
+    o->bubtub_blur_lo = 0.5;
+    o->bubtub_blur_hi = 3;
 }
 
 static const char *const kind_names[] = {"beads", "bubbles", "tubes", "bubtub"};
@@ -388,6 +390,10 @@ int slfm_sample_generate(const slfm_sample_options *opt, const slfm_volume_geome
     const double overhang = opt->depth_overhang_um;
     if (!(overhang >= 0 && overhang <= 1000))
         return slfm_fail("sample: depth overhang %g um must be in [0, 1000]", overhang);
+    if (opt->kind == SLFM_SAMPLE_BUBTUB &&
+        !(opt->bubtub_blur_lo >= 0 && opt->bubtub_blur_lo <= opt->bubtub_blur_hi && opt->bubtub_blur_hi <= 10))
+        return slfm_fail("sample: bubtub blur range %g..%g must satisfy 0 <= lo <= hi <= 10", opt->bubtub_blur_lo,
+                         opt->bubtub_blur_hi);
     sample_ctx s = {.g = g,
                     .extent = {g->depth * g->z_step_um + 2 * overhang, g->height * g->pixel_um, g->width * g->pixel_um},
                     .origin_z = -overhang};
@@ -427,7 +433,7 @@ int slfm_sample_generate(const slfm_sample_options *opt, const slfm_volume_geome
             goto out;
         {
             slfm_rng br = slfm_rng_fork(&root, CLASS_BLUR);
-            blur_s = slfm_rng_range(&br, 0.5, 3);
+            blur_s = slfm_rng_range(&br, opt->bubtub_blur_lo, opt->bubtub_blur_hi);
         }
         break;
     default: slfm_fail("sample: unknown kind %d", (int)opt->kind); goto out;

@@ -24,7 +24,9 @@
  *    intensity 20 + U(0, 500);
  *  - bubtub: the training mixture: tubes (80-100), bubbles (100-200), beads (1000-5000, radius
  *    U(0.122, 0.61) um) and 50 big beads (radius U(0.98, 8.8) um, intensity 40 + U(0, 200)) per ref
- *    volume, then a Gaussian blur sigma = s * (0.1, 0.1221, 0.1221) um (z, y, x), s ~ U(0.5, 3).
+ *    volume, then a Gaussian blur sigma = s * (0.1, 0.1221, 0.1221) um (z, y, x), s ~ U(0.5, 3) (the
+ *    seed's range; bubtub_blur_lo/hi change it: s = 0 is no blur, so a range reaching 0 also teaches
+ *    structure as sharp as the unblurred beads, bubbles and tubes).
  * Counts are drawn in their ranges, scaled by volume / ref volume * density_scale and rounded
  * stochastically; each class of an explicitly requested kind has at least one object.
  *
@@ -83,6 +85,8 @@ typedef struct {
     /* Extra blur sigma in um (z, y, x) applied after rasterising (bubtub adds its own random blur). */
     double blur_sigma_um[3];
     double depth_overhang_um;  /* placement box beyond each end of the depth range, um (0: none; <= 1000) */
+    /* bubtub only: its blur factor s ~ U(lo, hi), 0 <= lo <= hi <= 10 (default 0.5, 3). */
+    double bubtub_blur_lo, bubtub_blur_hi;
 } slfm_sample_options;
 
 void slfm_sample_options_default(slfm_sample_options *o);

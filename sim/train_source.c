@@ -33,6 +33,8 @@ void slfm_sim_train_options_default(slfm_sim_train_options *o)
     o->read_offset = 100;
     o->read_sigma = 2;
     o->input_noise_sigma = 3;
+    o->blur_lo = 0.5;
+    o->blur_hi = 3;
 }
 
 void slfm_sim_train_source_free(slfm_sim_train_source *s)
@@ -124,6 +126,8 @@ int slfm_sim_train_source_create(const slfm_sim_train_options *o, const slfm_psf
         if (o->kind == SLFM_SAMPLE_BEADS)
             so.bead_radius_um = o->bead_radius_um;
         so.depth_overhang_um = o->depth_overhang_um;
+        so.bubtub_blur_lo = o->blur_lo;
+        so.bubtub_blur_hi = o->blur_hi;
         if (slfm_sample_generate(&so, &g, s->vol[i], NULL) != 0) {
             free(probe);
             slfm_error_prefix("simulated training volume %d (seed %llu)", i, (unsigned long long)so.seed);

@@ -30,6 +30,7 @@ typedef struct {
     slfm_sample_kind kind;
     double bead_radius_um;      /* beads only (< 0: the default 0.25 um) */
     double depth_overhang_um;   /* objects placed this far beyond the depth range's ends (sim/sample.h; 0: none) */
+    double blur_lo, blur_hi;    /* bubtub only: its blur factor's range (sim/sample.h; default 0.5, 3) */
     int count;                  /* volumes */
     int size;                   /* lateral volume-grid pixels of each volume (>= the patch's OH) */
     uint64_t seed;              /* of the first volume */
@@ -40,7 +41,7 @@ typedef struct {
 } slfm_sim_train_options;
 
 /* bubtub, 4 volumes of 277 px (64 measurement pixels), seed 1000, photons 200..3000, scaling U(0.1, 1),
- * offset 100, read noise 2, input noise 3, no depth overhang. */
+ * offset 100, read noise 2, input noise 3, no depth overhang, bubtub blur factor U(0.5, 3). */
 void slfm_sim_train_options_default(slfm_sim_train_options *o);
 
 typedef struct slfm_sim_train_source slfm_sim_train_source;

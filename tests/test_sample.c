@@ -215,6 +215,59 @@ static void test_depth_overhang(void)
     free(v);
 }
 
+/* bubtub's blur range: the blur is drawn from its own stream, so the same seed with s fixed to 0 gives the
+ * unblurred objects, and blurring those by s's sigma gives the volume drawn with s; the default range is
+ * the seed's 0.5..3 (old training data stay what they were); bad ranges are refused by name. */
+static void test_bubtub_blur_range(void)
+{
+    const size_t n = (size_t)geo.depth * geo.height * geo.width;
+    float *sharp = malloc(sizeof(float) * n), *blurred = malloc(sizeof(float) * n), *dflt = malloc(sizeof(float) * n);
+    slfm_sample_options o;
+    slfm_sample_options_default(&o);
+    CHECK_CLOSE(o.bubtub_blur_lo, 0.5, 0);
+    CHECK_CLOSE(o.bubtub_blur_hi, 3, 0);
+    o.kind = SLFM_SAMPLE_BUBTUB;
+    o.seed = 41;
+    json_t *meta;
+    CHECK_MSG(slfm_sample_generate(&o, &geo, dflt, &meta) == 0, "%s", slfm_error());
+    const double s_default = json_real_value(json_array_get(json_object_get(meta, "blur_sigma_um"), 1)) / 0.1221;
+    CHECK_MSG(s_default >= 0.5 && s_default <= 3, "default blur factor %g", s_default);
+    json_decref(meta);
+    o.bubtub_blur_lo = o.bubtub_blur_hi = 0;
+    CHECK_MSG(slfm_sample_generate(&o, &geo, sharp, &meta) == 0, "%s", slfm_error());
+    CHECK_CLOSE(json_real_value(json_array_get(json_object_get(meta, "blur_sigma_um"), 2)), 0, 0);
+    json_decref(meta);
+    /* The default draw, reproduced from the sharp volume. */
+    o.bubtub_blur_lo = o.bubtub_blur_hi = s_default;
+    CHECK_MSG(slfm_sample_generate(&o, &geo, blurred, NULL) == 0, "%s", slfm_error());
+    double max_diff = 0, peak_sharp = 0, peak_blurred = 0;
+    for (size_t i = 0; i < n; i++) {
+        max_diff = fmax(max_diff, fabs(blurred[i] - dflt[i]));
+        peak_blurred = fmax(peak_blurred, dflt[i]);
+        peak_sharp = fmax(peak_sharp, sharp[i]);
+    }
+    CHECK_MSG(max_diff <= 1e-4 * peak_blurred, "blur factor %g given as a range of one: %g from the default draw",
+              s_default, max_diff);
+    CHECK_MSG(peak_sharp > 1.5 * peak_blurred, "unblurred peak %g, blurred %g", peak_sharp, peak_blurred);
+    const double sigma_vox[3] = {s_default * 0.1 / geo.z_step_um, s_default, s_default};
+    CHECK(slfm_gaussian_blur3d(sharp, geo.depth, geo.height, geo.width, sigma_vox) == 0);
+    max_diff = 0;
+    for (size_t i = 0; i < n; i++)
+        max_diff = fmax(max_diff, fabs(sharp[i] - dflt[i]));
+    CHECK_MSG(max_diff <= 1e-4 * peak_blurred, "the sharp volume blurred by s %g: %g from the drawn one", s_default,
+              max_diff);
+    const double bad[][2] = {{-0.1, 1}, {2, 1}, {0, 11}, {NAN, 1}, {0, NAN}};
+    for (int k = 0; k < 5; k++) {
+        o.bubtub_blur_lo = bad[k][0];
+        o.bubtub_blur_hi = bad[k][1];
+        CHECK(slfm_sample_generate(&o, &geo, sharp, NULL) != 0);
+        CHECK_MSG(strstr(slfm_error(), "blur range") != NULL, "%s", slfm_error());
+    }
+    free(sharp);
+    free(blurred);
+    free(dflt);
+}
+
 static void test_aberration(void)
 {
     double z[SLFM_ZERNIKE_MAX + 1], z2[SLFM_ZERNIKE_MAX + 1];
@@ -243,5 +296,6 @@ int main(void)
     test_blur();
     test_determinism();
     test_depth_overhang();
+    test_bubtub_blur_range();
     return check_exit();
 }

@@ -3,6 +3,7 @@
 `slfm bench trained --fserenet` scores it; the loader refuses broken files with one line naming them."""
 import csv
 import json
+import math
 import os
 import struct
 import subprocess
@@ -127,6 +128,25 @@ def test_loader_errors(setup, tmp_path):
         r = recon(p)
         assert r.returncode == 1 and msg in r.stderr and str(p) in r.stderr, (name, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (name, r.stderr)
+
+
+def test_finetune_cosine_schedule(setup, tmp_path):
+    """--lr-final: a cosine from --lr to it over the steps (the log's lr column against the formula);
+    --lr-final equal to --lr is the constant run, byte for byte; a final rate above --lr is refused."""
+    d, psf, base, f = setup
+    common = ["--finetune-axial", "--base", base, "--psf", psf, "--volumes", 1, "--sim-size", 48, "--patch", 8,
+              "--steps", 3, "--seed", 5, "-q"]
+    run("train", *common, "--lr", "1e-3", "--lr-final", "1e-3", "-o", tmp_path / "same.safetensors")
+    assert (tmp_path / "same.safetensors").read_bytes() == f.read_bytes()
+    run("train", *common, "--lr", "1e-3", "--lr-final", "1e-4", "-o", tmp_path / "cos.safetensors")
+    lrs = [float(r["lr"]) for r in csv.DictReader(open(tmp_path / "cos.csv"))]
+    want = [1e-4 + 0.5 * (1e-3 - 1e-4) * (1 + math.cos(math.pi * s / 3)) for s in range(3)]
+    assert np.allclose(lrs, want, rtol=1e-8), (lrs, want)
+    assert [float(r["lr"]) for r in csv.DictReader(open(d / "f.csv"))] == [1e-3] * 3
+    assert (tmp_path / "cos.safetensors").read_bytes() != f.read_bytes()
+    r = run("train", *common, "--lr", "1e-4", "--lr-final", "1e-3", "-o", tmp_path / "x.safetensors", check=False)
+    assert r.returncode == 2 and "--lr-final 0.001" in r.stderr
+    assert not (tmp_path / "x.safetensors").exists()
 
 
 def test_finetune_on_beads_and_bad_radius(setup, tmp_path):

@@ -83,6 +83,35 @@ def test_depth_overhang_changes_the_data_and_survives_resume(psf, tmp_path):
     assert r.returncode == 2 and "--sim-depth-overhang cannot be combined with --resume" in r.stderr
 
 
+def test_sim_blur_range_changes_the_data_and_survives_resume(psf, tmp_path):
+    """--sim-blur LO:HI sets bubtub's blur factor range (sim/sample.h): the seed's 0.5:3 is the default, so
+    giving it changes nothing; an unblurred range gives other data and other weights, and the checkpoint
+    records it for resume."""
+    d, a, b, c = (tmp_path / f"{n}.safetensors" for n in "dabc")
+    train(psf, d, "--steps", 3)
+    train(psf, a, "--steps", 3, "--sim-blur", "0.5:3")
+    assert a.read_bytes() == d.read_bytes()
+    train(psf, a, "--steps", 3, "--sim-blur", 0)
+    assert a.read_bytes() != d.read_bytes()
+    train(psf, b, "--steps", 2, "--sim-blur", 0)
+    run("train", "--resume", tmp_path / "b.ckpt.safetensors", "--steps", 3, "-q", "-o", b)
+    assert a.read_bytes() == b.read_bytes()
+    for bad, why in [("1:0.5", "--sim-blur '1:0.5': need 0 <= LO <= HI"), ("-1", "need 0 <= LO <= HI"),
+                     ("x", "expected LO:HI or a single value")]:
+        r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-blur", bad, "-o", c, check=False)
+        assert r.returncode == 1 and why in r.stderr, r.stderr
+    r = run("train", "--psf", psf, "--simulate", "bubtub:2", "--sim-blur", "0:11", "--sim-size", 48, "--patch", 8,
+            "-o", c, check=False)
+    assert r.returncode == 1 and "bubtub blur range 0..11" in r.stderr, r.stderr
+    r = run("train", "--psf", psf, "--simulate", "tubes:2", "--sim-blur", "0:1", "-o", c, check=False)
+    assert r.returncode == 2 and "--sim-blur only applies to --simulate bubtub" in r.stderr
+    r = run("train", "--psf", psf, "--data", tmp_path, "--sim-blur", "0:1", "-o", c, check=False)
+    assert r.returncode == 2 and "--sim-blur only applies to --simulate bubtub" in r.stderr
+    r = run("train", "--resume", tmp_path / "b.ckpt.safetensors", "--sim-blur", 0, "--steps", 4, "-q", "-o", b,
+            check=False)
+    assert r.returncode == 2 and "--sim-blur cannot be combined with --resume" in r.stderr
+
+
 def test_sigint_checkpoints_and_resumes(psf, tmp_path):
     out = tmp_path / "s.safetensors"
     p = subprocess.Popen([SLFM, "train", "--psf", str(psf), "--simulate", "bubtub:1", "--sim-size", "48", "--patch",
