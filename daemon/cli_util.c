@@ -150,3 +150,25 @@ double cli_load_average(void)
     }
     return l;
 }
+
+/* LO:HI or one value for both; zero_ok admits LO = 0 (a blur range), else 0 < LO (a photon range). */
+int cli_parse_range(const char *arg, const char *name, bool zero_ok, double *lo, double *hi)
+{
+    char *end;
+    *lo = strtod(arg, &end);
+    if (end == arg)
+        return slfm_fail("%s '%s': expected LO:HI or a single value", name, arg);
+    if (*end == ':') {
+        const char *b = end + 1;
+        *hi = strtod(b, &end);
+        if (end == b || *end)
+            return slfm_fail("%s '%s': expected LO:HI", name, arg);
+    } else if (*end) {
+        return slfm_fail("%s '%s': expected LO:HI or a single value", name, arg);
+    } else {
+        *hi = *lo;
+    }
+    if (!(zero_ok ? *lo >= 0 : *lo > 0) || !(*hi >= *lo) || !isfinite(*hi))
+        return slfm_fail("%s '%s': need %s LO <= HI", name, arg, zero_ok ? "0 <=" : "0 <");
+    return 0;
+}

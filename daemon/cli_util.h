@@ -40,6 +40,10 @@ int cli_fail(const char *command, const char *what);
 
 bool cli_option_seen(const cli_spec *spec, const char *name);
 
+/* "LO:HI", or one value for both, into lo and hi: 0 < LO <= HI finite (zero_ok: 0 <= LO); else -1 with an
+ * error naming the option `name` and the argument. */
+int cli_parse_range(const char *arg, const char *name, bool zero_ok, double *lo, double *hi);
+
 /* The 1-minute load average (/proc/loadavg), -1 where unreadable: benchmarks print it, since timings on a
  * shared host depend on it. */
 double cli_load_average(void);

@@ -168,27 +168,6 @@ static int parse_simulate(const char *arg, slfm_sim_train_options *s)
     return 0;
 }
 
-/* LO:HI or one value for both; zero_ok admits LO = 0 (a blur range), else 0 < LO (a photon range). */
-static int parse_range(const char *arg, const char *name, bool zero_ok, double *lo, double *hi)
-{
-    char *end;
-    *lo = strtod(arg, &end);
-    if (end == arg)
-        return slfm_fail("%s '%s': expected LO:HI or a single value", name, arg);
-    if (*end == ':') {
-        const char *b = end + 1;
-        *hi = strtod(b, &end);
-        if (end == b || *end)
-            return slfm_fail("%s '%s': expected LO:HI", name, arg);
-    } else if (*end) {
-        return slfm_fail("%s '%s': expected LO:HI or a single value", name, arg);
-    } else {
-        *hi = *lo;
-    }
-    if (!(zero_ok ? *lo >= 0 : *lo > 0) || !(*hi >= *lo) || !isfinite(*hi))
-        return slfm_fail("%s '%s': need %s LO <= HI", name, arg, zero_ok ? "0 <=" : "0 <");
-    return 0;
-}
 
 /* Keeps the CSV rows of steps <= last (a run resumed from a checkpoint redoes the later ones). */
 static int trim_log(const char *path, long long last)
@@ -428,9 +407,9 @@ int cmd_train(int argc, char **argv)
                 ds.sim.size = sim_size;
             if (!isnan(overhang))
                 ds.sim.depth_overhang_um = overhang;
-            if (photons && parse_range(photons, "--photons", false, &ds.sim.photons_lo, &ds.sim.photons_hi) != 0)
+            if (photons && cli_parse_range(photons, "--photons", false, &ds.sim.photons_lo, &ds.sim.photons_hi) != 0)
                 return cli_fail("train", NULL);
-            if (blur && parse_range(blur, "--sim-blur", true, &ds.sim.blur_lo, &ds.sim.blur_hi) != 0)
+            if (blur && cli_parse_range(blur, "--sim-blur", true, &ds.sim.blur_lo, &ds.sim.blur_hi) != 0)
                 return cli_fail("train", NULL);
             if (blur && ds.sim.kind != SLFM_SAMPLE_BUBTUB) {
                 fprintf(stderr, "slfm train: --sim-blur only applies to --simulate bubtub (the other kinds are not blurred)\n");

@@ -20,9 +20,9 @@
 int cmd_train_axial(int argc, char **argv)
 {
     const char *preset = "63x-1.4", *psf_path = NULL, *cache_dir = NULL, *base_path = NULL, *simulate = "bubtub";
-    const char *output = NULL, *log_path = NULL;
+    const char *output = NULL, *log_path = NULL, *blur = NULL;
     int patch = 16, steps = 200, seed = 1, threads = 0, sim_size = 0, count = 4;
-    double lr = 1e-4, lr_final = -1, bead_radius = -1;
+    double lr = 1e-4, lr_final = -1, bead_radius = -1, overhang = 0;
     bool axial = false, quiet = false;
     cli_option options[] = {
         {"finetune-axial", 0, CLI_FLAG, &axial, "fine-tune F-SeReNet's axial head (this mode)", false},
@@ -34,6 +34,8 @@ int cmd_train_axial(int argc, char **argv)
         {"volumes", 0, CLI_INT, &count, "simulated volumes (default 4)", false},
         {"bead-radius", 0, CLI_DOUBLE, &bead_radius, "beads: radius in um (default 0.25; 0.05 = the benchmarks' 100 nm beads)",
          false},
+        {"sim-blur", 0, CLI_STRING, &blur, "bubtub's blur factor range LO:HI (sim/sample.h; default 0.5:3, the seed's)", false},
+        {"sim-depth-overhang", 0, CLI_DOUBLE, &overhang, "um: objects also placed this far beyond the depth range's ends (default 0)", false},
         {"sim-size", 0, CLI_INT, &sim_size, "lateral volume-grid size of each simulated volume (default 277)", false},
         {"patch", 0, CLI_INT, &patch, "patch side in measurement pixels (default 16)", false},
         {"steps", 0, CLI_INT, &steps, "steps (default 200)", false},
@@ -47,14 +49,15 @@ int cmd_train_axial(int argc, char **argv)
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "train --finetune-axial",
-                     .usage = "--finetune-axial --base serenet.safetensors [--psf psf.tif] [--simulate KIND] [--patch PX] "
-                              "[--steps N] [--seed S] [--bead-radius UM] -o fserenet.safetensors",
+                     .usage = "--base serenet.safetensors [--psf psf.tif] [--simulate KIND] [--patch PX] "
+                              "[--steps N] [--seed S] [--lr LR [--lr-final LR]] [--bead-radius UM] [--sim-blur LO:HI] "
+                              "[--sim-depth-overhang UM] -o fserenet.safetensors",
                      .options = options};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
         return rc == 1 ? 0 : rc;
     if (!base_path || !output) {
-        fprintf(stderr, "slfm train --finetune-axial: need --base and -o\nusage: slfm train %s\n", spec.usage);
+        fprintf(stderr, "slfm train --finetune-axial: need --base and -o\nusage: slfm %s %s\n", spec.command, spec.usage);
         return 2;
     }
     if (bead_radius != -1 && !(bead_radius > 0 && bead_radius <= 5)) {
@@ -88,6 +91,17 @@ int cmd_train_axial(int argc, char **argv)
     slfm_sim_train_options_default(&so);
     if (slfm_sample_kind_parse(simulate, &so.kind) != 0)
         return cli_fail("train", "--simulate");
+    if (blur && (cli_parse_range(blur, "--sim-blur", true, &so.blur_lo, &so.blur_hi) != 0))
+        return cli_fail("train", NULL);
+    if (blur && so.kind != SLFM_SAMPLE_BUBTUB) {
+        fprintf(stderr, "slfm train --finetune-axial: --sim-blur only applies to --simulate bubtub\n");
+        return 2;
+    }
+    if (!(overhang >= 0 && overhang <= 1000)) {
+        fprintf(stderr, "slfm train --finetune-axial: --sim-depth-overhang %g: must be in [0, 1000] um\n", overhang);
+        return 2;
+    }
+    so.depth_overhang_um = overhang;
     so.count = count;
     so.bead_radius_um = bead_radius;
     so.seed = (uint64_t)seed * 1000003ull + 500000; /* apart from the self-supervised runs' ~1e6 + 1000 */

@@ -149,6 +149,26 @@ def test_finetune_cosine_schedule(setup, tmp_path):
     assert not (tmp_path / "x.safetensors").exists()
 
 
+def test_finetune_data_options(setup, tmp_path):
+    """--sim-blur and --sim-depth-overhang reach the fine-tune's simulated data (other data, other head;
+    the seed's blur range given explicitly changes nothing); bad values are refused naming the option."""
+    d, psf, base, f = setup
+    common = ["--finetune-axial", "--base", base, "--psf", psf, "--volumes", 1, "--sim-size", 48, "--patch", 8,
+              "--steps", 3, "--lr", "1e-3", "--seed", 5, "-q"]
+    run("train", *common, "--sim-blur", "0.5:3", "-o", tmp_path / "same.safetensors")
+    assert (tmp_path / "same.safetensors").read_bytes() == f.read_bytes()
+    for extra in (["--sim-blur", "0"], ["--sim-depth-overhang", "1"]):
+        out = tmp_path / "other.safetensors"
+        run("train", *common, *extra, "-o", out)
+        assert out.read_bytes() != f.read_bytes(), extra
+    for extra, code, why in [(["--sim-blur", "2:1"], 1, "--sim-blur '2:1'"),
+                             (["--sim-depth-overhang", "-1"], 2, "--sim-depth-overhang -1"),
+                             (["--simulate", "beads", "--sim-blur", "0:1"], 2, "--sim-blur only applies to --simulate bubtub")]:
+        r = run("train", *common, *extra, "-o", tmp_path / "x.safetensors", check=False)
+        assert r.returncode == code and why in r.stderr, (extra, r.stderr)
+        assert not (tmp_path / "x.safetensors").exists()
+
+
 def test_finetune_on_beads_and_bad_radius(setup, tmp_path):
     """--simulate beads --bead-radius: fine-tunes on small beads (a finite loss every step); a radius out
     of range is refused naming the option."""
