@@ -168,7 +168,6 @@ static int parse_simulate(const char *arg, slfm_sim_train_options *s)
     return 0;
 }
 
-
 /* Keeps the CSV rows of steps <= last (a run resumed from a checkpoint redoes the later ones). */
 static int trim_log(const char *path, long long last)
 {
