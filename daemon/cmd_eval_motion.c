@@ -31,7 +31,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4 };
+enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4, MAX_COLS = MAX_MODELS + 1 };
 static const char *const *const cond_names = eval_motion_condition_names;
 
 typedef struct {
@@ -66,6 +66,7 @@ int cmd_eval_motion(int argc, char **argv)
     const char *save_dir = NULL, *volume_model = NULL;
     int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double photons = 1000, rigid = 6, nonrigid = 5;
+    bool adaptive = false;
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
                                          "algorithm only)", false},
@@ -84,6 +85,8 @@ int cmd_eval_motion(int argc, char **argv)
          false},
         {"volume-lenslets", 0, CLI_INT, &volume_lenslets, "view side in lenslets for the volume comparison (default 16: "
                                                           "48 pixels, 208^2 volumes at 63x-1.4)", false},
+        {"adaptive", 0, CLI_FLAG, &adaptive, "also evaluate adaptive TW (r per pixel estimated from the view, "
+                                             "recon/motion_adaptive.h)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
                                           "DIR/s<sample>-<condition>-{measured,clean}.tif", false},
@@ -113,9 +116,12 @@ int cmd_eval_motion(int argc, char **argv)
         return cli_fail("eval-motion", NULL);
     /* The models: a comma-separated list. */
     char models_buf[4096] = "";
-    char *model_names[MAX_MODELS];
+    /* The per-pixel columns: the TW-Net models, then adaptive TW when asked for. */
+    char *model_names[MAX_COLS];
+    char labels[MAX_COLS][16];
+    const char *label_ptr[MAX_COLS];
     int nmodels = 0;
-    slfm_motion_corrector *nets[MAX_MODELS] = {0};
+    slfm_motion_corrector *nets[MAX_COLS] = {0};
     if (model) {
         snprintf(models_buf, sizeof models_buf, "%s", model);
         for (char *tok = strtok(models_buf, ","); tok; tok = strtok(NULL, ",")) {
@@ -124,6 +130,7 @@ int cmd_eval_motion(int argc, char **argv)
                 return 2;
             }
             model_names[nmodels] = tok;
+            snprintf(labels[nmodels], sizeof labels[nmodels], "TW-Net%d", nmodels + 1);
             slfm_motion_config mc;
             slfm_motion_config_default(&mc, tok);
             if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
@@ -131,6 +138,19 @@ int cmd_eval_motion(int argc, char **argv)
             nmodels++;
         }
     }
+    const int ntwnet = nmodels;
+    if (adaptive) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        mc.method = SLFM_MOTION_ADAPTIVE;
+        if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+            return cli_fail("eval-motion", NULL);
+        model_names[nmodels] = "adaptive";
+        snprintf(labels[nmodels], sizeof labels[nmodels], "adaptive");
+        nmodels++;
+    }
+    for (int mi = 0; mi < nmodels; mi++)
+        label_ptr[mi] = labels[mi];
     slfm_psf *psf;
     if (motion_sim_psf(&o, psf_path, &psf) != 0)
         return cli_fail("eval-motion", NULL);
@@ -157,8 +177,8 @@ int cmd_eval_motion(int argc, char **argv)
             return cli_fail("eval-motion", NULL);
     }
     /* Sums over samples: [condition][method], method 0 none, 1..N_R classic r = 0..1, N_R + 1 + m model m. */
-    quality sum[N_COND][N_R + 1 + MAX_MODELS];
-    double mean_r[N_COND][MAX_MODELS];
+    quality sum[N_COND][N_R + 1 + MAX_COLS];
+    double mean_r[N_COND][MAX_COLS];
     memset(mean_r, 0, sizeof mean_r);
     memset(sum, 0, sizeof sum);
     const int mh = lenslets * o.scan;
@@ -234,7 +254,7 @@ int cmd_eval_motion(int argc, char **argv)
                         rs += rmap[i];
                     mean_r[c][mi] += rs / (double)n / samples;
                     if (used < (int)sizeof line)
-                        used += snprintf(line + used, sizeof line - (size_t)used, ", TW-Net%d %.2f", mi + 1, q.psnr);
+                        used += snprintf(line + used, sizeof line - (size_t)used, ", %s %.2f", labels[mi], q.psnr);
                 }
             }
             if (rc == 0)
@@ -249,8 +269,10 @@ int cmd_eval_motion(int argc, char **argv)
                "%.0f photons; rigid %.1f px, non-rigid %.1f px peak, volume pixels of %.4f um)\n",
                preset, nviews, mh, mh, samples, seed, photons, rigid, nonrigid, slfm_optics_volume_pixel_um(&o));
         printf("views against the same samples held still, noise-free; classic TW at its best global r (sweep 0..1 by 0.1)\n\n");
-        for (int mi = 0; mi < nmodels; mi++)
+        for (int mi = 0; mi < ntwnet; mi++)
             printf("TW-Net model %d: %s\n", mi + 1, model_names[mi]);
+        if (adaptive)
+            printf("adaptive: TW with r per pixel estimated from the view (recon/motion_adaptive.h, defaults)\n");
         printf("\n%-10s | %-7s %-13s", "condition", "", "");
         for (int mi = 0; mi < nmodels; mi++)
             printf(" %-8s", "");
@@ -259,7 +281,7 @@ int cmd_eval_motion(int argc, char **argv)
         for (int metric = 0; metric < 2; metric++) {
             printf("%-10s | %7s %13s", metric ? "MS-SSIM" : "PSNR (dB)", "none", "TW (best r)");
             for (int mi = 0; mi < nmodels; mi++)
-                printf("  TW-Net%d", mi + 1);
+                printf(" %8s", labels[mi]);
             printf("\n");
             for (int c = 0; c < N_COND; c++) {
                 int best = 0;
@@ -287,7 +309,8 @@ int cmd_eval_motion(int argc, char **argv)
                 json_object_set_new(row, "tw_sweep", sweep);
                 json_t *jm = json_array();
                 for (int mi = 0; mi < nmodels; mi++)
-                    json_array_append_new(jm, json_pack("{s:s, s:f, s:f, s:f}", "model", model_names[mi], "psnr",
+                    json_array_append_new(jm, json_pack("{s:s, s:s, s:f, s:f, s:f}", "model", model_names[mi], "label",
+                                                        labels[mi], "psnr",
                                                         sum[c][N_R + 1 + mi].psnr, "msssim",
                                                         sum[c][N_R + 1 + mi].msssim, "mean_r", mean_r[c][mi]));
                 json_object_set_new(row, "twnet", jm);
@@ -295,7 +318,7 @@ int cmd_eval_motion(int argc, char **argv)
             }
         }
         if (nmodels) {
-            printf("TW-Net mean r:");
+            printf("mean r per pixel (%s):", adaptive ? "TW-Net models, then adaptive" : "TW-Net models");
             for (int c = 0; c < N_COND; c++) {
                 printf("  %s", cond_names[c]);
                 for (int mi = 0; mi < nmodels; mi++)
@@ -311,6 +334,7 @@ int cmd_eval_motion(int argc, char **argv)
             eval_volumes_options vo = {.serenet_path = volume_model, .lenslets = volume_lenslets, .samples = samples,
                                        .seed = seed, .photons = photons, .rigid_px = rigid, .nonrigid_px = nonrigid,
                                        .classic = tw, .nets = nets, .model_names = (const char *const *)model_names,
+                                       .labels = label_ptr,
                                        .nmodels = nmodels, .depth_margin = depth_margin};
             if (eval_motion_volumes(&o, psf, &vo, stdout, &jv) != 0)
                 rc = cli_fail("eval-motion", NULL);

@@ -39,11 +39,20 @@ int cmd_motion(int argc, char **argv)
     const char *method_name = NULL, *model = NULL, *output = NULL, *order_text = NULL, *rmap_path = NULL;
     double r = SLFM_MOTION_DEFAULT_R;
     bool quiet = false;
+    slfm_tw_adaptive_params ap;
+    slfm_tw_adaptive_defaults(&ap);
+    double akappa = ap.kappa;
     cli_option options[] = {
-        {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | off; "
+        {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | adaptive "
+                                                  "(r per pixel estimated from the view, recon/motion_adaptive.h) | off; "
                                                   "default twnet with --model, else tw", false},
         {"r", 'r', CLI_DOUBLE, &r, "global r of the classic algorithm, 0..1 (default 0.5): 1 keeps the raw views", false},
         {"model", 0, CLI_STRING, &model, "TW-Net model (safetensors), e.g. models/twnet-63x-1.4.safetensors", false},
+        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive: averaging window in pixels, odd (default 61)", false},
+        {"adaptive-kappa", 0, CLI_DOUBLE, &akappa, "adaptive: interpolation floor removed from the slope energy "
+                                                   "(default 4)", false},
+        {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive: box smoothing of the r map, odd (default 9; 1: none)",
+         false},
         {"order", 0, CLI_STRING, &order_text, "acquisition order, phase per time point (default 6,7,8,5,2,1,0,3,4)", false},
         {"r-map", 0, CLI_STRING, &rmap_path, "also write the r used at every pixel (TIFF, one page per view)", false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no summary line", false},
@@ -51,7 +60,7 @@ int cmd_motion(int argc, char **argv)
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "motion",
-                     .usage = "[--method tw|twnet] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
+                     .usage = "[--method tw|twnet|adaptive] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -72,10 +81,19 @@ int cmd_motion(int argc, char **argv)
         fprintf(stderr, "slfm motion: --model is only used by --method twnet\n");
         return 2;
     }
-    if (cfg.method == SLFM_MOTION_TWNET && cli_option_seen(&spec, "r")) {
-        fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; TW-Net chooses r per pixel\n");
+    if ((cfg.method == SLFM_MOTION_TWNET || cfg.method == SLFM_MOTION_ADAPTIVE) && cli_option_seen(&spec, "r")) {
+        fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; method %s chooses r per pixel\n",
+                slfm_motion_method_name(cfg.method));
         return 2;
     }
+    const bool adaptive_opts = cli_option_seen(&spec, "adaptive-window") || cli_option_seen(&spec, "adaptive-kappa") ||
+                               cli_option_seen(&spec, "adaptive-smooth");
+    if (adaptive_opts && cfg.method != SLFM_MOTION_ADAPTIVE) {
+        fprintf(stderr, "slfm motion: --adaptive-* options are only used by --method adaptive\n");
+        return 2;
+    }
+    ap.kappa = (float)akappa;
+    cfg.adaptive = ap;
     cfg.r = r;
     if (order_text && parse_order(order_text, cfg.order) != 0)
         return cli_fail("motion", NULL);
@@ -121,6 +139,11 @@ int cmd_motion(int argc, char **argv)
         json_object_set_new(mo, "r", json_real(cfg.r));
     if (model)
         json_object_set_new(mo, "model", json_string(model));
+    if (cfg.method == SLFM_MOTION_ADAPTIVE) {
+        json_object_set_new(mo, "adaptive_window", json_integer(ap.window));
+        json_object_set_new(mo, "adaptive_kappa", json_real(ap.kappa));
+        json_object_set_new(mo, "adaptive_smooth", json_integer(ap.smooth));
+    }
     json_object_set_new(meta, "motion", mo);
     /* tifffile reads a JSON description as its "shaped" metadata, which needs the shape. */
     json_object_set_new(meta, "shape", json_pack("[i, i, i]", info.pages, info.height, info.width));

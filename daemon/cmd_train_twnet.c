@@ -294,7 +294,9 @@ int cmd_train_twnet(int argc, char **argv)
     double lr = c.lr, reg = c.reg_weight, thr = c.outlier_threshold, tail = c.tail_bias, sub_r = c.substitute_r;
     double still_fraction = c.still_fraction, reg_out = c.reg_weight_outliers, kappa = c.temporal_kappa;
     int window = c.temporal_window;
-    const char *still_views = "input", *outlier_test = "spatial";
+    const char *still_views = "input", *outlier_test = "spatial", *target = "outliers";
+    int adaptive_window = c.adaptive.window, adaptive_smooth = c.adaptive.smooth;
+    double adaptive_kappa = c.adaptive.kappa;
     cli_option options[] = {
         {"steps", 0, CLI_INT, &steps, "train until this many steps in total (default 2000)", false},
         {"crop", 0, CLI_INT, &crop, "crop side in lenslets, a multiple of 16 (default 48: 144 x 144 pixels)", false},
@@ -314,6 +316,15 @@ int cmd_train_twnet(int argc, char **argv)
                                                     "outlier in the target (default 0.2)", false},
         {"substitute-r", 0, CLI_DOUBLE, &sub_r, "outliers of the target take the classic TW(R) (R in 0..1) instead of "
                                                 "the central frame X_4 (default -1: X_4)", false},
+        {"target", 0, CLI_STRING, &target, "self-supervised target of views not known to be still: outliers (the "
+                                           "outlier rule above, default) or adaptive (TW with the per-pixel r estimated "
+                                           "from the crop, recon/motion_adaptive.h)", false},
+        {"adaptive-window", 0, CLI_INT, &adaptive_window, "adaptive target: averaging window in pixels, odd "
+                                                          "(default 61)", false},
+        {"adaptive-kappa", 0, CLI_DOUBLE, &adaptive_kappa, "adaptive target: interpolation floor removed from the "
+                                                           "slope energy (default 4)", false},
+        {"adaptive-smooth", 0, CLI_INT, &adaptive_smooth, "adaptive target: box smoothing of the r map, odd "
+                                                          "(default 9; 1: none)", false},
         {"still-views", 0, CLI_STRING, &still_views, "target of views known to be motion-free (simulator metadata): "
                                                      "input (the raw view, default) or outliers (the outlier rule, "
                                                      "as the first shipped model)", false},
@@ -351,6 +362,10 @@ int cmd_train_twnet(int argc, char **argv)
     }
     if (strcmp(outlier_test, "spatial") != 0 && strcmp(outlier_test, "temporal") != 0) {
         fprintf(stderr, "slfm train-twnet: --outlier-test must be spatial or temporal, not '%s'\n", outlier_test);
+        return 2;
+    }
+    if (strcmp(target, "outliers") != 0 && strcmp(target, "adaptive") != 0) {
+        fprintf(stderr, "slfm train-twnet: --target must be outliers or adaptive, not '%s'\n", target);
         return 2;
     }
     if (strcmp(still_views, "input") != 0 && strcmp(still_views, "outliers") != 0) {
@@ -418,7 +433,9 @@ int cmd_train_twnet(int argc, char **argv)
                                  cli_option_seen(&spec, "init-r-logit") || cli_option_seen(&spec, "substitute-r") ||
                                  cli_option_seen(&spec, "still-views") || cli_option_seen(&spec, "still-fraction") ||
                                  cli_option_seen(&spec, "reg-outliers") || cli_option_seen(&spec, "outlier-test") ||
-                                 cli_option_seen(&spec, "temporal-window") || cli_option_seen(&spec, "temporal-kappa");
+                                 cli_option_seen(&spec, "temporal-window") || cli_option_seen(&spec, "temporal-kappa") ||
+                                 cli_option_seen(&spec, "target") || cli_option_seen(&spec, "adaptive-window") ||
+                                 cli_option_seen(&spec, "adaptive-kappa") || cli_option_seen(&spec, "adaptive-smooth");
         if (conflicting) {
             fprintf(stderr, "slfm train-twnet: --resume continues the checkpoint's run; only --steps may change\n");
             slfm_twnet_dataset_free(&data);
@@ -445,6 +462,10 @@ int cmd_train_twnet(int argc, char **argv)
         c.outlier_test = strcmp(outlier_test, "temporal") == 0 ? SLFM_TWNET_OUTLIERS_TEMPORAL : SLFM_TWNET_OUTLIERS_SPATIAL;
         c.temporal_window = window;
         c.temporal_kappa = (float)kappa;
+        c.target_adaptive = strcmp(target, "adaptive") == 0;
+        c.adaptive.window = adaptive_window;
+        c.adaptive.kappa = (float)adaptive_kappa;
+        c.adaptive.smooth = adaptive_smooth;
         c.seed = (uint64_t)seed;
         if (slfm_twnet_trainer_init(&t, &c) != 0) {
             slfm_twnet_dataset_free(&data);

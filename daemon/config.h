@@ -83,7 +83,8 @@ typedef struct {
     } acquisition;
 
     struct {
-        char motion[16];            /* "auto" (TW-Net if a model is set, else classic TW), "off", "tw", "twnet" */
+        char motion[16];            /* "auto" (TW-Net if a model is set, else classic TW), "off", "tw", "twnet",
+                                     * "adaptive" (r per pixel from the view, recon/motion_adaptive.h) */
         char twnet_model[SLFMD_PATH_MAX];
         bool predao;
         char serenet_model[SLFMD_PATH_MAX];

@@ -220,7 +220,7 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
             fprintf(report, "%-10s | %9s %8s %13s", metric ? "MS-SSIM" : "PSNR (dB)", ref ? "" : "still", "none",
                     "TW (best r)");
             for (int mi = 0; mi < opt->nmodels; mi++)
-                fprintf(report, "  TW-Net%d", mi + 1);
+                fprintf(report, " %8s", opt->labels[mi]);
             fprintf(report, "\n");
             for (int c = 0; c < N_COND; c++) {
                 const int b = best_sweep(sums, c, ref);
@@ -269,7 +269,8 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
         json_object_set_new(row, "best_r_still", json_real(best_sweep(sums, c, 1) / 10.0));
         json_t *jm = json_array();
         for (int mi = 0; mi < opt->nmodels; mi++)
-            json_array_append_new(jm, json_pack("{s:s, s:o, s:o}", "model", opt->model_names[mi], "truth",
+            json_array_append_new(jm, json_pack("{s:s, s:s, s:o, s:o}", "model", opt->model_names[mi], "label",
+                                                opt->labels[mi], "truth",
                                                 score_json(&sums->s[c][M_MODEL0 + mi][0]), "still",
                                                 score_json(&sums->s[c][M_MODEL0 + mi][1])));
         json_object_set_new(row, "twnet", jm);

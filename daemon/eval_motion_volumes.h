@@ -24,7 +24,7 @@
 #include <jansson.h>
 #include <stdio.h>
 
-enum { EVAL_VOLUMES_MAX_MODELS = 4, EVAL_VOLUMES_SWEEP = 11 };
+enum { EVAL_VOLUMES_MAX_MODELS = 5, EVAL_VOLUMES_SWEEP = 11 };
 
 typedef struct {
     const char *serenet_path;  /* the SeReNet model that reconstructs every volume */
@@ -32,8 +32,9 @@ typedef struct {
     int samples, seed;         /* samples per condition (kinds cycle bubtub, beads, tubes, bubbles), first seed */
     double photons, rigid_px, nonrigid_px;
     slfm_motion_corrector *const *classic; /* [EVAL_VOLUMES_SWEEP] the classic algorithm at r = k / 10 */
-    slfm_motion_corrector *const *nets;    /* [nmodels] TW-Net correctors */
-    const char *const *model_names;        /* [nmodels] */
+    slfm_motion_corrector *const *nets;    /* [nmodels] per-pixel correctors (TW-Net models, adaptive TW) */
+    const char *const *model_names;        /* [nmodels] the model file, or "adaptive" */
+    const char *const *labels;             /* [nmodels] column headers ("TW-Net1", "adaptive") */
     int nmodels;
     int depth_margin;                      /* SeReNet's depth margin (slfm_serenet_options.depth_margin) */
 } eval_volumes_options;

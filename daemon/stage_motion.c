@@ -1,6 +1,7 @@
 /* The motion-correction stage (recon/motion.h), on the views the reconstructions use (the optics'
  * selection): time-weighted fusion of the 9 scan phases, r from TW-Net when a model is configured
- * ("auto" with pipeline.twnet_model, or "twnet"), the classic global r otherwise. */
+ * ("auto" with pipeline.twnet_model, or "twnet"), r estimated per pixel from the view ("adaptive"), the
+ * classic global r otherwise. */
 #include "daemon/log.h"
 #include "daemon/model_files.h"
 #include "daemon/pipeline.h"
@@ -52,13 +53,18 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
         return slfm_fail("out of memory");
     slfm_motion_config mc;
     slfm_motion_config_default(&mc, twnet ? model : NULL);
+    const bool adaptive = strcmp(c->pipeline.motion, "adaptive") == 0;
+    if (adaptive)
+        mc.method = SLFM_MOTION_ADAPTIVE;
     memcpy(mc.order, c->sync.order, sizeof mc.order); /* the galvo table's acquisition order */
     if (slfm_motion_corrector_create(&mc, &m->mc) < 0 || (m->nviews = stage_selected_views(c, &m->views)) < 0) {
         snprintf(why, cap, "%s", slfm_error());
         motion_release(m);
         return -1;
     }
-    log_info("motion: %s%s over the %d selected views", twnet ? "TW-Net " : "classic time-weighted (global r)",
+    log_info("motion: %s%s over the %d selected views",
+             twnet ? "TW-Net " : adaptive ? "adaptive time-weighted (r per pixel from the view)"
+                                          : "classic time-weighted (global r)",
              twnet ? model : "", m->nviews);
     *state = m;
     return 0;

@@ -18,6 +18,7 @@ struct slfm_motion_corrector {
     slfm_tw_plan *plan;
     slfm_twnet_work **work;
     float **phases, **rmap, **scratch;
+    float **xt, **ascratch; /* adaptive: X_t [9][H][W] and the estimator's scratch */
 };
 
 void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
@@ -26,22 +27,23 @@ void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
     c->method = model_path ? SLFM_MOTION_TWNET : SLFM_MOTION_TW;
     c->r = SLFM_MOTION_DEFAULT_R;
     c->model_path = model_path;
+    slfm_tw_adaptive_defaults(&c->adaptive);
     memcpy(c->order, slfm_tw_default_order, sizeof c->order);
 }
 
 const char *slfm_motion_method_name(slfm_motion_method m)
 {
-    return m == SLFM_MOTION_TWNET ? "twnet" : m == SLFM_MOTION_TW ? "tw" : "off";
+    return m == SLFM_MOTION_ADAPTIVE ? "adaptive" : m == SLFM_MOTION_TWNET ? "twnet" : m == SLFM_MOTION_TW ? "tw" : "off";
 }
 
 int slfm_motion_method_parse(const char *name, slfm_motion_method *out)
 {
-    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_TWNET; m++)
+    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_ADAPTIVE; m++)
         if (strcmp(name, slfm_motion_method_name((slfm_motion_method)m)) == 0) {
             *out = (slfm_motion_method)m;
             return 0;
         }
-    return slfm_fail("motion method '%s': expected off, tw or twnet", name);
+    return slfm_fail("motion method '%s': expected off, tw, twnet or adaptive", name);
 }
 
 static void free_buffers(slfm_motion_corrector *mc)
@@ -55,7 +57,14 @@ static void free_buffers(slfm_motion_corrector *mc)
             free(mc->rmap[i]);
         if (mc->scratch)
             free(mc->scratch[i]);
+        if (mc->xt)
+            free(mc->xt[i]);
+        if (mc->ascratch)
+            free(mc->ascratch[i]);
     }
+    free(mc->xt);
+    free(mc->ascratch);
+    mc->xt = mc->ascratch = NULL;
     free(mc->work);
     free(mc->phases);
     free(mc->rmap);
@@ -70,8 +79,11 @@ static void free_buffers(slfm_motion_corrector *mc)
 int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out)
 {
     *out = NULL;
-    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_TWNET)
+    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_ADAPTIVE)
         return slfm_fail("motion correction: unknown method %d", (int)c->method);
+    /* The window's fit to the view is checked per call; here only what no view size can fix. */
+    if (c->method == SLFM_MOTION_ADAPTIVE && slfm_tw_adaptive_validate(&c->adaptive, 1 << 20, 1 << 20) != 0)
+        return slfm_error_prefix("motion correction");
     if (slfm_tw_order_validate(c->order) != 0)
         return slfm_error_prefix("motion correction");
     if (c->method == SLFM_MOTION_TW && !(c->r >= 0 && c->r <= 1))
@@ -125,13 +137,23 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
     mc->phases = calloc((size_t)threads, sizeof *mc->phases);
     mc->rmap = calloc((size_t)threads, sizeof *mc->rmap);
     mc->scratch = calloc((size_t)threads, sizeof *mc->scratch);
+    mc->xt = calloc((size_t)threads, sizeof *mc->xt);
+    mc->ascratch = calloc((size_t)threads, sizeof *mc->ascratch);
     mc->threads = threads;
-    if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch)
+    if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch)
         goto oom;
+    const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE;
     for (int i = 0; i < threads; i++) {
         mc->scratch[i] = malloc(sizeof(float) * slfm_tw_plan_scratch_floats(mc->plan));
         if (!mc->scratch[i])
             goto oom;
+        if (adaptive) {
+            mc->xt[i] = malloc(sizeof(float) * 81 * (size_t)h * w);
+            mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+            mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(3 * h, 3 * w));
+            if (!mc->xt[i] || !mc->rmap[i] || !mc->ascratch[i])
+                goto oom;
+        }
         if (!net)
             continue;
         if (slfm_twnet_work_create(h, w, SLFM_TWNET_INFER, &mc->work[i]) != 0)
@@ -174,6 +196,13 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                 r_maps[i] = 1.0f;
         return 0;
     }
+    /* Windows wider than the view: the largest that fits (the estimator reflects the view once). */
+    slfm_tw_adaptive_params ap = c->adaptive;
+    const int fit = 2 * (height < width ? height : width) - 3;
+    ap.window = ap.window > fit ? fit : ap.window;
+    ap.smooth = ap.smooth > fit ? fit : ap.smooth;
+    if (c->method == SLFM_MOTION_ADAPTIVE && slfm_tw_adaptive_validate(&ap, height, width) != 0)
+        return slfm_error_prefix("motion correction");
     int threads = omp_get_max_threads();
     if (threads > nviews)
         threads = nviews;
@@ -191,6 +220,13 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             rc = slfm_twnet_normalise(in, h, w, mc->phases[tid], NULL, NULL);
             if (rc == 0) {
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
+                slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
+            }
+        } else if (c->method == SLFM_MOTION_ADAPTIVE) {
+            float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
+            rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
+            if (rc == 0) {
+                slfm_tw_adaptive_r(mc->xt[tid], height, width, c->order, &ap, rm, mc->ascratch[tid]);
                 slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
             }
         } else {

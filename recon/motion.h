@@ -1,6 +1,7 @@
 /* The motion-correction stage: every view of one 3x3-scanned light field corrected by the time-weighted
  * algorithm (recon/motion_tw.h), with r from TW-Net (recon/twnet.h) when a model is configured and a
- * global r (the classic algorithm) otherwise. Used by `slfm motion` and by slfmd's pipeline.
+ * global r (the classic algorithm) otherwise, or with r estimated per pixel from the view itself
+ * (recon/motion_adaptive.h). Used by `slfm motion` and by slfmd's pipeline.
  *
  * Views are [nviews][H][W] float32 with H, W multiples of 3 (a realigned light field, any number of
  * views, e.g. all 169 or the 49 selected ones). Views are processed in parallel (OpenMP), each by one
@@ -9,6 +10,7 @@
 #ifndef SLFM_RECON_MOTION_H
 #define SLFM_RECON_MOTION_H
 
+#include "recon/motion_adaptive.h"
 #include "recon/motion_tw.h"
 
 #include <stdbool.h>
@@ -17,6 +19,7 @@ typedef enum {
     SLFM_MOTION_OFF = 0,     /* copy through */
     SLFM_MOTION_TW = 1,      /* classic: one global r */
     SLFM_MOTION_TWNET = 2,   /* r per pixel from TW-Net */
+    SLFM_MOTION_ADAPTIVE = 3, /* r per pixel estimated from the view itself (recon/motion_adaptive.h) */
 } slfm_motion_method;
 
 /* Default global r of the classic algorithm (see docs/motion.md for how it was chosen). */
@@ -26,6 +29,9 @@ typedef struct {
     slfm_motion_method method;
     double r;                     /* SLFM_MOTION_TW: in [0, 1] */
     const char *model_path;       /* SLFM_MOTION_TWNET: a TW-Net safetensors file */
+    slfm_tw_adaptive_params adaptive; /* SLFM_MOTION_ADAPTIVE (default slfm_tw_adaptive_defaults); windows
+                                       * larger than a view are narrowed to the largest that fits it
+                                       * (2 min(H, W) - 3), so small views still run */
     int order[SLFM_TW_PHASES];    /* acquisition order (order[t] = phase at time t) */
 } slfm_motion_config;
 
@@ -33,7 +39,7 @@ typedef struct {
 void slfm_motion_config_default(slfm_motion_config *c, const char *model_path);
 
 const char *slfm_motion_method_name(slfm_motion_method m);
-/* "off", "tw", "twnet" -> method; fails naming the value. */
+/* "off", "tw", "twnet", "adaptive" -> method; fails naming the value. */
 int slfm_motion_method_parse(const char *name, slfm_motion_method *out);
 
 typedef struct slfm_motion_corrector slfm_motion_corrector;

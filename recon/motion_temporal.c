@@ -1,5 +1,6 @@
 #include "recon/motion_temporal.h"
 
+#include "recon/box_filter.h"
 #include "recon/error.h"
 #include "recon/motion_tw.h"
 
@@ -37,36 +38,6 @@ int slfm_tw_temporal_order_check(const int *order)
     return 0;
 }
 
-static inline int reflect(int i, int n) { return i < 0 ? -i : i >= n ? 2 * (n - 1) - i : i; }
-
-/* out = box filter of in [H][W], window k (odd, k / 2 < min(H, W)), edges reflected; tmp [H][W]. Sums in
- * double so the running window loses nothing. */
-static void box_filter(const float *in, int H, int W, int k, float *tmp, float *out)
-{
-    const int r = k / 2;
-    const double inv = 1.0 / k;
-    for (int y = 0; y < H; y++) {
-        const float *row = in + (size_t)y * W;
-        float *dst = tmp + (size_t)y * W;
-        double s = 0;
-        for (int dx = -r; dx <= r; dx++)
-            s += row[reflect(dx, W)];
-        for (int x = 0; x < W; x++) {
-            dst[x] = (float)(s * inv);
-            s += row[reflect(x + r + 1, W)] - row[reflect(x - r, W)];
-        }
-    }
-    for (int x = 0; x < W; x++) {
-        double s = 0;
-        for (int dy = -r; dy <= r; dy++)
-            s += tmp[(size_t)reflect(dy, H) * W + x];
-        for (int y = 0; y < H; y++) {
-            out[(size_t)y * W + x] = (float)(s * inv);
-            s += tmp[(size_t)reflect(y + r + 1, H) * W + x] - tmp[(size_t)reflect(y - r, H) * W + x];
-        }
-    }
-}
-
 size_t slfm_tw_temporal_outlier_mask(const float *x, int H, int W, int window, float kappa, unsigned char *mask,
                                      float *scratch)
 {
@@ -88,8 +59,8 @@ size_t slfm_tw_temporal_outlier_mask(const float *x, int H, int W, int window, f
         near[p] = e;
     }
     if (window > 1) {
-        box_filter(far, H, W, window, tmp, far);
-        box_filter(near, H, W, window, tmp, near);
+        slfm_box_filter(far, H, W, window, tmp, far);
+        slfm_box_filter(near, H, W, window, tmp, near);
     }
     size_t count = 0;
     const float k1 = 1 + kappa;

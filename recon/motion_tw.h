@@ -63,7 +63,7 @@ int slfm_tw_shift_cubic_all(const float *view, int h, int w, const int *order, f
 void slfm_tw_weights(double r, double w[SLFM_TW_PHASES]);
 
 /* out[n] = TW(r) from x1[n] and x[9][n] (n = 3h * 3w), with a global r in [0, 1] or a per-pixel map
- * r_map[n] (values in [0, 1]). out may alias x1. */
+ * r_map[n] (values in [0, 1]). out may alias x1 (and r_map: the map is read pixel by pixel). */
 void slfm_tw_fuse(const float *x1, const float *x, size_t n, double r, float *out);
 void slfm_tw_fuse_map(const float *x1, const float *x, size_t n, const float *r_map, float *out);
 

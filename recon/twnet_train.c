@@ -68,6 +68,16 @@ int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, fl
         s->outliers = 0;
         return 0;
     }
+    if (rule->adaptive) {
+        /* The r map is formed in target, then fused in place (slfm_tw_fuse_map is per pixel). */
+        if (slfm_tw_adaptive_validate(&rule->adaptive_params, 3 * h, 3 * w) != 0)
+            return slfm_error_prefix("twnet sample");
+        slfm_tw_adaptive_r(s->x, 3 * h, 3 * w, order, &rule->adaptive_params, s->target, s->scratch);
+        slfm_tw_fuse_map(s->x1, s->x, n, s->target, s->target);
+        memset(s->mask, 0, n);
+        s->outliers = 0;
+        return 0;
+    }
     const float *x_centre = s->x + (size_t)SLFM_TW_CENTRE_TIME * n;
     if (rule->test == SLFM_TWNET_OUTLIERS_TEMPORAL) {
         /* The temporal test runs on the normalised X_t (it is a ratio: the units do not matter). */
@@ -200,6 +210,8 @@ void slfm_twnet_train_defaults(slfm_twnet_train_config *c)
     c->temporal_window = 31;
     c->temporal_kappa = 0.3f;
     c->substitute_r = -1.0f;
+    c->target_adaptive = false;
+    slfm_tw_adaptive_defaults(&c->adaptive);
     c->still_target_input = true;
     c->still_fraction = 0;
     c->tail_bias = 2.0f;
@@ -237,6 +249,8 @@ int slfm_twnet_train_config_validate(const slfm_twnet_train_config *c)
     if (!(c->substitute_r <= 1) || !isfinite(c->substitute_r))
         return slfm_fail("twnet training: substitute r %g must be <= 1 (negative: the central frame)",
                          (double)c->substitute_r);
+    if (c->target_adaptive && slfm_tw_adaptive_validate(&c->adaptive, 3 * c->crop, 3 * c->crop) != 0)
+        return slfm_error_prefix("twnet training");
     if (!(c->still_fraction >= 0 && c->still_fraction < 1))
         return slfm_fail("twnet training: still fraction %g must be in [0, 1)", c->still_fraction);
     if (!isfinite(c->tail_bias))
@@ -274,6 +288,12 @@ char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c)
         json_object_set_new(o, "temporal_window", json_integer(c->temporal_window));
         json_object_set_new(o, "temporal_kappa", json_real(c->temporal_kappa));
     }
+    if (c->target_adaptive) {
+        json_object_set_new(o, "target", json_string("adaptive"));
+        json_object_set_new(o, "adaptive_window", json_integer(c->adaptive.window));
+        json_object_set_new(o, "adaptive_kappa", json_real(c->adaptive.kappa));
+        json_object_set_new(o, "adaptive_smooth", json_integer(c->adaptive.smooth));
+    }
     json_object_set_new(o, "substitute_r", json_real(c->substitute_r));
     json_object_set_new(o, "still_target_input", json_boolean(c->still_target_input));
     json_object_set_new(o, "still_fraction", json_real(c->still_fraction));
@@ -293,8 +313,9 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
     slfm_twnet_train_defaults(c);
     long long crop = 0, batch = 0, steps = 0;
     double thr = 0, tail = 0, sub = -1, kappa = c->temporal_kappa;
-    long long window = c->temporal_window;
-    const char *seed = NULL, *test = "spatial";
+    long long window = c->temporal_window, awindow = c->adaptive.window, asmooth = c->adaptive.smooth;
+    double akappa = c->adaptive.kappa;
+    const char *seed = NULL, *test = "spatial", *target = "outliers";
     int rc = 0;
     /* Fields added after the first shipped model: a checkpoint without them was trained with the outlier
      * rule on every view and X_4 as the substitute. */
@@ -314,6 +335,10 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         slfm_json_string(o, "outlier_test", false, source, &test) < 0 ||
         slfm_json_int(o, "temporal_window", false, source, &window) < 0 ||
         slfm_json_number(o, "temporal_kappa", false, source, &kappa) < 0 ||
+        slfm_json_string(o, "target", false, source, &target) < 0 ||
+        slfm_json_int(o, "adaptive_window", false, source, &awindow) < 0 ||
+        slfm_json_number(o, "adaptive_kappa", false, source, &akappa) < 0 ||
+        slfm_json_int(o, "adaptive_smooth", false, source, &asmooth) < 0 ||
         slfm_json_string(o, "seed", true, source, &seed) < 0)
         rc = -1;
     json_t *order = json_object_get(o, "order");
@@ -339,6 +364,13 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         c->tail_bias = (float)tail;
         c->temporal_window = (int)window;
         c->temporal_kappa = (float)kappa;
+        c->adaptive.window = awindow > 0 && awindow < 1 << 20 ? (int)awindow : -1;
+        c->adaptive.smooth = asmooth > 0 && asmooth < 1 << 20 ? (int)asmooth : -1;
+        c->adaptive.kappa = (float)akappa;
+        if (strcmp(target, "adaptive") == 0)
+            c->target_adaptive = true;
+        else if (strcmp(target, "outliers") != 0)
+            rc = slfm_fail("%s: field 'target': '%s' is neither outliers nor adaptive", source, target);
         if (strcmp(test, "spatial") == 0)
             c->outlier_test = SLFM_TWNET_OUTLIERS_SPATIAL;
         else if (strcmp(test, "temporal") == 0)
@@ -478,7 +510,9 @@ int slfm_twnet_trainer_step(slfm_twnet_trainer *t, const slfm_twnet_dataset *d, 
                                              .temporal_window = c->temporal_window,
                                              .temporal_kappa = c->temporal_kappa,
                                              .substitute_r = c->substitute_r,
-                                             .still = c->still_target_input && d->still[v]};
+                                             .still = c->still_target_input && d->still[v],
+                                             .adaptive = c->target_adaptive,
+                                             .adaptive_params = c->adaptive};
         if (slfm_twnet_sample_make(s, cropbuf, d->lo[v], d->hi[v], c->order, &rule) != 0) {
 #pragma omp atomic write
             failed = 1;

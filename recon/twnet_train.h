@@ -20,6 +20,9 @@
  *                           motion artifact, and on static beads it marks 12 % of the pixels, whose
  *                           substitute is 23 dB worse than the raw view (docs/motion.md, "Why the first
  *                           model failed"). This is still no ground truth: the target is the raw view.
+ *                           Target "adaptive" (adaptive = true): a view not known to be still has
+ *                           target = TW(r_a) at every pixel, r_a the per-pixel r estimated from the crop
+ *                           itself (recon/motion_adaptive.h); no pixel counts as an outlier.
  * Loss, with r = sigmoid(z) the network output and n = 9 h w:
  *   L = (1/n) sum (TW(r) - target)^2 + lambda (1/n) sum -log r
  * The second term keeps r high (trust the raw view) where the data give no reason to lower it; -log r is
@@ -34,6 +37,7 @@
 #define SLFM_RECON_TWNET_TRAIN_H
 
 #include "recon/adam.h"
+#include "recon/motion_adaptive.h"
 #include "recon/motion_tw.h"
 #include "recon/twnet.h"
 
@@ -67,6 +71,8 @@ typedef struct {
     float temporal_kappa;     /* temporal test: an outlier where E_far > (1 + kappa) E_near */
     float substitute_r;       /* < 0: outliers take X_4 (the issue's rule); in [0, 1]: TW(substitute_r) */
     bool still;               /* the view is known to be motion-free: target = x1, no outliers */
+    bool adaptive;            /* target = TW(adaptive r) (recon/motion_adaptive.h) instead of the outlier rule */
+    slfm_tw_adaptive_params adaptive_params;
 } slfm_twnet_target_rule;
 
 /* Fills s from crop [3h][3w] (raw values) with the view's normalisation lo, hi. */
@@ -111,6 +117,9 @@ typedef struct {
     int temporal_window;      /* temporal test: window in pixels, odd (default 31) */
     float temporal_kappa;     /* temporal test: threshold on E_far / E_near - 1 (default 0.3) */
     float substitute_r;       /* < 0 (default -1): outliers take X_4; in [0, 1]: the classic TW(substitute_r) */
+    bool target_adaptive;     /* false (default): the outlier rule above; true: TW(adaptive r) on views not
+                               * known to be still (recon/motion_adaptive.h) */
+    slfm_tw_adaptive_params adaptive; /* its parameters (default slfm_tw_adaptive_defaults) */
     bool still_target_input;  /* still views: target = the raw view (default true; false: the outlier rule
                                * for every view, as the first shipped model was trained) */
     double still_fraction;    /* 0 (default): crops drawn uniformly over the views; in (0, 1): a crop comes

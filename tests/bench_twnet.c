@@ -4,7 +4,8 @@
  *   bench_twnet [--views N] [--size S] [--model M.safetensors] [--reps R] [--no-torch]
  *
  * Prints the machine load before and after (the machine may be shared), seconds for the network alone
- * and for the whole stage (normalisation + network + fusion), the classic algorithm's seconds, and
+ * and for the whole stage (normalisation + network + fusion), the classic algorithm's and adaptive TW's
+ * seconds, and
  * torch's seconds and the ratio. The views are a synthetic moving pattern; weights are random unless a
  * model is given (speed does not depend on them). */
 #include "recon/conv2d.h"
@@ -143,6 +144,22 @@ int main(int argc, char **argv)
             best_tw = t;
     }
     printf("slfm classic tw (global r): %.3f s\n", best_tw);
+    slfm_motion_corrector_free(mc);
+    /* Adaptive TW: r per pixel estimated from the view (recon/motion_adaptive.h). */
+    cfg.method = SLFM_MOTION_ADAPTIVE;
+    if (slfm_motion_corrector_create(&cfg, &mc) != 0)
+        return 1;
+    double best_ad = 1e30;
+    for (int r = 0; r < reps + 1; r++) { /* the first run allocates */
+        double t0 = now();
+        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0)
+            return 1;
+        double t = now() - t0;
+        if (r > 0 && t < best_ad)
+            best_ad = t;
+    }
+    printf("slfm adaptive tw (r per pixel from the view): %.3f s (ratio to twnet stage %.2f)\n", best_ad,
+           best_ad / best);
     slfm_motion_corrector_free(mc);
     if (torch) {
         const char *root = getenv("SLFM_SOURCE_ROOT");

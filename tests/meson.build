@@ -8,6 +8,7 @@ c_tests = {
   'conv2d' : 'test_conv2d.c',
   'motion_tw' : 'test_motion_tw.c',
   'motion_temporal' : 'test_motion_temporal.c',
+  'motion_adaptive' : 'test_motion_adaptive.c',
   'twnet' : 'test_twnet.c',
   'twnet_model' : 'test_twnet_model.c',
   'metrics' : 'test_metrics.c',

@@ -1,8 +1,10 @@
 /* The shipped TW-Net model (models/twnet-63x-1.4.safetensors) on held-out simulated data
  * (tests/data/twnet-{bubtub,beads}-*.tif: the centre view of a bubtub sample, seed 5000, and of a bead
  * sample, seed 5001, 1000 photons, written by `slfm eval-motion --samples 2 --views centre --save DIR`):
- * bubtub held still, its r stays near 1; drifting (rigid, 6 volume pixels peak), r drops and the corrected
- * view is closer to the still sample than the raw one. Static beads are the case the first model broke
+ * bubtub held still, the corrected view stays within half a dB of the raw one (its r stays high: the model
+ * trained on the adaptive target lowers r in flat regions, where averaging the exposures only removes noise,
+ * so "r near 1 everywhere" is no longer the invariant); drifting (rigid, 6 volume pixels peak), r drops
+ * and the corrected view is closer to the still sample than the raw one. Static beads are the case the first model broke
  * (its training target marked sharp static beads as motion: raw 47.35 -> 28.95 dB); the bound below is a
  * regression guard on this one view, not the issue's 0.2 dB over the evaluation set
  * (models/twnet-63x-1.4.md). Skips (77) if the model is absent. */
@@ -16,8 +18,10 @@
 #include <string.h>
 #include <unistd.h>
 
-/* The shipped model (run 4) loses 0.68 dB on the static bead view (run 3: 0.18 dB; run 2: 9.3 dB, the first model 18.4 dB). */
+/* The shipped model (run 5) loses 0.66 dB on the static bead view and 0.22 dB on the still bubtub one (run 4:
+ * 0.68 and 0.00; run 3: 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB). */
 #define BEADS_STILL_MAX_LOSS_DB 1.0
+#define BUBTUB_STILL_MAX_LOSS_DB 0.5
 
 static float *load(const char *root, const char *name, slfm_tiff_info *info)
 {
@@ -82,8 +86,9 @@ int main(void)
     printf("still: mean r %.3f (%.1f %% above 0.9), PSNR raw %.2f -> TW-Net %.2f dB\n", ms, 100.0 * high / n,
            p_still_raw, p_still_net);
     printf("drift: mean r %.3f, PSNR raw %.2f -> TW-Net %.2f dB\n", md, p_drift_raw, p_drift_net);
-    CHECK_MSG(ms > 0.9, "a still sample should keep r near 1 (mean %.3f)", ms);
-    CHECK_MSG(high > n * 9 / 10, "r above 0.9 at only %.1f %% of a still sample's pixels", 100.0 * high / n);
+    CHECK_MSG(ms > 0.85, "a still sample should keep r high (mean %.3f)", ms);
+    CHECK_MSG(p_still_net > p_still_raw - BUBTUB_STILL_MAX_LOSS_DB, "the still sample loses %.2f dB (at most %.1f)",
+              p_still_raw - p_still_net, BUBTUB_STILL_MAX_LOSS_DB);
     CHECK_MSG(md < ms, "r should drop under motion (%.3f vs %.3f still)", md, ms);
     CHECK_MSG(p_drift_net > p_drift_raw + 1.0, "TW-Net should repair the drift (%.2f -> %.2f dB)", p_drift_raw,
               p_drift_net);

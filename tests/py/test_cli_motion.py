@@ -86,6 +86,70 @@ def test_twnet_matches_torch(tmp_path):
         np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=1e-2)
 
 
+def assert_r_close(got, ref, smooth):
+    """The estimator's r is an argmin over a grid of 0.05: where two candidates tie to float precision the C
+    (float32 windows) and numpy (float64) may pick neighbours. Allow that on a few pixels, one step each
+    (spread over the smoothing window), and nothing else."""
+    d = np.abs(np.asarray(got, np.float64) - ref)
+    assert (d > 1e-5).mean() < 0.01, (d > 1e-5).mean()
+    assert d.max() <= 2 * 0.05 / smooth ** 2 + 1e-5, d.max()
+
+
+def test_adaptive_matches_reference(tmp_path):
+    """--method adaptive: the r map against the numpy estimator (tests/py/twnet_torch.py adaptive_r, written
+    from recon/motion_adaptive.h's formulas), the output against the torch fusion with that map; a drifting
+    view gets r well below 1, the same blobs held still r near 1."""
+    views = moving_views(2, 24, 27, seed=5)
+    # Blobs like moving_views' held still construction without the drift: every phase from the t = 4 image.
+    rng = np.random.default_rng(6)
+    H, W = 72, 81
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    centres = rng.uniform(0, 1, (8, 2)) * [H, W]
+    still = np.full((H, W), 100.0)
+    for cy, cx in centres:
+        still += 300 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / 8.0)
+    still = (still + rng.normal(0, 2, still.shape)).astype(np.float32)
+    allv = np.concatenate([views, still[None]])
+    tifffile.imwrite(tmp_path / "v.tif", allv, photometric="minisblack")
+    slfm("motion", "--method", "adaptive", tmp_path / "v.tif", "-o", tmp_path / "c.tif", "--r-map", tmp_path / "r.tif")
+    got, r_got = tifffile.imread(tmp_path / "c.tif"), tifffile.imread(tmp_path / "r.tif")
+    for k in range(3):
+        v = torch.from_numpy(allv[k])
+        x = tt.shift_cubic(v)
+        assert_r_close(r_got[k], tt.adaptive_r(x.numpy()), 1)
+        ref = tt.tw_fuse(v, x, torch.from_numpy(r_got[k])).numpy()
+        np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=1e-2)
+    assert r_got[0].mean() < 0.6 and r_got[1].mean() < 0.6, (r_got[0].mean(), r_got[1].mean())
+    assert r_got[2].mean() > 0.9, r_got[2].mean()
+    desc = json.loads(tifffile.TiffFile(tmp_path / "c.tif").pages[0].description)
+    assert desc["motion"]["method"] == "adaptive" and desc["motion"]["adaptive_window"] == 91
+    # Other parameters reach the estimator.
+    slfm("motion", "--method", "adaptive", "--adaptive-window", "15", "--adaptive-kappa", "1", "--adaptive-smooth", "1",
+         tmp_path / "v.tif", "-o", tmp_path / "c2.tif", "--r-map", tmp_path / "r2.tif")
+    r2 = tifffile.imread(tmp_path / "r2.tif")
+    assert_r_close(r2[0], tt.adaptive_r(tt.shift_cubic(torch.from_numpy(allv[0])).numpy(), 15, 1.0, 1), 1)
+
+
+def test_adaptive_errors(tmp_path):
+    views = moving_views(1, 8, 8, seed=3)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    out = tmp_path / "c.tif"
+    p = slfm("motion", "--method", "adaptive", "--r", "0.3", tmp_path / "v.tif", "-o", out, check=False)
+    assert p.returncode == 2 and "per pixel" in p.stderr
+    p = slfm("motion", "--method", "tw", "--adaptive-window", "15", tmp_path / "v.tif", "-o", out, check=False)
+    assert p.returncode == 2 and "--adaptive" in p.stderr
+    p = slfm("motion", "--method", "adaptive", "--adaptive-window", "14", tmp_path / "v.tif", "-o", out, check=False)
+    assert p.returncode == 1 and "window 14" in p.stderr
+    p = slfm("motion", "--method", "adaptive", "--adaptive-kappa", "-1", tmp_path / "v.tif", "-o", out, check=False)
+    assert p.returncode == 1 and "kappa -1" in p.stderr
+    assert not out.exists()
+    # The default window (91) is wider than a 24x24 view allows: the corrector narrows it to the widest that
+    # fits (2 * 24 - 3 = 45) rather than refuse the view.
+    slfm("motion", "--method", "adaptive", tmp_path / "v.tif", "-o", out, "--r-map", tmp_path / "r.tif")
+    x = tt.shift_cubic(torch.from_numpy(views[0]))
+    assert_r_close(tifffile.imread(tmp_path / "r.tif"), tt.adaptive_r(x.numpy(), 45), 1)
+
+
 def test_errors(tmp_path):
     views = moving_views(1, 6, 6, seed=3)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
@@ -126,6 +190,39 @@ def test_train_twnet_and_resume(tmp_path):
     p = slfm("train-twnet", "--resume", tmp_path / "b.safetensors.ckpt", "--crop", "32", data, "-o",
              tmp_path / "c.safetensors", check=False)
     assert p.returncode == 2
+
+
+def test_train_twnet_adaptive_target(tmp_path):
+    """--target adaptive: the configuration (window, kappa, smoothing) travels in the checkpoint and the
+    model's metadata, a resumed run reproduces the uninterrupted one bit for bit, the target option cannot
+    change on resume, and a window that does not fit the crop is refused naming it."""
+    data = tmp_path / "data"
+    data.mkdir()
+    for i in range(2):
+        tifffile.imwrite(data / f"lf{i}.tif", moving_views(1, 24, 24, seed=20 + i)[0])
+    common = ["--crop", "16", "--batch", "2", "--seed", "4", "--checkpoint-every", "2", "--target", "adaptive",
+              "--adaptive-window", "31", "--adaptive-kappa", "3", data]
+    slfm("train-twnet", "--steps", "4", *common, "-o", tmp_path / "a.safetensors")
+    slfm("train-twnet", "--steps", "2", *common, "-o", tmp_path / "b.safetensors")
+    slfm("train-twnet", "--steps", "4", "--resume", tmp_path / "b.safetensors.ckpt", data, "-o",
+         tmp_path / "b.safetensors")
+    a, meta = tt.st_load(tmp_path / "a.safetensors")
+    b, _ = tt.st_load(tmp_path / "b.safetensors")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    cfg = json.loads(meta["training_config"])
+    assert cfg["target"] == "adaptive" and cfg["adaptive_window"] == 31 and cfg["adaptive_kappa"] == 3
+    assert cfg["adaptive_smooth"] == 1
+    # The outlier-rule run differs: the target reached the loss.
+    slfm("train-twnet", "--steps", "4", *common[:-7], data, "-o", tmp_path / "o.safetensors")
+    o, _ = tt.st_load(tmp_path / "o.safetensors")
+    assert any(not np.array_equal(a[k], o[k]) for k in a)
+    p = slfm("train-twnet", "--resume", tmp_path / "b.safetensors.ckpt", "--target", "outliers", data, "-o",
+             tmp_path / "c.safetensors", check=False)
+    assert p.returncode == 2 and "--resume" in p.stderr
+    p = slfm("train-twnet", "--steps", "1", "--crop", "16", "--target", "adaptive", "--adaptive-window", "95", data,
+             "-o", tmp_path / "d.safetensors", check=False)
+    assert p.returncode == 1 and "window 95" in p.stderr and "48x48" in p.stderr
 
 
 def test_train_twnet_still_views(tmp_path):

@@ -34,7 +34,7 @@ def evaluated(tmp_path_factory):
     model = ref.random_model_file(d, 3)
     # Without SeReNet's depth margin: this random network's output on the 9-plane test volumes is then all
     # zero on one sample only (with the default margin of 6, on both), which test_all_zero_... needs.
-    r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--volume-model", model,
+    r = run(d, "--lenslets", 8, "--samples", 2, "--model", TWNET, "--adaptive", "--volume-model", model,
             "--volume-lenslets", 6, "--depth-margin", 0, "--json", d / "ev.json")
     assert r.returncode == 0, r.stderr
     return d, r.stdout, json.loads((d / "ev.json").read_text()), r.stderr
@@ -50,12 +50,29 @@ def test_structure(evaluated):
     conds = [row["condition"] for row in v["results"]]
     assert conds == ["static", "rigid", "non-rigid"]
     for row in v["results"]:
-        assert len(row["tw_sweep"]) == 11 and len(row["twnet"]) == 1
+        assert len(row["tw_sweep"]) == 11 and [e["label"] for e in row["twnet"]] == ["TW-Net1", "adaptive"]
         scores = [row["still_clean"]["truth"], row["none"]["truth"], row["none"]["still"]]
         scores += [e[k] for e in row["tw_sweep"] + row["twnet"] for k in ("truth", "still")]
         for s in scores:
             for k in ("psnr", "ms_ssim", "corr"):
                 assert math.isfinite(s[k]), (row["condition"], s)
+
+
+def test_adaptive_column(evaluated):
+    """--adaptive adds adaptive TW (recon/motion_adaptive.h) beside the TW-Net model at both levels, and its r
+    is lower on moving samples than on static ones. (Its quality is not asserted here: its kappa was tuned
+    on 63x-1.4 views of 153x153; on this preset's 24x24 views it keeps mean r 0.95 on the static samples but
+    costs them 1.7 dB.)"""
+    _, out, j, _ = evaluated
+    assert "adaptive: TW with r per pixel" in out
+    rows = {row["condition"]: row for row in j["results"]}
+    for row in j["results"]:
+        assert [e["label"] for e in row["twnet"]] == ["TW-Net1", "adaptive"]
+        assert all(math.isfinite(e["psnr"]) and 0 <= e["mean_r"] <= 1 for e in row["twnet"])
+    st = rows["static"]
+    assert st["twnet"][1]["mean_r"] > 0.9, st["twnet"][1]
+    # Moving samples: it lowers r where the exposures disagree.
+    assert rows["rigid"]["twnet"][1]["mean_r"] < st["twnet"][1]["mean_r"]
 
 
 def test_r1_is_no_correction(evaluated):

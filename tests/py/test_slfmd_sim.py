@@ -134,6 +134,15 @@ def test_sim_defaults_volumes_flow(tmp_path):
                 motion = v["metadata"]["stages"]["motion"]
             time.sleep(0.2)
         assert motion == "tw", motion
+        # Adaptive TW (r per pixel from the views, no model), switched on live as well.
+        assert get(port, "/config", token, put={"pipeline": {"motion": "adaptive"}})["pipeline"]["motion"] == "adaptive"
+        t0 = time.time()
+        while time.time() - t0 < 90 and motion != "adaptive":
+            for v in get(port, f"/volumes?since={since}", token)["volumes"]:
+                since = max(since, v["id"])
+                motion = v["metadata"]["stages"]["motion"]
+            time.sleep(0.2)
+        assert motion == "adaptive", motion
     finally:
         p.send_signal(signal.SIGTERM)
         rc = p.wait(timeout=60)

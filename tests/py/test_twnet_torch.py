@@ -72,6 +72,26 @@ def test_sample_matches_torch(h, w, tmp_path):
     assert 0 < ref["outliers"] < 9 * h * w
 
 
+@pytest.mark.parametrize("h,w", [(16, 16), (20, 23)])
+def test_adaptive_sample_matches_torch(h, w, tmp_path):
+    """The adaptive target (train-twnet --target adaptive): TW of the normalised crop with the r map of
+    recon/motion_adaptive.h, against the numpy estimator and the torch fusion; no pixel is an outlier."""
+    view = moving_view(h, w, seed=h * 100 + w + 7)
+    m = random_model(0)
+    tt.st_save(tmp_path / "m.st", m.state_arrays())
+    tt.st_save(tmp_path / "in.st", {"view": view})
+    run("loss", tmp_path / "m.st", tmp_path / "in.st", tmp_path / "out.st", 0.01, 15, 4, 3)
+    got, _ = tt.st_load(tmp_path / "out.st")
+    ref = tt.make_sample(view)
+    r = tt.adaptive_r(ref["x"].numpy(), 15, 4.0, 3)
+    target = tt.tw_fuse(ref["x1"], ref["x"], torch.from_numpy(r.astype(np.float32))).numpy()
+    assert rel_err(got["x"], ref["x"].numpy()) < 1e-5
+    assert rel_err(got["target"], target) < 1e-4
+    assert int(got["loss"][3]) == 0
+    # The view drifts: the estimator lowers r, so the target is not the raw view.
+    assert r.mean() < 0.8 and rel_err(target, ref["x1"].numpy()) > 1e-2
+
+
 @pytest.mark.parametrize("r", [0.0, 0.3, 0.8, 1.0])
 def test_global_fusion_matches_torch(r, tmp_path):
     view = moving_view(11, 13, seed=5)

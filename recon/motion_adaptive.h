@@ -1,0 +1,54 @@
+/* A per-pixel r for the time-weighted fusion (recon/motion_tw.h), estimated from the view alone: no
+ * ground truth, no network ("adaptive TW"). It is a motion-correction method of its own and the
+ * self-supervised training target of TW-Net (recon/twnet_train.h, target "adaptive").
+ *
+ * Model. At pixel p, X_t(p) (the ShiftCubic of the exposure at time t) is the scene at time t plus an
+ * interpolation error; for a locally steady motion the scene changes linearly in t:
+ *     X_t(p) = S(p) + (t - 4) g(p) + e_t(p),
+ * S the motion-free view at the central time, g the change per exposure, e_t the interpolation error and
+ * noise (e = 0 at the pixel's own exposure tau(p), where X_t is the sample itself). Least squares over the
+ * nine times gives
+ *     g = sum_t (t - 4) X_t / 60,   s2 = sum_t (X_t - mean X - (t - 4) g)^2 / 7
+ * (60 = sum (t - 4)^2; 7 degrees of freedom). Both are averaged over a window (motion is locally coherent;
+ * the window averages noise and feature-to-feature scatter): G = box(g^2), S2 = box(s2). Without motion the
+ * slope still picks up interpolation error, E[g^2] = s2 / 60 for independent errors and more when they are
+ * correlated across t; kappa removes that floor: Gm = max(G - kappa S2 / 60, 0).
+ * The fusion's error at p is then r (tau - 4) g + (1 - r) sum_{t != tau} w_t(r) e_t (the motion terms of
+ * the weighted sum cancel: the weights are symmetric about t = 4), with expected square
+ *     M(r) = r^2 (tau - 4)^2 Gm + (1 - r)^2 S2 (sum_t w_t(r)^2 - w_tau(r)^2),
+ * and r(p) minimises M over r = 0, 0.05, ..., 1 (ties go to the larger r: trust the raw view). A pixel of
+ * the central exposure (tau = 4) gets r = 1 (there TW is the sample itself whatever r). Optionally r is
+ * box-smoothed (`smooth`, 1 = off) over the other pixels.
+ *
+ * Defaults (window 91, kappa 2.5, no smoothing) were chosen on simulated views of seeds 7000.. (neither
+ * the training streams 1000.. nor the held-out 5000..) by the PSNR of TW(r) against the still, noise-free
+ * views: docs/motion.md, "Adaptive TW". Units: any (r is invariant to an affine change of the view's
+ * units). Cost: about 60 flops per pixel plus two box filters; no allocation.
+ */
+#ifndef SLFM_RECON_MOTION_ADAPTIVE_H
+#define SLFM_RECON_MOTION_ADAPTIVE_H
+
+#include <stddef.h>
+
+typedef struct {
+    int window;   /* odd, the averaging window of G and S2 in pixels */
+    float kappa;  /* >= 0, the interpolation-error floor of the slope removed, in units of S2 / 60 */
+    int smooth;   /* odd, the box smoothing of the r map (1: none) */
+} slfm_tw_adaptive_params;
+
+void slfm_tw_adaptive_defaults(slfm_tw_adaptive_params *p);
+
+/* Fails (naming the value) unless window and smooth are odd, >= 1 and fit an H x W image
+ * (window / 2 <= min(H, W) - 2), and kappa is finite and >= 0. */
+int slfm_tw_adaptive_validate(const slfm_tw_adaptive_params *p, int H, int W);
+
+/* Scratch floats slfm_tw_adaptive_r needs for an H x W image. */
+size_t slfm_tw_adaptive_scratch_floats(int H, int W);
+
+/* r_map [H][W] (H = 3h, W = 3w) from x [9][H][W], X_t in time order (slfm_tw_shift_cubic_all with the
+ * same order), order[t] = the phase exposed at time t. Non-finite X give r = 1 there. scratch: caller-owned,
+ * slfm_tw_adaptive_scratch_floats(H, W) floats. Parameters must have passed slfm_tw_adaptive_validate. */
+void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const slfm_tw_adaptive_params *p,
+                        float *r_map, float *scratch);
+
+#endif
