@@ -15,51 +15,10 @@
 #include "recon/motion_tw.h"
 #include "recon/rng.h"
 #include "tests/check.h"
+#include "tests/motion_scene.h"
 
 #include <stdlib.h>
 #include <string.h>
-
-enum { LENSLETS = 33, SIDE = 3 * LENSLETS, N = SIDE * SIDE, BEADS = 40 };
-#define SIGMA 1.2
-
-typedef struct {
-    double y[BEADS], x[BEADS];
-} scene;
-
-static void scene_make(scene *s, uint64_t seed)
-{
-    slfm_rng r;
-    slfm_rng_seed(&r, seed);
-    for (int b = 0; b < BEADS; b++) {
-        s->y[b] = slfm_rng_range(&r, 4, SIDE - 4);
-        s->x[b] = slfm_rng_range(&r, 4, SIDE - 4);
-    }
-}
-
-static double scene_value(const scene *s, double y, double x)
-{
-    double v = 0.05;
-    for (int b = 0; b < BEADS; b++) {
-        const double dy = y - s->y[b], dx = x - s->x[b];
-        v += exp(-(dy * dy + dx * dx) / (2 * SIGMA * SIGMA));
-    }
-    const double dl = y - 30.3, dd = (y - x - 10.0) / sqrt(2.0);
-    v += 0.7 * exp(-dl * dl / (2 * SIGMA * SIGMA)) + 0.7 * exp(-dd * dd / (2 * SIGMA * SIGMA));
-    return v;
-}
-
-/* A steady drift (sim/motion.h's profile: displacement (t - 4) / 4 of the peak (dy, dx)), only for x >= x_from. */
-static void render(const scene *s, double dy, double dx, int x_from, float *view)
-{
-    int time_of[9];
-    for (int t = 0; t < 9; t++)
-        time_of[slfm_tw_default_order[t]] = t;
-    for (int y = 0; y < SIDE; y++)
-        for (int x = 0; x < SIDE; x++) {
-            const double m = x >= x_from ? (time_of[3 * (y % 3) + x % 3] - 4) / 4.0 : 0;
-            view[y * SIDE + x] = (float)scene_value(s, y - m * dy, x - m * dx);
-        }
-}
 
 static void adaptive(const float *view, const slfm_tw_adaptive_params *p, float *r)
 {
@@ -88,6 +47,22 @@ static double mse(const float *a, const float *b, int n)
     return s / n;
 }
 
+/* The classic algorithm at its best global r of a 0.1 sweep (an oracle): its MSE against truth, and r. */
+static double classic_best(const float *view, const float *truth, float *out, double *r_best)
+{
+    double e_best = INFINITY;
+    *r_best = 0;
+    for (int k = 0; k <= 10; k++) {
+        CHECK(slfm_tw_correct_view(view, LENSLETS, LENSLETS, slfm_tw_default_order, k / 10.0, out) == 0);
+        const double e = mse(out, truth, N);
+        if (e < e_best) {
+            e_best = e;
+            *r_best = k / 10.0;
+        }
+    }
+    return e_best;
+}
+
 static void test_still_and_drift(void)
 {
     slfm_tw_adaptive_params p;
@@ -97,7 +72,7 @@ static void test_still_and_drift(void)
     for (uint64_t seed = 1; seed <= 3; seed++) {
         scene s;
         scene_make(&s, seed);
-        render(&s, 0, 0, 0, truth);
+        render(&s, slfm_tw_default_order, 0, 0, 0, truth);
         /* Still: r near 1, the fusion within a small fraction of the signal of the raw (true) view. */
         adaptive(truth, &p, r);
         CHECK(slfm_tw_correct_view_map(truth, LENSLETS, LENSLETS, slfm_tw_default_order, r, out) == 0);
@@ -105,19 +80,12 @@ static void test_still_and_drift(void)
         /* Measured: mean r 0.9999-1.0000, MSE at most 4e-8 (the drift below: 0.0065). */
         CHECK_MSG(r_still > 0.99 && e_still < 1e-5, "seed %d still: mean r %.4f, mse %.3g", (int)seed, r_still, e_still);
         /* Drift of 1.5 pixels at the ends. */
-        render(&s, 1.2, 0.9, 0, view);
+        render(&s, slfm_tw_default_order, 1.2, 0.9, 0, view);
         adaptive(view, &p, r);
         CHECK(slfm_tw_correct_view_map(view, LENSLETS, LENSLETS, slfm_tw_default_order, r, out) == 0);
         const double r_drift = mean(r, N), e_adapt = mse(out, truth, N), e_raw = mse(view, truth, N);
-        double e_best = INFINITY, r_best = 0;
-        for (int k = 0; k <= 10; k++) {
-            CHECK(slfm_tw_correct_view(view, LENSLETS, LENSLETS, slfm_tw_default_order, k / 10.0, out) == 0);
-            const double e = mse(out, truth, N);
-            if (e < e_best) {
-                e_best = e;
-                r_best = k / 10.0;
-            }
-        }
+        double r_best;
+        const double e_best = classic_best(view, truth, out, &r_best);
         /* Measured: mean r 0.45, MSE 0.49 of the raw view's and 0.96 of the classic algorithm's at its best r
          * (0.3). A uniform drift is the case one global r fits exactly; the estimate matches it, and the
          * bound leaves it 15 % of room. */
@@ -139,20 +107,13 @@ static void test_half_moving(void)
     float *out = malloc(sizeof(float) * N);
     scene s;
     scene_make(&s, 7);
-    render(&s, 0, 0, 0, truth);
-    render(&s, 1.2, 0.9, 51, view);
+    render(&s, slfm_tw_default_order, 0, 0, 0, truth);
+    render(&s, slfm_tw_default_order, 1.2, 0.9, 51, view);
     adaptive(view, &p, r);
     CHECK(slfm_tw_correct_view_map(view, LENSLETS, LENSLETS, slfm_tw_default_order, r, out) == 0);
     const double e_adapt = mse(out, truth, N), e_raw = mse(view, truth, N);
-    double e_best = INFINITY, r_best = 0;
-    for (int k = 0; k <= 10; k++) {
-        CHECK(slfm_tw_correct_view(view, LENSLETS, LENSLETS, slfm_tw_default_order, k / 10.0, out) == 0);
-        const double e = mse(out, truth, N);
-        if (e < e_best) {
-            e_best = e;
-            r_best = k / 10.0;
-        }
-    }
+    double r_best;
+    const double e_best = classic_best(view, truth, out, &r_best);
     double left = 0, right = 0;
     int nl = 0, nr = 0;
     for (int y = 0; y < SIDE; y++)
@@ -183,7 +144,7 @@ static void test_units_and_central_exposure(void)
     float *r = malloc(sizeof(float) * N), *rs = malloc(sizeof(float) * N);
     scene s;
     scene_make(&s, 3);
-    render(&s, 0.9, -0.6, 0, view);
+    render(&s, slfm_tw_default_order, 0.9, -0.6, 0, view);
     for (int i = 0; i < N; i++)
         scaled[i] = 700.0f * view[i] + 100.0f; /* camera units: gain and offset */
     adaptive(view, &p, r);

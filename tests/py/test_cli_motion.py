@@ -168,18 +168,26 @@ def test_errors(tmp_path):
     assert not (tmp_path / "c.tif").exists()
 
 
-def test_train_twnet_and_resume(tmp_path):
+def train_twice_and_resume(tmp_path, data_seed, options):
+    """Two moving views as DATA; 4 steps in one run (a) and 2 + 2 with --resume (b). Returns the data directory,
+    a's arrays and metadata, and b's arrays."""
     data = tmp_path / "data"
     data.mkdir()
     for i in range(2):
-        tifffile.imwrite(data / f"lf{i}.tif", moving_views(1, 24, 24, seed=10 + i)[0])
-    common = ["--crop", "16", "--batch", "2", "--seed", "3", "--checkpoint-every", "2", data]
+        tifffile.imwrite(data / f"lf{i}.tif", moving_views(1, 24, 24, seed=data_seed + i)[0])
+    common = [*options, data]
     slfm("train-twnet", "--steps", "4", *common, "-o", tmp_path / "a.safetensors")
     slfm("train-twnet", "--steps", "2", *common, "-o", tmp_path / "b.safetensors")
     slfm("train-twnet", "--steps", "4", "--resume", tmp_path / "b.safetensors.ckpt", data, "-o",
          tmp_path / "b.safetensors")
     a, meta = tt.st_load(tmp_path / "a.safetensors")
     b, _ = tt.st_load(tmp_path / "b.safetensors")
+    return data, a, meta, b
+
+
+def test_train_twnet_and_resume(tmp_path):
+    data, a, meta, b = train_twice_and_resume(tmp_path, 10, ["--crop", "16", "--batch", "2", "--seed", "3",
+                                                             "--checkpoint-every", "2"])
     assert meta["network"] == "twnet" and meta["training_steps"] == "4"
     model = tt.TWNet()
     model.load_arrays(a)  # every name and shape is PyTorch's
@@ -196,25 +204,16 @@ def test_train_twnet_adaptive_target(tmp_path):
     """--target adaptive: the configuration (window, kappa, smoothing) travels in the checkpoint and the
     model's metadata, a resumed run reproduces the uninterrupted one bit for bit, the target option cannot
     change on resume, and a window that does not fit the crop is refused naming it."""
-    data = tmp_path / "data"
-    data.mkdir()
-    for i in range(2):
-        tifffile.imwrite(data / f"lf{i}.tif", moving_views(1, 24, 24, seed=20 + i)[0])
-    common = ["--crop", "16", "--batch", "2", "--seed", "4", "--checkpoint-every", "2", "--target", "adaptive",
-              "--adaptive-window", "31", "--adaptive-kappa", "3", data]
-    slfm("train-twnet", "--steps", "4", *common, "-o", tmp_path / "a.safetensors")
-    slfm("train-twnet", "--steps", "2", *common, "-o", tmp_path / "b.safetensors")
-    slfm("train-twnet", "--steps", "4", "--resume", tmp_path / "b.safetensors.ckpt", data, "-o",
-         tmp_path / "b.safetensors")
-    a, meta = tt.st_load(tmp_path / "a.safetensors")
-    b, _ = tt.st_load(tmp_path / "b.safetensors")
+    plain = ["--crop", "16", "--batch", "2", "--seed", "4", "--checkpoint-every", "2"]
+    data, a, meta, b = train_twice_and_resume(tmp_path, 20, plain + ["--target", "adaptive", "--adaptive-window", "31",
+                                                                     "--adaptive-kappa", "3"])
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
     cfg = json.loads(meta["training_config"])
     assert cfg["target"] == "adaptive" and cfg["adaptive_window"] == 31 and cfg["adaptive_kappa"] == 3
     assert cfg["adaptive_smooth"] == 1
     # The outlier-rule run differs: the target reached the loss.
-    slfm("train-twnet", "--steps", "4", *common[:-7], data, "-o", tmp_path / "o.safetensors")
+    slfm("train-twnet", "--steps", "4", *plain, data, "-o", tmp_path / "o.safetensors")
     o, _ = tt.st_load(tmp_path / "o.safetensors")
     assert any(not np.array_equal(a[k], o[k]) for k in a)
     p = slfm("train-twnet", "--resume", tmp_path / "b.safetensors.ckpt", "--target", "outliers", data, "-o",

@@ -44,6 +44,19 @@ def expected_auto(shipped_model, target, rl_iters):
     return ("serenet" if pick["mode"] == "serenet" else "rl"), pick["mode"]
 
 
+def wait_for_motion(port, token, since, want, timeout=90):
+    """Polls /volumes after id `since` until a volume's motion stage reports `want` (or the timeout);
+    returns the last id seen and the last motion note."""
+    motion = None
+    t0 = time.time()
+    while time.time() - t0 < timeout and motion != want:
+        for v in get(port, f"/volumes?since={since}", token)["volumes"]:
+            since = max(since, v["id"])
+            motion = v["metadata"]["stages"]["motion"]
+        time.sleep(0.2)
+    return since, motion
+
+
 def test_sim_defaults_volumes_flow(tmp_path):
     state = str(tmp_path / "state")
     cfg = {"state_dir": state, "listen": "127.0.0.1:0", "sim": {"lenslets": LENSLETS, "cycles": 2},
@@ -126,22 +139,11 @@ def test_sim_defaults_volumes_flow(tmp_path):
         assert "sim: PSF: light field" in text and "PSF generated" in text
         # Pipeline settings apply to the running acquisition: classic motion correction on.
         assert get(port, "/config", token, put={"pipeline": {"motion": "tw"}})["pipeline"]["motion"] == "tw"
-        since, motion = vid, None
-        t0 = time.time()
-        while time.time() - t0 < 90 and motion != "tw":
-            for v in get(port, f"/volumes?since={since}", token)["volumes"]:
-                since = max(since, v["id"])
-                motion = v["metadata"]["stages"]["motion"]
-            time.sleep(0.2)
+        since, motion = wait_for_motion(port, token, vid, "tw")
         assert motion == "tw", motion
         # Adaptive TW (r per pixel from the views, no model), switched on live as well.
         assert get(port, "/config", token, put={"pipeline": {"motion": "adaptive"}})["pipeline"]["motion"] == "adaptive"
-        t0 = time.time()
-        while time.time() - t0 < 90 and motion != "adaptive":
-            for v in get(port, f"/volumes?since={since}", token)["volumes"]:
-                since = max(since, v["id"])
-                motion = v["metadata"]["stages"]["motion"]
-            time.sleep(0.2)
+        since, motion = wait_for_motion(port, token, since, "adaptive")
         assert motion == "adaptive", motion
     finally:
         p.send_signal(signal.SIGTERM)
