@@ -227,7 +227,8 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
             if (rc == 0) {
                 slfm_tw_adaptive_r(mc->xt[tid], height, width, c->order, &ap, rm, mc->ascratch[tid]);
-                slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
+                /* The estimator needed every X_t anyway: fuse them directly rather than interpolate again. */
+                slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
             }
         } else {
             slfm_tw_plan_correct(mc->plan, in, c->r, NULL, o, mc->scratch[tid]);
