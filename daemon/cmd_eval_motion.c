@@ -31,7 +31,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4, MAX_COLS = MAX_MODELS + 1 };
+enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4, MAX_ADAPTIVE = 4,
+       MAX_COLS = MAX_MODELS + MAX_ADAPTIVE };
 static const char *const *const cond_names = eval_motion_condition_names;
 
 typedef struct {
@@ -63,10 +64,12 @@ static int view_quality(const float *ref, const float *test, int nviews, int h, 
 int cmd_eval_motion(int argc, char **argv)
 {
     const char *model = NULL, *preset = "63x-1.4", *psf_path = NULL, *json_path = NULL, *views_name = "ring";
-    const char *save_dir = NULL, *volume_model = NULL;
+    const char *save_dir = NULL, *volume_model = NULL, *adaptive_kappas = NULL;
     int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double photons = 1000, rigid = 6, nonrigid = 5;
     bool adaptive = false;
+    slfm_tw_adaptive_params ap;
+    slfm_tw_adaptive_defaults(&ap);
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
                                          "algorithm only)", false},
@@ -87,6 +90,12 @@ int cmd_eval_motion(int argc, char **argv)
                                                           "48 pixels, 208^2 volumes at 63x-1.4)", false},
         {"adaptive", 0, CLI_FLAG, &adaptive, "also evaluate adaptive TW (r per pixel estimated from the view, "
                                              "recon/motion_adaptive.h)", false},
+        {"adaptive-kappa", 0, CLI_STRING, &adaptive_kappas, "adaptive TW's kappa, or up to 4 comma-separated: one "
+                                                            "column each; a trailing c adds the motion compensation "
+                                                            "and /B a blur weight (2.5,2.5c,5c/8; implies --adaptive; "
+                                                            "default 2.5)", false},
+        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive TW's averaging window, odd pixels (default 91)", false},
+        {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive TW's r smoothing, odd pixels (default 1: none)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
                                           "DIR/s<sample>-<condition>-{measured,clean}.tif", false},
@@ -118,7 +127,7 @@ int cmd_eval_motion(int argc, char **argv)
     char models_buf[4096] = "";
     /* The per-pixel columns: the TW-Net models, then adaptive TW when asked for. */
     char *model_names[MAX_COLS];
-    char labels[MAX_COLS][16];
+    char labels[MAX_COLS][24];
     const char *label_ptr[MAX_COLS];
     int nmodels = 0;
     slfm_motion_corrector *nets[MAX_COLS] = {0};
@@ -139,14 +148,60 @@ int cmd_eval_motion(int argc, char **argv)
         }
     }
     const int ntwnet = nmodels;
-    if (adaptive) {
+    /* Adaptive TW: one column per kappa asked for (the default kappa alone with a bare --adaptive). */
+    float kappas[MAX_ADAPTIVE];
+    bool compensated[MAX_ADAPTIVE];
+    float blur[MAX_ADAPTIVE];
+    int nkappa = 0;
+    if (adaptive_kappas) {
+        char buf[512], *end;
+        snprintf(buf, sizeof buf, "%s", adaptive_kappas);
+        for (char *tok = strtok(buf, ","); tok; tok = strtok(NULL, ",")) {
+            const double k = strtod(tok, &end);
+            const int slot = nkappa < MAX_ADAPTIVE ? nkappa : 0;
+            compensated[slot] = *end == 'c';
+            if (*end == 'c')
+                end++;
+            blur[slot] = ap.blur_weight;
+            if (*end == '/') {
+                const char *b = end + 1;
+                blur[slot] = (float)strtod(b, &end);
+                if (end == b)
+                    end = (char *)b - 1; /* refused below */
+            }
+            if (end == tok || *end || nkappa == MAX_ADAPTIVE) {
+                fprintf(stderr, "slfm eval-motion: --adaptive-kappa %s: want up to %d comma-separated numbers\n",
+                        adaptive_kappas, MAX_ADAPTIVE);
+                return 2;
+            }
+            kappas[nkappa++] = (float)k;
+        }
+        if (nkappa == 0) {
+            fprintf(stderr, "slfm eval-motion: --adaptive-kappa '%s': no value\n", adaptive_kappas);
+            return 2;
+        }
+        adaptive = true;
+    } else if (adaptive) {
+        compensated[nkappa] = ap.compensate;
+        blur[nkappa] = ap.blur_weight;
+        kappas[nkappa++] = ap.kappa;
+    }
+    for (int ki = 0; ki < nkappa; ki++) {
         slfm_motion_config mc;
         slfm_motion_config_default(&mc, NULL);
         mc.method = SLFM_MOTION_ADAPTIVE;
+        mc.adaptive = ap;
+        mc.adaptive.kappa = kappas[ki];
+        mc.adaptive.compensate = compensated[ki];
+        mc.adaptive.blur_weight = blur[ki];
         if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
             return cli_fail("eval-motion", NULL);
         model_names[nmodels] = "adaptive";
-        snprintf(labels[nmodels], sizeof labels[nmodels], "adaptive");
+        if (nkappa == 1)
+            snprintf(labels[nmodels], sizeof labels[nmodels], "adaptive");
+        else
+            snprintf(labels[nmodels], sizeof labels[nmodels], "k=%.4g%s/%.3g", (double)kappas[ki], compensated[ki] ? "c" : "",
+                     (double)blur[ki]);
         nmodels++;
     }
     for (int mi = 0; mi < nmodels; mi++)
@@ -272,7 +327,8 @@ int cmd_eval_motion(int argc, char **argv)
         for (int mi = 0; mi < ntwnet; mi++)
             printf("TW-Net model %d: %s\n", mi + 1, model_names[mi]);
         if (adaptive)
-            printf("adaptive: TW with r per pixel estimated from the view (recon/motion_adaptive.h, defaults)\n");
+            printf("adaptive: TW with r per pixel estimated from the view (recon/motion_adaptive.h): window %d, kappa %s, "
+                   "smooth %d\n", ap.window, adaptive_kappas ? adaptive_kappas : "2.5", ap.smooth);
         printf("\n%-10s | %-7s %-13s", "condition", "", "");
         for (int mi = 0; mi < nmodels; mi++)
             printf(" %-8s", "");

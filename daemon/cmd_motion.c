@@ -41,18 +41,22 @@ int cmd_motion(int argc, char **argv)
     bool quiet = false;
     slfm_tw_adaptive_params ap;
     slfm_tw_adaptive_defaults(&ap);
-    double akappa = ap.kappa;
+    double akappa = ap.kappa, ablur = ap.blur_weight;
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | adaptive "
                                                   "(r per pixel estimated from the view, recon/motion_adaptive.h) | off; "
                                                   "default twnet with --model, else tw", false},
         {"r", 'r', CLI_DOUBLE, &r, "global r of the classic algorithm, 0..1 (default 0.5): 1 keeps the raw views", false},
         {"model", 0, CLI_STRING, &model, "TW-Net model (safetensors), e.g. models/twnet-63x-1.4.safetensors", false},
-        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive: averaging window in pixels, odd (default 61)", false},
+        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive: averaging window in pixels, odd (default 91)", false},
         {"adaptive-kappa", 0, CLI_DOUBLE, &akappa, "adaptive: interpolation floor removed from the slope energy "
-                                                   "(default 4)", false},
-        {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive: box smoothing of the r map, odd (default 9; 1: none)",
+                                                   "(default 2.5)", false},
+        {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive: box smoothing of the r map, odd (default 1: none)",
          false},
+        {"adaptive-compensate", 0, CLI_FLAG, &ap.compensate, "adaptive: also remove each raw pixel's estimated motion "
+                                                             "error before the fusion (recon/motion_adaptive.h)", false},
+        {"adaptive-blur-weight", 0, CLI_DOUBLE, &ablur, "adaptive: weight of the interpolation blur in the choice of r "
+                                                        "(default 1; above 1 favours the reconstructed volume)", false},
         {"order", 0, CLI_STRING, &order_text, "acquisition order, phase per time point (default 6,7,8,5,2,1,0,3,4)", false},
         {"r-map", 0, CLI_STRING, &rmap_path, "also write the r used at every pixel (TIFF, one page per view)", false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no summary line", false},
@@ -87,12 +91,14 @@ int cmd_motion(int argc, char **argv)
         return 2;
     }
     const bool adaptive_opts = cli_option_seen(&spec, "adaptive-window") || cli_option_seen(&spec, "adaptive-kappa") ||
-                               cli_option_seen(&spec, "adaptive-smooth");
+                               cli_option_seen(&spec, "adaptive-smooth") || cli_option_seen(&spec, "adaptive-compensate") ||
+                               cli_option_seen(&spec, "adaptive-blur-weight");
     if (adaptive_opts && cfg.method != SLFM_MOTION_ADAPTIVE) {
         fprintf(stderr, "slfm motion: --adaptive-* options are only used by --method adaptive\n");
         return 2;
     }
     ap.kappa = (float)akappa;
+    ap.blur_weight = (float)ablur;
     cfg.adaptive = ap;
     cfg.r = r;
     if (order_text && parse_order(order_text, cfg.order) != 0)
@@ -125,6 +131,7 @@ int cmd_motion(int argc, char **argv)
     const double t0 = cli_now_s();
     rc = slfm_motion_correct(mc, views, info.pages, info.height, info.width, views, rmap);
     const double elapsed = cli_now_s() - t0;
+    const bool compensated = slfm_motion_corrector_compensates(mc);
     slfm_motion_corrector_free(mc);
     if (rc != 0) {
         rc = cli_fail("motion", input);
@@ -139,10 +146,13 @@ int cmd_motion(int argc, char **argv)
         json_object_set_new(mo, "r", json_real(cfg.r));
     if (model)
         json_object_set_new(mo, "model", json_string(model));
+    json_object_set_new(mo, "compensated", json_boolean(compensated));
     if (cfg.method == SLFM_MOTION_ADAPTIVE) {
         json_object_set_new(mo, "adaptive_window", json_integer(ap.window));
         json_object_set_new(mo, "adaptive_kappa", json_real(ap.kappa));
         json_object_set_new(mo, "adaptive_smooth", json_integer(ap.smooth));
+        json_object_set_new(mo, "adaptive_compensate", json_boolean(ap.compensate));
+        json_object_set_new(mo, "adaptive_blur_weight", json_real(ap.blur_weight));
     }
     json_object_set_new(meta, "motion", mo);
     /* tifffile reads a JSON description as its "shaped" metadata, which needs the shape. */

@@ -274,7 +274,13 @@ static int save_model(const slfm_twnet_trainer *t, const char *path)
     char *cfg = slfm_twnet_train_config_json(&t->config);
     char step[32];
     snprintf(step, sizeof step, "%lld", t->step);
-    const char *meta[] = {"training_config", cfg ? cfg : "", "training_steps", step, NULL};
+    /* A model trained on compensated views must be run on them: the corrector reads this entry. */
+    char comp[128];
+    const slfm_tw_adaptive_params *ap = &t->config.adaptive;
+    snprintf(comp, sizeof comp, "{\"window\": %d, \"kappa\": %.9g}", ap->window, (double)ap->kappa);
+    const bool compensated = t->config.target_adaptive && ap->compensate;
+    const char *meta[] = {"training_config", cfg ? cfg : "", "training_steps", step,
+                          compensated ? "motion_compensation" : NULL, comp, NULL};
     int rc = slfm_twnet_save(&t->net, path, meta);
     free(cfg);
     return rc;
@@ -296,7 +302,8 @@ int cmd_train_twnet(int argc, char **argv)
     int window = c.temporal_window;
     const char *still_views = "input", *outlier_test = "spatial", *target = "outliers";
     int adaptive_window = c.adaptive.window, adaptive_smooth = c.adaptive.smooth;
-    double adaptive_kappa = c.adaptive.kappa;
+    double adaptive_kappa = c.adaptive.kappa, adaptive_blur = c.adaptive.blur_weight;
+    bool adaptive_compensate = c.adaptive.compensate;
     cli_option options[] = {
         {"steps", 0, CLI_INT, &steps, "train until this many steps in total (default 2000)", false},
         {"crop", 0, CLI_INT, &crop, "crop side in lenslets, a multiple of 16 (default 48: 144 x 144 pixels)", false},
@@ -320,11 +327,16 @@ int cmd_train_twnet(int argc, char **argv)
                                            "outlier rule above, default) or adaptive (TW with the per-pixel r estimated "
                                            "from the crop, recon/motion_adaptive.h)", false},
         {"adaptive-window", 0, CLI_INT, &adaptive_window, "adaptive target: averaging window in pixels, odd "
-                                                          "(default 61)", false},
+                                                          "(default 91)", false},
         {"adaptive-kappa", 0, CLI_DOUBLE, &adaptive_kappa, "adaptive target: interpolation floor removed from the "
-                                                           "slope energy (default 4)", false},
+                                                           "slope energy (default 2.5)", false},
         {"adaptive-smooth", 0, CLI_INT, &adaptive_smooth, "adaptive target: box smoothing of the r map, odd "
-                                                          "(default 9; 1: none)", false},
+                                                          "(default 1: none)", false},
+        {"adaptive-compensate", 0, CLI_FLAG, &adaptive_compensate, "adaptive target: remove each raw pixel's "
+                                                                   "estimated motion error first (the model is then "
+                                                                   "used so)", false},
+        {"adaptive-blur-weight", 0, CLI_DOUBLE, &adaptive_blur, "adaptive target: weight of the interpolation blur "
+                                                                "in the choice of r (default 1)", false},
         {"still-views", 0, CLI_STRING, &still_views, "target of views known to be motion-free (simulator metadata): "
                                                      "input (the raw view, default) or outliers (the outlier rule, "
                                                      "as the first shipped model)", false},
@@ -435,7 +447,9 @@ int cmd_train_twnet(int argc, char **argv)
                                  cli_option_seen(&spec, "reg-outliers") || cli_option_seen(&spec, "outlier-test") ||
                                  cli_option_seen(&spec, "temporal-window") || cli_option_seen(&spec, "temporal-kappa") ||
                                  cli_option_seen(&spec, "target") || cli_option_seen(&spec, "adaptive-window") ||
-                                 cli_option_seen(&spec, "adaptive-kappa") || cli_option_seen(&spec, "adaptive-smooth");
+                                 cli_option_seen(&spec, "adaptive-kappa") || cli_option_seen(&spec, "adaptive-smooth") ||
+                                 cli_option_seen(&spec, "adaptive-compensate") ||
+                                 cli_option_seen(&spec, "adaptive-blur-weight");
         if (conflicting) {
             fprintf(stderr, "slfm train-twnet: --resume continues the checkpoint's run; only --steps may change\n");
             slfm_twnet_dataset_free(&data);
@@ -466,6 +480,8 @@ int cmd_train_twnet(int argc, char **argv)
         c.adaptive.window = adaptive_window;
         c.adaptive.kappa = (float)adaptive_kappa;
         c.adaptive.smooth = adaptive_smooth;
+        c.adaptive.compensate = adaptive_compensate;
+        c.adaptive.blur_weight = (float)adaptive_blur;
         c.seed = (uint64_t)seed;
         if (slfm_twnet_trainer_init(&t, &c) != 0) {
             slfm_twnet_dataset_free(&data);

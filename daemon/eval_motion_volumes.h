@@ -24,7 +24,7 @@
 #include <jansson.h>
 #include <stdio.h>
 
-enum { EVAL_VOLUMES_MAX_MODELS = 5, EVAL_VOLUMES_SWEEP = 11 };
+enum { EVAL_VOLUMES_MAX_MODELS = 8, EVAL_VOLUMES_SWEEP = 11 };
 
 typedef struct {
     const char *serenet_path;  /* the SeReNet model that reconstructs every volume */

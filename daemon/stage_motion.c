@@ -62,10 +62,11 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
         motion_release(m);
         return -1;
     }
-    log_info("motion: %s%s over the %d selected views",
+    log_info("motion: %s%s%s over the %d selected views",
              twnet ? "TW-Net " : adaptive ? "adaptive time-weighted (r per pixel from the view)"
                                           : "classic time-weighted (global r)",
-             twnet ? model : "", m->nviews);
+             twnet ? model : "", slfm_motion_corrector_compensates(m->mc) ? ", with motion compensation" : "",
+             m->nviews);
     *state = m;
     return 0;
 }

@@ -2,6 +2,7 @@
 
 #include "recon/array_util.h"
 #include "recon/error.h"
+#include "recon/json_util.h"
 #include "recon/twnet.h"
 
 #include <omp.h>
@@ -13,12 +14,16 @@ struct slfm_motion_corrector {
     char *model_path;
     slfm_twnet net;
     bool has_net;
+    /* A TW-Net trained with motion compensation (its "motion_compensation" metadata): the raw term of
+     * its fusion is X1 - c, c from recon/motion_adaptive.h with these parameters. */
+    bool net_compensates;
+    slfm_tw_adaptive_params net_compensation;
     /* Per-thread buffers for the current view size. */
     int h, w, threads;
     slfm_tw_plan *plan;
     slfm_twnet_work **work;
     float **phases, **rmap, **scratch;
-    float **xt, **ascratch; /* adaptive: X_t [9][H][W] and the estimator's scratch */
+    float **xt, **ascratch, **comp; /* adaptive: X_t [9][H][W], the estimator's scratch, its compensation */
 };
 
 void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
@@ -61,10 +66,13 @@ static void free_buffers(slfm_motion_corrector *mc)
             free(mc->xt[i]);
         if (mc->ascratch)
             free(mc->ascratch[i]);
+        if (mc->comp)
+            free(mc->comp[i]);
     }
     free(mc->xt);
     free(mc->ascratch);
-    mc->xt = mc->ascratch = NULL;
+    free(mc->comp);
+    mc->xt = mc->ascratch = mc->comp = NULL;
     free(mc->work);
     free(mc->phases);
     free(mc->rmap);
@@ -74,6 +82,43 @@ static void free_buffers(slfm_motion_corrector *mc)
     mc->work = NULL;
     mc->phases = mc->rmap = mc->scratch = NULL;
     mc->threads = mc->h = mc->w = 0;
+}
+
+/* The compensation a TW-Net model was trained with: metadata "motion_compensation" = {"window": W,
+ * "kappa": K}; absent: none. */
+static int read_model_compensation(const char *path, bool *on, slfm_tw_adaptive_params *p)
+{
+    *on = false;
+    slfm_tw_adaptive_defaults(p);
+    slfm_safetensors st;
+    if (slfm_safetensors_load(path, (size_t)64 << 20, &st) != 0)
+        return -1;
+    const char *text = slfm_safetensors_meta(&st, "motion_compensation");
+    int rc = 0;
+    if (text) {
+        char source[4200];
+        snprintf(source, sizeof source, "%s: metadata 'motion_compensation'", path);
+        json_t *o;
+        long long window = 0;
+        double kappa = 0;
+        rc = slfm_json_parse_object(text, strlen(text), source, &o);
+        if (rc == 0) {
+            if (slfm_json_int(o, "window", true, source, &window) < 0 ||
+                slfm_json_number(o, "kappa", true, source, &kappa) < 0)
+                rc = -1;
+            json_decref(o);
+        }
+        if (rc == 0) {
+            p->window = window > 0 && window < 1 << 20 ? (int)window : -1;
+            p->kappa = (float)kappa;
+            p->compensate = true;
+            if (slfm_tw_adaptive_validate(p, 1 << 20, 1 << 20) != 0)
+                rc = slfm_error_prefix(source);
+            *on = rc == 0;
+        }
+    }
+    slfm_safetensors_free(&st);
+    return rc;
 }
 
 int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out)
@@ -102,7 +147,8 @@ int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_correc
             return slfm_fail("motion correction: out of memory");
         }
         mc->has_net = true;
-        if (slfm_twnet_load(&mc->net, c->model_path) != 0) {
+        if (slfm_twnet_load(&mc->net, c->model_path) != 0 ||
+            read_model_compensation(c->model_path, &mc->net_compensates, &mc->net_compensation) != 0) {
             slfm_motion_corrector_free(mc);
             return slfm_error_prefix("TW-Net model");
         }
@@ -110,6 +156,13 @@ int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_correc
     mc->config.model_path = mc->model_path;
     *out = mc;
     return 0;
+}
+
+bool slfm_motion_corrector_compensates(const slfm_motion_corrector *mc)
+{
+    return mc->config.method == SLFM_MOTION_ADAPTIVE ? mc->config.adaptive.compensate
+           : mc->config.method == SLFM_MOTION_TWNET  ? mc->net_compensates
+                                                      : false;
 }
 
 void slfm_motion_corrector_free(slfm_motion_corrector *mc)
@@ -139,10 +192,11 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
     mc->scratch = calloc((size_t)threads, sizeof *mc->scratch);
     mc->xt = calloc((size_t)threads, sizeof *mc->xt);
     mc->ascratch = calloc((size_t)threads, sizeof *mc->ascratch);
+    mc->comp = calloc((size_t)threads, sizeof *mc->comp);
     mc->threads = threads;
-    if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch)
+    if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch || !mc->comp)
         goto oom;
-    const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE;
+    const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE || (net && mc->net_compensates);
     for (int i = 0; i < threads; i++) {
         mc->scratch[i] = malloc(sizeof(float) * slfm_tw_plan_scratch_floats(mc->plan));
         if (!mc->scratch[i])
@@ -151,7 +205,8 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
             mc->xt[i] = malloc(sizeof(float) * 81 * (size_t)h * w);
             mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
             mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(3 * h, 3 * w));
-            if (!mc->xt[i] || !mc->rmap[i] || !mc->ascratch[i])
+            mc->comp[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+            if (!mc->xt[i] || !mc->rmap[i] || !mc->ascratch[i] || !mc->comp[i])
                 goto oom;
         }
         if (!net)
@@ -159,7 +214,8 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
         if (slfm_twnet_work_create(h, w, SLFM_TWNET_INFER, &mc->work[i]) != 0)
             goto fail;
         mc->phases[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
-        mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+        if (!mc->rmap[i])
+            mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
         if (!mc->phases[i] || !mc->rmap[i])
             goto oom;
     }
@@ -218,17 +274,38 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
         if (c->method == SLFM_MOTION_TWNET) {
             float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
             rc = slfm_twnet_normalise(in, h, w, mc->phases[tid], NULL, NULL);
-            if (rc == 0) {
+            if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
+            if (rc == 0 && mc->net_compensates) {
+                /* As trained: the network's r fuses X1 - c with the X_t. */
+                slfm_tw_adaptive_params cp = mc->net_compensation;
+                cp.window = cp.window > fit ? fit : cp.window;
+                rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
+                if (rc == 0) {
+                    float *comp = mc->comp[tid];
+                    slfm_tw_adaptive_compensation(mc->xt[tid], height, width, c->order, &cp, comp, mc->ascratch[tid]);
+                    for (size_t i = 0; i < plane; i++)
+                        comp[i] = in[i] - comp[i];
+                    slfm_tw_fuse_map(comp, mc->xt[tid], plane, rm, o);
+                }
+            } else if (rc == 0) {
                 slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
             }
         } else if (c->method == SLFM_MOTION_ADAPTIVE) {
             float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
             rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
             if (rc == 0) {
-                slfm_tw_adaptive_r(mc->xt[tid], height, width, c->order, &ap, rm, mc->ascratch[tid]);
-                /* The estimator needed every X_t anyway: fuse them directly rather than interpolate again. */
-                slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
+                float *comp = mc->comp[tid];
+                slfm_tw_adaptive_r(mc->xt[tid], height, width, c->order, &ap, rm, comp, mc->ascratch[tid]);
+                /* The estimator needed every X_t anyway: fuse them directly rather than interpolate again.
+                 * With compensation the raw term is X1 - c (formed in comp: o may alias in). */
+                if (ap.compensate) {
+                    for (size_t i = 0; i < plane; i++)
+                        comp[i] = in[i] - comp[i];
+                    slfm_tw_fuse_map(comp, mc->xt[tid], plane, rm, o);
+                } else {
+                    slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
+                }
             }
         } else {
             slfm_tw_plan_correct(mc->plan, in, c->r, NULL, o, mc->scratch[tid]);

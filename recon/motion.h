@@ -1,7 +1,8 @@
 /* The motion-correction stage: every view of one 3x3-scanned light field corrected by the time-weighted
  * algorithm (recon/motion_tw.h), with r from TW-Net (recon/twnet.h) when a model is configured and a
  * global r (the classic algorithm) otherwise, or with r estimated per pixel from the view itself
- * (recon/motion_adaptive.h). Used by `slfm motion` and by slfmd's pipeline.
+ * (recon/motion_adaptive.h), optionally after removing each raw pixel's estimated motion error
+ * (compensation, recon/motion_adaptive.h). Used by `slfm motion` and by slfmd's pipeline.
  *
  * Views are [nviews][H][W] float32 with H, W multiples of 3 (a realigned light field, any number of
  * views, e.g. all 169 or the 49 selected ones). Views are processed in parallel (OpenMP), each by one
@@ -49,6 +50,10 @@ typedef struct slfm_motion_corrector slfm_motion_corrector;
 int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out);
 void slfm_motion_corrector_free(slfm_motion_corrector *mc);
 slfm_motion_method slfm_motion_corrector_method(const slfm_motion_corrector *mc);
+/* Whether the raw term of the fusion is X1 - c, each pixel's estimated motion error removed
+ * (recon/motion_adaptive.h): adaptive with compensate, or a TW-Net model trained so (its metadata
+ * "motion_compensation" = {"window", "kappa"} gives the estimator's parameters). */
+bool slfm_motion_corrector_compensates(const slfm_motion_corrector *mc);
 
 /* Corrects views [nviews][height][width] into out (which may be views itself: in place). r_maps, if not
  * NULL, receives the r used at every pixel ([nviews][height][width]; the constant r for the classic

@@ -20,6 +20,19 @@
  * the central exposure (tau = 4) gets r = 1 (there TW is the sample itself whatever r). Optionally r is
  * box-smoothed (`smooth`, 1 = off) over the other pixels.
  *
+ * Compensation (`compensate`). The raw pixel's motion error (tau - 4) g can also be estimated and removed
+ * before the fusion instead of only being traded against interpolation blur: X1' = X1 - c with
+ *     c = (tau - 4) a g,   a = Gm / G
+ * (a Wiener gain: g is the pixel's own slope, noisy by the floor G - Gm). X1' keeps the raw view's full
+ * resolution, which the interpolated X_t lack; what is left of the motion, Gm (G - Gm) / G in expectation,
+ * is then traded as above, so r is chosen against that residual and is higher (less blur). The fusion is
+ * TW(r) with X1' in place of X1 (recon/motion.h does it).
+ *
+ * Blur weight. M(r) scores the error of the view. A reconstruction sums many views, each blurred the same
+ * way by the interpolation while their motion errors (a 3 x 3-periodic pattern shifted differently per
+ * view by the depth decomposition) partly cancel; blur_weight b > 1 weighs the interpolation term by b,
+ * so r is chosen for the volume rather than for the view (docs/motion.md, "Compensation").
+ *
  * Defaults (window 91, kappa 2.5, no smoothing) were chosen on simulated views of seeds 7000.. (neither
  * the training streams 1000.. nor the held-out 5000..) by the PSNR of TW(r) against the still, noise-free
  * views: docs/motion.md, "Adaptive TW". Units: any (r is invariant to an affine change of the view's
@@ -28,12 +41,15 @@
 #ifndef SLFM_RECON_MOTION_ADAPTIVE_H
 #define SLFM_RECON_MOTION_ADAPTIVE_H
 
+#include <stdbool.h>
 #include <stddef.h>
 
 typedef struct {
     int window;   /* odd, the averaging window of G and S2 in pixels */
     float kappa;  /* >= 0, the interpolation-error floor of the slope removed, in units of S2 / 60 */
     int smooth;   /* odd, the box smoothing of the r map (1: none) */
+    bool compensate; /* also estimate the raw pixel's motion error (see above); default false */
+    float blur_weight; /* >= 0, weight of the interpolation term in M(r) (default 1; see above) */
 } slfm_tw_adaptive_params;
 
 void slfm_tw_adaptive_defaults(slfm_tw_adaptive_params *p);
@@ -46,9 +62,18 @@ int slfm_tw_adaptive_validate(const slfm_tw_adaptive_params *p, int H, int W);
 size_t slfm_tw_adaptive_scratch_floats(int H, int W);
 
 /* r_map [H][W] (H = 3h, W = 3w) from x [9][H][W], X_t in time order (slfm_tw_shift_cubic_all with the
- * same order), order[t] = the phase exposed at time t. Non-finite X give r = 1 there. scratch: caller-owned,
- * slfm_tw_adaptive_scratch_floats(H, W) floats. Parameters must have passed slfm_tw_adaptive_validate. */
+ * same order), order[t] = the phase exposed at time t. With p->compensate, compensation [H][W] receives c,
+ * the estimated motion error of each raw pixel (in the view's units; subtract it from X1 before the
+ * fusion), else it is not touched and may be NULL. Non-finite X give r = 1 and c = 0 there. scratch:
+ * caller-owned, slfm_tw_adaptive_scratch_floats(H, W) floats. Parameters must have passed
+ * slfm_tw_adaptive_validate. */
 void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const slfm_tw_adaptive_params *p,
-                        float *r_map, float *scratch);
+                        float *r_map, float *compensation, float *scratch);
+
+/* The compensation c alone ([H][W], as slfm_tw_adaptive_r writes it with p->compensate, whatever
+ * p->compensate says), for an r chosen elsewhere (a TW-Net trained with compensation). Same inputs and
+ * scratch as slfm_tw_adaptive_r. */
+void slfm_tw_adaptive_compensation(const float *x, int H, int W, const int *order, const slfm_tw_adaptive_params *p,
+                                   float *compensation, float *scratch);
 
 #endif

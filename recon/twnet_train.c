@@ -29,8 +29,10 @@ int slfm_twnet_sample_alloc(slfm_twnet_sample *s, int h, int w)
     s->x = malloc(sizeof(float) * 9 * n);
     s->target = malloc(sizeof(float) * n);
     s->mask = malloc(n);
-    s->scratch = malloc(sizeof(float) * 3 * n);
-    if (!s->phases || !s->x1 || !s->x || !s->target || !s->mask || !s->scratch) {
+    s->comp = malloc(sizeof(float) * n);
+    /* Shared by the temporal test (3n) and the adaptive estimator (its own count, the larger). */
+    s->scratch = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(3 * h, 3 * w));
+    if (!s->phases || !s->x1 || !s->x || !s->target || !s->mask || !s->scratch || !s->comp) {
         slfm_twnet_sample_free(s);
         return slfm_fail("twnet sample: out of memory");
     }
@@ -45,6 +47,7 @@ void slfm_twnet_sample_free(slfm_twnet_sample *s)
     free(s->target);
     free(s->mask);
     free(s->scratch);
+    free(s->comp);
     memset(s, 0, sizeof *s);
 }
 
@@ -72,7 +75,11 @@ int slfm_twnet_sample_make(slfm_twnet_sample *s, const float *crop, float lo, fl
         /* The r map is formed in target, then fused in place (slfm_tw_fuse_map is per pixel). */
         if (slfm_tw_adaptive_validate(&rule->adaptive_params, 3 * h, 3 * w) != 0)
             return slfm_error_prefix("twnet sample");
-        slfm_tw_adaptive_r(s->x, 3 * h, 3 * w, order, &rule->adaptive_params, s->target, s->scratch);
+        slfm_tw_adaptive_r(s->x, 3 * h, 3 * w, order, &rule->adaptive_params, s->target, s->comp, s->scratch);
+        if (rule->adaptive_params.compensate)
+            /* The raw term of every fusion of this sample, the target's and the network's, is X1 - c. */
+            for (size_t i = 0; i < n; i++)
+                s->x1[i] -= s->comp[i];
         slfm_tw_fuse_map(s->x1, s->x, n, s->target, s->target);
         memset(s->mask, 0, n);
         s->outliers = 0;
@@ -293,6 +300,10 @@ char *slfm_twnet_train_config_json(const slfm_twnet_train_config *c)
         json_object_set_new(o, "adaptive_window", json_integer(c->adaptive.window));
         json_object_set_new(o, "adaptive_kappa", json_real(c->adaptive.kappa));
         json_object_set_new(o, "adaptive_smooth", json_integer(c->adaptive.smooth));
+        if (c->adaptive.compensate || c->adaptive.blur_weight != 1.0f) {
+            json_object_set_new(o, "adaptive_compensate", json_boolean(c->adaptive.compensate));
+            json_object_set_new(o, "adaptive_blur_weight", json_real(c->adaptive.blur_weight));
+        }
     }
     json_object_set_new(o, "substitute_r", json_real(c->substitute_r));
     json_object_set_new(o, "still_target_input", json_boolean(c->still_target_input));
@@ -314,7 +325,7 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
     long long crop = 0, batch = 0, steps = 0;
     double thr = 0, tail = 0, sub = -1, kappa = c->temporal_kappa;
     long long window = c->temporal_window, awindow = c->adaptive.window, asmooth = c->adaptive.smooth;
-    double akappa = c->adaptive.kappa;
+    double akappa = c->adaptive.kappa, ablur = c->adaptive.blur_weight;
     const char *seed = NULL, *test = "spatial", *target = "outliers";
     int rc = 0;
     /* Fields added after the first shipped model: a checkpoint without them was trained with the outlier
@@ -339,6 +350,8 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         slfm_json_int(o, "adaptive_window", false, source, &awindow) < 0 ||
         slfm_json_number(o, "adaptive_kappa", false, source, &akappa) < 0 ||
         slfm_json_int(o, "adaptive_smooth", false, source, &asmooth) < 0 ||
+        slfm_json_bool(o, "adaptive_compensate", false, source, &c->adaptive.compensate) < 0 ||
+        slfm_json_number(o, "adaptive_blur_weight", false, source, &ablur) < 0 ||
         slfm_json_string(o, "seed", true, source, &seed) < 0)
         rc = -1;
     json_t *order = json_object_get(o, "order");
@@ -367,6 +380,7 @@ static int config_from_json(const char *text, const char *source, slfm_twnet_tra
         c->adaptive.window = awindow > 0 && awindow < 1 << 20 ? (int)awindow : -1;
         c->adaptive.smooth = asmooth > 0 && asmooth < 1 << 20 ? (int)asmooth : -1;
         c->adaptive.kappa = (float)akappa;
+        c->adaptive.blur_weight = (float)ablur;
         if (strcmp(target, "adaptive") == 0)
             c->target_adaptive = true;
         else if (strcmp(target, "outliers") != 0)

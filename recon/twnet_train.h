@@ -22,7 +22,10 @@
  *                           model failed"). This is still no ground truth: the target is the raw view.
  *                           Target "adaptive" (adaptive = true): a view not known to be still has
  *                           target = TW(r_a) at every pixel, r_a the per-pixel r estimated from the crop
- *                           itself (recon/motion_adaptive.h); no pixel counts as an outlier.
+ *                           itself (recon/motion_adaptive.h); no pixel counts as an outlier. With its
+ *                           compensation on, x1 becomes X1 - c (the estimated motion error removed) for the
+ *                           target and for the network's fusion alike; a model so trained must be used
+ *                           with the same compensation (recon/motion.h reads it from the model).
  * Loss, with r = sigmoid(z) the network output and n = 9 h w:
  *   L = (1/n) sum (TW(r) - target)^2 + lambda (1/n) sum -log r
  * The second term keeps r high (trust the raw view) where the data give no reason to lower it; -log r is
@@ -48,7 +51,8 @@
 typedef struct {
     int h, w;
     float *phases, *x1, *x, *target;
-    float *scratch;       /* [3][3h][3w] for the temporal test */
+    float *scratch;       /* for the temporal test and the adaptive estimator */
+    float *comp;          /* [3h][3w] the adaptive target's motion compensation (recon/motion_adaptive.h) */
     unsigned char *mask;  /* [3h][3w] the outliers */
     size_t outliers;      /* pixels of x1 the target replaced */
 } slfm_twnet_sample;

@@ -8,7 +8,10 @@
  *    interpolation error keeps r = 1 before smoothing;
  *  - extremes: an all-zero, a constant saturated and a NaN-holding X give finite r in [0, 1] (r = 1 where
  *    there is nothing to estimate);
- *  - parameter validation names the bad value; the box filter matches a direct computation. */
+ *  - parameter validation names the bad value; the box filter matches a direct computation;
+ *  - compensation: on a still view c stays near 0; on a drift X1 - c is closer to the truth than X1, and
+ *    the compensated fusion closer than the plain one, with a higher r; the compensation alone equals the
+ *    estimator's; a larger blur weight never lowers r; NaN gives c = 0. */
 #include "recon/box_filter.h"
 #include "recon/error.h"
 #include "recon/motion_adaptive.h"
@@ -26,7 +29,7 @@ static void adaptive(const float *view, const slfm_tw_adaptive_params *p, float 
     CHECK(x && scratch);
     CHECK(slfm_tw_shift_cubic_all(view, LENSLETS, LENSLETS, slfm_tw_default_order, x) == 0);
     CHECK(slfm_tw_adaptive_validate(p, SIDE, SIDE) == 0);
-    slfm_tw_adaptive_r(x, SIDE, SIDE, slfm_tw_default_order, p, r, scratch);
+    slfm_tw_adaptive_r(x, SIDE, SIDE, slfm_tw_default_order, p, r, NULL, scratch);
     free(x);
     free(scratch);
 }
@@ -181,7 +184,7 @@ static void test_extremes(void)
     for (int k = 0; k < 2; k++) {
         for (int i = 0; i < 9 * n; i++)
             x[i] = values[k];
-        slfm_tw_adaptive_r(x, H, W, slfm_tw_default_order, &p, r, scratch);
+        slfm_tw_adaptive_r(x, H, W, slfm_tw_default_order, &p, r, NULL, scratch);
         int ones = 0;
         for (int i = 0; i < n; i++)
             ones += r[i] == 1.0f;
@@ -194,7 +197,7 @@ static void test_extremes(void)
         x[i] = (float)(1000 * slfm_rng_uniform(&g));
     x[3 * n + 40] = NAN;
     x[7 * n + 500] = INFINITY;
-    slfm_tw_adaptive_r(x, H, W, slfm_tw_default_order, &p, r, scratch);
+    slfm_tw_adaptive_r(x, H, W, slfm_tw_default_order, &p, r, NULL, scratch);
     int bad = 0;
     for (int i = 0; i < n; i++)
         bad += !(r[i] >= 0 && r[i] <= 1);
@@ -223,6 +226,11 @@ static void test_validate(void)
     CHECK(slfm_tw_adaptive_validate(&p, 99, 99) != 0);
     p.kappa = 0;
     CHECK(slfm_tw_adaptive_validate(&p, 2, 99) != 0 && strstr(slfm_error(), "2x99"));
+    CHECK(!p.compensate && p.blur_weight == 1.0f);
+    p.blur_weight = -0.5f;
+    CHECK(slfm_tw_adaptive_validate(&p, 99, 99) != 0 && strstr(slfm_error(), "blur weight -0.5"));
+    p.blur_weight = INFINITY;
+    CHECK(slfm_tw_adaptive_validate(&p, 99, 99) != 0 && strstr(slfm_error(), "blur weight"));
 }
 
 static void test_box_filter(void)
@@ -260,8 +268,103 @@ static void test_box_filter(void)
     }
 }
 
+/* The estimator with compensation: r and c for view. */
+static void adaptive_compensated(const float *view, const slfm_tw_adaptive_params *p, float *r, float *c, float *c_alone)
+{
+    float *x = malloc(sizeof(float) * 9 * N), *scratch = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(SIDE, SIDE));
+    CHECK(x && scratch);
+    CHECK(slfm_tw_shift_cubic_all(view, LENSLETS, LENSLETS, slfm_tw_default_order, x) == 0);
+    slfm_tw_adaptive_r(x, SIDE, SIDE, slfm_tw_default_order, p, r, c, scratch);
+    if (c_alone)
+        slfm_tw_adaptive_compensation(x, SIDE, SIDE, slfm_tw_default_order, p, c_alone, scratch);
+    free(x);
+    free(scratch);
+}
+
+static void test_compensation(void)
+{
+    slfm_tw_adaptive_params plain, comp;
+    slfm_tw_adaptive_defaults(&plain);
+    comp = plain;
+    comp.compensate = true;
+    float *truth = malloc(sizeof(float) * N), *view = malloc(sizeof(float) * N), *r = malloc(sizeof(float) * N);
+    float *c = malloc(sizeof(float) * N), *c2 = malloc(sizeof(float) * N), *out = malloc(sizeof(float) * N);
+    float *x1c = malloc(sizeof(float) * N), *r2 = malloc(sizeof(float) * N);
+    for (uint64_t seed = 1; seed <= 3; seed++) {
+        scene s;
+        scene_make(&s, seed);
+        render(&s, slfm_tw_default_order, 0, 0, 0, truth);
+        /* Still: the estimated motion error is a small fraction of the signal (mean square against the
+         * view's). */
+        adaptive_compensated(truth, &comp, r, c, NULL);
+        const double c_still = mse(c, (float[N]){0}, N), signal = mse(truth, (float[N]){0}, N);
+        /* Drift of 1.5 pixels at the ends. */
+        render(&s, slfm_tw_default_order, 1.2, 0.9, 0, view);
+        adaptive(view, &plain, r2);
+        CHECK(slfm_tw_correct_view_map(view, LENSLETS, LENSLETS, slfm_tw_default_order, r2, out) == 0);
+        const double e_plain = mse(out, truth, N), r_plain = mean(r2, N), e_raw = mse(view, truth, N);
+        adaptive_compensated(view, &comp, r, c, c2);
+        CHECK(memcmp(c, c2, sizeof(float) * N) == 0);
+        for (int i = 0; i < N; i++)
+            x1c[i] = view[i] - c[i];
+        const double e_x1c = mse(x1c, truth, N), r_comp = mean(r, N);
+        /* The compensated fusion: TW(r) with X1 - c as the raw term. */
+        float *x = malloc(sizeof(float) * 9 * N);
+        CHECK(x && slfm_tw_shift_cubic_all(view, LENSLETS, LENSLETS, slfm_tw_default_order, x) == 0);
+        slfm_tw_fuse_map(x1c, x, N, r, out);
+        free(x);
+        const double e_comp = mse(out, truth, N);
+        /* Measured: still, c at most 1e-8 of the signal; drift, X1 - c 0.49-0.51 of the raw MSE, the
+         * compensated fusion 0.87-0.89 of the plain one, mean r 0.45 -> 0.63 (printed below). */
+        printf("seed %d: still c/signal %.2g; drift mse raw %.3g, X1-c %.3g, plain %.3g (r %.3f), compensated "
+               "%.3g (r %.3f)\n", (int)seed, c_still / signal, e_raw, e_x1c, e_plain, r_plain, e_comp, r_comp);
+        CHECK_MSG(c_still < 1e-3 * signal, "seed %d still: c %.3g against signal %.3g", (int)seed, c_still, signal);
+        CHECK_MSG(e_x1c < 0.6 * e_raw && e_comp < 0.95 * e_plain && r_comp > r_plain + 0.05,
+                  "seed %d drift: raw %.3g, X1-c %.3g, plain %.3g (r %.3f), compensated %.3g (r %.3f)", (int)seed,
+                  e_raw, e_x1c, e_plain, r_plain, e_comp, r_comp);
+        /* A larger blur weight never lowers r (each pixel's cost weighs the interpolation term more). */
+        slfm_tw_adaptive_params heavy = comp;
+        heavy.blur_weight = 8;
+        adaptive_compensated(view, &heavy, r2, c2, NULL);
+        int lower = 0;
+        for (int i = 0; i < N; i++)
+            lower += r2[i] < r[i];
+        CHECK_MSG(lower == 0 && mean(r2, N) > r_comp && memcmp(c, c2, sizeof(float) * N) == 0,
+                  "seed %d blur weight 8: %d pixels with a lower r, mean r %.3f", (int)seed, lower, mean(r2, N));
+    }
+    /* Non-finite X: c = 0 there, finite everywhere. */
+    {
+        enum { H = 30, W = 33, n = H * W };
+        slfm_tw_adaptive_params p = {.window = 15, .kappa = 4, .smooth = 1, .compensate = true, .blur_weight = 1};
+        float *x = malloc(sizeof(float) * 9 * n), *scratch = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(H, W));
+        float rr[n], cc[n];
+        slfm_rng g;
+        slfm_rng_seed(&g, 5);
+        for (int i = 0; i < 9 * n; i++)
+            x[i] = (float)(1000 * slfm_rng_uniform(&g));
+        x[3 * n + 40] = NAN;
+        slfm_tw_adaptive_r(x, H, W, slfm_tw_default_order, &p, rr, cc, scratch);
+        int bad = 0;
+        for (int i = 0; i < n; i++)
+            bad += !isfinite(cc[i]) || !(rr[i] >= 0 && rr[i] <= 1);
+        CHECK_INT(bad, 0);
+        CHECK(cc[40] == 0.0f);
+        free(x);
+        free(scratch);
+    }
+    free(truth);
+    free(view);
+    free(r);
+    free(r2);
+    free(c);
+    free(c2);
+    free(out);
+    free(x1c);
+}
+
 int main(void)
 {
+    test_compensation();
     test_units_and_central_exposure();
     test_extremes();
     test_validate();

@@ -1,4 +1,5 @@
-/* The shipped TW-Net model (models/twnet-63x-1.4.safetensors) on held-out simulated data
+/* The shipped TW-Net models (models/twnet-63x-1.4.safetensors, and twnet-63x-1.4-compensated.safetensors,
+ * which must carry its motion compensation) on held-out simulated data
  * (tests/data/twnet-{bubtub,beads}-*.tif: the centre view of a bubtub sample, seed 5000, and of a bead
  * sample, seed 5001, 1000 photons, written by `slfm eval-motion --samples 2 --views centre --save DIR`):
  * bubtub held still, the corrected view stays within half a dB of the raw one (its r stays high: the model
@@ -19,7 +20,9 @@
 #include <unistd.h>
 
 /* The shipped model (run 5) loses 0.66 dB on the static bead view and 0.22 dB on the still bubtub one (run 4:
- * 0.68 and 0.00; run 3: 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB). */
+ * 0.68 and 0.00; run 3: 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB); the compensated one (run 6)
+ * gains 0.31 dB on the still bubtub view and loses 0.00 dB on the beads; drifting, +8.33 dB on bubtub (run 5
+ * +6.19) and +0.63 dB on the beads (run 5 +1.99). */
 #define BEADS_STILL_MAX_LOSS_DB 1.0
 #define BUBTUB_STILL_MAX_LOSS_DB 0.5
 
@@ -50,27 +53,24 @@ static double psnr_offset(const float *ref, const float *x, size_t n, double off
     return p;
 }
 
-int main(void)
+/* The guard for one model file; compensated: whether the model must carry its motion compensation. */
+static void guard(const char *root, const char *model, bool compensated)
 {
-    const char *root = getenv("SLFM_SOURCE_ROOT");
-    if (!root)
-        root = ".";
-    char model[4096];
-    snprintf(model, sizeof model, "%s/models/twnet-63x-1.4.safetensors", root);
-    if (access(model, R_OK) != 0)
-        SKIP_TEST("no %s", model);
+    printf("%s\n", model);
     slfm_tiff_info si, ri, ci;
     float *still = load(root, "twnet-bubtub-static.tif", &si), *drift = load(root, "twnet-bubtub-rigid.tif", &ri);
     float *clean = load(root, "twnet-bubtub-clean.tif", &ci);
     CHECK(still && drift && clean);
     if (!still || !drift || !clean)
-        return check_exit();
+        return;
     const int H = si.height, W = si.width;
     const size_t n = (size_t)H * W;
     slfm_motion_config c;
     slfm_motion_config_default(&c, model);
     slfm_motion_corrector *mc;
     CHECK(slfm_motion_corrector_create(&c, &mc) == 0);
+    CHECK_MSG(slfm_motion_corrector_compensates(mc) == compensated, "%s: compensation %d, expected %d", model,
+              (int)slfm_motion_corrector_compensates(mc), (int)compensated);
     float *out = malloc(sizeof(float) * n), *r_still = malloc(sizeof(float) * n), *r_drift = malloc(sizeof(float) * n);
     CHECK(slfm_motion_correct(mc, still, 1, H, W, out, r_still) == 0);
     const double p_still_raw = psnr_offset(clean, still, n, 100), p_still_net = psnr_offset(clean, out, n, 100);
@@ -125,5 +125,26 @@ int main(void)
     slfm_tiff_info_free(&si);
     slfm_tiff_info_free(&ri);
     slfm_tiff_info_free(&ci);
+}
+
+int main(void)
+{
+    const char *root = getenv("SLFM_SOURCE_ROOT");
+    if (!root)
+        root = ".";
+    static const char *const names[2] = {"twnet-63x-1.4.safetensors", "twnet-63x-1.4-compensated.safetensors"};
+    int found = 0;
+    for (int k = 0; k < 2; k++) {
+        char model[4096];
+        snprintf(model, sizeof model, "%s/models/%s", root, names[k]);
+        if (access(model, R_OK) != 0) {
+            printf("no %s\n", model);
+            continue;
+        }
+        found++;
+        guard(root, model, k == 1);
+    }
+    if (!found)
+        SKIP_TEST("no model in %s/models", root);
     return check_exit();
 }

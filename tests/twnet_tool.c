@@ -2,10 +2,11 @@
  * correction and TW-Net on tensors read from safetensors files and writes every result to another.
  *
  *   twnet_tool forward MODEL IN OUT           IN: phases [9][h][w] -> every activation and r
- *   twnet_tool loss MODEL IN OUT LAMBDA [WINDOW KAPPA SMOOTH]
+ *   twnet_tool loss MODEL IN OUT LAMBDA [WINDOW KAPPA SMOOTH [COMPENSATE BLUR]]
  *                                             IN: view [3h][3w] -> the sample (x1, phases, x, target),
  *                                             r, z, dz, loss [loss, mse, reg] and grad.<param>; with the
- *                                             last three, the adaptive target (recon/motion_adaptive.h)
+ *                                             last three, the adaptive target (recon/motion_adaptive.h),
+ *                                             with the last five also its compensation (0/1) and blur weight
  *   twnet_tool adam IN OUT LR B1 B2 EPS       IN: p [n], g [steps][n] -> p, m, v after the steps
  *   twnet_tool correct IN OUT R               IN: view [3h][3w] -> tw [3h][3w] (slfm_tw_correct_view)
  */
@@ -130,7 +131,7 @@ static int cmd_forward(int argc, char **argv)
 
 static int cmd_loss(int argc, char **argv)
 {
-    if (argc != 6 && argc != 9)
+    if (argc != 6 && argc != 9 && argc != 11)
         return 2;
     const double lambda = atof(argv[5]);
     slfm_twnet net;
@@ -150,10 +151,14 @@ static int cmd_loss(int argc, char **argv)
     float lo, hi;
     slfm_twnet_sample s;
     slfm_twnet_target_rule rule = {.outlier_threshold = 0.2f, .substitute_r = -1, .still = false};
-    if (argc == 9) {
+    if (argc == 9 || argc == 11) {
         rule.adaptive = true;
         rule.adaptive_params = (slfm_tw_adaptive_params){
-            .window = atoi(argv[6]), .kappa = (float)atof(argv[7]), .smooth = atoi(argv[8])};
+            .window = atoi(argv[6]), .kappa = (float)atof(argv[7]), .smooth = atoi(argv[8]), .blur_weight = 1};
+        if (argc == 11) {
+            rule.adaptive_params.compensate = atoi(argv[9]) != 0;
+            rule.adaptive_params.blur_weight = (float)atof(argv[10]);
+        }
     }
     if (slfm_twnet_view_range(view, h, w, &lo, &hi) != 0 || slfm_twnet_sample_alloc(&s, h, w) != 0 ||
         slfm_twnet_sample_make(&s, view, lo, hi, slfm_tw_default_order, &rule) != 0)

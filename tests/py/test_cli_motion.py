@@ -24,7 +24,9 @@ def slfm(*args, check=True):
     return p
 
 
-def moving_views(n, h, w, seed):
+def moving_views(n, h, w, seed, still=False, drift=0.7):
+    """n views of 3h x 3w: blobs (sigma 2 px) drifting `drift` px per exposure in y, noise of sigma 2. still:
+    the same blobs at the central time, noise-free (the truth of the same seed)."""
     rng = np.random.default_rng(seed)
     H, W = 3 * h, 3 * w
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
@@ -36,9 +38,10 @@ def moving_views(n, h, w, seed):
             i, j = divmod(k, 3)
             img = np.full((H, W), 100.0)
             for cy, cx in centres:
-                img += 300 * np.exp(-((yy - cy - 0.7 * (t - 4)) ** 2 + (xx - cx) ** 2) / 8.0)
+                img += 300 * np.exp(-((yy - cy - (0 if still else drift * (t - 4))) ** 2 + (xx - cx) ** 2) / 8.0)
             view[i::3, j::3] = img[i::3, j::3]
-        out[v] = view + rng.normal(0, 2, view.shape)
+        noise = rng.normal(0, 2, view.shape)
+        out[v] = view if still else view + noise
     return out
 
 
@@ -128,6 +131,41 @@ def test_adaptive_matches_reference(tmp_path):
          tmp_path / "v.tif", "-o", tmp_path / "c2.tif", "--r-map", tmp_path / "r2.tif")
     r2 = tifffile.imread(tmp_path / "r2.tif")
     assert_r_close(r2[0], tt.adaptive_r(tt.shift_cubic(torch.from_numpy(allv[0])).numpy(), 15, 1.0, 1), 1)
+
+
+def test_adaptive_compensation_matches_reference(tmp_path):
+    """--adaptive-compensate and --adaptive-blur-weight: r and the compensation against the numpy estimator,
+    the output against the torch fusion of X1 - c; compensation lowers the error of drifting views against
+    their motion-free truth and raises r; a heavier blur weight raises r further. The drift, 0.2 px per
+    exposure (0.8 px at the ends) on blobs of sigma 2 px, is in the range where the first-order estimate
+    holds (docs/motion.md, "Compensation": at 0.7 px per exposure it is worse than none)."""
+    views = moving_views(2, 24, 27, seed=5, drift=0.2)
+    truth = moving_views(2, 24, 27, seed=5, still=True, drift=0.2)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    runs = {}
+    for name, extra in [("plain", []), ("comp", ["--adaptive-compensate"]),
+                        ("heavy", ["--adaptive-compensate", "--adaptive-blur-weight", "4"])]:
+        slfm("motion", "--method", "adaptive", *extra, tmp_path / "v.tif", "-o", tmp_path / f"{name}.tif",
+             "--r-map", tmp_path / f"{name}-r.tif")
+        runs[name] = tifffile.imread(tmp_path / f"{name}.tif"), tifffile.imread(tmp_path / f"{name}-r.tif")
+    for name, b in [("comp", 1.0), ("heavy", 4.0)]:
+        got, r_got = runs[name]
+        for k in range(2):
+            v = torch.from_numpy(views[k])
+            x = tt.shift_cubic(v)
+            r_ref, c_ref = tt.adaptive_r(x.numpy(), compensate=True, blur_weight=b)
+            assert_r_close(r_got[k], r_ref, 1)
+            ref = tt.tw_fuse(v - torch.from_numpy(c_ref.astype(np.float32)), x, torch.from_numpy(r_got[k])).numpy()
+            np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=1e-2)
+    err = {n: float(((runs[n][0] - truth) ** 2).mean()) for n in runs}
+    mean_r = {n: float(runs[n][1].mean()) for n in runs}
+    assert err["comp"] < 0.95 * err["plain"], err
+    assert mean_r["plain"] < mean_r["comp"] < mean_r["heavy"], mean_r
+    desc = json.loads(tifffile.TiffFile(tmp_path / "heavy.tif").pages[0].description)
+    assert desc["motion"]["compensated"] and desc["motion"]["adaptive_blur_weight"] == 4
+    p = slfm("motion", "--method", "adaptive", "--adaptive-blur-weight", "-1", tmp_path / "v.tif", "-o",
+             tmp_path / "bad.tif", check=False)
+    assert p.returncode == 1 and "blur weight -1" in p.stderr and not (tmp_path / "bad.tif").exists()
 
 
 def test_adaptive_errors(tmp_path):
@@ -222,6 +260,47 @@ def test_train_twnet_adaptive_target(tmp_path):
     p = slfm("train-twnet", "--steps", "1", "--crop", "16", "--target", "adaptive", "--adaptive-window", "95", data,
              "-o", tmp_path / "d.safetensors", check=False)
     assert p.returncode == 1 and "window 95" in p.stderr and "48x48" in p.stderr
+
+
+def test_twnet_compensated_model(tmp_path):
+    """--adaptive-compensate: the model records its compensation ("motion_compensation" metadata); resume
+    is exact; `slfm motion --method twnet` then fuses X1 - c (c from the numpy estimator with the model's
+    window and kappa) with the network's r, and says so in the output's metadata."""
+    plain = ["--crop", "16", "--batch", "2", "--seed", "4", "--checkpoint-every", "2", "--target", "adaptive",
+             "--adaptive-kappa", "5"]
+    data, a, meta, b = train_twice_and_resume(tmp_path, 30, plain + ["--adaptive-compensate", "--adaptive-blur-weight",
+                                                                     "2"])
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    assert json.loads(meta["motion_compensation"]) == {"window": 91, "kappa": 5}
+    cfg = json.loads(meta["training_config"])
+    assert cfg["adaptive_compensate"] is True and cfg["adaptive_blur_weight"] == 2
+    p = slfm("train-twnet", "--resume", tmp_path / "b.safetensors.ckpt", "--adaptive-blur-weight", "1", data, "-o",
+             tmp_path / "c.safetensors", check=False)
+    assert p.returncode == 2 and "--resume" in p.stderr
+    views = moving_views(2, 24, 27, seed=8, drift=0.2)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    slfm("motion", "--model", tmp_path / "a.safetensors", tmp_path / "v.tif", "-o", tmp_path / "o.tif", "--r-map",
+         tmp_path / "r.tif")
+    got, r_got = tifffile.imread(tmp_path / "o.tif"), tifffile.imread(tmp_path / "r.tif")
+    for k in range(2):
+        v = torch.from_numpy(views[k])
+        x = tt.shift_cubic(v)
+        _, c_ref = tt.adaptive_r(x.numpy(), 91, 5.0, compensate=True)
+        ref = tt.tw_fuse(v - torch.from_numpy(c_ref.astype(np.float32)), x, torch.from_numpy(r_got[k])).numpy()
+        np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=1e-2)
+        assert np.abs(c_ref).max() > 1  # the compensation is not vacuous on these views
+    assert json.loads(tifffile.TiffFile(tmp_path / "o.tif").pages[0].description)["motion"]["compensated"]
+    # A model trained without it has no entry and is used as before: TW(r) of the raw view.
+    slfm("train-twnet", "--steps", "1", *plain, data, "-o", tmp_path / "u.safetensors")
+    assert "motion_compensation" not in tt.st_load(tmp_path / "u.safetensors")[1]
+    slfm("motion", "--model", tmp_path / "u.safetensors", tmp_path / "v.tif", "-o", tmp_path / "u.tif", "--r-map",
+         tmp_path / "ur.tif")
+    u, ur = tifffile.imread(tmp_path / "u.tif"), tifffile.imread(tmp_path / "ur.tif")
+    v = torch.from_numpy(views[0])
+    ref = tt.tw_fuse(v, tt.shift_cubic(v), torch.from_numpy(ur[0])).numpy()
+    np.testing.assert_allclose(u[0], ref, rtol=1e-4, atol=1e-2)
+    assert not json.loads(tifffile.TiffFile(tmp_path / "u.tif").pages[0].description)["motion"]["compensated"]
 
 
 def test_train_twnet_still_views(tmp_path):

@@ -117,6 +117,24 @@ def test_without_volume_model_says_not_measured(tmp_path):
     assert "volume-level: not measured" in r.stdout
 
 
+def test_adaptive_settings(tmp_path):
+    """--adaptive-kappa K[c][/B],...: one adaptive column per setting, labelled; a larger kappa and
+    compensation with a heavier blur weight raise r on moving samples; malformed lists are refused."""
+    r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--adaptive-kappa", "2.5,2.5c/4,40", "--json", tmp_path / "a.json")
+    assert r.returncode == 0, r.stderr
+    assert "kappa 2.5,2.5c/4,40" in r.stdout
+    rows = {row["condition"]: row for row in json.loads((tmp_path / "a.json").read_text())["results"]}
+    for row in rows.values():
+        assert [e["label"] for e in row["twnet"]] == ["k=2.5/1", "k=2.5c/4", "k=40/1"]
+    mr = [e["mean_r"] for e in rows["rigid"]["twnet"]]
+    assert mr[0] < mr[1] and mr[0] < mr[2], mr
+    for bad in ["2.5x", "1,2,3,4,5", "1c/", ""]:
+        r = run(tmp_path, "--lenslets", 4, "--samples", 1, "--adaptive-kappa", bad)
+        assert r.returncode == 2 and "--adaptive-kappa" in r.stderr, (bad, r.stderr)
+    r = run(tmp_path, "--lenslets", 4, "--samples", 1, "--adaptive-kappa", "1c/-1")
+    assert r.returncode == 1 and "blur weight -1" in r.stderr, r.stderr
+
+
 def test_bad_input(tmp_path):
     r = run(tmp_path, "--volume-lenslets", 3, "--volume-model", "x.safetensors")
     assert r.returncode == 2 and "--volume-lenslets" in r.stderr

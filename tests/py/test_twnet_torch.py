@@ -90,6 +90,17 @@ def test_adaptive_sample_matches_torch(h, w, tmp_path):
     assert int(got["loss"][3]) == 0
     # The view drifts: the estimator lowers r, so the target is not the raw view.
     assert r.mean() < 0.8 and rel_err(target, ref["x1"].numpy()) > 1e-2
+    # With compensation (and a blur weight): the sample's raw term is X1 - c, in the target and in the loss.
+    run("loss", tmp_path / "m.st", tmp_path / "in.st", tmp_path / "outc.st", 0.01, 15, 4, 3, 1, 2.5)
+    got, _ = tt.st_load(tmp_path / "outc.st")
+    r, c = tt.adaptive_r(ref["x"].numpy(), 15, 4.0, 3, compensate=True, blur_weight=2.5)
+    x1c = ref["x1"] - torch.from_numpy(c.astype(np.float32))
+    target = tt.tw_fuse(x1c, ref["x"], torch.from_numpy(r.astype(np.float32))).numpy()
+    assert rel_err(got["x1"], x1c.numpy()) < 1e-4 and rel_err(got["target"], target) < 1e-4
+    assert rel_err(x1c.numpy(), ref["x1"].numpy()) > 1e-3  # the compensation is not vacuous
+    loss_ref = ((tt.tw_fuse(x1c, ref["x"], torch.from_numpy(got["r"].reshape(x1c.shape))) - torch.from_numpy(target))
+                ** 2).mean()
+    assert abs(float(got["loss"][1]) - float(loss_ref)) <= 1e-4 * float(loss_ref) + 1e-9
 
 
 @pytest.mark.parametrize("r", [0.0, 0.3, 0.8, 1.0])

@@ -157,30 +157,36 @@ def box_mean(a, k):
     return F.avg_pool2d(F.pad(t, (k // 2,) * 4, mode="reflect"), k, stride=1)[0, 0].numpy()
 
 
-def adaptive_r(x, window=91, kappa=2.5, smooth=1, order=ORDER):
+def adaptive_r(x, window=91, kappa=2.5, smooth=1, order=ORDER, compensate=False, blur_weight=1.0):
     """recon/motion_adaptive.h in numpy: x [9, H, W] (X_t in time order) -> r [H, W]. Per pixel a line
     through X_t over t (slope g, residual variance s2 with 7 degrees of freedom), G = box(g^2) less kappa
-    box(s2) / 60, S2 = box(s2); r minimises r^2 (tau - 4)^2 G + (1 - r)^2 S2 (sum w^2 - w_tau^2) over
-    r = 0, 0.05 .. 1 (ties to the larger r), tau the pixel's exposure time; then box-smoothed over the
-    pixels not of the central exposure."""
+    box(s2) / 60, S2 = box(s2); r minimises r^2 (tau - 4)^2 G + b (1 - r)^2 S2 (sum w^2 - w_tau^2) over
+    r = 0, 0.05 .. 1 (ties to the larger r), tau the pixel's exposure time, b the blur weight; then
+    box-smoothed over the pixels not of the central exposure. With compensate, returns (r, c): c = (tau - 4)
+    a g with a = G / box(g^2), and r chosen against G (1 - a)."""
     x = np.asarray(x, np.float64)
     _, H, W = x.shape
     tc = (np.arange(9) - CENTRE_TIME).reshape(9, 1, 1)
     g = (tc * x).sum(0) / 60.0
     s2 = ((x - x.mean(0) - tc * g) ** 2).sum(0) / 7.0
     S = box_mean(s2, window)
-    G = np.maximum(box_mean(g * g, window) - kappa * S / 60.0, 0)
+    Gw = box_mean(g * g, window)
+    G = np.maximum(Gw - kappa * S / 60.0, 0)
     tau_of_phase = np.zeros(9, int)
     for t, k in enumerate(order):
         tau_of_phase[k] = t
     tau = tau_of_phase[(np.arange(H)[:, None] % 3) * 3 + np.arange(W)[None, :] % 3]
+    if compensate:
+        a = np.where(Gw > 0, G / np.where(Gw > 0, Gw, 1), 0)
+        c = (tau - CENTRE_TIME) * a * g
+        G = G * (1 - a)
     d = np.abs(np.arange(9) - CENTRE_TIME)
     best_m, best_r = None, None
     for k in range(20, -1, -1):
         r = k / 20
         w = r ** d
         w = w / w.sum()
-        m = r * r * (tau - CENTRE_TIME) ** 2 * G + (1 - r) ** 2 * S * ((w ** 2).sum() - w[tau] ** 2)
+        m = r * r * (tau - CENTRE_TIME) ** 2 * G + blur_weight * (1 - r) ** 2 * S * ((w ** 2).sum() - w[tau] ** 2)
         if best_m is None:
             best_m, best_r = m, np.full((H, W), r)
         else:
@@ -189,7 +195,7 @@ def adaptive_r(x, window=91, kappa=2.5, smooth=1, order=ORDER):
     if smooth > 1:  # averaged over the pixels not of the central exposure (theirs is any r)
         m = (tau != CENTRE_TIME).astype(np.float64)
         best_r = np.clip(box_mean(best_r * m, smooth) / box_mean(m, smooth), 0, 1)
-    return best_r
+    return (best_r, c) if compensate else best_r
 
 
 def view_range(view):
