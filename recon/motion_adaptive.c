@@ -35,41 +35,109 @@ int slfm_tw_adaptive_validate(const slfm_tw_adaptive_params *p, int H, int W)
     return 0;
 }
 
-size_t slfm_tw_adaptive_scratch_floats(int H, int W) { return (size_t)4 * H * W; }
+size_t slfm_tw_adaptive_scratch_floats(int H, int W) { return (size_t)6 * H * W; }
 
-/* Per pixel the slope g (into g1) and, box-averaged over the window, its energy G (g2) and the residual
- * variance S2 (s2); non-finite X count as no motion and no error. */
-static void slope_energy(const float *x, int H, int W, int window, float *g2, float *s2, float *g1, float *tmp)
+enum { SLOPE_BLOCK = 512 }; /* pixels per pass: the block's sums stay in L1 */
+/* The centred quadratic basis (t - 4)^2 - 20/3 over t = 0..8: its mean removed (60 / 9) and its norm
+ * (sum of squares, 308). */
+#define QUAD_MEAN (60.0 / 9.0)
+#define QUAD_NORM 308.0
+
+/* The fit of slope_energy over pixels [q0, q0 + len), the nine planes swept in turn so that the loops over
+ * pixels vectorise. q1 == NULL: a line (7 degrees of freedom), with per pixel the arithmetic and its order
+ * of a plain loop over t (sums in t order, then the residuals); else also the centred quadratic
+ * ((t - 4)^2 - 20/3) q, its coefficient into q1 and q^2 into q2 (6 degrees of freedom). */
+__attribute__((target_clones("avx512f", "avx2", "default")))
+static void slope_block(const float *x, size_t n, size_t q0, size_t len, float *g2, float *s2, float *g1, float *q2,
+                        float *q1)
 {
-    const size_t n = (size_t)H * W;
-    for (size_t q = 0; q < n; q++) {
-        double sum = 0, slope = 0;
-        for (int t = 0; t < SLFM_TW_PHASES; t++) {
-            const double v = x[(size_t)t * n + q];
-            sum += v;
-            slope += (t - SLFM_TW_CENTRE_TIME) * v;
+    double sum[SLOPE_BLOCK], slope[SLOPE_BLOCK], curv[SLOPE_BLOCK], rss[SLOPE_BLOCK];
+    for (size_t i = 0; i < len; i++)
+        sum[i] = slope[i] = curv[i] = rss[i] = 0;
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        const float *xt = x + (size_t)t * n + q0;
+        const double dt = t - SLFM_TW_CENTRE_TIME;
+        for (size_t i = 0; i < len; i++) {
+            const double v = xt[i];
+            sum[i] += v;
+            slope[i] += dt * v;
         }
-        const double mean = sum / SLFM_TW_PHASES, g = slope / 60.0;
-        double rss = 0;
-        for (int t = 0; t < SLFM_TW_PHASES; t++) {
-            const double e = x[(size_t)t * n + q] - mean - (t - SLFM_TW_CENTRE_TIME) * g;
-            rss += e * e;
+        if (q1) {
+            const double p2 = dt * dt - QUAD_MEAN;
+            for (size_t i = 0; i < len; i++)
+                curv[i] += p2 * xt[i];
         }
-        /* A non-finite pixel would spread through the windows: it counts as no motion and no error. */
-        const int ok = isfinite(g) && isfinite(rss);
-        g2[q] = ok ? (float)(g * g) : 0.0f;
-        g1[q] = ok ? (float)g : 0.0f;
-        s2[q] = ok ? (float)(rss / 7.0) : 0.0f;
     }
-    slfm_box_filter(g2, H, W, window, tmp, g2);
-    slfm_box_filter(s2, H, W, window, tmp, s2);
+    for (size_t i = 0; i < len; i++) {
+        sum[i] = sum[i] / SLFM_TW_PHASES; /* the mean */
+        slope[i] = slope[i] / 60.0;       /* g */
+        curv[i] = curv[i] / QUAD_NORM;    /* q (0 for the line) */
+    }
+    for (int t = 0; t < SLFM_TW_PHASES; t++) {
+        const float *xt = x + (size_t)t * n + q0;
+        const double dt = t - SLFM_TW_CENTRE_TIME;
+        if (q1) {
+            const double p2 = dt * dt - QUAD_MEAN;
+            for (size_t i = 0; i < len; i++) {
+                const double e = xt[i] - sum[i] - dt * slope[i] - p2 * curv[i];
+                rss[i] += e * e;
+            }
+        } else {
+            for (size_t i = 0; i < len; i++) {
+                const double e = xt[i] - sum[i] - dt * slope[i];
+                rss[i] += e * e;
+            }
+        }
+    }
+    const double dof = q1 ? 6.0 : 7.0;
+    for (size_t i = 0; i < len; i++) {
+        const double g = slope[i], c = curv[i];
+        /* A non-finite pixel would spread through the windows: it counts as no motion and no error. */
+        const int ok = isfinite(g) && isfinite(c) && isfinite(rss[i]);
+        g2[q0 + i] = ok ? (float)(g * g) : 0.0f;
+        g1[q0 + i] = ok ? (float)g : 0.0f;
+        s2[q0 + i] = ok ? (float)(rss[i] / dof) : 0.0f;
+        if (q1) {
+            q2[q0 + i] = ok ? (float)(c * c) : 0.0f;
+            q1[q0 + i] = ok ? (float)c : 0.0f;
+        }
+    }
 }
 
-/* The Wiener gain a = Gm / G of the slope, Gm = max(G - kappa S2 / 60, 0). */
-static inline double wiener_gain(double G, double S, float kappa, double *Gm)
+/* Per pixel the slope g (into g1) and, box-averaged over the window, its energy G (g2) and the residual
+ * variance S2 (s2); with q1, also the curvature q (q1) and its boxed energy Q (q2). Non-finite X count as
+ * no motion and no error. */
+static void slope_energy(const float *x, int H, int W, int window, float *g2, float *s2, float *g1, float *q2,
+                         float *q1, float *tmp)
 {
-    *Gm = fmax(G - kappa * S / 60.0, 0.0);
+    const size_t n = (size_t)H * W;
+    for (size_t q0 = 0; q0 < n; q0 += SLOPE_BLOCK)
+        slope_block(x, n, q0, n - q0 < SLOPE_BLOCK ? n - q0 : SLOPE_BLOCK, g2, s2, g1, q2, q1);
+    slfm_box_filter(g2, H, W, window, tmp, g2);
+    slfm_box_filter(s2, H, W, window, tmp, s2);
+    if (q1)
+        slfm_box_filter(q2, H, W, window, tmp, q2);
+}
+
+/* The Wiener gain a = Gm / G of a coefficient of the fit, Gm = max(G - kappa S2 / norm, 0) (norm: its
+ * basis' sum of squares, 60 for the slope, 308 for the curvature). */
+static inline double wiener_gain(double G, double S, float kappa, double norm, double *Gm)
+{
+    *Gm = fmax(G - kappa * S / norm, 0.0);
     return G > 0 ? *Gm / G : 0.0;
+}
+
+/* The second-order compensation at a pixel of exposure time tau: c = (tau - 4) a g + (tau - 4)^2 aq q; the
+ * energies left, Gm (1 - a) and Qm (1 - aq), into *g_left, *q_left. */
+static inline float compensation_at(int tau, double g2, double s2, double g1, double q2, double q1, float kappa,
+                                    double *g_left, double *q_left)
+{
+    double Gm, Qm;
+    const double a = wiener_gain(g2, s2, kappa, 60.0, &Gm), aq = wiener_gain(q2, s2, kappa, QUAD_NORM, &Qm);
+    const double d = tau - SLFM_TW_CENTRE_TIME;
+    *g_left = Gm * (1.0 - a);
+    *q_left = Qm * (1.0 - aq);
+    return (float)(d * a * g1 + d * d * aq * q1);
 }
 
 void slfm_tw_adaptive_compensation(const float *x, int H, int W, const int *order, const slfm_tw_adaptive_params *p,
@@ -77,7 +145,8 @@ void slfm_tw_adaptive_compensation(const float *x, int H, int W, const int *orde
 {
     const size_t n = (size_t)H * W;
     float *g2 = scratch, *s2 = scratch + n, *tmp = scratch + 2 * n, *g1 = scratch + 3 * n;
-    slope_energy(x, H, W, p->window, g2, s2, g1, tmp);
+    float *q2 = scratch + 4 * n, *q1 = scratch + 5 * n;
+    slope_energy(x, H, W, p->window, g2, s2, g1, q2, q1, tmp);
     int time_of_phase[SLFM_TW_PHASES];
     for (int t = 0; t < SLFM_TW_PHASES; t++)
         time_of_phase[order[t]] = t;
@@ -85,9 +154,8 @@ void slfm_tw_adaptive_compensation(const float *x, int H, int W, const int *orde
         for (int xx = 0; xx < W; xx++) {
             const size_t q = (size_t)y * W + xx;
             const int tau = time_of_phase[(y % SLFM_TW_SCAN) * SLFM_TW_SCAN + xx % SLFM_TW_SCAN];
-            double Gm;
-            const double a = wiener_gain(g2[q], s2[q], p->kappa, &Gm);
-            compensation[q] = (float)((tau - SLFM_TW_CENTRE_TIME) * a * g1[q]);
+            double gl, ql;
+            compensation[q] = compensation_at(tau, g2[q], s2[q], g1[q], q2[q], q1[q], p->kappa, &gl, &ql);
         }
 }
 
@@ -96,20 +164,27 @@ void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const sl
 {
     const size_t n = (size_t)H * W;
     float *g2 = scratch, *s2 = scratch + n, *tmp = scratch + 2 * n, *g1 = scratch + 3 * n;
-    slope_energy(x, H, W, p->window, g2, s2, g1, tmp);
+    float *q2 = scratch + 4 * n, *q1 = scratch + 5 * n;
+    slope_energy(x, H, W, p->window, g2, s2, g1, q2, p->compensate ? q1 : NULL, tmp);
 
-    /* Per candidate r and acquisition time tau: the motion coefficient r^2 (tau - 4)^2 and the interpolation
-     * coefficient (1 - r)^2 (sum w^2 - w_tau^2). */
-    double cm[R_STEPS + 1][SLFM_TW_PHASES], ci[R_STEPS + 1][SLFM_TW_PHASES];
+    /* Per candidate r and acquisition time tau: the motion coefficient r^2 (tau - 4)^2, the interpolation
+     * coefficient (1 - r)^2 (sum w^2 - w_tau^2), and (compensated model) the curvature's bias coefficient
+     * (r (tau - 4)^2 + (1 - r) sum_t w_t (t - 4)^2)^2. */
+    double cm[R_STEPS + 1][SLFM_TW_PHASES], ci[R_STEPS + 1][SLFM_TW_PHASES], cq[R_STEPS + 1][SLFM_TW_PHASES];
     for (int k = 0; k <= R_STEPS; k++) {
         const double r = (double)k / R_STEPS;
-        double w[SLFM_TW_PHASES], sw2 = 0;
+        double w[SLFM_TW_PHASES], sw2 = 0, swd2 = 0;
         slfm_tw_weights(r, w);
-        for (int t = 0; t < SLFM_TW_PHASES; t++)
+        for (int t = 0; t < SLFM_TW_PHASES; t++) {
             sw2 += w[t] * w[t];
+            swd2 += w[t] * (t - SLFM_TW_CENTRE_TIME) * (t - SLFM_TW_CENTRE_TIME);
+        }
         for (int tau = 0; tau < SLFM_TW_PHASES; tau++) {
-            cm[k][tau] = r * r * (tau - SLFM_TW_CENTRE_TIME) * (tau - SLFM_TW_CENTRE_TIME);
+            const double d2 = (double)(tau - SLFM_TW_CENTRE_TIME) * (tau - SLFM_TW_CENTRE_TIME);
+            cm[k][tau] = r * r * d2;
             ci[k][tau] = p->blur_weight * (1 - r) * (1 - r) * (sw2 - w[tau] * w[tau]);
+            const double bias = r * d2 + (1 - r) * swd2;
+            cq[k][tau] = bias * bias;
         }
     }
     int time_of_phase[SLFM_TW_PHASES];
@@ -120,18 +195,18 @@ void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const sl
             const size_t q = (size_t)y * W + xx;
             const int tau = time_of_phase[(y % SLFM_TW_SCAN) * SLFM_TW_SCAN + xx % SLFM_TW_SCAN];
             const double S = s2[q];
-            double G;
-            const double a = wiener_gain(g2[q], S, p->kappa, &G);
+            double G, Q = 0;
             if (p->compensate) {
-                /* Remove a share a of the slope; the motion left is G (1 - a) in expectation. */
-                compensation[q] = (float)((tau - SLFM_TW_CENTRE_TIME) * a * g1[q]);
-                G *= 1.0 - a;
+                /* Remove the estimated slope and curvature; r is then chosen against what is left of them. */
+                compensation[q] = compensation_at(tau, g2[q], S, g1[q], q2[q], q1[q], p->kappa, &G, &Q);
+            } else {
+                wiener_gain(g2[q], S, p->kappa, 60.0, &G);
             }
             /* From r = 1 down, a smaller r only when it is strictly better. */
             int best = R_STEPS;
-            double best_m = cm[R_STEPS][tau] * G + ci[R_STEPS][tau] * S;
+            double best_m = cm[R_STEPS][tau] * G + cq[R_STEPS][tau] * Q + ci[R_STEPS][tau] * S;
             for (int k = R_STEPS - 1; k >= 0; k--) {
-                const double m = cm[k][tau] * G + ci[k][tau] * S;
+                const double m = cm[k][tau] * G + cq[k][tau] * Q + ci[k][tau] * S;
                 if (m < best_m) {
                     best_m = m;
                     best = k;

@@ -20,13 +20,21 @@
  * the central exposure (tau = 4) gets r = 1 (there TW is the sample itself whatever r). Optionally r is
  * box-smoothed (`smooth`, 1 = off) over the other pixels.
  *
- * Compensation (`compensate`). The raw pixel's motion error (tau - 4) g can also be estimated and removed
- * before the fusion instead of only being traded against interpolation blur: X1' = X1 - c with
- *     c = (tau - 4) a g,   a = Gm / G
- * (a Wiener gain: g is the pixel's own slope, noisy by the floor G - Gm). X1' keeps the raw view's full
- * resolution, which the interpolated X_t lack; what is left of the motion, Gm (G - Gm) / G in expectation,
- * is then traded as above, so r is chosen against that residual and is higher (less blur). The fusion is
- * TW(r) with X1' in place of X1 (recon/motion.h does it).
+ * Compensation (`compensate`). The raw pixel's motion error can also be estimated and removed before the
+ * fusion instead of only being traded against interpolation blur. The fit then has a second order,
+ *     X_t(p) = m + (t - 4) g + ((t - 4)^2 - 20/3) q + e_t   (s2 with 6 degrees of freedom),
+ * so the raw pixel's motion error X_tau - X(4) is (tau - 4) g + (tau - 4)^2 q, and
+ *     X1' = X1 - c,   c = (tau - 4) a g + (tau - 4)^2 aq q,
+ * with Wiener gains a = Gm / G and aq = Qm / Q (Q = box(q^2), Qm = max(Q - kappa S2 / 308, 0): 308 is the
+ * quadratic basis' sum of squares). X1' keeps the raw view's full resolution, which the interpolated X_t
+ * lack. What is left, Gm (1 - a) of slope and Qm (1 - aq) of curvature, is traded as above; the curvature
+ * also biases the weighted sum (its weights do not cancel it), so
+ *     M(r) = r^2 (tau - 4)^2 Gm (1 - a) + (r (tau - 4)^2 + (1 - r) sum_t w_t (t - 4)^2)^2 Qm (1 - aq)
+ *            + b (1 - r)^2 S2 (sum w^2 - w_tau^2).
+ * A first-order version (no q) chose r too high once the displacement was large for the features (more
+ * than about a pixel per two exposures), and was then worse than no compensation; the curvature terms
+ * fixed that (docs/motion.md, "Compensation"). The fusion is TW(r) with X1' in place of X1 (recon/motion.h
+ * does it).
  *
  * Blur weight. M(r) scores the error of the view. A reconstruction sums many views, each blurred the same
  * way by the interpolation while their motion errors (a 3 x 3-periodic pattern shifted differently per

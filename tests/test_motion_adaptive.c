@@ -314,14 +314,39 @@ static void test_compensation(void)
         slfm_tw_fuse_map(x1c, x, N, r, out);
         free(x);
         const double e_comp = mse(out, truth, N);
-        /* Measured: still, c at most 1e-8 of the signal; drift, X1 - c 0.49-0.51 of the raw MSE, the
-         * compensated fusion 0.87-0.89 of the plain one, mean r 0.45 -> 0.63 (printed below). */
+        /* Measured: still, c at most 1e-5 of the signal; drift, X1 - c 0.49-0.51 of the raw MSE, the
+         * compensated fusion 0.87-0.89 of the plain one, mean r 0.45 -> 0.62 (printed below). */
         printf("seed %d: still c/signal %.2g; drift mse raw %.3g, X1-c %.3g, plain %.3g (r %.3f), compensated "
                "%.3g (r %.3f)\n", (int)seed, c_still / signal, e_raw, e_x1c, e_plain, r_plain, e_comp, r_comp);
         CHECK_MSG(c_still < 1e-3 * signal, "seed %d still: c %.3g against signal %.3g", (int)seed, c_still, signal);
         CHECK_MSG(e_x1c < 0.6 * e_raw && e_comp < 0.95 * e_plain && r_comp > r_plain + 0.05,
                   "seed %d drift: raw %.3g, X1-c %.3g, plain %.3g (r %.3f), compensated %.3g (r %.3f)", (int)seed,
                   e_raw, e_x1c, e_plain, r_plain, e_comp, r_comp);
+        /* A drift three times larger (4.5 pixels at the ends, over features of sigma 1.2): far outside the
+         * first-order range, where a compensation without its curvature term was worse than none
+         * (docs/motion.md, "Compensation"); the second-order model must not lose to the plain fusion. */
+        {
+            float *big = malloc(sizeof(float) * N);
+            render(&s, slfm_tw_default_order, 3.6, 2.7, 0, big);
+            adaptive(big, &plain, r2);
+            CHECK(slfm_tw_correct_view_map(big, LENSLETS, LENSLETS, slfm_tw_default_order, r2, out) == 0);
+            const double eb_plain = mse(out, truth, N);
+            float *rb = malloc(sizeof(float) * N), *cb = malloc(sizeof(float) * N);
+            float *xb = malloc(sizeof(float) * 9 * N);
+            adaptive_compensated(big, &comp, rb, cb, NULL);
+            CHECK(xb && slfm_tw_shift_cubic_all(big, LENSLETS, LENSLETS, slfm_tw_default_order, xb) == 0);
+            for (int i = 0; i < N; i++)
+                big[i] -= cb[i];
+            slfm_tw_fuse_map(big, xb, N, rb, out);
+            const double eb_comp = mse(out, truth, N);
+            printf("seed %d large drift: mse plain %.3g, compensated %.3g\n", (int)seed, eb_plain, eb_comp);
+            CHECK_MSG(eb_comp <= 1.02 * eb_plain, "seed %d large drift: compensated %.3g against plain %.3g",
+                      (int)seed, eb_comp, eb_plain);
+            free(big);
+            free(rb);
+            free(cb);
+            free(xb);
+        }
         /* A larger blur weight never lowers r (each pixel's cost weighs the interpolation term more). */
         slfm_tw_adaptive_params heavy = comp;
         heavy.blur_weight = 8;

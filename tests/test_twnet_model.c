@@ -21,8 +21,8 @@
 
 /* The shipped model (run 5) loses 0.66 dB on the static bead view and 0.22 dB on the still bubtub one (run 4:
  * 0.68 and 0.00; run 3: 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB); the compensated one (run 6)
- * gains 0.31 dB on the still bubtub view and loses 0.00 dB on the beads; drifting, +8.33 dB on bubtub (run 5
- * +6.19) and +0.63 dB on the beads (run 5 +1.99). */
+ * gains 0.23 dB on the still bubtub view and loses 0.00 dB on the beads; drifting, +8.41 dB on bubtub (run 5
+ * +6.19) and +0.96 dB on the beads (run 5 +1.99). */
 #define BEADS_STILL_MAX_LOSS_DB 1.0
 #define BUBTUB_STILL_MAX_LOSS_DB 0.5
 

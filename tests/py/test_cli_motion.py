@@ -136,9 +136,9 @@ def test_adaptive_matches_reference(tmp_path):
 def test_adaptive_compensation_matches_reference(tmp_path):
     """--adaptive-compensate and --adaptive-blur-weight: r and the compensation against the numpy estimator,
     the output against the torch fusion of X1 - c; compensation lowers the error of drifting views against
-    their motion-free truth and raises r; a heavier blur weight raises r further. The drift, 0.2 px per
-    exposure (0.8 px at the ends) on blobs of sigma 2 px, is in the range where the first-order estimate
-    holds (docs/motion.md, "Compensation": at 0.7 px per exposure it is worse than none)."""
+    their motion-free truth and raises r; a heavier blur weight raises r further. The drift is 0.2 px per
+    exposure (0.8 px at the ends) on blobs of sigma 2 px; at 0.7 px per exposure, where the first-order
+    compensation was worse than none (docs/motion.md, "Compensation"), it must not lose to the plain fusion."""
     views = moving_views(2, 24, 27, seed=5, drift=0.2)
     truth = moving_views(2, 24, 27, seed=5, still=True, drift=0.2)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
@@ -163,6 +163,14 @@ def test_adaptive_compensation_matches_reference(tmp_path):
     assert mean_r["plain"] < mean_r["comp"] < mean_r["heavy"], mean_r
     desc = json.loads(tifffile.TiffFile(tmp_path / "heavy.tif").pages[0].description)
     assert desc["motion"]["compensated"] and desc["motion"]["adaptive_blur_weight"] == 4
+    big = moving_views(2, 24, 27, seed=5, drift=0.7)
+    big_truth = moving_views(2, 24, 27, seed=5, still=True, drift=0.7)
+    tifffile.imwrite(tmp_path / "big.tif", big, photometric="minisblack")
+    errs = []
+    for extra in [[], ["--adaptive-compensate"]]:
+        slfm("motion", "--method", "adaptive", *extra, tmp_path / "big.tif", "-o", tmp_path / "bo.tif")
+        errs.append(float(((tifffile.imread(tmp_path / "bo.tif") - big_truth) ** 2).mean()))
+    assert errs[1] <= errs[0], errs
     p = slfm("motion", "--method", "adaptive", "--adaptive-blur-weight", "-1", tmp_path / "v.tif", "-o",
              tmp_path / "bad.tif", check=False)
     assert p.returncode == 1 and "blur weight -1" in p.stderr and not (tmp_path / "bad.tif").exists()

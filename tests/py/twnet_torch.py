@@ -162,31 +162,45 @@ def adaptive_r(x, window=91, kappa=2.5, smooth=1, order=ORDER, compensate=False,
     through X_t over t (slope g, residual variance s2 with 7 degrees of freedom), G = box(g^2) less kappa
     box(s2) / 60, S2 = box(s2); r minimises r^2 (tau - 4)^2 G + b (1 - r)^2 S2 (sum w^2 - w_tau^2) over
     r = 0, 0.05 .. 1 (ties to the larger r), tau the pixel's exposure time, b the blur weight; then
-    box-smoothed over the pixels not of the central exposure. With compensate, returns (r, c): c = (tau - 4)
-    a g with a = G / box(g^2), and r chosen against G (1 - a)."""
+    box-smoothed over the pixels not of the central exposure. With compensate, returns (r, c): the fit also
+    has the centred quadratic p2(t) = (t - 4)^2 - 20/3 (coefficient q; s2 then has 6 degrees of freedom),
+    Q = box(q^2) less kappa S2 / 308, a = Gm / box(g^2), aq = Qm / box(q^2), c = (tau - 4) a g +
+    (tau - 4)^2 aq q, and r minimises r^2 (tau - 4)^2 Gm (1 - a) + (r (tau - 4)^2 + (1 - r) sum w (t - 4)^2)^2
+    Qm (1 - aq) + b (1 - r)^2 S2 (...)."""
     x = np.asarray(x, np.float64)
     _, H, W = x.shape
     tc = (np.arange(9) - CENTRE_TIME).reshape(9, 1, 1)
+    p2 = tc ** 2 - 60.0 / 9.0
     g = (tc * x).sum(0) / 60.0
-    s2 = ((x - x.mean(0) - tc * g) ** 2).sum(0) / 7.0
+    q = (p2 * x).sum(0) / 308.0 if compensate else np.zeros_like(g)
+    if compensate:
+        s2 = ((x - x.mean(0) - tc * g - p2 * q) ** 2).sum(0) / 6.0
+    else:
+        s2 = ((x - x.mean(0) - tc * g) ** 2).sum(0) / 7.0
     S = box_mean(s2, window)
     Gw = box_mean(g * g, window)
     G = np.maximum(Gw - kappa * S / 60.0, 0)
+    Q = np.zeros_like(G)
     tau_of_phase = np.zeros(9, int)
     for t, k in enumerate(order):
         tau_of_phase[k] = t
     tau = tau_of_phase[(np.arange(H)[:, None] % 3) * 3 + np.arange(W)[None, :] % 3]
     if compensate:
+        Qw = box_mean(q * q, window)
+        Q = np.maximum(Qw - kappa * S / 308.0, 0)
         a = np.where(Gw > 0, G / np.where(Gw > 0, Gw, 1), 0)
-        c = (tau - CENTRE_TIME) * a * g
-        G = G * (1 - a)
+        aq = np.where(Qw > 0, Q / np.where(Qw > 0, Qw, 1), 0)
+        c = (tau - CENTRE_TIME) * a * g + (tau - CENTRE_TIME) ** 2 * aq * q
+        G, Q = G * (1 - a), Q * (1 - aq)
     d = np.abs(np.arange(9) - CENTRE_TIME)
     best_m, best_r = None, None
     for k in range(20, -1, -1):
         r = k / 20
         w = r ** d
         w = w / w.sum()
-        m = r * r * (tau - CENTRE_TIME) ** 2 * G + blur_weight * (1 - r) ** 2 * S * ((w ** 2).sum() - w[tau] ** 2)
+        bias = r * (tau - CENTRE_TIME) ** 2 + (1 - r) * (w * d ** 2).sum()
+        m = (r * r * (tau - CENTRE_TIME) ** 2 * G + bias ** 2 * Q
+             + blur_weight * (1 - r) ** 2 * S * ((w ** 2).sum() - w[tau] ** 2))
         if best_m is None:
             best_m, best_r = m, np.full((H, W), r)
         else:
