@@ -586,8 +586,15 @@ def test_limits_of_a_strict_server(tmp_path):
         assert time.monotonic() - t0 < 9
         for c in idle:
             c.close()
+        # The server may still count the idle connections it has just closed for a moment, and close a new
+        # one at once meanwhile (as above): retry until it serves.
+        def status_now():
+            try:
+                return s.get("/api/v1/status", token=True, validate=False).status
+            except ConnectionError:  # reset, or http.client.RemoteDisconnected (a subclass)
+                return None
         deadline = time.monotonic() + 10
-        while s.get("/api/v1/status", token=True, validate=False).status != 200:
+        while status_now() != 200:
             assert time.monotonic() < deadline
             time.sleep(0.1)
     finally:
