@@ -229,6 +229,15 @@ fail:
     return -1;
 }
 
+/* TW(r) with X1 - c as the raw term: comp [n] holds c on entry and X1 - c after (formed there because out
+ * may alias x1). */
+static void fuse_compensated(const float *x1, float *comp, const float *xt, size_t n, const float *r_map, float *out)
+{
+    for (size_t i = 0; i < n; i++)
+        comp[i] = x1[i] - comp[i];
+    slfm_tw_fuse_map(comp, xt, n, r_map, out);
+}
+
 int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nviews, int height, int width,
                         float *out, float *r_maps)
 {
@@ -282,11 +291,9 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                 cp.window = cp.window > fit ? fit : cp.window;
                 rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
                 if (rc == 0) {
-                    float *comp = mc->comp[tid];
-                    slfm_tw_adaptive_compensation(mc->xt[tid], height, width, c->order, &cp, comp, mc->ascratch[tid]);
-                    for (size_t i = 0; i < plane; i++)
-                        comp[i] = in[i] - comp[i];
-                    slfm_tw_fuse_map(comp, mc->xt[tid], plane, rm, o);
+                    slfm_tw_adaptive_compensation(mc->xt[tid], height, width, c->order, &cp, mc->comp[tid],
+                                                  mc->ascratch[tid]);
+                    fuse_compensated(in, mc->comp[tid], mc->xt[tid], plane, rm, o);
                 }
             } else if (rc == 0) {
                 slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
@@ -300,9 +307,7 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                 /* The estimator needed every X_t anyway: fuse them directly rather than interpolate again.
                  * With compensation the raw term is X1 - c (formed in comp: o may alias in). */
                 if (ap.compensate) {
-                    for (size_t i = 0; i < plane; i++)
-                        comp[i] = in[i] - comp[i];
-                    slfm_tw_fuse_map(comp, mc->xt[tid], plane, rm, o);
+                    fuse_compensated(in, comp, mc->xt[tid], plane, rm, o);
                 } else {
                     slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
                 }
