@@ -64,6 +64,7 @@ recon_sources = files(
   'box_filter.c',
   'motion_temporal.c',
   'motion_adaptive.c',
+  'motion_compensated.c',
   'conv2d.c',
   'nn2d.c',
   'twnet.c',

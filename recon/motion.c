@@ -3,6 +3,7 @@
 #include "recon/array_util.h"
 #include "recon/error.h"
 #include "recon/json_util.h"
+#include "recon/motion_compensated.h"
 #include "recon/twnet.h"
 
 #include <omp.h>
@@ -15,7 +16,7 @@ struct slfm_motion_corrector {
     slfm_twnet net;
     bool has_net;
     /* A TW-Net trained with motion compensation (its "motion_compensation" metadata): the raw term of
-     * its fusion is X1 - c, c from recon/motion_adaptive.h with these parameters. */
+     * its fusion is X1 - c, c from recon/motion_compensated.h with these parameters. */
     bool net_compensates;
     slfm_tw_adaptive_params net_compensation;
     /* Per-thread buffers for the current view size. */
@@ -196,9 +197,11 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
     mc->threads = threads;
     if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch || !mc->comp)
         goto oom;
-    const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE || (net && mc->net_compensates);
+    const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE;
+    const size_t scratch_floats = net && mc->net_compensates ? slfm_tw_compensated_scratch_floats(mc->plan)
+                                                             : slfm_tw_plan_scratch_floats(mc->plan);
     for (int i = 0; i < threads; i++) {
-        mc->scratch[i] = malloc(sizeof(float) * slfm_tw_plan_scratch_floats(mc->plan));
+        mc->scratch[i] = malloc(sizeof(float) * scratch_floats);
         if (!mc->scratch[i])
             goto oom;
         if (adaptive) {
@@ -286,15 +289,9 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
             if (rc == 0 && mc->net_compensates) {
-                /* As trained: the network's r fuses X1 - c with the X_t. */
-                slfm_tw_adaptive_params cp = mc->net_compensation;
-                cp.window = cp.window > fit ? fit : cp.window;
-                rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
-                if (rc == 0) {
-                    slfm_tw_adaptive_compensation(mc->xt[tid], height, width, c->order, &cp, mc->comp[tid],
-                                                  mc->ascratch[tid]);
-                    fuse_compensated(in, mc->comp[tid], mc->xt[tid], plane, rm, o);
-                }
+                /* As trained: the network's r fuses X1 - c with the X_t (c's statistics on the lenslet
+                 * lattice, recon/motion_compensated.h). */
+                slfm_tw_compensated_fuse(mc->plan, in, &mc->net_compensation, rm, o, NULL, mc->scratch[tid]);
             } else if (rc == 0) {
                 slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);
             }

@@ -38,10 +38,8 @@ int slfm_tw_adaptive_validate(const slfm_tw_adaptive_params *p, int H, int W)
 size_t slfm_tw_adaptive_scratch_floats(int H, int W) { return (size_t)6 * H * W; }
 
 enum { SLOPE_BLOCK = 512 }; /* pixels per pass: the block's sums stay in L1 */
-/* The centred quadratic basis (t - 4)^2 - 20/3 over t = 0..8: its mean removed (60 / 9) and its norm
- * (sum of squares, 308). */
-#define QUAD_MEAN (60.0 / 9.0)
-#define QUAD_NORM 308.0
+#define QUAD_MEAN SLFM_TW_QUAD_MEAN
+#define QUAD_NORM SLFM_TW_QUAD_NORM
 
 /* The fit of slope_energy over pixels [q0, q0 + len), the nine planes swept in turn so that the loops over
  * pixels vectorise. q1 == NULL: a line (7 degrees of freedom), with per pixel the arithmetic and its order
@@ -119,21 +117,14 @@ static void slope_energy(const float *x, int H, int W, int window, float *g2, fl
         slfm_box_filter(q2, H, W, window, tmp, q2);
 }
 
-/* The Wiener gain a = Gm / G of a coefficient of the fit, Gm = max(G - kappa S2 / norm, 0) (norm: its
- * basis' sum of squares, 60 for the slope, 308 for the curvature). */
-static inline double wiener_gain(double G, double S, float kappa, double norm, double *Gm)
-{
-    *Gm = fmax(G - kappa * S / norm, 0.0);
-    return G > 0 ? *Gm / G : 0.0;
-}
-
 /* The second-order compensation at a pixel of exposure time tau: c = (tau - 4) a g + (tau - 4)^2 aq q; the
  * energies left, Gm (1 - a) and Qm (1 - aq), into *g_left, *q_left. */
 static inline float compensation_at(int tau, double g2, double s2, double g1, double q2, double q1, float kappa,
                                     double *g_left, double *q_left)
 {
     double Gm, Qm;
-    const double a = wiener_gain(g2, s2, kappa, 60.0, &Gm), aq = wiener_gain(q2, s2, kappa, QUAD_NORM, &Qm);
+    const double a = slfm_tw_wiener_gain(g2, s2, kappa, SLFM_TW_SLOPE_NORM, &Gm);
+    const double aq = slfm_tw_wiener_gain(q2, s2, kappa, QUAD_NORM, &Qm);
     const double d = tau - SLFM_TW_CENTRE_TIME;
     *g_left = Gm * (1.0 - a);
     *q_left = Qm * (1.0 - aq);
@@ -200,7 +191,7 @@ void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const sl
                 /* Remove the estimated slope and curvature; r is then chosen against what is left of them. */
                 compensation[q] = compensation_at(tau, g2[q], S, g1[q], q2[q], q1[q], p->kappa, &G, &Q);
             } else {
-                wiener_gain(g2[q], S, p->kappa, 60.0, &G);
+                slfm_tw_wiener_gain(g2[q], S, p->kappa, SLFM_TW_SLOPE_NORM, &G);
             }
             /* From r = 1 down, a smaller r only when it is strictly better. */
             int best = R_STEPS;

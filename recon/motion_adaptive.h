@@ -62,6 +62,22 @@ typedef struct {
 
 void slfm_tw_adaptive_defaults(slfm_tw_adaptive_params *p);
 
+/* The fit's bases over t = 0..8: the slope's (t - 4), sum of squares 60; the centred quadratic's
+ * (t - 4)^2 - 20/3 (its mean 60 / 9 removed), sum of squares 308. */
+#define SLFM_TW_SLOPE_NORM 60.0
+#define SLFM_TW_QUAD_MEAN (60.0 / 9.0)
+#define SLFM_TW_QUAD_NORM 308.0
+
+/* The Wiener gain of a fitted coefficient with boxed energy E (G or Q) and residual variance S2: the
+ * energy kept Em = max(E - kappa S2 / norm, 0) (norm: the basis' sum of squares) into *kept, and the gain
+ * Em / E (0 where E = 0). */
+static inline double slfm_tw_wiener_gain(double E, double S2, float kappa, double norm, double *kept)
+{
+    const double m = E - kappa * S2 / norm;
+    *kept = m > 0 ? m : 0.0;
+    return E > 0 ? *kept / E : 0.0;
+}
+
 /* Fails (naming the value) unless window and smooth are odd, >= 1 and fit an H x W image
  * (window / 2 <= min(H, W) - 2), and kappa is finite and >= 0. */
 int slfm_tw_adaptive_validate(const slfm_tw_adaptive_params *p, int H, int W);
@@ -79,8 +95,9 @@ void slfm_tw_adaptive_r(const float *x, int H, int W, const int *order, const sl
                         float *r_map, float *compensation, float *scratch);
 
 /* The compensation c alone ([H][W], as slfm_tw_adaptive_r writes it with p->compensate, whatever
- * p->compensate says), for an r chosen elsewhere (a TW-Net trained with compensation). Same inputs and
- * scratch as slfm_tw_adaptive_r. */
+ * p->compensate says), for an r chosen elsewhere. Same inputs and scratch as slfm_tw_adaptive_r. The
+ * full-resolution reference of recon/motion_compensated.h, which a compensated TW-Net runs with (its
+ * statistics on the lenslet lattice, streamed, about a fifth of this cost). */
 void slfm_tw_adaptive_compensation(const float *x, int H, int W, const int *order, const slfm_tw_adaptive_params *p,
                                    float *compensation, float *scratch);
 

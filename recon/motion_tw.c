@@ -372,27 +372,51 @@ static void fuse_row_global(const float *x1, const float *rows, int W, const flo
     }
 }
 
-/* One view, single-threaded: x-interpolated phase rows [9][h][3w] first, then every output row is
- * y-interpolated for the nine time points and fused, so the nine full-size X_t never exist at once. */
-void slfm_tw_plan_correct(const slfm_tw_plan *p, const float *view, double r, const float *r_map, float *out,
-                          float *scratch)
+void slfm_tw_plan_geometry(const slfm_tw_plan *p, int *h, int *w, int *order)
 {
-    const int h = p->h, w = p->w, W = 3 * w, Hf = 3 * h;
+    *h = p->h;
+    *w = p->w;
+    if (order)
+        memcpy(order, p->order, sizeof p->order);
+}
+
+void slfm_tw_plan_prepare(const slfm_tw_plan *p, const float *view, float *scratch)
+{
+    const int h = p->h, w = p->w;
     const size_t sub_n = (size_t)h * w;
-    float *phases = scratch, *xr = scratch + 9 * sub_n, *rows = xr + 27 * sub_n;
+    float *phases = scratch, *xr = scratch + 9 * sub_n;
     slfm_tw_split_phases(view, h, w, phases);
     for (int t = 0; t < SLFM_TW_PHASES; t++) {
         const int k = p->order[t];
         interp_rows(phases + k * sub_n, h, w, &p->axes.ax[k % 3], k % 3, xr + (size_t)t * 3 * sub_n);
     }
+}
+
+const float *slfm_tw_plan_rows(const slfm_tw_plan *p, float *scratch, int Y)
+{
+    const int W = 3 * p->w;
+    const size_t sub_n = (size_t)p->h * p->w;
+    const float *xr = scratch + 9 * sub_n;
+    float *rows = scratch + 36 * sub_n;
+    for (int t = 0; t < SLFM_TW_PHASES; t++)
+        interp_column_row(xr + (size_t)t * 3 * sub_n, W, &p->axes.ay[p->order[t] / 3], Y, rows + (size_t)t * W);
+    return rows;
+}
+
+/* One view, single-threaded: x-interpolated phase rows [9][h][3w] first, then every output row is
+ * y-interpolated for the nine time points and fused, so the nine full-size X_t never exist at once. */
+void slfm_tw_plan_correct(const slfm_tw_plan *p, const float *view, double r, const float *r_map, float *out,
+                          float *scratch)
+{
+    const int W = 3 * p->w, Hf = 3 * p->h;
+    slfm_tw_plan_prepare(p, view, scratch);
     double wd[SLFM_TW_PHASES];
     float wf[SLFM_TW_PHASES];
     slfm_tw_weights(r, wd);
     for (int t = 0; t < SLFM_TW_PHASES; t++)
         wf[t] = (float)wd[t];
     for (int Y = 0; Y < Hf; Y++) {
-        for (int t = 0; t < SLFM_TW_PHASES; t++)
-            interp_column_row(xr + (size_t)t * 3 * sub_n, W, &p->axes.ay[p->order[t] / 3], Y, rows + (size_t)t * W);
+        const float *rows = slfm_tw_plan_rows(p, scratch, Y);
         /* view and out may alias: output row Y depends on input row Y only (the phases were copied out),
          * and each x1[X] is read before o[X] is written. */
         const float *x1 = view + (size_t)Y * W;

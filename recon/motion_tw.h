@@ -94,6 +94,14 @@ size_t slfm_tw_plan_scratch_floats(const slfm_tw_plan *p);
 void slfm_tw_plan_correct(const slfm_tw_plan *p, const float *view, double r, const float *r_map, float *out,
                           float *scratch);
 
+/* The plan's X_t row by row, for fusions of its own (recon/motion_compensated.h): geometry gives its
+ * sub-image size and, when order is not NULL, its order [9]; prepare splits the view and interpolates its
+ * phases along x into scratch (the view may change after); rows then returns the nine rows X_t[Y][0..3w) of
+ * output row Y, [9][3w] in time order, in scratch (valid until the next call). */
+void slfm_tw_plan_geometry(const slfm_tw_plan *p, int *h, int *w, int *order);
+void slfm_tw_plan_prepare(const slfm_tw_plan *p, const float *view, float *scratch);
+const float *slfm_tw_plan_rows(const slfm_tw_plan *p, float *scratch, int Y);
+
 /* Whole-view correction with a global r: out [3h][3w] = TW(r) of view. Allocates a plan and its scratch;
  * out may alias view. */
 int slfm_tw_correct_view(const float *view, int h, int w, const int *order, double r, float *out);

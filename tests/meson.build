@@ -9,6 +9,7 @@ c_tests = {
   'motion_tw' : 'test_motion_tw.c',
   'motion_temporal' : 'test_motion_temporal.c',
   'motion_adaptive' : 'test_motion_adaptive.c',
+  'motion_compensated' : 'test_motion_compensated.c',
   'twnet' : 'test_twnet.c',
   'twnet_model' : 'test_twnet_model.c',
   'metrics' : 'test_metrics.c',

@@ -272,8 +272,9 @@ def test_train_twnet_adaptive_target(tmp_path):
 
 def test_twnet_compensated_model(tmp_path):
     """--adaptive-compensate: the model records its compensation ("motion_compensation" metadata); resume
-    is exact; `slfm motion --method twnet` then fuses X1 - c (c from the numpy estimator with the model's
-    window and kappa) with the network's r, and says so in the output's metadata."""
+    is exact; `slfm motion --method twnet` then fuses X1 - c (c from the numpy lattice estimator,
+    recon/motion_compensated.h, with the model's window and kappa) with the network's r, and says so in the
+    output's metadata."""
     plain = ["--crop", "16", "--batch", "2", "--seed", "4", "--checkpoint-every", "2", "--target", "adaptive",
              "--adaptive-kappa", "5"]
     data, a, meta, b = train_twice_and_resume(tmp_path, 30, plain + ["--adaptive-compensate", "--adaptive-blur-weight",
@@ -294,10 +295,13 @@ def test_twnet_compensated_model(tmp_path):
     for k in range(2):
         v = torch.from_numpy(views[k])
         x = tt.shift_cubic(v)
-        _, c_ref = tt.adaptive_r(x.numpy(), 91, 5.0, compensate=True)
+        c_ref = tt.lattice_compensation(x.numpy(), 91, 5.0)
         ref = tt.tw_fuse(v - torch.from_numpy(c_ref.astype(np.float32)), x, torch.from_numpy(r_got[k])).numpy()
         np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=1e-2)
         assert np.abs(c_ref).max() > 1  # the compensation is not vacuous on these views
+        # ... and it is not the full-resolution estimator's (which the training target uses) by accident
+        _, c_full = tt.adaptive_r(x.numpy(), 91, 5.0, compensate=True)
+        assert np.abs(c_full - c_ref).max() > 1e-2 * np.abs(c_ref).max()
     assert json.loads(tifffile.TiffFile(tmp_path / "o.tif").pages[0].description)["motion"]["compensated"]
     # A model trained without it has no entry and is used as before: TW(r) of the raw view.
     slfm("train-twnet", "--steps", "1", *plain, data, "-o", tmp_path / "u.safetensors")

@@ -212,6 +212,35 @@ def adaptive_r(x, window=91, kappa=2.5, smooth=1, order=ORDER, compensate=False,
     return (best_r, c) if compensate else best_r
 
 
+def lattice_compensation(x, window=91, kappa=5.0, order=ORDER):
+    """recon/motion_compensated.h in numpy: c [H, W] from x [9, H, W] (X_t in time order), the gains' statistics
+    (g^2, q^2, s2 of the second-order fit) sampled at pixel (3p + p % 3, 3q + q % 3) of each lenslet (p, q),
+    box-averaged over 2 ((window // 2) // 3) + 1 lenslets (at most what reflects once), and each lenslet's
+    gains applied to its nine pixels with their own g and q."""
+    x = np.asarray(x, np.float64)
+    _, H, W = x.shape
+    h, w = H // 3, W // 3
+    tc = (np.arange(9) - CENTRE_TIME).reshape(9, 1, 1)
+    p2 = tc ** 2 - 60.0 / 9.0
+    g = (tc * x).sum(0) / 60.0
+    q = (p2 * x).sum(0) / 308.0
+    s2 = ((x - x.mean(0) - tc * g - p2 * q) ** 2).sum(0) / 6.0
+    ys = 3 * np.arange(h) + np.arange(h) % 3
+    xs = 3 * np.arange(w) + np.arange(w) % 3
+    sub = np.ix_(ys, xs)
+    half = min(window // 2 // 3, min(h, w) - 2)
+    box = (lambda a: box_mean(a, 2 * half + 1)) if half > 0 else (lambda a: a)
+    Gw, S, Qw = box(g[sub] ** 2), box(s2[sub]), box(q[sub] ** 2)
+    a = np.where(Gw > 0, np.maximum(Gw - kappa * S / 60.0, 0) / np.where(Gw > 0, Gw, 1), 0)
+    aq = np.where(Qw > 0, np.maximum(Qw - kappa * S / 308.0, 0) / np.where(Qw > 0, Qw, 1), 0)
+    a, aq = np.kron(a, np.ones((3, 3))), np.kron(aq, np.ones((3, 3)))
+    tau_of_phase = np.zeros(9, int)
+    for t, k in enumerate(order):
+        tau_of_phase[k] = t
+    tau = tau_of_phase[(np.arange(H)[:, None] % 3) * 3 + np.arange(W)[None, :] % 3]
+    return (tau - CENTRE_TIME) * a * g + (tau - CENTRE_TIME) ** 2 * aq * q
+
+
 def view_range(view):
     """The 5 % and 99 % quantiles of the centre-phase sub-image (numpy 'linear', in float64)."""
     c = np.asarray(view, dtype=np.float64)[1::3, 1::3]
