@@ -32,7 +32,7 @@
 #include <string.h>
 
 enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4, MAX_ADAPTIVE = 4,
-       MAX_COLS = MAX_MODELS + MAX_ADAPTIVE };
+       MAX_COLS = MAX_MODELS + MAX_ADAPTIVE + 1 };
 static const char *const *const cond_names = eval_motion_condition_names;
 
 typedef struct {
@@ -67,7 +67,7 @@ int cmd_eval_motion(int argc, char **argv)
     const char *save_dir = NULL, *volume_model = NULL, *adaptive_kappas = NULL;
     int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double photons = 1000, rigid = 6, nonrigid = 5;
-    bool adaptive = false;
+    bool adaptive = false, compensate = false;
     slfm_tw_adaptive_params ap;
     slfm_tw_adaptive_defaults(&ap);
     cli_option options[] = {
@@ -94,7 +94,10 @@ int cmd_eval_motion(int argc, char **argv)
                                                             "column each; a trailing c adds the motion compensation "
                                                             "and /B a blur weight (2.5,2.5c,5c/8; implies --adaptive; "
                                                             "default 2.5)", false},
-        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive TW's averaging window, odd pixels (default 91)", false},
+        {"compensate", 0, CLI_FLAG, &compensate, "also evaluate compensation alone (each pixel's estimated motion "
+                                                 "error removed, no fusion: slfm motion --method compensate)", false},
+        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive TW's (and compensate's) averaging window, odd pixels "
+                                                    "(default 91)", false},
         {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive TW's r smoothing, odd pixels (default 1: none)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
@@ -202,6 +205,18 @@ int cmd_eval_motion(int argc, char **argv)
         else
             snprintf(labels[nmodels], sizeof labels[nmodels], "k=%.4g%s/%.3g", (double)kappas[ki], compensated[ki] ? "c" : "",
                      (double)blur[ki]);
+        nmodels++;
+    }
+    if (compensate) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        mc.method = SLFM_MOTION_COMPENSATE;
+        mc.adaptive = ap;
+        mc.adaptive.kappa = SLFM_MOTION_COMPENSATE_KAPPA;
+        if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+            return cli_fail("eval-motion", NULL);
+        model_names[nmodels] = "compensate";
+        snprintf(labels[nmodels], sizeof labels[nmodels], "compens.");
         nmodels++;
     }
     for (int mi = 0; mi < nmodels; mi++)
@@ -329,6 +344,9 @@ int cmd_eval_motion(int argc, char **argv)
         if (adaptive)
             printf("adaptive: TW with r per pixel estimated from the view (recon/motion_adaptive.h): window %d, kappa %s, "
                    "smooth %d\n", ap.window, adaptive_kappas ? adaptive_kappas : "2.5", ap.smooth);
+        if (compensate)
+            printf("compens.: compensation alone, X1 - c with no fusion (recon/motion_compensated.h): window %d, "
+                   "kappa %g\n", ap.window, (double)SLFM_MOTION_COMPENSATE_KAPPA);
         printf("\n%-10s | %-7s %-13s", "condition", "", "");
         for (int mi = 0; mi < nmodels; mi++)
             printf(" %-8s", "");
@@ -374,7 +392,8 @@ int cmd_eval_motion(int argc, char **argv)
             }
         }
         if (nmodels) {
-            printf("mean r per pixel (%s):", adaptive ? "TW-Net models, then adaptive" : "TW-Net models");
+            printf("mean r per pixel (%s%s):", adaptive ? "TW-Net models, then adaptive" : "TW-Net models",
+                   compensate ? ", then compensate" : "");
             for (int c = 0; c < N_COND; c++) {
                 printf("  %s", cond_names[c]);
                 for (int mi = 0; mi < nmodels; mi++)

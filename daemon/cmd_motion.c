@@ -44,13 +44,16 @@ int cmd_motion(int argc, char **argv)
     double akappa = ap.kappa, ablur = ap.blur_weight;
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | adaptive "
-                                                  "(r per pixel estimated from the view, recon/motion_adaptive.h) | off; "
-                                                  "default twnet with --model, else tw", false},
+                                                  "(r per pixel estimated from the view, recon/motion_adaptive.h) | "
+                                                  "compensate (each pixel's estimated motion error removed, no fusion: "
+                                                  "recon/motion_compensated.h) | off; default twnet with --model, else tw",
+         false},
         {"r", 'r', CLI_DOUBLE, &r, "global r of the classic algorithm, 0..1 (default 0.5): 1 keeps the raw views", false},
         {"model", 0, CLI_STRING, &model, "TW-Net model (safetensors), e.g. models/twnet-63x-1.4.safetensors", false},
-        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive: averaging window in pixels, odd (default 91)", false},
-        {"adaptive-kappa", 0, CLI_DOUBLE, &akappa, "adaptive: interpolation floor removed from the slope energy "
-                                                   "(default 2.5)", false},
+        {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive and compensate: averaging window in pixels, odd "
+                                                    "(default 91)", false},
+        {"adaptive-kappa", 0, CLI_DOUBLE, &akappa, "adaptive and compensate: interpolation floor removed from the "
+                                                   "slope energy (default 2.5; compensate 5)", false},
         {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive: box smoothing of the r map, odd (default 1: none)",
          false},
         {"adaptive-compensate", 0, CLI_FLAG, &ap.compensate, "adaptive: also remove each raw pixel's estimated motion "
@@ -64,7 +67,7 @@ int cmd_motion(int argc, char **argv)
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "motion",
-                     .usage = "[--method tw|twnet|adaptive] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
+                     .usage = "[--method tw|twnet|adaptive|compensate] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -85,18 +88,24 @@ int cmd_motion(int argc, char **argv)
         fprintf(stderr, "slfm motion: --model is only used by --method twnet\n");
         return 2;
     }
-    if ((cfg.method == SLFM_MOTION_TWNET || cfg.method == SLFM_MOTION_ADAPTIVE) && cli_option_seen(&spec, "r")) {
-        fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; method %s chooses r per pixel\n",
-                slfm_motion_method_name(cfg.method));
+    if (cfg.method != SLFM_MOTION_TW && cfg.method != SLFM_MOTION_OFF && cli_option_seen(&spec, "r")) {
+        fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; method %s %s\n",
+                slfm_motion_method_name(cfg.method),
+                cfg.method == SLFM_MOTION_COMPENSATE ? "does not fuse (r = 1)" : "chooses r per pixel");
         return 2;
     }
-    const bool adaptive_opts = cli_option_seen(&spec, "adaptive-window") || cli_option_seen(&spec, "adaptive-kappa") ||
-                               cli_option_seen(&spec, "adaptive-smooth") || cli_option_seen(&spec, "adaptive-compensate") ||
+    const bool shared_opts = cli_option_seen(&spec, "adaptive-window") || cli_option_seen(&spec, "adaptive-kappa");
+    const bool adaptive_opts = cli_option_seen(&spec, "adaptive-smooth") ||
+                               cli_option_seen(&spec, "adaptive-compensate") ||
                                cli_option_seen(&spec, "adaptive-blur-weight");
-    if (adaptive_opts && cfg.method != SLFM_MOTION_ADAPTIVE) {
-        fprintf(stderr, "slfm motion: --adaptive-* options are only used by --method adaptive\n");
+    if ((shared_opts && cfg.method != SLFM_MOTION_ADAPTIVE && cfg.method != SLFM_MOTION_COMPENSATE) ||
+        (adaptive_opts && cfg.method != SLFM_MOTION_ADAPTIVE)) {
+        fprintf(stderr, "slfm motion: --adaptive-window and --adaptive-kappa are used by --method adaptive and "
+                        "compensate, the other --adaptive-* options by adaptive only\n");
         return 2;
     }
+    if (cfg.method == SLFM_MOTION_COMPENSATE && !cli_option_seen(&spec, "adaptive-kappa"))
+        akappa = SLFM_MOTION_COMPENSATE_KAPPA;
     ap.kappa = (float)akappa;
     ap.blur_weight = (float)ablur;
     cfg.adaptive = ap;
@@ -147,6 +156,10 @@ int cmd_motion(int argc, char **argv)
     if (model)
         json_object_set_new(mo, "model", json_string(model));
     json_object_set_new(mo, "compensated", json_boolean(compensated));
+    if (cfg.method == SLFM_MOTION_COMPENSATE) {
+        json_object_set_new(mo, "window", json_integer(ap.window));
+        json_object_set_new(mo, "kappa", json_real(ap.kappa));
+    }
     if (cfg.method == SLFM_MOTION_ADAPTIVE) {
         json_object_set_new(mo, "adaptive_window", json_integer(ap.window));
         json_object_set_new(mo, "adaptive_kappa", json_real(ap.kappa));

@@ -522,12 +522,13 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
             return fail(p, "pipeline.lenslet_grid", "%s", slfm_error());
         c->pipeline.have_lenslet_grid = true;
     }
-    static const char *const motions[] = {"auto", "off", "tw", "twnet", "adaptive", NULL};
+    static const char *const motions[] = {"auto", "off", "tw", "twnet", "adaptive", "compensate", NULL};
     bool known = false;
     for (const char *const *m = motions; *m; m++)
         known |= strcmp(*m, c->pipeline.motion) == 0;
     if (!known)
-        return fail(p, "pipeline.motion", "'%s': expected auto, off, tw, twnet or adaptive", c->pipeline.motion);
+        return fail(p, "pipeline.motion", "'%s': expected auto, off, tw, twnet, adaptive or compensate",
+                    c->pipeline.motion);
     if (strcmp(c->pipeline.motion, "twnet") == 0 && !c->pipeline.twnet_model[0])
         return fail(p, "pipeline.twnet_model", "motion 'twnet' needs a TW-Net model file");
     if (section(p, obj, "sim", k_sim, &s) < 0 ||

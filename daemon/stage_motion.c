@@ -1,7 +1,7 @@
 /* The motion-correction stage (recon/motion.h), on the views the reconstructions use (the optics'
  * selection): time-weighted fusion of the 9 scan phases, r from TW-Net when a model is configured
  * ("auto" with pipeline.twnet_model, or "twnet"), r estimated per pixel from the view ("adaptive"), the
- * classic global r otherwise. */
+ * classic global r otherwise; or each pixel's estimated motion error removed with no fusion ("compensate"). */
 #include "daemon/log.h"
 #include "daemon/model_files.h"
 #include "daemon/pipeline.h"
@@ -54,8 +54,13 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
     slfm_motion_config mc;
     slfm_motion_config_default(&mc, twnet ? model : NULL);
     const bool adaptive = strcmp(c->pipeline.motion, "adaptive") == 0;
+    const bool compensate = strcmp(c->pipeline.motion, "compensate") == 0;
     if (adaptive)
         mc.method = SLFM_MOTION_ADAPTIVE;
+    if (compensate) {
+        mc.method = SLFM_MOTION_COMPENSATE;
+        mc.adaptive.kappa = SLFM_MOTION_COMPENSATE_KAPPA;
+    }
     memcpy(mc.order, c->sync.order, sizeof mc.order); /* the galvo table's acquisition order */
     if (slfm_motion_corrector_create(&mc, &m->mc) < 0 || (m->nviews = stage_selected_views(c, &m->views)) < 0) {
         snprintf(why, cap, "%s", slfm_error());
@@ -63,9 +68,11 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
         return -1;
     }
     log_info("motion: %s%s%s over the %d selected views",
-             twnet ? "TW-Net " : adaptive ? "adaptive time-weighted (r per pixel from the view)"
-                                          : "classic time-weighted (global r)",
-             twnet ? model : "", slfm_motion_corrector_compensates(m->mc) ? ", with motion compensation" : "",
+             twnet        ? "TW-Net "
+             : adaptive   ? "adaptive time-weighted (r per pixel from the view)"
+             : compensate ? "compensation alone (each pixel's estimated motion error removed, no fusion)"
+                          : "classic time-weighted (global r)",
+             twnet ? model : "", twnet && slfm_motion_corrector_compensates(m->mc) ? ", with motion compensation" : "",
              m->nviews);
     *state = m;
     return 0;

@@ -39,17 +39,21 @@ void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
 
 const char *slfm_motion_method_name(slfm_motion_method m)
 {
-    return m == SLFM_MOTION_ADAPTIVE ? "adaptive" : m == SLFM_MOTION_TWNET ? "twnet" : m == SLFM_MOTION_TW ? "tw" : "off";
+    return m == SLFM_MOTION_COMPENSATE ? "compensate"
+           : m == SLFM_MOTION_ADAPTIVE ? "adaptive"
+           : m == SLFM_MOTION_TWNET    ? "twnet"
+           : m == SLFM_MOTION_TW       ? "tw"
+                                       : "off";
 }
 
 int slfm_motion_method_parse(const char *name, slfm_motion_method *out)
 {
-    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_ADAPTIVE; m++)
+    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_COMPENSATE; m++)
         if (strcmp(name, slfm_motion_method_name((slfm_motion_method)m)) == 0) {
             *out = (slfm_motion_method)m;
             return 0;
         }
-    return slfm_fail("motion method '%s': expected off, tw, twnet or adaptive", name);
+    return slfm_fail("motion method '%s': expected off, tw, twnet, adaptive or compensate", name);
 }
 
 static void free_buffers(slfm_motion_corrector *mc)
@@ -125,10 +129,11 @@ static int read_model_compensation(const char *path, bool *on, slfm_tw_adaptive_
 int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out)
 {
     *out = NULL;
-    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_ADAPTIVE)
+    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_COMPENSATE)
         return slfm_fail("motion correction: unknown method %d", (int)c->method);
     /* The window's fit to the view is checked per call; here only what no view size can fix. */
-    if (c->method == SLFM_MOTION_ADAPTIVE && slfm_tw_adaptive_validate(&c->adaptive, 1 << 20, 1 << 20) != 0)
+    if ((c->method == SLFM_MOTION_ADAPTIVE || c->method == SLFM_MOTION_COMPENSATE) &&
+        slfm_tw_adaptive_validate(&c->adaptive, 1 << 20, 1 << 20) != 0)
         return slfm_error_prefix("motion correction");
     if (slfm_tw_order_validate(c->order) != 0)
         return slfm_error_prefix("motion correction");
@@ -161,9 +166,10 @@ int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_correc
 
 bool slfm_motion_corrector_compensates(const slfm_motion_corrector *mc)
 {
-    return mc->config.method == SLFM_MOTION_ADAPTIVE ? mc->config.adaptive.compensate
-           : mc->config.method == SLFM_MOTION_TWNET  ? mc->net_compensates
-                                                      : false;
+    return mc->config.method == SLFM_MOTION_ADAPTIVE     ? mc->config.adaptive.compensate
+           : mc->config.method == SLFM_MOTION_TWNET      ? mc->net_compensates
+           : mc->config.method == SLFM_MOTION_COMPENSATE ? true
+                                                          : false;
 }
 
 void slfm_motion_corrector_free(slfm_motion_corrector *mc)
@@ -198,8 +204,9 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
     if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch || !mc->comp)
         goto oom;
     const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE;
-    const size_t scratch_floats = net && mc->net_compensates ? slfm_tw_compensated_scratch_floats(mc->plan)
-                                                             : slfm_tw_plan_scratch_floats(mc->plan);
+    const bool compensated = (net && mc->net_compensates) || mc->config.method == SLFM_MOTION_COMPENSATE;
+    const size_t scratch_floats = compensated ? slfm_tw_compensated_scratch_floats(mc->plan)
+                                              : slfm_tw_plan_scratch_floats(mc->plan);
     for (int i = 0; i < threads; i++) {
         mc->scratch[i] = malloc(sizeof(float) * scratch_floats);
         if (!mc->scratch[i])
@@ -269,7 +276,8 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
     const int fit = 2 * (height < width ? height : width) - 3;
     ap.window = ap.window > fit ? fit : ap.window;
     ap.smooth = ap.smooth > fit ? fit : ap.smooth;
-    if (c->method == SLFM_MOTION_ADAPTIVE && slfm_tw_adaptive_validate(&ap, height, width) != 0)
+    if ((c->method == SLFM_MOTION_ADAPTIVE || c->method == SLFM_MOTION_COMPENSATE) &&
+        slfm_tw_adaptive_validate(&ap, height, width) != 0)
         return slfm_error_prefix("motion correction");
     int threads = omp_get_max_threads();
     if (threads > nviews)
@@ -309,6 +317,11 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                     slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
                 }
             }
+        } else if (c->method == SLFM_MOTION_COMPENSATE) {
+            slfm_tw_compensated_fuse(mc->plan, in, &ap, NULL, o, NULL, mc->scratch[tid]);
+            if (r_maps)
+                for (size_t i = 0; i < plane; i++)
+                    r_maps[(size_t)v * plane + i] = 1.0f;
         } else {
             slfm_tw_plan_correct(mc->plan, in, c->r, NULL, o, mc->scratch[tid]);
             if (r_maps)

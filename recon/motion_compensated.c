@@ -3,6 +3,7 @@
 #include "recon/box_filter.h"
 
 #include <math.h>
+#include <string.h>
 
 size_t slfm_tw_compensated_scratch_floats(const slfm_tw_plan *plan)
 {
@@ -37,7 +38,8 @@ static void fit_pixel(const float *x, size_t stride, float *g2, float *q2, float
 }
 
 /* One output row: X1' = x1 - c with c = da g + daq q (da = (tau - 4) a, daq = (tau - 4)^2 aq per pixel), g and
- * q from the row's nine X_t (rows [9][W]); then TW with r. x1 and out may alias. */
+ * q from the row's nine X_t (rows [9][W]); then TW with r (r NULL: out = X1', no fusion). x1 and out may
+ * alias. */
 __attribute__((target_clones("avx512f", "avx2", "default")))
 static void fuse_row(const float *x1, const float *rows, int W, const float *da, const float *daq, const float *r,
                      float *x1c, float *comp, float *out)
@@ -52,11 +54,14 @@ static void fuse_row(const float *x1, const float *rows, int W, const float *da,
         const float q = (k0 * (x0[X] + x8[X]) + k1 * (x1_[X] + x7[X]) + k2 * (x2[X] + x6[X]) + k3 * (x3[X] + x5[X]) -
                          qm * x4[X]) * inv_q;
         const float c = da[X] * g + daq[X] * q;
-        x1c[X] = x1[X] - c;
         if (comp)
             comp[X] = c;
+        x1c[X] = x1[X] - c;
     }
-    slfm_tw_fuse_map(x1c, rows, (size_t)W, r, out);
+    if (r)
+        slfm_tw_fuse_map(x1c, rows, (size_t)W, r, out);
+    else
+        memcpy(out, x1c, sizeof(float) * (size_t)W);
 }
 
 void slfm_tw_compensated_fuse(const slfm_tw_plan *plan, const float *view, const slfm_tw_adaptive_params *p,
@@ -107,7 +112,7 @@ void slfm_tw_compensated_fuse(const slfm_tw_plan *plan, const float *view, const
         }
         const float *rows = slfm_tw_plan_rows(plan, scratch, Y);
         /* view and out may alias: row Y of out depends on row Y of the view only (the phases were copied). */
-        fuse_row(view + (size_t)Y * W, rows, W, da, daq, r_map + (size_t)Y * W, x1c,
+        fuse_row(view + (size_t)Y * W, rows, W, da, daq, r_map ? r_map + (size_t)Y * W : NULL, x1c,
                  compensation ? compensation + (size_t)Y * W : NULL, out + (size_t)Y * W);
     }
 }

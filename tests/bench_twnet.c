@@ -4,10 +4,9 @@
  *   bench_twnet [--views N] [--size S] [--model M.safetensors] [--reps R] [--no-torch]
  *
  * Prints the machine load before and after (the machine may be shared), seconds for the network alone
- * and for the whole stage (normalisation + network + fusion), the classic algorithm's and adaptive TW's
- * seconds, and
- * torch's seconds and the ratio. The views are a synthetic moving pattern; weights are random unless a
- * model is given (speed does not depend on them). */
+ * and for the whole stage (normalisation + network + fusion), the classic algorithm's, adaptive TW's and
+ * compensation's seconds, and torch's seconds and the ratio. The views are a synthetic moving pattern;
+ * weights are random unless a model is given (speed does not depend on them). */
 #include "recon/conv2d.h"
 #include "recon/error.h"
 #include "recon/motion.h"
@@ -160,6 +159,23 @@ int main(int argc, char **argv)
     }
     printf("slfm adaptive tw (r per pixel from the view): %.3f s (ratio to twnet stage %.2f)\n", best_ad,
            best_ad / best);
+    slfm_motion_corrector_free(mc);
+    /* Compensation alone: X1 - c, no fusion (recon/motion_compensated.h). */
+    cfg.method = SLFM_MOTION_COMPENSATE;
+    cfg.adaptive.kappa = SLFM_MOTION_COMPENSATE_KAPPA;
+    if (slfm_motion_corrector_create(&cfg, &mc) != 0)
+        return 1;
+    double best_co = 1e30;
+    for (int r = 0; r < reps + 1; r++) { /* the first run allocates */
+        double t0 = now();
+        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0)
+            return 1;
+        double t = now() - t0;
+        if (r > 0 && t < best_co)
+            best_co = t;
+    }
+    printf("slfm compensate (estimated motion error removed, no fusion): %.3f s (ratio to twnet stage %.2f)\n",
+           best_co, best_co / best);
     slfm_motion_corrector_free(mc);
     if (torch) {
         const char *root = getenv("SLFM_SOURCE_ROOT");

@@ -2,7 +2,8 @@
  * views of tests/motion_scene.h:
  *  - it equals a direct computation written plainly from the header's definition (X_t from
  *    slfm_tw_shift_cubic_all, the fit, a box average by direct sums with reflection, the gains, c, then
- *    slfm_tw_fuse_map of X1 - c), for a random r map and two windows, also with out aliasing the view;
+ *    slfm_tw_fuse_map of X1 - c), for a random r map and two windows, also with out aliasing the view, and
+ *    X1 - c alone without an r map;
  *  - on a still view c stays near 0; on a drift (1.5 and 4.5 pixels at the ends) X1 - c is as close to the
  *    truth as with the full-resolution estimator's c (slfm_tw_adaptive_compensation) to within a few per
  *    cent, and much closer than X1;
@@ -138,6 +139,13 @@ static void test_against_direct(void)
         memcpy(alias, view, sizeof(float) * N);
         compensated(alias, LENSLETS, LENSLETS, windows[k], 5.0f, r, alias, NULL);
         CHECK(memcmp(alias, out, sizeof(float) * N) == 0);
+        /* No r map: X1 - c alone (the method compensate), in place too */
+        memcpy(alias, view, sizeof(float) * N);
+        compensated(alias, LENSLETS, LENSLETS, windows[k], 5.0f, NULL, alias, NULL);
+        double a_err = 0;
+        for (int i = 0; i < N; i++)
+            a_err = fmax(a_err, fabs((double)alias[i] - ((double)view[i] - c_ref[i])));
+        CHECK_MSG(a_err < 1e-5, "window %d, no r map: error %.3g", windows[k], a_err);
     }
     free(view);
     free(r);

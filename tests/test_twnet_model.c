@@ -1,5 +1,5 @@
-/* The shipped TW-Net models (models/twnet-63x-1.4.safetensors, and twnet-63x-1.4-compensated.safetensors,
- * which must carry its motion compensation) on held-out simulated data
+/* The shipped TW-Net models (models/twnet-63x-1.4.safetensors, run 6, which must carry its motion
+ * compensation, and twnet-63x-1.4-run5.safetensors, the default before session 15) on held-out simulated data
  * (tests/data/twnet-{bubtub,beads}-*.tif: the centre view of a bubtub sample, seed 5000, and of a bead
  * sample, seed 5001, 1000 photons, written by `slfm eval-motion --samples 2 --views centre --save DIR`):
  * bubtub held still, the corrected view stays within half a dB of the raw one (its r stays high: the model
@@ -19,10 +19,10 @@
 #include <string.h>
 #include <unistd.h>
 
-/* The shipped model (run 5) loses 0.66 dB on the static bead view and 0.22 dB on the still bubtub one (run 4:
- * 0.68 and 0.00; run 3: 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB); the compensated one (run 6)
- * gains 0.23 dB on the still bubtub view and loses 0.00 dB on the beads; drifting, +8.41 dB on bubtub (run 5
- * +6.19) and +0.96 dB on the beads (run 5 +1.99). */
+/* Run 5 loses 0.66 dB on the static bead view and 0.22 dB on the still bubtub one (run 4: 0.68 and 0.00; run 3:
+ * 0.18 dB on beads; run 2: 9.3 dB, the first model 18.4 dB); the shipped, compensated one (run 6) gains 0.23 dB
+ * on the still bubtub view and loses 0.00 dB on the beads; drifting, +8.35 dB on bubtub (run 5 +6.19) and
+ * +1.02 dB on the beads (run 5 +1.99). */
 #define BEADS_STILL_MAX_LOSS_DB 1.0
 #define BUBTUB_STILL_MAX_LOSS_DB 0.5
 
@@ -132,7 +132,7 @@ int main(void)
     const char *root = getenv("SLFM_SOURCE_ROOT");
     if (!root)
         root = ".";
-    static const char *const names[2] = {"twnet-63x-1.4.safetensors", "twnet-63x-1.4-compensated.safetensors"};
+    static const char *const names[2] = {"twnet-63x-1.4-run5.safetensors", "twnet-63x-1.4.safetensors"};
     int found = 0;
     for (int k = 0; k < 2; k++) {
         char model[4096];

@@ -176,6 +176,35 @@ def test_adaptive_compensation_matches_reference(tmp_path):
     assert p.returncode == 1 and "blur weight -1" in p.stderr and not (tmp_path / "bad.tif").exists()
 
 
+def test_compensate_method(tmp_path):
+    """--method compensate: X1 - c with no fusion, c from the numpy lattice estimator (recon/motion_compensated.h)
+    at kappa 5 unless --adaptive-kappa says otherwise; r = 1 everywhere; closer to the motion-free truth than the
+    raw views; the options it does not use are refused."""
+    views = moving_views(2, 24, 27, seed=6, drift=0.2)
+    truth = moving_views(2, 24, 27, seed=6, still=True, drift=0.2)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    for extra, window, kappa in [([], 91, 5.0), (["--adaptive-kappa", "1", "--adaptive-window", "31"], 31, 1.0)]:
+        slfm("motion", "--method", "compensate", *extra, tmp_path / "v.tif", "-o", tmp_path / "c.tif", "--r-map",
+             tmp_path / "r.tif")
+        got = tifffile.imread(tmp_path / "c.tif")
+        assert (tifffile.imread(tmp_path / "r.tif") == 1).all()
+        for k in range(2):
+            x = tt.shift_cubic(torch.from_numpy(views[k])).numpy()
+            c_ref = tt.lattice_compensation(x, window, kappa)
+            np.testing.assert_allclose(got[k], views[k] - c_ref, rtol=1e-4, atol=1e-2)
+        motion = json.loads(tifffile.TiffFile(tmp_path / "c.tif").pages[0].description)["motion"]
+        assert motion["method"] == "compensate" and motion["compensated"]
+        assert motion["kappa"] == kappa and motion["window"] == window
+        if not extra:
+            raw, comp = float(((views - truth) ** 2).mean()), float(((got - truth) ** 2).mean())
+            assert comp < 0.7 * raw, (raw, comp)
+    for bad, what in [(["--r", "0.3"], "does not fuse"), (["--adaptive-smooth", "3"], "adaptive only"),
+                      (["--adaptive-compensate"], "adaptive only")]:
+        p = slfm("motion", "--method", "compensate", *bad, tmp_path / "v.tif", "-o", tmp_path / "x.tif", check=False)
+        assert p.returncode == 2 and what in p.stderr, p.stderr
+    assert not (tmp_path / "x.tif").exists()
+
+
 def test_adaptive_errors(tmp_path):
     views = moving_views(1, 8, 8, seed=3)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
@@ -183,7 +212,7 @@ def test_adaptive_errors(tmp_path):
     p = slfm("motion", "--method", "adaptive", "--r", "0.3", tmp_path / "v.tif", "-o", out, check=False)
     assert p.returncode == 2 and "per pixel" in p.stderr
     p = slfm("motion", "--method", "tw", "--adaptive-window", "15", tmp_path / "v.tif", "-o", out, check=False)
-    assert p.returncode == 2 and "--adaptive" in p.stderr
+    assert p.returncode == 2 and "--adaptive-window" in p.stderr
     p = slfm("motion", "--method", "adaptive", "--adaptive-window", "14", tmp_path / "v.tif", "-o", out, check=False)
     assert p.returncode == 1 and "window 14" in p.stderr
     p = slfm("motion", "--method", "adaptive", "--adaptive-kappa", "-1", tmp_path / "v.tif", "-o", out, check=False)

@@ -145,6 +145,11 @@ def test_sim_defaults_volumes_flow(tmp_path):
         assert get(port, "/config", token, put={"pipeline": {"motion": "adaptive"}})["pipeline"]["motion"] == "adaptive"
         since, motion = wait_for_motion(port, token, since, "adaptive")
         assert motion == "adaptive", motion
+        # Compensation alone (no fusion), likewise.
+        assert get(port, "/config", token, put={"pipeline": {"motion": "compensate"}})["pipeline"]["motion"] == \
+            "compensate"
+        since, motion = wait_for_motion(port, token, since, "compensate")
+        assert motion == "compensate", motion
     finally:
         p.send_signal(signal.SIGTERM)
         rc = p.wait(timeout=60)
