@@ -297,8 +297,8 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
             if (rc == 0 && mc->net_compensates) {
-                /* As trained: the network's r fuses X1 - c with the X_t (c's statistics on the lenslet
-                 * lattice, recon/motion_compensated.h). */
+                /* As in training, the network's r fuses X1 - c with the X_t; c's gains here come from the
+                 * lenslet lattice, not every pixel (recon/motion_compensated.h, docs/motion.md "At inference"). */
                 slfm_tw_compensated_fuse(mc->plan, in, &mc->net_compensation, rm, o, NULL, mc->scratch[tid]);
             } else if (rc == 0) {
                 slfm_tw_plan_correct(mc->plan, in, 1.0, rm, o, mc->scratch[tid]);

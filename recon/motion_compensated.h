@@ -30,9 +30,9 @@
 size_t slfm_tw_compensated_scratch_floats(const slfm_tw_plan *plan);
 
 /* out [3h][3w] = the compensated fusion of view [3h][3w] (finite values) with r_map [3h][3w] (values in
- * [0, 1]; NULL: r = 1, out = X1 - c with no fusion), the plan's size and order; p gives window and kappa (slfm_tw_adaptive_validate'd; its other
- * fields are not used). compensation [3h][3w] receives c when not NULL. scratch: caller-owned,
- * slfm_tw_compensated_scratch_floats(plan) floats. */
+ * [0, 1]; NULL: r = 1, out = X1 - c with no fusion), the plan's size and order. p gives window and kappa
+ * (slfm_tw_adaptive_validate'd; its other fields are not used). compensation [3h][3w] receives c when not
+ * NULL. scratch: caller-owned, slfm_tw_compensated_scratch_floats(plan) floats. */
 void slfm_tw_compensated_fuse(const slfm_tw_plan *plan, const float *view, const slfm_tw_adaptive_params *p,
                               const float *r_map, float *out, float *compensation, float *scratch);
 

@@ -47,6 +47,35 @@ static void print_load(const char *when)
     printf("load average %s: %s", when, buf);
 }
 
+/* The best of `reps` timed runs of one configuration on the views (after one untimed run, which allocates):
+ * wall seconds into *best and that run's CPU seconds into *best_cpu. */
+static int time_method(const slfm_motion_config *cfg, const float *views, int nviews, int size, float *out, int reps,
+                       double *best, double *best_cpu)
+{
+    slfm_motion_corrector *mc;
+    if (slfm_motion_corrector_create(cfg, &mc) != 0) {
+        fprintf(stderr, "%s\n", slfm_error());
+        return -1;
+    }
+    *best = 1e30;
+    *best_cpu = 0;
+    for (int r = 0; r < reps + 1; r++) {
+        const double t0 = now(), c0 = cpu_seconds();
+        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0) {
+            fprintf(stderr, "%s\n", slfm_error());
+            slfm_motion_corrector_free(mc);
+            return -1;
+        }
+        const double t = now() - t0;
+        if (r > 0 && t < *best) {
+            *best = t;
+            *best_cpu = cpu_seconds() - c0;
+        }
+    }
+    slfm_motion_corrector_free(mc);
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     int nviews = 169, size = 459, reps = 3, torch = 1;
@@ -109,74 +138,28 @@ int main(int argc, char **argv)
     }
     slfm_motion_config cfg;
     slfm_motion_config_default(&cfg, model_path);
-    slfm_motion_corrector *mc;
-    if (slfm_motion_corrector_create(&cfg, &mc) != 0) {
-        fprintf(stderr, "%s\n", slfm_error());
+    double best, best_cpu;
+    if (time_method(&cfg, views, nviews, size, out, reps, &best, &best_cpu) != 0)
         return 1;
-    }
-    double best = 1e30, best_cpu = 0;
-    for (int r = 0; r < reps + 1; r++) {  /* the first run allocates */
-        double t0 = now(), c0 = cpu_seconds();
-        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0) {
-            fprintf(stderr, "%s\n", slfm_error());
-            return 1;
-        }
-        double t = now() - t0;
-        if (r > 0 && t < best) {
-            best = t;
-            best_cpu = cpu_seconds() - c0;
-        }
-    }
     printf("slfm twnet stage (normalise + network + fusion): %.3f s (best of %d; %.3f CPU-seconds, %.2f ms per "
            "view per thread)\n", best, reps, best_cpu, best_cpu / nviews * 1e3);
-    slfm_motion_corrector_free(mc);
+    double t, t_cpu;
     slfm_motion_config_default(&cfg, NULL);
-    if (slfm_motion_corrector_create(&cfg, &mc) != 0)
+    if (time_method(&cfg, views, nviews, size, out, reps, &t, &t_cpu) != 0)
         return 1;
-    double best_tw = 1e30;
-    for (int r = 0; r < reps; r++) {
-        double t0 = now();
-        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0)
-            return 1;
-        double t = now() - t0;
-        if (t < best_tw)
-            best_tw = t;
-    }
-    printf("slfm classic tw (global r): %.3f s\n", best_tw);
-    slfm_motion_corrector_free(mc);
+    printf("slfm classic tw (global r): %.3f s\n", t);
     /* Adaptive TW: r per pixel estimated from the view (recon/motion_adaptive.h). */
     cfg.method = SLFM_MOTION_ADAPTIVE;
-    if (slfm_motion_corrector_create(&cfg, &mc) != 0)
+    if (time_method(&cfg, views, nviews, size, out, reps, &t, &t_cpu) != 0)
         return 1;
-    double best_ad = 1e30;
-    for (int r = 0; r < reps + 1; r++) { /* the first run allocates */
-        double t0 = now();
-        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0)
-            return 1;
-        double t = now() - t0;
-        if (r > 0 && t < best_ad)
-            best_ad = t;
-    }
-    printf("slfm adaptive tw (r per pixel from the view): %.3f s (ratio to twnet stage %.2f)\n", best_ad,
-           best_ad / best);
-    slfm_motion_corrector_free(mc);
+    printf("slfm adaptive tw (r per pixel from the view): %.3f s (ratio to twnet stage %.2f)\n", t, t / best);
     /* Compensation alone: X1 - c, no fusion (recon/motion_compensated.h). */
     cfg.method = SLFM_MOTION_COMPENSATE;
     cfg.adaptive.kappa = SLFM_MOTION_COMPENSATE_KAPPA;
-    if (slfm_motion_corrector_create(&cfg, &mc) != 0)
+    if (time_method(&cfg, views, nviews, size, out, reps, &t, &t_cpu) != 0)
         return 1;
-    double best_co = 1e30;
-    for (int r = 0; r < reps + 1; r++) { /* the first run allocates */
-        double t0 = now();
-        if (slfm_motion_correct(mc, views, nviews, size, size, out, NULL) != 0)
-            return 1;
-        double t = now() - t0;
-        if (r > 0 && t < best_co)
-            best_co = t;
-    }
-    printf("slfm compensate (estimated motion error removed, no fusion): %.3f s (ratio to twnet stage %.2f)\n",
-           best_co, best_co / best);
-    slfm_motion_corrector_free(mc);
+    printf("slfm compensate (estimated motion error removed, no fusion): %.3f s (ratio to twnet stage %.2f)\n", t,
+           t / best);
     if (torch) {
         const char *root = getenv("SLFM_SOURCE_ROOT");
         char cmd[4096];
