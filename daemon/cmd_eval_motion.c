@@ -32,7 +32,7 @@
 #include <string.h>
 
 enum { N_R = 11, N_COND = EVAL_MOTION_CONDITIONS, MAX_MODELS = 4, MAX_ADAPTIVE = 4,
-       MAX_COLS = MAX_MODELS + MAX_ADAPTIVE + 1 };
+       MAX_COLS = 2 * MAX_MODELS + MAX_ADAPTIVE + 2 };
 static const char *const *const cond_names = eval_motion_condition_names;
 
 typedef struct {
@@ -67,7 +67,7 @@ int cmd_eval_motion(int argc, char **argv)
     const char *save_dir = NULL, *volume_model = NULL, *adaptive_kappas = NULL;
     int lenslets = 51, samples = 2, seed = 5000, volume_lenslets = 16, depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     double photons = 1000, rigid = 6, nonrigid = 5;
-    bool adaptive = false, compensate = false;
+    bool adaptive = false, compensate = false, flow = false, twnet_flow = false;
     slfm_tw_adaptive_params ap;
     slfm_tw_adaptive_defaults(&ap);
     cli_option options[] = {
@@ -96,6 +96,10 @@ int cmd_eval_motion(int argc, char **argv)
                                                             "default 2.5)", false},
         {"compensate", 0, CLI_FLAG, &compensate, "also evaluate compensation alone (each pixel's estimated motion "
                                                  "error removed, no fusion: slfm motion --method compensate)", false},
+        {"flow", 0, CLI_FLAG, &flow, "also evaluate flow compensation (the scene at the central exposure from a fitted "
+                                     "velocity, no fusion: slfm motion --method flow, default parameters)", false},
+        {"twnet-flow", 0, CLI_FLAG, &twnet_flow, "also evaluate every --model with the flow-compensated view as its "
+                                                 "raw term (slfm motion --twnet-flow)", false},
         {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive TW's (and compensate's) averaging window, odd pixels "
                                                     "(default 91)", false},
         {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive TW's r smoothing, odd pixels (default 1: none)", false},
@@ -217,6 +221,26 @@ int cmd_eval_motion(int argc, char **argv)
             return cli_fail("eval-motion", NULL);
         model_names[nmodels] = "compensate";
         snprintf(labels[nmodels], sizeof labels[nmodels], "compens.");
+        nmodels++;
+    }
+    for (int mi = 0; twnet_flow && mi < ntwnet; mi++) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, model_names[mi]);
+        mc.twnet_flow = true;
+        if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+            return cli_fail("eval-motion", NULL);
+        model_names[nmodels] = model_names[mi];
+        snprintf(labels[nmodels], sizeof labels[nmodels], "TW-Net%d+F", mi + 1);
+        nmodels++;
+    }
+    if (flow) {
+        slfm_motion_config mc;
+        slfm_motion_config_default(&mc, NULL);
+        mc.method = SLFM_MOTION_FLOW;
+        if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
+            return cli_fail("eval-motion", NULL);
+        model_names[nmodels] = "flow";
+        snprintf(labels[nmodels], sizeof labels[nmodels], "flow");
         nmodels++;
     }
     for (int mi = 0; mi < nmodels; mi++)
@@ -347,6 +371,14 @@ int cmd_eval_motion(int argc, char **argv)
         if (compensate)
             printf("compens.: compensation alone, X1 - c with no fusion (recon/motion_compensated.h): window %d, "
                    "kappa %g\n", ap.window, (double)SLFM_MOTION_COMPENSATE_KAPPA);
+        if (twnet_flow)
+            printf("TW-Net<k>+F: model k fusing the flow-compensated view (recon/motion_flow.h) with the X_t\n");
+        if (flow) {
+            slfm_tw_flow_params fp;
+            slfm_tw_flow_defaults(&fp);
+            printf("flow: flow compensation alone, no fusion (recon/motion_flow.h): window %d, gate %g, lambda %g, "
+                   "%d iterations\n", fp.window, (double)fp.gate, (double)fp.lambda, fp.iterations);
+        }
         printf("\n%-10s | %-7s %-13s", "condition", "", "");
         for (int mi = 0; mi < nmodels; mi++)
             printf(" %-8s", "");
@@ -392,8 +424,9 @@ int cmd_eval_motion(int argc, char **argv)
             }
         }
         if (nmodels) {
-            printf("mean r per pixel (%s%s):", adaptive ? "TW-Net models, then adaptive" : "TW-Net models",
-                   compensate ? ", then compensate" : "");
+            printf("mean r per pixel (%s%s%s%s):", adaptive ? "TW-Net models, then adaptive" : "TW-Net models",
+                   compensate ? ", then compensate" : "", twnet_flow ? ", then the models with flow" : "",
+                   flow ? ", then flow" : "");
             for (int c = 0; c < N_COND; c++) {
                 printf("  %s", cond_names[c]);
                 for (int mi = 0; mi < nmodels; mi++)

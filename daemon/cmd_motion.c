@@ -42,11 +42,17 @@ int cmd_motion(int argc, char **argv)
     slfm_tw_adaptive_params ap;
     slfm_tw_adaptive_defaults(&ap);
     double akappa = ap.kappa, ablur = ap.blur_weight;
+    slfm_tw_flow_params fp;
+    slfm_tw_flow_defaults(&fp);
+    double fgate = fp.gate, flambda = fp.lambda;
+    bool twnet_flow = false;
     cli_option options[] = {
         {"method", 'm', CLI_STRING, &method_name, "tw (one global r) | twnet (r per pixel from --model) | adaptive "
                                                   "(r per pixel estimated from the view, recon/motion_adaptive.h) | "
                                                   "compensate (each pixel's estimated motion error removed, no fusion: "
-                                                  "recon/motion_compensated.h) | off; default twnet with --model, else tw",
+                                                  "recon/motion_compensated.h) | flow (the scene at the central "
+                                                  "exposure from a fitted velocity, no fusion: recon/motion_flow.h) | "
+                                                  "off; default twnet with --model, else tw",
          false},
         {"r", 'r', CLI_DOUBLE, &r, "global r of the classic algorithm, 0..1 (default 0.5): 1 keeps the raw views", false},
         {"model", 0, CLI_STRING, &model, "TW-Net model (safetensors), e.g. models/twnet-63x-1.4.safetensors", false},
@@ -60,6 +66,14 @@ int cmd_motion(int argc, char **argv)
                                                              "error before the fusion (recon/motion_adaptive.h)", false},
         {"adaptive-blur-weight", 0, CLI_DOUBLE, &ablur, "adaptive: weight of the interpolation blur in the choice of r "
                                                         "(default 1; above 1 favours the reconstructed volume)", false},
+        {"flow-window", 0, CLI_INT, &fp.window, "flow (and twnet with --twnet-flow): velocity window in pixels, odd "
+                                                "(default 61)", false},
+        {"flow-gate", 0, CLI_DOUBLE, &fgate, "flow: significance threshold of the fitted velocity (default 400)", false},
+        {"flow-lambda", 0, CLI_DOUBLE, &flambda, "flow: weight towards the first-order solution (default 0.1)", false},
+        {"flow-iterations", 0, CLI_INT, &fp.iterations, "flow: conjugate-gradient steps (default 2; 0: first order)",
+         false},
+        {"twnet-flow", 0, CLI_FLAG, &twnet_flow, "twnet: fuse the flow-compensated view with the X_t by the "
+                                                 "network's r (instead of the raw view)", false},
         {"order", 0, CLI_STRING, &order_text, "acquisition order, phase per time point (default 6,7,8,5,2,1,0,3,4)", false},
         {"r-map", 0, CLI_STRING, &rmap_path, "also write the r used at every pixel (TIFF, one page per view)", false},
         {"quiet", 'q', CLI_FLAG, &quiet, "no summary line", false},
@@ -67,7 +81,7 @@ int cmd_motion(int argc, char **argv)
         {NULL, 0, CLI_FLAG, NULL, NULL, false},
     };
     cli_spec spec = {.command = "motion",
-                     .usage = "[--method tw|twnet|adaptive|compensate] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
+                     .usage = "[--method tw|twnet|adaptive|compensate|flow] [--r R] [--model M] [--order O] [--r-map F] views.tif -o corrected.tif",
                      .options = options, .min_positional = 1, .max_positional = 1};
     int rc = cli_parse(&spec, argc, argv);
     if (rc)
@@ -91,7 +105,8 @@ int cmd_motion(int argc, char **argv)
     if (cfg.method != SLFM_MOTION_TW && cfg.method != SLFM_MOTION_OFF && cli_option_seen(&spec, "r")) {
         fprintf(stderr, "slfm motion: --r is the classic algorithm's global r; method %s %s\n",
                 slfm_motion_method_name(cfg.method),
-                cfg.method == SLFM_MOTION_COMPENSATE ? "does not fuse (r = 1)" : "chooses r per pixel");
+                cfg.method == SLFM_MOTION_COMPENSATE || cfg.method == SLFM_MOTION_FLOW ? "does not fuse (r = 1)"
+                                                                                         : "chooses r per pixel");
         return 2;
     }
     const bool shared_opts = cli_option_seen(&spec, "adaptive-window") || cli_option_seen(&spec, "adaptive-kappa");
@@ -104,6 +119,20 @@ int cmd_motion(int argc, char **argv)
                         "compensate, the other --adaptive-* options by adaptive only\n");
         return 2;
     }
+    const bool flow_opts = cli_option_seen(&spec, "flow-window") || cli_option_seen(&spec, "flow-gate") ||
+                           cli_option_seen(&spec, "flow-lambda") || cli_option_seen(&spec, "flow-iterations");
+    if (twnet_flow && cfg.method != SLFM_MOTION_TWNET) {
+        fprintf(stderr, "slfm motion: --twnet-flow is used by --method twnet only\n");
+        return 2;
+    }
+    if (flow_opts && cfg.method != SLFM_MOTION_FLOW && !twnet_flow) {
+        fprintf(stderr, "slfm motion: the --flow-* options are used by --method flow and by twnet with --twnet-flow\n");
+        return 2;
+    }
+    fp.gate = (float)fgate;
+    fp.lambda = (float)flambda;
+    cfg.flow = fp;
+    cfg.twnet_flow = twnet_flow;
     if (cfg.method == SLFM_MOTION_COMPENSATE && !cli_option_seen(&spec, "adaptive-kappa"))
         akappa = SLFM_MOTION_COMPENSATE_KAPPA;
     ap.kappa = (float)akappa;
@@ -141,6 +170,7 @@ int cmd_motion(int argc, char **argv)
     rc = slfm_motion_correct(mc, views, info.pages, info.height, info.width, views, rmap);
     const double elapsed = cli_now_s() - t0;
     const bool compensated = slfm_motion_corrector_compensates(mc);
+    const bool fused_flow = cfg.method == SLFM_MOTION_FLOW || slfm_motion_corrector_fuses_flow(mc);
     slfm_motion_corrector_free(mc);
     if (rc != 0) {
         rc = cli_fail("motion", input);
@@ -160,6 +190,8 @@ int cmd_motion(int argc, char **argv)
         json_object_set_new(mo, "window", json_integer(ap.window));
         json_object_set_new(mo, "kappa", json_real(ap.kappa));
     }
+    if (fused_flow)
+        json_object_set_new(mo, "flow", slfm_tw_flow_params_to_json(&fp));
     if (cfg.method == SLFM_MOTION_ADAPTIVE) {
         json_object_set_new(mo, "adaptive_window", json_integer(ap.window));
         json_object_set_new(mo, "adaptive_kappa", json_real(ap.kappa));

@@ -71,6 +71,7 @@ void slfmd_config_default(slfmd_config *c)
     /* The shipped models for the optics preset when there are (daemon/model_files.h). */
     snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "auto");
     snprintf(c->pipeline.twnet_model, sizeof c->pipeline.twnet_model, "auto");
+    c->pipeline.twnet_flow = false; /* on: more accurate, 2.6x slower (docs/motion.md, "Flow compensation") */
     c->pipeline.predao = true;
     c->pipeline.serenet_depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     c->pipeline.items = 3;
@@ -324,7 +325,7 @@ static const char *const k_sync[] = {"master", "order", "jitter_us", "max_latenc
 static const char *const k_ring[] = {"bytes", NULL};
 static const char *const k_recorder[] = {"enabled", "policy", "rotate_bytes", "volumes", NULL};
 static const char *const k_acq[] = {"default_mode", "rl_iterations", "modes_table", "auto_target_ms_ssim", NULL};
-static const char *const k_pipeline[] = {"motion", "twnet_model", "predao", "serenet_model",
+static const char *const k_pipeline[] = {"motion", "twnet_model", "twnet_flow", "predao", "serenet_model",
                                          "serenet_allow_untrained", "serenet_bf16", "serenet_depth_margin",
                                          "lenslet_grid", "items", "retain_volumes", NULL};
 static const char *const k_sim[] = {"sensor_width", "sensor_height", "raw_id_bits", "first_raw_id", "source",
@@ -506,6 +507,7 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
     if (section(p, obj, "pipeline", k_pipeline, &s) < 0 ||
         str_field(p, s, "pipeline", "motion", c->pipeline.motion, sizeof c->pipeline.motion) < 0 ||
         str_field(p, s, "pipeline", "twnet_model", c->pipeline.twnet_model, sizeof c->pipeline.twnet_model) < 0 ||
+        bool_field(p, s, "pipeline", "twnet_flow", &c->pipeline.twnet_flow) < 0 ||
         bool_field(p, s, "pipeline", "predao", &c->pipeline.predao) < 0 ||
         str_field(p, s, "pipeline", "serenet_model", c->pipeline.serenet_model, sizeof c->pipeline.serenet_model) < 0 ||
         bool_field(p, s, "pipeline", "serenet_allow_untrained", &c->pipeline.serenet_allow_untrained) < 0 ||
@@ -522,12 +524,12 @@ static int parse_small_sections(pctx *p, const json_t *obj, slfmd_config *c)
             return fail(p, "pipeline.lenslet_grid", "%s", slfm_error());
         c->pipeline.have_lenslet_grid = true;
     }
-    static const char *const motions[] = {"auto", "off", "tw", "twnet", "adaptive", "compensate", NULL};
+    static const char *const motions[] = {"auto", "off", "tw", "twnet", "adaptive", "compensate", "flow", NULL};
     bool known = false;
     for (const char *const *m = motions; *m; m++)
         known |= strcmp(*m, c->pipeline.motion) == 0;
     if (!known)
-        return fail(p, "pipeline.motion", "'%s': expected auto, off, tw, twnet, adaptive or compensate",
+        return fail(p, "pipeline.motion", "'%s': expected auto, off, tw, twnet, adaptive, compensate or flow",
                     c->pipeline.motion);
     if (strcmp(c->pipeline.motion, "twnet") == 0 && !c->pipeline.twnet_model[0])
         return fail(p, "pipeline.twnet_model", "motion 'twnet' needs a TW-Net model file");
@@ -761,7 +763,7 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         " s:{s:I},"
         " s:{s:b, s:s, s:I, s:b},"
         " s:{s:s, s:i, s:s, s:f},"
-        " s:{s:s, s:s, s:b, s:s, s:b, s:b, s:i, s:I, s:I},"
+        " s:{s:s, s:s, s:b, s:b, s:s, s:b, s:b, s:i, s:I, s:I},"
         " s:o,"
         " s:{s:I, s:I, s:I, s:I, s:s, s:f, s:s, s:I, s:I, s:f, s:f, s:I},"
         " s:{s:I}}",
@@ -782,7 +784,8 @@ json_t *slfmd_config_to_json(const slfmd_config *c)
         "acquisition", "default_mode", slfmd_mode_name(c->acquisition.default_mode), "rl_iterations",
         c->acquisition.rl_iterations, "modes_table", c->acquisition.modes_table, "auto_target_ms_ssim",
         c->acquisition.auto_target_ms_ssim,
-        "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "predao",
+        "pipeline", "motion", c->pipeline.motion, "twnet_model", c->pipeline.twnet_model, "twnet_flow",
+        c->pipeline.twnet_flow, "predao",
         c->pipeline.predao, "serenet_model", c->pipeline.serenet_model, "serenet_allow_untrained",
         c->pipeline.serenet_allow_untrained, "serenet_bf16", c->pipeline.serenet_bf16, "serenet_depth_margin",
         c->pipeline.serenet_depth_margin, "items",

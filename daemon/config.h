@@ -84,8 +84,10 @@ typedef struct {
 
     struct {
         char motion[16];            /* "auto" (TW-Net if a model is set, else classic TW), "off", "tw", "twnet",
-                                     * "adaptive" (r per pixel from the view, recon/motion_adaptive.h) */
+                                     * "adaptive" (r per pixel from the view, recon/motion_adaptive.h),
+                                     * "compensate" (recon/motion_compensated.h), "flow" (recon/motion_flow.h) */
         char twnet_model[SLFMD_PATH_MAX];
+        bool twnet_flow;            /* TW-Net fuses the flow-compensated view (slfm_motion_config.twnet_flow) */
         bool predao;
         char serenet_model[SLFMD_PATH_MAX];
         bool serenet_allow_untrained; /* run a model not marked trained (its volumes say so): tests */

@@ -1,7 +1,8 @@
 /* The motion-correction stage (recon/motion.h), on the views the reconstructions use (the optics'
  * selection): time-weighted fusion of the 9 scan phases, r from TW-Net when a model is configured
  * ("auto" with pipeline.twnet_model, or "twnet"), r estimated per pixel from the view ("adaptive"), the
- * classic global r otherwise; or each pixel's estimated motion error removed with no fusion ("compensate"). */
+ * classic global r otherwise; or each pixel's estimated motion error removed with no fusion ("compensate"), or
+ * the flow-compensated view alone ("flow"). TW-Net fuses the flow-compensated view when pipeline.twnet_flow. */
 #include "daemon/log.h"
 #include "daemon/model_files.h"
 #include "daemon/pipeline.h"
@@ -55,6 +56,10 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
     slfm_motion_config_default(&mc, twnet ? model : NULL);
     const bool adaptive = strcmp(c->pipeline.motion, "adaptive") == 0;
     const bool compensate = strcmp(c->pipeline.motion, "compensate") == 0;
+    const bool flow = strcmp(c->pipeline.motion, "flow") == 0;
+    if (flow)
+        mc.method = SLFM_MOTION_FLOW;
+    mc.twnet_flow = twnet && c->pipeline.twnet_flow;
     if (adaptive)
         mc.method = SLFM_MOTION_ADAPTIVE;
     if (compensate) {
@@ -71,8 +76,12 @@ static int motion_prepare(void **state, const stage_setup *s, const slfm_progres
              twnet        ? "TW-Net "
              : adaptive   ? "adaptive time-weighted (r per pixel from the view)"
              : compensate ? "compensation alone (each pixel's estimated motion error removed, no fusion)"
+             : flow       ? "flow compensation alone (the scene at the central exposure from a fitted velocity)"
                           : "classic time-weighted (global r)",
-             twnet ? model : "", twnet && slfm_motion_corrector_compensates(m->mc) ? ", with motion compensation" : "",
+             twnet ? model : "",
+             twnet && slfm_motion_corrector_fuses_flow(m->mc)    ? ", fusing the flow-compensated view"
+             : twnet && slfm_motion_corrector_compensates(m->mc) ? ", with motion compensation"
+                                                                 : "",
              m->nviews);
     *state = m;
     return 0;

@@ -65,6 +65,7 @@ recon_sources = files(
   'motion_temporal.c',
   'motion_adaptive.c',
   'motion_compensated.c',
+  'motion_flow.c',
   'conv2d.c',
   'nn2d.c',
   'twnet.c',

@@ -24,7 +24,8 @@ struct slfm_motion_corrector {
     slfm_tw_plan *plan;
     slfm_twnet_work **work;
     float **phases, **rmap, **scratch;
-    float **xt, **ascratch, **comp; /* adaptive: X_t [9][H][W], the estimator's scratch, its compensation */
+    float **xt, **ascratch, **comp; /* adaptive: X_t [9][H][W], the estimator's scratch, its compensation;
+                                     * flow: X_t, its scratch, the compensated view */
 };
 
 void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
@@ -34,12 +35,14 @@ void slfm_motion_config_default(slfm_motion_config *c, const char *model_path)
     c->r = SLFM_MOTION_DEFAULT_R;
     c->model_path = model_path;
     slfm_tw_adaptive_defaults(&c->adaptive);
+    slfm_tw_flow_defaults(&c->flow);
     memcpy(c->order, slfm_tw_default_order, sizeof c->order);
 }
 
 const char *slfm_motion_method_name(slfm_motion_method m)
 {
-    return m == SLFM_MOTION_COMPENSATE ? "compensate"
+    return m == SLFM_MOTION_FLOW         ? "flow"
+           : m == SLFM_MOTION_COMPENSATE ? "compensate"
            : m == SLFM_MOTION_ADAPTIVE ? "adaptive"
            : m == SLFM_MOTION_TWNET    ? "twnet"
            : m == SLFM_MOTION_TW       ? "tw"
@@ -48,12 +51,12 @@ const char *slfm_motion_method_name(slfm_motion_method m)
 
 int slfm_motion_method_parse(const char *name, slfm_motion_method *out)
 {
-    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_COMPENSATE; m++)
+    for (int m = SLFM_MOTION_OFF; m <= SLFM_MOTION_FLOW; m++)
         if (strcmp(name, slfm_motion_method_name((slfm_motion_method)m)) == 0) {
             *out = (slfm_motion_method)m;
             return 0;
         }
-    return slfm_fail("motion method '%s': expected off, tw, twnet, adaptive or compensate", name);
+    return slfm_fail("motion method '%s': expected off, tw, twnet, adaptive, compensate or flow", name);
 }
 
 static void free_buffers(slfm_motion_corrector *mc)
@@ -129,11 +132,14 @@ static int read_model_compensation(const char *path, bool *on, slfm_tw_adaptive_
 int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_corrector **out)
 {
     *out = NULL;
-    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_COMPENSATE)
+    if (c->method < SLFM_MOTION_OFF || c->method > SLFM_MOTION_FLOW)
         return slfm_fail("motion correction: unknown method %d", (int)c->method);
     /* The window's fit to the view is checked per call; here only what no view size can fix. */
     if ((c->method == SLFM_MOTION_ADAPTIVE || c->method == SLFM_MOTION_COMPENSATE) &&
         slfm_tw_adaptive_validate(&c->adaptive, 1 << 20, 1 << 20) != 0)
+        return slfm_error_prefix("motion correction");
+    if ((c->method == SLFM_MOTION_FLOW || (c->method == SLFM_MOTION_TWNET && c->twnet_flow)) &&
+        slfm_tw_flow_validate(&c->flow, 1 << 20, 1 << 20) != 0)
         return slfm_error_prefix("motion correction");
     if (slfm_tw_order_validate(c->order) != 0)
         return slfm_error_prefix("motion correction");
@@ -164,10 +170,15 @@ int slfm_motion_corrector_create(const slfm_motion_config *c, slfm_motion_correc
     return 0;
 }
 
+bool slfm_motion_corrector_fuses_flow(const slfm_motion_corrector *mc)
+{
+    return mc->config.method == SLFM_MOTION_TWNET && mc->config.twnet_flow;
+}
+
 bool slfm_motion_corrector_compensates(const slfm_motion_corrector *mc)
 {
     return mc->config.method == SLFM_MOTION_ADAPTIVE     ? mc->config.adaptive.compensate
-           : mc->config.method == SLFM_MOTION_TWNET      ? mc->net_compensates
+           : mc->config.method == SLFM_MOTION_TWNET      ? mc->net_compensates && !slfm_motion_corrector_fuses_flow(mc)
            : mc->config.method == SLFM_MOTION_COMPENSATE ? true
                                                           : false;
 }
@@ -204,7 +215,8 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
     if (!mc->work || !mc->phases || !mc->rmap || !mc->scratch || !mc->xt || !mc->ascratch || !mc->comp)
         goto oom;
     const bool adaptive = mc->config.method == SLFM_MOTION_ADAPTIVE;
-    const bool compensated = (net && mc->net_compensates) || mc->config.method == SLFM_MOTION_COMPENSATE;
+    const bool flow = mc->config.method == SLFM_MOTION_FLOW || slfm_motion_corrector_fuses_flow(mc);
+    const bool compensated = (net && mc->net_compensates && !flow) || mc->config.method == SLFM_MOTION_COMPENSATE;
     const size_t scratch_floats = compensated ? slfm_tw_compensated_scratch_floats(mc->plan)
                                               : slfm_tw_plan_scratch_floats(mc->plan);
     for (int i = 0; i < threads; i++) {
@@ -217,6 +229,13 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
             mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(3 * h, 3 * w));
             mc->comp[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
             if (!mc->xt[i] || !mc->rmap[i] || !mc->ascratch[i] || !mc->comp[i])
+                goto oom;
+        }
+        if (flow) {
+            mc->xt[i] = malloc(sizeof(float) * 81 * (size_t)h * w);
+            mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_flow_scratch_floats(3 * h, 3 * w));
+            mc->comp[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+            if (!mc->xt[i] || !mc->ascratch[i] || !mc->comp[i])
                 goto oom;
         }
         if (!net)
@@ -279,6 +298,11 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
     if ((c->method == SLFM_MOTION_ADAPTIVE || c->method == SLFM_MOTION_COMPENSATE) &&
         slfm_tw_adaptive_validate(&ap, height, width) != 0)
         return slfm_error_prefix("motion correction");
+    slfm_tw_flow_params fp = c->flow;
+    fp.window = fp.window > fit ? fit : fp.window;
+    const bool flow = c->method == SLFM_MOTION_FLOW || slfm_motion_corrector_fuses_flow(mc);
+    if (flow && slfm_tw_flow_validate(&fp, height, width) != 0)
+        return slfm_error_prefix("motion correction");
     int threads = omp_get_max_threads();
     if (threads > nviews)
         threads = nviews;
@@ -296,7 +320,14 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             rc = slfm_twnet_normalise(in, h, w, mc->phases[tid], NULL, NULL);
             if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
-            if (rc == 0 && mc->net_compensates) {
+            if (rc == 0 && flow) {
+                rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
+                if (rc == 0) {
+                    slfm_tw_flow_compensate(in, mc->xt[tid], height, width, c->order, &fp, mc->comp[tid], NULL,
+                                            mc->ascratch[tid]);
+                    slfm_tw_fuse_map(mc->comp[tid], mc->xt[tid], plane, rm, o);
+                }
+            } else if (rc == 0 && mc->net_compensates) {
                 /* As in training, the network's r fuses X1 - c with the X_t; c's gains here come from the
                  * lenslet lattice, not every pixel (recon/motion_compensated.h, docs/motion.md "At inference"). */
                 slfm_tw_compensated_fuse(mc->plan, in, &mc->net_compensation, rm, o, NULL, mc->scratch[tid]);
@@ -317,6 +348,17 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                     slfm_tw_fuse_map(in, mc->xt[tid], plane, rm, o);
                 }
             }
+        } else if (c->method == SLFM_MOTION_FLOW) {
+            rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
+            if (rc == 0) {
+                /* out may alias the view: the solution is formed in comp, then copied. */
+                slfm_tw_flow_compensate(in, mc->xt[tid], height, width, c->order, &fp, mc->comp[tid], NULL,
+                                        mc->ascratch[tid]);
+                memcpy(o, mc->comp[tid], sizeof(float) * plane);
+            }
+            if (r_maps)
+                for (size_t i = 0; i < plane; i++)
+                    r_maps[(size_t)v * plane + i] = 1.0f;
         } else if (c->method == SLFM_MOTION_COMPENSATE) {
             slfm_tw_compensated_fuse(mc->plan, in, &ap, NULL, o, NULL, mc->scratch[tid]);
             if (r_maps)

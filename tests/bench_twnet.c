@@ -160,6 +160,17 @@ int main(int argc, char **argv)
         return 1;
     printf("slfm compensate (estimated motion error removed, no fusion): %.3f s (ratio to twnet stage %.2f)\n", t,
            t / best);
+    /* Flow compensation alone (recon/motion_flow.h), then TW-Net fusing it (pipeline.twnet_flow). */
+    cfg.method = SLFM_MOTION_FLOW;
+    if (time_method(&cfg, views, nviews, size, out, reps, &t, &t_cpu) != 0)
+        return 1;
+    printf("slfm flow (fitted velocity, the view solved for the central exposure): %.3f s (ratio to twnet stage "
+           "%.2f)\n", t, t / best);
+    slfm_motion_config_default(&cfg, model_path);
+    cfg.twnet_flow = true;
+    if (time_method(&cfg, views, nviews, size, out, reps, &t, &t_cpu) != 0)
+        return 1;
+    printf("slfm twnet stage fusing the flow-compensated view: %.3f s (ratio to twnet stage %.2f)\n", t, t / best);
     if (torch) {
         const char *root = getenv("SLFM_SOURCE_ROOT");
         char cmd[4096];

@@ -10,6 +10,7 @@ c_tests = {
   'motion_temporal' : 'test_motion_temporal.c',
   'motion_adaptive' : 'test_motion_adaptive.c',
   'motion_compensated' : 'test_motion_compensated.c',
+  'motion_flow' : 'test_motion_flow.c',
   'twnet' : 'test_twnet.c',
   'twnet_model' : 'test_twnet_model.c',
   'metrics' : 'test_metrics.c',

@@ -13,7 +13,9 @@ enum { LENSLETS = 33, SIDE = 3 * LENSLETS, N = SIDE * SIDE, BEADS = 40 };
  * is 3), sharp enough that the spatial rule marks over a third of a still view. (Sharper ones, sigma 0.8,
  * are undersampled by the phase sub-images: their interpolation error outweighs a 1.5-pixel drift and the
  * temporal test cannot tell them from motion; see recon/motion_temporal.h.) */
+#ifndef SIGMA
 #define SIGMA 1.2
+#endif
 
 typedef struct {
     double y[BEADS], x[BEADS];

@@ -85,8 +85,9 @@ static void test_errors(void)
     expect_error(&d, "{\"acquisition\": {\"default_mode\": \"fast\"}}", "acquisition.default_mode", "serenet");
     expect_error(&d, "{\"acquisition\": {\"rl_iterations\": 0}}", "acquisition.rl_iterations", "outside");
     expect_error(&d, "{\"pipeline\": {\"motion\": \"twnet\", \"twnet_model\": \"\"}}", "pipeline.twnet_model", "model");
-    expect_error(&d, "{\"pipeline\": {\"motion\": \"fast\"}}", "pipeline.motion", "tw, twnet, adaptive or compensate");
+    expect_error(&d, "{\"pipeline\": {\"motion\": \"fast\"}}", "pipeline.motion", "adaptive, compensate or flow");
     expect_error(&d, "{\"pipeline\": {\"serenet_bf16\": \"yes\"}}", "pipeline.serenet_bf16", "expected");
+    expect_error(&d, "{\"pipeline\": {\"twnet_flow\": 1}}", "pipeline.twnet_flow", "true or false");
     expect_error(&d, "{\"pipeline\": {\"serenet_depth_margin\": 1001}}", "pipeline.serenet_depth_margin", "outside");
     expect_error(&d, "{\"pipeline\": {\"serenet_depth_margin\": -1}}", "pipeline.serenet_depth_margin", "outside");
     expect_error(&d, "{\"ring\": {\"bytes\": 1000}}", "ring.bytes", "outside");

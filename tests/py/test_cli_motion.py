@@ -205,6 +205,80 @@ def test_compensate_method(tmp_path):
     assert not (tmp_path / "x.tif").exists()
 
 
+def test_flow_method(tmp_path):
+    """--method flow: the flow-compensated view (recon/motion_flow.h) against the torch reference (grid_sample
+    and its autograd adjoint); closer to the motion-free truth than the raw views and than compensate; a still
+    view comes back unchanged; its parameters in the metadata; the options it does not use refused."""
+    views = moving_views(2, 24, 27, seed=6, drift=0.4)
+    truth = moving_views(2, 24, 27, seed=6, still=True, drift=0.4)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    for extra, (window, gate, lam, iters) in [([], (61, 400.0, 0.1, 2)),
+                                              (["--flow-window", "31", "--flow-gate", "100", "--flow-lambda", "0.5",
+                                                "--flow-iterations", "5"], (31, 100.0, 0.5, 5))]:
+        slfm("motion", "--method", "flow", *extra, tmp_path / "v.tif", "-o", tmp_path / "f.tif", "--r-map",
+             tmp_path / "r.tif")
+        got = tifffile.imread(tmp_path / "f.tif")
+        assert (tifffile.imread(tmp_path / "r.tif") == 1).all()
+        for k in range(2):
+            x = tt.shift_cubic(torch.from_numpy(views[k])).numpy()
+            ref, vy, vx = tt.flow_compensation(views[k], x, window, gate, lam, iters)
+            assert np.abs(vy).max() > 0.1  # the velocity is not gated away on these views
+            np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=2e-2)
+        motion = json.loads(tifffile.TiffFile(tmp_path / "f.tif").pages[0].description)["motion"]
+        assert motion["method"] == "flow" and not motion["compensated"]
+        assert motion["flow"] == {"window": window, "gate": gate, "lambda": pytest.approx(lam), "iterations": iters}
+    # Quality with the defaults, against the raw views and compensation alone (blobs drifting 0.4 px per exposure).
+    slfm("motion", "--method", "flow", tmp_path / "v.tif", "-o", tmp_path / "f.tif")
+    slfm("motion", "--method", "compensate", tmp_path / "v.tif", "-o", tmp_path / "c.tif")
+    mse = {k: float(((tifffile.imread(tmp_path / f) - truth) ** 2).mean()) for k, f in [("flow", "f.tif"),
+                                                                                        ("comp", "c.tif")]}
+    raw = float(((views - truth) ** 2).mean())
+    assert mse["flow"] < 0.6 * mse["comp"] and mse["comp"] < raw, (raw, mse)  # measured 22.5, 41.2, 175
+    # Still views with the same noise: almost no velocity survives the gate (measured: 2.3 % of the pixels
+    # changed, by at most 0.1, the noise's sigma being 2), and the view is not degraded.
+    still = (truth + np.random.default_rng(7).normal(0, 2, truth.shape)).astype(np.float32)
+    tifffile.imwrite(tmp_path / "s.tif", still, photometric="minisblack")
+    slfm("motion", "--method", "flow", tmp_path / "s.tif", "-o", tmp_path / "sf.tif")
+    sf = tifffile.imread(tmp_path / "sf.tif")
+    assert (sf != still).mean() < 0.05 and np.abs(sf - still).max() < 0.5
+    assert ((sf - truth) ** 2).mean() <= 1.01 * ((still - truth) ** 2).mean()
+    for bad, what in [(["--r", "0.3"], "does not fuse"), (["--adaptive-window", "31"], "--adaptive-window"),
+                      (["--twnet-flow"], "twnet only")]:
+        p = slfm("motion", "--method", "flow", *bad, tmp_path / "v.tif", "-o", tmp_path / "x.tif", check=False)
+        assert p.returncode == 2 and what in p.stderr, p.stderr
+    p = slfm("motion", "--method", "tw", "--flow-window", "31", tmp_path / "v.tif", "-o", tmp_path / "x.tif",
+             check=False)
+    assert p.returncode == 2 and "--flow-" in p.stderr, p.stderr
+    for bad, what in [(["--flow-window", "14"], "window 14"), (["--flow-gate", "0"], "gate 0"),
+                      (["--flow-lambda", "-1"], "lambda -1"), (["--flow-iterations", "101"], "101 iterations")]:
+        p = slfm("motion", "--method", "flow", *bad, tmp_path / "v.tif", "-o", tmp_path / "x.tif", check=False)
+        assert p.returncode == 1 and what in p.stderr, p.stderr
+    assert not (tmp_path / "x.tif").exists()
+
+
+def test_twnet_flow(tmp_path):
+    """--twnet-flow: the network's r fuses the flow-compensated view with the X_t, TW(r) with S in place of X1."""
+    torch.manual_seed(5)
+    m = tt.TWNet().eval()
+    with torch.no_grad():
+        m.tail.bias.fill_(0.5)
+    tt.st_save(tmp_path / "m.safetensors", m.state_arrays(), {"network": "twnet"})
+    views = moving_views(2, 24, 27, seed=9, drift=0.4)
+    tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
+    slfm("motion", "--model", tmp_path / "m.safetensors", "--twnet-flow", tmp_path / "v.tif", "-o", tmp_path / "o.tif",
+         "--r-map", tmp_path / "r.tif")
+    got, r_got = tifffile.imread(tmp_path / "o.tif"), tifffile.imread(tmp_path / "r.tif")
+    for k in range(2):
+        _, r = reference_twnet(m, views[k])
+        np.testing.assert_allclose(r_got[k], r, rtol=1e-4, atol=1e-5)
+        x = tt.shift_cubic(torch.from_numpy(views[k]))
+        s, _, _ = tt.flow_compensation(views[k], x.numpy())
+        ref = tt.tw_fuse(torch.from_numpy(s.astype(np.float32)), x, torch.from_numpy(r_got[k])).numpy()
+        np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=2e-2)
+    motion = json.loads(tifffile.TiffFile(tmp_path / "o.tif").pages[0].description)["motion"]
+    assert motion["method"] == "twnet" and motion["flow"]["window"] == 61 and not motion["compensated"]
+
+
 def test_adaptive_errors(tmp_path):
     views = moving_views(1, 8, 8, seed=3)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")

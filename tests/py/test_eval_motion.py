@@ -135,6 +135,23 @@ def test_adaptive_settings(tmp_path):
     assert r.returncode == 1 and "blur weight -1" in r.stderr, r.stderr
 
 
+def test_flow_columns(tmp_path):
+    """--flow and --twnet-flow: a flow column and one per model fusing the flow-compensated view, labelled and
+    described; flow never fuses (mean r 1) and the model keeps its r (the same mean r as the model alone);
+    flow corrects a drifting view better than no correction."""
+    r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--model", TWNET, "--twnet-flow", "--flow", "--json",
+            tmp_path / "f.json")
+    assert r.returncode == 0, r.stderr
+    assert "TW-Net<k>+F" in r.stdout and "flow: flow compensation alone" in r.stdout
+    rows = {row["condition"]: row for row in json.loads((tmp_path / "f.json").read_text())["results"]}
+    for row in rows.values():
+        labels = [e["label"] for e in row["twnet"]]
+        assert labels == ["TW-Net1", "TW-Net1+F", "flow"], labels
+        net, net_flow, flow = row["twnet"]
+        assert flow["mean_r"] == 1 and net_flow["mean_r"] == pytest.approx(net["mean_r"], abs=1e-6)
+    assert rows["rigid"]["twnet"][2]["psnr"] > rows["rigid"]["psnr_none"] + 1, rows["rigid"]
+
+
 def test_bad_input(tmp_path):
     r = run(tmp_path, "--volume-lenslets", 3, "--volume-model", "x.safetensors")
     assert r.returncode == 2 and "--volume-lenslets" in r.stderr

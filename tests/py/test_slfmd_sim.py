@@ -150,6 +150,10 @@ def test_sim_defaults_volumes_flow(tmp_path):
             "compensate"
         since, motion = wait_for_motion(port, token, since, "compensate")
         assert motion == "compensate", motion
+        # Flow compensation alone, likewise.
+        assert get(port, "/config", token, put={"pipeline": {"motion": "flow"}})["pipeline"]["motion"] == "flow"
+        since, motion = wait_for_motion(port, token, since, "flow")
+        assert motion == "flow", motion
     finally:
         p.send_signal(signal.SIGTERM)
         rc = p.wait(timeout=60)

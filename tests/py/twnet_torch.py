@@ -241,6 +241,84 @@ def lattice_compensation(x, window=91, kappa=5.0, order=ORDER):
     return (tau - CENTRE_TIME) * a * g + (tau - CENTRE_TIME) ** 2 * aq * q
 
 
+def flow_velocity(x, window=61, gate=400.0):
+    """Steps 1 and 2 of recon/motion_flow.h: x [9, H, W] -> the gated velocity (vy, vx), grad M (My, Mx), the
+    slope g and the boxed residual variance box(s2)."""
+    x = np.asarray(x, np.float64)
+    tc = (np.arange(9) - CENTRE_TIME).reshape(9, 1, 1)
+    M = x.mean(0)
+    g = (tc * x).sum(0) / 60.0
+    s2 = ((x - M - tc * g) ** 2).sum(0) / 7.0
+    My, Mx = np.gradient(M)
+    A, B, C = box_mean(Mx * Mx, window), box_mean(Mx * My, window), box_mean(My * My, window)
+    bx, by = box_mean(Mx * g, window), box_mean(My * g, window)
+    tr = A + C
+    A, C = A + 1e-3 * tr, C + 1e-3 * tr
+    det = A * C - B * B
+    ok = (tr > 0) & (det > 0)
+    sdet = np.where(ok, det, 1)
+    vx = np.where(ok, -(C * bx - B * by) / sdet, 0)
+    vy = np.where(ok, -(A * by - B * bx) / sdet, 0)
+    fast = ~(vx * vx + vy * vy <= 4.0)  # above 2 pixels per exposure: dropped
+    vx, vy = np.where(fast, 0, vx), np.where(fast, 0, vy)
+    ev = box_mean((vx * Mx + vy * My) ** 2, window)
+    S2 = box_mean(s2, window)
+    floor = S2 / 60.0 + (1e-6 * M) ** 2  # and float rounding
+    z = np.where(floor > 0, window * window * ev / np.where(floor > 0, floor, 1), np.where(ev > 0, np.inf, 0))
+    gate_v = np.clip((z - gate) / (2 * gate), 0, 1)
+    return gate_v * vy, gate_v * vx, My, Mx, g, S2
+
+
+def flow_compensation(view, x, window=61, gate=400.0, lam=0.1, iterations=2, order=ORDER):
+    """recon/motion_flow.h in torch/numpy: view [H, W], x [9, H, W] (X_t in time order) -> (the flow-compensated
+    view [H, W], vy, vx). The velocity from the boxed Lucas-Kanade system on the slope g = sum (t - 4) X_t / 60
+    against grad M (numpy.gradient of the temporal mean), gated by z = window^2 box((v.grad M)^2) / (box(s2) / 60);
+    then conjugate gradients on |D (W S - raw)|^2 + lam |S - S1|^2 from the first-order S1, D the samples inside
+    the view, W the bicubic sampling at
+    p - (tau - 4) v written with grid_sample and its adjoint taken by autograd (independent of the C tap table)."""
+    view = np.asarray(view, np.float64)
+    H, W = view.shape
+    vy, vx, My, Mx, _, _ = flow_velocity(x, window, gate)
+    if not (vy.any() or vx.any()):
+        return view.copy(), vy, vx
+    tau_of_phase = np.zeros(9, int)
+    for t, k in enumerate(order):
+        tau_of_phase[k] = t
+    d = tau_of_phase[(np.arange(H)[:, None] % 3) * 3 + np.arange(W)[None, :] % 3] - CENTRE_TIME
+    s1 = view + d * (vx * Mx + vy * My)
+    yy, xx = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    sy, sx = yy - d * vy, xx - d * vx
+    grid = torch.from_numpy(np.stack([(2 * sx + 1) / W - 1, (2 * sy + 1) / H - 1], -1)[None])
+    inside = torch.from_numpy(((sy >= 0) & (sy <= H - 1) & (sx >= 0) & (sx <= W - 1)).astype(np.float64))
+
+    def warp(s):  # D W s: the samples falling outside the view carry no equation
+        return inside * F.grid_sample(s[None, None], grid, mode="bicubic", padding_mode="reflection",
+                                      align_corners=False)[0, 0]
+
+    def adjoint(r):
+        s = torch.zeros((H, W), dtype=torch.float64, requires_grad=True)
+        (gr,) = torch.autograd.grad((warp(s) * r).sum(), s)
+        return gr
+
+    raw, sol = torch.from_numpy(view), torch.from_numpy(s1)
+    res = adjoint(raw - warp(sol))
+    p = res.clone()
+    rs = float((res * res).sum())
+    for _ in range(iterations):
+        if rs <= 0:
+            break
+        ap = adjoint(warp(p)) + lam * p
+        pap = float((p * ap).sum())
+        if pap <= 0:
+            break
+        alpha = rs / pap
+        sol, res = sol + alpha * p, res - alpha * ap
+        rs_next = float((res * res).sum())
+        p = res + (rs_next / rs) * p
+        rs = rs_next
+    return sol.numpy(), vy, vx
+
+
 def view_range(view):
     """The 5 % and 99 % quantiles of the centre-phase sub-image (numpy 'linear', in float64)."""
     c = np.asarray(view, dtype=np.float64)[1::3, 1::3]
