@@ -72,12 +72,18 @@ def test_classic_matches_torch(tmp_path):
     assert desc["motion"]["method"] == "tw" and desc["motion"]["order"] == tt.ORDER
 
 
-def test_twnet_matches_torch(tmp_path):
-    torch.manual_seed(4)
+def random_model(tmp_path, seed, tail_bias):
+    """A TW-Net with PyTorch's initialisation from seed and the tail bias given, saved as tmp_path/m.safetensors."""
+    torch.manual_seed(seed)
     m = tt.TWNet().eval()
     with torch.no_grad():
-        m.tail.bias.fill_(1.0)
+        m.tail.bias.fill_(tail_bias)
     tt.st_save(tmp_path / "m.safetensors", m.state_arrays(), {"network": "twnet"})
+    return m
+
+
+def test_twnet_matches_torch(tmp_path):
+    m = random_model(tmp_path, 4, 1.0)
     views = moving_views(2, 17, 16, seed=2)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
     slfm("motion", "--model", tmp_path / "m.safetensors", tmp_path / "v.tif", "-o", tmp_path / "c.tif", "--r-map",
@@ -176,6 +182,14 @@ def test_adaptive_compensation_matches_reference(tmp_path):
     assert p.returncode == 1 and "blur weight -1" in p.stderr and not (tmp_path / "bad.tif").exists()
 
 
+def correct_without_fusion(tmp_path, method, extra, name):
+    """`slfm motion --method METHOD EXTRA` of tmp_path/v.tif into tmp_path/NAME; a method without fusion reports
+    r = 1 at every pixel."""
+    slfm("motion", "--method", method, *extra, tmp_path / "v.tif", "-o", tmp_path / name, "--r-map", tmp_path / "r.tif")
+    assert (tifffile.imread(tmp_path / "r.tif") == 1).all()
+    return tifffile.imread(tmp_path / name)
+
+
 def test_compensate_method(tmp_path):
     """--method compensate: X1 - c with no fusion, c from the numpy lattice estimator (recon/motion_compensated.h)
     at kappa 5 unless --adaptive-kappa says otherwise; r = 1 everywhere; closer to the motion-free truth than the
@@ -184,10 +198,7 @@ def test_compensate_method(tmp_path):
     truth = moving_views(2, 24, 27, seed=6, still=True, drift=0.2)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
     for extra, window, kappa in [([], 91, 5.0), (["--adaptive-kappa", "1", "--adaptive-window", "31"], 31, 1.0)]:
-        slfm("motion", "--method", "compensate", *extra, tmp_path / "v.tif", "-o", tmp_path / "c.tif", "--r-map",
-             tmp_path / "r.tif")
-        got = tifffile.imread(tmp_path / "c.tif")
-        assert (tifffile.imread(tmp_path / "r.tif") == 1).all()
+        got = correct_without_fusion(tmp_path, "compensate", extra, "c.tif")
         for k in range(2):
             x = tt.shift_cubic(torch.from_numpy(views[k])).numpy()
             c_ref = tt.lattice_compensation(x, window, kappa)
@@ -215,10 +226,7 @@ def test_flow_method(tmp_path):
     for extra, (window, gate, lam, iters) in [([], (61, 400.0, 0.1, 2)),
                                               (["--flow-window", "31", "--flow-gate", "100", "--flow-lambda", "0.5",
                                                 "--flow-iterations", "5"], (31, 100.0, 0.5, 5))]:
-        slfm("motion", "--method", "flow", *extra, tmp_path / "v.tif", "-o", tmp_path / "f.tif", "--r-map",
-             tmp_path / "r.tif")
-        got = tifffile.imread(tmp_path / "f.tif")
-        assert (tifffile.imread(tmp_path / "r.tif") == 1).all()
+        got = correct_without_fusion(tmp_path, "flow", extra, "f.tif")
         for k in range(2):
             x = tt.shift_cubic(torch.from_numpy(views[k])).numpy()
             ref, vy, vx = tt.flow_compensation(views[k], x, window, gate, lam, iters)
@@ -258,11 +266,7 @@ def test_flow_method(tmp_path):
 
 def test_twnet_flow(tmp_path):
     """--twnet-flow: the network's r fuses the flow-compensated view with the X_t, TW(r) with S in place of X1."""
-    torch.manual_seed(5)
-    m = tt.TWNet().eval()
-    with torch.no_grad():
-        m.tail.bias.fill_(0.5)
-    tt.st_save(tmp_path / "m.safetensors", m.state_arrays(), {"network": "twnet"})
+    m = random_model(tmp_path, 5, 0.5)
     views = moving_views(2, 24, 27, seed=9, drift=0.4)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
     slfm("motion", "--model", tmp_path / "m.safetensors", "--twnet-flow", tmp_path / "v.tif", "-o", tmp_path / "o.tif",
