@@ -10,11 +10,11 @@
 #include <stdint.h>
 #include <string.h>
 
-/* Planes of scratch: M, Mx, My, g, s2 (then the box tmp), five boxed moments, vy, vx, the tap table (48 bytes
- * a pixel, plus 16 to align it), and the conjugate-gradient vectors r, p, Ap, Wp. */
 /* Pixels per exposure: 8 pixels at the ends of a cycle, far beyond what a first-order fit can follow. */
 #define MAX_VELOCITY 2.0
 
+/* Planes of scratch: M, Mx, My, g, s2 (then the box tmp), five boxed moments, vy, vx, the tap table (48 bytes
+ * a pixel, plus 16 to align it), and the conjugate-gradient vectors r, p, Ap, Wp. */
 enum { TAP_PLANES = 12 + 1, PLANES = 5 + 1 + 5 + 2 + TAP_PLANES + 4 };
 
 void slfm_tw_flow_defaults(slfm_tw_flow_params *p)
@@ -271,13 +271,13 @@ void slfm_tw_flow_compensate(const float *view, const float *x, int H, int W, co
         memcpy(out, view, sizeof(float) * n);
         return;
     }
-    /* S1, the first-order solution, is where the iterations start and what lambda pulls towards (kept in M). */
+    /* S1, the first-order solution, where the iterations start. lambda's pull towards it needs no copy: with
+     * x0 = S1 its term in the first residual is 0, and the updates carry it (A p includes lambda p). */
     for (int y = 0; y < H; y++)
         for (int xx = 0; xx < W; xx++) {
             const size_t q = (size_t)y * W + xx;
             const int d = time_of_phase[(y % SLFM_TW_SCAN) * SLFM_TW_SCAN + xx % SLFM_TW_SCAN] - SLFM_TW_CENTRE_TIME;
-            M[q] = view[q] + (float)d * (vx[q] * Mx[q] + vy[q] * My[q]);
-            out[q] = M[q];
+            out[q] = view[q] + (float)d * (vx[q] * Mx[q] + vy[q] * My[q]);
         }
     _Static_assert(sizeof(warp_tap) == 12 * sizeof(float), "warp_tap is 12 floats");
     warp_table t = {.tap = (warp_tap *)(((uintptr_t)tab + 15) & ~(uintptr_t)15), .H = H, .W = W};
