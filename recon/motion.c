@@ -223,19 +223,16 @@ static int ensure_buffers(slfm_motion_corrector *mc, int h, int w, int threads)
         mc->scratch[i] = malloc(sizeof(float) * scratch_floats);
         if (!mc->scratch[i])
             goto oom;
-        if (adaptive) {
+        if (adaptive || flow) {
+            /* The full-size X_t, the estimator's scratch and its output (the compensation, or the flow view). */
+            const size_t est = adaptive ? slfm_tw_adaptive_scratch_floats(3 * h, 3 * w)
+                                        : slfm_tw_flow_scratch_floats(3 * h, 3 * w);
             mc->xt[i] = malloc(sizeof(float) * 81 * (size_t)h * w);
-            mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
-            mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_adaptive_scratch_floats(3 * h, 3 * w));
+            mc->ascratch[i] = malloc(sizeof(float) * est);
             mc->comp[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
-            if (!mc->xt[i] || !mc->rmap[i] || !mc->ascratch[i] || !mc->comp[i])
-                goto oom;
-        }
-        if (flow) {
-            mc->xt[i] = malloc(sizeof(float) * 81 * (size_t)h * w);
-            mc->ascratch[i] = malloc(sizeof(float) * slfm_tw_flow_scratch_floats(3 * h, 3 * w));
-            mc->comp[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
-            if (!mc->xt[i] || !mc->ascratch[i] || !mc->comp[i])
+            if (adaptive)
+                mc->rmap[i] = malloc(sizeof(float) * 9 * (size_t)h * w);
+            if (!mc->xt[i] || !mc->ascratch[i] || !mc->comp[i] || (adaptive && !mc->rmap[i]))
                 goto oom;
         }
         if (!net)
@@ -265,6 +262,16 @@ static void fuse_compensated(const float *x1, float *comp, const float *xt, size
     for (size_t i = 0; i < n; i++)
         comp[i] = x1[i] - comp[i];
     slfm_tw_fuse_map(comp, xt, n, r_map, out);
+}
+
+/* The flow-compensated view of in [3h][3w] into mc->comp[tid], its X_t left in mc->xt[tid]. */
+static int flow_view(slfm_motion_corrector *mc, int tid, const float *in, int h, int w, const slfm_tw_flow_params *fp)
+{
+    if (slfm_tw_shift_cubic_all(in, h, w, mc->config.order, mc->xt[tid]) != 0)
+        return -1;
+    slfm_tw_flow_compensate(in, mc->xt[tid], 3 * h, 3 * w, mc->config.order, fp, mc->comp[tid], NULL,
+                            mc->ascratch[tid]);
+    return 0;
 }
 
 int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nviews, int height, int width,
@@ -321,12 +328,9 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
             if (rc == 0 && flow) {
-                rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
-                if (rc == 0) {
-                    slfm_tw_flow_compensate(in, mc->xt[tid], height, width, c->order, &fp, mc->comp[tid], NULL,
-                                            mc->ascratch[tid]);
+                rc = flow_view(mc, tid, in, h, w, &fp);
+                if (rc == 0)
                     slfm_tw_fuse_map(mc->comp[tid], mc->xt[tid], plane, rm, o);
-                }
             } else if (rc == 0 && mc->net_compensates) {
                 /* As in training, the network's r fuses X1 - c with the X_t; c's gains here come from the
                  * lenslet lattice, not every pixel (recon/motion_compensated.h, docs/motion.md "At inference"). */
@@ -349,13 +353,9 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
                 }
             }
         } else if (c->method == SLFM_MOTION_FLOW) {
-            rc = slfm_tw_shift_cubic_all(in, h, w, c->order, mc->xt[tid]);
-            if (rc == 0) {
-                /* out may alias the view: the solution is formed in comp, then copied. */
-                slfm_tw_flow_compensate(in, mc->xt[tid], height, width, c->order, &fp, mc->comp[tid], NULL,
-                                        mc->ascratch[tid]);
+            rc = flow_view(mc, tid, in, h, w, &fp);
+            if (rc == 0) /* formed in comp: out may alias the view */
                 memcpy(o, mc->comp[tid], sizeof(float) * plane);
-            }
             if (r_maps)
                 for (size_t i = 0; i < plane; i++)
                     r_maps[(size_t)v * plane + i] = 1.0f;
