@@ -70,6 +70,9 @@ int cmd_eval_motion(int argc, char **argv)
     bool adaptive = false, compensate = false, flow = false, twnet_flow = false;
     slfm_tw_adaptive_params ap;
     slfm_tw_adaptive_defaults(&ap);
+    slfm_tw_flow_params fp;
+    slfm_tw_flow_defaults(&fp);
+    double fgate = fp.gate, flambda = fp.lambda;
     cli_option options[] = {
         {"model", 0, CLI_STRING, &model, "TW-Net model(s) to evaluate, comma-separated (up to 4; without: the classic "
                                          "algorithm only)", false},
@@ -102,6 +105,11 @@ int cmd_eval_motion(int argc, char **argv)
                                                  "raw term (slfm motion --twnet-flow)", false},
         {"adaptive-window", 0, CLI_INT, &ap.window, "adaptive TW's (and compensate's) averaging window, odd pixels "
                                                     "(default 91)", false},
+        {"flow-window", 0, CLI_INT, &fp.window, "the flow's velocity window for --flow and --twnet-flow, odd pixels "
+                                                "(default 61)", false},
+        {"flow-gate", 0, CLI_DOUBLE, &fgate, "the flow's significance gate (default 400)", false},
+        {"flow-lambda", 0, CLI_DOUBLE, &flambda, "the flow's pull towards the first-order scene (default 0.1)", false},
+        {"flow-iterations", 0, CLI_INT, &fp.iterations, "the flow's conjugate-gradient steps (default 2)", false},
         {"adaptive-smooth", 0, CLI_INT, &ap.smooth, "adaptive TW's r smoothing, odd pixels (default 1: none)", false},
         {"json", 0, CLI_STRING, &json_path, "also write the results as JSON", false},
         {"save", 0, CLI_STRING, &save_dir, "also write every simulated light field (views as TIFF pages, uint16 ADU): "
@@ -122,6 +130,10 @@ int cmd_eval_motion(int argc, char **argv)
                         "--photons > 0, motions >= 0\n");
         return 2;
     }
+    fp.gate = (float)fgate;
+    fp.lambda = (float)flambda;
+    if (slfm_tw_flow_validate(&fp, 1 << 20, 1 << 20) != 0)
+        return cli_fail("eval-motion", NULL);
     const bool ring = strcmp(views_name, "ring") == 0;
     if (!ring && strcmp(views_name, "centre") != 0) {
         fprintf(stderr, "slfm eval-motion: --views must be centre or ring\n");
@@ -227,6 +239,7 @@ int cmd_eval_motion(int argc, char **argv)
         slfm_motion_config mc;
         slfm_motion_config_default(&mc, model_names[mi]);
         mc.twnet_flow = true;
+        mc.flow = fp;
         if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
             return cli_fail("eval-motion", NULL);
         model_names[nmodels] = model_names[mi];
@@ -237,6 +250,7 @@ int cmd_eval_motion(int argc, char **argv)
         slfm_motion_config mc;
         slfm_motion_config_default(&mc, NULL);
         mc.method = SLFM_MOTION_FLOW;
+        mc.flow = fp;
         if (slfm_motion_corrector_create(&mc, &nets[nmodels]) != 0)
             return cli_fail("eval-motion", NULL);
         model_names[nmodels] = "flow";
@@ -373,12 +387,11 @@ int cmd_eval_motion(int argc, char **argv)
                    "kappa %g\n", ap.window, (double)SLFM_MOTION_COMPENSATE_KAPPA);
         if (twnet_flow)
             printf("TW-Net<k>+F: model k fusing the flow-compensated view (recon/motion_flow.h) with the X_t\n");
-        if (flow) {
-            slfm_tw_flow_params fp;
-            slfm_tw_flow_defaults(&fp);
-            printf("flow: flow compensation alone, no fusion (recon/motion_flow.h): window %d, gate %g, lambda %g, "
-                   "%d iterations\n", fp.window, (double)fp.gate, (double)fp.lambda, fp.iterations);
-        }
+        if (flow)
+            printf("flow: flow compensation alone, no fusion (recon/motion_flow.h)\n");
+        if (flow || twnet_flow)
+            printf("flow parameters: window %d, gate %g, lambda %g, %d iterations\n", fp.window, (double)fp.gate,
+                   (double)fp.lambda, fp.iterations);
         printf("\n%-10s | %-7s %-13s", "condition", "", "");
         for (int mi = 0; mi < nmodels; mi++)
             printf(" %-8s", "");
@@ -456,6 +469,8 @@ int cmd_eval_motion(int argc, char **argv)
                                      "rigid_px", rigid, "nonrigid_px", nonrigid, "results", jr);
             if (model)
                 json_object_set_new(root, "model", json_string(model));
+            if (flow || twnet_flow)
+                json_object_set_new(root, "flow", slfm_tw_flow_params_to_json(&fp));
             if (jv)
                 json_object_set_new(root, "volumes", jv);
             jv = NULL;

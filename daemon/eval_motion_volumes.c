@@ -26,10 +26,48 @@ typedef struct {
     int n; /* samples summed (a still reconstruction that is all zero cannot be a reference: skipped) */
 } score;
 
-/* Sums over samples per condition and method: [0] against the truth, [1] against the still reconstruction. */
+/* Sums over samples per condition and method: [0] against the truth, [1] against the still reconstruction;
+ * and every sample's PSNR and MS-SSIM (NaN where not scored), for the paired comparisons. */
 typedef struct {
     score s[N_COND][M_COUNT][2];
+    int samples;
+    double *per_sample; /* [N_COND][M_COUNT][2 references][2 metrics][samples] */
 } score_sums;
+
+static double *sample_slot(const score_sums *sums, int c, int m, int ref, int metric)
+{
+    return sums->per_sample + ((((size_t)c * M_COUNT + m) * 2 + ref) * 2 + metric) * (size_t)sums->samples;
+}
+
+/* The paired difference method a - method b over the samples both were scored on: its mean, standard error
+ * (NaN below 2 samples) and how many samples a is above b. */
+typedef struct {
+    double mean, se;
+    int above, n;
+} paired;
+
+static paired paired_difference(const score_sums *sums, int c, int a, int b, int ref, int metric)
+{
+    const double *x = sample_slot(sums, c, a, ref, metric), *y = sample_slot(sums, c, b, ref, metric);
+    double sum = 0, sum2 = 0;
+    paired p = {NAN, NAN, 0, 0};
+    for (int k = 0; k < sums->samples; k++)
+        if (isfinite(x[k]) && isfinite(y[k])) {
+            const double d = x[k] - y[k];
+            sum += d;
+            p.above += d > 0;
+            p.n++;
+        }
+    if (p.n == 0)
+        return p;
+    p.mean = sum / p.n;
+    for (int k = 0; k < sums->samples; k++)
+        if (isfinite(x[k]) && isfinite(y[k]))
+            sum2 += (x[k] - y[k] - p.mean) * (x[k] - y[k] - p.mean);
+    if (p.n > 1)
+        p.se = sqrt(sum2 / (p.n - 1) / p.n);
+    return p;
+}
 
 /* The mean of a sum (NaN when no sample counted). */
 static score mean_of(const score *s)
@@ -49,8 +87,8 @@ typedef struct {
     float *scaled;
 } reconstructor;
 
-/* Reconstructs views and adds its scores to sums[c][m]. */
-static int reconstruct_and_score(reconstructor *r, const float *views, int c, int m, score_sums *sums)
+/* Reconstructs views and adds its scores (sample s) to sums[c][m]. */
+static int reconstruct_and_score(reconstructor *r, const float *views, int s_index, int c, int m, score_sums *sums)
 {
     float *vol = NULL;
     int oh, ow;
@@ -70,18 +108,70 @@ static int reconstruct_and_score(reconstructor *r, const float *views, int c, in
             s->ms_ssim += q.ms_ssim;
             s->corr += q.corr;
             s->n++;
+            sample_slot(sums, c, m, ref, 0)[s_index] = q.psnr;
+            sample_slot(sums, c, m, ref, 1)[s_index] = q.ms_ssim;
         }
     }
     free(vol);
     return rc;
 }
 
-static json_t *score_json(const score *sum)
+/* A sample's value, or null where it was not scored. */
+static json_t *value_json(double v) { return isfinite(v) ? json_real(v) : json_null(); }
+
+/* The mean scores of sums[c][m][ref], with every sample's PSNR and MS-SSIM ("per_sample"). */
+static json_t *score_json(const score_sums *sums, int c, int m, int ref)
 {
-    const score s = mean_of(sum);
-    if (s.n == 0)
-        return json_pack("{s:n, s:n, s:n, s:i}", "psnr", "ms_ssim", "corr", "samples", 0);
-    return json_pack("{s:f, s:f, s:f, s:i}", "psnr", s.psnr, "ms_ssim", s.ms_ssim, "corr", s.corr, "samples", s.n);
+    const score s = mean_of(&sums->s[c][m][ref]);
+    json_t *j = s.n == 0 ? json_pack("{s:n, s:n, s:n, s:i}", "psnr", "ms_ssim", "corr", "samples", 0)
+                         : json_pack("{s:f, s:f, s:f, s:i}", "psnr", s.psnr, "ms_ssim", s.ms_ssim, "corr", s.corr,
+                                     "samples", s.n);
+    json_t *psnr = json_array(), *msssim = json_array();
+    for (int k = 0; k < sums->samples; k++) {
+        json_array_append_new(psnr, value_json(sample_slot(sums, c, m, ref, 0)[k]));
+        json_array_append_new(msssim, value_json(sample_slot(sums, c, m, ref, 1)[k]));
+    }
+    json_object_set_new(j, "per_sample", json_pack("{s:o, s:o}", "psnr", psnr, "ms_ssim", msssim));
+    return j;
+}
+
+static json_t *paired_json(paired p)
+{
+    return json_pack("{s:o, s:o, s:i, s:i}", "mean", value_json(p.mean), "standard_error", value_json(p.se), "above",
+                     p.above, "samples", p.n);
+}
+
+/* Against the truth, each per-pixel column (and the classic oracle) minus a baseline over the same samples:
+ * whether a difference of means is beyond the samples' spread. */
+static void report_paired(FILE *report, const score_sums *sums, const eval_volumes_options *opt, const int *best,
+                          bool against_oracle)
+{
+    fprintf(report, "\npaired against the truth: each column minus %s on the same samples (mean +- standard error; "
+                    "samples above)\n",
+            against_oracle ? "the classic TW at its best r" : "no correction");
+    for (int metric = 0; metric < 2; metric++) {
+        fprintf(report, "%-10s |", metric ? "MS-SSIM" : "PSNR (dB)");
+        if (!against_oracle)
+            fprintf(report, " %26s", "TW (best r)");
+        for (int mi = 0; mi < opt->nmodels; mi++)
+            fprintf(report, " %26s", opt->labels[mi]);
+        fprintf(report, "\n");
+        for (int c = 0; c < N_COND; c++) {
+            fprintf(report, "%-10s |", cond_names[c]);
+            const int base = against_oracle ? M_SWEEP0 + best[c] : M_NONE;
+            for (int col = against_oracle ? 0 : -1; col < opt->nmodels; col++) {
+                const int m = col < 0 ? M_SWEEP0 + best[c] : M_MODEL0 + col;
+                const paired p = paired_difference(sums, c, m, base, 0, metric);
+                char cell[64];
+                if (metric)
+                    snprintf(cell, sizeof cell, "%+.5f +- %.5f %2d/%-2d", p.mean, p.se, p.above, p.n);
+                else
+                    snprintf(cell, sizeof cell, "%+.3f +- %.3f %2d/%-2d", p.mean, p.se, p.above, p.n);
+                fprintf(report, " %26s", cell);
+            }
+            fprintf(report, "\n");
+        }
+    }
 }
 
 /* The sweep's best r per condition against reference ref, by PSNR. */
@@ -115,10 +205,16 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
     float *work = NULL;
     float *still = NULL;
     score_sums *sums = calloc(1, sizeof *sums);
-    if (!views || !shift || !sums) {
+    const size_t nper = (size_t)N_COND * M_COUNT * 2 * 2 * opt->samples;
+    if (sums)
+        sums->per_sample = malloc(sizeof(double) * nper);
+    if (!views || !shift || !sums || !sums->per_sample) {
         slfm_fail("eval-motion volumes: out of memory");
         goto done;
     }
+    sums->samples = opt->samples;
+    for (size_t k = 0; k < nper; k++)
+        sums->per_sample[k] = NAN;
     if (r.net.nnum != o->nnum || r.net.scan != o->scan) {
         slfm_fail("eval-motion volumes: %s is for nnum %d, scan %d; the preset has %d, %d", opt->serenet_path,
                   r.net.nnum, r.net.scan, o->nnum, o->scan);
@@ -182,18 +278,18 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
                                w, oh, ow, D, r.H, r.W);
             const float *input = c == 0 ? res.static_noisy : res.moving;
             if (rc == 0)
-                rc = reconstruct_and_score(&r, res.static_clean, c, M_STILL, sums);
+                rc = reconstruct_and_score(&r, res.static_clean, s, c, M_STILL, sums);
             if (rc == 0)
-                rc = reconstruct_and_score(&r, input, c, M_NONE, sums);
+                rc = reconstruct_and_score(&r, input, s, c, M_NONE, sums);
             for (int k = 0; k < EVAL_VOLUMES_SWEEP && rc == 0; k++) {
                 rc = slfm_motion_correct(opt->classic[k], input, V, mh, mh, work, NULL);
                 if (rc == 0)
-                    rc = reconstruct_and_score(&r, work, c, M_SWEEP0 + k, sums);
+                    rc = reconstruct_and_score(&r, work, s, c, M_SWEEP0 + k, sums);
             }
             for (int mi = 0; mi < opt->nmodels && rc == 0; mi++) {
                 rc = slfm_motion_correct(opt->nets[mi], input, V, mh, mh, work, NULL);
                 if (rc == 0)
-                    rc = reconstruct_and_score(&r, work, c, M_MODEL0 + mi, sums);
+                    rc = reconstruct_and_score(&r, work, s, c, M_MODEL0 + mi, sums);
             }
             if (rc == 0)
                 fprintf(stderr, "slfm eval-motion: volumes, sample %d (%s) %s done (%.0f s)\n", s + 1,
@@ -254,25 +350,40 @@ int eval_motion_volumes(const slfm_optics *o, const slfm_psf *psf, const eval_vo
                     fprintf(report, "(%s: %d of %d samples; the others' still reconstructions are all zero)\n",
                             cond_names[c], sums->s[c][M_NONE][1].n, opt->samples);
     }
+    int best[N_COND];
+    for (int c = 0; c < N_COND; c++)
+        best[c] = best_sweep(sums, c, 0);
+    report_paired(report, sums, opt, best, false);
+    report_paired(report, sums, opt, best, true);
     for (int c = 0; c < N_COND; c++) {
         json_t *row = json_pack("{s:s}", "condition", cond_names[c]);
-        json_object_set_new(row, "still_clean", json_pack("{s:o}", "truth", score_json(&sums->s[c][M_STILL][0])));
-        json_object_set_new(row, "none", json_pack("{s:o, s:o}", "truth", score_json(&sums->s[c][M_NONE][0]), "still",
-                                                   score_json(&sums->s[c][M_NONE][1])));
+        json_object_set_new(row, "still_clean", json_pack("{s:o}", "truth", score_json(sums, c, M_STILL, 0)));
+        json_object_set_new(row, "none", json_pack("{s:o, s:o}", "truth", score_json(sums, c, M_NONE, 0), "still",
+                                                   score_json(sums, c, M_NONE, 1)));
         json_t *sweep = json_array();
         for (int k = 0; k < EVAL_VOLUMES_SWEEP; k++)
             json_array_append_new(sweep, json_pack("{s:f, s:o, s:o}", "r", k / 10.0, "truth",
-                                                   score_json(&sums->s[c][M_SWEEP0 + k][0]), "still",
-                                                   score_json(&sums->s[c][M_SWEEP0 + k][1])));
+                                                   score_json(sums, c, M_SWEEP0 + k, 0), "still",
+                                                   score_json(sums, c, M_SWEEP0 + k, 1)));
         json_object_set_new(row, "tw_sweep", sweep);
         json_object_set_new(row, "best_r_truth", json_real(best_sweep(sums, c, 0) / 10.0));
         json_object_set_new(row, "best_r_still", json_real(best_sweep(sums, c, 1) / 10.0));
+        const int oracle = M_SWEEP0 + best[c];
+        json_object_set_new(row, "best_r_truth_paired_none",
+                            json_pack("{s:o, s:o}", "psnr", paired_json(paired_difference(sums, c, oracle, M_NONE, 0, 0)),
+                                      "ms_ssim", paired_json(paired_difference(sums, c, oracle, M_NONE, 0, 1))));
         json_t *jm = json_array();
-        for (int mi = 0; mi < opt->nmodels; mi++)
-            json_array_append_new(jm, json_pack("{s:s, s:s, s:o, s:o}", "model", opt->model_names[mi], "label",
-                                                opt->labels[mi], "truth",
-                                                score_json(&sums->s[c][M_MODEL0 + mi][0]), "still",
-                                                score_json(&sums->s[c][M_MODEL0 + mi][1])));
+        for (int mi = 0; mi < opt->nmodels; mi++) {
+            const int m = M_MODEL0 + mi;
+            json_t *pairs = json_pack(
+                "{s:{s:o, s:o}, s:{s:o, s:o}}", "none", "psnr", paired_json(paired_difference(sums, c, m, M_NONE, 0, 0)),
+                "ms_ssim", paired_json(paired_difference(sums, c, m, M_NONE, 0, 1)), "tw_best", "psnr",
+                paired_json(paired_difference(sums, c, m, oracle, 0, 0)), "ms_ssim",
+                paired_json(paired_difference(sums, c, m, oracle, 0, 1)));
+            json_array_append_new(jm, json_pack("{s:s, s:s, s:o, s:o, s:o}", "model", opt->model_names[mi], "label",
+                                                opt->labels[mi], "truth", score_json(sums, c, m, 0), "still",
+                                                score_json(sums, c, m, 1), "truth_paired", pairs));
+        }
         json_object_set_new(row, "twnet", jm);
         json_array_append_new(jr, row);
     }
@@ -290,6 +401,8 @@ done:
     free(r.scaled);
     free(views);
     free(shift);
+    if (sums)
+        free(sums->per_sample);
     free(sums);
     motion_sim_free(ms);
     slfm_serenet_free(&r.net);

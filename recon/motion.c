@@ -324,13 +324,17 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
         int rc = 0;
         if (c->method == SLFM_MOTION_TWNET) {
             float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
-            rc = slfm_twnet_normalise(in, h, w, mc->phases[tid], NULL, NULL);
+            /* With the flow, the network reads the flow-compensated view: its r judges the motion the flow left,
+             * not the raw view's (which fused away detail the flow had already restored: docs/motion.md,
+             * "TW-Net on the flow-compensated view"). */
+            if (flow)
+                rc = flow_view(mc, tid, in, h, w, &fp);
+            if (rc == 0)
+                rc = slfm_twnet_normalise(flow ? mc->comp[tid] : in, h, w, mc->phases[tid], NULL, NULL);
             if (rc == 0)
                 slfm_twnet_infer(&mc->net, mc->work[tid], mc->phases[tid], rm);
             if (rc == 0 && flow) {
-                rc = flow_view(mc, tid, in, h, w, &fp);
-                if (rc == 0)
-                    slfm_tw_fuse_map(mc->comp[tid], mc->xt[tid], plane, rm, o);
+                slfm_tw_fuse_map(mc->comp[tid], mc->xt[tid], plane, rm, o);
             } else if (rc == 0 && mc->net_compensates) {
                 /* As in training, the network's r fuses X1 - c with the X_t; c's gains here come from the
                  * lenslet lattice, not every pixel (recon/motion_compensated.h, docs/motion.md "At inference"). */

@@ -47,8 +47,9 @@ typedef struct {
                                        * views still run */
     slfm_tw_flow_params flow;     /* SLFM_MOTION_FLOW, and TW-Net's raw term with twnet_flow (default
                                    * slfm_tw_flow_defaults; windows narrowed to the view as adaptive's) */
-    bool twnet_flow;              /* SLFM_MOTION_TWNET: the network's r fuses the flow-compensated view
-                                   * with the X_t (in place of X1, or of X1 - c for a compensated model) */
+    bool twnet_flow;              /* SLFM_MOTION_TWNET: the network reads the flow-compensated view, and its
+                                   * r fuses that view with the X_t (in place of X1, or of X1 - c for a
+                                   * compensated model) */
     int order[SLFM_TW_PHASES];    /* acquisition order (order[t] = phase at time t) */
 } slfm_motion_config;
 

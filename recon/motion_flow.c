@@ -233,8 +233,14 @@ static void estimate_velocity(const float *x, int H, int W, const slfm_tw_flow_p
         mom[0][q] = e * e; /* the explained energy, boxed next */
     }
     slfm_box_filter(mom[0], H, W, p->window, tmp, mom[0]);
-    const double area = (double)p->window * p->window, z0 = p->gate;
+    const double z0 = p->gate;
+    const int half = p->window / 2;
     for (size_t q = 0; q < n; q++) {
+        /* The box means count the pixels its reflection repeats (near an edge, or a window wider than the
+         * view): the evidence is that of the distinct pixels under the window. */
+        const int y = (int)(q / (size_t)W), xx = (int)(q % (size_t)W);
+        const double area = (double)((y + half < H - 1 ? y + half : H - 1) - (y - half > 0 ? y - half : 0) + 1) *
+                            (double)((xx + half < W - 1 ? xx + half : W - 1) - (xx - half > 0 ? xx - half : 0) + 1);
         /* The floor also holds float rounding (1e-6 of the level): a flat view's X_t differ by an ulp or two. */
         const double level = 1e-6 * M[q];
         const double floor_energy = s2[q] / SLFM_TW_SLOPE_NORM + level * level, ev = mom[0][q];

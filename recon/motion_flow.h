@@ -18,8 +18,11 @@
  *    first-order fit can follow) is set to 0. grad M: central differences, one-sided at the edges
  *    (numpy.gradient).
  * 2. Significance. Without motion the slope still holds interpolation error (variance about s2 / 60 per pixel),
- *    and the fit explains a little of it. z = window^2 box((v . grad M)^2) / (box(s2) / 60) compares the energy
- *    the velocity explains with that floor (plus (1e-6 M)^2, float rounding); v is kept in full above 3 gate,
+ *    and the fit explains a little of it. z = n box((v . grad M)^2) / (box(s2) / 60) compares the energy
+ *    the velocity explains with that floor (plus (1e-6 M)^2, float rounding), n the distinct pixels under the
+ *    window (window^2 inside the view; fewer where the box reflects, at the edges or when the window is wider
+ *    than the view: counting the reflected copies passed false velocities on still 48x48 views, 0.8 dB lost
+ *    where this loses 0.2 dB, docs/motion.md); v is kept in full above 3 gate,
  *    set to zero below gate and ramped linearly between. The velocity is not shrunk the Wiener way: a
  *    scaled-down v moves the samples to wrong places (measured: multiplying v by the Wiener gain of the slope
  *    cost 7-8 dB on rigidly drifting beads and tubes).

@@ -265,7 +265,8 @@ def test_flow_method(tmp_path):
 
 
 def test_twnet_flow(tmp_path):
-    """--twnet-flow: the network's r fuses the flow-compensated view with the X_t, TW(r) with S in place of X1."""
+    """--twnet-flow: the network reads the flow-compensated view S, and its r fuses S with the X_t, TW(r) with S
+    in place of X1."""
     m = random_model(tmp_path, 5, 0.5)
     views = moving_views(2, 24, 27, seed=9, drift=0.4)
     tifffile.imwrite(tmp_path / "v.tif", views, photometric="minisblack")
@@ -273,10 +274,13 @@ def test_twnet_flow(tmp_path):
          "--r-map", tmp_path / "r.tif")
     got, r_got = tifffile.imread(tmp_path / "o.tif"), tifffile.imread(tmp_path / "r.tif")
     for k in range(2):
-        _, r = reference_twnet(m, views[k])
-        np.testing.assert_allclose(r_got[k], r, rtol=1e-4, atol=1e-5)
         x = tt.shift_cubic(torch.from_numpy(views[k]))
-        s, _, _ = tt.flow_compensation(views[k], x.numpy())
+        s, vy, _ = tt.flow_compensation(views[k], x.numpy())
+        assert np.abs(vy).max() > 0.1  # S is not the raw view
+        _, r = reference_twnet(m, s.astype(np.float32))
+        _, r_raw = reference_twnet(m, views[k])
+        np.testing.assert_allclose(r_got[k], r, rtol=1e-4, atol=1e-5)
+        assert np.abs(r_got[k] - r_raw).max() > 1e-3  # the raw view's r would differ
         ref = tt.tw_fuse(torch.from_numpy(s.astype(np.float32)), x, torch.from_numpy(r_got[k])).numpy()
         np.testing.assert_allclose(got[k], ref, rtol=1e-4, atol=2e-2)
     motion = json.loads(tifffile.TiffFile(tmp_path / "o.tif").pages[0].description)["motion"]

@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -73,6 +74,38 @@ def test_adaptive_column(evaluated):
     assert st["twnet"][1]["mean_r"] > 0.9, st["twnet"][1]
     # Moving samples: it lowers r where the exposures disagree.
     assert rows["rigid"]["twnet"][1]["mean_r"] < st["twnet"][1]["mean_r"]
+
+
+def test_per_sample_and_paired(evaluated):
+    """Every volume score lists its samples (their mean is the score), and the paired differences against no
+    correction and the classic oracle are those of the per-sample values (numpy: mean, standard error with
+    n - 1, samples above), printed in their own tables."""
+    _, out, j, _ = evaluated
+    assert "paired against the truth: each column minus no correction" in out
+    assert "minus the classic TW at its best r" in out
+
+    def values(score, metric):
+        return np.array([np.nan if v is None else v for v in score["per_sample"][metric]], float)
+
+    for row in j["volumes"]["results"]:
+        none = row["none"]["truth"]
+        oracle = row["tw_sweep"][round(row["best_r_truth"] * 10)]["truth"]
+        for metric in ("psnr", "ms_ssim"):
+            for score in [none, row["still_clean"]["truth"], row["none"]["still"], oracle]:
+                v = values(score, metric)
+                assert len(v) == 2
+                if score["samples"]:
+                    assert np.nanmean(v) == pytest.approx(score[metric], rel=1e-12, abs=1e-12)
+            pairs = [(row["best_r_truth_paired_none"][metric], oracle, none)]
+            for e in row["twnet"]:
+                pairs += [(e["truth_paired"]["none"][metric], e["truth"], none),
+                          (e["truth_paired"]["tw_best"][metric], e["truth"], oracle)]
+            for got, a, b in pairs:
+                d = values(a, metric) - values(b, metric)
+                d = d[np.isfinite(d)]
+                assert got["samples"] == len(d) == 2 and got["above"] == int((d > 0).sum())
+                assert got["mean"] == pytest.approx(d.mean(), abs=1e-12)
+                assert got["standard_error"] == pytest.approx(d.std(ddof=1) / np.sqrt(len(d)), abs=1e-12)
 
 
 def test_r1_is_no_correction(evaluated):
@@ -137,8 +170,9 @@ def test_adaptive_settings(tmp_path):
 
 def test_flow_columns(tmp_path):
     """--flow and --twnet-flow: a flow column and one per model fusing the flow-compensated view, labelled and
-    described; flow never fuses (mean r 1) and the model keeps its r (the same mean r as the model alone);
-    flow corrects a drifting view better than no correction."""
+    described; flow never fuses (mean r 1), and the model reading the flow-compensated view sees less motion
+    than on the raw view (a higher mean r where the sample drifts); flow corrects a drifting view better than
+    no correction."""
     r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--model", TWNET, "--twnet-flow", "--flow", "--json",
             tmp_path / "f.json")
     assert r.returncode == 0, r.stderr
@@ -148,8 +182,38 @@ def test_flow_columns(tmp_path):
         labels = [e["label"] for e in row["twnet"]]
         assert labels == ["TW-Net1", "TW-Net1+F", "flow"], labels
         net, net_flow, flow = row["twnet"]
-        assert flow["mean_r"] == 1 and net_flow["mean_r"] == pytest.approx(net["mean_r"], abs=1e-6)
+        assert flow["mean_r"] == 1, flow
+    # Measured: static 0.857 both (no velocity survives the gate, S is the view), rigid 0.650 -> 0.913,
+    # non-rigid 0.839 -> 0.875.
+    net, net_flow = rows["static"]["twnet"][:2]
+    assert net_flow["mean_r"] == pytest.approx(net["mean_r"], abs=0.01), (net, net_flow)
+    net, net_flow = rows["rigid"]["twnet"][:2]
+    assert net_flow["mean_r"] > net["mean_r"] + 0.1, (net, net_flow)
     assert rows["rigid"]["twnet"][2]["psnr"] > rows["rigid"]["psnr_none"] + 1, rows["rigid"]
+    doc = json.loads((tmp_path / "f.json").read_text())
+    assert doc["flow"] == {"window": 61, "gate": 400, "lambda": pytest.approx(0.1), "iterations": 2}, doc["flow"]
+    assert "flow parameters: window 61, gate 400, lambda 0.1, 2 iterations" in r.stdout
+
+
+def test_flow_settings(tmp_path):
+    """The --flow-* options reach both flow columns, are recorded, and change what is measured; a bad value is
+    refused naming it."""
+    def flow_psnr(*extra):
+        out = tmp_path / "s.json"
+        r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--views", "centre", "--flow", "--json", out, *extra)
+        assert r.returncode == 0, r.stderr
+        doc = json.loads(out.read_text())
+        return doc["flow"], {row["condition"]: row["twnet"][0]["psnr"] for row in doc["results"]}, r.stdout
+
+    _, default, _ = flow_psnr()
+    params, first_order, stdout = flow_psnr("--flow-window", 9, "--flow-iterations", 0, "--flow-gate", 50)
+    assert params == {"window": 9, "gate": 50, "lambda": pytest.approx(0.1), "iterations": 0}, params
+    assert "window 9, gate 50, lambda 0.1, 0 iterations" in stdout
+    assert first_order["rigid"] != default["rigid"], (first_order, default)
+    r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--flow", "--flow-window", 4)
+    assert r.returncode != 0 and "window 4" in r.stderr, r.stderr
+    r = run(tmp_path, "--lenslets", 8, "--samples", 1, "--flow", "--flow-lambda", -1)
+    assert r.returncode != 0 and "lambda -1" in r.stderr, r.stderr
 
 
 def test_bad_input(tmp_path):

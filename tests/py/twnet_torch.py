@@ -264,7 +264,12 @@ def flow_velocity(x, window=61, gate=400.0):
     ev = box_mean((vx * Mx + vy * My) ** 2, window)
     S2 = box_mean(s2, window)
     floor = S2 / 60.0 + (1e-6 * M) ** 2  # and float rounding
-    z = np.where(floor > 0, window * window * ev / np.where(floor > 0, floor, 1), np.where(ev > 0, np.inf, 0))
+    H, W = M.shape
+    h = window // 2
+    rows = np.minimum(np.arange(H) + h, H - 1) - np.maximum(np.arange(H) - h, 0) + 1
+    cols = np.minimum(np.arange(W) + h, W - 1) - np.maximum(np.arange(W) - h, 0) + 1
+    area = rows[:, None] * cols[None, :]  # the distinct pixels under the reflected window
+    z = np.where(floor > 0, area * ev / np.where(floor > 0, floor, 1), np.where(ev > 0, np.inf, 0))
     gate_v = np.clip((z - gate) / (2 * gate), 0, 1)
     return gate_v * vy, gate_v * vx, My, Mx, g, S2
 
