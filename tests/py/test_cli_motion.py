@@ -242,8 +242,9 @@ def test_flow_method(tmp_path):
                                                                                         ("comp", "c.tif")]}
     raw = float(((views - truth) ** 2).mean())
     assert mse["flow"] < 0.6 * mse["comp"] and mse["comp"] < raw, (raw, mse)  # measured 22.5, 41.2, 175
-    # Still views with the same noise: almost no velocity survives the gate (measured: 2.3 % of the pixels
-    # changed, by at most 0.1, the noise's sigma being 2), and the view is not degraded.
+    # Still views with the same noise: almost no velocity survives the gate (measured: none since the gate counts
+    # distinct pixels, session 17; before, 2.3 % of the pixels changed, by at most 0.1, the noise's sigma being
+    # 2), and the view is not degraded.
     still = (truth + np.random.default_rng(7).normal(0, 2, truth.shape)).astype(np.float32)
     tifffile.imwrite(tmp_path / "s.tif", still, photometric="minisblack")
     slfm("motion", "--method", "flow", tmp_path / "s.tif", "-o", tmp_path / "sf.tif")
