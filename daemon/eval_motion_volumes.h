@@ -12,7 +12,9 @@
  *     no motion and no noise, so that the reconstruction's own error is left out and only the effect of
  *     motion (and noise) remains.
  * The classic algorithm is reported at its best global r per condition (by PSNR against the truth: an
- * oracle choice, as at the view level).
+ * oracle choice, as at the view level). Every score keeps its samples, and two more tables give, against
+ * the truth, each column minus no correction and minus that oracle on the same samples (mean, standard
+ * error, samples above): a difference of means can then be told from the samples' spread.
  */
 #ifndef SLFM_DAEMON_EVAL_MOTION_VOLUMES_H
 #define SLFM_DAEMON_EVAL_MOTION_VOLUMES_H

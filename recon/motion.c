@@ -326,7 +326,7 @@ int slfm_motion_correct(slfm_motion_corrector *mc, const float *views, int nview
             float *rm = r_maps ? r_maps + (size_t)v * plane : mc->rmap[tid];
             /* With the flow, the network reads the flow-compensated view: its r judges the motion the flow left,
              * not the raw view's (which fused away detail the flow had already restored: docs/motion.md,
-             * "TW-Net on the flow-compensated view"). */
+             * "Session 17"). */
             if (flow)
                 rc = flow_view(mc, tid, in, h, w, &fp);
             if (rc == 0)
