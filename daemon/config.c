@@ -71,7 +71,9 @@ void slfmd_config_default(slfmd_config *c)
     /* The shipped models for the optics preset when there are (daemon/model_files.h). */
     snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "auto");
     snprintf(c->pipeline.twnet_model, sizeof c->pipeline.twnet_model, "auto");
-    c->pipeline.twnet_flow = false; /* on: more accurate, 2.6x slower (docs/motion.md, "Flow compensation") */
+    /* TW-Net reads and fuses the flow-compensated view: a better volume than TW-Net alone in every moving case measured, for 4 %
+     * of the live volume rate at 153 x 153 views (docs/motion.md, "Session 18") */
+    c->pipeline.twnet_flow = true;
     c->pipeline.predao = true;
     c->pipeline.serenet_depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
     c->pipeline.items = 3;
@@ -113,9 +115,10 @@ void slfmd_config_default_sim(slfmd_config *c)
     c->optics.z_max_um = 2;
     c->optics.preset[0] = '\0'; /* no longer the preset itself (daemon/model_files.h finds its models) */
     c->acquisition.default_mode = SLFMD_MODE_AUTO;
-    /* Motion correction off: on this sample it lowers the reconstruction's agreement with the ground
-     * truth (xy projections, RL: r 0.85 without, 0.70 classic TW, 0.13 TW-Net with the shipped model;
-     * docs/slfmd.md). pipeline.motion "tw" / "twnet" / "auto" switch it on, also while acquiring. */
+    /* Motion correction off: on this sample (beads, 1 px motion) none improves the reconstruction's
+     * agreement with the ground truth (xy projections, RL: r 0.85 without, 0.70 classic TW, 0.85 TW-Net;
+     * docs/slfmd.md, "Known limitations"). pipeline.motion "tw" / "twnet" / "auto" switch it on, also while
+     * acquiring. */
     snprintf(c->pipeline.motion, sizeof c->pipeline.motion, "off");
     snprintf(c->sim.source, sizeof c->sim.source, "lightfield");
     c->camera.exposure_us = 20000;

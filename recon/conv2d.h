@@ -19,14 +19,10 @@
 #ifndef SLFM_RECON_CONV2D_H
 #define SLFM_RECON_CONV2D_H
 
+#include "recon/isa.h"
+
 #include <stdbool.h>
 #include <stddef.h>
-
-typedef enum {
-    SLFM_ISA_GENERIC = 0,
-    SLFM_ISA_AVX2 = 1,
-    SLFM_ISA_AVX512 = 2,
-} slfm_isa;
 
 /* The kernel set in use (the best the CPU supports unless overridden) and an override for tests and
  * benchmarks (an ISA the CPU lacks is refused; returns the previous one). SLFM_ISA=generic|avx2|avx512

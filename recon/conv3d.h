@@ -25,6 +25,8 @@
 #ifndef SLFM_RECON_CONV3D_H
 #define SLFM_RECON_CONV3D_H
 
+#include "recon/isa.h"
+
 #include <stddef.h>
 #include <stdint.h>
 
@@ -71,7 +73,7 @@ typedef struct {
     float *bias;     /* [ceil(cout/mb) * mb], zero-padded */
 } slfm_conv3d_layer;
 
-typedef enum { SLFM_ISA_GENERIC = 0, SLFM_ISA_AVX2 = 1, SLFM_ISA_AVX512 = 2 } slfm_conv_isa;
+typedef slfm_isa slfm_conv_isa;
 
 /* The kernel set this machine runs (after the SLFM_CONV_ISA override), and its name. */
 slfm_conv_isa slfm_conv_isa_detect(void);

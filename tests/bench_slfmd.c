@@ -15,6 +15,16 @@
  *                                  arithmetic and so the time are a trained model's; the output is not a
  *                                  reconstruction). The 63x-1.4 PSF is generated once into
  *                                  $SLFM_BENCH_CACHE (default ./slfm-bench-cache).
+ *   bench_slfmd motion [SECONDS [LENSLETS [REPEATS]]]
+ *                                  live motion correction's cost to the live volumes: slfmd --sim's rig
+ *                                  (its optics, moving beads, 20 fps: a cycle every 0.45 s) at LENSLETS
+ *                                  lenslets (default 51: 663 x 663 frames, 153 x 153 views), the shipped
+ *                                  SeReNet live, pipeline.motion off, then TW-Net, then TW-Net fusing the
+ *                                  flow-compensated view (pipeline.twnet_flow), SECONDS each (default 60),
+ *                                  the three interleaved REPEATS times (default 2) in the same process:
+ *                                  volumes per second, cycles superseded, stage
+ *                                  latencies, CPU, and the ratios against motion off. The models come from
+ *                                  $SLFM_SOURCE_ROOT/models (default ./models).
  */
 #include "daemon/recorder.h"
 #include "recon/fileio.h"
@@ -25,6 +35,8 @@
 
 #include <dirent.h>
 #include <fcntl.h>
+#include <math.h>
+#include <omp.h>
 #include <pthread.h>
 #include <stdatomic.h>
 #include <sys/resource.h>
@@ -327,6 +339,173 @@ static void run_latency(int n, bool sim_optics)
     free(dir);
 }
 
+/* Waits until no stage is preparing; false after timeout_s. */
+static bool wait_stages_ready(slfmd_core *core, double timeout_s)
+{
+    double t0 = test_now();
+    while (test_now() - t0 < timeout_s) {
+        json_t *st = test_status(core);
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        bool preparing = false;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) preparing |= strcmp(json_str(json_object_get(v, "state")), "preparing") == 0;
+        json_decref(st);
+        if (!preparing)
+            return true;
+        test_sleep_ms(200);
+    }
+    return false;
+}
+
+static double stage_latency(json_t *st, const char *stage, const char *q)
+{
+    json_t *h = json_object_get(json_object_get(st, "latency_ms"), stage);
+    return json_integer_value(json_object_get(h, "count")) > 0 ? json_real_value(json_object_get(h, q)) : NAN;
+}
+
+typedef struct {
+    /* Stage latencies: means (exact sums; the p50 is a histogram bucket's bound), and the motion stage's p99. */
+    double volumes_per_s, cycles_per_s, live_share, cpu_share, motion_mean, motion_p99, serenet_mean, realign_mean,
+        predao_mean;
+    long long superseded, volumes;
+    bool ok;
+} motion_phase;
+
+static motion_phase run_motion_phase(const char *state, int lenslets, const char *motion, bool flow,
+                                     const char *twnet, const char *serenet, double seconds)
+{
+    motion_phase r = {.ok = false};
+    slfmd_config c;
+    slfmd_config_default_sim(&c);
+    snprintf(c.state_dir, sizeof c.state_dir, "%s", state);
+    c.listen_port = 0;
+    c.log_level = SLFMD_LOG_WARNING;
+    c.recorder.enabled = false;
+    c.sim.lenslets = lenslets;
+    c.sim.motion_px = 3; /* moving: the flow solves only where a velocity passes its gate */
+    c.ring.bytes = 256ull << 20;
+    c.acquisition.default_mode = SLFMD_MODE_SERENET;
+    snprintf(c.pipeline.motion, sizeof c.pipeline.motion, "%s", motion);
+    snprintf(c.pipeline.twnet_model, sizeof c.pipeline.twnet_model, "%s", twnet);
+    snprintf(c.pipeline.serenet_model, sizeof c.pipeline.serenet_model, "%s", serenet);
+    c.pipeline.twnet_flow = flow;
+    test_core_stages = NULL;
+    slfmd_core_options o = {.cfg = c, .simulated = true, .version = "bench", .stages = NULL};
+    slfmd_core *core;
+    if (slfmd_core_create(&o, &core) < 0) {
+        printf("  %s%s: %s\n", motion, flow ? " + flow" : "", slfm_error());
+        return r;
+    }
+    if (!wait_stages_ready(core, 1800) || test_start(core, 0, false) < 0 || !test_wait_state(core, "acquiring", 1800) ||
+        !test_wait_counter(core, "volumes_serenet", 2, 600)) {
+        printf("  %s%s: no live volumes (state %s)\n", motion, flow ? " + flow" : "", slfmd_core_state(core));
+        slfmd_core_free(core);
+        return r;
+    }
+    /* Counted from the second volume on: the first cycles warm the caches and the thread pools. */
+    long long v0 = test_counter(core, "volumes_serenet"), a0 = test_counter(core, "cycles_assembled"),
+              l0 = test_counter(core, "cycles_live"), s0 = test_counter(core, "cycles_superseded");
+    double t0 = test_now(), cpu0 = cpu_s();
+    while (test_now() - t0 < seconds && strcmp(slfmd_core_state(core), "acquiring") == 0)
+        test_sleep_ms(100);
+    double wall = test_now() - t0, cpu = cpu_s() - cpu0;
+    long long v1 = test_counter(core, "volumes_serenet"), a1 = test_counter(core, "cycles_assembled"),
+              l1 = test_counter(core, "cycles_live"), s1 = test_counter(core, "cycles_superseded");
+    json_t *st = test_status(core);
+    r.ok = strcmp(slfmd_core_state(core), "acquiring") == 0;
+    if (!r.ok)
+        printf("  %s%s: acquisition ended early (%s)\n", motion, flow ? " + flow" : "", slfmd_core_state(core));
+    r.volumes = v1 - v0;
+    r.volumes_per_s = (double)(v1 - v0) / wall;
+    r.cycles_per_s = (double)(a1 - a0) / wall;
+    r.live_share = a1 > a0 ? (double)(l1 - l0) / (double)(a1 - a0) : NAN;
+    r.superseded = s1 - s0;
+    r.cpu_share = cpu / wall;
+    r.motion_mean = stage_latency(st, "motion", "mean");
+    r.motion_p99 = stage_latency(st, "motion", "p99");
+    r.serenet_mean = stage_latency(st, "reconstruct_serenet", "mean");
+    r.realign_mean = stage_latency(st, "realign", "mean");
+    r.predao_mean = stage_latency(st, "predao", "mean");
+    json_decref(st);
+    test_stop(core);
+    slfmd_core_free(core);
+    return r;
+}
+
+static void run_motion(double seconds, int lenslets, int repeats)
+{
+    const char *root = getenv("SLFM_SOURCE_ROOT");
+    char twnet[1100], serenet[1100];
+    snprintf(twnet, sizeof twnet, "%s/models/twnet-63x-1.4.safetensors", root && *root ? root : ".");
+    snprintf(serenet, sizeof serenet, "%s/models/serenet-63x-1.4.safetensors", root && *root ? root : ".");
+    char *dir = test_tmpdir("bench-motion");
+    char state[600];
+    snprintf(state, sizeof state, "%s/state", dir);
+    slfm_mkdir_p(state);
+    slfmd_log_set_quiet(true);
+    const int views = 3 * lenslets;
+    printf("live motion correction on slfmd --sim's rig (63x-1.4 over z -2..2 um, moving beads, 3 px peak motion), "
+           "%d x %d lenslets (%d x %d frames, %d x %d views), 20 fps (a cycle every 0.45 s), SeReNet %s live, "
+           "%.0f s per setting after the second volume, settings interleaved %d time(s), %d threads\n",
+           lenslets, lenslets, 13 * lenslets, 13 * lenslets, views, views, serenet, seconds, repeats,
+           omp_get_max_threads());
+    enum { PHASES = 3, MAX_REPEATS = 8 };
+    static const struct {
+        const char *motion, *name;
+        bool flow;
+    } phases[PHASES] = {{"off", "off", false}, {"twnet", "TW-Net", false}, {"twnet", "TW-Net + flow", true}};
+    motion_phase r[MAX_REPEATS][PHASES];
+    repeats = repeats < 1 ? 1 : repeats > MAX_REPEATS ? MAX_REPEATS : repeats;
+    /* Interleaved (off, TW-Net, flow, off, ...): a drift in the machine's load spreads over all settings. */
+    for (int k = 0; k < repeats; k++)
+        for (int i = 0; i < PHASES; i++) {
+            motion_phase *p = &r[k][i];
+            *p = run_motion_phase(state, lenslets, phases[i].motion, phases[i].flow, twnet, serenet, seconds);
+            if (p->ok)
+                printf("  %-14s %.2f volumes/s (%lld), %.2f cycles/s assembled, %.0f%% taken live, %lld superseded; "
+                       "mean ms: realign %.1f, motion %.1f (p99 %.0f), predao %.1f, SeReNet %.0f; CPU %.0f%% of one "
+                       "core\n",
+                       phases[i].name, p->volumes_per_s, p->volumes, p->cycles_per_s, 100 * p->live_share,
+                       p->superseded, p->realign_mean, p->motion_mean, p->motion_p99, p->predao_mean, p->serenet_mean,
+                       100 * p->cpu_share);
+        }
+    /* Per setting: the volumes over all its runs (a count, so its Poisson-like spread shows in the range). */
+    double rate[PHASES], lo[PHASES], hi[PHASES], motion[PHASES], recon[PHASES];
+    int runs[PHASES];
+    for (int i = 0; i < PHASES; i++) {
+        double v = 0, t = 0, m = 0, n = 0;
+        runs[i] = 0;
+        lo[i] = INFINITY;
+        hi[i] = -INFINITY;
+        for (int k = 0; k < repeats; k++)
+            if (r[k][i].ok) {
+                v += (double)r[k][i].volumes;
+                t += (double)r[k][i].volumes / r[k][i].volumes_per_s;
+                m += r[k][i].motion_mean;
+                n += r[k][i].serenet_mean;
+                lo[i] = fmin(lo[i], r[k][i].volumes_per_s);
+                hi[i] = fmax(hi[i], r[k][i].volumes_per_s);
+                runs[i]++;
+            }
+        rate[i] = runs[i] ? v / t : NAN;
+        motion[i] = runs[i] ? m / runs[i] : NAN;
+        recon[i] = runs[i] ? n / runs[i] : NAN;
+        if (runs[i])
+            printf("  %-14s over %d run(s): %.3f volumes/s (runs %.2f..%.2f), mean ms: motion stage %.1f, SeReNet "
+                   "stage %.0f\n",
+                   phases[i].name, runs[i], rate[i], lo[i], hi[i], motion[i], recon[i]);
+    }
+    for (int i = 1; i < PHASES; i++)
+        if (runs[0] && runs[i])
+            printf("  %s against off: volumes/s x%.3f\n", phases[i].name, rate[i] / rate[0]);
+    if (runs[1] && runs[2])
+        printf("  TW-Net + flow against TW-Net: volumes/s x%.3f, motion stage mean x%.2f\n", rate[2] / rate[1],
+               motion[2] / motion[1]);
+    test_rm_rf(dir);
+    free(dir);
+}
+
 int main(int argc, char **argv)
 {
     const char *what = argc > 1 ? argv[1] : "stream";
@@ -338,8 +517,10 @@ int main(int argc, char **argv)
         run_stream("fake:1", seconds, 512, 512, SLFM_PIXEL_MONO8, 1000, argc > 3 ? atof(argv[3]) : 1);
     else if (strcmp(what, "latency") == 0)
         run_latency(argc > 2 ? atoi(argv[2]) : 5, argc > 3 && strcmp(argv[3], "sim") == 0);
+    else if (strcmp(what, "motion") == 0)
+        run_motion(argc > 2 ? atof(argv[2]) : 60, argc > 3 ? atoi(argv[3]) : 51, argc > 4 ? atoi(argv[4]) : 2);
     else {
-        fprintf(stderr, "usage: bench_slfmd stream|fake [SECONDS] | latency [N [sim]]\n");
+        fprintf(stderr, "usage: bench_slfmd stream|fake [SECONDS] | latency [N [sim]] | motion [SECONDS [LENSLETS [REPEATS]]]\n");
         return 2;
     }
     return 0;

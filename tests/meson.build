@@ -223,6 +223,7 @@ py_tests = {
   'bench_trade' : 'py/test_bench_trade.py',
   'fftw_planner_lock' : 'py/test_fftw_planner_lock.py',
   'volume_spectrum' : 'py/test_volume_spectrum.py',
+  'eval_motion_combine' : 'py/test_eval_motion_combine.py',
 }
 foreach name, script : py_tests
   test('py_' + name, python3,

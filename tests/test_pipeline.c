@@ -18,6 +18,7 @@
 #endif
 #ifdef SLFMD_HAVE_MOTION
 #include "recon/motion.h"
+#include "recon/twnet.h"
 #endif
 #ifdef SLFMD_HAVE_PREDAO
 #include "recon/predao.h"
@@ -132,18 +133,23 @@ static float *offline_views(const slfmd_config *c, const float *frames, bool cor
         float *buf = malloc(sizeof(float) * plane * (size_t)n);
         for (int k = 0; k < n; k++)
             memcpy(buf + plane * (size_t)k, views + plane * (size_t)sel[k].index, sizeof(float) * plane);
+        /* What the configuration asks for (daemon/stage_motion.c's reading of it, written out again). */
+        const bool twnet = strcmp(c->pipeline.motion, "twnet") == 0;
         slfm_motion_config mc;
-        slfm_motion_config_default(&mc, NULL);
+        slfm_motion_config_default(&mc, twnet ? c->pipeline.twnet_model : NULL);
+        mc.twnet_flow = twnet && c->pipeline.twnet_flow;
         slfm_motion_corrector *m;
         CHECK(slfm_motion_corrector_create(&mc, &m) == 0);
         CHECK(slfm_motion_correct(m, buf, n, *vh, *vw, buf, NULL) == 0);
         slfm_motion_corrector_free(m);
-        slfm_predao_options po;
-        slfm_predao_options_default(&po);
-        slfm_predao *p;
-        CHECK(slfm_predao_create(sel, n, *vh, *vw, &po, &p) == 0);
-        CHECK(slfm_predao_run(p, buf, buf) == 0);
-        slfm_predao_free(p);
+        if (c->pipeline.predao) {
+            slfm_predao_options po;
+            slfm_predao_options_default(&po);
+            slfm_predao *p;
+            CHECK(slfm_predao_create(sel, n, *vh, *vw, &po, &p) == 0);
+            CHECK(slfm_predao_run(p, buf, buf) == 0);
+            slfm_predao_free(p);
+        }
         for (int k = 0; k < n; k++)
             memcpy(views + plane * (size_t)sel[k].index, buf + plane * (size_t)k, sizeof(float) * plane);
         free(buf);
@@ -342,6 +348,80 @@ static void check_corrections(const slfmd_config *base, const char *model, const
     slfmd_core_free(core);
 }
 #endif
+#if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+/* TW-Net fusing the flow-compensated view, slfmd's default with a TW-Net model (pipeline.twnet_flow): an upload
+ * of a light field whose content moves during the scan equals realign -> TW-Net on the flow view -> SeReNet
+ * offline, and differs from TW-Net on the raw view (the flow found the motion). The model is random. */
+static void check_twnet_flow(const slfmd_config *base, const char *dir, const char *model, const char *psf_file)
+{
+    slfmd_config shipped;
+    slfmd_config_default(&shipped);
+    CHECK(shipped.pipeline.twnet_flow);
+    char twnet_path[700];
+    snprintf(twnet_path, sizeof twnet_path, "%s/twnet.safetensors", dir);
+    slfm_twnet net;
+    CHECK(slfm_twnet_init(&net) == 0);
+    slfm_twnet_init_random(&net, 11, 0.0f); /* r near 0.5: the raw term weighs in every pixel */
+    CHECK(slfm_twnet_save(&net, twnet_path, NULL) == 0);
+    slfm_twnet_free(&net);
+    /* Views of blobs drifting by (0.3, -0.4) view pixels per exposure, every view alike, back to raw frames. */
+    slfm_realign_config rc;
+    CHECK(slfm_realign_config_default(&base->optics, 13 * LH, 13 * LW, &rc) == 0);
+    const int vh = slfm_realign_view_height(&rc), vw = slfm_realign_view_width(&rc), nn = rc.nnum * rc.nnum;
+    float *views = malloc(sizeof(float) * slfm_realign_views_len(&rc));
+    static const double blobs[][2] = {{3.0, 4.0}, {8.5, 11.0}, {6.0, 7.5}, {10.0, 2.5}};
+    for (int t = 0; t < 9; t++) {
+        const int k = rc.order[t], i = k / 3, j = k % 3;
+        for (int p = 0; p < vh / 3; p++)
+            for (int q = 0; q < vw / 3; q++) {
+                const double y = 3 * p + i - 0.3 * (t - 4), x = 3 * q + j + 0.4 * (t - 4);
+                double g = 100;
+                for (int b = 0; b < 4; b++)
+                    g += 900 * exp(-((y - blobs[b][0]) * (y - blobs[b][0]) + (x - blobs[b][1]) * (x - blobs[b][1])) / 8.0);
+                for (int u = 0; u < nn; u++)
+                    views[((size_t)u * vh + 3 * p + i) * vw + 3 * q + j] = (float)(g * (1 + 0.01 * u));
+            }
+    }
+    const size_t flen = (size_t)9 * 13 * LH * 13 * LW;
+    float *frames = malloc(sizeof(float) * flen);
+    CHECK(slfm_unrealign_frames(&rc, views, frames, 13 * LH, 13 * LW) == 0);
+    free(views);
+
+    slfmd_config c = *base;
+    snprintf(c.pipeline.motion, sizeof c.pipeline.motion, "twnet");
+    snprintf(c.pipeline.twnet_model, sizeof c.pipeline.twnet_model, "%s", twnet_path);
+    c.pipeline.twnet_flow = shipped.pipeline.twnet_flow;
+    c.pipeline.predao = false;
+    slfmd_core *core = test_core(&c);
+    wait_stages_prepared(core, 120);
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
+    CHECK(v != NULL);
+    if (v) {
+        json_t *st = json_object_get(v->metadata, "stages");
+        CHECK(json_is_string(json_object_get(st, "motion")) &&
+              strcmp(json_str(json_object_get(st, "motion")), "twnet") == 0);
+        int oh, ow, nd;
+        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, true);
+        slfmd_config raw = c;
+        raw.pipeline.twnet_flow = false;
+        float *raw_ref = offline(&raw, model, psf_file, frames, &oh, &ow, &nd, true);
+        size_t n = (size_t)nd * oh * ow;
+        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
+        if (v->nz == nd && v->ny == oh && v->nx == ow)
+            CHECK_INT(count_diff(v->data, ref, n), 0);
+        size_t changed = count_diff(ref, raw_ref, n);
+        CHECK(changed > n / 10);
+        fprintf(stderr, "twnet + flow upload: equals the offline TW-Net on the flow view; %zu of %zu voxels differ "
+                        "from TW-Net on the raw view\n", changed, n);
+        free(ref);
+        free(raw_ref);
+    }
+    slfmd_volume_unref(v);
+    slfmd_core_free(core);
+    free(frames);
+}
+#endif
+
 
 /* pipeline.serenet_bf16: the live volume is the offline bfloat16 reconstruction, voxel for voxel, says so,
  * and differs from the float32 one; refused with the reason on CPUs without AVX-512 BF16. */
@@ -551,6 +631,7 @@ int main(void)
 #endif
 #if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
         check_corrections(&c, model, psf_file, frames);
+        check_twnet_flow(&c, dir, model, psf_file);
 #endif
         check_bf16(&c, model, psf_file, frames);
         check_depth_margin(&c, model, psf_file, frames);

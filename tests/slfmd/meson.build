@@ -51,6 +51,8 @@ benchmark('slfmd_stream', bench_slfmd, args : ['stream', '60'], suite : 'slfmd-b
 benchmark('slfmd_fake', bench_slfmd, args : ['fake', '20'], suite : 'slfmd-bench', timeout : 600)
 benchmark('slfmd_latency', bench_slfmd, args : ['latency', '5'], suite : 'slfmd-bench', timeout : 3600,
   env : ['SLFM_BENCH_CACHE=' + meson.current_build_dir() / 'bench-cache'])
+benchmark('slfmd_motion', bench_slfmd, args : ['motion', '60', '51', '2'], suite : 'slfmd-bench', timeout : 1800,
+  env : ['SLFM_SOURCE_ROOT=' + meson.project_source_root()])
 # slfmd's recordings through independent readers (tifffile, numpy) and its status against the OpenAPI spec.
 slfmd_py_env = environment()
 slfmd_py_env.set('SLFMD_BIN', slfmd_exe.full_path())
