@@ -339,25 +339,6 @@ static void run_latency(int n, bool sim_optics)
     free(dir);
 }
 
-/* Waits until no stage is preparing; false after timeout_s. */
-static bool wait_stages_ready(slfmd_core *core, double timeout_s)
-{
-    double t0 = test_now();
-    while (test_now() - t0 < timeout_s) {
-        json_t *st = test_status(core);
-        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-        bool preparing = false;
-        const char *k;
-        json_t *v;
-        json_object_foreach(stages, k, v) preparing |= strcmp(json_str(json_object_get(v, "state")), "preparing") == 0;
-        json_decref(st);
-        if (!preparing)
-            return true;
-        test_sleep_ms(200);
-    }
-    return false;
-}
-
 static double stage_latency(json_t *st, const char *stage, const char *q)
 {
     json_t *h = json_object_get(json_object_get(st, "latency_ms"), stage);
@@ -397,8 +378,8 @@ static motion_phase run_motion_phase(const char *state, int lenslets, const char
         printf("  %s%s: %s\n", motion, flow ? " + flow" : "", slfm_error());
         return r;
     }
-    if (!wait_stages_ready(core, 1800) || test_start(core, 0, false) < 0 || !test_wait_state(core, "acquiring", 1800) ||
-        !test_wait_counter(core, "volumes_serenet", 2, 600)) {
+    if (!test_wait_stages_prepared(core, 1800) || test_start(core, 0, false) < 0 ||
+        !test_wait_state(core, "acquiring", 1800) || !test_wait_counter(core, "volumes_serenet", 2, 600)) {
         printf("  %s%s: no live volumes (state %s)\n", motion, flow ? " + flow" : "", slfmd_core_state(core));
         slfmd_core_free(core);
         return r;
@@ -520,7 +501,8 @@ int main(int argc, char **argv)
     else if (strcmp(what, "motion") == 0)
         run_motion(argc > 2 ? atof(argv[2]) : 60, argc > 3 ? atoi(argv[3]) : 51, argc > 4 ? atoi(argv[4]) : 2);
     else {
-        fprintf(stderr, "usage: bench_slfmd stream|fake [SECONDS] | latency [N [sim]] | motion [SECONDS [LENSLETS [REPEATS]]]\n");
+        fprintf(stderr,
+                "usage: bench_slfmd stream|fake [SECONDS] | latency [N [sim]] | motion [SECONDS [LENSLETS [REPEATS]]]\n");
         return 2;
     }
     return 0;

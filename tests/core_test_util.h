@@ -155,6 +155,29 @@ static inline bool test_wait_counter(slfmd_core *core, const char *path, long lo
     return false;
 }
 
+/* Waits (up to timeout_s) until no pipeline stage is preparing (an upload or a live volume needs them all);
+ * false on timeout. */
+static inline bool test_wait_stages_prepared(slfmd_core *core, double timeout_s)
+{
+    const double t0 = test_now();
+    while (test_now() - t0 < timeout_s) {
+        json_t *st = test_status(core);
+        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
+        bool ready = true;
+        const char *k;
+        json_t *v;
+        json_object_foreach(stages, k, v) {
+            const char *state = json_string_value(json_object_get(v, "state"));
+            ready &= !state || strcmp(state, "preparing") != 0;
+        }
+        json_decref(st);
+        if (ready)
+            return true;
+        test_sleep_ms(20);
+    }
+    return false;
+}
+
 static inline int test_start(slfmd_core *core, uint64_t frames, bool record)
 {
     const slfmd_api *api = slfmd_core_api(core);

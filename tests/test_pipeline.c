@@ -219,24 +219,6 @@ static void find_psf(const char *state, char *out, size_t cap)
 }
 
 /* Uploads 9 frames with `mode`; returns the first volume made (new reference) or NULL. */
-/* Waits (up to `seconds`) until no pipeline stage is preparing: an upload needs all of them. */
-static void wait_stages_prepared(slfmd_core *core, double seconds)
-{
-    const double t0 = test_now();
-    while (test_now() - t0 < seconds) {
-        json_t *st = test_status(core);
-        json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
-        bool ready = true;
-        const char *k;
-        json_t *v;
-        json_object_foreach(stages, k, v) ready &= strcmp(json_str(json_object_get(v, "state")), "preparing") != 0;
-        json_decref(st);
-        if (ready)
-            return;
-        test_sleep_ms(20);
-    }
-}
-
 __attribute__((unused)) static slfmd_volume *upload(slfmd_core *core, const float *frames, slfmd_mode mode, int rl_iterations)
 {
     const slfmd_api *api = slfmd_core_api(core);
@@ -317,6 +299,42 @@ static void check_rl(const slfmd_config *c, slfmd_core *core, const char *psf_fi
 #endif
 
 #if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+/* Uploads frames to a core configured by c: the volume must equal the offline chain for c voxel for voxel,
+ * and its metadata name `motion` (and preDAO when c has it). Returns how many voxels of that offline volume
+ * differ from the offline chain for `other` (corrections as other_corrections), 0 without a volume; *voxels
+ * receives the volume's size. */
+static size_t upload_matches_offline(const slfmd_config *c, const slfmd_config *other, bool other_corrections,
+                                     const char *model, const char *psf_file, const float *frames, const char *motion,
+                                     size_t *voxels)
+{
+    slfmd_core *core = test_core(c);
+    CHECK(test_wait_stages_prepared(core, 120));
+    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
+    CHECK(v != NULL);
+    size_t changed = 0;
+    *voxels = 0;
+    if (v) {
+        json_t *st = json_object_get(v->metadata, "stages");
+        CHECK(json_is_string(json_object_get(st, "motion")) &&
+              strcmp(json_str(json_object_get(st, "motion")), motion) == 0);
+        CHECK(json_is_object(json_object_get(st, "predao")) == c->pipeline.predao);
+        int oh, ow, nd;
+        float *ref = offline(c, model, psf_file, frames, &oh, &ow, &nd, true);
+        float *alt = offline(other, model, psf_file, frames, &oh, &ow, &nd, other_corrections);
+        size_t n = (size_t)nd * oh * ow;
+        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
+        if (v->nz == nd && v->ny == oh && v->nx == ow)
+            CHECK_INT(count_diff(v->data, ref, n), 0);
+        changed = count_diff(ref, alt, n);
+        *voxels = n;
+        free(ref);
+        free(alt);
+    }
+    slfmd_volume_unref(v);
+    slfmd_core_free(core);
+    return changed;
+}
+
 /* With motion correction (classic TW) and preDAO on: an upload equals realign -> TW -> preDAO ->
  * SeReNet offline, and the volume's metadata says what was applied. */
 static void check_corrections(const slfmd_config *base, const char *model, const char *psf_file, const float *frames)
@@ -324,31 +342,11 @@ static void check_corrections(const slfmd_config *base, const char *model, const
     slfmd_config c = *base;
     snprintf(c.pipeline.motion, sizeof c.pipeline.motion, "tw");
     c.pipeline.predao = true;
-    slfmd_core *core = test_core(&c);
-    wait_stages_prepared(core, 120);
-    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
-    CHECK(v != NULL);
-    if (v) {
-        json_t *st = json_object_get(v->metadata, "stages");
-        CHECK(json_is_string(json_object_get(st, "motion")) &&
-              strcmp(json_str(json_object_get(st, "motion")), "tw") == 0);
-        CHECK(json_is_object(json_object_get(st, "predao")));
-        int oh, ow, nd;
-        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, true);
-        float *plain = offline(&c, model, psf_file, frames, &oh, &ow, &nd, false);
-        size_t n = (size_t)nd * oh * ow;
-        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
-        if (v->nz == nd && v->ny == oh && v->nx == ow)
-            CHECK_INT(count_diff(v->data, ref, n), 0);
-        CHECK(count_diff(ref, plain, n) > 0); /* the corrections changed something */
-        free(ref);
-        free(plain);
-    }
-    slfmd_volume_unref(v);
-    slfmd_core_free(core);
+    /* the corrections changed something */
+    size_t n;
+    CHECK(upload_matches_offline(&c, &c, false, model, psf_file, frames, "tw", &n) > 0);
 }
-#endif
-#if defined(SLFMD_HAVE_MOTION) && defined(SLFMD_HAVE_PREDAO)
+
 /* TW-Net fusing the flow-compensated view, slfmd's default with a TW-Net model (pipeline.twnet_flow): an upload
  * of a light field whose content moves during the scan equals realign -> TW-Net on the flow view -> SeReNet
  * offline, and differs from TW-Net on the raw view (the flow found the motion). The model is random. */
@@ -377,7 +375,8 @@ static void check_twnet_flow(const slfmd_config *base, const char *dir, const ch
                 const double y = 3 * p + i - 0.3 * (t - 4), x = 3 * q + j + 0.4 * (t - 4);
                 double g = 100;
                 for (int b = 0; b < 4; b++)
-                    g += 900 * exp(-((y - blobs[b][0]) * (y - blobs[b][0]) + (x - blobs[b][1]) * (x - blobs[b][1])) / 8.0);
+                    g += 900 * exp(-((y - blobs[b][0]) * (y - blobs[b][0]) + (x - blobs[b][1]) * (x - blobs[b][1])) /
+                                   8.0);
                 for (int u = 0; u < nn; u++)
                     views[((size_t)u * vh + 3 * p + i) * vw + 3 * q + j] = (float)(g * (1 + 0.01 * u));
             }
@@ -392,36 +391,16 @@ static void check_twnet_flow(const slfmd_config *base, const char *dir, const ch
     snprintf(c.pipeline.twnet_model, sizeof c.pipeline.twnet_model, "%s", twnet_path);
     c.pipeline.twnet_flow = shipped.pipeline.twnet_flow;
     c.pipeline.predao = false;
-    slfmd_core *core = test_core(&c);
-    wait_stages_prepared(core, 120);
-    slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
-    CHECK(v != NULL);
-    if (v) {
-        json_t *st = json_object_get(v->metadata, "stages");
-        CHECK(json_is_string(json_object_get(st, "motion")) &&
-              strcmp(json_str(json_object_get(st, "motion")), "twnet") == 0);
-        int oh, ow, nd;
-        float *ref = offline(&c, model, psf_file, frames, &oh, &ow, &nd, true);
-        slfmd_config raw = c;
-        raw.pipeline.twnet_flow = false;
-        float *raw_ref = offline(&raw, model, psf_file, frames, &oh, &ow, &nd, true);
-        size_t n = (size_t)nd * oh * ow;
-        CHECK(v->nz == nd && v->ny == oh && v->nx == ow);
-        if (v->nz == nd && v->ny == oh && v->nx == ow)
-            CHECK_INT(count_diff(v->data, ref, n), 0);
-        size_t changed = count_diff(ref, raw_ref, n);
-        CHECK(changed > n / 10);
-        fprintf(stderr, "twnet + flow upload: equals the offline TW-Net on the flow view; %zu of %zu voxels differ "
-                        "from TW-Net on the raw view\n", changed, n);
-        free(ref);
-        free(raw_ref);
-    }
-    slfmd_volume_unref(v);
-    slfmd_core_free(core);
+    slfmd_config raw = c;
+    raw.pipeline.twnet_flow = false;
+    size_t n;
+    size_t changed = upload_matches_offline(&c, &raw, true, model, psf_file, frames, "twnet", &n);
+    CHECK(n > 0 && changed > n / 10);
+    fprintf(stderr, "twnet + flow upload: equals the offline TW-Net on the flow view; %zu of %zu voxels differ "
+                    "from TW-Net on the raw view\n", changed, n);
     free(frames);
 }
 #endif
-
 
 /* pipeline.serenet_bf16: the live volume is the offline bfloat16 reconstruction, voxel for voxel, says so,
  * and differs from the float32 one; refused with the reason on CPUs without AVX-512 BF16. */
@@ -430,7 +409,7 @@ static void check_bf16(const slfmd_config *base, const char *model, const char *
     slfmd_config c = *base;
     c.pipeline.serenet_bf16 = true;
     slfmd_core *core = test_core(&c);
-    wait_stages_prepared(core, 120);
+    test_wait_stages_prepared(core, 120);
     json_t *st = test_status(core);
     json_t *s = json_object_get(json_object_get(json_object_get(st, "pipeline"), "stages"), "reconstruct_serenet");
     char state[32], reason[512];
@@ -474,7 +453,7 @@ static void check_depth_margin(const slfmd_config *base, const char *model, cons
     c.pipeline.serenet_depth_margin = 0;
     CHECK(base->pipeline.serenet_depth_margin == SLFM_SERENET_DEPTH_MARGIN_DEFAULT);
     slfmd_core *core = test_core(&c);
-    wait_stages_prepared(core, 120);
+    test_wait_stages_prepared(core, 120);
     slfmd_volume *v = upload(core, frames, SLFMD_MODE_SERENET, 0);
     CHECK(v != NULL);
     if (v) {
@@ -509,7 +488,7 @@ int main(void)
     const slfmd_api *api = slfmd_core_api(core);
     int sub = api->subscribe(api->ctx, on_event, NULL);
     /* The stages prepare on their own threads; the first to ask generates the PSF into the cache. */
-    wait_stages_prepared(core, 300);
+    test_wait_stages_prepared(core, 300);
     double t0;
     json_t *st = test_status(core);
     json_t *stages = json_object_get(json_object_get(st, "pipeline"), "stages");
