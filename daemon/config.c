@@ -71,8 +71,8 @@ void slfmd_config_default(slfmd_config *c)
     /* The shipped models for the optics preset when there are (daemon/model_files.h). */
     snprintf(c->pipeline.serenet_model, sizeof c->pipeline.serenet_model, "auto");
     snprintf(c->pipeline.twnet_model, sizeof c->pipeline.twnet_model, "auto");
-    /* TW-Net reads and fuses the flow-compensated view: a better volume than TW-Net alone in every moving case measured, for 4 %
-     * of the live volume rate at 153 x 153 views (docs/motion.md, "Session 18") */
+    /* TW-Net reads and fuses the flow-compensated view: a better volume than TW-Net alone in every moving case
+     * measured, for 4 % of the live volume rate at 153 x 153 views (docs/motion.md, "Session 18"). */
     c->pipeline.twnet_flow = true;
     c->pipeline.predao = true;
     c->pipeline.serenet_depth_margin = SLFM_SERENET_DEPTH_MARGIN_DEFAULT;
